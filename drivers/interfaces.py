@@ -1,0 +1,266 @@
+"""Device interfaces and the plain data types every layer shares.
+
+SI units everywhere (rad, rad/s, m, m/s, s). Every record carries the device
+time it was measured at. This module imports nothing of ours: drivers, the
+nav loop, emulators and the bench all depend on it, never the reverse.
+
+Like python-can's ``BusABC``: one small interface per device kind, many
+backends (real hardware, emulator over a pty, emulator over a virtual bus)
+chosen by configuration.
+"""
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+# --------------------------------------------------------------------------- time
+@runtime_checkable
+class Clock(Protocol):
+    """Time source for drivers and controllers.
+
+    Hardware mode uses the wall clock. The virtual bench uses a lockstep clock
+    whose ``sleep`` advances the simulated world (emulators produce that tick's
+    frames), so a driver waiting for an acknowledgement works unchanged.
+    """
+
+    def now(self) -> float: ...
+
+    def sleep(self, seconds: float) -> None: ...
+
+
+class MonotonicClock:
+    """Wall clock (real time); the default for hardware."""
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def sleep(self, seconds: float) -> None:
+        if seconds > 0:
+            time.sleep(seconds)
+
+
+# --------------------------------------------------------------------------- IMU
+IMU_SAMPLE_DTYPE = np.dtype(
+    [
+        ("device_time_s", "f8"),  # unwrapped device time stamp
+        ("dtheta_rad", "f8", (3,)),  # gyro delta-angle, sensor axes x, y, z
+        ("dv_mps", "f8", (3,)),  # accelerometer delta-velocity
+        ("sequence", "u1"),  # device rolling counter 0..127
+        ("status", "u1"),  # device validity bits
+        ("temperature_c", "f4"),
+    ]
+)
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    device_time_s: float
+    dtheta_rad: tuple[float, float, float]
+    dv_mps: tuple[float, float, float]
+    sequence: int
+    status: int
+    temperature_c: float
+
+
+@dataclass
+class ImuBlock:
+    """Consecutive IMU samples as a structured array of ``IMU_SAMPLE_DTYPE``."""
+
+    samples: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    @property
+    def device_time_s(self) -> np.ndarray:
+        return self.samples["device_time_s"]
+
+    @property
+    def dtheta_rad(self) -> np.ndarray:
+        return self.samples["dtheta_rad"]
+
+    @property
+    def dv_mps(self) -> np.ndarray:
+        return self.samples["dv_mps"]
+
+    @classmethod
+    def empty(cls) -> "ImuBlock":
+        return cls(np.zeros(0, IMU_SAMPLE_DTYPE))
+
+
+@dataclass
+class ImuCounters:
+    frames: int = 0
+    crc_errors: int = 0
+    resyncs: int = 0
+    discarded_bytes: int = 0
+    sequence_gaps: int = 0  # number of gap events
+    missing_frames: int = 0  # frames lost inside those gaps
+    invalid_samples: int = 0  # frames whose status marks an axis invalid
+    reconnects: int = 0
+
+
+# --------------------------------------------------------------------------- turntable
+class TableMode(enum.IntEnum):
+    OFF = 0
+    RATE = 1
+    POSITION = 2
+    RELATIVE = 3
+    STOP = 4
+    ESTOP = 5
+
+
+class TableFault(enum.IntFlag):
+    NONE = 0
+    INTERLOCK_OPEN = 1
+    OVERSPEED = 2
+    WATCHDOG = 4
+    ENCODER = 8
+    AMPLIFIER = 16
+
+
+@dataclass(frozen=True)
+class TableStatus:
+    time_s: float  # table device time
+    angle_rad: float  # 0 .. 2*pi
+    rate_rad_s: float
+    mode: TableMode = TableMode.OFF
+    in_position: bool = False
+    faults: TableFault = TableFault.NONE
+    ack_counter: int = 0  # counter of the last accepted command
+
+
+class TurntableError(Exception):
+    """Base of all turntable errors."""
+
+
+class LimitError(TurntableError, ValueError):
+    """A demand beyond a table, IMU or configured limit; nothing was sent."""
+
+
+class AckTimeout(TurntableError, TimeoutError):
+    """A command was not acknowledged in time."""
+
+
+class TableFaultError(TurntableError):
+    def __init__(self, faults: TableFault, message: str = ""):
+        self.faults = TableFault(faults)
+        super().__init__(message or f"turntable fault: {self.faults!r}")
+
+
+@runtime_checkable
+class Turntable(Protocol):
+    def enable(self) -> None: ...
+
+    def rate_mode(self, rate_rad_s: float, accel_rad_s2: float) -> None: ...
+
+    def move_absolute(self, angle_rad: float, rate_rad_s: float, accel_rad_s2: float) -> None: ...
+
+    def move_relative(self, delta_rad: float, rate_rad_s: float, accel_rad_s2: float) -> None: ...
+
+    def stop(self) -> None: ...
+
+    def emergency_stop(self) -> None: ...
+
+    def status(self) -> TableStatus | None: ...
+
+    def poll(self) -> list[TableStatus]: ...
+
+    def close(self) -> None: ...
+
+
+# --------------------------------------------------------------------------- IMU device
+@runtime_checkable
+class InertialSensor(Protocol):
+    counters: ImuCounters
+
+    def open(self) -> None: ...
+
+    def read_block(self, max_samples: int | None = None) -> ImuBlock: ...
+
+    def close(self) -> None: ...
+
+
+# --------------------------------------------------------------------------- GNSS
+class FixQuality(enum.IntEnum):
+    INVALID = 0
+    GPS = 1
+    DGPS = 2
+    RTK_FIXED = 4
+    RTK_FLOAT = 5
+    DEAD_RECKONING = 6
+
+
+@dataclass(frozen=True)
+class GpsFix:
+    time_s: float  # receiver time of the fix (UTC seconds of day, unwrapped)
+    lat_rad: float
+    lon_rad: float
+    height_m: float
+    vel_enu_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    quality: FixQuality = FixQuality.INVALID
+    satellites: int = 0
+    hdop: float = 0.0
+    sigma_horizontal_m: float = float("nan")  # from GST where present
+    received_time_s: float = float("nan")  # host/clock time it arrived
+
+    @property
+    def valid(self) -> bool:
+        return self.quality != FixQuality.INVALID
+
+
+@dataclass
+class GpsCounters:
+    sentences: int = 0
+    bad_checksums: int = 0
+    unparsed: int = 0  # junk that is not an NMEA sentence
+    fixes: int = 0
+    invalid_fixes: int = 0
+
+
+@runtime_checkable
+class GnssReceiver(Protocol):
+    counters: GpsCounters
+
+    def open(self) -> None: ...
+
+    def read_fixes(self) -> list[GpsFix]: ...
+
+    def close(self) -> None: ...
+
+
+# --------------------------------------------------------------------------- navigation
+class NavStatus(enum.IntFlag):
+    NONE = 0
+    ALIGNING = 1
+    NAVIGATING = 2
+    INVALID = 4  # an IMU gap beyond the limit: the solution is no longer trusted
+    TABLE_EXTRAPOLATED = 8
+    TABLE_STALE = 16
+    GPS_MISSING = 32
+    IMU_GAP_BRIDGED = 64
+
+
+@dataclass(frozen=True)
+class NavSolution:
+    time_s: float
+    lat_rad: float
+    lon_rad: float
+    height_m: float
+    vel_enu_mps: tuple[float, float, float]
+    roll_rad: float  # ship (b frame) attitude
+    pitch_rad: float
+    heading_rad: float  # clockwise from north
+    position_error_north_m: float = float("nan")
+    position_error_east_m: float = float("nan")
+    status: NavStatus = NavStatus.NONE
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def position_error_horizontal_m(self) -> float:
+        return float(np.hypot(self.position_error_north_m, self.position_error_east_m))
