@@ -1,0 +1,205 @@
+"""IMU error specification: the numbers a datasheet or a calibration gives, validated.
+
+Field names carry their units (issue 2 conventions). A scalar means the same
+value on every axis; missing keys are zero; unknown keys, wrong types and
+wrong units are errors naming the field. Everything is converted to SI on
+construction (``ImuErrors``).
+
+Gyro installation errors follow the paper's eqs. (7)-(8): the small angle
+d_ij between sensor axis i and body axis j enters the sensed rate as
+
+    omega~ = omega + D omega,   D = [[ 0,   -d_xz,  d_xy],
+                                     [ d_yz,  0,   -d_yx],
+                                     [-d_zy,  d_zx,  0  ]]
+
+(the signs read off the paper's eq. (8) expansion; its eq. (8) matrix prints
+d_yz where the expansion needs d_zy). The accelerometer misalignment uses
+the same matrix form.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+DEG_PER_H = math.radians(1.0) / 3600.0  # rad/s
+ARCSEC = math.radians(1.0 / 3600.0)
+G0 = 9.80665  # standard gravity, for µg
+UG = G0 * 1e-6
+
+_AXES = ("x", "y", "z")
+_PAIRS = ("xy", "xz", "yx", "yz", "zx", "zy")
+
+GYRO_FIELDS = {
+    "bias_dph", "scale_factor_ppm", "scale_factor_asym_ppm", "installation_arcsec", "arw_dpsh",
+    "bias_instability_dph", "bias_instability_tau_s", "quantization_urad", "range_dps",
+}
+ACCEL_FIELDS = {
+    "bias_ug", "scale_factor_ppm", "misalignment_arcsec", "vrw_ugpsqrthz",
+    "bias_instability_ug", "bias_instability_tau_s", "quantization_umps", "range_g",
+}
+TOP_FIELDS = {"name", "description", "gyro", "accel"}
+
+# Keys that users commonly write with another unit: point them at the right one.
+_UNIT_HINTS = {
+    "bias": "bias_dph (gyro, °/h) or bias_ug (accel, µg)",
+    "bias_radps": "bias_dph (°/h)",
+    "bias_mps2": "bias_ug (µg)",
+    "bias_dps": "bias_dph (°/h)",
+    "scale_factor": "scale_factor_ppm",
+    "installation_rad": "installation_arcsec",
+    "misalignment_rad": "misalignment_arcsec",
+    "arw": "arw_dpsh (°/√h)",
+    "vrw": "vrw_ugpsqrthz (µg/√Hz)",
+}
+
+
+class SpecError(ValueError):
+    """An invalid IMU spec; the message names the field."""
+
+
+def _vector3(section: str, key: str, value) -> np.ndarray:
+    name = f"{section}.{key}"
+    if isinstance(value, bool):
+        raise SpecError(f"{name}: expected a number or a list of 3 numbers, got a boolean")
+    if isinstance(value, (int, float)):
+        arr = np.full(3, float(value))
+    elif isinstance(value, (list, tuple)):
+        if len(value) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise SpecError(f"{name}: expected 3 numbers (x, y, z), got {value!r}")
+        arr = np.array(value, dtype=float)
+    else:
+        raise SpecError(f"{name}: expected a number or a list of 3 numbers, got {type(value).__name__}")
+    if not np.all(np.isfinite(arr)):
+        raise SpecError(f"{name}: must be finite")
+    return arr
+
+
+def _scalar(section: str, key: str, value, minimum: float | None = 0.0, positive: bool = False) -> float:
+    name = f"{section}.{key}"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SpecError(f"{name}: expected a number, got {type(value).__name__}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise SpecError(f"{name}: must be finite")
+    if positive and v <= 0:
+        raise SpecError(f"{name}: must be > 0, got {v}")
+    if minimum is not None and v < minimum:
+        raise SpecError(f"{name}: must be >= {minimum}, got {v}")
+    return v
+
+
+def _pairs(section: str, key: str, value) -> np.ndarray:
+    """Installation/misalignment table {xy, xz, ...} (arcsec) -> D matrix of eq. (8), rad."""
+    name = f"{section}.{key}"
+    if isinstance(value, bool):
+        raise SpecError(f"{name}: expected a table {{xy, xz, yx, yz, zx, zy}} or a number")
+    if isinstance(value, (int, float)):
+        value = {p: value for p in _PAIRS}
+    if not isinstance(value, dict):
+        raise SpecError(f"{name}: expected a table {{xy, xz, yx, yz, zx, zy}} or a number")
+    d = {}
+    for p, v in value.items():
+        if p not in _PAIRS:
+            raise SpecError(f"{name}.{p}: unknown axis pair; use {', '.join(_PAIRS)}")
+        d[p] = _scalar(name, p, v, minimum=None) * ARCSEC
+    g = lambda p: d.get(p, 0.0)  # noqa: E731
+    return np.array([
+        [0.0, -g("xz"), g("xy")],
+        [g("yz"), 0.0, -g("yx")],
+        [-g("zy"), g("zx"), 0.0],
+    ])
+
+
+@dataclass(frozen=True)
+class ImuErrors:
+    """An IMU error spec in SI (rad/s, m/s^2, dimensionless, rad)."""
+
+    name: str = "ideal"
+    gyro_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    gyro_scale_factor: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    gyro_scale_factor_asym: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    gyro_installation: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    gyro_arw: float = 0.0  # rad/sqrt(s)
+    gyro_bias_instability: float = 0.0  # rad/s, 1 sigma of the Gauss-Markov state
+    gyro_bias_instability_tau_s: float = 3600.0
+    gyro_quantization: float = 0.0  # rad
+    gyro_range: float = math.radians(100.0)  # rad/s
+    accel_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    accel_scale_factor: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    accel_misalignment: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    accel_vrw: float = 0.0  # m/s/sqrt(s)
+    accel_bias_instability: float = 0.0  # m/s^2
+    accel_bias_instability_tau_s: float = 3600.0
+    accel_quantization: float = 0.0  # m/s
+    accel_range: float = 4.0 * G0  # m/s^2
+    description: str = ""
+
+    @property
+    def is_ideal(self) -> bool:
+        arrays = (self.gyro_bias, self.gyro_scale_factor, self.gyro_scale_factor_asym, self.gyro_installation,
+                  self.accel_bias, self.accel_scale_factor, self.accel_misalignment)
+        scalars = (self.gyro_arw, self.gyro_bias_instability, self.gyro_quantization, self.accel_vrw,
+                   self.accel_bias_instability, self.accel_quantization)
+        return not any(np.any(a) for a in arrays) and not any(scalars)
+
+    def replace(self, **changes) -> "ImuErrors":
+        from dataclasses import replace
+        return replace(self, **changes)
+
+
+def imu_errors_from_dict(doc: dict, name: str = "custom") -> ImuErrors:
+    """Validate a parsed spec document (TOML tables) and convert it to SI."""
+    if not isinstance(doc, dict):
+        raise SpecError("spec: expected a table")
+    for key in doc:
+        if key not in TOP_FIELDS:
+            raise SpecError(f"{key}: unknown field; expected [gyro] and [accel] tables")
+    out: dict = {"name": str(doc.get("name", name)), "description": str(doc.get("description", ""))}
+    for section, allowed in (("gyro", GYRO_FIELDS), ("accel", ACCEL_FIELDS)):
+        table = doc.get(section, {})
+        if not isinstance(table, dict):
+            raise SpecError(f"{section}: expected a table")
+        for key in table:
+            if key not in allowed:
+                hint = _UNIT_HINTS.get(key)
+                why = f"; did you mean {hint}?" if hint else f"; known fields: {', '.join(sorted(allowed))}"
+                raise SpecError(f"{section}.{key}: unknown field{why}")
+    g = doc.get("gyro", {})
+    a = doc.get("accel", {})
+    if "bias_dph" in g:
+        out["gyro_bias"] = _vector3("gyro", "bias_dph", g["bias_dph"]) * DEG_PER_H
+    if "scale_factor_ppm" in g:
+        out["gyro_scale_factor"] = _vector3("gyro", "scale_factor_ppm", g["scale_factor_ppm"]) * 1e-6
+    if "scale_factor_asym_ppm" in g:
+        out["gyro_scale_factor_asym"] = _vector3("gyro", "scale_factor_asym_ppm", g["scale_factor_asym_ppm"]) * 1e-6
+    if "installation_arcsec" in g:
+        out["gyro_installation"] = _pairs("gyro", "installation_arcsec", g["installation_arcsec"])
+    if "arw_dpsh" in g:
+        out["gyro_arw"] = _scalar("gyro", "arw_dpsh", g["arw_dpsh"]) * math.radians(1.0) / 60.0
+    if "bias_instability_dph" in g:
+        out["gyro_bias_instability"] = _scalar("gyro", "bias_instability_dph", g["bias_instability_dph"]) * DEG_PER_H
+    if "bias_instability_tau_s" in g:
+        out["gyro_bias_instability_tau_s"] = _scalar("gyro", "bias_instability_tau_s", g["bias_instability_tau_s"], positive=True)
+    if "quantization_urad" in g:
+        out["gyro_quantization"] = _scalar("gyro", "quantization_urad", g["quantization_urad"]) * 1e-6
+    if "range_dps" in g:
+        out["gyro_range"] = math.radians(_scalar("gyro", "range_dps", g["range_dps"], positive=True))
+    if "bias_ug" in a:
+        out["accel_bias"] = _vector3("accel", "bias_ug", a["bias_ug"]) * UG
+    if "scale_factor_ppm" in a:
+        out["accel_scale_factor"] = _vector3("accel", "scale_factor_ppm", a["scale_factor_ppm"]) * 1e-6
+    if "misalignment_arcsec" in a:
+        out["accel_misalignment"] = _pairs("accel", "misalignment_arcsec", a["misalignment_arcsec"])
+    if "vrw_ugpsqrthz" in a:
+        out["accel_vrw"] = _scalar("accel", "vrw_ugpsqrthz", a["vrw_ugpsqrthz"]) * UG
+    if "bias_instability_ug" in a:
+        out["accel_bias_instability"] = _scalar("accel", "bias_instability_ug", a["bias_instability_ug"]) * UG
+    if "bias_instability_tau_s" in a:
+        out["accel_bias_instability_tau_s"] = _scalar("accel", "bias_instability_tau_s", a["bias_instability_tau_s"], positive=True)
+    if "quantization_umps" in a:
+        out["accel_quantization"] = _scalar("accel", "quantization_umps", a["quantization_umps"]) * 1e-6
+    if "range_g" in a:
+        out["accel_range"] = _scalar("accel", "range_g", a["range_g"], positive=True) * G0
+    return ImuErrors(**out)

@@ -1,0 +1,190 @@
+"""The fast path: truth motion + IMU error model + strapdown, block by block.
+
+This is what `bench simulate` runs (and what the rate-design study sweeps):
+no devices, no wire formats, just the physics, streamed in fixed-size blocks
+so a 72 h run at 1000 Hz holds only one block of samples at a time. Like the
+paper's simulations it starts from the true initial state (perfect
+alignment) and navigates free-inertially.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nav import earth, strapdown
+from nav.imu_spec import ImuErrors
+from nav.rotation import dcm_to_quat
+from sim_backends.imu_errors import ImuErrorModel
+from sim_backends.imu_truth import StationaryBase
+from sim_backends.motion import RotationScheme, angle_rate_at
+
+HARBIN_LAT_DEG = 45.7  # Songhua river trial site (paper Section 5)
+HARBIN_LON_DEG = 126.6
+
+TABLE_RATE_MIN_DPS = 0.005  # 920E speed range, paper Table 10
+TABLE_RATE_MAX_DPS = 200.0
+IMU_RATE_MIN_HZ, IMU_RATE_MAX_HZ = 100.0, 1000.0
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    imu: ImuErrors
+    scheme: RotationScheme
+    duration_s: float
+    imu_rate_hz: float = 200.0
+    lat_rad: float = math.radians(HARBIN_LAT_DEG)
+    lon_rad: float = math.radians(HARBIN_LON_DEG)
+    height_m: float = 0.0
+    heading_rad: float = 0.0
+    seed: int = 0
+    output_rate_hz: float = 1.0
+    block_samples: int = 1 << 16
+
+    def __post_init__(self):
+        check_rates(self.scheme, self.imu, self.imu_rate_hz)
+        if not self.duration_s > 0:
+            raise ValueError("duration: must be > 0")
+        if not -90.0 < math.degrees(self.lat_rad) < 90.0:
+            raise ValueError("lat: must be strictly between -90 and 90 degrees")
+        if not 0 < self.output_rate_hz <= self.imu_rate_hz:
+            raise ValueError("output-rate: must be > 0 and at most the IMU rate")
+
+
+def check_rates(scheme: RotationScheme, imu: ImuErrors, imu_rate_hz: float) -> None:
+    """Limits of the table (paper Table 10) and the IMU (Table 8 range, sample rate)."""
+    if not IMU_RATE_MIN_HZ <= imu_rate_hz <= IMU_RATE_MAX_HZ:
+        raise ValueError(f"imu-rate: {imu_rate_hz:g} Hz outside the IMU's {IMU_RATE_MIN_HZ:g}-{IMU_RATE_MAX_HZ:g} Hz")
+    if scheme.name == "none":
+        return
+    rate_dps = math.degrees(scheme.rate_rad_s)
+    if not TABLE_RATE_MIN_DPS <= rate_dps <= TABLE_RATE_MAX_DPS:
+        raise ValueError(f"rate: {rate_dps:g} °/s outside the table's {TABLE_RATE_MIN_DPS:g}-{TABLE_RATE_MAX_DPS:g} °/s")
+    imu_range_dps = math.degrees(imu.gyro_range)
+    if rate_dps > imu_range_dps:
+        raise ValueError(f"rate: {rate_dps:g} °/s beyond the IMU's ±{imu_range_dps:g} °/s gyro range")
+
+
+@dataclass
+class SimulationResult:
+    t_s: np.ndarray
+    position_error_north_m: np.ndarray
+    position_error_east_m: np.ndarray
+    velocity_error_enu_mps: np.ndarray  # (n, 3)
+    attitude_error_enu_rad: np.ndarray  # (n, 3): rotation vector of C_nav C_true^T, in n
+    table_angle_rad: np.ndarray
+    samples: int
+    wall_s: float
+    config: SimulationConfig = field(repr=False, default=None)
+
+    @property
+    def position_error_m(self) -> np.ndarray:
+        return np.hypot(self.position_error_north_m, self.position_error_east_m)
+
+    @property
+    def heading_error_rad(self) -> np.ndarray:
+        """Heading error, clockwise positive (heading is measured clockwise from north)."""
+        return -self.attitude_error_enu_rad[:, 2]
+
+    def summary(self) -> dict:
+        err = self.position_error_m
+        cfg = self.config
+        return {
+            "imu": cfg.imu.name,
+            "scheme": cfg.scheme.name,
+            "rate_dps": math.degrees(cfg.scheme.rate_rad_s),
+            "accel_dps2": math.degrees(cfg.scheme.accel_rad_s2),
+            "dwell_s": cfg.scheme.dwell_s,
+            "lat_deg": math.degrees(cfg.lat_rad),
+            "duration_s": cfg.duration_s,
+            "imu_rate_hz": cfg.imu_rate_hz,
+            "seed": cfg.seed,
+            "max_position_error_m": float(err.max()),
+            "max_position_error_nmi": float(err.max() / earth.NMI_M),
+            "final_position_error_m": float(err[-1]),
+            "final_position_error_nmi": float(err[-1] / earth.NMI_M),
+            "final_heading_error_deg": float(math.degrees(self.heading_error_rad[-1])),
+            "samples": int(self.samples),
+            "wall_s": round(self.wall_s, 3),
+            "samples_per_s": round(self.samples / self.wall_s) if self.wall_s > 0 else None,
+        }
+
+    def save(self, path: str) -> None:
+        """Decimated time series as .npz or .csv."""
+        cols = {
+            "t_s": self.t_s,
+            "position_error_north_m": self.position_error_north_m,
+            "position_error_east_m": self.position_error_east_m,
+            "velocity_error_east_mps": self.velocity_error_enu_mps[:, 0],
+            "velocity_error_north_mps": self.velocity_error_enu_mps[:, 1],
+            "attitude_error_east_rad": self.attitude_error_enu_rad[:, 0],
+            "attitude_error_north_rad": self.attitude_error_enu_rad[:, 1],
+            "attitude_error_up_rad": self.attitude_error_enu_rad[:, 2],
+            "table_angle_rad": self.table_angle_rad,
+        }
+        if path.endswith(".npz"):
+            np.savez_compressed(path, **cols)
+        elif path.endswith(".csv"):
+            data = np.column_stack(list(cols.values()))
+            np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt="%.10g")
+        else:
+            raise ValueError(f"output: {path!r} must end in .npz or .csv")
+
+
+def _attitude_error(q_nav: np.ndarray, C_true: np.ndarray) -> np.ndarray:
+    """Small-angle rotation vector phi with C_nav = (I + [phi x]) C_true, in n."""
+    w, x, y, z = q_nav.T
+    C = np.empty((len(w), 3, 3))
+    C[:, 0, 0] = w * w + x * x - y * y - z * z
+    C[:, 0, 1] = 2 * (x * y - w * z)
+    C[:, 0, 2] = 2 * (x * z + w * y)
+    C[:, 1, 0] = 2 * (x * y + w * z)
+    C[:, 1, 1] = w * w - x * x + y * y - z * z
+    C[:, 1, 2] = 2 * (y * z - w * x)
+    C[:, 2, 0] = 2 * (x * z - w * y)
+    C[:, 2, 1] = 2 * (y * z + w * x)
+    C[:, 2, 2] = w * w - x * x - y * y + z * z
+    E = C @ np.swapaxes(C_true, 1, 2)
+    return 0.5 * np.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]], axis=1)
+
+
+def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
+    """Run the fast path. ``progress(fraction)`` is called after each block if given."""
+    wall0 = time.perf_counter()
+    dt = 1.0 / cfg.imu_rate_hz
+    n_total = int(round(cfg.duration_s * cfg.imu_rate_hz))
+    out_every = max(1, int(round(cfg.imu_rate_hz / cfg.output_rate_hz)))
+    base = StationaryBase(cfg.lat_rad, cfg.lon_rad, cfg.height_m, cfg.heading_rad)
+    errors = None if cfg.imu.is_ideal else ImuErrorModel(cfg.imu, dt, cfg.seed)
+
+    # the true initial state: table at 0 (s = b), ship heading as configured
+    state = strapdown.new_state(dcm_to_quat(base.C_b_n), (0.0, 0.0, 0.0), cfg.lat_rad, cfg.lon_rad, cfg.height_m)
+    out = np.empty((n_total // out_every + 1, strapdown.OUT_COLUMNS))
+    rows, phase = 0, 0
+    block_out = np.empty((cfg.block_samples // out_every + 2, strapdown.OUT_COLUMNS))
+    for k0 in range(0, n_total, cfg.block_samples):
+        n = min(cfg.block_samples, n_total - k0)
+        segments = cfg.scheme.segments(k0 * dt, (k0 + n) * dt)
+        dtheta, dv = base.increments(segments, k0, dt, n)
+        if errors is not None:
+            errors.apply(dtheta, dv)
+        r, phase = strapdown.strapdown_block(state, dtheta, dv, dt, k0 * dt, out_every, phase, block_out)
+        out[rows : rows + r] = block_out[:r]
+        rows += r
+        if progress is not None:
+            progress((k0 + n) / n_total)
+    out = out[:rows]
+
+    t = out[:, strapdown.OUT_T]
+    north, east = earth.position_error_ne_m(out[:, strapdown.OUT_LAT], out[:, strapdown.OUT_LON],
+                                            cfg.lat_rad, cfg.lon_rad, cfg.height_m)
+    angle, _ = angle_rate_at(cfg.scheme.segments(0.0, cfg.duration_s), t)
+    c, s = np.cos(angle), np.sin(angle)
+    Rz = np.zeros((rows, 3, 3))
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
+    C_true = base.C_b_n[None, :, :] @ Rz  # C_s_n = C_b_n C_s_b(table angle)
+    att = _attitude_error(out[:, strapdown.OUT_QW : strapdown.OUT_QZ + 1], C_true)
+    vel = out[:, strapdown.OUT_VE : strapdown.OUT_VU + 1].copy()  # truth velocity is zero
+    return SimulationResult(t, north, east, vel, att, angle, n_total, time.perf_counter() - wall0, cfg)
