@@ -95,7 +95,7 @@ class SimulationResult:
             "imu": cfg.imu.name,
             "scheme": cfg.scheme.name,
             "rate_dps": math.degrees(cfg.scheme.rate_rad_s),
-            "accel_dps2": math.degrees(cfg.scheme.accel_rad_s2),
+            "accel_dps2": None if math.isinf(cfg.scheme.accel_rad_s2) else math.degrees(cfg.scheme.accel_rad_s2),
             "dwell_s": cfg.scheme.dwell_s,
             "lat_deg": math.degrees(cfg.lat_rad),
             "duration_s": cfg.duration_s,

@@ -1,0 +1,144 @@
+"""`bench <verb>`: the command line of the RSINS bench.
+
+Every verb validates its input before doing anything and exits non-zero with
+one line naming the field on bad input — never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+
+from bench.units import UnitError, parse_duration_s
+
+
+class CliError(Exception):
+    """Bad user input: printed as one line, exit status 2."""
+
+
+def _float(name: str):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected a number, got {text!r}") from None
+        if math.isnan(value):
+            raise argparse.ArgumentTypeError(f"{name}: expected a number, got NaN")
+        return value
+    return parse
+
+
+def _duration(text: str) -> float:
+    try:
+        return parse_duration_s(text)
+    except UnitError as exc:
+        raise argparse.ArgumentTypeError(f"duration: {exc}") from None
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2 (argparse's own status), no usage dump
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _progress_printer(label: str):
+    """A progress callback: a live line on a terminal, nothing when piped (the summary says it all)."""
+    if not sys.stderr.isatty():
+        return None
+    last = [-1]
+
+    def show(fraction: float) -> None:
+        pct = int(fraction * 100)
+        if pct != last[0]:
+            last[0] = pct
+            sys.stderr.write(f"\r{label}: {pct:3d}%")
+            if fraction >= 1.0:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+    return show
+
+
+# --------------------------------------------------------------------------- simulate
+def cmd_simulate(args) -> int:
+    from sim_backends.imu_errors import load_imu_spec
+    from sim_backends.motion import RotationScheme
+    from sim_backends.simulation import SimulationConfig, simulate
+
+    imu = load_imu_spec(args.imu)
+    if args.rate is None and args.scheme != "none":
+        raise CliError("rate: required for a rotating scheme (use --scheme none for no rotation)")
+    rate_dps = args.rate if args.rate is not None else 0.0
+    if args.scheme != "none" and rate_dps <= 0:
+        raise CliError(f"rate: must be > 0 °/s, got {rate_dps:g}")
+    accel = math.inf if args.accel is None else args.accel
+    if accel <= 0:
+        raise CliError(f"accel: must be > 0 °/s², got {accel:g}")
+    if args.dwell <= 0:
+        raise CliError(f"dwell: must be > 0 s, got {args.dwell:g}")
+    if args.output and not re.search(r"\.(npz|csv)$", args.output):
+        raise CliError(f"output: {args.output!r} must end in .npz or .csv")
+    if args.align:
+        raise CliError("align: alignment before a simulation is not available yet; simulations start from the true state")
+    scheme = RotationScheme(args.scheme, math.radians(rate_dps), math.radians(accel), args.dwell)
+    cfg = SimulationConfig(imu=imu, scheme=scheme, duration_s=args.duration, imu_rate_hz=args.imu_rate,
+                           lat_rad=math.radians(args.lat), lon_rad=math.radians(args.lon),
+                           heading_rad=math.radians(args.heading), seed=args.seed,
+                           output_rate_hz=args.output_rate)
+    result = simulate(cfg, progress=_progress_printer("simulate"))
+    summary = result.summary()
+    if args.output:
+        result.save(args.output)
+        summary["output"] = args.output
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        hours = cfg.duration_s / 3600.0
+        print(f"{imu.name}, {scheme.name} at {rate_dps:g} °/s, {hours:g} h at {args.lat:g}° N, {args.imu_rate:g} Hz")
+        print(f"  max position error   {summary['max_position_error_nmi']:.3f} nmi ({summary['max_position_error_m']:.1f} m)")
+        print(f"  final position error {summary['final_position_error_nmi']:.3f} nmi")
+        print(f"  final heading error  {summary['final_heading_error_deg']:.4f}°")
+        print(f"  {summary['samples']:,} samples in {summary['wall_s']:.1f} s ({summary['samples_per_s']:,} samples/s)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="bench", description="RSINS test bench")
+    sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
+
+    sim = sub.add_parser("simulate", help="fast-path simulation: truth + IMU errors + strapdown")
+    sim.add_argument("--imu", required=True, help="preset (paper-group1..3, harbin-fog, ideal) or TOML path")
+    sim.add_argument("--rate", type=_float("rate"), help="rotation rate, °/s")
+    sim.add_argument("--duration", type=_duration, required=True, help="e.g. 90s, 20m, 72h")
+    sim.add_argument("--accel", type=_float("accel"), help="angular acceleration, °/s² (default: instantaneous)")
+    sim.add_argument("--dwell", type=_float("dwell"), default=45.0, help="dwell per position, s (default 45)")
+    sim.add_argument("--lat", type=_float("lat"), default=45.7, help="latitude, ° (default 45.7, Harbin)")
+    sim.add_argument("--lon", type=_float("lon"), default=126.6, help="longitude, ° (default 126.6)")
+    sim.add_argument("--heading", type=_float("heading"), default=0.0, help="ship heading, ° (default 0)")
+    sim.add_argument("--imu-rate", type=_float("imu-rate"), default=200.0, help="IMU sample rate, Hz (default 200)")
+    sim.add_argument("--output-rate", type=_float("output-rate"), default=1.0, help="output rate, Hz (default 1)")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--scheme", default="eight-sequence",
+                     choices=["eight-sequence", "back-and-forth", "continuous", "none"])
+    sim.add_argument("--align", action="store_true", help="align before navigating (not yet available)")
+    sim.add_argument("--json", action="store_true", help="print one JSON object")
+    sim.add_argument("-o", "--output", help="decimated time series, .npz or .csv")
+    sim.set_defaults(func=cmd_simulate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (CliError, ValueError, OSError) as exc:
+        print(f"bench {args.verb}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"bench {args.verb}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
