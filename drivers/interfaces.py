@@ -201,12 +201,12 @@ class GpsFix:
     time_s: float  # receiver time of the fix (UTC seconds of day, unwrapped)
     lat_rad: float
     lon_rad: float
-    height_m: float
-    vel_enu_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    height_m: float  # ellipsoidal: GGA altitude (MSL) + geoid separation
+    vel_enu_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)  # NMEA has no vertical: up is 0
     quality: FixQuality = FixQuality.INVALID
     satellites: int = 0
     hdop: float = 0.0
-    sigma_horizontal_m: float = float("nan")  # from GST where present
+    sigma_horizontal_m: float = float("nan")  # per-axis sigma from GST, sqrt((s_lat^2 + s_lon^2) / 2)
     received_time_s: float = float("nan")  # host/clock time it arrived
 
     @property
@@ -219,8 +219,9 @@ class GpsCounters:
     sentences: int = 0
     bad_checksums: int = 0
     unparsed: int = 0  # junk that is not an NMEA sentence
-    fixes: int = 0
-    invalid_fixes: int = 0
+    fixes: int = 0  # every fix returned, valid or not
+    invalid_fixes: int = 0  # of those, fixes with quality 0 (outage)
+    reconnects: int = 0
 
 
 @runtime_checkable

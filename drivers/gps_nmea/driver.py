@@ -1,0 +1,467 @@
+"""NMEA 0183 GNSS receiver driver (GGA, RMC, VTG, ZDA, GST) over any pyserial port or URL.
+
+``NmeaGps("/dev/ttyUSB0")``, ``NmeaGps("/dev/pts/7")``, ``NmeaGps("socket://127.0.0.1:5000")``
+and ``NmeaGps("loop://")`` all work the same way: the port is opened with
+``serial.serial_for_url`` and read without blocking.
+
+What the driver does with the byte stream
+------------------------------------------
+* Splits it into lines, keeping a partial line until the rest arrives.
+* Skips anything before the last ``$`` of a line (junk glued to a sentence).
+* Parses each sentence with ``pynmeagps.NMEAReader.parse`` with checksum
+  validation. A wrong checksum counts in ``counters.bad_checksums``; anything
+  else that is not an NMEA sentence counts in ``counters.unparsed``. Neither
+  ever raises.
+* Groups the sentences of one epoch (they share the UTC time tag; VTG has no
+  time tag and joins the epoch being assembled) into one :class:`GpsFix`:
+  GGA gives position, quality, satellites, HDOP and altitude; VTG (else RMC)
+  gives speed over ground and course; ZDA (else RMC) gives the date; GST gives
+  the position sigmas. An epoch without GGA carries no position and yields no fix.
+
+An epoch is complete, and its fix returned, when (first of)
+  1. every sentence type seen in the last few epochs has arrived (or the
+     types given as ``epoch_sentences``), so a fix is out with its last sentence;
+  2. a sentence with another time tag, or a second sentence of a type already
+     in the epoch, arrives (a sentence of the epoch was lost);
+     (a VTG arriving right after a lost sentence while an epoch is incomplete
+     could belong to either epoch and is ignored);
+  3. nothing more arrived for ``epoch_timeout_s`` (the stream stopped).
+
+Units and conventions of the returned fixes
+--------------------------------------------
+* ``lat_rad``/``lon_rad``: WGS-84, radians; NaN when there is no fix.
+* ``height_m``: *ellipsoidal* height = GGA altitude above mean sea level +
+  GGA geoid separation (an empty separation is taken as 0).
+* ``vel_enu_mps``: (speed * sin(course), speed * cos(course), 0.0). NMEA has no
+  vertical velocity, so up is reported as 0.0; east/north are NaN when the
+  epoch had neither VTG nor RMC speed and course.
+* ``time_s``: UTC time of the fix in seconds of the first day seen, unwrapped
+  across midnight (day changes come from the ZDA/RMC date when present, else
+  from a backward jump of more than 12 h). NMEA carries it to 0.01 s.
+* ``sigma_horizontal_m``: per-axis horizontal sigma from GST,
+  sqrt((sigma_lat**2 + sigma_lon**2) / 2); DRMS is sqrt(2) times this. NaN without GST.
+* ``received_time_s``: the driver clock's time when the GGA sentence was read.
+* ``quality``: GGA quality; 3 (PPS) is reported as GPS, 7 (manual) and 8
+  (simulation) and anything without a position as INVALID.
+* Invalid fixes (receiver without fix) are returned too, so consumers see the
+  outage; ``counters.fixes`` counts all fixes returned, ``counters.invalid_fixes``
+  those among them that are not valid. Epochs with no UTC time at all are not
+  returned (nothing can be aligned with them) but count as invalid fixes.
+
+Link loss: when reading fails (port closed, device unplugged, socket closed) the
+port is closed and reopened from ``read_fixes`` every ``reconnect_interval_s``;
+after ``reconnect_attempts`` consecutive failures :class:`GpsLinkError` is raised.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from datetime import date, datetime, time as dtime, timedelta, timezone
+from typing import Iterable
+
+import serial
+from pynmeagps import GET, VALCKSUM, NMEAReader
+from pynmeagps.exceptions import NMEAMessageError, NMEAParseError, NMEAStreamError, NMEATypeError
+
+from drivers.interfaces import Clock, FixQuality, GpsCounters, GpsFix, MonotonicClock
+
+BAUD_RATES = (9600, 19200, 38400, 57600, 115200)
+EPOCH_SENTENCE_TYPES = frozenset({"GGA", "RMC", "VTG", "ZDA", "GST"})
+KNOT_MPS = 1852.0 / 3600.0
+KMPH_MPS = 1000.0 / 3600.0
+SECONDS_PER_DAY = 86400.0
+
+MAX_LINE_BYTES = 1024  # NMEA allows 82; generous for proprietary receivers, bounded against junk
+READ_CHUNK_BYTES = 4096
+MAX_READS_PER_CALL = 64  # bounds one read_fixes() call even on a firehose
+EPOCH_HISTORY = 3  # epochs whose sentence types define a complete epoch
+
+
+class GpsLinkError(ConnectionError):
+    """The GPS port could not be opened, or stayed lost after the bounded reconnect attempts."""
+
+
+def _number(value: object) -> float:
+    """pynmeagps gives '' for empty fields; map those (and anything odd) to NaN."""
+    if isinstance(value, (int, float)):
+        return float(value)
+    return math.nan
+
+
+def _seconds_of_day(t: dtime) -> float:
+    return t.hour * 3600.0 + t.minute * 60.0 + t.second + t.microsecond * 1e-6
+
+
+def _quality(code: object) -> FixQuality:
+    if not isinstance(code, int):
+        return FixQuality.INVALID
+    if code == 3:  # PPS fix: a GPS fix for our purposes
+        return FixQuality.GPS
+    try:
+        return FixQuality(code)
+    except ValueError:  # 7 manual input, 8 simulation, or vendor codes: not a measurement
+        return FixQuality.INVALID
+
+
+@dataclass
+class _Epoch:
+    """Sentences of one receiver epoch as they arrive."""
+
+    first_clock_s: float
+    last_clock_s: float
+    time_tag: dtime | None = None
+    types: set[str] = field(default_factory=set)
+    gga: object | None = None
+    gga_clock_s: float = math.nan
+    rmc: object | None = None
+    vtg: object | None = None
+    zda: object | None = None
+    gst: object | None = None
+
+
+class NmeaGps:
+    """NMEA GNSS receiver on a serial port or pyserial URL (implements ``GnssReceiver``)."""
+
+    def __init__(
+        self,
+        port: str,
+        baud: int = 115200,
+        *,
+        clock: Clock | None = None,
+        epoch_sentences: Iterable[str] | None = None,
+        epoch_timeout_s: float = 1.5,
+        reconnect_attempts: int = 10,
+        reconnect_interval_s: float = 0.5,
+    ) -> None:
+        if baud not in BAUD_RATES:
+            raise ValueError(f"baud must be one of {BAUD_RATES} (9600-115200), got {baud!r}")
+        if epoch_sentences is not None:
+            epoch_sentences = frozenset(epoch_sentences)
+            if not epoch_sentences or not epoch_sentences <= EPOCH_SENTENCE_TYPES:
+                raise ValueError(
+                    f"epoch_sentences must be a non-empty subset of {sorted(EPOCH_SENTENCE_TYPES)}, "
+                    f"got {sorted(epoch_sentences)}"
+                )
+        if not epoch_timeout_s > 0:
+            raise ValueError(f"epoch_timeout_s must be > 0, got {epoch_timeout_s}")
+        if reconnect_attempts < 0:
+            raise ValueError(f"reconnect_attempts must be >= 0, got {reconnect_attempts}")
+        if not reconnect_interval_s >= 0:
+            raise ValueError(f"reconnect_interval_s must be >= 0, got {reconnect_interval_s}")
+
+        self.port = port
+        self.baud = int(baud)
+        self.clock: Clock = clock or MonotonicClock()
+        self.epoch_sentences = epoch_sentences
+        self.epoch_timeout_s = float(epoch_timeout_s)
+        self.reconnect_attempts = int(reconnect_attempts)
+        self.reconnect_interval_s = float(reconnect_interval_s)
+
+        self.counters = GpsCounters()
+        self.last_fix: GpsFix | None = None
+        self.last_valid_fix: GpsFix | None = None
+        self.last_utc: datetime | None = None
+
+        self._serial: serial.SerialBase | None = None
+        self._opened = False  # open() called and close() not
+        self._failed_reconnects = 0
+        self._next_reconnect_s = 0.0
+        self._buffer = bytearray()
+        self._pending: _Epoch | None = None
+        self._type_history: deque[frozenset[str]] = deque(maxlen=EPOCH_HISTORY)
+        self._day_offset = 0
+        self._reference_date: date | None = None
+        self._last_time_s: float | None = None
+        self._sentence_lost = False  # a bad line since the last good sentence: see _accept
+
+    # ------------------------------------------------------------------ link
+    def open(self) -> None:
+        if self._serial is not None:
+            return
+        try:
+            self._serial = self._open_port()
+        except (serial.SerialException, OSError, ValueError) as err:
+            raise GpsLinkError(f"GPS: cannot open {self.port!r} at {self.baud} baud: {err}") from err
+        self._opened = True
+        self._failed_reconnects = 0
+
+    def _open_port(self) -> serial.SerialBase:
+        # timeout=0: read() returns what is waiting and never blocks the caller
+        return serial.serial_for_url(self.port, baudrate=self.baud, timeout=0)
+
+    def close(self) -> None:
+        self._opened = False
+        self._drop_port()
+        self._pending = None
+
+    def _drop_port(self) -> None:
+        if self._serial is not None:
+            try:
+                self._serial.close()
+            except (serial.SerialException, OSError):
+                pass  # already gone; nothing to clean up
+        self._serial = None
+        self._buffer.clear()  # a partial line from a dead link is junk
+        self._sentence_lost = True
+
+    @property
+    def is_open(self) -> bool:
+        return self._serial is not None
+
+    @property
+    def serial(self) -> serial.SerialBase | None:
+        """The underlying pyserial object (e.g. to feed ``loop://`` or send receiver commands)."""
+        return self._serial
+
+    def __enter__(self) -> "NmeaGps":
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _try_reconnect(self, now: float) -> None:
+        if now < self._next_reconnect_s:
+            return
+        try:
+            self._serial = self._open_port()
+        except (serial.SerialException, OSError, ValueError) as err:
+            self._failed_reconnects += 1
+            if self._failed_reconnects > self.reconnect_attempts:
+                self._opened = False
+                raise GpsLinkError(
+                    f"GPS: lost {self.port!r}; {self._failed_reconnects} reconnect attempts failed: {err}"
+                ) from err
+            self._next_reconnect_s = now + self.reconnect_interval_s
+            return
+        self._failed_reconnects = 0
+        self.counters.reconnects += 1
+
+    # ------------------------------------------------------------------ reading
+    def read_fixes(self) -> list[GpsFix]:
+        """Read what is waiting on the port (never blocks) and return the fixes completed."""
+        if not self._opened:
+            raise GpsLinkError(f"GPS: {self.port!r} is not open; call open() first")
+        now = self.clock.now()
+        if self._serial is None:
+            self._try_reconnect(now)
+        data = bytearray()
+        link_lost = False
+        if self._serial is not None:
+            try:
+                for _ in range(MAX_READS_PER_CALL):
+                    chunk = self._serial.read(READ_CHUNK_BYTES)
+                    if not chunk:
+                        break
+                    data += chunk
+            except (serial.SerialException, OSError):
+                link_lost = True
+        fixes = self.feed(bytes(data), now)
+        if link_lost:
+            self._drop_port()
+            self._next_reconnect_s = now  # first attempt straight away on the next call
+        if self._pending is not None and now - self._pending.last_clock_s > self.epoch_timeout_s:
+            self._flush(fixes)
+        return fixes
+
+    def feed(self, data: bytes, received_time_s: float | None = None) -> list[GpsFix]:
+        """Parse raw bytes as if read from the port (also for replaying logged serial chunks)."""
+        now = self.clock.now() if received_time_s is None else received_time_s
+        fixes: list[GpsFix] = []
+        if not data:
+            return fixes
+        self._buffer += data
+        *lines, rest = self._buffer.split(b"\n")
+        self._buffer = bytearray(rest)
+        for line in lines:
+            self._handle_line(bytes(line), now, fixes)
+        if len(self._buffer) > MAX_LINE_BYTES:
+            # no line end in sight: junk, except perhaps a sentence that has just started
+            start = self._buffer.rfind(b"$")
+            keep_from = start if start >= 0 and len(self._buffer) - start <= MAX_LINE_BYTES else len(self._buffer)
+            del self._buffer[:keep_from]
+            self.counters.unparsed += 1
+            self._sentence_lost = True
+        return fixes
+
+    def _handle_line(self, line: bytes, now: float, fixes: list[GpsFix]) -> None:
+        line = line.strip()
+        if not line:
+            return
+        start = line.rfind(b"$")  # '$' never occurs inside a sentence, so the last one starts it
+        if start < 0:
+            self.counters.unparsed += 1
+            self._sentence_lost = True  # may have been a sentence whose '$' was hit
+            return
+        if start > 0:
+            self.counters.unparsed += 1  # junk glued in front of a sentence
+            line = line[start:]
+        try:
+            message = NMEAReader.parse(line, msgmode=GET, validate=VALCKSUM)
+        except NMEAParseError:
+            # with msgmode fixed, parse() raises NMEAParseError only for a checksum mismatch
+            self.counters.bad_checksums += 1
+            self._sentence_lost = True
+            return
+        except (NMEAMessageError, NMEATypeError, NMEAStreamError, ValueError):
+            message = None
+        except Exception:  # noqa: BLE001 - hostile bytes must never take the bench down
+            message = None
+        if message is None:  # badly formed (no '*', no header, not UTF-8, bad field)
+            self.counters.unparsed += 1
+            self._sentence_lost = True
+            return
+        self.counters.sentences += 1
+        self._accept(message, now, fixes)
+        self._sentence_lost = False
+
+    # ------------------------------------------------------------------ epochs
+    def _expected_types(self) -> frozenset[str]:
+        if self.epoch_sentences is not None:
+            return self.epoch_sentences
+        return frozenset().union(*self._type_history)
+
+    def _accept(self, message: object, now: float, fixes: list[GpsFix]) -> None:
+        kind = getattr(message, "msgID", "")
+        if kind not in EPOCH_SENTENCE_TYPES:
+            return  # GSV, GSA, proprietary ...: counted, not needed
+        time_tag = getattr(message, "time", None)
+        if not isinstance(time_tag, dtime):
+            time_tag = None  # VTG, or an empty time field
+        epoch = self._pending
+        if kind == "VTG" and epoch is not None and self._sentence_lost:
+            # VTG has no time tag. Right after a lost sentence it may open the next epoch
+            # (whose first timed sentence was lost) or continue this one: we cannot tell,
+            # so it is not used; the epoch falls back to RMC speed and course.
+            return
+        if epoch is not None and (
+            kind in epoch.types
+            or (time_tag is not None and epoch.time_tag is not None and time_tag != epoch.time_tag)
+        ):
+            self._flush(fixes)
+            epoch = None
+        if epoch is None:
+            epoch = self._pending = _Epoch(first_clock_s=now, last_clock_s=now)
+        if epoch.time_tag is None:
+            epoch.time_tag = time_tag
+        epoch.types.add(kind)
+        epoch.last_clock_s = now
+        if kind == "GGA":
+            epoch.gga, epoch.gga_clock_s = message, now
+        else:
+            setattr(epoch, kind.lower(), message)
+        expected = self._expected_types()
+        if expected and epoch.types >= expected:
+            self._flush(fixes)
+
+    def _flush(self, fixes: list[GpsFix]) -> None:
+        epoch, self._pending = self._pending, None
+        if epoch is None:
+            return
+        self._type_history.append(frozenset(epoch.types))
+        if epoch.gga is None:
+            return  # no position in this epoch; its sentences are already counted
+        fix = self._build_fix(epoch)
+        if fix is None:
+            self.counters.invalid_fixes += 1
+            return
+        self.counters.fixes += 1
+        if not fix.valid:
+            self.counters.invalid_fixes += 1
+        else:
+            self.last_valid_fix = fix
+        self.last_fix = fix
+        fixes.append(fix)
+
+    def _epoch_date(self, epoch: _Epoch) -> date | None:
+        zda = epoch.zda
+        if zda is not None:
+            try:
+                return date(int(zda.year), int(zda.month), int(zda.day))
+            except (TypeError, ValueError, AttributeError):
+                pass  # empty or nonsense date fields: fall back to RMC
+        rmc_date = getattr(epoch.rmc, "date", None)
+        return rmc_date if isinstance(rmc_date, date) else None
+
+    def _unwrapped_time_s(self, seconds_of_day: float, day: date | None) -> float:
+        if day is not None:
+            if self._reference_date is None:
+                self._reference_date = day - timedelta(days=self._day_offset)
+            self._day_offset = (day - self._reference_date).days
+        elif self._last_time_s is not None:
+            # no date: a jump back of more than half a day is a midnight rollover
+            if seconds_of_day + self._day_offset * SECONDS_PER_DAY < self._last_time_s - SECONDS_PER_DAY / 2:
+                self._day_offset += 1
+        time_s = seconds_of_day + self._day_offset * SECONDS_PER_DAY
+        self._last_time_s = time_s
+        return time_s
+
+    def _build_fix(self, epoch: _Epoch) -> GpsFix | None:
+        gga = epoch.gga
+        time_tag = gga.time if isinstance(getattr(gga, "time", None), dtime) else epoch.time_tag
+        if time_tag is None:
+            return None
+        day = self._epoch_date(epoch)
+        time_s = self._unwrapped_time_s(_seconds_of_day(time_tag), day)
+        if day is not None:
+            self.last_utc = datetime.combine(day, time_tag.replace(tzinfo=None), tzinfo=timezone.utc)
+
+        lat_deg, lon_deg = _number(getattr(gga, "lat", "")), _number(getattr(gga, "lon", ""))
+        quality = _quality(getattr(gga, "quality", ""))
+        if not (math.isfinite(lat_deg) and math.isfinite(lon_deg)):
+            quality = FixQuality.INVALID
+        altitude_msl_m = _number(getattr(gga, "alt", ""))
+        geoid_separation_m = _number(getattr(gga, "sep", ""))
+        if math.isnan(geoid_separation_m):
+            geoid_separation_m = 0.0
+        satellites = getattr(gga, "numSV", 0)
+
+        return GpsFix(
+            time_s=time_s,
+            lat_rad=math.radians(lat_deg),
+            lon_rad=math.radians(lon_deg),
+            height_m=altitude_msl_m + geoid_separation_m,
+            vel_enu_mps=self._velocity_enu(epoch),
+            quality=quality,
+            satellites=satellites if isinstance(satellites, int) else 0,
+            hdop=_number(getattr(gga, "HDOP", "")),
+            sigma_horizontal_m=self._sigma_horizontal_m(epoch),
+            received_time_s=epoch.gga_clock_s,
+        )
+
+    @staticmethod
+    def _velocity_enu(epoch: _Epoch) -> tuple[float, float, float]:
+        speed_mps = course_deg = math.nan
+        if epoch.vtg is not None:
+            speed_mps = _number(getattr(epoch.vtg, "sogk", "")) * KMPH_MPS
+            if math.isnan(speed_mps):
+                speed_mps = _number(getattr(epoch.vtg, "sogn", "")) * KNOT_MPS
+            course_deg = _number(getattr(epoch.vtg, "cogt", ""))
+        if math.isnan(speed_mps) and epoch.rmc is not None:
+            speed_mps = _number(getattr(epoch.rmc, "spd", "")) * KNOT_MPS
+            course_deg = _number(getattr(epoch.rmc, "cog", ""))
+        if speed_mps == 0.0 and math.isnan(course_deg):
+            course_deg = 0.0  # receivers leave the course empty at rest
+        course_rad = math.radians(course_deg)
+        return (speed_mps * math.sin(course_rad), speed_mps * math.cos(course_rad), 0.0)
+
+    @staticmethod
+    def _sigma_horizontal_m(epoch: _Epoch) -> float:
+        if epoch.gst is None:
+            return math.nan
+        sigma_lat_m = _number(getattr(epoch.gst, "stdLat", ""))
+        sigma_lon_m = _number(getattr(epoch.gst, "stdLong", ""))
+        return math.sqrt((sigma_lat_m**2 + sigma_lon_m**2) / 2.0)
+
+    # ------------------------------------------------------------------ status
+    @property
+    def last_quality(self) -> FixQuality:
+        return self.last_fix.quality if self.last_fix is not None else FixQuality.INVALID
+
+    def age_s(self, now: float | None = None) -> float:
+        """Seconds since the last *valid* fix arrived (inf if there has been none)."""
+        if self.last_valid_fix is None:
+            return math.inf
+        now = self.clock.now() if now is None else now
+        return now - self.last_valid_fix.received_time_s
