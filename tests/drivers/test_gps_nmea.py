@@ -17,6 +17,7 @@ import numpy as np
 import pynmea2
 import pytest
 
+from nav import earth
 from drivers.gps_nmea.driver import GpsLinkError, NmeaGps
 from drivers.interfaces import FixQuality, GnssReceiver
 from sim_backends.gps_emulator import (
@@ -24,7 +25,6 @@ from sim_backends.gps_emulator import (
     GpsEmulator,
     GpsEpoch,
     GpsFaults,
-    _radii_of_curvature_m,
     stationary_truth,
 )
 from sim_backends.pty_link import open_pty
@@ -61,7 +61,7 @@ def _seconds_of_day(utc: datetime) -> float:
 
 def _enu_error_m(lat_deg: np.ndarray, lon_deg: np.ndarray, height_m: float = HARBIN_HEIGHT_M):
     lat0 = math.radians(HARBIN_LAT_DEG)
-    radius_m, radius_n = _radii_of_curvature_m(lat0)
+    radius_m, radius_n = earth.radii(lat0)
     north = np.radians(lat_deg - HARBIN_LAT_DEG) * (radius_m + height_m)
     east = np.radians(lon_deg - HARBIN_LON_DEG) * (radius_n + height_m) * math.cos(lat0)
     return east, north
@@ -80,7 +80,7 @@ def _assert_fix_matches_epoch(fix, epoch: GpsEpoch, velocity_may_be_missing: boo
     if not epoch.quality:
         assert math.isnan(fix.lat_rad) and math.isnan(fix.lon_rad)
         return
-    radius_m, radius_n = _radii_of_curvature_m(epoch.lat_rad)
+    radius_m, radius_n = earth.radii(epoch.lat_rad)
     assert abs(fix.lat_rad - epoch.lat_rad) * radius_m < LAT_QUANTUM_M
     assert abs(fix.lon_rad - epoch.lon_rad) * radius_n * math.cos(epoch.lat_rad) < LAT_QUANTUM_M
     assert fix.height_m == pytest.approx(epoch.height_m, abs=HEIGHT_QUANTUM_M)
