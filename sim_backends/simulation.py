@@ -20,6 +20,7 @@ from nav.rotation import dcm_to_quat
 from sim_backends.imu_errors import ImuErrorModel
 from sim_backends.imu_truth import StationaryBase
 from sim_backends.motion import RotationScheme, angle_rate_at
+from sim_backends.trajectory import ShipTrajectory, ship_increments
 
 HARBIN_LAT_DEG = 45.7  # Songhua river trial site (paper Section 5)
 HARBIN_LON_DEG = 126.6
@@ -42,6 +43,7 @@ class SimulationConfig:
     seed: int = 0
     output_rate_hz: float = 1.0
     block_samples: int = 1 << 16
+    ship: ShipTrajectory | None = None  # a moving base; None: at rest at lat/lon/heading
 
     def __post_init__(self):
         check_rates(self.scheme, self.imu, self.imu_rate_hz)
@@ -75,6 +77,8 @@ class SimulationResult:
     velocity_error_enu_mps: np.ndarray  # (n, 3)
     attitude_error_enu_rad: np.ndarray  # (n, 3): rotation vector of C_nav C_true^T, in n
     table_angle_rad: np.ndarray
+    truth_lat_rad: np.ndarray
+    truth_lon_rad: np.ndarray
     samples: int
     wall_s: float
     config: SimulationConfig = field(repr=False, default=None)
@@ -133,6 +137,25 @@ class SimulationResult:
             raise ValueError(f"output: {path!r} must end in .npz or .csv")
 
 
+def _true_attitude(roll, pitch, heading, table_angle) -> np.ndarray:
+    """C_s_n = C_b_n(roll, pitch, heading) Rz(table angle), vectorised (see nav.rotation.body_to_nav_dcm)."""
+    n = len(table_angle)
+
+    def rot(axis, angle):
+        c, s = np.cos(angle), np.sin(angle)
+        R = np.zeros((n, 3, 3))
+        i, j = [(1, 2), (0, 2), (0, 1)][axis]
+        k = 3 - i - j
+        R[:, k, k] = 1.0
+        R[:, i, i], R[:, j, j] = c, c
+        # right-handed rotation about the axis
+        sign = -1.0 if axis == 1 else 1.0
+        R[:, i, j], R[:, j, i] = -s * sign, s * sign
+        return R
+
+    return rot(2, -np.asarray(heading) + np.zeros(n)) @ rot(0, pitch + np.zeros(n)) @ rot(1, roll + np.zeros(n)) @ rot(2, table_angle)
+
+
 def _attitude_error(q_nav: np.ndarray, C_true: np.ndarray) -> np.ndarray:
     """Small-angle rotation vector phi with C_nav = (I + [phi x]) C_true, in n."""
     w, x, y, z = q_nav.T
@@ -156,18 +179,40 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
     dt = 1.0 / cfg.imu_rate_hz
     n_total = int(round(cfg.duration_s * cfg.imu_rate_hz))
     out_every = max(1, int(round(cfg.imu_rate_hz / cfg.output_rate_hz)))
-    base = StationaryBase(cfg.lat_rad, cfg.lon_rad, cfg.height_m, cfg.heading_rad)
     errors = None if cfg.imu.is_ideal else ImuErrorModel(cfg.imu, dt, cfg.seed)
+    ship = cfg.ship
+    if ship is None:
+        base = StationaryBase(cfg.lat_rad, cfg.lon_rad, cfg.height_m, cfg.heading_rad)
+        lat0, lon0, h0 = cfg.lat_rad, cfg.lon_rad, cfg.height_m
+        heading0, v0 = cfg.heading_rad, (0.0, 0.0, 0.0)
+    else:
+        heading_p, speed_p = ship.profiles()
+        waves = ship.wave_params()
+        lat0, lon0, h0 = ship.lat_rad, ship.lon_rad, ship.height_m
+        heading0 = heading_p[0, 1]
+        v0 = (speed_p[0, 1] * math.sin(heading0), speed_p[0, 1] * math.cos(heading0), 0.0)
+        pos = np.array([lat0, lon0])
+        truth_rows = np.empty((n_total // out_every + 1, 9))
+        truth_block = np.empty((cfg.block_samples // out_every + 2, 9))
+        truth_phase, n_truth = 0, 0
 
-    # the true initial state: table at 0 (s = b), ship heading as configured
-    state = strapdown.new_state(dcm_to_quat(base.C_b_n), (0.0, 0.0, 0.0), cfg.lat_rad, cfg.lon_rad, cfg.height_m)
+    # the true initial state: table at 0 (s = b), level ship (waves start at zero phase)
+    C_b_n0 = _true_attitude(0.0, 0.0, heading0, np.zeros(1))[0]
+    state = strapdown.new_state(dcm_to_quat(C_b_n0), v0, lat0, lon0, h0)
     out = np.empty((n_total // out_every + 1, strapdown.OUT_COLUMNS))
     rows, phase = 0, 0
     block_out = np.empty((cfg.block_samples // out_every + 2, strapdown.OUT_COLUMNS))
     for k0 in range(0, n_total, cfg.block_samples):
         n = min(cfg.block_samples, n_total - k0)
         segments = cfg.scheme.segments(k0 * dt, (k0 + n) * dt)
-        dtheta, dv = base.increments(segments, k0, dt, n)
+        if ship is None:
+            dtheta, dv = base.increments(segments, k0, dt, n)
+        else:
+            dtheta, dv = np.empty((n, 3)), np.empty((n, 3))
+            r, truth_phase = ship_increments(heading_p, speed_p, segments, waves, h0, k0, dt, pos, dtheta, dv,
+                                             out_every, truth_phase, truth_block)
+            truth_rows[n_truth : n_truth + r] = truth_block[:r]
+            n_truth += r
         if errors is not None:
             errors.apply(dtheta, dv)
         r, phase = strapdown.strapdown_block(state, dtheta, dv, dt, k0 * dt, out_every, phase, block_out)
@@ -176,15 +221,22 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
         if progress is not None:
             progress((k0 + n) / n_total)
     out = out[:rows]
-
     t = out[:, strapdown.OUT_T]
+
+    if ship is None:
+        angle, _ = angle_rate_at(cfg.scheme.segments(0.0, cfg.duration_s), t)
+        lat_true, lon_true = np.full(rows, lat0), np.full(rows, lon0)
+        vel_true = np.zeros((rows, 2))
+        C_true = _true_attitude(0.0, 0.0, heading0, angle)
+    else:
+        tr = truth_rows[:n_truth]
+        angle = np.mod(tr[:, 8], 2 * math.pi)
+        lat_true, lon_true, vel_true = tr[:, 1], tr[:, 2], tr[:, 3:5]
+        C_true = _true_attitude(tr[:, 7], tr[:, 6], tr[:, 5], tr[:, 8])
     north, east = earth.position_error_ne_m(out[:, strapdown.OUT_LAT], out[:, strapdown.OUT_LON],
-                                            cfg.lat_rad, cfg.lon_rad, cfg.height_m)
-    angle, _ = angle_rate_at(cfg.scheme.segments(0.0, cfg.duration_s), t)
-    c, s = np.cos(angle), np.sin(angle)
-    Rz = np.zeros((rows, 3, 3))
-    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
-    C_true = base.C_b_n[None, :, :] @ Rz  # C_s_n = C_b_n C_s_b(table angle)
+                                            lat_true, lon_true, h0)
     att = _attitude_error(out[:, strapdown.OUT_QW : strapdown.OUT_QZ + 1], C_true)
-    vel = out[:, strapdown.OUT_VE : strapdown.OUT_VU + 1].copy()  # truth velocity is zero
-    return SimulationResult(t, north, east, vel, att, angle, n_total, time.perf_counter() - wall0, cfg)
+    vel = out[:, strapdown.OUT_VE : strapdown.OUT_VU + 1].copy()
+    vel[:, :2] -= vel_true
+    return SimulationResult(t, north, east, vel, att, angle, lat_true, lon_true, n_total,
+                            time.perf_counter() - wall0, cfg)
