@@ -78,13 +78,11 @@ def cmd_simulate(args) -> int:
         raise CliError(f"dwell: must be > 0 s, got {args.dwell:g}")
     if args.output and not re.search(r"\.(npz|csv)$", args.output):
         raise CliError(f"output: {args.output!r} must end in .npz or .csv")
-    if args.align:
-        raise CliError("align: alignment before a simulation is not available yet; simulations start from the true state")
     scheme = RotationScheme(args.scheme, math.radians(rate_dps), math.radians(accel), args.dwell)
     cfg = SimulationConfig(imu=imu, scheme=scheme, duration_s=args.duration, imu_rate_hz=args.imu_rate,
                            lat_rad=math.radians(args.lat), lon_rad=math.radians(args.lon),
                            heading_rad=math.radians(args.heading), seed=args.seed,
-                           output_rate_hz=args.output_rate)
+                           output_rate_hz=args.output_rate, align_s=args.align_time if args.align else 0.0)
     result = simulate(cfg, progress=_progress_printer("simulate"))
     summary = result.summary()
     if args.output:
@@ -98,6 +96,10 @@ def cmd_simulate(args) -> int:
         print(f"  max position error   {summary['max_position_error_nmi']:.3f} nmi ({summary['max_position_error_m']:.1f} m)")
         print(f"  final position error {summary['final_position_error_nmi']:.3f} nmi")
         print(f"  final heading error  {summary['final_heading_error_deg']:.4f}°")
+        if summary["alignment"]:
+            a = summary["alignment"]
+            print(f"  alignment: heading {a['heading_deg']:.4f}° ± {a['heading_sigma_deg']:.4f}° "
+                  f"(error {a['heading_error_deg']:+.4f}°) after {a['duration_s']:g} s")
         print(f"  {summary['samples']:,} samples in {summary['wall_s']:.1f} s ({summary['samples_per_s']:,} samples/s)")
     return 0
 
@@ -120,7 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--scheme", default="eight-sequence",
                      choices=["eight-sequence", "back-and-forth", "continuous", "none"])
-    sim.add_argument("--align", action="store_true", help="align before navigating (not yet available)")
+    sim.add_argument("--align", action="store_true",
+                     help="coarse + fine (zero-velocity Kalman) alignment while rotating, then free inertial")
+    sim.add_argument("--align-time", type=_duration, default=600.0, help="alignment time (default 10m)")
     sim.add_argument("--json", action="store_true", help="print one JSON object")
     sim.add_argument("-o", "--output", help="decimated time series, .npz or .csv")
     sim.set_defaults(func=cmd_simulate)

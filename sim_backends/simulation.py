@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nav import earth, strapdown
+from nav.alignment import AlignmentResult, Aligner
 from nav.imu_spec import ImuErrors
 from nav.rotation import dcm_to_quat
 from sim_backends.imu_errors import ImuErrorModel
@@ -44,6 +45,7 @@ class SimulationConfig:
     output_rate_hz: float = 1.0
     block_samples: int = 1 << 16
     ship: ShipTrajectory | None = None  # a moving base; None: at rest at lat/lon/heading
+    align_s: float = 0.0  # > 0: coarse + fine alignment (nav.alignment) before free inertial
 
     def __post_init__(self):
         check_rates(self.scheme, self.imu, self.imu_rate_hz)
@@ -53,6 +55,10 @@ class SimulationConfig:
             raise ValueError("lat: must be strictly between -90 and 90 degrees")
         if not 0 < self.output_rate_hz <= self.imu_rate_hz:
             raise ValueError("output-rate: must be > 0 and at most the IMU rate")
+        if self.align_s and self.ship is not None:
+            raise ValueError("align: the zero-velocity alignment needs a moored (stationary) base")
+        if self.align_s and not self.align_s > 60.0:
+            raise ValueError("align: alignment time must be longer than the 60 s coarse phase")
 
 
 def check_rates(scheme: RotationScheme, imu: ImuErrors, imu_rate_hz: float) -> None:
@@ -82,6 +88,7 @@ class SimulationResult:
     samples: int
     wall_s: float
     config: SimulationConfig = field(repr=False, default=None)
+    alignment: AlignmentResult | None = None
 
     @property
     def position_error_m(self) -> np.ndarray:
@@ -113,6 +120,10 @@ class SimulationResult:
             "samples": int(self.samples),
             "wall_s": round(self.wall_s, 3),
             "samples_per_s": round(self.samples / self.wall_s) if self.wall_s > 0 else None,
+            "alignment": None if self.alignment is None else {
+                **self.alignment.as_dict(),
+                "heading_error_deg": (math.degrees(self.alignment.heading_rad - cfg.heading_rad) + 180.0) % 360.0 - 180.0,
+            },
         }
 
     def save(self, path: str) -> None:
@@ -194,37 +205,53 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
         pos = np.array([lat0, lon0])
         truth_rows = np.empty((n_total // out_every + 1, 9))
         truth_block = np.empty((cfg.block_samples // out_every + 2, 9))
-        truth_phase, n_truth = 0, 0
+    truth_phase, n_truth = 0, 0
 
-    # the true initial state: table at 0 (s = b), level ship (waves start at zero phase)
-    C_b_n0 = _true_attitude(0.0, 0.0, heading0, np.zeros(1))[0]
-    state = strapdown.new_state(dcm_to_quat(C_b_n0), v0, lat0, lon0, h0)
+    n_align = int(round(cfg.align_s * cfg.imu_rate_hz))
+
+    def blocks(start: int, stop: int):
+        """Truth + sensor errors for samples start..stop-1, block by block."""
+        nonlocal truth_phase, n_truth
+        for k0 in range(start, stop, cfg.block_samples):
+            n = min(cfg.block_samples, stop - k0)
+            segments = cfg.scheme.segments(k0 * dt, (k0 + n) * dt)
+            if ship is None:
+                dtheta, dv = base.increments(segments, k0, dt, n)
+            else:
+                dtheta, dv = np.empty((n, 3)), np.empty((n, 3))
+                r, truth_phase = ship_increments(heading_p, speed_p, segments, waves, h0, k0, dt, pos, dtheta, dv,
+                                                 out_every, truth_phase, truth_block)
+                truth_rows[n_truth : n_truth + r] = truth_block[:r]
+                n_truth += r
+            if errors is not None:
+                errors.apply(dtheta, dv)
+            yield k0, n, segments, dtheta, dv
+
+    alignment = None
+    if n_align:
+        aligner = Aligner(lat0, lon0, h0, dt, duration_s=cfg.align_s)
+        for k0, n, segments, dtheta, dv in blocks(0, n_align):
+            angle, _ = angle_rate_at(segments, (k0 + 1 + np.arange(n)) * dt)
+            aligner.feed(dtheta, dv, angle)
+        state, alignment = aligner.state, aligner.result
+    else:
+        # the true initial state: table at 0 (s = b), level ship (waves start at zero phase)
+        C_b_n0 = _true_attitude(0.0, 0.0, heading0, np.zeros(1))[0]
+        state = strapdown.new_state(dcm_to_quat(C_b_n0), v0, lat0, lon0, h0)
     out = np.empty((n_total // out_every + 1, strapdown.OUT_COLUMNS))
     rows, phase = 0, 0
     block_out = np.empty((cfg.block_samples // out_every + 2, strapdown.OUT_COLUMNS))
-    for k0 in range(0, n_total, cfg.block_samples):
-        n = min(cfg.block_samples, n_total - k0)
-        segments = cfg.scheme.segments(k0 * dt, (k0 + n) * dt)
-        if ship is None:
-            dtheta, dv = base.increments(segments, k0, dt, n)
-        else:
-            dtheta, dv = np.empty((n, 3)), np.empty((n, 3))
-            r, truth_phase = ship_increments(heading_p, speed_p, segments, waves, h0, k0, dt, pos, dtheta, dv,
-                                             out_every, truth_phase, truth_block)
-            truth_rows[n_truth : n_truth + r] = truth_block[:r]
-            n_truth += r
-        if errors is not None:
-            errors.apply(dtheta, dv)
-        r, phase = strapdown.strapdown_block(state, dtheta, dv, dt, k0 * dt, out_every, phase, block_out)
+    for k0, n, segments, dtheta, dv in blocks(n_align, n_align + n_total):
+        r, phase = strapdown.strapdown_block(state, dtheta, dv, dt, (k0 - n_align) * dt, out_every, phase, block_out)
         out[rows : rows + r] = block_out[:r]
         rows += r
         if progress is not None:
-            progress((k0 + n) / n_total)
+            progress((k0 + n - n_align) / n_total)
     out = out[:rows]
     t = out[:, strapdown.OUT_T]
 
     if ship is None:
-        angle, _ = angle_rate_at(cfg.scheme.segments(0.0, cfg.duration_s), t)
+        angle, _ = angle_rate_at(cfg.scheme.segments(cfg.align_s, cfg.align_s + cfg.duration_s), t + cfg.align_s)
         lat_true, lon_true = np.full(rows, lat0), np.full(rows, lon0)
         vel_true = np.zeros((rows, 2))
         C_true = _true_attitude(0.0, 0.0, heading0, angle)
@@ -239,4 +266,4 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
     vel = out[:, strapdown.OUT_VE : strapdown.OUT_VU + 1].copy()
     vel[:, :2] -= vel_true
     return SimulationResult(t, north, east, vel, att, angle, lat_true, lon_true, n_total,
-                            time.perf_counter() - wall0, cfg)
+                            time.perf_counter() - wall0, cfg, alignment)
