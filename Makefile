@@ -20,6 +20,7 @@ test: $(STAMP)
 
 benchmark: $(STAMP)
 	$(PY) benchmarks/simulate_fast_path.py
+	$(PY) benchmarks/imu_decode.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,383 @@
+"""Binary frame codec of the FOG IMU (KVH 1750 "format B" style), 40 bytes.
+
+Layout (all multi-byte fields big-endian)::
+
+    off len  field
+      0   4  header FE 81 FF 56
+      4  12  gyro x, y, z delta-angle, rad, float32
+     16  12  accel x, y, z delta-velocity, m/s, float32
+     28   1  status: bits 0-2 gyro x/y/z valid, bits 4-6 accel x/y/z valid,
+             bits 3 and 7 zero
+     29   1  sequence counter 0..127
+     30   2  temperature, int16, 0.01 degC
+     32   4  device time, uint32, microseconds (wraps every ~71.6 min)
+     36   4  CRC-32/MPEG-2 over bytes 0..35 (poly 0x04C11DB7, init 0xFFFFFFFF,
+             not reflected, xor-out 0)
+
+Encoding and the clean decode path are numpy over whole blocks (a structured
+dtype laid over the byte buffer, the CRC computed column-wise across all
+frames at once); only resynchronisation steps through the buffer, and even
+that is vectorised over a search window. Bad bytes are counted and skipped:
+``FrameDecoder.feed`` never raises on any input and never returns a frame
+whose CRC or reserved bits are wrong.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from drivers.interfaces import IMU_SAMPLE_DTYPE, ImuBlock, ImuCounters
+
+FRAME_SIZE = 40
+CRC_SPAN = 36  # bytes covered by the CRC
+HEADER = b"\xfe\x81\xff\x56"
+HEADER_U32 = 0xFE81FF56
+STATUS_ALL_VALID = 0x77  # gyro x/y/z (bits 0-2) and accel x/y/z (bits 4-6)
+STATUS_RESERVED = 0x88  # bits 3 and 7 must be zero
+SEQUENCE_MODULO = 128
+DEVICE_TIME_MODULO = 1 << 32  # uint32 microseconds
+TEMPERATURE_LSB_C = 0.01
+
+FRAME_DTYPE = np.dtype(
+    [
+        ("header", ">u4"),
+        ("gyro_rad", ">f4", (3,)),
+        ("accel_mps", ">f4", (3,)),
+        ("status", "u1"),
+        ("sequence", "u1"),
+        ("temperature_centi_c", ">i2"),
+        ("device_time_us", ">u4"),
+        ("crc", ">u4"),
+    ]
+)
+assert FRAME_DTYPE.itemsize == FRAME_SIZE
+
+_CRC_POLY = 0x04C11DB7
+
+
+def _make_crc_table() -> np.ndarray:
+    table = np.zeros(256, np.uint32)
+    for byte in range(256):
+        crc = byte << 24
+        for _ in range(8):
+            crc = ((crc << 1) ^ _CRC_POLY) if crc & 0x80000000 else (crc << 1)
+            crc &= 0xFFFFFFFF
+        table[byte] = crc
+    return table
+
+
+_CRC_TABLE = _make_crc_table()
+
+
+def _crc_update_rows(crc: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """Advance per-row CRC states over the columns of a (rows, k) uint8 array."""
+    table = _CRC_TABLE
+    for j in range(columns.shape[1]):
+        index = (crc >> np.uint32(24)) ^ columns[:, j]
+        crc = (crc << np.uint32(8)) ^ table[index]
+    return crc
+
+
+def crc32_mpeg2_rows(rows: np.ndarray) -> np.ndarray:
+    """CRC-32/MPEG-2 of every row of a 2-D uint8 array, vectorised across rows."""
+    rows = np.asarray(rows, dtype=np.uint8)
+    crc = np.full(rows.shape[0], 0xFFFFFFFF, np.uint32)
+    return _crc_update_rows(crc, rows)
+
+
+def crc32_mpeg2(data: bytes) -> int:
+    """CRC-32/MPEG-2 of one byte string (check value of b"123456789": 0x0376E6E7)."""
+    row = np.frombuffer(bytes(data), np.uint8).reshape(1, -1)
+    return int(crc32_mpeg2_rows(row)[0])
+
+
+# Every frame starts with the same 4 header bytes, so the CRC state after them
+# is a constant: frame CRCs start from it and skip 4 of the 36 steps.
+_CRC_AFTER_HEADER = np.uint32(crc32_mpeg2(HEADER))
+
+
+def _frame_crcs(rows: np.ndarray) -> np.ndarray:
+    """CRC of bytes 0..35 of (n, 40) frame rows whose header is already known good."""
+    crc = np.full(rows.shape[0], _CRC_AFTER_HEADER, np.uint32)
+    return _crc_update_rows(crc, rows[:, 4:CRC_SPAN])
+
+
+# --------------------------------------------------------------------------- encode
+def encode_frames(
+    dtheta_rad,
+    dv_mps,
+    sequence,
+    device_time_us,
+    status=STATUS_ALL_VALID,
+    temperature_c=25.0,
+) -> bytes:
+    """Encode n samples into n concatenated 40-byte frames (vectorised, no loop per frame).
+
+    ``dtheta_rad`` and ``dv_mps`` are (n, 3); ``sequence`` and ``device_time_us``
+    are length-n integer arrays (or scalars broadcast), stored modulo 128 and
+    modulo 2**32; ``status`` and ``temperature_c`` broadcast. Temperature is
+    rounded to 0.01 degC and clipped to the int16 range.
+    """
+    dtheta = np.asarray(dtheta_rad, dtype=np.float64).reshape(-1, 3)
+    dv = np.asarray(dv_mps, dtype=np.float64).reshape(-1, 3)
+    n = dtheta.shape[0]
+    if dv.shape[0] != n:
+        raise ValueError(f"dv_mps has {dv.shape[0]} samples, dtheta_rad has {n}")
+    frames = np.zeros(n, FRAME_DTYPE)
+    frames["header"] = HEADER_U32
+    frames["gyro_rad"] = dtheta
+    frames["accel_mps"] = dv
+    frames["status"] = np.broadcast_to(np.asarray(status, np.int64) & 0xFF, n)
+    frames["sequence"] = np.broadcast_to(np.asarray(sequence, np.int64) % SEQUENCE_MODULO, n)
+    centi = np.rint(np.asarray(temperature_c, np.float64) / TEMPERATURE_LSB_C)
+    frames["temperature_centi_c"] = np.broadcast_to(np.clip(centi, -32768, 32767), n)
+    frames["device_time_us"] = np.broadcast_to(
+        np.asarray(device_time_us, np.int64) % DEVICE_TIME_MODULO, n
+    )
+    rows = frames.view(np.uint8).reshape(n, FRAME_SIZE)
+    frames["crc"] = _frame_crcs(rows)
+    return frames.tobytes()
+
+
+# --------------------------------------------------------------------------- decode
+def _valid_rows(rows: np.ndarray) -> np.ndarray:
+    """Header, CRC and reserved-bit check of (n, 40) uint8 rows -> bool (n,)."""
+    frames = rows.view(FRAME_DTYPE)[:, 0]
+    ok = frames["header"] == HEADER_U32
+    ok &= (frames["status"] & STATUS_RESERVED) == 0
+    ok &= frames["sequence"] < SEQUENCE_MODULO
+    if ok.all():
+        ok = _frame_crcs(rows) == frames["crc"]
+    else:
+        good = np.flatnonzero(ok)
+        ok[good] = _frame_crcs(rows[good]) == frames["crc"][good]
+    return ok
+
+
+def _header_positions(buf: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """Positions p in [start, stop) where buf[p:p+4] is the header (needs stop+3 <= len)."""
+    b0 = buf[start:stop]
+    hit = b0 == 0xFE
+    hit &= buf[start + 1 : stop + 1] == 0x81
+    hit &= buf[start + 2 : stop + 2] == 0xFF
+    hit &= buf[start + 3 : stop + 3] == 0x56
+    return np.flatnonzero(hit) + start
+
+
+class FrameDecoder:
+    """Streaming decoder: feed it bytes in any split, get the good frames back.
+
+    Partial frames are kept between calls. A frame is good when its header,
+    CRC and reserved status bits are right; anything else is skipped and
+    counted. On a bad frame the decoder drops ONE byte and searches for the
+    next header (a CRC-checked candidate), so a frame that starts inside a
+    damaged one is never missed.
+
+    Counting rules (``counters``, an ``ImuCounters``):
+
+    * ``crc_errors``: header found but CRC (or reserved bits / sequence range) wrong.
+    * ``resyncs``: runs of discarded bytes between good frames (one garbage
+      burst = one resync, however many feeds it spans).
+    * ``discarded_bytes``: bytes not part of any good frame.
+    * ``sequence_gaps`` / ``missing_frames``: from the 7-bit counter between
+      consecutive good frames. The counter aliases every 128 frames, so once
+      the sample period is known (learnt from consecutive frames) the device
+      time picks the right multiple of 128. A gap whose counter step is
+      exactly 1 is taken as no gap (a device that paused without losing
+      frames looks the same).
+    * ``invalid_samples``: good frames whose status marks any axis invalid
+      (they are still returned; the consumer sees ``status``).
+
+    Device time (uint32 us) is unwrapped into float seconds across the
+    2**32 us wrap.
+    """
+
+    # After a resync the clean path checks a small block first and doubles it
+    # while frames stay good, so repeated errors cost O(bytes), not O(bytes^2).
+    _BLOCK_AFTER_RESYNC = 64
+    _BLOCK_MAX = 1 << 16
+    _SEARCH_WINDOW_MIN = 512
+    _SEARCH_WINDOW_MAX = 1 << 20
+
+    def __init__(self, counters: ImuCounters | None = None):
+        self.counters = counters if counters is not None else ImuCounters()
+        self._pending = b""
+        self._in_sync = True  # so garbage before the first frame counts as one resync
+        self._block_frames = self._BLOCK_MAX
+        self._last_sequence: int | None = None
+        self._last_time_us: int | None = None  # unwrapped
+        self._period_us: float | None = None
+
+    # ------------------------------------------------------------------ public
+    def feed(self, data: bytes) -> ImuBlock:
+        """Decode everything complete in ``data`` (plus what was kept from before)."""
+        try:
+            return self._feed(data)
+        except Exception:  # pragma: no cover - defensive: a stream never raises
+            # Should be unreachable; if it happens, drop the buffer and carry on.
+            self.counters.discarded_bytes += len(self._pending)
+            self._pending = b""
+            self._note_discard(1)
+            return ImuBlock.empty()
+
+    def drop_partial(self) -> int:
+        """Forget a kept partial frame (e.g. after the port reconnects); returns its size."""
+        n = len(self._pending)
+        if n:
+            self.counters.discarded_bytes += n
+            self._note_discard(n)
+        self._pending = b""
+        return n
+
+    @property
+    def pending_bytes(self) -> int:
+        return len(self._pending)
+
+    @property
+    def period_s(self) -> float | None:
+        """Sample period learnt from consecutive frames' device times."""
+        return None if self._period_us is None else self._period_us * 1e-6
+
+    # ------------------------------------------------------------------ internals
+    def _note_discard(self, n_bytes: int) -> None:
+        if n_bytes > 0 and self._in_sync:
+            self.counters.resyncs += 1
+            self._in_sync = False
+
+    def _discard(self, n_bytes: int) -> None:
+        if n_bytes > 0:
+            self.counters.discarded_bytes += n_bytes
+            self._note_discard(n_bytes)
+
+    def _feed(self, data: bytes) -> ImuBlock:
+        if not isinstance(data, (bytes, bytearray, memoryview)):
+            data = bytes(data)
+        raw = self._pending + bytes(data) if self._pending else bytes(data)
+        buf = np.frombuffer(raw, np.uint8)
+        n = buf.size
+        pos = 0
+        good_blocks: list[np.ndarray] = []
+
+        while n - pos >= FRAME_SIZE:
+            # Clean path: lay whole frames over the buffer and check them all at once.
+            k = min((n - pos) // FRAME_SIZE, self._block_frames)
+            rows = buf[pos : pos + k * FRAME_SIZE].reshape(k, FRAME_SIZE)
+            ok = _valid_rows(rows)
+            n_good = k if ok.all() else int(np.argmin(ok))
+            if n_good:
+                good_blocks.append(rows[:n_good])
+                pos += n_good * FRAME_SIZE
+                self._in_sync = True
+            if n_good == k:
+                self._block_frames = min(self._block_frames * 2, self._BLOCK_MAX)
+                continue
+            # Bad frame at pos: drop one byte at a time until a good frame starts.
+            pos = self._resync(buf, pos)
+            self._block_frames = self._BLOCK_AFTER_RESYNC
+
+        pos = self._trim_tail(buf, pos)
+        self._pending = raw[pos:]
+        if not good_blocks:
+            return ImuBlock.empty()
+        rows = good_blocks[0] if len(good_blocks) == 1 else np.concatenate(good_blocks)
+        return ImuBlock(self._to_samples(rows.view(FRAME_DTYPE)[:, 0]))
+
+    def _resync(self, buf: np.ndarray, pos: int) -> int:
+        """From a bad frame at ``pos``, find the next position where a good frame starts.
+
+        Returns that position, or the first position that cannot hold a whole
+        frame (the tail is then left to ``_trim_tail``). Header candidates that
+        fail the check are counted as CRC errors; everything skipped is discarded.
+        """
+        n = buf.size
+        start = pos
+        window = self._SEARCH_WINDOW_MIN
+        last_start = n - FRAME_SIZE  # last position that holds a whole frame
+        while pos <= last_start:
+            stop = min(pos + window, last_start + 1)
+            cands = _header_positions(buf, pos, stop)
+            if cands.size:
+                rows = buf[cands[:, None] + np.arange(FRAME_SIZE)]
+                ok = _valid_rows(rows)
+                if ok.any():
+                    first = int(np.argmax(ok))
+                    self.counters.crc_errors += first
+                    found = int(cands[first])
+                    self._discard(found - start)
+                    return found
+                self.counters.crc_errors += cands.size
+            pos = stop
+            window = min(window * 4, self._SEARCH_WINDOW_MAX)
+        self._discard(pos - start)
+        return pos
+
+    def _trim_tail(self, buf: np.ndarray, pos: int) -> int:
+        """Keep only a tail that could still begin a frame (starts with a header prefix)."""
+        n = buf.size
+        start = pos
+        while pos < n:
+            m = min(4, n - pos)
+            if buf[pos : pos + m].tobytes() == HEADER[:m]:
+                break
+            nxt = buf[pos + 1 :].tobytes().find(HEADER[:1])
+            pos = n if nxt < 0 else pos + 1 + nxt
+        self._discard(pos - start)
+        return pos
+
+    def _to_samples(self, frames: np.ndarray) -> np.ndarray:
+        c = self.counters
+        k = frames.size
+        out = np.empty(k, IMU_SAMPLE_DTYPE)
+        out["dtheta_rad"] = frames["gyro_rad"]
+        out["dv_mps"] = frames["accel_mps"]
+        out["status"] = frames["status"]
+        out["sequence"] = frames["sequence"]
+        out["temperature_c"] = frames["temperature_centi_c"] * np.float32(TEMPERATURE_LSB_C)
+
+        # Unwrap the uint32 us time: a backwards step of more than half the range is a wrap.
+        raw_us = frames["device_time_us"].astype(np.int64)
+        prev = raw_us[0] if self._last_time_us is None else self._last_time_us % DEVICE_TIME_MODULO
+        base = 0 if self._last_time_us is None else self._last_time_us - prev
+        steps = np.diff(raw_us, prepend=prev)
+        wraps = np.cumsum(steps < -(DEVICE_TIME_MODULO // 2))
+        time_us = raw_us + base + wraps * DEVICE_TIME_MODULO
+        out["device_time_s"] = time_us * 1e-6
+
+        # Sequence gaps between consecutive good frames (including across feeds).
+        seq = frames["sequence"].astype(np.int64)
+        if self._last_sequence is None:
+            seq_step = np.diff(seq)
+            dt_us = np.diff(time_us)
+        else:
+            seq_step = np.diff(seq, prepend=self._last_sequence)
+            dt_us = np.diff(time_us, prepend=self._last_time_us)
+        seq_step %= SEQUENCE_MODULO  # 1 = consecutive, 0 = 128 (or a repeat)
+        consecutive = seq_step == 1
+        if consecutive.any():
+            # Learn the sample period; a median shrugs off the odd stall.
+            dts = dt_us[consecutive]
+            dts = dts[dts > 0]
+            if dts.size:
+                self._period_us = float(np.median(dts))
+        gaps = ~consecutive
+        if gaps.any():
+            counted = np.where(seq_step[gaps] == 0, SEQUENCE_MODULO, seq_step[gaps])
+            if self._period_us:
+                # The time says how many periods passed; pick the counter alias nearest it.
+                periods = dt_us[gaps] / self._period_us
+                extra = np.maximum(np.rint((periods - counted) / SEQUENCE_MODULO), 0)
+                counted = counted + extra.astype(np.int64) * SEQUENCE_MODULO
+            c.sequence_gaps += int(gaps.sum())
+            c.missing_frames += int((counted - 1).sum())
+
+        c.frames += k
+        c.invalid_samples += int(((frames["status"] & STATUS_ALL_VALID) != STATUS_ALL_VALID).sum())
+        self._last_sequence = int(seq[-1])
+        self._last_time_us = int(time_us[-1])
+        return out
+
+
+def decode_frames(data: bytes) -> tuple[ImuBlock, ImuCounters]:
+    """One-shot decode of a byte buffer: (good samples, counters)."""
+    decoder = FrameDecoder()
+    block = decoder.feed(data)
+    return block, decoder.counters
