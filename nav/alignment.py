@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nav import earth, strapdown
-from nav.rotation import dcm_to_quat, euler_from_body_to_nav, quat_to_dcm, rotvec_quat
+from nav.rotation import body_euler, dcm_to_quat, euler_from_body_to_nav, quat_to_dcm, rotvec_quat
 
 
 def coarse_alignment(dtheta_b_sum: np.ndarray, dv_b_sum: np.ndarray) -> np.ndarray:
@@ -157,14 +157,6 @@ def _quat_mul(p, q):
     ])
 
 
-def body_attitude(state: np.ndarray, table_angle_rad: float) -> tuple[float, float, float]:
-    """Ship (b) roll, pitch, heading from the s-frame state: C_b_n = C_s_n C_b_s(theta)."""
-    C_s_n = quat_to_dcm(state[strapdown.Q0 : strapdown.Q0 + 4])
-    c, s = math.cos(table_angle_rad), math.sin(table_angle_rad)
-    C_b_s = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # Rz(theta)^T
-    return euler_from_body_to_nav(C_s_n @ C_b_s)
-
-
 def _rotate_z(x: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Rows of x (N, 3) rotated by Rz(angle): s-frame vectors into b (C_s_b = Rz(theta))."""
     c, s = np.cos(angle), np.sin(angle)
@@ -262,7 +254,7 @@ class Aligner:
         self.state[strapdown.LAT], self.state[strapdown.LON] = self.lat, self.lon
 
     def _finish(self) -> None:
-        roll, pitch, heading = body_attitude(self.state, self._last_angle)
+        roll, pitch, heading = body_euler(self.state[strapdown.Q0 : strapdown.Q0 + 4], self._last_angle)
         P = self.kf.P
         self.result = AlignmentResult(
             heading_rad=heading, roll_rad=roll, pitch_rad=pitch,

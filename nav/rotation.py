@@ -113,3 +113,10 @@ def euler_from_body_to_nav(C_b_n: np.ndarray) -> tuple[float, float, float]:
     roll = math.atan2(-C_b_n[2, 0], C_b_n[2, 2])
     heading = math.atan2(C_b_n[0, 1], C_b_n[1, 1]) % (2.0 * math.pi)
     return roll, pitch, heading
+
+
+def body_euler(q_s_n, table_angle_rad: float) -> tuple[float, float, float]:
+    """Ship (b) roll, pitch, heading from the IMU attitude and the table angle: C_b_n = C_s_n C_b_s(theta)."""
+    c, s = math.cos(table_angle_rad), math.sin(table_angle_rad)
+    C_b_s = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # Rz(theta)^T
+    return euler_from_body_to_nav(quat_to_dcm(np.asarray(q_s_n, dtype=float)) @ C_b_s)

@@ -1,0 +1,148 @@
+"""The navigation loop on streams from memory: bookkeeping, alignment, gaps, flags, calibration."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from drivers.interfaces import ImuBlock, NavStatus
+from nav import earth
+from nav.calibration import ImuCalibration
+from nav.loop import NavLoop, NavLoopConfig
+from sim_backends.imu_errors import load_imu_spec
+from sim_backends.memory_feed import MemoryFeed
+from sim_backends.motion import RotationScheme
+from sim_backends.simulation import SimulationConfig, simulate
+
+DEG = math.pi / 180
+LAT, LON = 45.7 * DEG, 126.6 * DEG
+
+
+def sim_cfg(imu="paper-group1", hours=0.5, align_s=0.0, heading_deg=0.0, rate_dps=7.0, accel_dps2=0.7, seed=1):
+    return SimulationConfig(load_imu_spec(imu), RotationScheme("eight-sequence", rate_dps * DEG, accel_dps2 * DEG),
+                            duration_s=hours * 3600, imu_rate_hz=200.0, heading_rad=heading_deg * DEG, seed=seed,
+                            align_s=align_s)
+
+
+def run_loop(feed, loop, mutate=None):
+    sols = []
+    loop.subscribe(sols.extend)
+    for i, blk in enumerate(feed):
+        if mutate:
+            blk = mutate(i, blk)
+        loop.on_table(blk.table)
+        loop.on_imu(blk.imu)
+        loop.on_gps(blk.gps)
+    return sols
+
+
+def test_loop_from_the_true_state_reproduces_the_fast_path():
+    cfg = sim_cfg()
+    feed = MemoryFeed(cfg, block_s=0.37)  # odd block size: output rows straddle blocks
+    loop = NavLoop(NavLoopConfig(LAT, LON, imu_rate_hz=200.0, output_rate_hz=1.0, align_s=0.0))
+    loop.start_from(feed.true_state(), 0.0)
+    sols = run_loop(feed, loop)
+    fast = simulate(cfg)
+    assert len(sols) == len(fast.t_s)
+    assert [s.time_s for s in sols] == pytest.approx(list(fast.t_s), abs=1e-9)
+    north = np.array([s.position_error_north_m for s in sols])
+    assert np.max(np.abs(north - fast.position_error_north_m)) < 1e-6
+    assert all(s.status & NavStatus.NAVIGATING and not s.status & NavStatus.INVALID for s in sols)
+
+
+def test_aligns_then_reports_the_ship_heading_not_the_imus():
+    cfg = sim_cfg("harbin-fog", hours=0.25, align_s=600.0, heading_deg=30.0)
+    loop = NavLoop(NavLoopConfig(LAT, LON, imu_rate_hz=200.0))
+    sols = run_loop(MemoryFeed(cfg), loop)
+    assert loop.alignment is not None
+    assert abs(math.degrees(loop.alignment.heading_rad) - 30.0) < 0.05
+    assert sols[0].time_s == pytest.approx(600.1, abs=1e-6)  # 10 Hz output after a 600 s alignment
+    # while the table turns through 0..270°, the reported ship heading stays 30°
+    angles = np.array([s.extra["table_angle_rad"] for s in sols])
+    assert np.ptp(angles) > math.radians(180)
+    heading = np.array([math.degrees(s.heading_rad) for s in sols])
+    assert np.max(np.abs(heading - 30.0)) < 0.06
+    assert any(e.kind == "alignment" for e in loop.events)
+
+
+def drop_samples(block_index, first, count):
+    def mutate(i, blk):
+        if i == block_index:
+            keep = np.ones(len(blk.imu), bool)
+            keep[first:first + count] = False
+            blk = dataclasses.replace(blk, imu=ImuBlock(blk.imu.samples[keep]))
+        return blk
+    return mutate
+
+
+def test_short_imu_gap_is_bridged_and_counted():
+    cfg = sim_cfg(hours=0.1)
+    feed = MemoryFeed(cfg)
+    loop = NavLoop(NavLoopConfig(LAT, LON, imu_rate_hz=200.0, align_s=0.0, max_gap_s=1.0))
+    loop.start_from(feed.true_state(), 0.0)
+    sols = run_loop(feed, loop, drop_samples(10, 50, 40))  # 0.2 s gap
+    assert loop.stats.gaps == 1 and loop.stats.bridged_samples == 40
+    assert loop.stats.samples == feed.n_total  # nothing lost: the gap's samples were re-created
+    assert not any(s.status & NavStatus.INVALID for s in sols)
+    assert [e.kind for e in loop.events].count("imu_gap") == 1
+    # holding the last rate over 0.2 s of a dwell costs next to nothing
+    assert np.nanmax([abs(s.position_error_north_m) for s in sols]) < 50.0
+
+
+def test_long_imu_gap_marks_the_solution_invalid_from_then_on():
+    cfg = sim_cfg(hours=0.1)
+    feed = MemoryFeed(cfg)
+    loop = NavLoop(NavLoopConfig(LAT, LON, imu_rate_hz=200.0, align_s=0.0, max_gap_s=1.0))
+    loop.start_from(feed.true_state(), 0.0)
+    # drop 2 s: all of block 20 and 1 s of block 21
+    sols = run_loop(feed, loop, lambda i, b: dataclasses.replace(b, imu=ImuBlock(b.imu.samples[:0])) if i == 20
+                    else drop_samples(21, 0, 200)(i, b))
+    gap_time = 20.0
+    assert loop.invalid
+    assert all(bool(s.status & NavStatus.INVALID) == (s.time_s > gap_time) for s in sols)
+    assert any(e.kind == "invalid" for e in loop.events)
+
+
+def test_table_status_gap_is_extrapolated_then_flagged_stale():
+    cfg = sim_cfg(hours=0.05)
+    feed = MemoryFeed(cfg, block_s=0.1)
+    loop = NavLoop(NavLoopConfig(LAT, LON, imu_rate_hz=200.0, align_s=0.0, table_extrapolate_s=0.2))
+    loop.start_from(feed.true_state(), 0.0)
+
+    def mutate(i, blk):  # no table status between 60 and 61 s
+        return dataclasses.replace(blk, table=[] if 600 <= i < 610 else blk.table)
+    sols = run_loop(feed, loop, mutate)
+    flagged = [(s.time_s, s.status) for s in sols if 60.0 < s.time_s <= 61.0]
+    assert any(st & NavStatus.TABLE_EXTRAPOLATED for _, st in flagged)
+    assert all(st & NavStatus.TABLE_STALE for t, st in flagged if t > 60.25)
+    assert not any(s.status & (NavStatus.TABLE_STALE | NavStatus.TABLE_EXTRAPOLATED) for s in sols if s.time_s > 61.1)
+
+
+def test_gps_outage_flags_the_reference_and_navigation_continues():
+    cfg = sim_cfg(hours=0.1)
+    feed = MemoryFeed(cfg)
+    loop = NavLoop(NavLoopConfig(LAT, LON, imu_rate_hz=200.0, align_s=0.0))
+    loop.start_from(feed.true_state(), 0.0)
+    sols = run_loop(feed, loop, lambda i, b: dataclasses.replace(b, gps=[] if 100 <= i < 160 else b.gps))
+    during = [s for s in sols if 105.0 < s.time_s < 159.0]
+    assert during and all(s.status & NavStatus.GPS_MISSING for s in during)
+    assert all(math.isnan(s.position_error_north_m) for s in during)
+    after = [s for s in sols if s.time_s > 165.0]
+    assert after and not any(s.status & NavStatus.GPS_MISSING for s in after)
+    # (the first solution precedes the first fix: the reference is missing until then)
+    assert [e.kind for e in loop.events if e.time_s > 100.0].count("gps_back") == 1
+
+
+def test_calibration_removes_the_calibrated_errors(tmp_path):
+    spec = tmp_path / "imu.toml"
+    spec.write_text("[gyro]\nbias_dph = 0.05\nscale_factor_ppm = 50\n[accel]\nbias_ug = 300\n")
+    cfg = dataclasses.replace(sim_cfg(hours=0.5), imu=load_imu_spec(spec))
+    results = {}
+    for name, cal in (("raw", None), ("compensated", ImuCalibration.from_toml(spec))):
+        feed = MemoryFeed(cfg)
+        loop = NavLoop(NavLoopConfig(LAT, LON, imu_rate_hz=200.0, align_s=0.0, output_rate_hz=1.0, calibration=cal))
+        loop.start_from(feed.true_state(), 0.0)
+        sols = run_loop(feed, loop)
+        results[name] = np.nanmax([math.hypot(s.position_error_north_m, s.position_error_east_m) for s in sols])
+    assert results["raw"] > 100.0
+    assert results["compensated"] < 1e-3 * results["raw"]
