@@ -1,0 +1,572 @@
+"""Driver for a 920E-class single-axis turntable on CAN (python-can + cantools).
+
+The protocol lives in ``turntable_920e.dbc`` next to this file; every frame is
+encoded and decoded through it. Transport is configuration: any python-can
+interface (``virtual``, ``socketcan``, ``slcan``, ``pcan``, ...), resolved by
+``can.Bus(**kwargs)`` so python-can's config file and ``CAN_*`` environment
+variables work as they do for python-can's own tools, or an already-open bus.
+
+Time: the driver waits only through its ``clock`` (``now``/``sleep``) and polls
+the bus without blocking (``recv(timeout=0)``). In the lockstep virtual bench
+``clock.sleep`` advances the simulated world, so waiting for an
+acknowledgement works unchanged.
+
+Heartbeat (TT_Heartbeat, 10 Hz, rolling counter): with the wall clock
+(``MonotonicClock``) it is ``bus.send_periodic`` over a sequence of 256 frames
+(counter 0..255; the kernel's broadcast manager sends it on socketcan). With
+any other clock (lockstep simulated time) a wall-clock thread would be wrong,
+so the driver sends the heartbeat from ``poll()`` (and from its own waits)
+whenever one is due on the clock: the caller must call ``poll()`` at least a
+few times a second or the table's 0.5 s watchdog trips.
+
+Commands each wait for their acknowledgement (TT_State.AckCounter equal to the
+command's counter). A lost command or acknowledgement is retried with the SAME
+counter, which the table acknowledges again without executing twice.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import can
+import cantools
+
+from drivers.interfaces import (
+    AckTimeout,
+    Clock,
+    LimitError,
+    MonotonicClock,
+    TableFault,
+    TableFaultError,
+    TableMode,
+    TableStatus,
+    TurntableError,
+)
+
+DBC_PATH = Path(__file__).with_name("turntable_920e.dbc")
+_DEG = math.pi / 180.0
+
+
+@functools.lru_cache(maxsize=1)
+def load_dbc() -> cantools.database.can.Database:
+    """The turntable protocol (cached; the driver and the emulator share it)."""
+    return cantools.database.load_file(str(DBC_PATH))
+
+
+def _choices(message: str, signal: str) -> dict[str, int]:
+    sig = load_dbc().get_message_by_name(message).get_signal_by_name(signal)
+    return {str(name): int(value) for value, name in sig.choices.items()}
+
+
+REJECT_REASONS: dict[str, int] = _choices("TT_State", "RejectReason")
+_REJECT_NAMES = {v: k for k, v in REJECT_REASONS.items()}
+_ts_signal = load_dbc().get_message_by_name("TT_Status").get_signal_by_name("TimeStamp_ms")
+STATUS_TIMESTAMP_MODULUS_S: float = (2**_ts_signal.length) * _ts_signal.scale / 1000.0
+del _ts_signal
+
+_FAULT_SIGNALS = {
+    "Fault_InterlockOpen": TableFault.INTERLOCK_OPEN,
+    "Fault_Overspeed": TableFault.OVERSPEED,
+    "Fault_Watchdog": TableFault.WATCHDOG,
+    "Fault_Encoder": TableFault.ENCODER,
+    "Fault_Amplifier": TableFault.AMPLIFIER,
+}
+
+
+class CommandRejected(TurntableError):
+    """The table refused a command (reason from TT_State.RejectReason)."""
+
+    def __init__(self, reason: str, message: str):
+        self.reason = reason
+        super().__init__(message)
+
+
+@dataclass
+class TurntableLimits:
+    """Limits checked before anything is sent (engineering units at the edge)."""
+
+    table_min_rate_dps: float = 0.005  # paper Table 10
+    table_max_rate_dps: float = 200.0  # paper Table 10
+    imu_max_rate_dps: float = 100.0  # gyro range, paper Table 8
+    max_accel_dps2: float = 100.0  # configured
+    min_accel_dps2: float = 0.1  # DBC resolution; 0 on the wire means "table default"
+
+
+@dataclass(frozen=True)
+class TableEvent:
+    time_s: float  # driver clock
+    kind: str  # fault_raised, fault_cleared, command_rejected, ack_retry, ack_timeout
+    faults: TableFault
+    detail: str = ""
+
+
+@dataclass
+class DriverCounters:
+    frames: int = 0
+    status_frames: int = 0
+    state_frames: int = 0
+    unknown_id: int = 0  # ids not in the DBC, extended, remote and error frames
+    foreign_frames: int = 0  # controller→table frames seen on the bus (another controller?)
+    bad_dlc: int = 0
+    decode_errors: int = 0
+    out_of_range: int = 0  # decodable but impossible (angle >= 360°, unknown mode): skipped
+    bus_errors: int = 0
+    send_errors: int = 0
+    commands: int = 0
+    retries: int = 0
+    ack_timeouts: int = 0
+    rejections: int = 0
+    heartbeats_sent: int = 0
+
+
+class _TimeUnwrapper:
+    """Unwraps the table's 26.2 s time stamp, using the driver clock to count wraps."""
+
+    def __init__(self, modulus_s: float, initial_guess: Callable[[], float | None]):
+        self.modulus_s = modulus_s
+        self._initial_guess = initial_guess
+        self._last_device_s: float | None = None
+        self._last_clock_s = 0.0
+
+    def __call__(self, raw_s: float, clock_s: float) -> float:
+        if self._last_device_s is None:
+            guess = self._initial_guess()
+            expected = raw_s if guess is None else guess
+        else:
+            expected = self._last_device_s + (clock_s - self._last_clock_s)
+        wraps = round((expected - raw_s) / self.modulus_s)
+        device_s = raw_s + wraps * self.modulus_s
+        self._last_device_s, self._last_clock_s = device_s, clock_s
+        return device_s
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.6g}"
+
+
+class Turntable920E:
+    """``drivers.interfaces.Turntable`` for the 920E table over CAN.
+
+    Rates in rad/s, angles in rad, accelerations in rad/s² (SI inside); limits
+    and the wire in degrees. ``bus`` may be an open ``can.BusABC``; otherwise
+    ``interface``/``channel``/``bitrate`` and ``bus_kwargs`` go to ``can.Bus``,
+    which fills what is missing from python-can's config file / ``CAN_*`` env.
+    """
+
+    _DRIVER_KEYS = (
+        "clock", "limits", "ack_timeout_s", "ack_retries", "poll_interval_s", "heartbeat",
+        "stop_accel_dps2", "state_timeout_s", "on_event",
+    )
+
+    def __init__(
+        self,
+        bus: can.BusABC | None = None,
+        *,
+        interface: str | None = None,
+        channel: Any = None,
+        bitrate: int | None = None,
+        clock: Clock | None = None,
+        limits: TurntableLimits | None = None,
+        ack_timeout_s: float = 0.2,
+        ack_retries: int = 3,
+        poll_interval_s: float = 0.002,
+        heartbeat: str = "auto",  # "auto", "periodic" (send_periodic), "poll" (from poll()), "off"
+        stop_accel_dps2: float = 0.0,  # 0: the table's default deceleration
+        state_timeout_s: float = 1.0,  # wait for the first TT_State before the first command
+        on_event: Callable[[TableEvent], None] | None = None,
+        **bus_kwargs: Any,
+    ):
+        self.clock: Clock = clock if clock is not None else MonotonicClock()
+        self.limits = limits or TurntableLimits()
+        self.ack_timeout_s = ack_timeout_s
+        self.ack_retries = ack_retries
+        self.poll_interval_s = poll_interval_s
+        self.stop_accel_dps2 = stop_accel_dps2
+        self.state_timeout_s = state_timeout_s
+        self.on_event = on_event
+        self.counters = DriverCounters()
+        self.events: deque[TableEvent] = deque(maxlen=1000)
+
+        self.db = load_dbc()
+        self._msg_command = self.db.get_message_by_name("TT_Command")
+        self._msg_heartbeat = self.db.get_message_by_name("TT_Heartbeat")
+        self._msg_status = self.db.get_message_by_name("TT_Status")
+        self._msg_state = self.db.get_message_by_name("TT_State")
+        self._state_modes = set(int(m) for m in TableMode)
+        self._controller_ids = {self._msg_command.frame_id, self._msg_heartbeat.frame_id}
+
+        if bus is None:
+            config = {k: v for k, v in (("interface", interface), ("channel", channel), ("bitrate", bitrate)) if v is not None}
+            config.update(bus_kwargs)
+            bus = can.Bus(**config)
+            self._owns_bus = True
+        else:
+            self._owns_bus = False
+        self.bus = bus
+
+        self._status: TableStatus | None = None
+        self._pending: deque[TableStatus] = deque(maxlen=100_000)
+        self._state: dict | None = None
+        self._state_serial = 0  # TT_State frames decoded so far
+        self.faults = TableFault.NONE
+        self._next_counter: int | None = None
+        lockstep = not isinstance(self.clock, MonotonicClock)
+        initial = (lambda: self.clock.now()) if lockstep else (lambda: None)
+        self._unwrap_status = _TimeUnwrapper(STATUS_TIMESTAMP_MODULUS_S, initial)
+        self._unwrap_state = _TimeUnwrapper(STATUS_TIMESTAMP_MODULUS_S, initial)
+
+        self.heartbeat_period_s = (self._msg_heartbeat.cycle_time or 100) / 1000.0
+        self._heartbeat_counter = 0
+        self._heartbeat_task = None
+        self._heartbeat_due_s: float | None = None
+        if heartbeat == "auto":
+            heartbeat = "poll" if lockstep else "periodic"
+        if heartbeat not in ("periodic", "poll", "off"):
+            raise ValueError(f"heartbeat must be auto, periodic, poll or off, not {heartbeat!r}")
+        self.heartbeat_mode = heartbeat
+        self.start_heartbeat()
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any], **overrides: Any) -> "Turntable920E":
+        """From a TOML-style table: driver keys (``ack_timeout_s``, limit keys such as
+        ``imu_max_rate_dps`` ...) are taken; the rest (``interface``, ``channel``,
+        ``bitrate``, backend options) go to ``can.Bus``."""
+        cfg = dict(config)
+        cfg.update(overrides)
+        limit_fields = TurntableLimits.__dataclass_fields__
+        limit_kwargs = {k: cfg.pop(k) for k in list(cfg) if k in limit_fields}
+        if limit_kwargs:
+            cfg["limits"] = TurntableLimits(**limit_kwargs)
+        return cls(**cfg)
+
+    # ----------------------------------------------------------------- heartbeat
+    def start_heartbeat(self) -> None:
+        if self.heartbeat_mode == "periodic" and self._heartbeat_task is None:
+            frames = [
+                can.Message(arbitration_id=self._msg_heartbeat.frame_id, is_extended_id=False,
+                            data=self._msg_heartbeat.encode({"Counter": i}))
+                for i in range(256)
+            ]  # one frame per period, cycling: a rolling counter without a modifier callback
+            self._heartbeat_task = self.bus.send_periodic(frames, self.heartbeat_period_s)
+        elif self.heartbeat_mode == "poll":
+            self._heartbeat_due_s = self.clock.now()
+
+    def stop_heartbeat(self) -> None:
+        """Stop sending heartbeats (the table's watchdog will then stop it)."""
+        if self._heartbeat_task is not None:
+            self._heartbeat_task.stop()
+            self._heartbeat_task = None
+        self._heartbeat_due_s = None
+
+    def _service_heartbeat(self) -> None:
+        if self._heartbeat_due_s is None:
+            return
+        now = self.clock.now()
+        if now < self._heartbeat_due_s:
+            return
+        self._send(self._msg_heartbeat, {"Counter": self._heartbeat_counter})
+        self.counters.heartbeats_sent += 1
+        self._heartbeat_counter = (self._heartbeat_counter + 1) & 0xFF
+        self._heartbeat_due_s += self.heartbeat_period_s
+        if self._heartbeat_due_s <= now:  # after a pause: one beat, not a burst
+            self._heartbeat_due_s = now + self.heartbeat_period_s
+
+    # ----------------------------------------------------------------- receive
+    def poll(self) -> list[TableStatus]:
+        """Drain received frames; return the TableStatus records new since the last poll."""
+        self._pump()
+        out = list(self._pending)
+        self._pending.clear()
+        return out
+
+    def status(self) -> TableStatus | None:
+        """The latest status (from the newest TT_Status and TT_State)."""
+        return self._status
+
+    def _pump(self) -> None:
+        self._service_heartbeat()
+        for _ in range(10_000):  # bounded drain
+            try:
+                msg = self.bus.recv(timeout=0)
+            except can.CanError:
+                self.counters.bus_errors += 1
+                return
+            if msg is None:
+                return
+            self._handle(msg)
+
+    def _handle(self, msg: can.Message) -> None:
+        self.counters.frames += 1
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
+            self.counters.unknown_id += 1
+            return
+        if msg.arbitration_id == self._msg_status.frame_id:
+            spec = self._msg_status
+        elif msg.arbitration_id == self._msg_state.frame_id:
+            spec = self._msg_state
+        elif msg.arbitration_id in self._controller_ids:
+            self.counters.foreign_frames += 1
+            return
+        else:
+            self.counters.unknown_id += 1
+            return
+        if len(msg.data) != spec.length:
+            self.counters.bad_dlc += 1
+            return
+        try:
+            sig = spec.decode(bytes(msg.data), decode_choices=False)
+        except Exception:  # noqa: BLE001 - a bad frame is counted, never a traceback
+            self.counters.decode_errors += 1
+            return
+        if (spec is self._msg_status and not 0.0 <= sig["Angle_deg"] < 360.0) or (
+            spec is self._msg_state and sig["Mode"] not in self._state_modes
+        ):
+            self.counters.out_of_range += 1
+            return
+        now = self.clock.now()
+        if spec is self._msg_status:
+            self.counters.status_frames += 1
+            self._on_status(sig, now)
+        else:
+            self.counters.state_frames += 1
+            self._on_state(sig, now)
+
+    def _on_status(self, sig: dict, now: float) -> None:
+        device_s = self._unwrap_status(sig["TimeStamp_ms"] / 1000.0, now)
+        st = self._state or {}
+        status = TableStatus(
+            time_s=device_s,
+            angle_rad=float(sig["Angle_deg"]) * _DEG,
+            rate_rad_s=float(sig["Rate_dps"]) * _DEG,
+            mode=self._mode_of(st),
+            in_position=bool(st.get("InPosition", 0)),
+            faults=self.faults,
+            ack_counter=int(st.get("AckCounter", 0)),
+        )
+        self._status = status
+        self._pending.append(status)
+
+    @staticmethod
+    def _mode_of(state: dict) -> TableMode:
+        try:
+            return TableMode(int(state.get("Mode", 0)))
+        except ValueError:
+            return TableMode.OFF
+
+    def _on_state(self, sig: dict, now: float) -> None:
+        self._unwrap_state(sig["TimeStamp_ms"] / 1000.0, now)
+        self._state = sig
+        self._state_serial += 1
+        faults = TableFault.NONE
+        for name, bit in _FAULT_SIGNALS.items():
+            if sig.get(name):
+                faults |= bit
+        raised, cleared = faults & ~self.faults, self.faults & ~faults
+        self.faults = faults
+        if raised:
+            self._event("fault_raised", faults, f"raised {raised!r}")
+        if cleared:
+            self._event("fault_cleared", faults, f"cleared {cleared!r}")
+        if self._status is not None:  # keep status() current between TT_Status frames
+            s = self._status
+            self._status = TableStatus(s.time_s, s.angle_rad, s.rate_rad_s, self._mode_of(sig),
+                                       bool(sig["InPosition"]), faults, int(sig["AckCounter"]))
+
+    def _event(self, kind: str, faults: TableFault, detail: str = "") -> None:
+        event = TableEvent(self.clock.now(), kind, faults, detail)
+        self.events.append(event)
+        if self.on_event is not None:
+            self.on_event(event)
+
+    # ----------------------------------------------------------------- send
+    def _send(self, spec, signals: dict) -> bool:
+        msg = can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=spec.encode(signals))
+        try:
+            self.bus.send(msg)
+            return True
+        except can.CanError:
+            self.counters.send_errors += 1
+            return False
+
+    # ----------------------------------------------------------------- limits
+    def _check_rate(self, rate_rad_s: float, what: str, zero_allowed: bool) -> float:
+        rate_dps = rate_rad_s / _DEG
+        lim = self.limits
+        if not math.isfinite(rate_dps):
+            raise LimitError(f"{what} {rate_dps} °/s is not a finite number")
+        magnitude = abs(rate_dps)
+        if magnitude == 0.0 and zero_allowed:
+            return 0.0
+        if magnitude < lim.table_min_rate_dps:
+            raise LimitError(f"{what} {_fmt(rate_dps)} °/s is below the table minimum rate {_fmt(lim.table_min_rate_dps)} °/s (Table 10)")
+        if magnitude > lim.table_max_rate_dps:
+            raise LimitError(f"{what} {_fmt(rate_dps)} °/s exceeds the table maximum rate {_fmt(lim.table_max_rate_dps)} °/s (Table 10)")
+        if magnitude > lim.imu_max_rate_dps:
+            raise LimitError(f"{what} {_fmt(rate_dps)} °/s exceeds the IMU range ±{_fmt(lim.imu_max_rate_dps)} °/s (Table 8)")
+        return rate_dps
+
+    def _check_accel(self, accel_rad_s2: float) -> float:
+        accel_dps2 = accel_rad_s2 / _DEG
+        lim = self.limits
+        if not math.isfinite(accel_dps2) or accel_dps2 <= 0:
+            raise LimitError(f"acceleration {accel_dps2} °/s² must be a positive finite number")
+        if accel_dps2 < lim.min_accel_dps2:
+            raise LimitError(f"acceleration {_fmt(accel_dps2)} °/s² is below the minimum acceleration {_fmt(lim.min_accel_dps2)} °/s²")
+        if accel_dps2 > lim.max_accel_dps2:
+            raise LimitError(f"acceleration {_fmt(accel_dps2)} °/s² exceeds the acceleration limit {_fmt(lim.max_accel_dps2)} °/s²")
+        return accel_dps2
+
+    # ----------------------------------------------------------------- commands
+    def enable(self) -> None:
+        """Reset latched faults whose cause has gone and hold (STOP with FaultReset).
+        Raises TableFaultError if faults remain (e.g. the interlock is still open)."""
+        self._command(TableMode.STOP, accel_dps2=self.stop_accel_dps2, fault_reset=True, check_faults=False)
+        if self.faults:
+            raise TableFaultError(self.faults, f"enable: turntable faults remain after reset: {self.faults!r}")
+
+    def disable(self) -> None:
+        """Drive off (the table brakes first if moving)."""
+        self._command(TableMode.OFF, check_faults=False)
+
+    def rate_mode(self, rate_rad_s: float, accel_rad_s2: float) -> None:
+        rate_dps = self._check_rate(rate_rad_s, "rate", zero_allowed=True)
+        accel_dps2 = self._check_accel(accel_rad_s2)
+        self._command(TableMode.RATE, rate_dps=rate_dps, accel_dps2=accel_dps2)
+
+    def move_absolute(self, angle_rad: float, rate_rad_s: float, accel_rad_s2: float) -> None:
+        """Go to ``angle_rad`` (wrapped to 0..2π) by the shortest way."""
+        if not math.isfinite(angle_rad):
+            raise LimitError(f"target angle {angle_rad} rad is not a finite number")
+        rate_dps = self._check_rate(abs(rate_rad_s), "move speed", zero_allowed=False)
+        accel_dps2 = self._check_accel(accel_rad_s2)
+        angle_deg = round((angle_rad / _DEG) % 360.0, 4) % 360.0
+        self._command(TableMode.POSITION, rate_dps=rate_dps, position_deg=angle_deg, accel_dps2=accel_dps2)
+
+    def move_relative(self, delta_rad: float, rate_rad_s: float, accel_rad_s2: float) -> None:
+        """Turn by ``delta_rad`` (signed, as commanded) from the current angle."""
+        delta_deg = delta_rad / _DEG
+        max_deg = self._msg_command.get_signal_by_name("PositionDemand_deg").maximum
+        if not math.isfinite(delta_deg) or abs(delta_deg) > max_deg:
+            raise LimitError(f"relative move {_fmt(delta_deg)}° exceeds the relative move range ±{_fmt(max_deg)}° (one command)")
+        rate_dps = self._check_rate(abs(rate_rad_s), "move speed", zero_allowed=False)
+        accel_dps2 = self._check_accel(accel_rad_s2)
+        self._command(TableMode.RELATIVE, rate_dps=rate_dps, position_deg=delta_deg, accel_dps2=accel_dps2)
+
+    def stop(self) -> None:
+        """Controlled stop (always sent, also while faulted)."""
+        self._command(TableMode.STOP, accel_dps2=self.stop_accel_dps2, check_faults=False)
+
+    def emergency_stop(self) -> None:
+        """Stop at the table's maximum deceleration (always sent)."""
+        self._command(TableMode.ESTOP, check_faults=False)
+
+    def _command(
+        self,
+        mode: TableMode,
+        *,
+        rate_dps: float = 0.0,
+        position_deg: float = 0.0,
+        accel_dps2: float = 0.0,
+        fault_reset: bool = False,
+        check_faults: bool = True,
+    ) -> None:
+        self._pump()
+        if check_faults and self.faults:
+            raise TableFaultError(self.faults, f"turntable faulted ({self.faults!r}); {mode.name} not sent, call enable() to reset")
+        if self._next_counter is None:
+            self._learn_counter()
+        counter = self._next_counter
+        signals = {
+            "Mode": int(mode),
+            "FaultReset": int(fault_reset),
+            "Counter": counter,
+            "RateDemand_dps": rate_dps,
+            "PositionDemand_deg": position_deg,
+            "AccelLimit_dps2": accel_dps2,
+        }
+        self._msg_command.encode(signals)  # raises before sending if a value is unrepresentable
+        self.counters.commands += 1
+        self._next_counter = (counter + 1) & 0xF  # also after a failure: the next command is new
+        max_iterations = int(math.ceil(self.ack_timeout_s / max(self.poll_interval_s, 1e-6))) * 4 + 16
+        for attempt in range(1 + self.ack_retries):
+            if attempt:
+                self.counters.retries += 1
+                self._event("ack_retry", self.faults, f"{mode.name} counter {counter} attempt {attempt + 1}")
+            self._send(self._msg_command, signals)  # the same counter on every attempt
+            deadline = self.clock.now() + self.ack_timeout_s
+            for _ in range(max_iterations):
+                self._pump()
+                st = self._state
+                if st is not None:
+                    if int(st["AckCounter"]) == counter:
+                        return
+                    if int(st["RejectReason"]) != 0 and int(st["RejectCounter"]) == counter:
+                        self._rejected(mode, int(st["RejectReason"]))
+                if self.clock.now() >= deadline:
+                    break
+                self.clock.sleep(self.poll_interval_s)
+        self.counters.ack_timeouts += 1
+        self._event("ack_timeout", self.faults, f"{mode.name} counter {counter}")
+        raise AckTimeout(
+            f"turntable did not acknowledge {mode.name} (counter {counter}) within "
+            f"{1 + self.ack_retries} x {self.ack_timeout_s} s"
+        )
+
+    def _rejected(self, mode: TableMode, reason_code: int) -> None:
+        reason = _REJECT_NAMES.get(reason_code, str(reason_code))
+        self.counters.rejections += 1
+        self._event("command_rejected", self.faults, f"{mode.name}: {reason}")
+        if reason in ("FAULTED", "INTERLOCK") and self.faults:
+            raise TableFaultError(self.faults, f"turntable rejected {mode.name}: {reason} ({self.faults!r})")
+        raise CommandRejected(reason, f"turntable rejected {mode.name}: {reason}")
+
+    def _learn_counter(self) -> None:
+        """Start after the table's last accepted counter, so a fresh driver's
+        first command is never mistaken for a retry."""
+        deadline = self.clock.now() + self.state_timeout_s
+        max_iterations = int(math.ceil(self.state_timeout_s / max(self.poll_interval_s, 1e-6))) * 4 + 16
+        for _ in range(max_iterations):
+            self._pump()
+            if self._state is not None:
+                self._next_counter = (int(self._state["AckCounter"]) + 1) & 0xF
+                return
+            if self.clock.now() >= deadline:
+                break
+            self.clock.sleep(self.poll_interval_s)
+        raise AckTimeout(f"no TT_State from the turntable within {self.state_timeout_s} s (is it powered and on this bus?)")
+
+    # ----------------------------------------------------------------- waiting helpers
+    def wait_until(self, predicate: Callable[[TableStatus], bool], timeout_s: float, raise_on_fault: bool = True) -> bool:
+        """Poll until ``predicate(status)`` holds; False on timeout. The waited-through
+        status records stay available to ``poll()``."""
+        deadline = self.clock.now() + timeout_s
+        max_iterations = int(math.ceil(timeout_s / max(self.poll_interval_s, 1e-6))) * 4 + 16
+        for _ in range(max_iterations):
+            self._pump()
+            if raise_on_fault and self.faults:
+                raise TableFaultError(self.faults)
+            if self._status is not None and predicate(self._status):
+                return True
+            if self.clock.now() >= deadline:
+                return False
+            self.clock.sleep(self.poll_interval_s)
+        return False
+
+    def wait_in_position(self, timeout_s: float) -> bool:
+        return self.wait_until(lambda s: s.in_position, timeout_s)
+
+    # ----------------------------------------------------------------- lifetime
+    def close(self) -> None:
+        self.stop_heartbeat()
+        if self._owns_bus:
+            self.bus.shutdown()
+
+    def __enter__(self) -> "Turntable920E":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

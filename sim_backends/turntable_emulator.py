@@ -1,0 +1,598 @@
+"""920E-class turntable emulator on a python-can bus, speaking the DBC protocol.
+
+The emulator is the truth of the table's motion: the IMU emulator integrates
+``motion_segments()``, the driver only ever sees the encoder through CAN.
+
+Motion is piecewise-constant angular acceleration, planned analytically when a
+command (or a fault) arrives and evaluated exactly at each frame time, so a
+lockstep run is deterministic for a seed and independent of the step size.
+
+Behaviour (the protocol is ``drivers/turntable_920e/turntable_920e.dbc``):
+
+- RATE: ramp from the current rate to the demand at the acceleration limit,
+  then hold it. The held rate carries the Table 10 rate error (relative, drawn
+  once per command, |error| <= 5e-5).
+- POSITION (absolute) goes the shortest way round (a 180 deg tie goes
+  positive); RELATIVE turns by the signed displacement as commanded, from the
+  angle at the moment the command is accepted. If the table is moving it first
+  brakes to rest at the move's acceleration, then runs a rest-to-rest
+  trapezoid (triangle when too short to reach the speed limit). The end point
+  carries the Table 10 settling error (|error| < 3 arcsec).
+- STOP: controlled ramp to rest at the command's acceleration (0: default).
+  ESTOP, interlock, overspeed, encoder and amplifier faults: ramp to rest at
+  the emergency deceleration. OFF: brake like ESTOP, then drive disabled.
+- Watchdog: after the first heartbeat, 0.5 s without one decelerates the table
+  to rest (emergency deceleration) and latches WATCHDOG. Motion commands are
+  only accepted while a heartbeat is alive and no fault is latched; OFF, STOP
+  and ESTOP are always accepted. ``FaultReset`` clears latched faults whose
+  cause has gone (the interlock only once closed, the watchdog only with a
+  live heartbeat).
+- A command whose counter equals the last accepted counter is a retry: it is
+  acknowledged again and not executed again.
+- Commands are processed at the start of ``step`` (at the previous step's
+  time); each accepted or rejected command is answered by an immediate
+  TT_State besides the periodic one.
+"""
+from __future__ import annotations
+
+import bisect
+import heapq
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from drivers.interfaces import TableFault, TableMode
+from drivers.turntable_920e.driver import (
+    REJECT_REASONS,
+    STATUS_TIMESTAMP_MODULUS_S,
+    load_dbc,
+)
+
+_DEG = math.pi / 180.0
+_ARCSEC = _DEG / 3600.0
+_MOTION_MODES = (TableMode.RATE, TableMode.POSITION, TableMode.RELATIVE)
+
+
+@dataclass
+class EmulatorCounters:
+    rx_frames: int = 0
+    rx_unknown_id: int = 0  # ids not in the DBC (other traffic on the bus)
+    rx_bad_dlc: int = 0
+    rx_dropped: int = 0  # injected drops and frames lost while bus-off
+    commands_accepted: int = 0
+    commands_rejected: int = 0
+    command_retries: int = 0  # repeated counter: re-acked, not re-executed
+    heartbeats: int = 0
+    tx_frames: int = 0
+    tx_dropped: int = 0  # injected drops and bus-off
+    tx_delayed: int = 0
+    tx_errors: int = 0  # bus.send raised
+
+
+@dataclass(frozen=True)
+class ExecutedCommand:
+    time_s: float
+    mode: TableMode
+    counter: int
+    rate_dps: float
+    position_deg: float
+    accel_dps2: float
+
+
+@dataclass
+class _FrameFaults:
+    """Per-message injected drop/delay budgets (message name -> count)."""
+
+    drop: dict = field(default_factory=dict)
+    delay: dict = field(default_factory=dict)  # name -> [delay_s, count]
+
+
+class TurntableEmulator:
+    """The table on ``bus`` (any python-can bus). Drive it with ``step`` (lockstep)
+    or ``run_realtime`` (a thread)."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        *,
+        seed: int = 0,
+        start_time_s: float = 0.0,
+        initial_angle_deg: float = 0.0,
+        status_rate_hz: float = 100.0,
+        state_rate_hz: float = 10.0,
+        max_rate_dps: float = 200.0,
+        max_accel_dps2: float = 200.0,
+        default_accel_dps2: float = 50.0,
+        emergency_decel_dps2: float = 200.0,
+        overspeed_dps: float = 220.0,
+        watchdog_timeout_s: float = 0.5,
+        rate_accuracy_rel: float = 5e-5,
+        position_accuracy_arcsec: float = 2.5,  # Table 10 ±3": margin for encoder quantisation
+        encoder_resolution_deg: float = 1e-4,
+        max_history_s: float = 600.0,
+    ):
+        self.bus = bus
+        self.db = load_dbc()
+        self._msg_command = self.db.get_message_by_name("TT_Command")
+        self._msg_heartbeat = self.db.get_message_by_name("TT_Heartbeat")
+        self._msg_status = self.db.get_message_by_name("TT_Status")
+        self._msg_state = self.db.get_message_by_name("TT_State")
+        self.rng = np.random.default_rng(seed)
+        self.counters = EmulatorCounters()
+        self.executed: deque[ExecutedCommand] = deque(maxlen=1000)
+
+        self.status_period_s = 1.0 / status_rate_hz
+        self.state_period_s = 1.0 / state_rate_hz
+        self.max_rate = max_rate_dps * _DEG
+        self.max_accel = max_accel_dps2 * _DEG
+        self.default_accel = default_accel_dps2 * _DEG
+        self.emergency_decel = emergency_decel_dps2 * _DEG
+        self.overspeed = overspeed_dps * _DEG
+        self.watchdog_timeout_s = watchdog_timeout_s
+        self.rate_accuracy_rel = rate_accuracy_rel
+        self.position_accuracy = position_accuracy_arcsec * _ARCSEC
+        self.encoder_resolution_deg = encoder_resolution_deg
+        self.max_history_s = max_history_s
+
+        self._t = float(start_time_s)
+        # motion pieces [t_start, angle, rate, accel] (rad); the last one runs on forever
+        self._seg_t: list[float] = [self._t]
+        self._seg: list[tuple[float, float, float, float]] = [(self._t, initial_angle_deg * _DEG, 0.0, 0.0)]
+        self._history_floor_s = self._t  # motion_segments may not ask before this
+        self._arrival_s = math.inf  # end of the current position move
+
+        self.mode = TableMode.OFF
+        self.faults = TableFault.NONE
+        self.interlock_open = False
+        self._ack_counter = 0
+        self._accepted_any = False
+        self._reject_counter = 0
+        self._reject_reason = 0
+        self._state_counter = 0
+        self._last_heartbeat_s = -math.inf
+        self._heartbeat_armed = False
+        self._watchdog_tripped = False
+
+        self._k_status = math.floor(self._t / self.status_period_s) + 1
+        self._k_state = math.floor(self._t / self.state_period_s) + 1
+        self._timers: list[tuple[float, int, object]] = []  # heap (time, seq, callback)
+        self._timer_seq = 0
+        self._bus_off_until_s = -math.inf
+        self._encoder_offset_deg = 0.0
+        self._encoder_glitch_until_s = -math.inf
+        self.tx_faults = _FrameFaults()
+        self.rx_faults = _FrameFaults()
+        self.tx_drop_probability = 0.0
+        self.rx_drop_probability = 0.0
+
+    # ----------------------------------------------------------------- queries
+    @property
+    def time_s(self) -> float:
+        return self._t
+
+    @property
+    def heartbeat_alive(self) -> bool:
+        return self._heartbeat_armed and self._t - self._last_heartbeat_s < self.watchdog_timeout_s
+
+    @property
+    def in_position(self) -> bool:
+        return self.mode in (TableMode.POSITION, TableMode.RELATIVE) and self._t >= self._arrival_s
+
+    def angle_rate(self, t_s: float | None = None) -> tuple[float, float]:
+        """True (continuous, unwrapped) angle in rad and rate in rad/s at ``t_s`` (default now)."""
+        t = self._t if t_s is None else t_s
+        i = max(bisect.bisect_right(self._seg_t, t) - 1, 0)
+        t0, a0, w0, acc = self._seg[i]
+        tau = t - t0
+        return a0 + w0 * tau + 0.5 * acc * tau * tau, w0 + acc * tau
+
+    def motion_segments(self, t0_s: float, t1_s: float) -> np.ndarray:
+        """Truth motion over [t0, t1] as (K, 4) float64 rows
+        [t_start_s, angle_rad, rate_rad_s, accel_rad_s2]; the first row starts at or
+        before t0, rows are sorted, the last starts at or before t1. Angles are
+        continuous (not wrapped). Only the past is truth: t1 must not exceed
+        ``time_s``. History older than t0 is trimmed afterwards."""
+        if t1_s < t0_s:
+            raise ValueError(f"motion_segments: t1 {t1_s} before t0 {t0_s}")
+        if t1_s > self._t + 1e-9:
+            raise ValueError(f"motion_segments: t1 {t1_s} s is beyond the emulator time {self._t} s (step first)")
+        if t0_s < self._history_floor_s - 1e-12:
+            raise ValueError(f"motion_segments: t0 {t0_s} s is older than the kept history ({self._history_floor_s} s)")
+        first = max(bisect.bisect_right(self._seg_t, t0_s) - 1, 0)
+        last = bisect.bisect_right(self._seg_t, t1_s)
+        out = np.array(self._seg[first:last], dtype=np.float64).reshape(-1, 4)
+        self._trim(t0_s)
+        return out
+
+    # ----------------------------------------------------------------- fault injection
+    def set_interlock(self, open_: bool) -> None:
+        """Open (True) or close the safety interlock now. Opening stops the table."""
+        self.interlock_open = bool(open_)
+        if open_:
+            self._trip(TableFault.INTERLOCK_OPEN)
+
+    def inject_overspeed(self, runaway_accel_dps2: float | None = None) -> None:
+        """The drive runs away from now: the rate grows until the overspeed
+        monitor trips (OVERSPEED latched, emergency stop)."""
+        accel = (runaway_accel_dps2 * _DEG) if runaway_accel_dps2 else self.emergency_decel
+        _, w = self.angle_rate()
+        sign = 1.0 if w >= 0 else -1.0
+        if abs(w) >= self.overspeed:
+            self._trip(TableFault.OVERSPEED)
+            return
+        target = sign * (self.overspeed + 10 * _DEG)
+        self._replan_rate(target, accel)
+        t_cross = self._t + (self.overspeed - abs(w)) / accel
+        self._add_timer(t_cross, lambda: self._trip(TableFault.OVERSPEED))
+
+    def inject_encoder_glitch(self, offset_deg: float = 0.5, duration_s: float = 0.05) -> None:
+        """Reported angle jumps by ``offset_deg`` for ``duration_s``; the drive
+        detects it, latches ENCODER and stops."""
+        self._encoder_offset_deg = offset_deg
+        self._encoder_glitch_until_s = self._t + duration_s
+        self._trip(TableFault.ENCODER)
+
+    def inject_amplifier_fault(self) -> None:
+        self._trip(TableFault.AMPLIFIER)
+
+    def inject_bus_off(self, duration_s: float) -> None:
+        """Neither send nor receive for ``duration_s`` (received frames are lost)."""
+        self._bus_off_until_s = self._t + duration_s
+
+    def drop_tx(self, message_name: str, count: int = 1) -> None:
+        """Drop the next ``count`` frames of ``message_name`` the table sends."""
+        self.tx_faults.drop[message_name] = self.tx_faults.drop.get(message_name, 0) + count
+
+    def drop_rx(self, message_name: str, count: int = 1) -> None:
+        """Lose the next ``count`` received frames of ``message_name``."""
+        self.rx_faults.drop[message_name] = self.rx_faults.drop.get(message_name, 0) + count
+
+    def delay_tx(self, message_name: str, delay_s: float, count: int = 1) -> None:
+        """Send the next ``count`` frames of ``message_name`` ``delay_s`` late."""
+        self.tx_faults.delay[message_name] = [delay_s, count]
+
+    # ----------------------------------------------------------------- lockstep
+    def step(self, until_s: float) -> None:
+        """Process received frames, then advance to ``until_s`` emitting every
+        frame due on the way, stamped with its exact simulated time."""
+        self._process_rx()
+        if until_s < self._t:
+            return
+        for _ in range(10_000_000):  # bounded: each pass consumes one due item
+            t_status = self._k_status * self.status_period_s
+            t_state = self._k_state * self.state_period_s
+            t_watchdog = (
+                self._last_heartbeat_s + self.watchdog_timeout_s
+                if self._heartbeat_armed and not self._watchdog_tripped
+                else math.inf
+            )
+            t_timer = self._timers[0][0] if self._timers else math.inf
+            t_next = min(t_status, t_state, t_watchdog, t_timer)
+            if t_next > until_s:
+                break
+            self._t = max(self._t, t_next)
+            if t_watchdog <= t_next:  # faults first, so frames at the same instant show them
+                self._watchdog_tripped = True
+                self._trip(TableFault.WATCHDOG, mode=TableMode.STOP)
+            elif t_timer <= t_next:
+                _, _, callback = heapq.heappop(self._timers)
+                callback()
+            elif t_status <= t_next:
+                self._k_status += 1
+                self._send_status()
+            else:
+                self._k_state += 1
+                self._send_state()
+        self._t = until_s
+        if self._history_floor_s < self._t - self.max_history_s:
+            self._trim(self._t - self.max_history_s)
+
+    def run_realtime(self, stop_event: threading.Event, tick_s: float = 0.001) -> None:
+        """Run against the wall clock until ``stop_event`` is set (for a thread)."""
+        wall0 = time.monotonic()
+        sim0 = self._t
+        while not stop_event.is_set():
+            self.step(sim0 + time.monotonic() - wall0)
+            stop_event.wait(tick_s)
+
+    # ----------------------------------------------------------------- receive
+    def _process_rx(self) -> None:
+        for _ in range(100_000):  # bounded drain
+            try:
+                msg = self.bus.recv(timeout=0)
+            except can.CanError:
+                self.counters.rx_dropped += 1
+                continue
+            if msg is None:
+                return
+            self.counters.rx_frames += 1
+            if self._t < self._bus_off_until_s:
+                self.counters.rx_dropped += 1
+                continue
+            if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+                self.counters.rx_unknown_id += 1
+                continue
+            if msg.arbitration_id == self._msg_command.frame_id:
+                spec = self._msg_command
+            elif msg.arbitration_id == self._msg_heartbeat.frame_id:
+                spec = self._msg_heartbeat
+            else:
+                self.counters.rx_unknown_id += 1
+                continue
+            if len(msg.data) != spec.length:
+                self.counters.rx_bad_dlc += 1
+                continue
+            if self._consume_fault(self.rx_faults.drop, spec.name) or (
+                self.rx_drop_probability and self.rng.random() < self.rx_drop_probability
+            ):
+                self.counters.rx_dropped += 1
+                continue
+            signals = spec.decode(bytes(msg.data), decode_choices=False, scaling=True)
+            if spec is self._msg_heartbeat:
+                self.counters.heartbeats += 1
+                self._last_heartbeat_s = self._t
+                self._heartbeat_armed = True
+                self._watchdog_tripped = False
+            else:
+                self._on_command(signals)
+
+    def _on_command(self, sig: dict) -> None:
+        counter = int(sig["Counter"])
+        if self._accepted_any and counter == self._ack_counter:
+            self.counters.command_retries += 1  # a retry of what we already did: ack again only
+            self._send_state()
+            return
+        try:
+            mode = TableMode(int(sig["Mode"]))
+        except ValueError:
+            self._reject(counter, "BAD_MODE")
+            return
+        if sig["FaultReset"]:
+            self._reset_faults()
+        rate = float(sig["RateDemand_dps"]) * _DEG
+        position = float(sig["PositionDemand_deg"]) * _DEG
+        accel = float(sig["AccelLimit_dps2"]) * _DEG or self.default_accel
+        if mode in _MOTION_MODES:
+            if self.interlock_open:
+                self._reject(counter, "INTERLOCK")
+                return
+            if self.faults:
+                self._reject(counter, "FAULTED")
+                return
+            if not self.heartbeat_alive:
+                self._reject(counter, "NO_HEARTBEAT")
+                return
+            if abs(rate) > self.max_rate + 1e-12 or accel > self.max_accel + 1e-12:
+                self._reject(counter, "OUT_OF_RANGE")
+                return
+            if mode != TableMode.RATE and abs(rate) == 0.0:
+                self._reject(counter, "OUT_OF_RANGE")
+                return
+        self._accepted_any = True
+        self._ack_counter = counter
+        self._reject_reason = 0
+        self.counters.commands_accepted += 1
+        self.executed.append(
+            ExecutedCommand(self._t, mode, counter, rate / _DEG, position / _DEG, accel / _DEG)
+        )
+        self._execute(mode, rate, position, accel)
+        self._send_state()
+
+    def _reject(self, counter: int, reason: str) -> None:
+        self.counters.commands_rejected += 1
+        self._reject_counter = counter
+        self._reject_reason = REJECT_REASONS[reason]
+        self._send_state()
+
+    def _reset_faults(self) -> None:
+        keep = TableFault.NONE
+        if self.interlock_open:
+            keep |= TableFault.INTERLOCK_OPEN
+        if (self.faults & TableFault.WATCHDOG) and not self.heartbeat_alive:
+            keep |= TableFault.WATCHDOG
+        self.faults &= keep
+
+    # ----------------------------------------------------------------- motion planning
+    def _execute(self, mode: TableMode, rate: float, position: float, accel: float) -> None:
+        self.mode = mode
+        self._arrival_s = math.inf
+        if mode == TableMode.RATE:
+            self._replan_rate(rate * (1.0 + self._draw(self.rate_accuracy_rel)), accel)
+        elif mode == TableMode.STOP:
+            self._replan_rate(0.0, accel)
+        elif mode in (TableMode.ESTOP, TableMode.OFF):
+            self._replan_rate(0.0, self.emergency_decel)
+        else:
+            angle_now, _ = self.angle_rate()
+            pieces, t, angle_rest = self._brake_pieces(accel)
+            if mode == TableMode.POSITION:
+                # shortest way from where the table comes to rest; a 180° tie goes positive
+                delta = math.remainder(position - angle_rest, 2.0 * math.pi)
+                if delta == -math.pi:
+                    delta = math.pi
+            else:
+                delta = angle_now + position - angle_rest
+            delta += self._draw(self.position_accuracy)
+            pieces += self._move_pieces(t, angle_rest, delta, abs(rate), accel)
+            self._arrival_s = pieces[-1][0]
+            self._replace_future(pieces)
+
+    def _draw(self, limit: float) -> float:
+        """A Table 10 error: normal with sigma = limit/3, clipped at ±limit."""
+        if limit <= 0:
+            return 0.0
+        return float(np.clip(self.rng.normal(0.0, limit / 3.0), -limit, limit))
+
+    def _replan_rate(self, target_rate: float, accel: float) -> None:
+        angle, w = self.angle_rate()
+        pieces = [(self._t, angle, w, 0.0)]
+        dw = target_rate - w
+        if abs(dw) > 0:
+            duration = abs(dw) / accel
+            a = math.copysign(accel, dw)
+            pieces = [(self._t, angle, w, a)]
+            t_end = self._t + duration
+            pieces.append((t_end, angle + w * duration + 0.5 * a * duration * duration, target_rate, 0.0))
+        self._replace_future(pieces)
+
+    def _brake_pieces(self, accel: float) -> tuple[list, float, float]:
+        """Pieces bringing the table to rest from now; returns (pieces, t_rest, angle_rest)."""
+        angle, w = self.angle_rate()
+        if w == 0.0:
+            return [], self._t, angle
+        duration = abs(w) / accel
+        a = -math.copysign(accel, w)
+        angle_rest = angle + w * duration + 0.5 * a * duration * duration
+        return [(self._t, angle, w, a)], self._t + duration, angle_rest
+
+    @staticmethod
+    def _move_pieces(t0: float, angle0: float, delta: float, v: float, a: float) -> list:
+        """Rest-to-rest trapezoid (or triangle) of ``delta`` rad; ends with a rest piece."""
+        distance = abs(delta)
+        s = 1.0 if delta >= 0 else -1.0
+        if distance == 0.0:
+            return [(t0, angle0, 0.0, 0.0)]
+        if distance >= v * v / a:
+            t_acc = v / a
+            t_cruise = (distance - v * v / a) / v
+            peak = v
+        else:
+            t_acc = math.sqrt(distance / a)
+            t_cruise = 0.0
+            peak = a * t_acc
+        d_acc = 0.5 * a * t_acc * t_acc
+        pieces = [(t0, angle0, 0.0, s * a)]
+        t = t0 + t_acc
+        if t_cruise > 0:
+            pieces.append((t, angle0 + s * d_acc, s * peak, 0.0))
+            t += t_cruise
+        pieces.append((t, angle0 + s * (distance - d_acc), s * peak, -s * a))
+        pieces.append((t + t_acc, angle0 + delta, 0.0, 0.0))  # exact end point
+        return pieces
+
+    def _replace_future(self, pieces: list) -> None:
+        """Replace the plan from now on by ``pieces`` (the first starts now)."""
+        cut = bisect.bisect_left(self._seg_t, self._t)
+        del self._seg[cut:], self._seg_t[cut:]
+        for p in pieces:
+            if self._seg_t and p[0] <= self._seg_t[-1]:
+                self._seg.pop()
+                self._seg_t.pop()
+            if self._seg and p[2] == 0.0 and p[3] == 0.0 and self._seg[-1][2:] == (0.0, 0.0) and p[1] == self._seg[-1][1]:
+                continue  # still at rest at the same angle: one piece, not two
+            self._seg.append(tuple(float(x) for x in p))
+            self._seg_t.append(float(p[0]))
+
+    def _trim(self, t_keep_s: float) -> None:
+        """Forget pieces that end before ``t_keep_s`` (never the one in effect now)."""
+        t_keep_s = min(t_keep_s, self._t)
+        idx = bisect.bisect_right(self._seg_t, t_keep_s) - 1
+        if idx > 0:
+            del self._seg[:idx], self._seg_t[:idx]
+        self._history_floor_s = self._seg_t[0]  # any t0 from here on still has its piece
+
+    def _trip(self, fault: TableFault, mode: TableMode = TableMode.ESTOP) -> None:
+        """Latch ``fault`` and bring the table to rest at the emergency deceleration."""
+        self.faults |= fault
+        self.mode = mode
+        self._arrival_s = math.inf
+        # drop pending runaway timers: the stop supersedes them
+        self._timers = [tm for tm in self._timers if getattr(tm[2], "keep", False)]
+        heapq.heapify(self._timers)
+        self._replan_rate(0.0, self.emergency_decel)
+        self._send_state()
+
+    def _add_timer(self, t_s: float, callback, keep: bool = False) -> None:
+        if keep:
+            callback.keep = True
+        self._timer_seq += 1
+        heapq.heappush(self._timers, (t_s, self._timer_seq, callback))
+
+    # ----------------------------------------------------------------- transmit
+    def _timestamp_ms(self) -> float:
+        ticks = round(self._t * 1e4) % round(STATUS_TIMESTAMP_MODULUS_S * 1e4)
+        return ticks * 0.1
+
+    def _send_status(self) -> None:
+        angle, rate = self.angle_rate()
+        angle_deg = angle / _DEG
+        if self._t < self._encoder_glitch_until_s:
+            angle_deg += self._encoder_offset_deg
+        q = round(angle_deg / self.encoder_resolution_deg)  # encoder quantisation
+        angle_deg = (q * self.encoder_resolution_deg) % 360.0
+        if angle_deg > 359.9999:  # rounding at the wrap
+            angle_deg = 0.0
+        rate_dps = max(-838.8608, min(838.8607, rate / _DEG))
+        self._transmit(
+            self._msg_status,
+            {"Angle_deg": angle_deg, "Rate_dps": rate_dps, "TimeStamp_ms": self._timestamp_ms()},
+        )
+
+    def _send_state(self) -> None:
+        _, rate = self.angle_rate()
+        self._state_counter = (self._state_counter + 1) & 0xFF
+        f = self.faults
+        self._transmit(
+            self._msg_state,
+            {
+                "Mode": int(self.mode),
+                "InPosition": int(self.in_position),
+                "Fault_InterlockOpen": int(bool(f & TableFault.INTERLOCK_OPEN)),
+                "Fault_Overspeed": int(bool(f & TableFault.OVERSPEED)),
+                "Fault_Watchdog": int(bool(f & TableFault.WATCHDOG)),
+                "Fault_Encoder": int(bool(f & TableFault.ENCODER)),
+                "Fault_Amplifier": int(bool(f & TableFault.AMPLIFIER)),
+                "HeartbeatAlive": int(self.heartbeat_alive),
+                "Moving": int(rate != 0.0),
+                "AckCounter": self._ack_counter,
+                "RejectCounter": self._reject_counter,
+                "RejectReason": self._reject_reason,
+                "StateCounter": self._state_counter,
+                "TimeStamp_ms": self._timestamp_ms(),
+            },
+        )
+
+    @staticmethod
+    def _consume_fault(budget: dict, name: str) -> bool:
+        n = budget.get(name, 0)
+        if n > 0:
+            budget[name] = n - 1
+            return True
+        return False
+
+    def _transmit(self, spec, signals: dict) -> None:
+        if self._t < self._bus_off_until_s:
+            self.counters.tx_dropped += 1
+            return
+        if self._consume_fault(self.tx_faults.drop, spec.name) or (
+            self.tx_drop_probability and self.rng.random() < self.tx_drop_probability
+        ):
+            self.counters.tx_dropped += 1
+            return
+        msg = can.Message(
+            arbitration_id=spec.frame_id,
+            is_extended_id=False,
+            data=spec.encode(signals, scaling=True, strict=False),
+        )
+        delay = self.tx_faults.delay.get(spec.name)
+        if delay and delay[1] > 0:
+            delay[1] -= 1
+            self.counters.tx_delayed += 1
+            self._add_timer(self._t + delay[0], lambda m=msg: self._send_now(m), keep=True)
+            return
+        self._send_now(msg)
+
+    def _send_now(self, msg: can.Message) -> None:
+        if self._t < self._bus_off_until_s:
+            self.counters.tx_dropped += 1
+            return
+        try:
+            self.bus.send(msg, timeout=0)  # never block the simulated world on a slow reader
+            self.counters.tx_frames += 1
+        except can.CanError:
+            self.counters.tx_errors += 1
