@@ -134,9 +134,9 @@ def strapdown_block(state, dtheta, dv, dt, t0, out_every, out_phase, out):
         qx = nw * tx + nx * tw + ny * tz - nz * ty
         qy = nw * ty - nx * tz + ny * tw + nz * tx
         qz = nw * tz + nx * ty - ny * tx + nz * tw
-        if k % 64 == 63:
-            inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            qw, qx, qy, qz = qw * inv, qx * inv, qy * inv, qz * inv
+        # renormalise every sample: cheap, and the result does not depend on how samples are blocked
+        inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        qw, qx, qy, qz = qw * inv, qx * inv, qy * inv, qz * inv
 
         pdx, pdy, pdz = dx, dy, dz
         pvx, pvy, pvz = ax, ay, az
@@ -156,8 +156,7 @@ def strapdown_block(state, dtheta, dv, dt, t0, out_every, out_phase, out):
             out[rows, OUT_QZ] = qz
             rows += 1
 
-    inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    state[Q0], state[Q0 + 1], state[Q0 + 2], state[Q0 + 3] = qw * inv, qx * inv, qy * inv, qz * inv
+    state[Q0], state[Q0 + 1], state[Q0 + 2], state[Q0 + 3] = qw, qx, qy, qz
     state[V0], state[V0 + 1], state[V0 + 2] = ve, vn, 0.0
     state[LAT], state[LON], state[H] = lat, lon, h
     state[PREV_DTH], state[PREV_DTH + 1], state[PREV_DTH + 2] = pdx, pdy, pdz

@@ -13,8 +13,9 @@ exact for any dt, so its statistics do not depend on the sample rate; white
 noise increments n ~ N(0, N^2 dt) for ARW/VRW density N; and quantization
 of the accumulated output (residual carried, so it never drifts).
 
-Random numbers come from numpy's PCG64 seeded per run: a seed gives the same
-run every time.
+Random numbers come from numpy's PCG64 seeded per run, drawn in fixed chunks
+of 8192 samples x 12 streams, so a seed gives the same sample-by-sample noise
+whatever block sizes the caller uses (the fast path and the emulator agree).
 """
 from __future__ import annotations
 
@@ -115,20 +116,42 @@ class ImuErrorModel:
         self.g_resid = np.zeros(3)
         self.a_resid = np.zeros(3)
         self._none = np.zeros((0, 3))
+        self._buf = np.zeros((0, 12))
+        self._buf_pos = 0
         self._g_scale = np.vstack([s.gyro_scale_factor, s.gyro_scale_factor_asym])
         self._a_scale = np.vstack([s.accel_scale_factor, np.zeros(3)])
 
-    def _noise(self, n: int, sigma: float) -> np.ndarray:
-        return self.rng.standard_normal((n, 3)) * sigma if sigma > 0 else self._none
+    _CHUNK = 8192
+
+    def _standard_normals(self, n: int) -> np.ndarray:
+        """The next n rows of the 12-column noise stream (gyro white, accel white, gyro GM, accel GM)."""
+        parts, need = [], n
+        while need:
+            if self._buf_pos == len(self._buf):
+                self._buf = self.rng.standard_normal((self._CHUNK, 12))
+                self._buf_pos = 0
+            k = min(need, len(self._buf) - self._buf_pos)
+            parts.append(self._buf[self._buf_pos : self._buf_pos + k])
+            self._buf_pos += k
+            need -= k
+        return parts[0] if len(parts) == 1 else np.vstack(parts)
 
     def apply(self, dtheta: np.ndarray, dv: np.ndarray) -> None:
         """Corrupt a block of ideal increments in place."""
         s, n = self.spec, dtheta.shape[0]
         sqdt = math.sqrt(self.dt)
+        sigmas = (s.gyro_arw * sqdt, s.accel_vrw * sqdt, self._g_drive, self._a_drive)
+        if any(sigmas):
+            z = self._standard_normals(n)
+            g_white, a_white, g_drive, a_drive = (
+                np.ascontiguousarray(z[:, 3 * i : 3 * i + 3]) * sig if sig > 0 else self._none
+                for i, sig in enumerate(sigmas))
+        else:
+            g_white = a_white = g_drive = a_drive = self._none
         _apply(dtheta, self.dt, self._g_scale, s.gyro_installation, s.gyro_bias, self.g_gm, self._g_phi,
-               self.g_resid, s.gyro_quantization, self._noise(n, s.gyro_arw * sqdt), self._noise(n, self._g_drive))
+               self.g_resid, s.gyro_quantization, g_white, g_drive)
         _apply(dv, self.dt, self._a_scale, s.accel_misalignment, s.accel_bias, self.a_gm, self._a_phi,
-               self.a_resid, s.accel_quantization, self._noise(n, s.accel_vrw * sqdt), self._noise(n, self._a_drive))
+               self.a_resid, s.accel_quantization, a_white, a_drive)
 
 
 __all__ = ["ImuErrorModel", "load_imu_spec", "PRESETS", "SpecError"]
