@@ -24,7 +24,7 @@ from sim_backends.simulation import SimulationConfig
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--hours", type=float, default=1.0)
-    ap.add_argument("--block-s", type=float, default=0.1, help="IMU block length (0.1 s = 20 samples at 200 Hz)")
+    ap.add_argument("--block-s", type=float, default=1.0, help="IMU block length (1 s = 200 samples at 200 Hz)")
     ap.add_argument("--json", action="store_true")
     opts = ap.parse_args()
     cfg = SimulationConfig(load_imu_spec("harbin-fog"), RotationScheme("eight-sequence", math.radians(7), math.radians(0.7)),
@@ -35,9 +35,14 @@ def main() -> int:
         loop = NavLoop(NavLoopConfig(cfg.lat_rad, cfg.lon_rad, imu_rate_hz=200.0, align_s=align))
         if not align:
             loop.start_from(MemoryFeed(cfg).true_state(), 0.0)
-        received = []
-        loop.subscribe(received.extend)
-        # warm-up compiles the kernels outside the timing
+        received = [0]
+        loop.subscribe(lambda sols: received.__setitem__(0, received[0] + len(sols)))  # count, keep nothing
+        # warm-up: load the compiled kernels outside the timing
+        warm = NavLoop(NavLoopConfig(cfg.lat_rad, cfg.lon_rad, imu_rate_hz=200.0, align_s=0.0))
+        warm.start_from(MemoryFeed(cfg).true_state(), 0.0)
+        for b in blocks[:3]:
+            warm.on_table(b.table)
+            warm.on_imu(b.imu)
         t0 = time.perf_counter()
         for b in blocks:
             loop.on_table(b.table)
@@ -46,7 +51,7 @@ def main() -> int:
         wall = time.perf_counter() - t0
         samples = sum(len(b.imu) for b in blocks)
         results[label] = {"samples": samples, "wall_s": round(wall, 3), "samples_per_s": round(samples / wall),
-                          "solutions": len(received), "max_block_wall_ms": round(loop.stats.max_block_wall_s * 1e3, 3)}
+                          "solutions": received[0], "max_block_wall_ms": round(loop.stats.max_block_wall_s * 1e3, 3)}
     if opts.json:
         print(json.dumps(results, indent=2))
     else:

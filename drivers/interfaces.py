@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import enum
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -260,7 +260,7 @@ class NavSolution:
     position_error_north_m: float = float("nan")
     position_error_east_m: float = float("nan")
     status: NavStatus = NavStatus.NONE
-    extra: dict = field(default_factory=dict)
+    table_angle_rad: float = float("nan")  # the table angle used for the ship attitude
 
     @property
     def position_error_horizontal_m(self) -> float:

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -32,7 +31,6 @@ from drivers.interfaces import GpsFix, ImuBlock, NavSolution, NavStatus, TableSt
 from nav import earth, strapdown
 from nav.alignment import Aligner, AlignmentResult, FineAlignmentConfig
 from nav.calibration import ImuCalibration
-from nav.rotation import body_euler
 
 
 @dataclass(frozen=True)
@@ -84,37 +82,41 @@ class NavStats:
 class _TableTrack:
     """Recent table statuses; the angle at any sample time, by interpolation or short extrapolation."""
 
-    def __init__(self, gap_s: float, extrapolate_s: float, keep: int = 4096):
-        self.t = deque(maxlen=keep)
-        self.angle = deque(maxlen=keep)  # unwrapped
-        self.rate = deque(maxlen=keep)
+    def __init__(self, gap_s: float, extrapolate_s: float, keep: int = 1024):
+        self.t = np.zeros(0)
+        self.angle = np.zeros(0)  # unwrapped
+        self.rate = np.zeros(0)
+        self.keep = keep
         self.gap_s, self.extrapolate_s = gap_s, extrapolate_s
 
     def add(self, statuses: list[TableStatus]) -> None:
-        for s in statuses:
-            if self.t and s.time_s <= self.t[-1]:
-                continue  # stale or duplicate status
-            a = s.angle_rad
-            if self.angle:
-                prev = self.angle[-1]
-                a = prev + ((a - prev + math.pi) % (2.0 * math.pi) - math.pi)
-            self.t.append(s.time_s)
-            self.angle.append(a)
-            self.rate.append(s.rate_rad_s)
+        if not statuses:
+            return
+        t = np.array([s.time_s for s in statuses])
+        a = np.array([s.angle_rad for s in statuses])
+        r = np.array([s.rate_rad_s for s in statuses])
+        if len(self.t) and t[0] <= self.t[-1]:  # a driver delivers in order; drop stale or repeated ones
+            keep = t > self.t[-1]
+            t, a, r = t[keep], a[keep], r[keep]
+            if not len(t):
+                return
+        prev = self.angle[-1] if len(self.angle) else a[0]
+        a = prev + np.cumsum((np.diff(np.concatenate([[prev], a])) + math.pi) % (2.0 * math.pi) - math.pi)
+        self.t = np.concatenate([self.t[-self.keep:], t])
+        self.angle = np.concatenate([self.angle[-self.keep:], a])
+        self.rate = np.concatenate([self.rate[-self.keep:], r])
 
     def angles_at(self, t: np.ndarray) -> tuple[np.ndarray, int, int]:
         """Angle at each time; counts of samples in a status gap (extrapolated) and stale."""
-        if not self.t:
+        if not len(self.t):
             return np.zeros_like(t), 0, len(t)
-        ts = np.fromiter(self.t, float, len(self.t))
-        an = np.fromiter(self.angle, float, len(self.angle))
+        ts, an = self.t, self.angle
         angle = np.interp(t, ts, an)
         ahead = t > ts[-1]
         extrapolated = stale = 0
-        if np.any(ahead):
-            horizon = np.minimum(t[ahead] - ts[-1], self.extrapolate_s)
-            angle[ahead] = an[-1] + self.rate[-1] * horizon
+        if ahead.any():
             lead = t[ahead] - ts[-1]
+            angle[ahead] = an[-1] + self.rate[-1] * np.minimum(lead, self.extrapolate_s)
             stale = int(np.count_nonzero(lead > self.extrapolate_s))
             extrapolated = int(np.count_nonzero(lead > self.gap_s)) - stale
         return angle, extrapolated, stale
@@ -272,47 +274,67 @@ class NavLoop:
         need = n // self.out_every + 2
         if self._out.shape[0] < need:
             self._out = np.empty((need, strapdown.OUT_COLUMNS))
-        # the kernel stamps rows by sample index: t0 + (k+1) dt; map rows back to device time below
-        rows, phase0 = 0, self._phase
+        phase0 = self._phase
         rows, self._phase = strapdown.strapdown_block(self.state, dtheta, dv, self.dt, 0.0, self.out_every,
                                                       self._phase, self._out)
         if rows == 0:
             return []
+        # the kernel counts samples; map its rows back to the samples (and device times) they belong to
         idx = (self.out_every - phase0 - 1) + self.out_every * np.arange(rows)
+        out = self._out[:rows]
+        ts, th = t[idx], angle[idx]
+        roll, pitch, heading = _body_euler_rows(out[:, strapdown.OUT_QW : strapdown.OUT_QZ + 1], th)
+        lat, lon = out[:, strapdown.OUT_LAT], out[:, strapdown.OUT_LON]
+        err_n, err_e, gps_missing = self._gps_errors(ts, lat, lon)
         status = NavStatus.NAVIGATING | table_flags
         if self.invalid:
             status |= NavStatus.INVALID
-        solutions = []
-        for r, k in enumerate(idx):
-            row = self._out[r]
-            ts = float(t[k])
-            q = row[strapdown.OUT_QW : strapdown.OUT_QZ + 1]
-            roll, pitch, heading = body_euler(q, float(angle[k]))
-            err_n, err_e, flags = self._gps_error(ts, row[strapdown.OUT_LAT], row[strapdown.OUT_LON])
-            solutions.append(NavSolution(
-                time_s=ts, lat_rad=float(row[strapdown.OUT_LAT]), lon_rad=float(row[strapdown.OUT_LON]),
-                height_m=float(self.state[strapdown.H_REF]),
-                vel_enu_mps=(float(row[strapdown.OUT_VE]), float(row[strapdown.OUT_VN]), 0.0),
-                roll_rad=roll, pitch_rad=pitch, heading_rad=heading,
-                position_error_north_m=err_n, position_error_east_m=err_e, status=status | flags,
-                extra={"table_angle_rad": float(angle[k] % (2 * math.pi))}))
-        return solutions
+        h = float(self.state[strapdown.H_REF])
+        with_gps, without_gps = status, status | NavStatus.GPS_MISSING
+        flags = [without_gps if missing else with_gps for missing in gps_missing]
+        cols = (ts, lat, lon, out[:, strapdown.OUT_VE], out[:, strapdown.OUT_VN], roll, pitch, heading, err_n, err_e,
+                np.mod(th, 2.0 * math.pi))
+        return [NavSolution(t_, la, lo, h, (ve, vn, 0.0), ro, pi, he, en, ee, fl, an)
+                for t_, la, lo, ve, vn, ro, pi, he, en, ee, an, fl in zip(*(c.tolist() for c in cols), flags)]
 
-    def _gps_error(self, ts: float, lat: float, lon: float):
+    def _gps_errors(self, ts: np.ndarray, lat: np.ndarray, lon: np.ndarray):
+        """North/east error of each row against the GPS reference, and which rows have none."""
         fix = self._gps
-        age = math.inf if fix is None or self._gps_offset_s is None else ts - (fix.time_s + self._gps_offset_s)
-        if not abs(age) <= self.cfg.gps_max_age_s:
-            if not self._gps_missing:
-                self._gps_missing = True
-                self._event(ts, "gps_missing", "GPS reference missing")
-            return math.nan, math.nan, NavStatus.GPS_MISSING
-        if self._gps_missing:
+        if fix is None or self._gps_offset_s is None:
+            age = np.full(len(ts), math.inf)
+        else:
+            age = ts - (fix.time_s + self._gps_offset_s)
+        ok = np.abs(age) <= self.cfg.gps_max_age_s
+        if not ok[-1] and not self._gps_missing:
+            self._gps_missing = True
+            self._event(float(ts[-1]), "gps_missing", "GPS reference missing")
+        elif ok[-1] and self._gps_missing:
             self._gps_missing = False
-            self._event(ts, "gps_back", "GPS reference back")
-        # the fix moved on by its velocity to the solution time
+            self._event(float(ts[-1]), "gps_back", "GPS reference back")
+        missing = ~ok
+        if not ok.any():
+            nan = np.full(len(ts), math.nan)
+            return nan, nan, missing
+        # the fix moved on by its velocity to each solution time
         r_m, r_n = earth.radii(fix.lat_rad)
-        ref_lat = fix.lat_rad + fix.vel_enu_mps[1] * age / r_m if math.isfinite(fix.vel_enu_mps[1]) else fix.lat_rad
-        ref_lon = (fix.lon_rad + fix.vel_enu_mps[0] * age / (r_n * math.cos(fix.lat_rad))
-                   if math.isfinite(fix.vel_enu_mps[0]) else fix.lon_rad)
+        ve, vn = (v if math.isfinite(v) else 0.0 for v in fix.vel_enu_mps[:2])
+        ref_lat = fix.lat_rad + vn * age / r_m
+        ref_lon = fix.lon_rad + ve * age / (r_n * math.cos(fix.lat_rad))
         north, east = earth.position_error_ne_m(lat, lon, ref_lat, ref_lon)
-        return float(north), float(east), NavStatus.NONE
+        return np.where(ok, north, math.nan), np.where(ok, east, math.nan), missing
+
+
+def _body_euler_rows(q: np.ndarray, table_angle: np.ndarray):
+    """Vectorised nav.rotation.body_euler: C_b_n = C_s_n Rz(theta)^T -> roll, pitch, heading."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    c, s = np.cos(table_angle), np.sin(table_angle)
+    # columns 0 and 1 of C_s_n, and row 2; C_b_n = C_s_n Rz(-theta) mixes columns 0 and 1 only
+    c00, c10, c20 = w * w + x * x - y * y - z * z, 2 * (x * y + w * z), 2 * (x * z - w * y)
+    c01, c11, c21 = 2 * (x * y - w * z), w * w - x * x + y * y - z * z, 2 * (y * z + w * x)
+    c22 = w * w - x * x - y * y + z * z
+    b01, b11, b21 = s * c00 + c * c01, s * c10 + c * c11, s * c20 + c * c21
+    b20 = c * c20 - s * c21
+    pitch = np.arcsin(np.clip(b21, -1.0, 1.0))
+    roll = np.arctan2(-b20, c22)
+    heading = np.mod(np.arctan2(b01, b11), 2.0 * math.pi)
+    return roll, pitch, heading

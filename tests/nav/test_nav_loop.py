@@ -58,7 +58,7 @@ def test_aligns_then_reports_the_ship_heading_not_the_imus():
     assert abs(math.degrees(loop.alignment.heading_rad) - 30.0) < 0.05
     assert sols[0].time_s == pytest.approx(600.1, abs=1e-6)  # 10 Hz output after a 600 s alignment
     # while the table turns through 0..270°, the reported ship heading stays 30°
-    angles = np.array([s.extra["table_angle_rad"] for s in sols])
+    angles = np.array([s.table_angle_rad for s in sols])
     assert np.ptp(angles) > math.radians(180)
     heading = np.array([math.degrees(s.heading_rad) for s in sols])
     assert np.max(np.abs(heading - 30.0)) < 0.06

@@ -1,0 +1,98 @@
+"""Runs a rotation scheme (sim_backends.motion.RotationScheme moves) on a turntable through its interface.
+
+Each move is commanded as a RELATIVE move from the table's actual angle to the
+ideal target (start angle + the scheme's cumulative moves), so settling
+errors never accumulate and the direction of a 180° move is the scheme's.
+Arrival is confirmed from the table status (within 3″ of the target, and
+InPosition); the dwell is timed from arrival. Deviations become events.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+from drivers.interfaces import Clock, Turntable
+
+ARRIVAL_TOLERANCE_RAD = math.radians(3.0 / 3600.0)
+
+
+@dataclass
+class SchemeEvent:
+    time_s: float
+    kind: str  # "arrived", "late", "off_target", "fault"
+    message: str
+    data: dict = field(default_factory=dict)
+
+
+def wrap_pi(x: float) -> float:
+    return (x + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class SchemeExecutor:
+    """Drive the scheme until ``end_time_s`` (clock time)."""
+
+    def __init__(self, table: Turntable, clock: Clock, moves_rad: tuple[float, ...], rate_rad_s: float,
+                 accel_rad_s2: float, dwell_s: float, on_event: Callable[[SchemeEvent], None] | None = None,
+                 check_interval_s: float = 0.1):
+        self.table, self.clock = table, clock
+        self.moves = moves_rad
+        self.rate, self.accel, self.dwell_s = rate_rad_s, accel_rad_s2, dwell_s
+        self.on_event = on_event
+        self.check_interval_s = check_interval_s
+        self.events: list[SchemeEvent] = []
+        self.moves_done = 0
+
+    def _event(self, kind: str, message: str, **data) -> None:
+        ev = SchemeEvent(self.clock.now(), kind, message, data)
+        self.events.append(ev)
+        if self.on_event:
+            self.on_event(ev)
+
+    def _move_time_s(self, delta: float) -> float:
+        d = abs(delta)
+        if d >= self.rate**2 / self.accel:
+            return d / self.rate + self.rate / self.accel
+        return 2.0 * math.sqrt(d / self.accel)
+
+    def _sleep_until(self, t_end: float) -> None:
+        while self.clock.now() < t_end - 1e-9:
+            self.clock.sleep(min(self.check_interval_s, t_end - self.clock.now()))
+
+    def run(self, end_time_s: float) -> None:
+        status = self.table.status()
+        target = status.angle_rad if status else 0.0
+        self._sleep_until(min(end_time_s, self.clock.now() + self.dwell_s))
+        i = 0
+        while self.clock.now() < end_time_s:
+            delta_ideal = self.moves[i % len(self.moves)]
+            target = target + delta_ideal
+            st = self.table.status()
+            delta = delta_ideal + wrap_pi(target - (st.angle_rad if st else 0.0) - delta_ideal)
+            self.table.move_relative(delta, self.rate, self.accel)
+            expected = self._move_time_s(delta)
+            t_cmd = self.clock.now()
+            self._sleep_until(min(end_time_s, t_cmd + expected))
+            arrived = self._wait_arrival(target, min(end_time_s, t_cmd + 2.0 * expected + 5.0))
+            if self.clock.now() >= end_time_s:
+                return
+            if not arrived:
+                st = self.table.status()
+                self._event("late", f"move {i + 1} not in position {2 * expected + 5:.1f} s after the command",
+                            angle_deg=math.degrees(st.angle_rad) if st else None)
+            self.moves_done += 1
+            self._sleep_until(min(end_time_s, self.clock.now() + self.dwell_s))
+            i += 1
+
+    def _wait_arrival(self, target: float, deadline: float) -> bool:
+        while True:
+            st = self.table.status()
+            if st is not None and st.in_position:
+                error = wrap_pi(st.angle_rad - target)
+                if abs(error) > ARRIVAL_TOLERANCE_RAD:
+                    self._event("off_target", f"in position {math.degrees(error) * 3600:+.2f}″ from the demand",
+                                error_arcsec=math.degrees(error) * 3600)
+                return True
+            if self.clock.now() >= deadline:
+                return False
+            self.clock.sleep(self.check_interval_s)
