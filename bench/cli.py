@@ -128,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true", help="print one JSON object")
     sim.add_argument("-o", "--output", help="decimated time series, .npz or .csv")
     sim.set_defaults(func=cmd_simulate)
+
+    from bench import devices
+    devices.add_parser(sub)
     return parser
 
 
