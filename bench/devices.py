@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 
+def _not_yet(args) -> int:
+    raise ValueError(f"devices {args.devices_verb}: not available yet")
+
+
 def add_parser(subparsers) -> None:
     devices = subparsers.add_parser("devices", help="run the device emulators, or check real devices")
-    verbs = devices.add_subparsers(dest="devices_verb", required=True, parser_class=type(subparsers._parser_class)
-                                   if False else subparsers._parser_class)
+    verbs = devices.add_subparsers(dest="devices_verb", required=True)
     for name in ("emulate", "check"):
-        p = verbs.add_parser(name)
-        p.set_defaults(func=lambda args: (_ for _ in ()).throw(NotImplementedError("devices: not available yet")))
+        verbs.add_parser(name).set_defaults(func=_not_yet)
