@@ -104,6 +104,43 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- run
+def _leg_list(text: str) -> tuple[int, ...]:
+    try:
+        legs = tuple(int(x) - 1 for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"legs: expected e.g. 1,3 — got {text!r}") from None
+    if not legs or min(legs) < 0:
+        raise argparse.ArgumentTypeError(f"legs: leg numbers start at 1 — got {text!r}")
+    return legs
+
+
+def cmd_run(args) -> int:
+    from pathlib import Path
+
+    from bench.campaign import load_campaign
+    from bench.runner import RunOptions, format_table, run_campaign
+
+    if args.resume:
+        summary_file = Path(args.resume) / "summary.json"
+        if not summary_file.exists():
+            raise CliError(f"resume: {args.resume} has no summary.json")
+    campaign = load_campaign(args.campaign)
+    if args.legs and max(args.legs) >= len(campaign.legs):
+        raise CliError(f"legs: the campaign has {len(campaign.legs)} legs")
+    run_dir = Path(args.resume or args.output or f"runs/{campaign.name}")
+    opts = RunOptions(virtual=not args.hardware, legs=args.legs, duration_override_s=args.duration_override,
+                      seed=args.seed, run_dir=run_dir, resume=bool(args.resume))
+    summary = run_campaign(campaign, opts)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(format_table(summary["legs"]))
+        print(f"summary: {run_dir / 'summary.json'}")
+    statuses = {leg["status"] for leg in summary["legs"]}
+    return 0 if statuses <= {"ok"} else (130 if "aborted" in statuses else 1)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="bench", description="RSINS test bench")
     sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
@@ -128,6 +165,19 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true", help="print one JSON object")
     sim.add_argument("-o", "--output", help="decimated time series, .npz or .csv")
     sim.set_defaults(func=cmd_simulate)
+
+    run = sub.add_parser("run", help="run a campaign on the virtual bench (default) or on hardware")
+    run.add_argument("campaign", help="campaign TOML, e.g. bench/campaigns/paper-experiment.toml")
+    mode = run.add_mutually_exclusive_group()
+    mode.add_argument("--virtual", action="store_true", help="lockstep simulated time (default)")
+    mode.add_argument("--hardware", action="store_true", help="the configured real devices, real time")
+    run.add_argument("--legs", type=_leg_list, help="legs to run, e.g. 1,3")
+    run.add_argument("--duration-override", type=_duration, help="every leg's duration, e.g. 2h")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("-o", "--output", help="run directory (default runs/CAMPAIGN)")
+    run.add_argument("--resume", metavar="RUN_DIR", help="continue a run: legs already ok are not repeated")
+    run.add_argument("--json", action="store_true")
+    run.set_defaults(func=cmd_run)
 
     from bench import devices
     devices.add_parser(sub)

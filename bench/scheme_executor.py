@@ -30,16 +30,18 @@ def wrap_pi(x: float) -> float:
 
 
 class SchemeExecutor:
-    """Drive the scheme until ``end_time_s`` (clock time)."""
+    """Drive the scheme until ``end_time_s`` (clock time) or until ``should_stop()`` says so."""
 
     def __init__(self, table: Turntable, clock: Clock, moves_rad: tuple[float, ...], rate_rad_s: float,
                  accel_rad_s2: float, dwell_s: float, on_event: Callable[[SchemeEvent], None] | None = None,
-                 check_interval_s: float = 0.1):
+                 check_interval_s: float = 0.1, should_stop: Callable[[], bool] = lambda: False):
         self.table, self.clock = table, clock
         self.moves = moves_rad
         self.rate, self.accel, self.dwell_s = rate_rad_s, accel_rad_s2, dwell_s
         self.on_event = on_event
         self.check_interval_s = check_interval_s
+        self.should_stop = should_stop
+        self.stopped = False
         self.events: list[SchemeEvent] = []
         self.moves_done = 0
 
@@ -56,15 +58,20 @@ class SchemeExecutor:
         return 2.0 * math.sqrt(d / self.accel)
 
     def _sleep_until(self, t_end: float) -> None:
-        while self.clock.now() < t_end - 1e-9:
+        while self.clock.now() < t_end - 1e-9 and not self._stop_requested():
             self.clock.sleep(min(self.check_interval_s, t_end - self.clock.now()))
+
+    def _stop_requested(self) -> bool:
+        if not self.stopped and self.should_stop():
+            self.stopped = True
+        return self.stopped
 
     def run(self, end_time_s: float) -> None:
         status = self.table.status()
         target = status.angle_rad if status else 0.0
         self._sleep_until(min(end_time_s, self.clock.now() + self.dwell_s))
         i = 0
-        while self.clock.now() < end_time_s:
+        while self.clock.now() < end_time_s and not self._stop_requested():
             delta_ideal = self.moves[i % len(self.moves)]
             target = target + delta_ideal
             st = self.table.status()
@@ -74,7 +81,7 @@ class SchemeExecutor:
             t_cmd = self.clock.now()
             self._sleep_until(min(end_time_s, t_cmd + expected))
             arrived = self._wait_arrival(target, min(end_time_s, t_cmd + 2.0 * expected + 5.0))
-            if self.clock.now() >= end_time_s:
+            if self.clock.now() >= end_time_s or self._stop_requested():
                 return
             if not arrived:
                 st = self.table.status()
@@ -93,6 +100,6 @@ class SchemeExecutor:
                     self._event("off_target", f"in position {math.degrees(error) * 3600:+.2f}″ from the demand",
                                 error_arcsec=math.degrees(error) * 3600)
                 return True
-            if self.clock.now() >= deadline:
+            if self.clock.now() >= deadline or self._stop_requested():
                 return False
             self.clock.sleep(self.check_interval_s)

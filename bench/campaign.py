@@ -1,0 +1,207 @@
+"""Campaign files: site, devices, IMU, alignment, logging and a list of legs (TOML, validated on load).
+
+Every error is one line naming the field and the reason, raised before any
+device is touched. Example: ``bench/campaigns/paper-experiment.toml``.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from bench.units import UnitError, parse_duration_s
+from nav.imu_spec import ImuErrors, SpecError
+from sim_backends.imu_errors import load_imu_spec
+from sim_backends.motion import SCHEMES
+from sim_backends.simulation import IMU_RATE_MAX_HZ, IMU_RATE_MIN_HZ, TABLE_RATE_MAX_DPS, TABLE_RATE_MIN_DPS
+
+TABLE_MAX_ACCEL_DPS2 = 100.0  # the driver's acceleration limit (drivers/turntable_920e TurntableLimits)
+TABLE_MIN_ACCEL_DPS2 = 0.1
+DEFAULT_POSITIONS_DEG = (0.0, 90.0, 180.0, 270.0)
+ON_FAULT = ("abort", "skip-leg", "retry")
+
+
+class CampaignError(ValueError):
+    """Invalid campaign file; the message names the field."""
+
+
+@dataclass(frozen=True)
+class Leg:
+    index: int
+    rate_dps: float
+    accel_dps2: float
+    dwell_s: float
+    duration_s: float
+    scheme: str = "eight-sequence"
+    positions_deg: tuple[float, ...] = DEFAULT_POSITIONS_DEG
+    imu: ImuErrors | None = None  # error spec for the virtual bench
+    imu_spec: str = ""
+
+    @property
+    def label(self) -> str:
+        return f"leg {self.index + 1} ({self.rate_dps:g} °/s)"
+
+
+@dataclass(frozen=True)
+class Campaign:
+    name: str
+    path: str
+    text: str  # the file as loaded, for the log's metadata
+    lat_deg: float
+    lon_deg: float
+    height_m: float
+    heading_deg: float
+    imu_rate_hz: float
+    alignment_s: float
+    legs: tuple[Leg, ...]
+    on_fault: str = "abort"
+    retries: int = 1
+    raw_serial_log: bool = False
+    devices: dict = field(default_factory=dict)
+    description: str = ""
+
+
+_TOP = {"name", "description", "on_fault", "retries", "site", "imu", "alignment", "logging", "devices", "legs"}
+_SITE = {"lat_deg", "lon_deg", "height_m", "heading_deg"}
+_IMU = {"rate_hz", "spec"}
+_ALIGN = {"duration"}
+_LOG = {"raw_serial"}
+_LEG = {"rate_dps", "accel_dps2", "dwell_s", "duration", "scheme", "positions_deg", "imu_spec"}
+
+
+def _check_keys(table, allowed: set, where: str) -> None:
+    if not isinstance(table, dict):
+        raise CampaignError(f"{where}: expected a table")
+    for key in table:
+        if key not in allowed:
+            raise CampaignError(f"{where + '.' if where else ''}{key}: unknown field; known: {', '.join(sorted(allowed))}")
+
+
+def _number(table: dict, key: str, where: str, default=None, minimum=None, maximum=None, positive=False) -> float:
+    name = f"{where}.{key}"
+    if key not in table:
+        if default is None:
+            raise CampaignError(f"{name}: missing")
+        return default
+    v = table[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        unit_hint = " (the unit is in the field name)" if isinstance(v, str) else ""
+        raise CampaignError(f"{name}: expected a number, got {type(v).__name__}{unit_hint}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise CampaignError(f"{name}: must be finite")
+    if positive and v <= 0:
+        raise CampaignError(f"{name}: must be > 0, got {v:g}")
+    if minimum is not None and v < minimum:
+        raise CampaignError(f"{name}: {v:g} below {minimum:g}")
+    if maximum is not None and v > maximum:
+        raise CampaignError(f"{name}: {v:g} above {maximum:g}")
+    return v
+
+
+def _duration(table: dict, key: str, where: str, default: str | None = None) -> float:
+    name = f"{where}.{key}"
+    if key not in table and default is None:
+        raise CampaignError(f"{name}: missing (e.g. \"72h\")")
+    v = table.get(key, default)
+    if isinstance(v, bool):
+        raise CampaignError(f"{name}: expected a duration like \"72h\"")
+    if isinstance(v, (int, float)):
+        v = f"{v}s"
+    try:
+        return parse_duration_s(v)
+    except UnitError as exc:
+        raise CampaignError(f"{name}: {exc}") from None
+
+
+def _imu(spec_text: str, name: str, base_dir: Path) -> ImuErrors:
+    path = Path(spec_text)
+    if not path.is_absolute() and path.suffix == ".toml":
+        path = base_dir / path
+    try:
+        return load_imu_spec(path if path.suffix == ".toml" else spec_text)
+    except SpecError as exc:
+        raise CampaignError(f"{name}: {exc}") from None
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise CampaignError(f"campaign: cannot read {path}: {exc.strerror}") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise CampaignError(f"campaign: {path} is not valid TOML: {exc}") from None
+    return campaign_from_dict(doc, str(path), text, path.parent)
+
+
+def campaign_from_dict(doc: dict, path: str = "<campaign>", text: str = "", base_dir: Path = Path(".")) -> Campaign:
+    _check_keys(doc, _TOP, "")
+    site = doc.get("site", {})
+    _check_keys(site, _SITE, "site")
+    imu = doc.get("imu", {})
+    _check_keys(imu, _IMU, "imu")
+    align = doc.get("alignment", {})
+    _check_keys(align, _ALIGN, "alignment")
+    logging = doc.get("logging", {})
+    _check_keys(logging, _LOG, "logging")
+    on_fault = doc.get("on_fault", "abort")
+    if on_fault not in ON_FAULT:
+        raise CampaignError(f"on_fault: {on_fault!r}; choose one of {', '.join(ON_FAULT)}")
+    retries = doc.get("retries", 1)
+    if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
+        raise CampaignError("retries: expected an integer >= 0")
+    raw_serial = logging.get("raw_serial", False)
+    if not isinstance(raw_serial, bool):
+        raise CampaignError("logging.raw_serial: expected true or false")
+    devices = doc.get("devices", {})
+    if not isinstance(devices, dict):
+        raise CampaignError("devices: expected a table")
+
+    lat = _number(site, "lat_deg", "site", default=45.7, minimum=-89.9, maximum=89.9)
+    default_spec = imu.get("spec", "harbin-fog")
+    if not isinstance(default_spec, str):
+        raise CampaignError("imu.spec: expected a preset name or a .toml path")
+    imu_rate = _number(imu, "rate_hz", "imu", default=200.0, minimum=IMU_RATE_MIN_HZ, maximum=IMU_RATE_MAX_HZ)
+    default_imu = _imu(default_spec, "imu.spec", base_dir)
+
+    raw_legs = doc.get("legs")
+    if not isinstance(raw_legs, list) or not raw_legs:
+        raise CampaignError("legs: expected at least one [[legs]] table")
+    legs = []
+    for i, leg in enumerate(raw_legs):
+        where = f"legs[{i}]"
+        _check_keys(leg, _LEG, where)
+        spec_text = leg.get("imu_spec", default_spec)
+        if not isinstance(spec_text, str):
+            raise CampaignError(f"{where}.imu_spec: expected a preset name or a .toml path")
+        leg_imu = _imu(spec_text, f"{where}.imu_spec", base_dir) if "imu_spec" in leg else default_imu
+        rate = _number(leg, "rate_dps", where, minimum=TABLE_RATE_MIN_DPS, maximum=TABLE_RATE_MAX_DPS)
+        imu_range = math.degrees(leg_imu.gyro_range)
+        if rate > imu_range:
+            raise CampaignError(f"{where}.rate_dps: {rate:g} °/s beyond the IMU's ±{imu_range:g} °/s range")
+        accel = _number(leg, "accel_dps2", where, minimum=TABLE_MIN_ACCEL_DPS2, maximum=TABLE_MAX_ACCEL_DPS2)
+        dwell = _number(leg, "dwell_s", where, default=45.0, positive=True)
+        duration = _duration(leg, "duration", where)
+        scheme = leg.get("scheme", "eight-sequence")
+        if scheme not in SCHEMES or scheme in ("none", "continuous"):
+            raise CampaignError(f"{where}.scheme: {scheme!r}; choose eight-sequence or back-and-forth")
+        positions = leg.get("positions_deg", list(DEFAULT_POSITIONS_DEG))
+        if (not isinstance(positions, list)
+                or [float(p) if isinstance(p, (int, float)) and not isinstance(p, bool) else None
+                    for p in positions] != list(DEFAULT_POSITIONS_DEG)):
+            raise CampaignError(f"{where}.positions_deg: only the four orthogonal positions [0, 90, 180, 270] "
+                                "are supported")
+        legs.append(Leg(i, rate, accel, dwell, duration, scheme, DEFAULT_POSITIONS_DEG, leg_imu, spec_text))
+    return Campaign(
+        name=str(doc.get("name", Path(path).stem)), path=path, text=text,
+        lat_deg=lat, lon_deg=_number(site, "lon_deg", "site", default=126.6, minimum=-180.0, maximum=360.0),
+        height_m=_number(site, "height_m", "site", default=0.0, minimum=-500.0, maximum=10000.0),
+        heading_deg=_number(site, "heading_deg", "site", default=0.0, minimum=-360.0, maximum=360.0),
+        imu_rate_hz=imu_rate, alignment_s=_duration(align, "duration", "alignment", default="10m"),
+        legs=tuple(legs), on_fault=on_fault, retries=retries, raw_serial_log=raw_serial, devices=devices,
+        description=str(doc.get("description", "")),
+    )

@@ -1,0 +1,276 @@
+"""`bench run`: a campaign's legs on the virtual bench (lockstep) or on hardware (real time).
+
+Per leg: device check, table to 0°, alignment while the scheme already runs,
+free-inertial navigation for the leg's duration, controlled stop, leg summary.
+A RUN_DIR holds one log per leg and ``summary.json`` (rewritten after every
+leg, so ``--resume`` knows what is finished). SIGINT/SIGTERM stop the table
+in a controlled way and mark the leg ``aborted``; a second SIGINT forces an
+emergency stop.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from bench.campaign import Campaign, Leg
+from bench.scheme_executor import SchemeExecutor
+from drivers.interfaces import NavSolution, TurntableError
+from nav import earth
+from nav.loop import NavLoopConfig
+from sim_backends.motion import RotationScheme
+
+SUMMARY = "summary.json"
+
+
+@dataclass
+class LegStats:
+    """Streaming summary of a leg's solutions (nothing per sample is kept)."""
+
+    site_lat_rad: float | None = None  # truth (virtual bench only)
+    site_lon_rad: float | None = None
+    nav_start_s: float | None = None
+    solutions: int = 0
+    max_error_m: float = 0.0
+    final_error_m: float = math.nan
+    max_truth_error_m: float = 0.0
+    final_truth_error_m: float = math.nan
+    last_time_s: float = math.nan
+    invalid: bool = False
+
+    def add(self, sols: list[NavSolution]) -> None:
+        if not sols:
+            return
+        if self.nav_start_s is None:
+            self.nav_start_s = sols[0].time_s
+        for s in sols:
+            err = math.hypot(s.position_error_north_m, s.position_error_east_m)
+            if math.isfinite(err):
+                self.max_error_m = max(self.max_error_m, err)
+                self.final_error_m = err
+        last = sols[-1]
+        self.last_time_s = last.time_s
+        self.solutions += len(sols)
+        if self.site_lat_rad is not None:
+            # truth errors at the block's last solution (errors change over minutes, not samples)
+            n, e = earth.position_error_ne_m(last.lat_rad, last.lon_rad, self.site_lat_rad, self.site_lon_rad)
+            err = float(math.hypot(n, e))
+            self.max_truth_error_m = max(self.max_truth_error_m, err)
+            self.final_truth_error_m = err
+
+
+@dataclass
+class RunOptions:
+    virtual: bool = True
+    legs: tuple[int, ...] | None = None  # 0-based indices
+    duration_override_s: float | None = None
+    seed: int = 0
+    run_dir: Path = Path("runs/latest")
+    resume: bool = False
+    tick_s: float = 1.0
+
+
+class StopRequest:
+    """SIGINT/SIGTERM once: controlled stop. SIGINT twice: emergency stop, now."""
+
+    def __init__(self):
+        self.count = 0
+        self.reason = ""
+        self.emergency_stop = lambda: None
+        self._old = {}
+
+    def __call__(self) -> bool:
+        return self.count > 0
+
+    def _handler(self, signum, frame):
+        self.count += 1
+        self.reason = signal.Signals(signum).name
+        if self.count >= 2:
+            self.emergency_stop()
+
+    def install(self) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handler)
+
+    def restore(self) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+class Progress:
+    """A live line on a terminal; a plain line every 10 % otherwise."""
+
+    def __init__(self, label: str, total_s: float, stream=sys.stderr):
+        self.label, self.total_s, self.stream = label, total_s, stream
+        self.tty = stream.isatty()
+        self.wall0 = time.perf_counter()
+        self._last_wall = 0.0
+        self._last_decile = -1
+
+    def update(self, sim_s: float, table: str, error_m: float) -> None:
+        wall = time.perf_counter() - self.wall0
+        frac = min(1.0, sim_s / self.total_s) if self.total_s else 1.0
+        rtf = sim_s / wall if wall > 0 else 0.0
+        eta = (self.total_s - sim_s) / rtf if rtf > 0 else math.inf
+        line = (f"{self.label}: {frac * 100:5.1f}%  sim {sim_s / 3600:6.2f} h  wall {wall:6.1f} s  "
+                f"ETA {eta:5.0f} s  x{rtf:5.0f}  table {table}  error {error_m:8.1f} m")
+        if self.tty:
+            if wall - self._last_wall >= 0.2 or frac >= 1.0:
+                self.stream.write("\r" + line)
+                self.stream.flush()
+                self._last_wall = wall
+        elif int(frac * 10) != self._last_decile:
+            self._last_decile = int(frac * 10)
+            self.stream.write(line + "\n")
+            self.stream.flush()
+
+    def done(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+
+
+def _leg_scheme(leg: Leg) -> RotationScheme:
+    return RotationScheme(leg.scheme, math.radians(leg.rate_dps), math.radians(leg.accel_dps2), leg.dwell_s)
+
+
+def run_leg_virtual(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path: Path,
+                    stop: StopRequest, tick_s: float) -> dict:
+    from bench.virtual_bench import VirtualBench
+    from sim_backends.world import WorldConfig
+
+    lat, lon = math.radians(campaign.lat_deg), math.radians(campaign.lon_deg)
+    heading = math.radians(campaign.heading_deg)
+    world_cfg = WorldConfig(leg.imu, lat, lon, campaign.height_m, heading, campaign.imu_rate_hz, seed=seed)
+    nav_cfg = NavLoopConfig(lat, lon, campaign.height_m, campaign.imu_rate_hz, align_s=campaign.alignment_s)
+    wall0 = time.perf_counter()
+    bench = VirtualBench(world_cfg, nav_cfg, tick_s=tick_s)
+    stats = LegStats(site_lat_rad=lat, site_lon_rad=lon)
+    bench.nav.subscribe(stats.add)
+    total_s = campaign.alignment_s + duration_s
+    progress = Progress(leg.label, total_s)
+    bench.clock.on_tick.append(lambda now: progress.update(
+        now, _table_text(bench.table.status()), stats.final_error_m if stats.solutions else math.nan))
+    stop.emergency_stop = bench.table.emergency_stop
+    status, cause = "ok", ""
+    try:
+        scheme = _leg_scheme(leg)
+        table = bench.table
+        table.enable()
+        # table to 0° before the leg (the scheme's reference position)
+        table.move_absolute(0.0, scheme.rate_rad_s, scheme.accel_rad_s2)
+        table.wait_in_position(timeout_s=600.0)
+        executor = SchemeExecutor(table, bench.clock, scheme.moves_rad, scheme.rate_rad_s, scheme.accel_rad_s2,
+                                  scheme.dwell_s, should_stop=stop)
+        executor.run(bench.clock.now() + total_s)
+        table.stop()
+        if stop():
+            status, cause = "aborted", f"{stop.reason} at {bench.clock.now():.1f} s"
+    except TurntableError as exc:
+        status, cause = "failed", f"turntable: {exc}"
+    finally:
+        progress.done()
+        counters = bench.counters()
+        alignment = bench.nav.alignment
+        sim_s = bench.clock.now()
+        bench.close()
+    wall = time.perf_counter() - wall0
+    align = {}
+    if alignment is not None:
+        align = {"heading_deg": math.degrees(alignment.heading_rad),
+                 "heading_sigma_deg": math.degrees(alignment.heading_sigma_rad),
+                 "heading_error_deg": (math.degrees(alignment.heading_rad) - campaign.heading_deg + 180.0) % 360.0 - 180.0}
+    nav_s = 0.0 if stats.nav_start_s is None else stats.last_time_s - stats.nav_start_s
+    return {
+        "leg": leg.index + 1,
+        "rate_dps": leg.rate_dps,
+        "accel_dps2": leg.accel_dps2,
+        "dwell_s": leg.dwell_s,
+        "scheme": leg.scheme,
+        "imu_spec": leg.imu.name,
+        "duration_s": duration_s,
+        "navigated_s": nav_s,
+        "max_position_error_nmi": stats.max_error_m / earth.NMI_M,
+        "final_position_error_nmi": stats.final_error_m / earth.NMI_M,
+        "max_position_error_m": stats.max_error_m,
+        "truth": {"max_position_error_m": stats.max_truth_error_m, "final_position_error_m": stats.final_truth_error_m},
+        "alignment": align,
+        "counters": {
+            "crc_errors": counters.imu.get("crc_errors", 0),
+            "imu_gaps": counters.imu.get("sequence_gaps", 0),
+            "resyncs": counters.imu.get("resyncs", 0),
+            "gps_bad_sentences": counters.gps.get("bad_checksums", 0) + counters.gps.get("unparsed", 0),
+            "table_faults": len([e for e in getattr(bench.table, "events", []) if e.kind == "fault_raised"]),
+            "ack_retries": counters.table.get("retries", 0),
+        },
+        "wall_s": round(wall, 2),
+        "simulated_s": sim_s,
+        "real_time_factor": round(sim_s / wall, 1) if wall > 0 else None,
+        "status": status,
+        "cause": cause,
+        "log": str(log_path),
+    }
+
+
+def _table_text(status) -> str:
+    if status is None:
+        return "—"
+    return f"{status.mode.name} {math.degrees(status.angle_rad):6.2f}°"
+
+
+def _write_summary(run_dir: Path, summary: dict) -> None:
+    tmp = run_dir / (SUMMARY + ".tmp")
+    tmp.write_text(json.dumps(summary, indent=2))
+    os.replace(tmp, run_dir / SUMMARY)  # atomic: a crash never leaves half a summary
+
+
+def format_table(legs: list[dict]) -> str:
+    lines = ["rate °/s | accel °/s² | duration | max pos. error (nmi) | final pos. error (nmi) | status",
+             "---------|------------|----------|----------------------|------------------------|--------"]
+    for leg in legs:
+        lines.append(f"{leg['rate_dps']:8g} | {leg['accel_dps2']:10g} | {leg['duration_s'] / 3600:7.2f}h | "
+                     f"{leg['max_position_error_nmi']:20.3f} | {leg['final_position_error_nmi']:22.3f} | {leg['status']}")
+    return "\n".join(lines)
+
+
+def run_campaign(campaign: Campaign, opts: RunOptions) -> dict:
+    run_dir = Path(opts.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    previous = {}
+    if opts.resume and (run_dir / SUMMARY).exists():
+        previous = {leg["leg"]: leg for leg in json.loads((run_dir / SUMMARY).read_text()).get("legs", [])}
+    selected = [leg for leg in campaign.legs if opts.legs is None or leg.index in opts.legs]
+    summary = {"campaign": campaign.name, "campaign_file": campaign.path, "mode": "virtual" if opts.virtual else "hardware",
+               "seed": opts.seed, "duration_override_s": opts.duration_override_s, "host": socket.gethostname(),
+               "legs": []}
+    stop = StopRequest()
+    stop.install()
+    try:
+        for leg in selected:
+            done = previous.get(leg.index + 1)
+            if done is not None and done.get("status") == "ok":
+                summary["legs"].append(done)
+                continue
+            duration = opts.duration_override_s or leg.duration_s
+            log_path = run_dir / f"leg{leg.index + 1}.mcap"
+            attempts = 1 + (campaign.retries if campaign.on_fault == "retry" else 0)
+            for attempt in range(attempts):
+                if not opts.virtual:
+                    raise ValueError("--hardware: the hardware bench is not wired yet; use --virtual")
+                result = run_leg_virtual(campaign, leg, duration, opts.seed * 1000 + leg.index, log_path, stop,
+                                         opts.tick_s)
+                if result["status"] != "failed":
+                    break
+            summary["legs"].append(result)
+            _write_summary(run_dir, summary)
+            if result["status"] == "aborted" or (result["status"] == "failed" and campaign.on_fault == "abort"):
+                break
+    finally:
+        stop.restore()
+    _write_summary(run_dir, summary)
+    return summary

@@ -1,0 +1,60 @@
+"""Campaign files: the shipped experiment, and one clear line for every kind of bad input."""
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from bench.campaign import CampaignError, campaign_from_dict, load_campaign
+
+GOOD_LEG = {"rate_dps": 7.0, "accel_dps2": 0.7, "dwell_s": 45, "duration": "72h"}
+
+
+def test_the_paper_experiment_ships_as_the_paper_describes_it():
+    c = load_campaign("bench/campaigns/paper-experiment.toml")
+    assert [(leg.rate_dps, leg.accel_dps2) for leg in c.legs] == [(2.0, 0.1), (7.0, 0.7), (20.0, 5.6)]
+    assert all(leg.duration_s == 72 * 3600 and leg.dwell_s == 45 for leg in c.legs)
+    assert all(leg.positions_deg == (0.0, 90.0, 180.0, 270.0) for leg in c.legs)
+    assert (c.lat_deg, c.lon_deg) == (45.7, 126.6)
+    assert c.legs[0].imu.name == "harbin-fog"
+    assert c.alignment_s == 600.0
+
+
+@pytest.mark.parametrize("change, field", [
+    ({"colour": "red"}, "colour"),
+    ({"site": {"lat_deg": "45.7N"}}, "site.lat_deg"),
+    ({"site": {"latitude": 45.7}}, "site.latitude"),
+    ({"legs": [{**GOOD_LEG, "rate_dps": 250.0}]}, "legs[0].rate_dps"),   # beyond the table's 200 °/s
+    ({"legs": [{**GOOD_LEG, "rate_dps": 150.0}]}, "legs[0].rate_dps"),   # beyond the IMU's ±100 °/s
+    ({"legs": [{**GOOD_LEG, "rate_dps": 0.001}]}, "legs[0].rate_dps"),   # below the table's 0.005 °/s
+    ({"legs": [{**GOOD_LEG, "accel_dps2": 500.0}]}, "legs[0].accel_dps2"),
+    ({"legs": [{**GOOD_LEG, "dwell_s": 0}]}, "legs[0].dwell_s"),
+    ({"legs": [{**GOOD_LEG, "duration": "forever"}]}, "legs[0].duration"),
+    ({"legs": [{**GOOD_LEG, "rate": 7.0}]}, "legs[0].rate"),
+    ({"legs": [{**GOOD_LEG, "scheme": "spin"}]}, "legs[0].scheme"),
+    ({"legs": [{**GOOD_LEG, "imu_spec": "paper-group9"}]}, "legs[0].imu_spec"),
+    ({"legs": []}, "legs"),
+    ({"on_fault": "panic"}, "on_fault"),
+    ({"imu": {"rate_hz": 5000}}, "imu.rate_hz"),
+])
+def test_bad_fields_are_named(change, field):
+    doc = {"legs": [GOOD_LEG], **change}
+    with pytest.raises(CampaignError) as info:
+        campaign_from_dict(doc)
+    assert str(info.value).startswith(field + ":"), str(info.value)
+
+
+def test_bench_run_rejects_a_bad_file_before_touching_anything(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(textwrap.dedent("""
+        [[legs]]
+        rate_dps = 120
+        accel_dps2 = 1
+        duration = "1h"
+    """))
+    proc = subprocess.run([sys.executable, "-m", "bench.cli", "run", str(bad), "-o", str(tmp_path / "run")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "bench run: error: legs[0].rate_dps: 120 °/s beyond the IMU's ±100 °/s range"]
+    assert not (tmp_path / "run").exists()
