@@ -79,7 +79,9 @@ class VirtualWorld:
 
     def _imu_source(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         k0 = self._samples
-        segments = self.turntable.motion_segments(k0 * self.dt, (k0 + n) * self.dt)
+        # the IMU's frame times (k dt) and the table's stepped time may differ by rounding: clamp
+        t1 = min((k0 + n) * self.dt, max(self.turntable.time_s, (k0 + n) * self.dt - 1e-6))
+        segments = self.turntable.motion_segments(k0 * self.dt, t1)
         dtheta, dv = self.base.increments(segments, k0, self.dt, n)
         if self.errors is not None:
             self.errors.apply(dtheta, dv)
