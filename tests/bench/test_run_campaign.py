@@ -1,0 +1,94 @@
+"""`bench run` on the virtual bench: summary contents, resume, and a controlled stop on SIGINT."""
+import json
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+CAMPAIGN = textwrap.dedent("""
+    name = "tiny"
+    [site]
+    lat_deg = 45.7
+    lon_deg = 126.6
+    heading_deg = 20.0
+    [imu]
+    rate_hz = 200
+    spec = "harbin-fog"
+    [alignment]
+    duration = "2m"
+    [[legs]]
+    rate_dps = 20.0
+    accel_dps2 = 5.6
+    dwell_s = 10
+    duration = "2m"
+    [[legs]]
+    rate_dps = 7.0
+    accel_dps2 = 0.7
+    dwell_s = 10
+    duration = "2m"
+""")
+
+
+def bench(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "bench.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture
+def campaign(tmp_path):
+    path = tmp_path / "tiny.toml"
+    path.write_text(CAMPAIGN)
+    return path
+
+
+def test_a_leg_runs_and_summarises(campaign, tmp_path):
+    run_dir = tmp_path / "run"
+    proc = bench("run", str(campaign), "--virtual", "--legs", "1", "-o", str(run_dir), "--seed", "3")
+    assert proc.returncode == 0, proc.stderr
+    assert "rate °/s | accel °/s² | duration | max pos. error (nmi) | final pos. error (nmi) | status" in proc.stdout
+    summary = json.loads((run_dir / "summary.json").read_text())
+    (leg,) = summary["legs"]
+    assert leg["status"] == "ok" and leg["rate_dps"] == 20.0 and leg["accel_dps2"] == 5.6
+    assert leg["duration_s"] == 120.0
+    assert leg["navigated_s"] == pytest.approx(120.0, abs=0.5)
+    # 2 minutes of free inertial with the experiment's FOG: metres, not kilometres
+    assert 0 < leg["max_position_error_m"] < 100.0
+    assert leg["max_position_error_nmi"] == pytest.approx(leg["max_position_error_m"] / 1852.0)
+    assert abs(leg["alignment"]["heading_deg"] - 20.0) < 0.2
+    assert abs(leg["alignment"]["heading_error_deg"]) < 0.2
+    assert leg["counters"]["crc_errors"] == 0 and leg["counters"]["imu_gaps"] == 0
+    assert leg["real_time_factor"] > 1.0 and leg["wall_s"] > 0
+
+
+def test_resume_does_not_repeat_finished_legs(campaign, tmp_path):
+    run_dir = tmp_path / "run"
+    assert bench("run", str(campaign), "--legs", "1", "-o", str(run_dir)).returncode == 0
+    first = json.loads((run_dir / "summary.json").read_text())["legs"][0]
+    proc = bench("run", str(campaign), "--resume", str(run_dir))
+    assert proc.returncode == 0, proc.stderr
+    legs = json.loads((run_dir / "summary.json").read_text())["legs"]
+    assert [leg["leg"] for leg in legs] == [1, 2]
+    assert legs[0] == first  # taken over, not run again
+    assert legs[1]["status"] == "ok"
+
+
+def test_sigint_stops_the_leg_in_a_controlled_way(campaign, tmp_path):
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", str(campaign), "-o", str(run_dir)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        line = ""
+        while "10.0%" not in line and time.monotonic() < deadline:  # progress lines (not a tty)
+            line = proc.stderr.readline()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert [leg["status"] for leg in summary["legs"]] == ["aborted"]  # leg 2 never started
+    assert summary["legs"][0]["cause"].startswith("SIGINT at ")
