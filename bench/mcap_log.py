@@ -1,0 +1,892 @@
+"""The run log: one MCAP file per leg, protobuf channels, a writer and a streaming reader.
+
+Channels (topic -> schema):
+
+    /imu/block           rsins.ImuBlock          one message per decoded IMU block
+    /table/status        rsins.TableStatus       every table status report
+    /table/state         rsins.TableState        mode / in-position / fault changes
+    /gps/fix             foxglove.LocationFix    GPS fixes (GpsFix fields LocationFix lacks in metadata)
+    /nav/solution        rsins.NavSolution       nav solutions
+    /events              foxglove.Log            nav events, campaign events, operator messages
+    /raw/can             rsins.CanFrame          every CAN frame (received and sent)
+    /raw/serial/<port>   rsins.SerialChunk       serial bytes as read, per port (can be switched off)
+
+Times: the MCAP log time is the device (or simulated) time of the measurement in
+integer nanoseconds; the publish time is the wall time (Unix ns) it was written.
+
+Crash safety: a background thread finishes the open chunk (zstd) and flushes it to
+the OS at least every ``flush_interval_s`` of wall time, so a kill -9 loses at most
+that much; ``close`` writes the summary and fsyncs. The reader walks records
+itself (never loading the file) and stops cleanly at the first incomplete or
+corrupt record, reporting what it recovered.
+"""
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import platform
+import socket
+import struct
+import threading
+import time
+import zlib
+from collections import Counter
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator, Mapping, NamedTuple
+
+import numpy as np
+import zstandard
+from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from mcap import records as mcap_records
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.well_known import MessageEncoding
+from mcap.writer import CompressionType, IndexType, Writer as McapWriter
+from mcap_protobuf.decoder import DecoderFactory
+from mcap_protobuf.schema import register_schema
+
+from bench import proto
+from drivers.interfaces import (
+    IMU_SAMPLE_DTYPE,
+    FixQuality,
+    GpsFix,
+    ImuBlock,
+    NavSolution,
+    NavStatus,
+    TableFault,
+    TableMode,
+    TableStatus,
+)
+
+TOPIC_IMU_BLOCK = "/imu/block"
+TOPIC_TABLE_STATUS = "/table/status"
+TOPIC_TABLE_STATE = "/table/state"
+TOPIC_GPS_FIX = "/gps/fix"
+TOPIC_NAV_SOLUTION = "/nav/solution"
+TOPIC_EVENTS = "/events"
+TOPIC_RAW_CAN = "/raw/can"
+TOPIC_RAW_SERIAL_PREFIX = "/raw/serial/"
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+PROFILE = ""  # no ROS profile: plain protobuf channels
+DEFAULT_FLUSH_INTERVAL_S = 0.5  # half the 1 s budget: margin for thread wake-up and the write itself
+
+_LOG_LEVELS = {"debug": Log.DEBUG, "info": Log.INFO, "warning": Log.WARNING,
+               "error": Log.ERROR, "fatal": Log.FATAL}
+_LEVEL_NAMES = {v: k for k, v in _LOG_LEVELS.items()} | {Log.UNKNOWN: "unknown"}
+# NavEvent kinds worth more than "info" in a log viewer.
+_NAV_EVENT_LEVELS = {"invalid": "error", "imu_gap": "warning", "table_stale": "warning",
+                     "gps_missing": "warning"}
+_EVENT_DATA_SEPARATOR = "\ndata: "  # Log has no key-value field: JSON data follows the text
+
+CAN_FLAG_EXTENDED_ID, CAN_FLAG_REMOTE, CAN_FLAG_ERROR, CAN_FLAG_FD, CAN_FLAG_TX = 1, 2, 4, 8, 16
+
+
+class NotMcapError(ValueError):
+    """The file is not an MCAP file; the message is one line naming it."""
+
+
+class LogTimeError(ValueError):
+    """A log time that MCAP cannot hold (negative or not finite)."""
+
+
+def seconds_to_ns(time_s: float) -> int:
+    """Device time in seconds -> MCAP log time (integer ns, >= 0)."""
+    if not math.isfinite(time_s) or time_s < 0:
+        raise LogTimeError(f"log time must be finite and >= 0 s, got {time_s!r}")
+    return round(time_s * 1e9)
+
+
+# =========================================================================== records read back
+@dataclass(frozen=True)
+class TableStateRecord:
+    time_s: float
+    mode: TableMode
+    in_position: bool
+    faults: TableFault
+    fault_names: tuple[str, ...] = ()
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class LogEvent:
+    time_s: float  # ns resolution (the Log timestamp)
+    level: str  # debug, info, warning, error, fatal, unknown
+    name: str  # source, e.g. "nav.imu_gap", "campaign", "operator"
+    message: str
+    data: dict = field(default_factory=dict)
+
+    @property
+    def nav_kind(self) -> str | None:
+        """The NavEvent kind when this came from ``write_nav_event``."""
+        return self.name[len("nav."):] if self.name.startswith("nav.") else None
+
+
+@dataclass(frozen=True)
+class CanFrameRecord:
+    bus_time_s: float
+    arbitration_id: int
+    data: bytes
+    flags: int
+    bus: str
+
+    @property
+    def is_extended_id(self) -> bool:
+        return bool(self.flags & CAN_FLAG_EXTENDED_ID)
+
+    @property
+    def is_tx(self) -> bool:
+        return bool(self.flags & CAN_FLAG_TX)
+
+
+@dataclass(frozen=True)
+class SerialChunkRecord:
+    port: str
+    time_s: float
+    data: bytes
+    offset_bytes: int
+
+
+@dataclass(frozen=True)
+class LogMessage:
+    """One message as stored: ``message`` is the decoded protobuf object."""
+
+    topic: str
+    schema_name: str
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int
+    message: Any
+
+
+@dataclass(frozen=True)
+class LogValue:
+    """One message converted to the bench's own type (ImuBlock, TableStatus, GpsFix, ...)."""
+
+    topic: str
+    log_time_ns: int
+    publish_time_ns: int
+    value: Any
+
+
+@dataclass(frozen=True)
+class LogAttachment:
+    name: str
+    media_type: str
+    data: bytes
+    log_time_ns: int
+    create_time_ns: int
+
+
+@dataclass
+class RecoveryReport:
+    """What a pass over a log could read. ``complete`` means the footer was reached."""
+
+    path: str
+    file_bytes: int
+    readable_bytes: int = 0  # end of the last complete record
+    complete: bool = False
+    stop_reason: str = ""  # why reading stopped early ("" when complete)
+    messages: int = 0
+    messages_by_topic: dict[str, int] = field(default_factory=dict)
+    first_log_time_ns: int | None = None
+    last_log_time_ns: int | None = None
+
+    @property
+    def time_span_s(self) -> float:
+        if self.first_log_time_ns is None:
+            return 0.0
+        return (self.last_log_time_ns - self.first_log_time_ns) * 1e-9
+
+    def describe(self) -> str:
+        span = (f"log time {self.first_log_time_ns * 1e-9:.3f} .. {self.last_log_time_ns * 1e-9:.3f} s"
+                if self.first_log_time_ns is not None else "no log time")
+        state = ("complete" if self.complete else
+                 f"truncated ({self.stop_reason}): recovered {self.readable_bytes} of {self.file_bytes} bytes")
+        return f"{self.path}: {state}; {self.messages} messages, {span} ({self.time_span_s:.3f} s)"
+
+
+# =========================================================================== writer
+def _software_version() -> str:
+    try:
+        return importlib_metadata.version("rsins-bench")
+    except importlib_metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _package_version(name: str) -> str:
+    try:
+        return importlib_metadata.version(name)
+    except importlib_metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _media_type_for(path: Path) -> str:
+    return {".toml": "application/toml", ".json": "application/json", ".yaml": "application/yaml",
+            ".yml": "application/yaml"}.get(path.suffix.lower(), "text/plain")
+
+
+class RunLogWriter:
+    """Writes one leg's MCAP log. Thread-safe; use as a context manager or call ``close``.
+
+    ``campaign_file``: the campaign file (attached verbatim). ``imu_spec``: a mapping
+    (attached as JSON), a path (attached verbatim) or TOML text. ``metadata``: extra
+    key/value strings for the ``rsins.run`` metadata record. ``raw_serial`` and
+    ``raw_can`` switch those forensic channels off (their write calls become no-ops).
+    ``message_indexes=False`` drops the per-chunk message indexes (smaller file).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        campaign_file: str | os.PathLike | None = None,
+        imu_spec: Mapping | str | os.PathLike | None = None,
+        metadata: Mapping[str, str] | None = None,
+        raw_serial: bool = True,
+        raw_can: bool = True,
+        flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
+        chunk_size_bytes: int = 4 * 1024 * 1024,
+        message_indexes: bool = True,
+        wall_clock_ns: Callable[[], int] = time.time_ns,
+    ):
+        if not 0 < flush_interval_s <= 1.0:
+            raise ValueError("flush_interval_s: must be in (0, 1] s (a crash may lose at most 1 s)")
+        self.path = Path(path)
+        self.raw_serial = raw_serial
+        self.raw_can = raw_can
+        self.flush_interval_s = flush_interval_s
+        self._wall_clock_ns = wall_clock_ns
+        self._file = open(self.path, "wb")
+        # Message indexes (~25 % of a 200 Hz log) only speed up seeking inside a chunk;
+        # our reader does not need them, other MCAP tools may.
+        index_types = IndexType.ALL if message_indexes else IndexType.ALL & ~IndexType.MESSAGE
+        self._mcap = McapWriter(self._file, chunk_size=chunk_size_bytes, compression=CompressionType.ZSTD,
+                                index_types=index_types)
+        self._lock = threading.RLock()  # the mcap Writer is not thread-safe; the flusher shares it
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._sequence: Counter[str] = Counter()
+        self._serial_offset_bytes: Counter[str] = Counter()
+        self._last_table_state: tuple | None = None
+        self._unflushed = False
+        self._closed = False
+        self.flushes = 0
+        self._mcap.start(profile=PROFILE, library=f"rsins-bench/{_software_version()} (mcap-python)")
+        self._write_self_description(campaign_file, imu_spec, metadata)
+        self._mcap.flush()  # header, metadata and attachments reach the OS before any data
+        self._stop_flusher = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_periodically, name="mcap-log-flush", daemon=True)
+        self._flusher.start()
+
+    # ----------------------------------------------------------------- self-description
+    def _write_self_description(self, campaign_file, imu_spec, metadata) -> None:
+        now_ns = self._wall_clock_ns()
+        run = {
+            "software": "rsins-bench",
+            "software_version": _software_version(),
+            "host": socket.gethostname(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "started_utc": datetime.fromtimestamp(now_ns * 1e-9, timezone.utc).isoformat(),
+            "mcap_version": _package_version("mcap"),
+            "protobuf_version": _package_version("protobuf"),
+            "foxglove_schemas_protobuf_version": _package_version("foxglove-schemas-protobuf"),
+            "raw_serial": str(self.raw_serial).lower(),
+            "raw_can": str(self.raw_can).lower(),
+            "flush_interval_s": repr(self.flush_interval_s),
+            "log_time": "device/simulated time of the measurement, integer ns",
+            "publish_time": "wall time written, Unix ns",
+        }
+        if campaign_file is not None:
+            run["campaign_file"] = str(campaign_file)
+        run.update({str(k): str(v) for k, v in (metadata or {}).items()})
+        self._mcap.add_metadata("rsins.run", run)
+        if campaign_file is not None:
+            campaign_path = Path(campaign_file)
+            self._mcap.add_attachment(now_ns, 0, f"campaign/{campaign_path.name}",
+                                      _media_type_for(campaign_path), campaign_path.read_bytes())
+        if imu_spec is not None:
+            if isinstance(imu_spec, Mapping):
+                name, media, data = "imu_spec.json", "application/json", json.dumps(
+                    imu_spec, indent=2, sort_keys=True, default=_json_default).encode()
+            elif isinstance(imu_spec, os.PathLike):
+                spec_path = Path(imu_spec)
+                name, media, data = f"imu_spec/{spec_path.name}", _media_type_for(spec_path), spec_path.read_bytes()
+            else:
+                name, media, data = "imu_spec.toml", "application/toml", str(imu_spec).encode()
+            self._mcap.add_attachment(now_ns, 0, name, media, data)
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        with self._lock:
+            self._check_open()
+            self._mcap.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
+    def add_attachment(self, name: str, data: bytes | str, media_type: str = "text/plain",
+                       log_time_s: float = 0.0) -> None:
+        with self._lock:
+            self._check_open()
+            payload = data.encode() if isinstance(data, str) else bytes(data)
+            self._mcap.add_attachment(self._wall_clock_ns(), seconds_to_ns(log_time_s), name, media_type, payload)
+
+    # ----------------------------------------------------------------- plumbing
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ValueError(f"{self.path}: log writer is closed")
+
+    def _channel_id(self, topic: str, message_class) -> int:
+        channel_id = self._channels.get(topic)
+        if channel_id is None:
+            schema_name = message_class.DESCRIPTOR.full_name
+            schema_id = self._schemas.get(schema_name)
+            if schema_id is None:
+                # The schema is a FileDescriptorSet with its dependencies: self-describing.
+                schema_id = self._schemas[schema_name] = register_schema(self._mcap, message_class)
+            channel_id = self._channels[topic] = self._mcap.register_channel(
+                topic=topic, message_encoding=MessageEncoding.Protobuf, schema_id=schema_id)
+        return channel_id
+
+    def _write(self, topic: str, message, log_time_ns: int, publish_time_ns: int) -> None:
+        # Caller holds the lock.
+        channel_id = self._channel_id(topic, type(message))
+        self._mcap.add_message(channel_id=channel_id, log_time=log_time_ns, data=message.SerializeToString(),
+                               publish_time=publish_time_ns, sequence=self._sequence[topic])
+        self._sequence[topic] += 1
+        self._unflushed = True
+
+    def _flush_periodically(self) -> None:
+        # Fixed wall-clock deadlines, so the time a flush takes does not stretch the period.
+        next_flush_s = time.monotonic() + self.flush_interval_s
+        while not self._stop_flusher.wait(max(0.0, next_flush_s - time.monotonic())):
+            self.flush()
+            next_flush_s = max(next_flush_s + self.flush_interval_s, time.monotonic())
+
+    def flush(self) -> None:
+        """Finish the open chunk and hand everything to the OS (no fsync)."""
+        with self._lock:
+            if self._closed or not self._unflushed:
+                return
+            self._mcap.flush()
+            self._unflushed = False
+            self.flushes += 1
+
+    def close(self) -> None:
+        """Write the summary (indexes, statistics) and footer, fsync, close."""
+        if self._closed:
+            return
+        self._stop_flusher.set()
+        self._flusher.join(timeout=5.0)
+        with self._lock:
+            self._mcap.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+            self._closed = True
+
+    def __enter__(self) -> "RunLogWriter":
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+    # ----------------------------------------------------------------- channels
+    def write_imu_block(self, block: ImuBlock) -> None:
+        """One message per block; log time = device time of its first sample."""
+        samples = block.samples
+        if len(samples) == 0:
+            return
+        dtheta, dv = samples["dtheta_rad"], samples["dv_mps"]
+        # tolist(): protobuf copies Python floats/ints much faster than numpy scalars.
+        message = proto.ImuBlock(
+            device_time_s=samples["device_time_s"].tolist(),
+            dtheta_x_rad=dtheta[:, 0].tolist(), dtheta_y_rad=dtheta[:, 1].tolist(),
+            dtheta_z_rad=dtheta[:, 2].tolist(),
+            dv_x_mps=dv[:, 0].tolist(), dv_y_mps=dv[:, 1].tolist(), dv_z_mps=dv[:, 2].tolist(),
+            sequence=samples["sequence"].tolist(), status=samples["status"].tolist(),
+            temperature_c=samples["temperature_c"].tolist(),
+        )
+        log_time_ns = seconds_to_ns(float(samples["device_time_s"][0]))
+        with self._lock:
+            self._check_open()
+            self._write(TOPIC_IMU_BLOCK, message, log_time_ns, self._wall_clock_ns())
+
+    def write_table_status(self, statuses: TableStatus | Iterable[TableStatus]) -> None:
+        """Table status reports; a change of mode, in-position or faults also goes to /table/state."""
+        if isinstance(statuses, TableStatus):
+            statuses = (statuses,)
+        with self._lock:
+            self._check_open()
+            publish_time_ns = self._wall_clock_ns()
+            for status in statuses:
+                message = proto.TableStatus(
+                    time_s=status.time_s, angle_rad=status.angle_rad, rate_rad_s=status.rate_rad_s,
+                    mode=int(status.mode), in_position=status.in_position, faults=int(status.faults),
+                    ack_counter=status.ack_counter)
+                self._write(TOPIC_TABLE_STATUS, message, seconds_to_ns(status.time_s), publish_time_ns)
+                state = (TableMode(status.mode), bool(status.in_position), TableFault(status.faults))
+                if state != self._last_table_state:
+                    reason = "first" if self._last_table_state is None else "changed"
+                    self._write_table_state(status.time_s, *state, reason, publish_time_ns)
+
+    def write_table_state(self, time_s: float, mode: TableMode, in_position: bool, faults: TableFault,
+                          reason: str = "") -> None:
+        """An explicit state record (e.g. a command or a fault seen by the controller)."""
+        with self._lock:
+            self._check_open()
+            self._write_table_state(time_s, TableMode(mode), bool(in_position), TableFault(faults),
+                                    reason, self._wall_clock_ns())
+
+    def _write_table_state(self, time_s, mode, in_position, faults, reason, publish_time_ns) -> None:
+        self._last_table_state = (mode, in_position, faults)
+        fault_names = [flag.name for flag in TableFault if flag and flag in faults]
+        message = proto.TableState(time_s=time_s, mode=int(mode), in_position=in_position,
+                                   faults=int(faults), fault_names=fault_names, reason=reason)
+        self._write(TOPIC_TABLE_STATE, message, seconds_to_ns(time_s), publish_time_ns)
+
+    def write_gps_fixes(self, fixes: GpsFix | Iterable[GpsFix], frame_id: str = "gps") -> None:
+        """GPS fixes as foxglove.LocationFix (degrees, for maps); the exact radians and the
+        GpsFix fields LocationFix lacks go in its metadata, so a fix reads back equal."""
+        if isinstance(fixes, GpsFix):
+            fixes = (fixes,)
+        with self._lock:
+            self._check_open()
+            publish_time_ns = self._wall_clock_ns()
+            for fix in fixes:
+                log_time_ns = seconds_to_ns(fix.time_s)
+                message = LocationFix(
+                    frame_id=frame_id, latitude=math.degrees(fix.lat_rad), longitude=math.degrees(fix.lon_rad),
+                    altitude=fix.height_m)
+                message.timestamp.FromNanoseconds(log_time_ns)
+                message.velocity.x, message.velocity.y, message.velocity.z = fix.vel_enu_mps
+                if math.isfinite(fix.sigma_horizontal_m):
+                    # Horizontal only (GST); the vertical variance is not known: left 0.
+                    variance_m2 = fix.sigma_horizontal_m ** 2
+                    message.position_covariance.extend([variance_m2, 0, 0, 0, variance_m2, 0, 0, 0, 0])
+                    message.position_covariance_type = LocationFix.APPROXIMATED
+                extra = {
+                    "time_s": repr(float(fix.time_s)), "lat_rad": repr(float(fix.lat_rad)),
+                    "lon_rad": repr(float(fix.lon_rad)), "quality": FixQuality(fix.quality).name,
+                    "satellites": str(fix.satellites), "hdop": repr(float(fix.hdop)),
+                    "sigma_horizontal_m": repr(float(fix.sigma_horizontal_m)),
+                    "received_time_s": repr(float(fix.received_time_s)),
+                }
+                for key, value in extra.items():
+                    message.metadata.add(key=key, value=value)
+                self._write(TOPIC_GPS_FIX, message, log_time_ns, publish_time_ns)
+
+    def write_nav_solutions(self, solutions: NavSolution | Iterable[NavSolution]) -> None:
+        """Nav solutions as the nav loop emits them (a list per IMU block)."""
+        if isinstance(solutions, NavSolution):
+            solutions = (solutions,)
+        with self._lock:
+            self._check_open()
+            publish_time_ns = self._wall_clock_ns()
+            for sol in solutions:
+                status = NavStatus(sol.status)
+                message = proto.NavSolution(
+                    time_s=sol.time_s, lat_rad=sol.lat_rad, lon_rad=sol.lon_rad, height_m=sol.height_m,
+                    vel_east_mps=sol.vel_enu_mps[0], vel_north_mps=sol.vel_enu_mps[1],
+                    vel_up_mps=sol.vel_enu_mps[2], roll_rad=sol.roll_rad, pitch_rad=sol.pitch_rad,
+                    heading_rad=sol.heading_rad, position_error_north_m=sol.position_error_north_m,
+                    position_error_east_m=sol.position_error_east_m,
+                    position_error_horizontal_m=sol.position_error_horizontal_m,
+                    status=int(status), status_names=[flag.name for flag in NavStatus if flag and flag in status],
+                    table_angle_rad=sol.table_angle_rad)
+                self._write(TOPIC_NAV_SOLUTION, message, seconds_to_ns(sol.time_s), publish_time_ns)
+
+    def write_event(self, time_s: float, message: str, *, level: str = "info", name: str = "campaign",
+                    data: Mapping | None = None) -> None:
+        """A campaign event or operator message (foxglove.Log); ``data`` rides along as JSON."""
+        if level not in _LOG_LEVELS:
+            raise ValueError(f"level: must be one of {', '.join(_LOG_LEVELS)}, got {level!r}")
+        text = message
+        if data:
+            text += _EVENT_DATA_SEPARATOR + json.dumps(dict(data), sort_keys=True, default=_json_default)
+        log_time_ns = seconds_to_ns(time_s)
+        record = Log(level=_LOG_LEVELS[level], message=text, name=name)
+        record.timestamp.FromNanoseconds(log_time_ns)
+        with self._lock:
+            self._check_open()
+            self._write(TOPIC_EVENTS, record, log_time_ns, self._wall_clock_ns())
+
+    def write_nav_event(self, event) -> None:
+        """A ``nav.loop.NavEvent`` (usable directly as ``NavLoop.subscribe_events`` callback)."""
+        self.write_event(event.time_s, event.message, level=_NAV_EVENT_LEVELS.get(event.kind, "info"),
+                         name=f"nav.{event.kind}", data=event.data)
+
+    def write_can_frame(self, frame, *, time_s: float | None = None, bus: str | None = None,
+                        tx: bool | None = None) -> None:
+        """A python-can ``Message`` (or anything with its attributes). Log time = ``time_s``
+        if given (e.g. simulated time) else the frame's bus time stamp."""
+        if not self.raw_can:
+            return
+        flags = ((CAN_FLAG_EXTENDED_ID if getattr(frame, "is_extended_id", False) else 0)
+                 | (CAN_FLAG_REMOTE if getattr(frame, "is_remote_frame", False) else 0)
+                 | (CAN_FLAG_ERROR if getattr(frame, "is_error_frame", False) else 0)
+                 | (CAN_FLAG_FD if getattr(frame, "is_fd", False) else 0))
+        is_tx = (not getattr(frame, "is_rx", True)) if tx is None else tx
+        flags |= CAN_FLAG_TX if is_tx else 0
+        bus_time_s = float(getattr(frame, "timestamp", 0.0) or 0.0)
+        bus_name = bus if bus is not None else str(getattr(frame, "channel", "") or "")
+        message = proto.CanFrame(id=int(frame.arbitration_id), flags=flags, data=bytes(frame.data),
+                                 bus_time_s=bus_time_s, bus=bus_name)
+        log_time_ns = seconds_to_ns(bus_time_s if time_s is None else time_s)
+        with self._lock:
+            self._check_open()
+            self._write(TOPIC_RAW_CAN, message, log_time_ns, self._wall_clock_ns())
+
+    def write_serial_chunk(self, port: str, data: bytes, time_s: float) -> None:
+        """Bytes as read from serial ``port`` (logical name, e.g. "imu") at clock time ``time_s``."""
+        if not self.raw_serial or not data:
+            return
+        if not port or "/" in port:
+            raise ValueError(f"port: a logical name without '/', got {port!r}")
+        with self._lock:
+            self._check_open()
+            message = proto.SerialChunk(port=port, data=bytes(data), time_s=time_s,
+                                        offset_bytes=self._serial_offset_bytes[port])
+            self._serial_offset_bytes[port] += len(data)
+            self._write(TOPIC_RAW_SERIAL_PREFIX + port, message, seconds_to_ns(time_s), self._wall_clock_ns())
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (set, tuple)):
+        return list(value)
+    return str(value)
+
+
+# =========================================================================== reader
+class _Truncated(Exception):
+    """Internal: reading stopped at an incomplete or corrupt record."""
+
+
+def _record_from(opcode: int, body: bytes):
+    stream = ReadDataStream(io.BytesIO(body))
+    reader = {
+        Opcode.HEADER: mcap_records.Header.read, Opcode.FOOTER: mcap_records.Footer.read,
+        Opcode.SCHEMA: mcap_records.Schema.read, Opcode.CHANNEL: mcap_records.Channel.read,
+        Opcode.CHUNK: mcap_records.Chunk.read, Opcode.METADATA: mcap_records.Metadata.read,
+        Opcode.ATTACHMENT: mcap_records.Attachment.read, Opcode.DATA_END: mcap_records.DataEnd.read,
+    }.get(opcode)
+    if opcode == Opcode.MESSAGE:
+        return mcap_records.Message.read(stream, len(body))
+    return reader(stream) if reader else None  # indexes and statistics: not needed to stream
+
+
+def _chunk_records(chunk: mcap_records.Chunk) -> list:
+    """Schema, Channel and Message records of a chunk, after its CRC checks out."""
+    if chunk.compression == "zstd":
+        data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "":
+        data = chunk.data
+    else:
+        raise _Truncated(f"unsupported chunk compression {chunk.compression!r}")
+    if len(data) != chunk.uncompressed_size or (chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc):
+        raise _Truncated("chunk CRC mismatch")
+    out, offset, view = [], 0, memoryview(data)
+    while offset < len(data):
+        if offset + 9 > len(data):
+            raise _Truncated("chunk record header cut")
+        opcode, length = struct.unpack_from("<BQ", data, offset)
+        end = offset + 9 + length
+        if end > len(data):
+            raise _Truncated("chunk record cut")
+        if opcode == Opcode.MESSAGE:
+            # The hot path (every message of a 72 h log): unpack the fixed header only,
+            # keep the payload as a view; decoding happens only for wanted topics.
+            if length < 22:
+                raise _Truncated("message record too short")
+            channel_id, sequence, log_time, publish_time = struct.unpack_from("<HIQQ", data, offset + 9)
+            out.append(_RawMessage(channel_id, sequence, log_time, publish_time, view[offset + 31:end]))
+        elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            out.append(_record_from(opcode, data[offset + 9:end]))
+        offset = end
+    return out
+
+
+class _RawMessage(NamedTuple):
+    channel_id: int
+    sequence: int
+    log_time: int
+    publish_time: int
+    data: memoryview
+
+
+class RunLogReader:
+    """Streaming reader of a run log, tolerant of a truncated (crashed) file.
+
+    Every pass walks the records from the start, one at a time (at most one chunk
+    in memory) and stops at the first incomplete or corrupt record. After a pass,
+    ``report`` says how much was read. A file that is not MCAP is refused in the
+    constructor with ``NotMcapError`` (one line).
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        with open(self.path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+        # A prefix of the magic (including an empty file) is a log cut before its first record.
+        is_log_cut_in_magic = len(head) < len(MCAP_MAGIC) and MCAP_MAGIC.startswith(head)
+        if head != MCAP_MAGIC and not is_log_cut_in_magic:
+            raise NotMcapError(f"{self.path}: not an MCAP file (it does not start with the MCAP magic bytes)")
+        self.report: RecoveryReport | None = None
+
+    # ----------------------------------------------------------------- record walk
+    def _records(self, report: RecoveryReport, open_chunks: bool) -> Iterator[Any]:
+        """Top-level records (chunks opened into their records when ``open_chunks``)."""
+        with open(self.path, "rb", buffering=1024 * 1024) as f:
+            if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                report.stop_reason = "cut inside the magic"
+                return
+            report.readable_bytes = offset = len(MCAP_MAGIC)
+            while True:
+                head = f.read(9)
+                if len(head) < 9:
+                    report.stop_reason = "no footer (cut between records)" if not head else "record header cut"
+                    return
+                opcode, length = struct.unpack("<BQ", head)
+                if offset + 9 + length > report.file_bytes:
+                    report.stop_reason = f"record at byte {offset} cut"
+                    return
+                if opcode == Opcode.CHUNK and not open_chunks:
+                    f.seek(length, io.SEEK_CUR)  # skip the body unread: metadata/attachment scans stay cheap
+                    offset += 9 + length
+                    report.readable_bytes = offset
+                    continue
+                body = f.read(length)
+                try:
+                    if opcode == Opcode.FOOTER:
+                        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                            raise _Truncated("closing magic missing")
+                        report.readable_bytes = report.file_bytes
+                        report.complete = True
+                        return
+                    record = _record_from(opcode, body)
+                    inner = _chunk_records(record) if isinstance(record, mcap_records.Chunk) else None
+                except _Truncated as exc:
+                    report.stop_reason = f"{exc} at byte {offset}"
+                    return
+                except Exception as exc:  # a corrupt record: mcap raises struct/Unicode/zstd errors
+                    report.stop_reason = f"corrupt record at byte {offset} ({type(exc).__name__})"
+                    return
+                offset += 9 + length
+                report.readable_bytes = offset
+                if inner is not None:
+                    yield from inner
+                elif record is not None:
+                    yield record
+
+    def _new_report(self) -> RecoveryReport:
+        return RecoveryReport(path=str(self.path), file_bytes=self.path.stat().st_size)
+
+    def _raw_messages(self, topics: Iterable[str] | None, topic_prefixes: Iterable[str] = ()):
+        wanted = set(topics) if topics is not None else None
+        prefixes = tuple(topic_prefixes)
+        report = self._new_report()
+        schemas: dict[int, mcap_records.Schema] = {}
+        channels: dict[int, mcap_records.Channel] = {}
+        by_topic: Counter[str] = Counter()
+        try:
+            for record in self._records(report, open_chunks=True):
+                if isinstance(record, (_RawMessage, mcap_records.Message)):
+                    channel = channels.get(record.channel_id)
+                    if channel is None:
+                        continue  # a message before its channel: not from a valid writer
+                    report.messages += 1
+                    by_topic[channel.topic] += 1
+                    if report.first_log_time_ns is None or record.log_time < report.first_log_time_ns:
+                        report.first_log_time_ns = record.log_time
+                    if report.last_log_time_ns is None or record.log_time > report.last_log_time_ns:
+                        report.last_log_time_ns = record.log_time
+                    if (wanted is None and not prefixes) or channel.topic in (wanted or ()) \
+                            or (prefixes and channel.topic.startswith(prefixes)):
+                        yield channel, schemas.get(channel.schema_id), record
+                elif isinstance(record, mcap_records.Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, mcap_records.Channel):
+                    channels[record.id] = record
+        finally:
+            report.messages_by_topic = dict(by_topic)
+            self.report = report
+
+    # ----------------------------------------------------------------- public passes
+    def scan(self) -> RecoveryReport:
+        """One pass without decoding: how much of the file is readable."""
+        for _ in self._raw_messages(topics=()):
+            pass
+        return self.report
+
+    def topics(self) -> dict[str, str]:
+        """Topic -> schema name, from the readable part."""
+        out: dict[str, str] = {}
+        schemas: dict[int, str] = {}
+        report = self._new_report()
+        for record in self._records(report, open_chunks=True):
+            if isinstance(record, mcap_records.Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, mcap_records.Channel):
+                out[record.topic] = schemas.get(record.schema_id, "")
+        self.report = report
+        return out
+
+    def messages(self, topics: Iterable[str] | None = None, *,
+                 topic_prefixes: Iterable[str] = ()) -> Iterator[LogMessage]:
+        """Decoded protobuf messages in file order (all topics when none are named).
+        Decoding uses the schemas stored in the file."""
+        decoder_factory = DecoderFactory()
+        decoders: dict[int, Callable[[bytes], Any]] = {}
+        for channel, schema, record in self._raw_messages(topics, topic_prefixes):
+            decode = decoders.get(channel.id)
+            if decode is None:
+                decode = decoder_factory.decoder_for(channel.message_encoding, schema)
+                if decode is None:
+                    continue  # not protobuf: nothing of ours
+                decoders[channel.id] = decode
+            yield LogMessage(channel.topic, schema.name if schema else "", record.log_time,
+                             record.publish_time, record.sequence, decode(bytes(record.data)))
+
+    def values(self, topics: Iterable[str] | None = None, *,
+               topic_prefixes: Iterable[str] = ()) -> Iterator[LogValue]:
+        """Messages converted to the bench's types (unknown schemas yield the protobuf object)."""
+        for item in self.messages(topics, topic_prefixes=topic_prefixes):
+            convert = _CONVERTERS.get(item.schema_name)
+            value = convert(item.message) if convert else item.message
+            yield LogValue(item.topic, item.log_time_ns, item.publish_time_ns, value)
+
+    def imu_blocks(self) -> Iterator[ImuBlock]:
+        return (v.value for v in self.values([TOPIC_IMU_BLOCK]))
+
+    def table_statuses(self) -> Iterator[TableStatus]:
+        return (v.value for v in self.values([TOPIC_TABLE_STATUS]))
+
+    def table_states(self) -> Iterator[TableStateRecord]:
+        return (v.value for v in self.values([TOPIC_TABLE_STATE]))
+
+    def gps_fixes(self) -> Iterator[GpsFix]:
+        return (v.value for v in self.values([TOPIC_GPS_FIX]))
+
+    def nav_solutions(self) -> Iterator[NavSolution]:
+        return (v.value for v in self.values([TOPIC_NAV_SOLUTION]))
+
+    def events(self) -> Iterator[LogEvent]:
+        return (v.value for v in self.values([TOPIC_EVENTS]))
+
+    def can_frames(self) -> Iterator[CanFrameRecord]:
+        return (v.value for v in self.values([TOPIC_RAW_CAN]))
+
+    def serial_chunks(self, port: str | None = None) -> Iterator[SerialChunkRecord]:
+        if port is None:
+            return (v.value for v in self.values(topic_prefixes=[TOPIC_RAW_SERIAL_PREFIX]))
+        return (v.value for v in self.values([TOPIC_RAW_SERIAL_PREFIX + port]))
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """Metadata records by name (chunks are skipped, not decompressed)."""
+        report = self._new_report()
+        out = {r.name: dict(r.metadata) for r in self._records(report, open_chunks=False)
+               if isinstance(r, mcap_records.Metadata)}
+        return out
+
+    def attachments(self) -> list[LogAttachment]:
+        report = self._new_report()
+        return [LogAttachment(r.name, r.media_type, bytes(r.data), r.log_time, r.create_time)
+                for r in self._records(report, open_chunks=False) if isinstance(r, mcap_records.Attachment)]
+
+
+# =========================================================================== protobuf -> bench types
+def _imu_block_from(message) -> ImuBlock:
+    n = len(message.device_time_s)
+    samples = np.zeros(n, IMU_SAMPLE_DTYPE)
+    samples["device_time_s"] = np.fromiter(message.device_time_s, np.float64, n)
+    for axis, suffix in enumerate("xyz"):
+        samples["dtheta_rad"][:, axis] = np.fromiter(getattr(message, f"dtheta_{suffix}_rad"), np.float64, n)
+        samples["dv_mps"][:, axis] = np.fromiter(getattr(message, f"dv_{suffix}_mps"), np.float64, n)
+    samples["sequence"] = np.fromiter(message.sequence, np.uint32, n)
+    samples["status"] = np.fromiter(message.status, np.uint32, n)
+    samples["temperature_c"] = np.fromiter(message.temperature_c, np.float32, n)
+    return ImuBlock(samples)
+
+
+def _table_status_from(m) -> TableStatus:
+    return TableStatus(time_s=m.time_s, angle_rad=m.angle_rad, rate_rad_s=m.rate_rad_s, mode=TableMode(m.mode),
+                       in_position=m.in_position, faults=TableFault(m.faults), ack_counter=m.ack_counter)
+
+
+def _table_state_from(m) -> TableStateRecord:
+    return TableStateRecord(time_s=m.time_s, mode=TableMode(m.mode), in_position=m.in_position,
+                            faults=TableFault(m.faults), fault_names=tuple(m.fault_names), reason=m.reason)
+
+
+def _gps_fix_from(m) -> GpsFix:
+    extra = {kv.key: kv.value for kv in m.metadata}
+    time_s = float(extra["time_s"]) if "time_s" in extra else m.timestamp.ToNanoseconds() * 1e-9
+    return GpsFix(
+        time_s=time_s,
+        lat_rad=float(extra["lat_rad"]) if "lat_rad" in extra else math.radians(m.latitude),
+        lon_rad=float(extra["lon_rad"]) if "lon_rad" in extra else math.radians(m.longitude),
+        height_m=m.altitude,
+        vel_enu_mps=(m.velocity.x, m.velocity.y, m.velocity.z),
+        quality=FixQuality[extra["quality"]] if "quality" in extra else FixQuality.GPS,
+        satellites=int(extra.get("satellites", 0)),
+        hdop=float(extra.get("hdop", 0.0)),
+        sigma_horizontal_m=float(extra.get("sigma_horizontal_m", "nan")),
+        received_time_s=float(extra.get("received_time_s", "nan")),
+    )
+
+
+def _nav_solution_from(m) -> NavSolution:
+    return NavSolution(
+        time_s=m.time_s, lat_rad=m.lat_rad, lon_rad=m.lon_rad, height_m=m.height_m,
+        vel_enu_mps=(m.vel_east_mps, m.vel_north_mps, m.vel_up_mps), roll_rad=m.roll_rad,
+        pitch_rad=m.pitch_rad, heading_rad=m.heading_rad, position_error_north_m=m.position_error_north_m,
+        position_error_east_m=m.position_error_east_m, status=NavStatus(m.status),
+        table_angle_rad=m.table_angle_rad)
+
+
+def _log_event_from(m) -> LogEvent:
+    text, data = m.message, {}
+    head, sep, tail = text.rpartition(_EVENT_DATA_SEPARATOR)
+    if sep:
+        try:
+            data, text = json.loads(tail), head
+        except ValueError:
+            pass  # not our JSON: keep the whole text
+    return LogEvent(time_s=m.timestamp.ToNanoseconds() * 1e-9, level=_LEVEL_NAMES.get(m.level, "unknown"),
+                    name=m.name, message=text, data=data)
+
+
+def _can_frame_from(m) -> CanFrameRecord:
+    return CanFrameRecord(bus_time_s=m.bus_time_s, arbitration_id=m.id, data=bytes(m.data), flags=m.flags, bus=m.bus)
+
+
+def _serial_chunk_from(m) -> SerialChunkRecord:
+    return SerialChunkRecord(port=m.port, time_s=m.time_s, data=bytes(m.data), offset_bytes=m.offset_bytes)
+
+
+_CONVERTERS: dict[str, Callable[[Any], Any]] = {
+    "rsins.ImuBlock": _imu_block_from,
+    "rsins.TableStatus": _table_status_from,
+    "rsins.TableState": _table_state_from,
+    "foxglove.LocationFix": _gps_fix_from,
+    "rsins.NavSolution": _nav_solution_from,
+    "foxglove.Log": _log_event_from,
+    "rsins.CanFrame": _can_frame_from,
+    "rsins.SerialChunk": _serial_chunk_from,
+}
+
+__all__ = [
+    "RunLogWriter", "RunLogReader", "RecoveryReport", "NotMcapError", "LogTimeError",
+    "LogMessage", "LogValue", "LogAttachment", "LogEvent", "TableStateRecord", "CanFrameRecord",
+    "SerialChunkRecord", "seconds_to_ns",
+    "TOPIC_IMU_BLOCK", "TOPIC_TABLE_STATUS", "TOPIC_TABLE_STATE", "TOPIC_GPS_FIX", "TOPIC_NAV_SOLUTION",
+    "TOPIC_EVENTS", "TOPIC_RAW_CAN", "TOPIC_RAW_SERIAL_PREFIX",
+]

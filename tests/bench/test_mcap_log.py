@@ -1,0 +1,373 @@
+"""Run log (bench/mcap_log.py): round trip, crash recovery, refusal of non-MCAP files."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from bench import proto
+from bench.mcap_log import (
+    TOPIC_EVENTS,
+    TOPIC_GPS_FIX,
+    TOPIC_IMU_BLOCK,
+    TOPIC_NAV_SOLUTION,
+    TOPIC_RAW_CAN,
+    TOPIC_TABLE_STATE,
+    TOPIC_TABLE_STATUS,
+    LogTimeError,
+    NotMcapError,
+    RunLogReader,
+    RunLogWriter,
+)
+from drivers.interfaces import (
+    IMU_SAMPLE_DTYPE,
+    FixQuality,
+    GpsFix,
+    ImuBlock,
+    NavSolution,
+    NavStatus,
+    TableFault,
+    TableMode,
+    TableStatus,
+)
+from nav.loop import NavEvent
+
+REPO = Path(__file__).resolve().parents[2]
+IMU_RATE_HZ = 200
+
+
+def make_block(first_index: int, n: int, rng: np.random.Generator) -> ImuBlock:
+    samples = np.zeros(n, IMU_SAMPLE_DTYPE)
+    index = first_index + np.arange(n)
+    samples["device_time_s"] = index / IMU_RATE_HZ
+    samples["dtheta_rad"] = rng.normal(0.0, 1e-6, (n, 3))  # full float64 mantissas: bit-exactness test
+    samples["dv_mps"] = rng.normal(0.049, 1e-4, (n, 3))
+    samples["sequence"] = index % 128
+    samples["status"] = 0x77
+    samples["temperature_c"] = rng.normal(25.0, 0.1, n).astype(np.float32)
+    return ImuBlock(samples)
+
+
+class CanMessage:  # python-can Message attributes
+    def __init__(self, arbitration_id, data, timestamp, is_extended_id=False, is_rx=True, channel="can0"):
+        self.arbitration_id, self.data, self.timestamp = arbitration_id, data, timestamp
+        self.is_extended_id, self.is_rx, self.channel = is_extended_id, is_rx, channel
+        self.is_remote_frame = self.is_error_frame = self.is_fd = False
+
+
+def same_float(a: float, b: float) -> bool:
+    return (math.isnan(a) and math.isnan(b)) or a == b
+
+
+def assert_dataclass_equal(a, b):
+    assert type(a) is type(b)
+    for name, value in vars(a).items():
+        other = getattr(b, name)
+        if isinstance(value, float):
+            assert same_float(value, other), (name, value, other)
+        else:
+            assert value == other, (name, value, other)
+
+
+@pytest.fixture
+def full_log(tmp_path):
+    """A log with every channel; returns (path, what was written)."""
+    rng = np.random.default_rng(7)
+    campaign = tmp_path / "campaign.toml"
+    campaign.write_text('[leg]\nrate_dps = 21.6\nduration = "72h"\n')
+    blocks = [make_block(k * IMU_RATE_HZ, IMU_RATE_HZ, rng) for k in range(3)]
+    statuses = [TableStatus(1.0, 0.1, 0.377, TableMode.RATE, False, TableFault.NONE, 3),
+                TableStatus(1.01, 0.104, 0.377, TableMode.RATE, False, TableFault.OVERSPEED | TableFault.ENCODER, 3),
+                TableStatus(1.02, 0.108, 0.0, TableMode.POSITION, True, TableFault.NONE, 4)]
+    fixes = [GpsFix(1.0, math.radians(45.123456789), math.radians(126.6), 31.25, (0.1, -0.2, 0.0),
+                    FixQuality.RTK_FIXED, 11, 0.7, 0.02, 1.05),
+             GpsFix(2.0, 0.7, 2.2, -5.0, quality=FixQuality.INVALID)]  # outage: NaN sigma and received time
+    solutions = [NavSolution(1.0 + k / 10, 0.7876 + 1e-9 * k, 2.2096, 30.5, (0.01, -0.02, 0.003), 1e-5, -2e-5,
+                             1.2345, 12.5, -3.25, NavStatus.NAVIGATING | NavStatus.TABLE_EXTRAPOLATED, 0.5)
+                 for k in range(5)] + [NavSolution(1.5, 0.7, 2.2, 0.0, (0.0, 0.0, 0.0), 0.0, 0.0, 0.0)]
+    nav_event = NavEvent(1.25, "imu_gap", "IMU gap of 3 samples bridged", {"samples": 3, "gap_s": 0.015})
+    can_frames = [CanMessage(0x181, b"\x01\x02\x03\x04", 1.001),
+                  CanMessage(0x1ABCDEF, b"", 1.002, is_extended_id=True, is_rx=False, channel="vcan0")]
+    with RunLogWriter(tmp_path / "leg.mcap", campaign_file=campaign, imu_spec={"gyro": {"bias_dph": 0.01}},
+                      metadata={"leg": "3"}) as log:
+        for block in blocks:
+            log.write_imu_block(block)
+        log.write_table_status(statuses)
+        log.write_table_state(1.03, TableMode.STOP, False, TableFault.NONE, reason="command")
+        log.write_gps_fixes(fixes)
+        log.write_nav_solutions(solutions)
+        log.write_nav_event(nav_event)
+        log.write_event(2.5, "operator: door opened", level="warning", name="operator")
+        for frame in can_frames:
+            log.write_can_frame(frame)
+        log.write_serial_chunk("imu", b"\xfe\x81\xff\x56" + bytes(range(36)), 1.004)
+        log.write_serial_chunk("imu", b"\x00\x01", 1.009)
+        log.write_serial_chunk("gps", b"$GPGGA,...*47\r\n", 1.05)
+    written = dict(blocks=blocks, statuses=statuses, fixes=fixes, solutions=solutions, nav_event=nav_event,
+                   can_frames=can_frames)
+    return tmp_path / "leg.mcap", written
+
+
+# --------------------------------------------------------------------------- round trip
+def test_every_channel_round_trips(full_log):
+    path, w = full_log
+    log = RunLogReader(path)
+
+    blocks = list(log.imu_blocks())
+    assert len(blocks) == len(w["blocks"])
+    for got, sent in zip(blocks, w["blocks"]):
+        assert got.samples.dtype == IMU_SAMPLE_DTYPE
+        assert got.samples.tobytes() == sent.samples.tobytes()  # bit-exact float64 (and every other field)
+
+    for got, sent in zip(log.table_statuses(), w["statuses"], strict=True):
+        assert_dataclass_equal(got, sent)
+
+    states = list(log.table_states())
+    assert [(s.time_s, s.mode, s.faults, s.reason) for s in states] == [
+        (1.0, TableMode.RATE, TableFault.NONE, "first"),
+        (1.01, TableMode.RATE, TableFault.OVERSPEED | TableFault.ENCODER, "changed"),
+        (1.02, TableMode.POSITION, TableFault.NONE, "changed"),
+        (1.03, TableMode.STOP, TableFault.NONE, "command"),
+    ]
+    assert states[1].fault_names == ("OVERSPEED", "ENCODER")
+    assert states[2].in_position
+
+    for got, sent in zip(log.gps_fixes(), w["fixes"], strict=True):
+        assert_dataclass_equal(got, sent)
+
+    for got, sent in zip(log.nav_solutions(), w["solutions"], strict=True):
+        assert_dataclass_equal(got, sent)
+
+    events = list(log.events())
+    assert events[0].nav_kind == "imu_gap" and events[0].level == "warning"
+    assert events[0].time_s == w["nav_event"].time_s
+    assert events[0].message == w["nav_event"].message and events[0].data == w["nav_event"].data
+    assert (events[1].name, events[1].level, events[1].message) == ("operator", "warning", "operator: door opened")
+
+    frames = list(log.can_frames())
+    assert [(f.arbitration_id, f.data, f.bus_time_s, f.is_extended_id, f.is_tx, f.bus) for f in frames] == [
+        (0x181, b"\x01\x02\x03\x04", 1.001, False, False, "can0"),
+        (0x1ABCDEF, b"", 1.002, True, True, "vcan0")]
+
+    imu_bytes = list(log.serial_chunks("imu"))
+    assert [c.offset_bytes for c in imu_bytes] == [0, 40]
+    assert b"".join(c.data for c in imu_bytes) == b"\xfe\x81\xff\x56" + bytes(range(36)) + b"\x00\x01"
+    assert {c.port for c in log.serial_chunks()} == {"imu", "gps"}
+    assert log.report.complete
+
+
+def test_log_time_is_device_time_in_ns_and_publish_time_is_wall_time(full_log):
+    path, w = full_log
+    before_ns = time.time_ns()
+    by_topic: dict[str, list] = {}
+    for item in RunLogReader(path).messages():
+        by_topic.setdefault(item.topic, []).append(item)
+        assert isinstance(item.log_time_ns, int)
+        assert 0 < before_ns - item.publish_time_ns < 60e9  # written moments ago, wall clock
+    assert [m.log_time_ns for m in by_topic[TOPIC_IMU_BLOCK]] == [0, 1_000_000_000, 2_000_000_000]
+    assert [m.log_time_ns for m in by_topic[TOPIC_TABLE_STATUS]] == [1_000_000_000, 1_010_000_000, 1_020_000_000]
+    assert [m.log_time_ns for m in by_topic[TOPIC_NAV_SOLUTION]][:3] == [1_000_000_000, 1_100_000_000, 1_200_000_000]
+    assert [m.log_time_ns for m in by_topic[TOPIC_GPS_FIX]] == [1_000_000_000, 2_000_000_000]
+    assert by_topic[TOPIC_EVENTS][0].log_time_ns == 1_250_000_000
+    assert [m.log_time_ns for m in by_topic[TOPIC_RAW_CAN]] == [1_001_000_000, 1_002_000_000]
+    assert [m.sequence for m in by_topic[TOPIC_TABLE_STATE]] == [0, 1, 2, 3]  # per-channel counter
+    # One message per IMU block, packed arrays (not one message per sample).
+    assert len(by_topic[TOPIC_IMU_BLOCK][0].message.dtheta_x_rad) == IMU_RATE_HZ
+
+
+def test_schemas_are_self_describing_for_other_mcap_readers(full_log):
+    path, _ = full_log
+    assert RunLogReader(path).topics() == {
+        "/imu/block": "rsins.ImuBlock", "/table/status": "rsins.TableStatus", "/table/state": "rsins.TableState",
+        "/gps/fix": "foxglove.LocationFix", "/nav/solution": "rsins.NavSolution", "/events": "foxglove.Log",
+        "/raw/can": "rsins.CanFrame", "/raw/serial/imu": "rsins.SerialChunk", "/raw/serial/gps": "rsins.SerialChunk"}
+    # The stock mcap reader decodes every channel from the schemas in the file alone, by index.
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == sum(summary.statistics.channel_message_counts.values())
+        fixes = [m for _, _, _, m in reader.iter_decoded_messages(topics=["/gps/fix"])]
+    assert fixes[0].latitude == pytest.approx(45.123456789, abs=1e-12)
+    assert fixes[0].position_covariance_type == fixes[0].APPROXIMATED
+
+
+def test_metadata_and_attachments_describe_the_run(full_log):
+    path, _ = full_log
+    log = RunLogReader(path)
+    run = log.metadata()["rsins.run"]
+    assert run["software"] == "rsins-bench" and run["software_version"]
+    assert run["host"] and run["python"] and run["leg"] == "3"
+    assert run["raw_serial"] == "true"
+    attachments = {a.name: a for a in log.attachments()}
+    assert attachments["campaign/campaign.toml"].data.startswith(b"[leg]")
+    assert attachments["campaign/campaign.toml"].media_type == "application/toml"
+    assert json.loads(attachments["imu_spec.json"].data) == {"gyro": {"bias_dph": 0.01}}
+
+
+def test_raw_serial_can_be_switched_off(tmp_path):
+    with RunLogWriter(tmp_path / "quiet.mcap", raw_serial=False) as log:
+        log.write_serial_chunk("imu", b"\x01" * 40, 0.5)
+        log.write_imu_block(make_block(0, 10, np.random.default_rng(0)))
+    reader = RunLogReader(tmp_path / "quiet.mcap")
+    assert set(reader.topics()) == {TOPIC_IMU_BLOCK}
+    assert reader.metadata()["rsins.run"]["raw_serial"] == "false"
+
+
+def test_times_mcap_cannot_hold_are_refused(tmp_path):
+    with RunLogWriter(tmp_path / "t.mcap") as log:
+        with pytest.raises(LogTimeError, match=">= 0"):
+            log.write_table_status(TableStatus(-0.01, 0.0, 0.0))
+        with pytest.raises(LogTimeError):
+            log.write_event(float("nan"), "no time")
+
+
+# --------------------------------------------------------------------------- crash recovery
+CHILD = textwrap.dedent("""
+    import os, sys, time
+    import numpy as np
+    sys.path.insert(0, {repo!r})
+    from bench.mcap_log import RunLogWriter
+    from drivers.interfaces import IMU_SAMPLE_DTYPE, ImuBlock
+    progress = os.open({progress!r}, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+    log = RunLogWriter({path!r})                         # default flush interval
+    deadline = time.monotonic() + 20.0                   # bounded even if nobody kills us
+    k = 0
+    while time.monotonic() < deadline:
+        s = np.zeros(20, IMU_SAMPLE_DTYPE)
+        s["device_time_s"] = (k * 20 + np.arange(20)) / 200.0
+        s["dtheta_rad"] = k
+        log.write_imu_block(ImuBlock(s))
+        os.write(progress, f"{{k}} {{time.time()!r}}\\n".encode())  # after the write returned
+        k += 1
+        time.sleep(0.01)
+""")
+
+
+def test_sigkill_loses_at_most_the_last_second(tmp_path):
+    path, progress = tmp_path / "killed.mcap", tmp_path / "progress.txt"
+    child = subprocess.Popen([sys.executable, "-c", CHILD.format(repo=str(REPO), path=str(path),
+                                                               progress=str(progress))])
+    try:
+        deadline = time.monotonic() + 30.0
+        # Let it write for ~2.5 s after its first block (imports take a moment).
+        while time.monotonic() < deadline and (not progress.exists() or progress.stat().st_size == 0):
+            time.sleep(0.05)
+        assert progress.exists(), "writer child never started"
+        time.sleep(2.5)
+        assert child.poll() is None, "writer child died on its own"
+        kill_wall_s = time.time()
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=10)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait(timeout=10)
+
+    written = {int(k): float(t) for k, t in (line.split() for line in progress.read_text().splitlines())}
+    reader = RunLogReader(path)
+    recovered = [int(round(b.samples["dtheta_rad"][0, 0])) for b in reader.imu_blocks()]
+    report = reader.report
+    assert not report.complete and report.readable_bytes <= report.file_bytes
+    assert recovered == list(range(len(recovered)))  # a clean prefix, in order
+    must_have = [k for k, t in written.items() if t <= kill_wall_s - 1.0]
+    assert must_have and max(must_have) < len(recovered), (
+        f"lost blocks written more than 1 s before the kill: {report.describe()}")
+    assert report.messages == len(recovered)
+    assert report.time_span_s == pytest.approx((len(recovered) - 1) * 0.1)
+    assert "truncated" in report.describe() and str(report.readable_bytes) in report.describe()
+
+
+def test_truncated_at_random_offsets_recovers_a_prefix(tmp_path):
+    rng = np.random.default_rng(3)
+    full = tmp_path / "full.mcap"
+    # Small chunks so cuts land in, between and after many chunks.
+    with RunLogWriter(full, chunk_size_bytes=8 * 1024, campaign_file=None, imu_spec="[gyro]\n") as log:
+        for k in range(20):
+            log.write_imu_block(make_block(k * 50, 50, rng))
+            log.write_table_status([TableStatus(k * 0.25 + j * 0.01, 0.1 * j, 0.3) for j in range(25)])
+            log.write_event(k * 0.25, f"block {k}")
+    reference = [(v.topic, v.log_time_ns) for v in RunLogReader(full).values()]
+    data = full.read_bytes()
+    offsets = sorted({0, 1, 7, 8, 9, 20, len(data) - 1, len(data) - 8, *random.Random(5).sample(range(len(data)), 60)})
+    cut = tmp_path / "cut.mcap"
+    previous = -1
+    for offset in offsets:
+        cut.write_bytes(data[:offset])
+        reader = RunLogReader(cut)
+        got = [(v.topic, v.log_time_ns) for v in reader.values()]
+        assert got == reference[: len(got)], offset
+        report = reader.report
+        assert not report.complete and report.readable_bytes <= offset
+        assert report.messages == len(got) >= previous  # more bytes never recover less
+        previous = len(got)
+        assert reader.scan().messages == len(got)
+        reader.metadata(), reader.attachments()  # must not raise either
+    assert previous > 0.8 * len(reference)
+
+
+def test_corrupt_bytes_stop_reading_without_exception(tmp_path):
+    path = tmp_path / "corrupt.mcap"
+    with RunLogWriter(path, chunk_size_bytes=4 * 1024) as log:
+        for k in range(10):
+            log.write_imu_block(make_block(k * 50, 50, np.random.default_rng(k)))
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # inside a chunk: the chunk CRC catches it
+    path.write_bytes(bytes(data))
+    reader = RunLogReader(path)
+    blocks = list(reader.imu_blocks())
+    assert 0 < len(blocks) < 10 and not reader.report.complete
+    assert "CRC" in reader.report.stop_reason or "corrupt" in reader.report.stop_reason
+
+
+def test_a_file_that_is_not_mcap_is_refused_in_one_line(tmp_path):
+    text = tmp_path / "notes.mcap"
+    text.write_text("this is a text file\nwith two lines\n")
+    with pytest.raises(NotMcapError) as excinfo:
+        RunLogReader(text)
+    message = str(excinfo.value)
+    assert "\n" not in message and "not an MCAP file" in message and "notes.mcap" in message
+    # An empty file or a cut inside the magic is a crashed log, not a foreign file.
+    for head in (b"", b"\x89MC"):
+        text.write_bytes(head)
+        assert RunLogReader(text).scan().messages == 0
+
+
+# --------------------------------------------------------------------------- proto generation
+def test_proto_subset_reader_builds_packed_fields_and_refuses_the_rest():
+    fdp = proto.file_descriptor_proto()
+    assert fdp.package == "rsins" and fdp.syntax == "proto3"
+    field = proto.ImuBlock.DESCRIPTOR.fields_by_name["dtheta_x_rad"]
+    assert field.is_repeated and field.is_packed
+    assert proto.TableStatus.DESCRIPTOR.fields_by_name["mode"].enum_type.name == "TableMode"
+    # Enum numbers in the schema agree with the Python enums they encode.
+    assert {v.name: v.number for v in proto.TableStatus.DESCRIPTOR.fields_by_name["mode"].enum_type.values} == {
+        f"TABLE_MODE_{m.name}": int(m) for m in TableMode}
+    with pytest.raises(proto.ProtoSubsetError, match="t.proto:2"):
+        proto.parse_proto('syntax = "proto3";\nimport "other.proto";\n', "t.proto")
+    with pytest.raises(proto.ProtoSubsetError, match="unknown type"):
+        proto.parse_proto("message A { Foo a = 1; }", "t.proto")
+
+
+def test_writer_is_bounded_in_time_for_a_minute_of_200_hz(tmp_path):
+    rng = np.random.default_rng(1)
+    started = time.perf_counter()
+    with RunLogWriter(tmp_path / "speed.mcap") as log:
+        for k in range(60):
+            log.write_imu_block(make_block(k * IMU_RATE_HZ, IMU_RATE_HZ, rng))
+            log.write_table_status([TableStatus(k + j / 100, 0.0, 0.0) for j in range(100)])
+            log.write_nav_solutions([NavSolution(k + j / 10, 0.7, 2.2, 0.0, (0, 0, 0), 0, 0, 0) for j in range(10)])
+    assert time.perf_counter() - started < 5.0  # >= 12x real time even on a slow machine
+    assert RunLogReader(tmp_path / "speed.mcap").scan().messages == 60 + 6000 + 600 + 1
