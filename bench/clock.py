@@ -24,22 +24,39 @@ class LockstepClock:
         self._step_world = step_world
         self._t = 0.0
         self._ticks = 0
+        self._steps = 0
         self.on_tick: list[Callable[[float], None]] = []
 
     def now(self) -> float:
         return self._t
 
+    @property
+    def ticks(self) -> int:
+        """World steps taken so far."""
+        return self._steps
+
     def sleep(self, seconds: float) -> None:
+        """Advance simulated time by ``seconds``, one world step (+ callbacks) per tick at most.
+
+        A step never spans more than ``tick_s``. A sleep that fits in one tick
+        is one step (a 0.1 s sleep starting off the grid is not cut in two);
+        longer sleeps step on the grid k * tick_s, and the last step ends at
+        the target. The world's emulators stamp every frame with its exact
+        time, so what they send does not depend on how the steps are cut.
+        """
         if not seconds > 0 or not math.isfinite(seconds):
             return
+        tick = self.tick_s
         target = self._t + seconds
+        step_world, callbacks = self._step_world, self.on_tick
         while self._t < target - 1e-12:
-            # ticks land on the grid k * tick_s so runs do not depend on how sleeps are cut
-            next_grid = (self._ticks + 1) * self.tick_s
-            self._t = min(target, next_grid)
-            if self._t >= next_grid - 1e-12:
-                self._t = next_grid
-                self._ticks += 1
-            self._step_world(self._t)
-            for callback in self.on_tick:
-                callback(self._t)
+            if target - self._t <= tick + 1e-12:
+                t = target
+            else:
+                t = (math.floor(self._t / tick + 1e-9) + 1) * tick  # the next grid point
+            self._t = t
+            self._ticks = math.floor(t / tick + 1e-9)
+            self._steps += 1
+            step_world(t)
+            for callback in callbacks:
+                callback(t)

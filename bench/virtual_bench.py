@@ -22,7 +22,7 @@ from drivers.interfaces import NavSolution
 from drivers.turntable_920e.driver import Turntable920E
 from nav.loop import NavLoop, NavLoopConfig
 from sim_backends.motion import RotationScheme
-from sim_backends.world import VirtualWorld, WorldConfig
+from sim_backends.world import VirtualWorld, WorldConfig, lockstep_can_pair
 
 
 @dataclass
@@ -33,11 +33,43 @@ class BenchCounters:
 
 
 class VirtualBench:
-    def __init__(self, world_cfg: WorldConfig, nav_cfg: NavLoopConfig, tick_s: float = 0.1):
-        self.world = VirtualWorld(world_cfg)
-        self.clock = LockstepClock(self.world.step, tick_s)
-        self.table = Turntable920E(bus=can.Bus(interface="virtual", channel=self.world.can_channel), clock=self.clock,
-                                   heartbeat="poll", poll_interval_s=0.02)
+    """Emulators, drivers and the nav loop on one lockstep clock.
+
+    Two rates, one clock. Every clock tick (``tick_s``, and every driver or
+    controller sleep) steps the table emulator and drains the table driver:
+    the controller sees the table exactly as in real time, commands and
+    acknowledgements included. The IMU and GPS emulators, their drivers and
+    the nav loop are caught up in batches of ``sensor_batch_s`` of simulated
+    time (cut at every GPS epoch, so a fix reaches the nav loop right after
+    the IMU samples up to its epoch, as in real time), and at the end of
+    ``run_scheme``. Nothing waits on the sensors, and the emulators' output
+    does not depend on how their steps are cut, so batching changes no byte
+    on any wire; it only lets the drivers and the nav loop work on blocks
+    (1 s = 200 samples) instead of 20 samples. ``sensor_batch_s=None``
+    catches them up every tick.
+
+    ``can_transport``: "lockstep" (default) connects driver and table through
+    ``sim_backends.world.LockstepCanBus`` (in-process, no copies); "virtual"
+    uses python-can's ``virtual`` interface on ``world.can_channel``.
+    """
+
+    def __init__(self, world_cfg: WorldConfig, nav_cfg: NavLoopConfig, tick_s: float = 0.1,
+                 sensor_batch_s: float | None = 1.0, can_transport: str = "lockstep"):
+        if sensor_batch_s is not None and not sensor_batch_s > 0:
+            raise ValueError("sensor_batch_s: must be > 0 (or None)")
+        if can_transport == "lockstep":
+            controller_bus, table_bus = lockstep_can_pair()
+        elif can_transport == "virtual":
+            controller_bus = table_bus = None
+        else:
+            raise ValueError(f"can_transport must be 'lockstep' or 'virtual', not {can_transport!r}")
+        self.world = VirtualWorld(world_cfg, table_bus=table_bus)
+        if controller_bus is None:
+            controller_bus = can.Bus(interface="virtual", channel=self.world.can_channel)
+        self._table_bus_owned = table_bus  # VirtualWorld does not shut down a bus it was given
+        self.clock = LockstepClock(self.world.step_table, tick_s)
+        self.table = Turntable920E(bus=controller_bus, clock=self.clock, heartbeat="poll", poll_interval_s=0.02)
+        self._controller_bus = controller_bus
         self.imu = FogImu(self.world.imu_port, rate_hz=world_cfg.imu_rate_hz, read_timeout_s=0.0, clock=self.clock)
         self.gps = NmeaGps(self.world.gps_port, clock=self.clock)
         self.imu.open()
@@ -45,12 +77,37 @@ class VirtualBench:
         self.nav = NavLoop(nav_cfg)
         self.solutions: list[NavSolution] = []
         self.nav.subscribe(self.solutions.extend)
+        self.sensor_batch_s = sensor_batch_s
+        self._next_sync_s = 0.0
+        self._table_backlog: list = []  # statuses polled but not yet given to the nav loop
         self.clock.on_tick.append(self.service)
         self.wall_s = 0.0
 
     def service(self, now: float) -> None:
-        """Drain every driver into the nav loop (runs after each world tick)."""
-        self.nav.on_table(self.table.poll())
+        """After each world tick: drain the table driver; catch the sensors up when a batch is due."""
+        statuses = self.table.poll()
+        if statuses:
+            self._table_backlog.extend(statuses)
+        if self.sensor_batch_s is None or now >= self._next_sync_s - 1e-9:
+            self.sync_sensors(now)
+
+    def sync_sensors(self, until_s: float | None = None) -> None:
+        """Step the IMU and GPS emulators to ``until_s`` (default: now) and feed everything to the nav loop."""
+        until = self.clock.now() if until_s is None else until_s
+        world = self.world
+        while world.time_s < until:
+            t_gps = world.next_gps_epoch_s
+            t = t_gps if world.time_s < t_gps < until else until
+            world.step_sensors(t)
+            self._drain_sensors()
+        if self.sensor_batch_s is not None:
+            self._next_sync_s = (math.floor(until / self.sensor_batch_s + 1e-9) + 1) * self.sensor_batch_s
+
+    def _drain_sensors(self) -> None:
+        """Everything the drivers have into the nav loop: table statuses, IMU blocks, then GPS fixes."""
+        if self._table_backlog:
+            self.nav.on_table(self._table_backlog)
+            self._table_backlog = []
         for _ in range(64):  # the emulator's outbox may exceed what the pty holds at once
             block = self.imu.read_block()
             self.nav.on_imu(block)
@@ -68,6 +125,7 @@ class VirtualBench:
         executor = SchemeExecutor(self.table, self.clock, scheme.moves_rad, scheme.rate_rad_s, scheme.accel_rad_s2,
                                   scheme.dwell_s)
         executor.run(self.clock.now() + duration_s)
+        self.sync_sensors()  # everything up to now has reached the nav loop
         self.executor = executor
         self.wall_s += time.perf_counter() - wall0
 
@@ -81,9 +139,12 @@ class VirtualBench:
         except Exception:  # noqa: BLE001 - closing must not raise over a stop that failed
             pass
         self.table.close()
+        self._controller_bus.shutdown()  # given to the driver, so not the driver's to close
         self.imu.close()
         self.gps.close()
         self.world.close()
+        if self._table_bus_owned is not None:
+            self._table_bus_owned.shutdown()
 
 
 def heading_error_deg(measured_rad: float, true_rad: float) -> float:

@@ -413,7 +413,68 @@ class GpsEmulator:
                 ltzh="00",
                 ltzn="00",
             )
-        return NMEAMessage(self.talker, sentence_type, GET, **kwargs).serialize()
+        return serialize_sentence(self.talker, sentence_type, **kwargs)
+
+
+def _payload_definition(msg_id: str) -> dict | None:
+    """pynmeagps' GET payload definition of a standard sentence, if flat (no groups) and of known types."""
+    try:
+        from pynmeagps import nmeatypes_core as nmt
+        from pynmeagps.nmeatypes_get import NMEA_PAYLOADS_GET
+    except ImportError:  # pragma: no cover - other pynmeagps layouts: NMEAMessage does it all
+        return None
+    pdict = NMEA_PAYLOADS_GET.get(msg_id)
+    if not isinstance(pdict, dict) or msg_id not in nmt.NMEA_MSGIDS:
+        return None
+    simple = (nmt.CH, nmt.ST, nmt.LAD, nmt.LND, nmt.QS, nmt.HX, nmt.DE, nmt.IN, nmt.LA, nmt.LN, nmt.TM, nmt.DT)
+    if any(not isinstance(adef, str) or adef not in simple or name.endswith(nmt.GROUP) for name, adef in pdict.items()):
+        return None
+    return dict(pdict)
+
+
+_PAYLOADS = {t: _payload_definition(t) for t in SENTENCE_TYPES}
+
+
+def serialize_sentence(talker: str, msg_id: str, **fields) -> bytes:
+    """``NMEAMessage(talker, msg_id, GET, **fields).serialize()``, without building the message object.
+
+    The same pynmeagps payload definition, field formatting (``val2str``, its
+    nominal values for absent fields, N/S and E/W from the sign of lat/lon) and
+    checksum, in one pass: pynmeagps' object construction costs ~0.1 ms per
+    sentence, which a virtual bench pays five times a second of simulated time.
+    Sentences whose definition is not flat fall back to ``NMEAMessage``. A test
+    compares the bytes with pynmeagps over random epochs.
+    """
+    pdict = _PAYLOADS.get(msg_id)
+    if pdict is None or talker not in _TALKERS_OK:
+        return NMEAMessage(talker, msg_id, GET, **fields).serialize()
+    from pynmeagps import nmeatypes_core as nmt
+    from pynmeagps.nmeahelpers import calc_checksum
+
+    val2str, nomval = NMEAMessage.val2str, NMEAMessage.nomval
+    payload = []
+    seen: dict = {}
+    for name, adef in pdict.items():
+        if adef == nmt.LND and "lon" in seen:
+            lon = seen["lon"]
+            val = ("W" if lon < 0 else "E") if isinstance(lon, (int, float)) else "E"
+        elif adef == nmt.LAD and "lat" in seen:
+            lat = seen["lat"]
+            val = ("S" if lat < 0 else "N") if isinstance(lat, (int, float)) else "N"
+        else:
+            val = fields[name] if name in fields else nomval(adef, GET)
+        seen[name] = val
+        payload.append(val2str(val, adef, False))
+    body = talker + msg_id + "," + ",".join(payload) if payload else talker + msg_id
+    return f"${body}*{calc_checksum(body)}\r\n".encode("utf-8")
+
+
+try:
+    from pynmeagps import nmeatypes_core as _nmt
+
+    _TALKERS_OK = frozenset(t for t in TALKERS if t in _nmt.NMEA_TALKERS)
+except ImportError:  # pragma: no cover
+    _TALKERS_OK = frozenset()
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,7 @@ from drivers.interfaces import TableFault, TableMode
 from drivers.turntable_920e.driver import (
     REJECT_REASONS,
     STATUS_TIMESTAMP_MODULUS_S,
+    fast_codec,
     load_dbc,
 )
 
@@ -122,6 +123,10 @@ class TurntableEmulator:
         self._msg_heartbeat = self.db.get_message_by_name("TT_Heartbeat")
         self._msg_status = self.db.get_message_by_name("TT_Status")
         self._msg_state = self.db.get_message_by_name("TT_State")
+        # frames go through the DBC-derived fast codecs (byte-identical with cantools' encode/decode)
+        self._codecs = {m.name: fast_codec(m.name) for m in (self._msg_command, self._msg_heartbeat, self._msg_status,
+                                                            self._msg_state)}
+        self._ts_modulus_ticks = round(STATUS_TIMESTAMP_MODULUS_S * 1e4)
         self.rng = np.random.default_rng(seed)
         self.counters = EmulatorCounters()
         self.executed: deque[ExecutedCommand] = deque(maxlen=1000)
@@ -332,7 +337,7 @@ class TurntableEmulator:
             ):
                 self.counters.rx_dropped += 1
                 continue
-            signals = spec.decode(bytes(msg.data), decode_choices=False, scaling=True)
+            signals = self._codecs[spec.name].decode(bytes(msg.data))
             if spec is self._msg_heartbeat:
                 self.counters.heartbeats += 1
                 self._last_heartbeat_s = self._t
@@ -515,11 +520,17 @@ class TurntableEmulator:
 
     # ----------------------------------------------------------------- transmit
     def _timestamp_ms(self) -> float:
-        ticks = round(self._t * 1e4) % round(STATUS_TIMESTAMP_MODULUS_S * 1e4)
+        ticks = round(self._t * 1e4) % self._ts_modulus_ticks
         return ticks * 0.1
 
     def _send_status(self) -> None:
-        angle, rate = self.angle_rate()
+        # angle_rate() inlined (this runs 100 times a second of simulated time)
+        t = self._t
+        seg_t = self._seg_t
+        i = bisect.bisect_right(seg_t, t) - 1
+        t0, a0, w0, acc = self._seg[i if i > 0 else 0]
+        tau = t - t0
+        angle, rate = a0 + w0 * tau + 0.5 * acc * tau * tau, w0 + acc * tau
         angle_deg = angle / _DEG
         if self._t < self._encoder_glitch_until_s:
             angle_deg += self._encoder_offset_deg
@@ -569,7 +580,8 @@ class TurntableEmulator:
         if self._t < self._bus_off_until_s:
             self.counters.tx_dropped += 1
             return
-        if self._consume_fault(self.tx_faults.drop, spec.name) or (
+        name = spec.name
+        if (self.tx_faults.drop and self._consume_fault(self.tx_faults.drop, name)) or (
             self.tx_drop_probability and self.rng.random() < self.tx_drop_probability
         ):
             self.counters.tx_dropped += 1
@@ -577,9 +589,9 @@ class TurntableEmulator:
         msg = can.Message(
             arbitration_id=spec.frame_id,
             is_extended_id=False,
-            data=spec.encode(signals, scaling=True, strict=False),
+            data=self._codecs[name].encode(signals),
         )
-        delay = self.tx_faults.delay.get(spec.name)
+        delay = self.tx_faults.delay.get(name) if self.tx_faults.delay else None
         if delay and delay[1] > 0:
             delay[1] -= 1
             self.counters.tx_delayed += 1

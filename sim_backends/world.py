@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
+from collections import deque
 from dataclasses import dataclass, field
 
 import can
@@ -29,6 +30,76 @@ from sim_backends.pty_link import open_pty
 from sim_backends.turntable_emulator import TurntableEmulator
 
 _channels = itertools.count()
+
+
+class LockstepCanBus(can.BusABC):
+    """One end of an in-process CAN bus for one-process lockstep runs (a python-can ``BusABC``).
+
+    What python-can's ``virtual`` interface does for two ends in one thread,
+    without its per-frame costs (a deepcopy of every message, a locked queue
+    per receiver): ``send`` appends the message to each peer's receive deque,
+    ``recv`` pops it. Frames are delivered in order, none is lost, nothing
+    blocks. The message object itself is delivered, not a copy: every sender
+    in the bench builds a fresh ``can.Message`` per frame and no receiver
+    mutates one (``send_periodic``, which reuses its frames, only runs with
+    the wall clock). Filters set on a bus are honoured (python-can's
+    ``_matches_filters``). Make a connected pair with ``lockstep_can_pair``.
+    """
+
+    def __init__(self, channel: str = "lockstep", **kwargs):
+        self._rx: deque[can.Message] = deque()
+        self._peers: list[LockstepCanBus] = []
+        self._open = True
+        self.channel_info = f"lockstep CAN {channel}"
+        super().__init__(channel=channel, **kwargs)
+
+    def connect(self, other: "LockstepCanBus") -> None:
+        self._peers.append(other)
+        other._peers.append(self)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
+        for peer in self._peers:
+            if peer._open:
+                peer._rx.append(msg)
+
+    def _recv_internal(self, timeout: float | None):
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
+        rx = self._rx
+        return (rx.popleft() if rx else None), False
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The next received frame that passes the filters, or None; never blocks (in lockstep
+        nothing can arrive while the receiver waits, so ``timeout`` is irrelevant)."""
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
+        rx = self._rx
+        if self._filters is None:
+            return rx.popleft() if rx else None
+        while rx:
+            msg = rx.popleft()
+            if self._matches_filters(msg):
+                return msg
+        return None
+
+    @property
+    def pending(self) -> int:
+        return len(self._rx)
+
+    def shutdown(self) -> None:
+        if self._open:
+            self._open = False
+            self._rx.clear()
+        super().shutdown()
+
+
+def lockstep_can_pair(channel: str = "lockstep") -> tuple[LockstepCanBus, LockstepCanBus]:
+    """Two connected ends (controller, table) of an in-process lockstep CAN bus."""
+    a, b = LockstepCanBus(channel), LockstepCanBus(channel)
+    a.connect(b)
+    return a, b
 
 
 @dataclass(frozen=True)
@@ -92,12 +163,37 @@ class VirtualWorld:
         return self.cfg.lat_rad, self.cfg.lon_rad, self.cfg.height_m, (0.0, 0.0, 0.0)
 
     def step(self, until_s: float) -> None:
+        """Advance the whole world to ``until_s``: table, then IMU, then GPS."""
         if until_s <= self.time_s:
             return
-        self.turntable.step(until_s)
+        self.step_table(until_s)
+        self.step_sensors(until_s)
+
+    def step_table(self, until_s: float) -> None:
+        """Advance only the table emulator (process its commands, send its frames) to ``until_s``.
+
+        The IMU and GPS may then lag behind the table (``step_sensors`` catches
+        them up): the table's motion is kept as exact pieces for
+        ``turntable_options['max_history_s']`` (600 s), so the IMU integrates the
+        same truth whenever it is stepped, and both emulators give the same
+        bytes however their steps are cut.
+        """
+        if until_s > self.turntable.time_s:
+            self.turntable.step(until_s)
+
+    def step_sensors(self, until_s: float) -> None:
+        """Advance the IMU, then the GPS emulator, to ``until_s`` (the table first if it is behind)."""
+        if until_s <= self.time_s:
+            return
+        if until_s > self.turntable.time_s:
+            self.turntable.step(until_s)
         self.imu.step(until_s)
         self.gps.step(until_s)
         self.time_s = until_s
+
+    @property
+    def next_gps_epoch_s(self) -> float:
+        return self.gps.next_epoch_time_s
 
     def true_heading_rad(self) -> float:
         return self.cfg.heading_rad

@@ -68,13 +68,41 @@ def _make_crc_table() -> np.ndarray:
 _CRC_TABLE = _make_crc_table()
 
 
-def _crc_update_rows(crc: np.ndarray, columns: np.ndarray) -> np.ndarray:
-    """Advance per-row CRC states over the columns of a (rows, k) uint8 array."""
+def _crc_update_rows_numpy(crc: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """Advance per-row CRC states over the columns of a (rows, k) uint8 array (numpy, column-wise)."""
     table = _CRC_TABLE
     for j in range(columns.shape[1]):
         index = (crc >> np.uint32(24)) ^ columns[:, j]
         crc = (crc << np.uint32(8)) ^ table[index]
     return crc
+
+
+try:  # the same table-driven CRC as a compiled loop: no per-column numpy calls (~1 us for 200 frames)
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def _crc_rows_kernel(crc, columns, table):  # pragma: no cover - compiled
+        n, k = columns.shape
+        out = np.empty(n, np.uint32)
+        for i in range(n):
+            c = np.int64(crc[i])
+            for j in range(k):
+                c = ((c << 8) & 0xFFFFFFFF) ^ table[((c >> 24) ^ columns[i, j]) & 0xFF]
+            out[i] = c
+        return out
+
+    _CRC_TABLE_I64 = _CRC_TABLE.astype(np.int64)
+
+    def _crc_update_rows(crc: np.ndarray, columns: np.ndarray) -> np.ndarray:
+        """Advance per-row CRC states over the columns of a (rows, k) uint8 array."""
+        crc = np.asarray(crc, np.uint32)
+        columns = np.asarray(columns, np.uint8)
+        if columns.ndim != 2 or crc.shape != (columns.shape[0],):
+            return _crc_update_rows_numpy(crc, columns)
+        return _crc_rows_kernel(crc, columns, _CRC_TABLE_I64)
+
+except ImportError:  # pragma: no cover - numba is a project dependency; numpy still works
+    _crc_update_rows = _crc_update_rows_numpy
 
 
 def crc32_mpeg2_rows(rows: np.ndarray) -> np.ndarray:

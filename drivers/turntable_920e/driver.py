@@ -34,6 +34,7 @@ from typing import Any, Callable, Mapping
 
 import can
 import cantools
+from cantools.database.conversion import IdentityConversion, LinearConversion, NamedSignalConversion
 
 from drivers.interfaces import (
     AckTimeout,
@@ -55,6 +56,96 @@ _DEG = math.pi / 180.0
 def load_dbc() -> cantools.database.can.Database:
     """The turntable protocol (cached; the driver and the emulator share it)."""
     return cantools.database.load_file(str(DBC_PATH))
+
+
+class FastMessageCodec:
+    """The DBC's own encode/decode for one message, without cantools' per-call overhead.
+
+    Derived once from the cantools message: each signal's bit position and
+    length, its signedness and cantools' own conversion object (so scaling and
+    rounding are cantools' arithmetic, not a copy of it). Only plain
+    little-endian integer signals are packed here (everything this DBC has);
+    a message with anything else (big-endian, float, multiplexed, container)
+    just delegates to cantools. Any value the fast path cannot represent
+    exactly as cantools would (not a number, raw value out of range, wrong
+    length) is handed to cantools too, so errors are cantools' errors.
+    Byte-identical with ``message.encode(..., scaling=True, strict=False)`` and
+    ``message.decode(..., decode_choices=False)`` (tests compare over random values).
+    """
+
+    def __init__(self, message: cantools.database.can.Message):
+        self.message = message
+        self.name = message.name
+        self.frame_id = message.frame_id
+        self.length = message.length
+        fast = not (message.is_container or message.is_multiplexed())
+        layout = []
+        for sig in message.signals:
+            if sig.byte_order != "little_endian" or sig.conversion.is_float or sig.multiplexer_ids:
+                fast = False
+                break
+            mask = (1 << sig.length) - 1
+            lo, hi = (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1) if sig.is_signed else (0, mask)
+            conv = sig.conversion
+            if isinstance(conv, NamedSignalConversion):  # choices are not decoded here: its numeric conversion
+                conv = conv._conversion
+            kind = 1 if type(conv) is LinearConversion else 2 if type(conv) is IdentityConversion else 0
+            layout.append((sig.name, sig.start, mask, 1 << (sig.length - 1) if sig.is_signed else 0, 1 << sig.length,
+                           lo, hi, kind, conv.scale, conv.offset, sig.conversion.numeric_scaled_to_raw,
+                           sig.conversion.raw_to_scaled))
+        self.fast = fast and message.length <= 8
+        self._enc = tuple((name, start, mask, lo, hi, kind, scale, offset, to_raw)
+                          for name, start, mask, _, _, lo, hi, kind, scale, offset, to_raw, _ in layout)
+        self._dec = tuple((name, start, mask, sign, span, kind, scale, offset, to_scaled)
+                          for name, start, mask, sign, span, _, _, kind, scale, offset, _, to_scaled in layout)
+
+    def encode(self, signals: Mapping[str, Any]) -> bytes:
+        """As ``message.encode(signals, scaling=True, strict=False)``."""
+        if not self.fast:
+            return self.message.encode(signals, scaling=True, strict=False)
+        acc = 0
+        try:
+            for name, start, mask, lo, hi, kind, scale, offset, to_raw in self._enc:
+                value = signals[name]
+                if not isinstance(value, (int, float)):
+                    raise TypeError
+                # cantools' own arithmetic, inlined for its two common conversions
+                if kind == 1:  # LinearConversion (integer raw)
+                    raw = round((value - offset) / scale)
+                elif kind == 2:  # IdentityConversion (integer raw)
+                    raw = round(value)
+                else:
+                    raw = to_raw(value)
+                if not lo <= raw <= hi:
+                    raise OverflowError
+                acc |= (raw & mask) << start
+        except (TypeError, OverflowError, KeyError, ValueError):
+            return self.message.encode(signals, scaling=True, strict=False)  # cantools decides (or raises)
+        return acc.to_bytes(self.length, "little")
+
+    def decode(self, data: bytes) -> dict:
+        """As ``message.decode(data, decode_choices=False)`` (scaled values)."""
+        if not self.fast or len(data) != self.length:
+            return self.message.decode(data, decode_choices=False)
+        acc = int.from_bytes(data, "little")
+        out = {}
+        for name, start, mask, sign, span, kind, scale, offset, to_scaled in self._dec:
+            raw = (acc >> start) & mask
+            if raw & sign:
+                raw -= span
+            if kind == 1:
+                out[name] = raw * scale + offset
+            elif kind == 2:
+                out[name] = raw
+            else:
+                out[name] = to_scaled(raw, False)
+        return out
+
+
+@functools.lru_cache(maxsize=None)
+def fast_codec(message_name: str) -> FastMessageCodec:
+    """The shared fast codec of one DBC message (built once)."""
+    return FastMessageCodec(load_dbc().get_message_by_name(message_name))
 
 
 def _choices(message: str, signal: str) -> dict[str, int]:
@@ -198,6 +289,11 @@ class Turntable920E:
         self._msg_state = self.db.get_message_by_name("TT_State")
         self._state_modes = set(int(m) for m in TableMode)
         self._controller_ids = {self._msg_command.frame_id, self._msg_heartbeat.frame_id}
+        # received frames are decoded through the DBC-derived fast codecs (byte-identical with cantools)
+        self._codec_status = fast_codec("TT_Status")
+        self._codec_state = fast_codec("TT_State")
+        self._status_id = self._codec_status.frame_id
+        self._state_id = self._codec_state.frame_id
 
         if bus is None:
             config = {k: v for k, v in (("interface", interface), ("channel", channel), ("bitrate", bitrate)) if v is not None}
@@ -211,6 +307,7 @@ class Turntable920E:
         self._status: TableStatus | None = None
         self._pending: deque[TableStatus] = deque(maxlen=100_000)
         self._state: dict | None = None
+        self._state_fields = (TableMode.OFF, False, 0)  # mode, in_position, ack_counter of self._state
         self._state_serial = 0  # TT_State frames decoded so far
         self.faults = TableFault.NONE
         self._next_counter: int | None = None
@@ -300,52 +397,55 @@ class Turntable920E:
             self._handle(msg)
 
     def _handle(self, msg: can.Message) -> None:
-        self.counters.frames += 1
+        counters = self.counters
+        counters.frames += 1
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
-            self.counters.unknown_id += 1
+            counters.unknown_id += 1
             return
-        if msg.arbitration_id == self._msg_status.frame_id:
-            spec = self._msg_status
-        elif msg.arbitration_id == self._msg_state.frame_id:
-            spec = self._msg_state
-        elif msg.arbitration_id in self._controller_ids:
-            self.counters.foreign_frames += 1
+        arbitration_id = msg.arbitration_id
+        if arbitration_id == self._status_id:
+            codec = self._codec_status
+        elif arbitration_id == self._state_id:
+            codec = self._codec_state
+        elif arbitration_id in self._controller_ids:
+            counters.foreign_frames += 1
             return
         else:
-            self.counters.unknown_id += 1
+            counters.unknown_id += 1
             return
-        if len(msg.data) != spec.length:
-            self.counters.bad_dlc += 1
+        data = msg.data
+        if len(data) != codec.length:
+            counters.bad_dlc += 1
             return
         try:
-            sig = spec.decode(bytes(msg.data), decode_choices=False)
+            sig = codec.decode(bytes(data))
         except Exception:  # noqa: BLE001 - a bad frame is counted, never a traceback
-            self.counters.decode_errors += 1
+            counters.decode_errors += 1
             return
-        if (spec is self._msg_status and not 0.0 <= sig["Angle_deg"] < 360.0) or (
-            spec is self._msg_state and sig["Mode"] not in self._state_modes
-        ):
-            self.counters.out_of_range += 1
-            return
-        now = self.clock.now()
-        if spec is self._msg_status:
-            self.counters.status_frames += 1
-            self._on_status(sig, now)
+        if codec is self._codec_status:
+            if not 0.0 <= sig["Angle_deg"] < 360.0:
+                counters.out_of_range += 1
+                return
+            counters.status_frames += 1
+            self._on_status(sig, self.clock.now())
         else:
-            self.counters.state_frames += 1
-            self._on_state(sig, now)
+            if sig["Mode"] not in self._state_modes:
+                counters.out_of_range += 1
+                return
+            counters.state_frames += 1
+            self._on_state(sig, self.clock.now())
 
     def _on_status(self, sig: dict, now: float) -> None:
         device_s = self._unwrap_status(sig["TimeStamp_ms"] / 1000.0, now)
-        st = self._state or {}
+        mode, in_position, ack_counter = self._state_fields
         status = TableStatus(
             time_s=device_s,
             angle_rad=float(sig["Angle_deg"]) * _DEG,
             rate_rad_s=float(sig["Rate_dps"]) * _DEG,
-            mode=self._mode_of(st),
-            in_position=bool(st.get("InPosition", 0)),
+            mode=mode,
+            in_position=in_position,
             faults=self.faults,
-            ack_counter=int(st.get("AckCounter", 0)),
+            ack_counter=ack_counter,
         )
         self._status = status
         self._pending.append(status)
@@ -360,6 +460,7 @@ class Turntable920E:
     def _on_state(self, sig: dict, now: float) -> None:
         self._unwrap_state(sig["TimeStamp_ms"] / 1000.0, now)
         self._state = sig
+        self._state_fields = (self._mode_of(sig), bool(sig.get("InPosition", 0)), int(sig.get("AckCounter", 0)))
         self._state_serial += 1
         faults = TableFault.NONE
         for name, bit in _FAULT_SIGNALS.items():

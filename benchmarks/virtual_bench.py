@@ -1,0 +1,176 @@
+"""Real-time factor of the full virtual bench (issues 4 and 5).
+
+Emulators (table on a python-can virtual bus, IMU and GPS on ptys), the real
+drivers, the nav loop with its 10 min alignment and the scheme executor, all
+in lockstep, at 200 Hz IMU / 100 Hz table status / 1 Hz GPS:
+
+    python benchmarks/virtual_bench.py [--duration-s 3600] [--rate-dps 7] [--accel-dps2 0.7] [--json]
+
+Prints IMU samples/s through the drivers (goal >= 100,000, issue 4), the
+real-time factor (goal >= 300x, issue 5) and a breakdown of where the wall
+time went: the world's step (table emulator, IMU truth + error model, IMU
+framing and pty write, GPS emulator), each driver, the nav loop, and the rest
+(clock, scheme executor, bench glue). The breakdown wraps the components'
+methods with timers, which costs well under 1 % here.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import math
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.virtual_bench import VirtualBench, heading_error_deg  # noqa: E402
+from nav.loop import NavLoopConfig  # noqa: E402
+from sim_backends.imu_errors import load_imu_spec  # noqa: E402
+from sim_backends.motion import RotationScheme  # noqa: E402
+from sim_backends.world import WorldConfig  # noqa: E402
+
+
+class _Timers:
+    """Exclusive wall time per label (nested timed calls are subtracted from their parent)."""
+
+    def __init__(self) -> None:
+        self.total = defaultdict(float)
+        self.calls = defaultdict(int)
+        self._stack: list[list] = []
+
+    def wrap(self, label: str, fn):
+        perf = time.perf_counter
+        stack = self._stack
+        total, calls = self.total, self.calls
+
+        def timed(*args, **kwargs):
+            frame = [0.0]
+            stack.append(frame)
+            t0 = perf()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                dt = perf() - t0
+                stack.pop()
+                total[label] += dt - frame[0]
+                calls[label] += 1
+                if stack:
+                    stack[-1][0] += dt
+
+        return timed
+
+
+def _instrument(bench: VirtualBench, timers: _Timers) -> None:
+    w = bench.world
+    w.turntable.step = timers.wrap("world: table emulator", w.turntable.step)
+    w.imu.step = timers.wrap("world: IMU emulator (framing, pty write)", w.imu.step)
+    w.imu.source = timers.wrap("world: IMU truth + error model", w.imu.source)
+    w.gps.step = timers.wrap("world: GPS emulator", w.gps.step)
+    bench.table._pump = timers.wrap("driver: turntable (CAN recv + decode)", bench.table._pump)
+    bench.imu.read_block = timers.wrap("driver: FOG IMU (pty read + decode)", bench.imu.read_block)
+    bench.gps.read_fixes = timers.wrap("driver: GPS NMEA", bench.gps.read_fixes)
+    bench.nav.on_imu = timers.wrap("nav: on_imu (align + strapdown)", bench.nav.on_imu)
+    bench.nav.on_table = timers.wrap("nav: on_table", bench.nav.on_table)
+    bench.nav.on_gps = timers.wrap("nav: on_gps", bench.nav.on_gps)
+
+
+def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s: float | None,
+        breakdown: bool) -> dict:
+    lat, lon = math.radians(45.7), math.radians(126.6)
+    world_cfg = WorldConfig(load_imu_spec("harbin-fog"), lat_rad=lat, lon_rad=lon, imu_rate_hz=200.0,
+                            table_status_rate_hz=100.0, gps_rate_hz=1.0, seed=seed)
+    nav_cfg = NavLoopConfig(lat, lon, imu_rate_hz=200.0, align_s=600.0)
+    kwargs = {} if tick_s is None else {"tick_s": tick_s}
+    # warm-up: load/compile the numba kernels outside the timing
+    warm = VirtualBench(world_cfg, nav_cfg, **kwargs)
+    warm.run_scheme(RotationScheme("eight-sequence", math.radians(rate_dps), math.radians(accel_dps2)), 30.0)
+    warm.close()
+
+    bench = VirtualBench(world_cfg, nav_cfg, **kwargs)
+    timers = _Timers()
+    if breakdown:
+        _instrument(bench, timers)
+    scheme = RotationScheme("eight-sequence", math.radians(rate_dps), math.radians(accel_dps2))
+    t0, cpu0 = time.perf_counter(), time.process_time()
+    bench.run_scheme(scheme, duration_s)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    samples = bench.nav.stats.samples
+    c = bench.counters()
+    result = {
+        "simulated_s": round(bench.clock.now(), 3),
+        "wall_s": round(wall, 3),
+        "imu_samples": samples,
+        "samples_per_s": round(samples / wall),
+        "real_time_factor": round(bench.clock.now() / wall, 1),
+        "cpu_s": round(cpu, 3),  # this process's CPU time: robust against other load on the machine
+        "real_time_factor_cpu": round(bench.clock.now() / cpu, 1),
+        "clock_steps": bench.clock.ticks,
+        "table_statuses": c.table.get("status_frames", 0),
+        "table_status_hz": round(c.table.get("status_frames", 0) / max(bench.clock.now(), 1e-9), 2),
+        "gps_fixes": c.gps.get("fixes", None),
+        "solutions": len(bench.solutions),
+        "moves_done": bench.executor.moves_done,
+        "scheme_events": len(bench.executor.events),
+        "imu_counters": {k: v for k, v in c.imu.items() if isinstance(v, int)},
+        "heading_error_deg": (round(heading_error_deg(bench.nav.alignment.heading_rad, bench.world.true_heading_rad()), 5)
+                              if bench.nav.alignment is not None and hasattr(bench.nav.alignment, "heading_rad") else None),
+        "final_position_error_m": None,
+    }
+    if bench.solutions:
+        last = bench.solutions[-1]
+        en, ee = last.position_error_north_m, last.position_error_east_m
+        if math.isfinite(en) and math.isfinite(ee):
+            result["final_position_error_m"] = round(math.hypot(en, ee), 3)
+    # end-to-end fingerprint: identical for the same seed whatever the implementation (determinism check)
+    digest = hashlib.sha256()
+    for s in bench.solutions:
+        digest.update(repr(dataclasses.astuple(s)).encode())
+    result["solutions_sha256"] = digest.hexdigest()[:16]
+    if breakdown:
+        accounted = sum(timers.total.values())
+        rows = sorted(timers.total.items(), key=lambda kv: -kv[1])
+        rows.append(("other (clock, executor, bench glue)", max(wall - accounted, 0.0)))
+        result["breakdown"] = {k: {"wall_s": round(v, 3), "share": round(v / wall, 4), "calls": timers.calls.get(k, 0),
+                                   "us_per_sim_s": round(v / max(bench.clock.now(), 1e-9) * 1e6, 1)}
+                               for k, v in rows}
+    bench.close()
+    return result
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration-s", type=float, default=3600.0, help="simulated time (default 1 h)")
+    ap.add_argument("--rate-dps", type=float, default=7.0)
+    ap.add_argument("--accel-dps2", type=float, default=0.7)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--tick-s", type=float, default=None, help="lockstep tick (default: VirtualBench's)")
+    ap.add_argument("--no-breakdown", action="store_true", help="skip the per-component timers")
+    ap.add_argument("--json", action="store_true")
+    opts = ap.parse_args()
+    r = run(opts.duration_s, opts.rate_dps, opts.accel_dps2, opts.seed, opts.tick_s, not opts.no_breakdown)
+    if opts.json:
+        print(json.dumps(r, indent=2))
+        return 0
+    print(f"simulated {r['simulated_s']:.0f} s in {r['wall_s']:.2f} s wall: real-time factor {r['real_time_factor']:.0f}x "
+          f"(goal >= 300x), {r['samples_per_s']:,} IMU samples/s through the drivers (goal >= 100,000)")
+    print(f"  CPU {r['cpu_s']:.2f} s: real-time factor on CPU time {r['real_time_factor_cpu']:.0f}x; "
+          f"{r['clock_steps']:,} lockstep clock steps")
+    print(f"  {r['imu_samples']:,} IMU samples, {r['table_statuses']:,} table statuses ({r['table_status_hz']} Hz), "
+          f"{r['solutions']:,} nav solutions, {r['moves_done']} moves, {r['scheme_events']} scheme events")
+    print(f"  IMU counters: {r['imu_counters']}")
+    print(f"  heading error after alignment {r['heading_error_deg']} deg, final position error "
+          f"{r['final_position_error_m']} m, solutions sha256 {r['solutions_sha256']}")
+    if "breakdown" in r:
+        print("  where the wall time went:")
+        for k, v in r["breakdown"].items():
+            print(f"    {k:42s} {v['wall_s']:8.3f} s  {100 * v['share']:5.1f} %  {v['us_per_sim_s']:9.1f} us/sim-s"
+                  f"  {v['calls']:>9,} calls")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

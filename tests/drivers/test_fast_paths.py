@@ -1,0 +1,106 @@
+"""The virtual bench's fast paths against the reference implementations they replace.
+
+* the turntable's DBC-derived fast codec against cantools' encode/decode (random values);
+* the compiled CRC-32/MPEG-2 against the column-wise numpy one;
+* the GPS emulator's sentence serializer against pynmeagps' NMEAMessage;
+* the in-process lockstep CAN bus (order, no loss, python-can filters).
+"""
+from __future__ import annotations
+
+import datetime
+import random
+
+import can
+import numpy as np
+import pytest
+from pynmeagps import GET, NMEAMessage
+
+from drivers.fog_imu import codec
+from drivers.turntable_920e.driver import fast_codec, load_dbc
+from sim_backends import gps_emulator as ge
+from sim_backends.world import lockstep_can_pair
+
+
+@pytest.mark.parametrize("name", [m.name for m in load_dbc().messages])
+def test_fast_can_codec_matches_cantools(name):
+    msg = load_dbc().get_message_by_name(name)
+    fast = fast_codec(name)
+    assert fast.fast
+    rnd = random.Random(name)
+    for _ in range(3000):
+        values = {}
+        for sig in msg.signals:
+            r = rnd.random()
+            if r < 0.4:
+                values[sig.name] = rnd.uniform(sig.minimum, sig.maximum)
+            elif r < 0.5:  # out of range: cantools' own behaviour (error) must come out
+                values[sig.name] = rnd.uniform(2 * sig.minimum - 1, 2 * sig.maximum + 1)
+            elif sig.scale != 1:
+                values[sig.name] = round(rnd.uniform(sig.minimum, sig.maximum) / sig.scale) * sig.scale
+            else:
+                values[sig.name] = rnd.randint(int(sig.minimum), int(sig.maximum))
+        try:
+            expected = msg.encode(values, scaling=True, strict=False)
+        except Exception as exc:  # noqa: BLE001
+            expected = type(exc)
+        try:
+            got = fast.encode(values)
+        except Exception as exc:  # noqa: BLE001
+            got = type(exc)
+        assert got == expected, values
+        data = bytes(rnd.getrandbits(8) for _ in range(msg.length))
+        ref = msg.decode(data, decode_choices=False)
+        out = fast.decode(data)
+        assert list(out.items()) == list(ref.items())
+        assert all(type(out[k]) is type(ref[k]) for k in ref)
+
+
+def test_compiled_crc_matches_numpy():
+    rng = np.random.default_rng(7)
+    for n in (0, 1, 5, 200, 3000):
+        rows = rng.integers(0, 256, (n, 40), dtype=np.uint8)
+        crc = rng.integers(0, 2**32, n, dtype=np.uint64).astype(np.uint32)
+        for cols in (rows, rows[:, 4:36], rows[::3]):
+            c = crc[: cols.shape[0]]
+            assert np.array_equal(codec._crc_update_rows(c, cols), codec._crc_update_rows_numpy(c, cols))
+    assert codec.crc32_mpeg2(b"123456789") == 0x0376E6E7
+
+
+def test_nmea_serializer_matches_pynmeagps():
+    rnd = random.Random(11)
+    for _ in range(2000):
+        fields = dict(
+            time=f"{rnd.randint(0, 23):02d}{rnd.randint(0, 59):02d}{rnd.randint(0, 59):02d}.{rnd.randint(0, 99):02d}",
+            lat=rnd.choice([rnd.uniform(-90, 90), "", 0.0, 45.7]), lon=rnd.choice([rnd.uniform(-180, 180), "", -179.99999]),
+            quality=rnd.randint(0, 8), numSV=f"{rnd.randint(0, 40):02d}", HDOP=f"{rnd.uniform(0, 9):.2f}", alt="",
+            altUnit="M", status=rnd.choice("AV"), spd=f"{rnd.uniform(0, 50):.3f}", cog="", mv="", mvEW="",
+            posMode=rnd.choice("ADN"), navStatus="V", cogt="1.00", cogtUnit="T", sogk="2.000", rangeRms="0.5",
+            stdLat="2.00", day="01", month="06", year="2024", ltzh="00", ltzn="00",
+            date=datetime.date(2024, rnd.randint(1, 12), rnd.randint(1, 28)),
+        )
+        for msg_id in ge.SENTENCE_TYPES:
+            for talker in ge.TALKERS:
+                pdict = ge._PAYLOADS[msg_id]
+                assert pdict is not None
+                f = {k: v for k, v in fields.items() if k in pdict and (k == "time" or rnd.random() < 0.9)}
+                assert ge.serialize_sentence(talker, msg_id, **f) == NMEAMessage(talker, msg_id, GET, **f).serialize()
+
+
+def test_lockstep_can_bus_delivers_in_order_and_honours_filters():
+    a, b = lockstep_can_pair()
+    try:
+        for i in range(100):
+            a.send(can.Message(arbitration_id=0x100 + (i % 3), data=bytes([i]), is_extended_id=False))
+        got = [b.recv(timeout=0) for _ in range(100)]
+        assert [m.data[0] for m in got] == list(range(100))
+        assert b.recv(timeout=0) is None and a.recv(timeout=0) is None  # no echo of own frames
+        b.set_filters([{"can_id": 0x101, "can_mask": 0x7FF}])
+        for i in range(6):
+            a.send(can.Message(arbitration_id=0x100 + (i % 3), data=bytes([i]), is_extended_id=False))
+        ids = []
+        while (m := b.recv(timeout=0)) is not None:
+            ids.append(m.arbitration_id)
+        assert ids == [0x101, 0x101]
+    finally:
+        a.shutdown()
+        b.shutdown()
