@@ -179,8 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true")
     run.set_defaults(func=cmd_run)
 
-    from bench import devices
+    from bench import design, devices
     devices.add_parser(sub)
+    design.add_parser(sub)
     return parser
 
 
