@@ -73,7 +73,7 @@ class RunOptions:
     seed: int = 0
     run_dir: Path = Path("runs/latest")
     resume: bool = False
-    tick_s: float = 1.0
+    tick_s: float = 0.1  # lockstep tick; the table watchdog (0.5 s) needs a heartbeat every tick
 
 
 class StopRequest:

@@ -3,8 +3,11 @@
 Each move is commanded as a RELATIVE move from the table's actual angle to the
 ideal target (start angle + the scheme's cumulative moves), so settling
 errors never accumulate and the direction of a 180° move is the scheme's.
-Arrival is confirmed from the table status (within 3″ of the target, and
-InPosition); the dwell is timed from arrival. Deviations become events.
+Arrival is confirmed from the table status (InPosition, within 3″ of the
+target). The dwell is timed from the arrival — the end of the move's planned
+trapezoid when the confirmation follows within one state period (the table
+reports InPosition at 10 Hz), else the confirmation itself — so the schedule
+does not drift by the polling granularity. Deviations become events.
 """
 from __future__ import annotations
 
@@ -15,6 +18,7 @@ from typing import Callable
 from drivers.interfaces import Clock, Turntable
 
 ARRIVAL_TOLERANCE_RAD = math.radians(3.0 / 3600.0)
+CONFIRMATION_WINDOW_S = 0.25  # TT_State period (0.1 s) with margin
 
 
 @dataclass
@@ -34,7 +38,7 @@ class SchemeExecutor:
 
     def __init__(self, table: Turntable, clock: Clock, moves_rad: tuple[float, ...], rate_rad_s: float,
                  accel_rad_s2: float, dwell_s: float, on_event: Callable[[SchemeEvent], None] | None = None,
-                 check_interval_s: float = 0.1, should_stop: Callable[[], bool] = lambda: False):
+                 check_interval_s: float = 0.02, should_stop: Callable[[], bool] = lambda: False):
         self.table, self.clock = table, clock
         self.moves = moves_rad
         self.rate, self.accel, self.dwell_s = rate_rad_s, accel_rad_s2, dwell_s
@@ -59,7 +63,8 @@ class SchemeExecutor:
 
     def _sleep_until(self, t_end: float) -> None:
         while self.clock.now() < t_end - 1e-9 and not self._stop_requested():
-            self.clock.sleep(min(self.check_interval_s, t_end - self.clock.now()))
+            # long sleeps in 1 s pieces: a stop request is seen within a second
+            self.clock.sleep(min(1.0, t_end - self.clock.now()))
 
     def _stop_requested(self) -> bool:
         if not self.stopped and self.should_stop():
@@ -79,7 +84,8 @@ class SchemeExecutor:
             self.table.move_relative(delta, self.rate, self.accel)
             expected = self._move_time_s(delta)
             t_cmd = self.clock.now()
-            self._sleep_until(min(end_time_s, t_cmd + expected))
+            planned_arrival = t_cmd + expected
+            self._sleep_until(min(end_time_s, planned_arrival))
             arrived = self._wait_arrival(target, min(end_time_s, t_cmd + 2.0 * expected + 5.0))
             if self.clock.now() >= end_time_s or self._stop_requested():
                 return
@@ -87,8 +93,13 @@ class SchemeExecutor:
                 st = self.table.status()
                 self._event("late", f"move {i + 1} not in position {2 * expected + 5:.1f} s after the command",
                             angle_deg=math.degrees(st.angle_rad) if st else None)
+            confirmed = self.clock.now()
+            on_time = confirmed - planned_arrival <= CONFIRMATION_WINDOW_S
+            arrival = planned_arrival if on_time else confirmed
+            if arrived and not on_time:
+                self._event("late", f"move {i + 1} confirmed {confirmed - planned_arrival:.2f} s after its planned end")
             self.moves_done += 1
-            self._sleep_until(min(end_time_s, self.clock.now() + self.dwell_s))
+            self._sleep_until(min(end_time_s, arrival + self.dwell_s))
             i += 1
 
     def _wait_arrival(self, target: float, deadline: float) -> bool:
