@@ -71,19 +71,22 @@ class SchemeExecutor:
             self.stopped = True
         return self.stopped
 
-    def run(self, end_time_s: float) -> None:
+    def run(self, end_time_s: float, arrived_at_s: float | None = None) -> None:
+        """``arrived_at_s``: when the table came to rest at its start position (default: now)."""
         status = self.table.status()
         target = status.angle_rad if status else 0.0
-        self._sleep_until(min(end_time_s, self.clock.now() + self.dwell_s))
+        start = self.clock.now() if arrived_at_s is None else arrived_at_s
+        self._sleep_until(min(end_time_s, start + self.dwell_s))
         i = 0
         while self.clock.now() < end_time_s and not self._stop_requested():
             delta_ideal = self.moves[i % len(self.moves)]
             target = target + delta_ideal
             st = self.table.status()
             delta = delta_ideal + wrap_pi(target - (st.angle_rad if st else 0.0) - delta_ideal)
+            # the table starts the move when the command arrives, before its acknowledgement comes back
+            t_cmd = self.clock.now()
             self.table.move_relative(delta, self.rate, self.accel)
             expected = self._move_time_s(delta)
-            t_cmd = self.clock.now()
             planned_arrival = t_cmd + expected
             self._sleep_until(min(end_time_s, planned_arrival))
             arrived = self._wait_arrival(target, min(end_time_s, t_cmd + 2.0 * expected + 5.0))

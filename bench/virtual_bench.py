@@ -119,12 +119,17 @@ class VirtualBench:
         self.nav.on_gps(self.gps.read_fixes())
 
     def run_scheme(self, scheme: RotationScheme, duration_s: float) -> None:
-        """Enable the table, run the scheme for duration_s of clock time, stop the table."""
+        """Enable the table, run the scheme for duration_s of clock time, stop the table.
+
+        The table has rested at 0 since the world began, so the first dwell is timed from t = 0,
+        as in the fast path's scheme.
+        """
         wall0 = time.perf_counter()
+        start = self.clock.now()
         self.table.enable()
         executor = SchemeExecutor(self.table, self.clock, scheme.moves_rad, scheme.rate_rad_s, scheme.accel_rad_s2,
                                   scheme.dwell_s)
-        executor.run(self.clock.now() + duration_s)
+        executor.run(start + duration_s, arrived_at_s=start)
         self.sync_sensors()  # everything up to now has reached the nav loop
         self.executor = executor
         self.wall_s += time.perf_counter() - wall0
