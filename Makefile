@@ -12,8 +12,11 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
+# The paper's river-trial campaign (2/7/20 °/s) on the virtual bench, legs shortened to 2 h.
 demo: $(STAMP)
-	$(VENV)/bin/bench simulate --imu paper-group1 --rate 21.6 --duration 72h
+	$(VENV)/bin/bench run bench/campaigns/paper-experiment.toml --virtual --duration-override 2h -o runs/demo
+	@echo "review the logs: $(VENV)/bin/bench view runs/demo/leg1.mcap runs/demo/leg2.mcap runs/demo/leg3.mcap"
+	@echo "report:          $(VENV)/bin/bench report runs/demo" 
 
 test: $(STAMP)
 	$(PY) -m pytest -q

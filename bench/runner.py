@@ -149,9 +149,15 @@ def run_leg_virtual(campaign: Campaign, leg: Leg, duration_s: float, seed: int, 
     world_cfg = WorldConfig(leg.imu, lat, lon, campaign.height_m, heading, campaign.imu_rate_hz, seed=seed)
     nav_cfg = NavLoopConfig(lat, lon, campaign.height_m, campaign.imu_rate_hz, align_s=campaign.alignment_s)
     wall0 = time.perf_counter()
-    bench = VirtualBench(world_cfg, nav_cfg, tick_s=tick_s)
+    bench = VirtualBench(world_cfg, nav_cfg, tick_s=tick_s, keep_solutions=False)
     stats = LegStats(site_lat_rad=lat, site_lon_rad=lon)
     bench.nav.subscribe(stats.add)
+    log = _open_log(log_path, campaign, leg, seed)
+    bench.nav.subscribe(log.write_nav_solutions)
+    bench.nav.subscribe_events(log.write_nav_event)
+    bench.on_imu_block.append(log.write_imu_block)
+    bench.on_table_statuses.append(log.write_table_status)
+    bench.on_gps_fixes.append(log.write_gps_fixes)
     total_s = campaign.alignment_s + duration_s
     progress = Progress(leg.label, total_s)
     bench.clock.on_tick.append(lambda now: progress.update(
@@ -179,6 +185,9 @@ def run_leg_virtual(campaign: Campaign, leg: Leg, duration_s: float, seed: int, 
         alignment = bench.nav.alignment
         sim_s = bench.clock.now()
         bench.close()
+        log.write_event(sim_s, f"leg {leg.index + 1} {status}" + (f": {cause}" if cause else ""),
+                        level="info" if status == "ok" else "error")
+        log.close()
     wall = time.perf_counter() - wall0
     align = {}
     if alignment is not None:
@@ -215,6 +224,26 @@ def run_leg_virtual(campaign: Campaign, leg: Leg, duration_s: float, seed: int, 
         "cause": cause,
         "log": str(log_path),
     }
+
+
+def _open_log(path: Path, campaign: Campaign, leg: Leg, seed: int):
+    from bench.mcap_log import RunLogWriter
+
+    log = RunLogWriter(path, campaign_file=campaign.path if campaign.path and Path(campaign.path).exists() else None,
+                       imu_spec=_spec_summary(leg), raw_serial=campaign.raw_serial_log,
+                       metadata={"leg": str(leg.index + 1), "rate_dps": str(leg.rate_dps),
+                                 "accel_dps2": str(leg.accel_dps2), "seed": str(seed), "campaign": campaign.name})
+    log.write_event(0.0, f"{leg.label}: {leg.scheme}, {leg.rate_dps:g} °/s, {leg.accel_dps2:g} °/s², dwell "
+                    f"{leg.dwell_s:g} s, alignment {campaign.alignment_s:g} s")
+    return log
+
+
+def _spec_summary(leg: Leg) -> dict:
+    spec = leg.imu
+    return {"name": spec.name, "description": spec.description,
+            "gyro_bias_radps": spec.gyro_bias.tolist(), "gyro_scale_factor": spec.gyro_scale_factor.tolist(),
+            "gyro_arw_radpsqrts": spec.gyro_arw, "accel_bias_mps2": spec.accel_bias.tolist(),
+            "accel_vrw_mpspsqrts": spec.accel_vrw}
 
 
 def _table_text(status) -> str:

@@ -48,13 +48,16 @@ class VirtualBench:
     (1 s = 200 samples) instead of 20 samples. ``sensor_batch_s=None``
     catches them up every tick.
 
+    ``keep_solutions``: keep every NavSolution in ``solutions`` (tests); a long
+    campaign leg subscribes to the nav loop instead and keeps nothing.
+
     ``can_transport``: "lockstep" (default) connects driver and table through
     ``sim_backends.world.LockstepCanBus`` (in-process, no copies); "virtual"
     uses python-can's ``virtual`` interface on ``world.can_channel``.
     """
 
     def __init__(self, world_cfg: WorldConfig, nav_cfg: NavLoopConfig, tick_s: float = 0.1,
-                 sensor_batch_s: float | None = 1.0, can_transport: str = "lockstep"):
+                 sensor_batch_s: float | None = 1.0, can_transport: str = "lockstep", keep_solutions: bool = True):
         if sensor_batch_s is not None and not sensor_batch_s > 0:
             raise ValueError("sensor_batch_s: must be > 0 (or None)")
         if can_transport == "lockstep":
@@ -75,8 +78,13 @@ class VirtualBench:
         self.imu.open()
         self.gps.open()
         self.nav = NavLoop(nav_cfg)
-        self.solutions: list[NavSolution] = []
-        self.nav.subscribe(self.solutions.extend)
+        # what the drivers delivered, for the logger: callbacks get each batch as the nav loop does
+        self.on_imu_block: list = []
+        self.on_table_statuses: list = []
+        self.on_gps_fixes: list = []
+        self.solutions: list[NavSolution] | None = [] if keep_solutions else None
+        if keep_solutions:
+            self.nav.subscribe(self.solutions.extend)
         self.sensor_batch_s = sensor_batch_s
         self._next_sync_s = 0.0
         self._table_backlog: list = []  # statuses polled but not yet given to the nav loop
@@ -107,16 +115,25 @@ class VirtualBench:
         """Everything the drivers have into the nav loop: table statuses, IMU blocks, then GPS fixes."""
         if self._table_backlog:
             self.nav.on_table(self._table_backlog)
+            for callback in self.on_table_statuses:
+                callback(self._table_backlog)
             self._table_backlog = []
         for _ in range(64):  # the emulator's outbox may exceed what the pty holds at once
             block = self.imu.read_block()
             self.nav.on_imu(block)
+            if len(block):
+                for callback in self.on_imu_block:
+                    callback(block)
             if not self.world.imu.outbox_bytes:
                 if len(block) == 0:
                     break
             else:
                 self.world.imu.flush()
-        self.nav.on_gps(self.gps.read_fixes())
+        fixes = self.gps.read_fixes()
+        self.nav.on_gps(fixes)
+        if fixes:
+            for callback in self.on_gps_fixes:
+                callback(fixes)
 
     def run_scheme(self, scheme: RotationScheme, duration_s: float) -> None:
         """Enable the table, run the scheme for duration_s of clock time, stop the table.
