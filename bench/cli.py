@@ -129,8 +129,11 @@ def cmd_run(args) -> int:
     if args.legs and max(args.legs) >= len(campaign.legs):
         raise CliError(f"legs: the campaign has {len(campaign.legs)} legs")
     run_dir = Path(args.resume or args.output or f"runs/{campaign.name}")
+    if args.faults:
+        from bench.devices import parse_faults
+        parse_faults(args.faults)  # validate before anything runs
     opts = RunOptions(virtual=not args.hardware, legs=args.legs, duration_override_s=args.duration_override,
-                      seed=args.seed, run_dir=run_dir, resume=bool(args.resume))
+                      seed=args.seed, run_dir=run_dir, resume=bool(args.resume), faults=args.faults)
     summary = run_campaign(campaign, opts)
     if args.json:
         print(json.dumps(summary))
@@ -176,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("-o", "--output", help="run directory (default runs/CAMPAIGN)")
     run.add_argument("--resume", metavar="RUN_DIR", help="continue a run: legs already ok are not repeated")
+    run.add_argument("--faults", help="virtual bench fault injection, as for `bench devices emulate --faults`")
     run.add_argument("--json", action="store_true")
     run.set_defaults(func=cmd_run)
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from bench.campaign import Campaign, Leg
 from bench.scheme_executor import SchemeExecutor
-from drivers.interfaces import NavSolution, TurntableError
+from drivers.interfaces import NavSolution, NavStatus, TurntableError
 from nav import earth
 from nav.loop import NavLoopConfig
 from sim_backends.motion import RotationScheme
@@ -55,6 +55,7 @@ class LegStats:
                 self.max_error_m = max(self.max_error_m, err)
                 self.final_error_m = err
         last = sols[-1]
+        self.invalid = self.invalid or bool(last.status & NavStatus.INVALID)
         self.last_time_s = last.time_s
         self.solutions += len(sols)
         if self.site_lat_rad is not None:
@@ -73,6 +74,7 @@ class RunOptions:
     seed: int = 0
     run_dir: Path = Path("runs/latest")
     resume: bool = False
+    faults: str | None = None  # bench.devices fault spec, injected into the virtual bench
     tick_s: float = 0.1  # lockstep tick; the table watchdog (0.5 s) needs a heartbeat every tick
 
 
@@ -82,17 +84,20 @@ class StopRequest:
     def __init__(self):
         self.count = 0
         self.reason = ""
-        self.emergency_stop = lambda: None
         self._old = {}
 
     def __call__(self) -> bool:
         return self.count > 0
 
+    @property
+    def emergency(self) -> bool:
+        return self.count >= 2
+
     def _handler(self, signum, frame):
+        # only flags here: the controller acts on them at its next check (within 0.25 s of clock
+        # time), so no command is sent from inside a half-finished one
         self.count += 1
         self.reason = signal.Signals(signum).name
-        if self.count >= 2:
-            self.emergency_stop()
 
     def install(self) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -140,16 +145,19 @@ def _leg_scheme(leg: Leg) -> RotationScheme:
 
 
 def run_leg_virtual(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path: Path,
-                    stop: StopRequest, tick_s: float) -> dict:
+                    stop: StopRequest, tick_s: float, faults_spec: str | None = None) -> dict:
+    from bench.devices import parse_faults
     from bench.virtual_bench import VirtualBench
     from sim_backends.world import WorldConfig
 
+    faults = parse_faults(faults_spec, default_seed=seed) if faults_spec else None
     lat, lon = math.radians(campaign.lat_deg), math.radians(campaign.lon_deg)
     heading = math.radians(campaign.heading_deg)
-    world_cfg = WorldConfig(leg.imu, lat, lon, campaign.height_m, heading, campaign.imu_rate_hz, seed=seed)
+    world_cfg = WorldConfig(leg.imu, lat, lon, campaign.height_m, heading, campaign.imu_rate_hz, seed=seed,
+                            imu_faults=faults.imu if faults else None, gps_faults=faults.gps if faults else None)
     nav_cfg = NavLoopConfig(lat, lon, campaign.height_m, campaign.imu_rate_hz, align_s=campaign.alignment_s)
     wall0 = time.perf_counter()
-    bench = VirtualBench(world_cfg, nav_cfg, tick_s=tick_s, keep_solutions=False)
+    bench = VirtualBench(world_cfg, nav_cfg, tick_s=tick_s, keep_solutions=False, faults=faults)
     stats = LegStats(site_lat_rad=lat, site_lon_rad=lon)
     bench.nav.subscribe(stats.add)
     log = _open_log(log_path, campaign, leg, seed)
@@ -162,7 +170,6 @@ def run_leg_virtual(campaign: Campaign, leg: Leg, duration_s: float, seed: int, 
     progress = Progress(leg.label, total_s)
     bench.clock.on_tick.append(lambda now: progress.update(
         now, _table_text(bench.table.status()), stats.final_error_m if stats.solutions else math.nan))
-    stop.emergency_stop = bench.table.emergency_stop
     status, cause = "ok", ""
     try:
         scheme = _leg_scheme(leg)
@@ -174,15 +181,22 @@ def run_leg_virtual(campaign: Campaign, leg: Leg, duration_s: float, seed: int, 
         executor = SchemeExecutor(table, bench.clock, scheme.moves_rad, scheme.rate_rad_s, scheme.accel_rad_s2,
                                   scheme.dwell_s, should_stop=stop)
         executor.run(bench.clock.now() + total_s)
-        table.stop()
+        table.emergency_stop() if stop.emergency else table.stop()
         if stop():
             status, cause = "aborted", f"{stop.reason} at {bench.clock.now():.1f} s"
+            if stop.emergency:
+                cause += f"; {stop.reason} again: emergency stop"
     except TurntableError as exc:
         status, cause = "failed", f"turntable: {exc}"
+    except OSError as exc:  # the log's disk: stop the leg cleanly and say why
+        status, cause = "failed", f"log: {exc.strerror or exc}"
     finally:
         progress.done()
         counters = bench.counters()
+        bench.table.poll()
+        final_status = bench.table.status()
         alignment = bench.nav.alignment
+        nav_events = bench.nav.events
         sim_s = bench.clock.now()
         bench.close()
         log.write_event(sim_s, f"leg {leg.index + 1} {status}" + (f": {cause}" if cause else ""),
@@ -209,6 +223,9 @@ def run_leg_virtual(campaign: Campaign, leg: Leg, duration_s: float, seed: int, 
         "max_position_error_m": stats.max_error_m,
         "truth": {"max_position_error_m": stats.max_truth_error_m, "final_position_error_m": stats.final_truth_error_m},
         "alignment": align,
+        "solution_invalid": stats.invalid,
+        "table_final_mode": final_status.mode.name if final_status else None,
+        "nav_events": {kind: sum(e.kind == kind for e in nav_events) for kind in sorted({e.kind for e in nav_events})},
         "counters": {
             "crc_errors": counters.imu.get("crc_errors", 0),
             "imu_gaps": counters.imu.get("sequence_gaps", 0),
@@ -277,6 +294,7 @@ def run_campaign(campaign: Campaign, opts: RunOptions) -> dict:
     summary = {"campaign": campaign.name, "campaign_file": campaign.path, "mode": "virtual" if opts.virtual else "hardware",
                "seed": opts.seed, "duration_override_s": opts.duration_override_s, "host": socket.gethostname(),
                "legs": []}
+    _write_summary(run_dir, summary)  # from the start: a crash in leg 1 still leaves a run to --resume
     stop = StopRequest()
     stop.install()
     try:
@@ -292,7 +310,7 @@ def run_campaign(campaign: Campaign, opts: RunOptions) -> dict:
                 if not opts.virtual:
                     raise ValueError("--hardware: the hardware bench is not wired yet; use --virtual")
                 result = run_leg_virtual(campaign, leg, duration, opts.seed * 1000 + leg.index, log_path, stop,
-                                         opts.tick_s)
+                                         opts.tick_s, opts.faults)
                 if result["status"] != "failed":
                     break
             summary["legs"].append(result)

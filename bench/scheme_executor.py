@@ -15,7 +15,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable
 
-from drivers.interfaces import Clock, Turntable
+from drivers.interfaces import Clock, TableFault, TableFaultError, Turntable
 
 ARRIVAL_TOLERANCE_RAD = math.radians(3.0 / 3600.0)
 CONFIRMATION_WINDOW_S = 0.25  # TT_State period (0.1 s) with margin
@@ -46,6 +46,8 @@ class SchemeExecutor:
         self.check_interval_s = check_interval_s
         self.should_stop = should_stop
         self.stopped = False
+        self.recoveries = 0
+        self.max_recoveries = 10
         self.events: list[SchemeEvent] = []
         self.moves_done = 0
 
@@ -63,47 +65,87 @@ class SchemeExecutor:
 
     def _sleep_until(self, t_end: float) -> None:
         while self.clock.now() < t_end - 1e-9 and not self._stop_requested():
-            # long sleeps in 1 s pieces: a stop request is seen within a second
-            self.clock.sleep(min(1.0, t_end - self.clock.now()))
+            # long sleeps in pieces: a stop request is seen within 0.25 s
+            self.clock.sleep(min(0.25, t_end - self.clock.now()))
 
     def _stop_requested(self) -> bool:
         if not self.stopped and self.should_stop():
             self.stopped = True
+        st = self.table.status()
+        if st is not None and st.faults != TableFault.NONE:
+            # the table has stopped itself (interlock, watchdog, overspeed, ...): the scheme cannot go on
+            self._event("fault", f"table fault {st.faults!r}", faults=int(st.faults))
+            raise TableFaultError(st.faults)
         return self.stopped
 
     def run(self, end_time_s: float, arrived_at_s: float | None = None) -> None:
-        """``arrived_at_s``: when the table came to rest at its start position (default: now)."""
+        """``arrived_at_s``: when the table came to rest at its start position (default: now).
+
+        A watchdog fault alone means the table lost the controller for a while (a bus-off, a
+        stalled bus): the executor resets it, waits for the table to settle, and moves on to
+        the same target — the move is never counted or commanded twice. Any other fault
+        (interlock, overspeed, encoder, amplifier) ends the run with TableFaultError.
+        """
         status = self.table.status()
         target = status.angle_rad if status else 0.0
         start = self.clock.now() if arrived_at_s is None else arrived_at_s
         self._sleep_until(min(end_time_s, start + self.dwell_s))
         i = 0
         while self.clock.now() < end_time_s and not self._stop_requested():
-            delta_ideal = self.moves[i % len(self.moves)]
-            target = target + delta_ideal
-            st = self.table.status()
-            delta = delta_ideal + wrap_pi(target - (st.angle_rad if st else 0.0) - delta_ideal)
-            # the table starts the move when the command arrives, before its acknowledgement comes back
-            t_cmd = self.clock.now()
-            self.table.move_relative(delta, self.rate, self.accel)
-            expected = self._move_time_s(delta)
-            planned_arrival = t_cmd + expected
-            self._sleep_until(min(end_time_s, planned_arrival))
-            arrived = self._wait_arrival(target, min(end_time_s, t_cmd + 2.0 * expected + 5.0))
-            if self.clock.now() >= end_time_s or self._stop_requested():
+            if i == self.moves_done:  # a new move (after a recovery the target stays)
+                target = target + self.moves[i % len(self.moves)]
+            try:
+                arrival = self._move_to(target, i, end_time_s)
+            except TableFaultError as exc:
+                if exc.faults != TableFault.WATCHDOG or self.recoveries >= self.max_recoveries:
+                    raise
+                self._recover(exc.faults)
+                continue
+            if arrival is None:
                 return
-            if not arrived:
-                st = self.table.status()
-                self._event("late", f"move {i + 1} not in position {2 * expected + 5:.1f} s after the command",
-                            angle_deg=math.degrees(st.angle_rad) if st else None)
-            confirmed = self.clock.now()
-            on_time = confirmed - planned_arrival <= CONFIRMATION_WINDOW_S
-            arrival = planned_arrival if on_time else confirmed
-            if arrived and not on_time:
-                self._event("late", f"move {i + 1} confirmed {confirmed - planned_arrival:.2f} s after its planned end")
             self.moves_done += 1
-            self._sleep_until(min(end_time_s, arrival + self.dwell_s))
             i += 1
+            try:
+                self._sleep_until(min(end_time_s, arrival + self.dwell_s))
+            except TableFaultError as exc:
+                if exc.faults != TableFault.WATCHDOG or self.recoveries >= self.max_recoveries:
+                    raise
+                self._recover(exc.faults)
+
+    def _move_to(self, target: float, i: int, end_time_s: float) -> float | None:
+        """Command the move to ``target`` and wait for it; returns the arrival time (None: run over)."""
+        st = self.table.status()
+        delta_ideal = self.moves[i % len(self.moves)]
+        delta = delta_ideal + wrap_pi(target - (st.angle_rad if st else 0.0) - delta_ideal)
+        # the table starts the move when the command arrives, before its acknowledgement comes back
+        t_cmd = self.clock.now()
+        self.table.move_relative(delta, self.rate, self.accel)
+        expected = self._move_time_s(delta)
+        planned_arrival = t_cmd + expected
+        self._sleep_until(min(end_time_s, planned_arrival))
+        arrived = self._wait_arrival(target, min(end_time_s, t_cmd + 2.0 * expected + 5.0))
+        if self.clock.now() >= end_time_s or self._stop_requested():
+            return None
+        if not arrived:
+            st = self.table.status()
+            self._event("late", f"move {i + 1} not in position {2 * expected + 5:.1f} s after the command",
+                        angle_deg=math.degrees(st.angle_rad) if st else None)
+        confirmed = self.clock.now()
+        on_time = confirmed - planned_arrival <= CONFIRMATION_WINDOW_S
+        if arrived and not on_time:
+            self._event("late", f"move {i + 1} confirmed {confirmed - planned_arrival:.2f} s after its planned end")
+        return planned_arrival if on_time else confirmed
+
+    def _recover(self, faults: TableFault) -> None:
+        self.recoveries += 1
+        self._event("recovery", f"table {faults!r}: resetting and continuing the scheme", faults=int(faults))
+        self.table.enable()  # clears the latched watchdog once heartbeats are heard again
+        deadline = self.clock.now() + 30.0
+        while self.clock.now() < deadline:  # let the table come to rest before the next command
+            st = self.table.status()
+            if st is not None and abs(st.rate_rad_s) < 1e-6:
+                break
+            self.clock.sleep(self.check_interval_s)
 
     def _wait_arrival(self, target: float, deadline: float) -> bool:
         while True:

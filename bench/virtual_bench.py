@@ -57,7 +57,8 @@ class VirtualBench:
     """
 
     def __init__(self, world_cfg: WorldConfig, nav_cfg: NavLoopConfig, tick_s: float = 0.1,
-                 sensor_batch_s: float | None = 1.0, can_transport: str = "lockstep", keep_solutions: bool = True):
+                 sensor_batch_s: float | None = 1.0, can_transport: str = "lockstep", keep_solutions: bool = True,
+                 faults=None):
         if sensor_batch_s is not None and not sensor_batch_s > 0:
             raise ValueError("sensor_batch_s: must be > 0 (or None)")
         if can_transport == "lockstep":
@@ -70,7 +71,12 @@ class VirtualBench:
         if controller_bus is None:
             controller_bus = can.Bus(interface="virtual", channel=self.world.can_channel)
         self._table_bus_owned = table_bus  # VirtualWorld does not shut down a bus it was given
-        self.clock = LockstepClock(self.world.step_table, tick_s)
+        # turntable faults (bench.devices.EmulatorFaults) at their simulated times; IMU/GPS faults are in world_cfg
+        self._table_actions = sorted(faults.table_actions) if faults is not None else []
+        if faults is not None:
+            for key, value in faults.table_settings.items():
+                setattr(self.world.turntable, key, value)
+        self.clock = LockstepClock(self._step_table, tick_s)
         self.table = Turntable920E(bus=controller_bus, clock=self.clock, heartbeat="poll", poll_interval_s=0.02)
         self._controller_bus = controller_bus
         self.imu = FogImu(self.world.imu_port, rate_hz=world_cfg.imu_rate_hz, read_timeout_s=0.0, clock=self.clock)
@@ -90,6 +96,13 @@ class VirtualBench:
         self._table_backlog: list = []  # statuses polled but not yet given to the nav loop
         self.clock.on_tick.append(self.service)
         self.wall_s = 0.0
+
+    def _step_table(self, until_s: float) -> None:
+        while self._table_actions and self._table_actions[0].time_s <= until_s:
+            action = self._table_actions.pop(0)
+            self.world.step_table(action.time_s)
+            action.apply(self.world.turntable)
+        self.world.step_table(until_s)
 
     def service(self, now: float) -> None:
         """After each world tick: drain the table driver; catch the sensors up when a batch is due."""
