@@ -160,6 +160,12 @@ def campaign_from_dict(doc: dict, path: str = "<campaign>", text: str = "", base
     devices = doc.get("devices", {})
     if not isinstance(devices, dict):
         raise CampaignError("devices: expected a table")
+    if devices:
+        from bench.device_config import DeviceConfigError, load_devices
+        try:
+            load_devices(devices)
+        except DeviceConfigError as exc:
+            raise CampaignError(str(exc)) from None
 
     lat = _number(site, "lat_deg", "site", default=45.7, minimum=-89.9, maximum=89.9)
     default_spec = imu.get("spec", "harbin-fog")

@@ -126,6 +126,14 @@ def cmd_run(args) -> int:
         if not summary_file.exists():
             raise CliError(f"resume: {args.resume} has no summary.json")
     campaign = load_campaign(args.campaign)
+    if args.hardware:
+        from bench.device_config import load_devices
+        if args.faults:
+            raise CliError("faults: fault injection is for the virtual bench only")
+        devices = load_devices(campaign.devices, source=campaign.path)
+        for name in ("turntable", "imu", "gps"):
+            if getattr(devices, name) is None:
+                raise CliError(f"devices.{name}: missing; --hardware needs all three devices in the campaign file")
     if args.legs and max(args.legs) >= len(campaign.legs):
         raise CliError(f"legs: the campaign has {len(campaign.legs)} legs")
     run_dir = Path(args.resume or args.output or f"runs/{campaign.name}")

@@ -11,7 +11,7 @@ dropped. Latency and block sizes are measured and exposed.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -71,20 +71,104 @@ class LatencyStats:
                 "max": float(v.max() * 1e3), "blocks": self.count, "max_block_samples": self.max_block_samples}
 
 
+class DeviceTimeOffset:
+    """Offset host time - device time, from arrivals: the least-delayed arrival bounds it.
+
+    The estimate follows the smallest (arrival - device time) seen, and may creep up by
+    ``drift_ppm`` so two free-running crystals (tens of ppm apart) stay tracked over 72 h.
+    """
+
+    def __init__(self, drift_ppm: float = 200.0):
+        self.drift = drift_ppm * 1e-6
+        self.offset_s: float | None = None
+        self._t_host = 0.0
+
+    def observe(self, host_s: float, device_s: float) -> float:
+        obs = host_s - device_s
+        if self.offset_s is None or obs < self.offset_s:
+            self.offset_s = obs
+        else:
+            self.offset_s = min(obs, self.offset_s + self.drift * (host_s - self._t_host))
+        self._t_host = host_s
+        return self.offset_s
+
+
 class HardwareBench:
+    """Real devices (or emulators in real time) through the drivers into the nav loop.
+
+    Device clocks differ: the table's status times are mapped onto the IMU's device time
+    through each one's offset to the host clock, so the nav loop interpolates the table
+    angle on IMU time as it does on the virtual bench (where all share the simulated time).
+    """
+
     def __init__(self, table: Turntable, imu: InertialSensor, gps: GnssReceiver, nav: NavLoop,
                  clock: RealTimeClock):
         self.table, self.imu, self.gps, self.nav, self.clock = table, imu, gps, nav, clock
         self.latency = LatencyStats()
+        self.on_imu_block: list = []
+        self.on_table_statuses: list = []
+        self.on_gps_fixes: list = []
+        self._imu_offset = DeviceTimeOffset()
+        self._table_offset = DeviceTimeOffset()
         self._previous_read = time.monotonic()
         clock.on_tick.append(self.service)
 
     def service(self, now: float) -> None:
-        self.nav.on_table(self.table.poll())
+        statuses = self.table.poll()
         read_start = time.monotonic()
         block = self.imu.read_block()
         if len(block):
+            self._imu_offset.observe(read_start, float(block.device_time_s[-1]))
+        if statuses:
+            host = time.monotonic()
+            table_offset = self._table_offset.observe(host, statuses[-1].time_s)
+            if self._imu_offset.offset_s is not None:
+                shift = table_offset - self._imu_offset.offset_s
+                statuses = [replace(s, time_s=s.time_s + shift) for s in statuses]
+                self.nav.on_table(statuses)
+                for callback in self.on_table_statuses:
+                    callback(statuses)
+        if len(block):
             self.nav.on_imu(block)
             self.latency.add(time.monotonic() - self._previous_read, len(block))
+            for callback in self.on_imu_block:
+                callback(block)
         self._previous_read = read_start
-        self.nav.on_gps(self.gps.read_fixes())
+        fixes = self.gps.read_fixes()
+        self.nav.on_gps(fixes)
+        if fixes:
+            for callback in self.on_gps_fixes:
+                callback(fixes)
+
+    def counters(self):
+        from bench.virtual_bench import BenchCounters
+
+        return BenchCounters(imu=vars(self.imu.counters).copy(), gps=vars(self.gps.counters).copy(),
+                             table=vars(getattr(self.table, "counters", object())).copy())
+
+    def close(self) -> None:
+        try:
+            self.table.stop()
+        except Exception:  # noqa: BLE001 - closing must not raise over a stop that failed
+            pass
+        self.table.close()
+        self.imu.close()
+        self.gps.close()
+
+
+def open_hardware_bench(devices, nav: NavLoop, imu_rate_hz: float) -> HardwareBench:
+    """A HardwareBench on the devices of a campaign's [devices] table (bench.device_config.DeviceConfig)."""
+    from drivers.fog_imu.driver import FogImu
+    from drivers.gps_nmea.driver import NmeaGps
+    from drivers.turntable_920e.driver import Turntable920E
+
+    for name in ("turntable", "imu", "gps"):
+        if getattr(devices, name) is None:
+            raise ValueError(f"devices.{name}: missing; --hardware needs all three devices configured")
+    clock = RealTimeClock()
+    table = Turntable920E.from_config(devices.turntable.driver_options(), clock=clock)
+    imu = FogImu(devices.imu.port, devices.imu.baudrate, rate_hz=imu_rate_hz, read_timeout_s=0.0, clock=clock)
+    gps = NmeaGps(devices.gps.port, devices.gps.baud, clock=clock)
+    imu.open()
+    gps.open()
+    return HardwareBench(table, imu, gps, nav, clock)

@@ -23,7 +23,7 @@ from bench.campaign import Campaign, Leg
 from bench.scheme_executor import SchemeExecutor
 from drivers.interfaces import NavSolution, NavStatus, TurntableError
 from nav import earth
-from nav.loop import NavLoopConfig
+from nav.loop import NavLoop, NavLoopConfig
 from sim_backends.motion import RotationScheme
 
 SUMMARY = "summary.json"
@@ -144,21 +144,34 @@ def _leg_scheme(leg: Leg) -> RotationScheme:
     return RotationScheme(leg.scheme, math.radians(leg.rate_dps), math.radians(leg.accel_dps2), leg.dwell_s)
 
 
-def run_leg_virtual(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path: Path,
-                    stop: StopRequest, tick_s: float, faults_spec: str | None = None) -> dict:
-    from bench.devices import parse_faults
-    from bench.virtual_bench import VirtualBench
-    from sim_backends.world import WorldConfig
-
-    faults = parse_faults(faults_spec, default_seed=seed) if faults_spec else None
+def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path: Path,
+            stop: StopRequest, tick_s: float, faults_spec: str | None = None, hardware: bool = False) -> dict:
+    """One leg on the virtual bench (lockstep) or, with ``hardware``, on the campaign's devices in real time."""
     lat, lon = math.radians(campaign.lat_deg), math.radians(campaign.lon_deg)
     heading = math.radians(campaign.heading_deg)
-    world_cfg = WorldConfig(leg.imu, lat, lon, campaign.height_m, heading, campaign.imu_rate_hz, seed=seed,
-                            imu_faults=faults.imu if faults else None, gps_faults=faults.gps if faults else None)
-    nav_cfg = NavLoopConfig(lat, lon, campaign.height_m, campaign.imu_rate_hz, align_s=campaign.alignment_s)
+    nav_cfg = NavLoopConfig(lat, lon, campaign.height_m, campaign.imu_rate_hz, align_s=campaign.alignment_s,
+                            coarse_align_s=min(60.0, campaign.alignment_s / 2))
     wall0 = time.perf_counter()
-    bench = VirtualBench(world_cfg, nav_cfg, tick_s=tick_s, keep_solutions=False, faults=faults)
-    stats = LegStats(site_lat_rad=lat, site_lon_rad=lon)
+    if hardware:
+        from bench.device_config import load_devices
+        from bench.hardware_bench import open_hardware_bench
+
+        bench = open_hardware_bench(load_devices(campaign.devices, source=campaign.path), NavLoop(nav_cfg),
+                                    campaign.imu_rate_hz)
+        clock_start = bench.clock.now()
+        truth = (None, None)  # the true position of a real ship is unknown: GPS is the reference
+    else:
+        from bench.devices import parse_faults
+        from bench.virtual_bench import VirtualBench
+        from sim_backends.world import WorldConfig
+
+        faults = parse_faults(faults_spec, default_seed=seed) if faults_spec else None
+        world_cfg = WorldConfig(leg.imu, lat, lon, campaign.height_m, heading, campaign.imu_rate_hz, seed=seed,
+                                imu_faults=faults.imu if faults else None, gps_faults=faults.gps if faults else None)
+        bench = VirtualBench(world_cfg, nav_cfg, tick_s=tick_s, keep_solutions=False, faults=faults)
+        clock_start = 0.0
+        truth = (lat, lon)
+    stats = LegStats(site_lat_rad=truth[0], site_lon_rad=truth[1])
     bench.nav.subscribe(stats.add)
     log = _open_log(log_path, campaign, leg, seed)
     bench.nav.subscribe(log.write_nav_solutions)
@@ -169,7 +182,7 @@ def run_leg_virtual(campaign: Campaign, leg: Leg, duration_s: float, seed: int, 
     total_s = campaign.alignment_s + duration_s
     progress = Progress(leg.label, total_s)
     bench.clock.on_tick.append(lambda now: progress.update(
-        now, _table_text(bench.table.status()), stats.final_error_m if stats.solutions else math.nan))
+        now - clock_start, _table_text(bench.table.status()), stats.final_error_m if stats.solutions else math.nan))
     status, cause = "ok", ""
     try:
         scheme = _leg_scheme(leg)
@@ -197,7 +210,7 @@ def run_leg_virtual(campaign: Campaign, leg: Leg, duration_s: float, seed: int, 
         final_status = bench.table.status()
         alignment = bench.nav.alignment
         nav_events = bench.nav.events
-        sim_s = bench.clock.now()
+        sim_s = bench.clock.now() - clock_start
         bench.close()
         log.write_event(sim_s, f"leg {leg.index + 1} {status}" + (f": {cause}" if cause else ""),
                         level="info" if status == "ok" else "error")
@@ -221,7 +234,8 @@ def run_leg_virtual(campaign: Campaign, leg: Leg, duration_s: float, seed: int, 
         "max_position_error_nmi": stats.max_error_m / earth.NMI_M,
         "final_position_error_nmi": stats.final_error_m / earth.NMI_M,
         "max_position_error_m": stats.max_error_m,
-        "truth": {"max_position_error_m": stats.max_truth_error_m, "final_position_error_m": stats.final_truth_error_m},
+        "truth": None if truth[0] is None else {"max_position_error_m": stats.max_truth_error_m,
+                                                "final_position_error_m": stats.final_truth_error_m},
         "alignment": align,
         "solution_invalid": stats.invalid,
         "table_final_mode": final_status.mode.name if final_status else None,
@@ -235,7 +249,7 @@ def run_leg_virtual(campaign: Campaign, leg: Leg, duration_s: float, seed: int, 
             "ack_retries": counters.table.get("retries", 0),
         },
         "wall_s": round(wall, 2),
-        "simulated_s": sim_s,
+        "simulated_s": sim_s,  # clock time of the leg (wall time on hardware)
         "real_time_factor": round(sim_s / wall, 1) if wall > 0 else None,
         "status": status,
         "cause": cause,
@@ -307,10 +321,8 @@ def run_campaign(campaign: Campaign, opts: RunOptions) -> dict:
             log_path = run_dir / f"leg{leg.index + 1}.mcap"
             attempts = 1 + (campaign.retries if campaign.on_fault == "retry" else 0)
             for attempt in range(attempts):
-                if not opts.virtual:
-                    raise ValueError("--hardware: the hardware bench is not wired yet; use --virtual")
-                result = run_leg_virtual(campaign, leg, duration, opts.seed * 1000 + leg.index, log_path, stop,
-                                         opts.tick_s, opts.faults)
+                result = run_leg(campaign, leg, duration, opts.seed * 1000 + leg.index, log_path, stop,
+                                 opts.tick_s, opts.faults, hardware=not opts.virtual)
                 if result["status"] != "failed":
                     break
             summary["legs"].append(result)

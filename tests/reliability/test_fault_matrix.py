@@ -182,7 +182,7 @@ def test_kill_9_mid_leg_leaves_a_readable_log_and_resume_completes(tmp_path):
 def test_sigint_stops_in_a_controlled_way_and_a_second_one_forces_an_emergency_stop(tmp_path):
     import os
 
-    from bench.runner import StopRequest, run_leg_virtual
+    from bench.runner import StopRequest, run_leg
 
     campaign = campaign_from_dict(DOC)
     results = {}
@@ -193,7 +193,7 @@ def test_sigint_stops_in_a_controlled_way_and_a_second_one_forces_an_emergency_s
             for _ in range(presses):
                 os.kill(os.getpid(), signal.SIGINT)  # handled here, in the main thread, between statements
                 time.sleep(0.01)
-            results[presses] = run_leg_virtual(campaign, campaign.legs[0], 60.0, 1, tmp_path / f"{presses}.mcap",
+            results[presses] = run_leg(campaign, campaign.legs[0], 60.0, 1, tmp_path / f"{presses}.mcap",
                                                stop, 0.1)
         finally:
             stop.restore()
