@@ -3,16 +3,28 @@
 Channels (topic -> schema):
 
     /imu/block           rsins.ImuBlock          one message per decoded IMU block
-    /table/status        rsins.TableStatus       every table status report
+    /table/status        rsins.TableStatusBatch  table status reports, batched (~1 s per message)
     /table/state         rsins.TableState        mode / in-position / fault changes
     /gps/fix             foxglove.LocationFix    GPS fixes (GpsFix fields LocationFix lacks in metadata)
-    /nav/solution        rsins.NavSolution       nav solutions
+    /nav/solution        rsins.NavSolutionBatch  nav solutions, batched (~1 s per message)
     /events              foxglove.Log            nav events, campaign events, operator messages
-    /raw/can             rsins.CanFrame          every CAN frame (received and sent)
+    /raw/can             rsins.CanFrameBatch     every CAN frame (received and sent), batched per bus
     /raw/serial/<port>   rsins.SerialChunk       serial bytes as read, per port (can be switched off)
 
+Batching: the 100 Hz channels (table status, CAN) and the nav solutions are one
+message per ~1 s of log time (``batch_span_s``) or ``max_batch_rows`` rows, each
+field a packed array (as the IMU blocks): one message per row made a 72 h log
+~60 M messages and ~170 s just to walk. A batch still is a plain protobuf message
+whose repeated fields Rerun's and Foxglove's MCAP loaders show as queryable
+columns. Rows wait in the writer until their batch is full or the next flush
+deadline, whichever comes first, so a crash still loses at most that one second.
+``RunLogReader.columns`` decodes batches straight into numpy arrays (no protobuf
+objects) for the viewer and the report; ``table_statuses()``, ``can_frames()``,
+``nav_solutions()`` yield one record per row as before.
+
 Times: the MCAP log time is the device (or simulated) time of the measurement in
-integer nanoseconds; the publish time is the wall time (Unix ns) it was written.
+integer nanoseconds (of the first row for a batch); the publish time is the wall
+time (Unix ns) it was written.
 
 Crash safety: a background thread finishes the open chunk (zstd) and flushes it to
 the OS at least every ``flush_interval_s`` of wall time, so a kill -9 loses at most
@@ -32,7 +44,9 @@ import struct
 import threading
 import time
 import zlib
-from collections import Counter
+from bisect import bisect_left
+from collections import Counter, deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib import metadata as importlib_metadata
@@ -42,6 +56,7 @@ from typing import Any, Callable, Iterable, Iterator, Mapping, NamedTuple
 import numpy as np
 import zstandard
 from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
+from google.protobuf import descriptor_pb2
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from mcap import records as mcap_records
 from mcap.data_stream import ReadDataStream
@@ -76,6 +91,8 @@ TOPIC_RAW_SERIAL_PREFIX = "/raw/serial/"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PROFILE = ""  # no ROS profile: plain protobuf channels
 DEFAULT_FLUSH_INTERVAL_S = 0.5  # half the 1 s budget: margin for thread wake-up and the write itself
+DEFAULT_BATCH_SPAN_S = 1.0  # log time per batched message (table status, CAN, nav)
+DEFAULT_MAX_BATCH_ROWS = 1000  # and at most this many rows (a burst must not grow one message unbounded)
 
 _LOG_LEVELS = {"debug": Log.DEBUG, "info": Log.INFO, "warning": Log.WARNING,
                "error": Log.ERROR, "fatal": Log.FATAL}
@@ -84,6 +101,8 @@ _LEVEL_NAMES = {v: k for k, v in _LOG_LEVELS.items()} | {Log.UNKNOWN: "unknown"}
 _NAV_EVENT_LEVELS = {"invalid": "error", "imu_gap": "warning", "table_stale": "warning",
                      "gps_missing": "warning"}
 _EVENT_DATA_SEPARATOR = "\ndata: "  # Log has no key-value field: JSON data follows the text
+
+GPS_TRACK_RGBA = (0.1, 0.7, 0.2, 1.0)  # green on Rerun's / Foxglove's maps
 
 CAN_FLAG_EXTENDED_ID, CAN_FLAG_REMOTE, CAN_FLAG_ERROR, CAN_FLAG_FD, CAN_FLAG_TX = 1, 2, 4, 8, 16
 
@@ -135,6 +154,7 @@ class CanFrameRecord:
     data: bytes
     flags: int
     bus: str
+    time_s: float = float("nan")  # clock time it was logged (the row's log time)
 
     @property
     def is_extended_id(self) -> bool:
@@ -173,6 +193,22 @@ class LogValue:
     log_time_ns: int
     publish_time_ns: int
     value: Any
+
+
+@dataclass(frozen=True)
+class LogColumns:
+    """One batched message decoded straight into numpy arrays, one per repeated field
+    (``RunLogReader.columns``); scalar fields (e.g. a CAN batch's ``bus``) are plain values."""
+
+    topic: str
+    log_time_ns: int
+    columns: dict[str, Any]
+
+    def __getitem__(self, name: str):
+        return self.columns[name]
+
+    def __len__(self) -> int:
+        return len(next((v for v in self.columns.values() if isinstance(v, np.ndarray)), ()))
 
 
 @dataclass(frozen=True)
@@ -240,6 +276,9 @@ class RunLogWriter:
     key/value strings for the ``rsins.run`` metadata record. ``raw_serial`` and
     ``raw_can`` switch those forensic channels off (their write calls become no-ops).
     ``message_indexes=False`` drops the per-chunk message indexes (smaller file).
+    ``batch_span_s`` / ``max_batch_rows``: how much log time / how many rows one
+    batched message (table status, nav, CAN) holds; pending rows are written at
+    the latest on the next flush deadline.
     """
 
     def __init__(
@@ -254,10 +293,17 @@ class RunLogWriter:
         flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
         chunk_size_bytes: int = 4 * 1024 * 1024,
         message_indexes: bool = True,
+        batch_span_s: float = DEFAULT_BATCH_SPAN_S,
+        max_batch_rows: int = DEFAULT_MAX_BATCH_ROWS,
         wall_clock_ns: Callable[[], int] = time.time_ns,
     ):
         if not 0 < flush_interval_s <= 1.0:
             raise ValueError("flush_interval_s: must be in (0, 1] s (a crash may lose at most 1 s)")
+        if not batch_span_s > 0 or max_batch_rows < 1:
+            raise ValueError("batch_span_s and max_batch_rows: must be > 0 and >= 1")
+        self.batch_span_s = float(batch_span_s)
+        self.max_batch_rows = int(max_batch_rows)
+        self._pending: dict[tuple[str, str], _PendingBatch] = {}  # (topic, bus) -> rows not yet written
         self.path = Path(path)
         self.raw_serial = raw_serial
         self.raw_can = raw_can
@@ -368,9 +414,12 @@ class RunLogWriter:
             next_flush_s = max(next_flush_s + self.flush_interval_s, time.monotonic())
 
     def flush(self) -> None:
-        """Finish the open chunk and hand everything to the OS (no fsync)."""
+        """Write pending batches, finish the open chunk and hand everything to the OS (no fsync)."""
         with self._lock:
-            if self._closed or not self._unflushed:
+            if self._closed:
+                return
+            self._write_pending(force=True)
+            if not self._unflushed:
                 return
             self._mcap.flush()
             self._unflushed = False
@@ -383,6 +432,7 @@ class RunLogWriter:
         self._stop_flusher.set()
         self._flusher.join(timeout=5.0)
         with self._lock:
+            self._write_pending(force=True)
             self._mcap.finish()
             self._file.flush()
             os.fsync(self._file.fileno())
@@ -417,22 +467,38 @@ class RunLogWriter:
             self._write(TOPIC_IMU_BLOCK, message, log_time_ns, self._wall_clock_ns())
 
     def write_table_status(self, statuses: TableStatus | Iterable[TableStatus]) -> None:
-        """Table status reports; a change of mode, in-position or faults also goes to /table/state."""
+        """Table status reports, buffered into ~1 s batches; a change of mode,
+        in-position or faults also goes to /table/state at once."""
         if isinstance(statuses, TableStatus):
             statuses = (statuses,)
+        statuses = list(statuses)
+        if not statuses:
+            return
+        self.write_table_status_columns(
+            time_s=[s.time_s for s in statuses], angle_rad=[s.angle_rad for s in statuses],
+            rate_rad_s=[s.rate_rad_s for s in statuses], mode=[int(s.mode) for s in statuses],
+            in_position=[bool(s.in_position) for s in statuses], faults=[int(s.faults) for s in statuses],
+            ack_counter=[int(s.ack_counter) for s in statuses])
+
+    def write_table_status_columns(self, *, time_s, angle_rad, rate_rad_s, mode=None, in_position=None,
+                                   faults=None, ack_counter=None) -> None:
+        """The same as ``write_table_status`` from equal-length columns (lists or arrays);
+        omitted columns are 0/False. For a fast producer (or a synthetic log)."""
+        columns = _columns(time_s=time_s, angle_rad=angle_rad, rate_rad_s=rate_rad_s, mode=mode,
+                           in_position=in_position, faults=faults, ack_counter=ack_counter,
+                           defaults={"mode": 0, "in_position": False, "faults": 0, "ack_counter": 0})
+        if columns is None:
+            return
         with self._lock:
             self._check_open()
             publish_time_ns = self._wall_clock_ns()
-            for status in statuses:
-                message = proto.TableStatus(
-                    time_s=status.time_s, angle_rad=status.angle_rad, rate_rad_s=status.rate_rad_s,
-                    mode=int(status.mode), in_position=status.in_position, faults=int(status.faults),
-                    ack_counter=status.ack_counter)
-                self._write(TOPIC_TABLE_STATUS, message, seconds_to_ns(status.time_s), publish_time_ns)
-                state = (TableMode(status.mode), bool(status.in_position), TableFault(status.faults))
-                if state != self._last_table_state:
-                    reason = "first" if self._last_table_state is None else "changed"
-                    self._write_table_state(status.time_s, *state, reason, publish_time_ns)
+            modes, in_pos, fault_bits = columns["mode"], columns["in_position"], columns["faults"]
+            # Only rows whose state differs from the previous row are visited (a few per leg).
+            for k in _change_indices(self._last_table_state, modes, in_pos, fault_bits):
+                state = (TableMode(modes[k]), bool(in_pos[k]), TableFault(fault_bits[k]))
+                reason = "first" if self._last_table_state is None else "changed"
+                self._write_table_state(columns["time_s"][k], *state, reason, publish_time_ns)
+            self._buffer_rows(TOPIC_TABLE_STATUS, "", columns)
 
     def write_table_state(self, time_s: float, mode: TableMode, in_position: bool, faults: TableFault,
                           reason: str = "") -> None:
@@ -464,6 +530,9 @@ class RunLogWriter:
                     altitude=fix.height_m)
                 message.timestamp.FromNanoseconds(log_time_ns)
                 message.velocity.x, message.velocity.y, message.velocity.z = fix.vel_enu_mps
+                # Rerun's LocationFix importer turns the colour into GeoPoints colours and
+                # rejects the recording (``rerun rrd verify``) when it is unset.
+                message.color.r, message.color.g, message.color.b, message.color.a = GPS_TRACK_RGBA
                 if math.isfinite(fix.sigma_horizontal_m):
                     # Horizontal only (GST); the vertical variance is not known: left 0.
                     variance_m2 = fix.sigma_horizontal_m ** 2
@@ -481,24 +550,43 @@ class RunLogWriter:
                 self._write(TOPIC_GPS_FIX, message, log_time_ns, publish_time_ns)
 
     def write_nav_solutions(self, solutions: NavSolution | Iterable[NavSolution]) -> None:
-        """Nav solutions as the nav loop emits them (a list per IMU block)."""
+        """Nav solutions as the nav loop emits them (a list per IMU block), buffered into ~1 s batches."""
         if isinstance(solutions, NavSolution):
             solutions = (solutions,)
+        solutions = list(solutions)
+        if not solutions:
+            return
+        self.write_nav_solution_columns(
+            time_s=[s.time_s for s in solutions], lat_rad=[s.lat_rad for s in solutions],
+            lon_rad=[s.lon_rad for s in solutions], height_m=[s.height_m for s in solutions],
+            vel_east_mps=[s.vel_enu_mps[0] for s in solutions], vel_north_mps=[s.vel_enu_mps[1] for s in solutions],
+            vel_up_mps=[s.vel_enu_mps[2] for s in solutions], roll_rad=[s.roll_rad for s in solutions],
+            pitch_rad=[s.pitch_rad for s in solutions], heading_rad=[s.heading_rad for s in solutions],
+            position_error_north_m=[s.position_error_north_m for s in solutions],
+            position_error_east_m=[s.position_error_east_m for s in solutions],
+            status=[int(s.status) for s in solutions], table_angle_rad=[s.table_angle_rad for s in solutions])
+
+    def write_nav_solution_columns(self, *, time_s, lat_rad, lon_rad, height_m, vel_east_mps, vel_north_mps,
+                                   vel_up_mps, roll_rad, pitch_rad, heading_rad, position_error_north_m=None,
+                                   position_error_east_m=None, status=None, table_angle_rad=None) -> None:
+        """The same as ``write_nav_solutions`` from equal-length columns; the horizontal
+        error is computed here. Omitted errors / table angle are NaN, status 0."""
+        nan = float("nan")
+        columns = _columns(time_s=time_s, lat_rad=lat_rad, lon_rad=lon_rad, height_m=height_m,
+                           vel_east_mps=vel_east_mps, vel_north_mps=vel_north_mps, vel_up_mps=vel_up_mps,
+                           roll_rad=roll_rad, pitch_rad=pitch_rad, heading_rad=heading_rad,
+                           position_error_north_m=position_error_north_m,
+                           position_error_east_m=position_error_east_m, status=status,
+                           table_angle_rad=table_angle_rad,
+                           defaults={"position_error_north_m": nan, "position_error_east_m": nan, "status": 0,
+                                     "table_angle_rad": nan})
+        if columns is None:
+            return
+        columns["position_error_horizontal_m"] = np.hypot(columns["position_error_north_m"],
+                                                          columns["position_error_east_m"]).tolist()
         with self._lock:
             self._check_open()
-            publish_time_ns = self._wall_clock_ns()
-            for sol in solutions:
-                status = NavStatus(sol.status)
-                message = proto.NavSolution(
-                    time_s=sol.time_s, lat_rad=sol.lat_rad, lon_rad=sol.lon_rad, height_m=sol.height_m,
-                    vel_east_mps=sol.vel_enu_mps[0], vel_north_mps=sol.vel_enu_mps[1],
-                    vel_up_mps=sol.vel_enu_mps[2], roll_rad=sol.roll_rad, pitch_rad=sol.pitch_rad,
-                    heading_rad=sol.heading_rad, position_error_north_m=sol.position_error_north_m,
-                    position_error_east_m=sol.position_error_east_m,
-                    position_error_horizontal_m=sol.position_error_horizontal_m,
-                    status=int(status), status_names=[flag.name for flag in NavStatus if flag and flag in status],
-                    table_angle_rad=sol.table_angle_rad)
-                self._write(TOPIC_NAV_SOLUTION, message, seconds_to_ns(sol.time_s), publish_time_ns)
+            self._buffer_rows(TOPIC_NAV_SOLUTION, "", columns)
 
     def write_event(self, time_s: float, message: str, *, level: str = "info", name: str = "campaign",
                     data: Mapping | None = None) -> None:
@@ -522,8 +610,9 @@ class RunLogWriter:
 
     def write_can_frame(self, frame, *, time_s: float | None = None, bus: str | None = None,
                         tx: bool | None = None) -> None:
-        """A python-can ``Message`` (or anything with its attributes). Log time = ``time_s``
-        if given (e.g. simulated time) else the frame's bus time stamp."""
+        """A python-can ``Message`` (or anything with its attributes), buffered into a ~1 s
+        batch of its bus. Log time = ``time_s`` if given (e.g. simulated time) else the
+        frame's bus time stamp."""
         if not self.raw_can:
             return
         flags = ((CAN_FLAG_EXTENDED_ID if getattr(frame, "is_extended_id", False) else 0)
@@ -534,12 +623,24 @@ class RunLogWriter:
         flags |= CAN_FLAG_TX if is_tx else 0
         bus_time_s = float(getattr(frame, "timestamp", 0.0) or 0.0)
         bus_name = bus if bus is not None else str(getattr(frame, "channel", "") or "")
-        message = proto.CanFrame(id=int(frame.arbitration_id), flags=flags, data=bytes(frame.data),
-                                 bus_time_s=bus_time_s, bus=bus_name)
-        log_time_ns = seconds_to_ns(bus_time_s if time_s is None else time_s)
+        self.write_can_frame_columns(time_s=[bus_time_s if time_s is None else time_s], bus_time_s=[bus_time_s],
+                                     id=[int(frame.arbitration_id)], flags=[flags], data=[bytes(frame.data)],
+                                     bus=bus_name)
+
+    def write_can_frame_columns(self, *, time_s, id, data, bus: str = "", bus_time_s=None, flags=None) -> None:
+        """Frames of one bus from equal-length columns: ``data`` a list of payloads
+        (bytes), ``flags`` CAN_FLAG_* bits (default 0), ``bus_time_s`` default ``time_s``."""
+        if not self.raw_can:
+            return
+        payloads = [bytes(d) for d in data]
+        columns = _columns(time_s=time_s, bus_time_s=time_s if bus_time_s is None else bus_time_s, id=id,
+                           flags=flags, length_bytes=[len(d) for d in payloads], data=payloads,
+                           defaults={"flags": 0})
+        if columns is None:
+            return
         with self._lock:
             self._check_open()
-            self._write(TOPIC_RAW_CAN, message, log_time_ns, self._wall_clock_ns())
+            self._buffer_rows(TOPIC_RAW_CAN, str(bus), columns)
 
     def write_serial_chunk(self, port: str, data: bytes, time_s: float) -> None:
         """Bytes as read from serial ``port`` (logical name, e.g. "imu") at clock time ``time_s``."""
@@ -553,6 +654,83 @@ class RunLogWriter:
                                         offset_bytes=self._serial_offset_bytes[port])
             self._serial_offset_bytes[port] += len(data)
             self._write(TOPIC_RAW_SERIAL_PREFIX + port, message, seconds_to_ns(time_s), self._wall_clock_ns())
+
+
+    # ----------------------------------------------------------------- batching
+    def _buffer_rows(self, topic: str, bus: str, columns: dict[str, list]) -> None:
+        # Caller holds the lock.
+        pending = self._pending.get((topic, bus))
+        if pending is None:
+            pending = self._pending[(topic, bus)] = _PendingBatch(topic, bus, {name: [] for name in columns})
+        for name, values in columns.items():
+            pending.columns[name].extend(values)
+        self._write_full_batches(pending, force=False)
+
+    def _write_pending(self, force: bool) -> None:
+        for pending in self._pending.values():
+            self._write_full_batches(pending, force)
+
+    def _write_full_batches(self, pending: "_PendingBatch", force: bool) -> None:
+        """Write the rows of ``pending`` that fill a batch (all of them when ``force``)."""
+        times = pending.columns["time_s"]
+        while times:
+            # Rows come in time order: the batch ends at the first row one span after its first.
+            end = bisect_left(times, times[0] + self.batch_span_s)
+            if end >= len(times) and len(times) < self.max_batch_rows and not force:
+                return  # the span is not full yet: keep buffering until it is or the flush deadline
+            end = max(1, min(end, len(times), self.max_batch_rows))
+            batch = {name: values[:end] for name, values in pending.columns.items()}
+            for values in pending.columns.values():
+                del values[:end]
+            log_time_ns = seconds_to_ns(batch["time_s"][0])
+            if pending.topic == TOPIC_RAW_CAN:
+                batch["data"] = b"".join(batch["data"])
+                message = proto.CanFrameBatch(bus=pending.bus, **batch)
+            elif pending.topic == TOPIC_TABLE_STATUS:
+                message = proto.TableStatusBatch(**batch)
+            else:
+                message = proto.NavSolutionBatch(**batch)
+            self._write(pending.topic, message, log_time_ns, self._wall_clock_ns())
+
+
+@dataclass
+class _PendingBatch:
+    topic: str
+    bus: str
+    columns: dict[str, list]
+
+
+def _columns(defaults: Mapping[str, Any], **columns) -> dict[str, list] | None:
+    """Equal-length Python lists (protobuf copies lists much faster than numpy arrays);
+    None when there are no rows. Log times are checked here, before anything is buffered."""
+    n = len(columns["time_s"])
+    if n == 0:
+        return None
+    out = {}
+    for name, values in columns.items():
+        if values is None:
+            out[name] = [defaults[name]] * n
+            continue
+        values = values.tolist() if isinstance(values, np.ndarray) else list(values)
+        if len(values) != n:
+            raise ValueError(f"{name}: {len(values)} values for {n} rows")
+        out[name] = values
+    times = np.asarray(out["time_s"], dtype=np.float64)
+    if not (np.isfinite(times).all() and (times >= 0).all()):
+        bad = times[~(np.isfinite(times) & (times >= 0))][0]
+        raise LogTimeError(f"log time must be finite and >= 0 s, got {float(bad)!r}")
+    return out
+
+
+def _change_indices(last_state, modes, in_position, faults) -> Iterator[int]:
+    """Rows whose (mode, in_position, faults) differs from the row before (or ``last_state``)."""
+    state = np.column_stack([np.asarray(modes, np.int64), np.asarray(in_position, np.int64),
+                             np.asarray(faults, np.int64)])
+    changed = np.empty(len(state), bool)
+    changed[1:] = (state[1:] != state[:-1]).any(axis=1)
+    changed[0] = last_state is None or tuple(state[0]) != (int(last_state[0]), int(last_state[1]),
+                                                           int(last_state[2]))
+    return iter(np.flatnonzero(changed).tolist())
 
 
 def _json_default(value):
@@ -581,6 +759,10 @@ def _record_from(opcode: int, body: bytes):
     if opcode == Opcode.MESSAGE:
         return mcap_records.Message.read(stream, len(body))
     return reader(stream) if reader else None  # indexes and statistics: not needed to stream
+
+
+def _open_chunk(body: bytes) -> list:
+    return _chunk_records(_record_from(Opcode.CHUNK, body))
 
 
 def _chunk_records(chunk: mcap_records.Chunk) -> list:
@@ -643,48 +825,94 @@ class RunLogReader:
 
     # ----------------------------------------------------------------- record walk
     def _records(self, report: RecoveryReport, open_chunks: bool) -> Iterator[Any]:
-        """Top-level records (chunks opened into their records when ``open_chunks``)."""
-        with open(self.path, "rb", buffering=1024 * 1024) as f:
-            if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-                report.stop_reason = "cut inside the magic"
+        """Top-level records (chunks opened into their records when ``open_chunks``).
+
+        Chunks are decompressed and CRC-checked on a worker thread, a couple ahead of
+        the consumer (zstd and crc32 release the GIL): on a 72 h log that work then
+        overlaps the decoding instead of adding to it. Records are still handed out,
+        and ``report`` advanced, strictly in file order; the first bad record ends it."""
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-chunk") if open_chunks else None
+        pending: deque = deque()  # (offset, end, future | record | None), in file order
+
+        def resolve(item) -> list | None:
+            offset, end, value = item
+            if isinstance(value, Future):
+                try:
+                    value = value.result()
+                except _Truncated as exc:
+                    report.stop_reason = f"{exc} at byte {offset}"
+                    return None
+                except Exception as exc:  # a corrupt chunk: mcap/zstd raise struct/zstd errors
+                    report.stop_reason = f"corrupt record at byte {offset} ({type(exc).__name__})"
+                    return None
+            else:
+                value = [] if value is None else [value]
+            report.readable_bytes = end
+            return value
+
+        try:
+            with open(self.path, "rb", buffering=1024 * 1024) as f:
+                for kind, offset, end, value in self._top_level(f, report, open_chunks):
+                    if kind == "stop":
+                        while pending:
+                            records = resolve(pending.popleft())
+                            if records is None:
+                                return
+                            yield from records
+                        report.stop_reason, complete = value
+                        if complete:
+                            report.readable_bytes, report.complete = report.file_bytes, True
+                        return
+                    pending.append((offset, end, pool.submit(_open_chunk, value) if kind == "chunk" else value))
+                    while len(pending) > 2:
+                        records = resolve(pending.popleft())
+                        if records is None:
+                            return
+                        yield from records
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
+
+    def _top_level(self, f, report: RecoveryReport, open_chunks: bool) -> Iterator[tuple]:
+        """(kind, offset, end, value) per top-level record: kind "chunk" (value: its body),
+        "record" (value: the parsed record or None) and last "stop" (value: (reason, complete))."""
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            yield "stop", 0, 0, ("cut inside the magic", False)
+            return
+        report.readable_bytes = offset = len(MCAP_MAGIC)
+        while True:
+            head = f.read(9)
+            if len(head) < 9:
+                yield "stop", offset, offset, (
+                    "no footer (cut between records)" if not head else "record header cut", False)
                 return
-            report.readable_bytes = offset = len(MCAP_MAGIC)
-            while True:
-                head = f.read(9)
-                if len(head) < 9:
-                    report.stop_reason = "no footer (cut between records)" if not head else "record header cut"
-                    return
-                opcode, length = struct.unpack("<BQ", head)
-                if offset + 9 + length > report.file_bytes:
-                    report.stop_reason = f"record at byte {offset} cut"
-                    return
-                if opcode == Opcode.CHUNK and not open_chunks:
-                    f.seek(length, io.SEEK_CUR)  # skip the body unread: metadata/attachment scans stay cheap
-                    offset += 9 + length
-                    report.readable_bytes = offset
-                    continue
+            opcode, length = struct.unpack("<BQ", head)
+            end = offset + 9 + length
+            if end > report.file_bytes:
+                yield "stop", offset, offset, (f"record at byte {offset} cut", False)
+                return
+            if opcode == Opcode.CHUNK and not open_chunks:
+                f.seek(length, io.SEEK_CUR)  # skip the body unread: metadata/attachment scans stay cheap
+                yield "record", offset, end, None
+            elif opcode == Opcode.CHUNK:
+                yield "chunk", offset, end, f.read(length)
+            else:
                 body = f.read(length)
                 try:
                     if opcode == Opcode.FOOTER:
                         if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
                             raise _Truncated("closing magic missing")
-                        report.readable_bytes = report.file_bytes
-                        report.complete = True
+                        yield "stop", offset, end, ("", True)
                         return
                     record = _record_from(opcode, body)
-                    inner = _chunk_records(record) if isinstance(record, mcap_records.Chunk) else None
                 except _Truncated as exc:
-                    report.stop_reason = f"{exc} at byte {offset}"
+                    yield "stop", offset, offset, (f"{exc} at byte {offset}", False)
                     return
-                except Exception as exc:  # a corrupt record: mcap raises struct/Unicode/zstd errors
-                    report.stop_reason = f"corrupt record at byte {offset} ({type(exc).__name__})"
+                except Exception as exc:  # a corrupt record: mcap raises struct/Unicode errors
+                    yield "stop", offset, offset, (f"corrupt record at byte {offset} ({type(exc).__name__})", False)
                     return
-                offset += 9 + length
-                report.readable_bytes = offset
-                if inner is not None:
-                    yield from inner
-                elif record is not None:
-                    yield record
+                yield "record", offset, end, record
+            offset = end
 
     def _new_report(self) -> RecoveryReport:
         return RecoveryReport(path=str(self.path), file_bytes=self.path.stat().st_size)
@@ -763,11 +991,51 @@ class RunLogReader:
             value = convert(item.message) if convert else item.message
             yield LogValue(item.topic, item.log_time_ns, item.publish_time_ns, value)
 
+    def columns(self, topics: Iterable[str]) -> Iterator[LogColumns]:
+        """Messages of the named topics decoded straight from the wire format into numpy
+        arrays (one per repeated field; zero-copy for float fields): the fast path for
+        batches and IMU blocks. Messages of a topic whose schema is not ours are skipped."""
+        layouts: dict[int, dict | None] = {}
+        for channel, schema, record in self._raw_messages(topics):
+            layout = layouts.get(channel.id, False)
+            if layout is False:
+                layout = layouts[channel.id] = _wire_layout(schema)
+            if layout is None:
+                continue
+            yield LogColumns(channel.topic, record.log_time, _decode_columns(record.data, layout))
+
+    def read(self, topics: Iterable[str], fields: Mapping[str, Iterable[str]] | None = None, *,
+             convert: bool = True) -> Iterator[LogColumns | LogValue]:
+        """One pass over several topics: flat messages (IMU blocks, batches) as
+        ``LogColumns``, the rest (GPS fixes, events, ...) as ``LogValue``.
+        ``fields``: topic -> the field names wanted (others are skipped undecoded).
+        ``convert=False``: LogValue holds the protobuf message, not the bench type
+        (several times cheaper for 1 Hz GPS fixes over 72 h)."""
+        decoder_factory = DecoderFactory()
+        kinds: dict[int, tuple] = {}
+        for channel, schema, record in self._raw_messages(topics):
+            kind = kinds.get(channel.id)
+            if kind is None:
+                layout = _wire_layout(schema, (fields or {}).get(channel.topic))
+                if layout is not None:
+                    kind = kinds[channel.id] = ("columns", layout)
+                else:
+                    decode = decoder_factory.decoder_for(channel.message_encoding, schema)
+                    converter = _CONVERTERS.get(schema.name if schema else "") if convert else None
+                    kind = kinds[channel.id] = ("value", decode, converter)
+            if kind[0] == "columns":
+                yield LogColumns(channel.topic, record.log_time, _decode_columns(record.data, kind[1]))
+            elif kind[1] is not None:
+                message = kind[1](bytes(record.data))
+                yield LogValue(channel.topic, record.log_time, record.publish_time,
+                               kind[2](message) if kind[2] else message)
+
     def imu_blocks(self) -> Iterator[ImuBlock]:
         return (v.value for v in self.values([TOPIC_IMU_BLOCK]))
 
     def table_statuses(self) -> Iterator[TableStatus]:
-        return (v.value for v in self.values([TOPIC_TABLE_STATUS]))
+        """One TableStatus per row of the batches."""
+        return (row for v in self.values([TOPIC_TABLE_STATUS]) for row in v.value)
 
     def table_states(self) -> Iterator[TableStateRecord]:
         return (v.value for v in self.values([TOPIC_TABLE_STATE]))
@@ -776,13 +1044,15 @@ class RunLogReader:
         return (v.value for v in self.values([TOPIC_GPS_FIX]))
 
     def nav_solutions(self) -> Iterator[NavSolution]:
-        return (v.value for v in self.values([TOPIC_NAV_SOLUTION]))
+        """One NavSolution per row of the batches."""
+        return (row for v in self.values([TOPIC_NAV_SOLUTION]) for row in v.value)
 
     def events(self) -> Iterator[LogEvent]:
         return (v.value for v in self.values([TOPIC_EVENTS]))
 
     def can_frames(self) -> Iterator[CanFrameRecord]:
-        return (v.value for v in self.values([TOPIC_RAW_CAN]))
+        """One record per frame of the batches."""
+        return (row for v in self.values([TOPIC_RAW_CAN]) for row in v.value)
 
     def serial_chunks(self, port: str | None = None) -> Iterator[SerialChunkRecord]:
         if port is None:
@@ -816,9 +1086,11 @@ def _imu_block_from(message) -> ImuBlock:
     return ImuBlock(samples)
 
 
-def _table_status_from(m) -> TableStatus:
-    return TableStatus(time_s=m.time_s, angle_rad=m.angle_rad, rate_rad_s=m.rate_rad_s, mode=TableMode(m.mode),
-                       in_position=m.in_position, faults=TableFault(m.faults), ack_counter=m.ack_counter)
+def _table_statuses_from(m) -> list[TableStatus]:
+    return [TableStatus(time_s=t, angle_rad=a, rate_rad_s=r, mode=TableMode(mode), in_position=p,
+                        faults=TableFault(f), ack_counter=ack)
+            for t, a, r, mode, p, f, ack in zip(m.time_s, m.angle_rad, m.rate_rad_s, m.mode, m.in_position,
+                                                m.faults, m.ack_counter, strict=True)]
 
 
 def _table_state_from(m) -> TableStateRecord:
@@ -843,13 +1115,14 @@ def _gps_fix_from(m) -> GpsFix:
     )
 
 
-def _nav_solution_from(m) -> NavSolution:
-    return NavSolution(
-        time_s=m.time_s, lat_rad=m.lat_rad, lon_rad=m.lon_rad, height_m=m.height_m,
-        vel_enu_mps=(m.vel_east_mps, m.vel_north_mps, m.vel_up_mps), roll_rad=m.roll_rad,
-        pitch_rad=m.pitch_rad, heading_rad=m.heading_rad, position_error_north_m=m.position_error_north_m,
-        position_error_east_m=m.position_error_east_m, status=NavStatus(m.status),
-        table_angle_rad=m.table_angle_rad)
+def _nav_solutions_from(m) -> list[NavSolution]:
+    return [NavSolution(time_s=t, lat_rad=lat, lon_rad=lon, height_m=h, vel_enu_mps=(ve, vn, vu), roll_rad=roll,
+                        pitch_rad=pitch, heading_rad=heading, position_error_north_m=en, position_error_east_m=ee,
+                        status=NavStatus(status), table_angle_rad=table)
+            for t, lat, lon, h, ve, vn, vu, roll, pitch, heading, en, ee, status, table in zip(
+                m.time_s, m.lat_rad, m.lon_rad, m.height_m, m.vel_east_mps, m.vel_north_mps, m.vel_up_mps,
+                m.roll_rad, m.pitch_rad, m.heading_rad, m.position_error_north_m, m.position_error_east_m,
+                m.status, m.table_angle_rad, strict=True)]
 
 
 def _log_event_from(m) -> LogEvent:
@@ -864,8 +1137,13 @@ def _log_event_from(m) -> LogEvent:
                     name=m.name, message=text, data=data)
 
 
-def _can_frame_from(m) -> CanFrameRecord:
-    return CanFrameRecord(bus_time_s=m.bus_time_s, arbitration_id=m.id, data=bytes(m.data), flags=m.flags, bus=m.bus)
+def _can_frames_from(m) -> list[CanFrameRecord]:
+    data, offset, out = bytes(m.data), 0, []
+    for t, bus_t, frame_id, flags, length in zip(m.time_s, m.bus_time_s, m.id, m.flags, m.length_bytes, strict=True):
+        out.append(CanFrameRecord(bus_time_s=bus_t, arbitration_id=frame_id, data=data[offset:offset + length],
+                                  flags=flags, bus=m.bus, time_s=t))
+        offset += length
+    return out
 
 
 def _serial_chunk_from(m) -> SerialChunkRecord:
@@ -874,18 +1152,148 @@ def _serial_chunk_from(m) -> SerialChunkRecord:
 
 _CONVERTERS: dict[str, Callable[[Any], Any]] = {
     "rsins.ImuBlock": _imu_block_from,
-    "rsins.TableStatus": _table_status_from,
+    "rsins.TableStatusBatch": _table_statuses_from,
     "rsins.TableState": _table_state_from,
     "foxglove.LocationFix": _gps_fix_from,
-    "rsins.NavSolution": _nav_solution_from,
+    "rsins.NavSolutionBatch": _nav_solutions_from,
     "foxglove.Log": _log_event_from,
-    "rsins.CanFrame": _can_frame_from,
+    "rsins.CanFrameBatch": _can_frames_from,
     "rsins.SerialChunk": _serial_chunk_from,
 }
 
+# =========================================================================== wire format -> numpy
+# Our messages are flat: packed repeated scalars plus a few scalar fields. Reading
+# the protobuf wire format directly gives numpy arrays without building protobuf
+# objects or Python floats (~10x faster for a 200-sample IMU block).
+_FD = descriptor_pb2.FieldDescriptorProto
+_FIXED_DTYPES = {_FD.TYPE_DOUBLE: "<f8", _FD.TYPE_FLOAT: "<f4", _FD.TYPE_FIXED64: "<u8", _FD.TYPE_SFIXED64: "<i8",
+                 _FD.TYPE_FIXED32: "<u4", _FD.TYPE_SFIXED32: "<i4"}
+_VARINT_DTYPES = {_FD.TYPE_UINT32: np.uint32, _FD.TYPE_UINT64: np.uint64, _FD.TYPE_INT32: np.int32,
+                  _FD.TYPE_INT64: np.int64, _FD.TYPE_ENUM: np.int32, _FD.TYPE_BOOL: np.bool_}
+
+
+def _wire_layout(schema, wanted: Iterable[str] | None = None) -> dict | None:
+    """Field number -> (name, kind, dtype, repeated) of a flat protobuf schema, or None
+    when the schema is not one this decoder handles (nested messages, zigzag ints).
+    With ``wanted``, only those fields are in the layout (the rest are skipped)."""
+    wanted = set(wanted) if wanted is not None else None
+    if schema is None or schema.encoding != "protobuf":
+        return None
+    files = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+    package_name, _, message_name = schema.name.rpartition(".")
+    for file in files.file:
+        if file.package != package_name:
+            continue
+        for message in file.message_type:
+            if message.name != message_name:
+                continue
+            layout = {}
+            for f in message.field:
+                if wanted is not None and f.name not in wanted:
+                    continue
+                repeated = f.label == _FD.LABEL_REPEATED
+                if f.type in _FIXED_DTYPES:
+                    layout[f.number] = (f.name, "fixed", np.dtype(_FIXED_DTYPES[f.type]), repeated)
+                elif f.type in _VARINT_DTYPES:
+                    layout[f.number] = (f.name, "varint", np.dtype(_VARINT_DTYPES[f.type]), repeated)
+                elif f.type in (_FD.TYPE_BYTES, _FD.TYPE_STRING) and not repeated:
+                    layout[f.number] = (f.name, "string" if f.type == _FD.TYPE_STRING else "bytes", None, False)
+                else:
+                    return None
+            return layout
+    return None
+
+
+def _read_varint(data, offset: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        byte = data[offset]
+        offset += 1
+        value |= (byte & 0x7F) << shift
+        if byte < 0x80:
+            return value, offset
+        shift += 7
+
+
+def _varints(payload) -> np.ndarray:
+    """Decode a packed run of varints (vectorised; one byte each is the common case)."""
+    b = np.frombuffer(payload, np.uint8)
+    if b.size == 0 or (b < 0x80).all():
+        return b.astype(np.uint64)
+    ends = np.flatnonzero(b < 0x80)
+    starts = np.concatenate(([0], ends[:-1] + 1))
+    position = np.arange(b.size) - np.repeat(starts, ends - starts + 1)
+    parts = (b & 0x7F).astype(np.uint64) << (7 * position).astype(np.uint64)
+    return np.add.reduceat(parts, starts)
+
+
+def _decode_columns(data, layout: dict) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    pieces: dict[str, list] | None = None  # a packed field split over several records (rare)
+    offset, size = 0, len(data)
+    while offset < size:
+        key = data[offset]  # field numbers < 16: a one-byte key (inlined: the hot loop)
+        if key < 0x80:
+            offset += 1
+        else:
+            key, offset = _read_varint(data, offset)
+        number, wire_type = key >> 3, key & 7
+        field_layout = layout.get(number)
+        if wire_type == 2:
+            length = data[offset]
+            if length < 0x80:
+                offset += 1
+            else:
+                length, offset = _read_varint(data, offset)
+            payload, offset = data[offset:offset + length], offset + length
+            if field_layout is None:
+                continue
+            name, kind, dtype, repeated = field_layout
+            if kind == "fixed":
+                # A copy: a view would pin the whole decompressed chunk (~MBs) for as long
+                # as the caller keeps this small array (a 72 h report kept 5 GB that way).
+                value = np.frombuffer(payload, dtype).copy()
+            elif kind == "varint":
+                value = _varints(payload).astype(dtype)
+            else:
+                out[name] = bytes(payload).decode() if kind == "string" else bytes(payload)
+                continue
+        elif wire_type == 0:
+            value, offset = _read_varint(data, offset)
+            if field_layout is None:
+                continue
+            name, _, dtype, repeated = field_layout
+            value = np.array([value]).astype(dtype) if repeated else dtype.type(value)
+        elif wire_type in (1, 5):
+            width = 8 if wire_type == 1 else 4
+            payload, offset = data[offset:offset + width], offset + width
+            if field_layout is None:
+                continue
+            name, _, dtype, repeated = field_layout
+            value = np.frombuffer(payload, dtype)
+            if not repeated:
+                value = value[0]
+        else:
+            raise ValueError(f"unsupported protobuf wire type {wire_type}")
+        if name in out and repeated:
+            pieces = pieces if pieces is not None else {}
+            pieces.setdefault(name, [out[name]]).append(value)
+        else:
+            out[name] = value
+    if pieces:
+        for name, parts in pieces.items():
+            out[name] = np.concatenate(parts)
+    if len(out) < len(layout):  # proto3 leaves defaults out: fill them in
+        for name, kind, dtype, repeated in layout.values():
+            if name not in out:
+                out[name] = (np.empty(0, dtype) if repeated else
+                             (dtype.type(0) if dtype is not None else ("" if kind == "string" else b"")))
+    return out
+
+
 __all__ = [
     "RunLogWriter", "RunLogReader", "RecoveryReport", "NotMcapError", "LogTimeError",
-    "LogMessage", "LogValue", "LogAttachment", "LogEvent", "TableStateRecord", "CanFrameRecord",
+    "LogMessage", "LogValue", "LogColumns", "LogAttachment", "LogEvent", "TableStateRecord", "CanFrameRecord",
     "SerialChunkRecord", "seconds_to_ns",
     "TOPIC_IMU_BLOCK", "TOPIC_TABLE_STATUS", "TOPIC_TABLE_STATE", "TOPIC_GPS_FIX", "TOPIC_NAV_SOLUTION",
     "TOPIC_EVENTS", "TOPIC_RAW_CAN", "TOPIC_RAW_SERIAL_PREFIX",

@@ -9,8 +9,8 @@ fields — that this module reads into a ``FileDescriptorProto``; anything outsi
 the subset is refused with the line it is on, rather than half-understood.
 The descriptor pool then validates names, numbers and types like protoc would.
 
-Exports the message classes (``CanFrame``, ``SerialChunk``, ``ImuBlock``,
-``TableStatus``, ``TableState``, ``NavSolution``), ``FILE_DESCRIPTOR`` and
+Exports the message classes (``CanFrameBatch``, ``SerialChunk``, ``ImuBlock``,
+``TableStatusBatch``, ``TableState``, ``NavSolutionBatch``), ``FILE_DESCRIPTOR`` and
 ``file_descriptor_proto()``.
 """
 from __future__ import annotations
@@ -135,14 +135,14 @@ def _message_class(name: str):
     return _CLASSES[f"{FILE_DESCRIPTOR.package}.{name}"]
 
 
-CanFrame = _message_class("CanFrame")
+CanFrameBatch = _message_class("CanFrameBatch")
 SerialChunk = _message_class("SerialChunk")
 ImuBlock = _message_class("ImuBlock")
-TableStatus = _message_class("TableStatus")
+TableStatusBatch = _message_class("TableStatusBatch")
 TableState = _message_class("TableState")
-NavSolution = _message_class("NavSolution")
+NavSolutionBatch = _message_class("NavSolutionBatch")
 
 __all__ = [
-    "CanFrame", "SerialChunk", "ImuBlock", "TableStatus", "TableState", "NavSolution",
+    "CanFrameBatch", "SerialChunk", "ImuBlock", "TableStatusBatch", "TableState", "NavSolutionBatch",
     "FILE_DESCRIPTOR", "PROTO_FILE_NAME", "ProtoSubsetError", "file_descriptor_proto", "parse_proto",
 ]

@@ -178,11 +178,16 @@ def test_log_time_is_device_time_in_ns_and_publish_time_is_wall_time(full_log):
         assert isinstance(item.log_time_ns, int)
         assert 0 < before_ns - item.publish_time_ns < 60e9  # written moments ago, wall clock
     assert [m.log_time_ns for m in by_topic[TOPIC_IMU_BLOCK]] == [0, 1_000_000_000, 2_000_000_000]
-    assert [m.log_time_ns for m in by_topic[TOPIC_TABLE_STATUS]] == [1_000_000_000, 1_010_000_000, 1_020_000_000]
-    assert [m.log_time_ns for m in by_topic[TOPIC_NAV_SOLUTION]][:3] == [1_000_000_000, 1_100_000_000, 1_200_000_000]
+    # Batched channels: one message per batch, log time = its first row.
+    assert [m.log_time_ns for m in by_topic[TOPIC_TABLE_STATUS]] == [1_000_000_000]
+    assert list(by_topic[TOPIC_TABLE_STATUS][0].message.time_s) == [1.0, 1.01, 1.02]
+    assert [m.log_time_ns for m in by_topic[TOPIC_NAV_SOLUTION]] == [1_000_000_000]
+    assert len(by_topic[TOPIC_NAV_SOLUTION][0].message.time_s) == 6
     assert [m.log_time_ns for m in by_topic[TOPIC_GPS_FIX]] == [1_000_000_000, 2_000_000_000]
     assert by_topic[TOPIC_EVENTS][0].log_time_ns == 1_250_000_000
-    assert [m.log_time_ns for m in by_topic[TOPIC_RAW_CAN]] == [1_001_000_000, 1_002_000_000]
+    # CAN: a batch per bus (the two frames are on can0 and vcan0).
+    assert [(m.log_time_ns, m.message.bus) for m in by_topic[TOPIC_RAW_CAN]] == [
+        (1_001_000_000, "can0"), (1_002_000_000, "vcan0")]
     assert [m.sequence for m in by_topic[TOPIC_TABLE_STATE]] == [0, 1, 2, 3]  # per-channel counter
     # One message per IMU block, packed arrays (not one message per sample).
     assert len(by_topic[TOPIC_IMU_BLOCK][0].message.dtheta_x_rad) == IMU_RATE_HZ
@@ -191,9 +196,10 @@ def test_log_time_is_device_time_in_ns_and_publish_time_is_wall_time(full_log):
 def test_schemas_are_self_describing_for_other_mcap_readers(full_log):
     path, _ = full_log
     assert RunLogReader(path).topics() == {
-        "/imu/block": "rsins.ImuBlock", "/table/status": "rsins.TableStatus", "/table/state": "rsins.TableState",
-        "/gps/fix": "foxglove.LocationFix", "/nav/solution": "rsins.NavSolution", "/events": "foxglove.Log",
-        "/raw/can": "rsins.CanFrame", "/raw/serial/imu": "rsins.SerialChunk", "/raw/serial/gps": "rsins.SerialChunk"}
+        "/imu/block": "rsins.ImuBlock", "/table/status": "rsins.TableStatusBatch",
+        "/table/state": "rsins.TableState", "/gps/fix": "foxglove.LocationFix",
+        "/nav/solution": "rsins.NavSolutionBatch", "/events": "foxglove.Log",
+        "/raw/can": "rsins.CanFrameBatch", "/raw/serial/imu": "rsins.SerialChunk", "/raw/serial/gps": "rsins.SerialChunk"}
     # The stock mcap reader decodes every channel from the schemas in the file alone, by index.
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
@@ -351,10 +357,13 @@ def test_proto_subset_reader_builds_packed_fields_and_refuses_the_rest():
     assert fdp.package == "rsins" and fdp.syntax == "proto3"
     field = proto.ImuBlock.DESCRIPTOR.fields_by_name["dtheta_x_rad"]
     assert field.is_repeated and field.is_packed
-    assert proto.TableStatus.DESCRIPTOR.fields_by_name["mode"].enum_type.name == "TableMode"
+    mode_field = proto.TableStatusBatch.DESCRIPTOR.fields_by_name["mode"]
+    assert mode_field.enum_type.name == "TableMode" and mode_field.is_packed
     # Enum numbers in the schema agree with the Python enums they encode.
-    assert {v.name: v.number for v in proto.TableStatus.DESCRIPTOR.fields_by_name["mode"].enum_type.values} == {
+    assert {v.name: v.number for v in mode_field.enum_type.values} == {
         f"TABLE_MODE_{m.name}": int(m) for m in TableMode}
+    assert {v.name: v.number for v in proto.FILE_DESCRIPTOR.enum_types_by_name["NavStatusFlag"].values} == {
+        f"NAV_STATUS_{name}": int(s) for name, s in NavStatus.__members__.items()}
     with pytest.raises(proto.ProtoSubsetError, match="t.proto:2"):
         proto.parse_proto('syntax = "proto3";\nimport "other.proto";\n', "t.proto")
     with pytest.raises(proto.ProtoSubsetError, match="unknown type"):
@@ -370,4 +379,80 @@ def test_writer_is_bounded_in_time_for_a_minute_of_200_hz(tmp_path):
             log.write_table_status([TableStatus(k + j / 100, 0.0, 0.0) for j in range(100)])
             log.write_nav_solutions([NavSolution(k + j / 10, 0.7, 2.2, 0.0, (0, 0, 0), 0, 0, 0) for j in range(10)])
     assert time.perf_counter() - started < 5.0  # >= 12x real time even on a slow machine
-    assert RunLogReader(tmp_path / "speed.mcap").scan().messages == 60 + 6000 + 600 + 1
+    # Batched: per second one IMU block, one table-status batch, one nav batch (+ the first table state).
+    assert RunLogReader(tmp_path / "speed.mcap").scan().messages == 60 + 60 + 60 + 1
+
+
+# --------------------------------------------------------------------------- batching
+def test_batches_hold_about_one_second_and_columns_match_the_records(tmp_path):
+    path = tmp_path / "batches.mcap"
+    with RunLogWriter(path) as log:
+        for k in range(350):  # 3.5 s of 100 Hz, one status per call as a driver's poll might give
+            t_s = k / 100
+            log.write_table_status(TableStatus(t_s, 0.01 * k, 0.377, TableMode.RATE, k >= 200,
+                                               TableFault.ENCODER if k == 300 else TableFault.NONE, k % 7))
+            log.write_can_frame(CanMessage(0x181, bytes([k % 256] * (8 if k % 2 else 3)), t_s))
+        log.write_nav_solution_columns(
+            time_s=np.arange(35) / 10, lat_rad=np.full(35, 0.7), lon_rad=np.full(35, 2.2), height_m=np.zeros(35),
+            vel_east_mps=np.zeros(35), vel_north_mps=np.zeros(35), vel_up_mps=np.zeros(35), roll_rad=np.zeros(35),
+            pitch_rad=np.zeros(35), heading_rad=np.zeros(35), position_error_north_m=np.arange(35.0),
+            position_error_east_m=np.zeros(35))
+    reader = RunLogReader(path)
+    batches = list(reader.columns([TOPIC_TABLE_STATUS]))
+    assert [len(b) for b in batches] == [100, 100, 100, 50]  # 1 s each, the rest on close
+    assert [b.log_time_ns for b in batches] == [0, 1_000_000_000, 2_000_000_000, 3_000_000_000]
+    statuses = list(reader.table_statuses())
+    assert len(statuses) == 350 and statuses[299].ack_counter == 299 % 7 and statuses[300].faults == TableFault.ENCODER
+    table_time_s = np.concatenate([b["time_s"] for b in batches])
+    assert table_time_s.tolist() == [s.time_s for s in statuses]
+    assert np.concatenate([b["in_position"] for b in batches]).tolist() == [s.in_position for s in statuses]
+    assert np.concatenate([b["mode"] for b in batches]).tolist() == [int(s.mode) for s in statuses]
+    # State changes only: first, in-position at row 200, fault on at 300 and off at 301.
+    assert [s.time_s for s in reader.table_states()] == [0.0, 2.0, 3.0, 3.01]
+
+    frames = list(reader.can_frames())
+    assert len(frames) == 350 and all(f.bus == "can0" for f in frames)
+    assert [f.data for f in frames[:3]] == [b"\x00" * 3, b"\x01" * 8, b"\x02" * 3]
+    can_batch = next(reader.columns([TOPIC_RAW_CAN]))
+    assert can_batch["length_bytes"].sum() == len(can_batch["data"]) and can_batch["bus"] == "can0"
+
+    nav = list(reader.columns([TOPIC_NAV_SOLUTION]))
+    assert [len(b) for b in nav] == [10, 10, 10, 5]
+    assert np.concatenate([b["position_error_horizontal_m"] for b in nav]).tolist() == list(np.arange(35.0))
+    assert [n.position_error_north_m for n in reader.nav_solutions()] == list(np.arange(35.0))
+    # The fast decoder gives what protobuf gives, IMU blocks included.
+    block = next(reader.columns([TOPIC_IMU_BLOCK]), None)
+    assert block is None  # none written here
+
+
+def test_columns_decoder_agrees_with_protobuf(full_log):
+    path, w = full_log
+    reader = RunLogReader(path)
+    for fast, slow in zip(reader.columns([TOPIC_IMU_BLOCK, TOPIC_NAV_SOLUTION, TOPIC_RAW_CAN]),
+                          reader.messages([TOPIC_IMU_BLOCK, TOPIC_NAV_SOLUTION, TOPIC_RAW_CAN]), strict=True):
+        assert fast.topic == slow.topic and fast.log_time_ns == slow.log_time_ns
+        for descriptor, value in slow.message.ListFields():
+            got = fast[descriptor.name]
+            if descriptor.is_repeated:
+                np.testing.assert_array_equal(got, np.array(list(value), dtype=got.dtype))
+            else:
+                assert got == value, descriptor.name
+
+
+def test_pending_rows_reach_the_file_by_the_flush_deadline(tmp_path):
+    """Crash safety with batching: rows waiting for a full batch are written by the
+    periodic flusher, so an open (or killed) writer's file has them within ~1 s."""
+    path = tmp_path / "open.mcap"
+    log = RunLogWriter(path, flush_interval_s=0.2)
+    try:
+        log.write_table_status([TableStatus(j / 100, 0.0, 0.0) for j in range(30)])  # 0.3 s: batch not full
+        log.write_can_frame(CanMessage(0x181, b"\x01" * 8, 0.0))
+        deadline = time.monotonic() + 1.0
+        rows = 0
+        while time.monotonic() < deadline and rows < 30:
+            time.sleep(0.1)
+            rows = sum(1 for _ in RunLogReader(path).table_statuses())
+        assert rows == 30, "pending table rows were not flushed within 1 s"
+        assert len(list(RunLogReader(path).can_frames())) == 1
+    finally:
+        log.close()

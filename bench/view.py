@@ -1,0 +1,585 @@
+"""`bench view LOG.mcap [LOG2.mcap …] [--save OUT.rrd] [--web] [--port N]`: run logs in Rerun.
+
+Each log is read in one streaming pass (``RunLogReader.read``: batches decode
+straight into numpy) and turned into a Rerun recording (rerun-sdk, pinned in
+pyproject.toml) with ``send_columns`` and a blueprint: table angle and rate,
+gyro and accelerometer outputs, nav velocity error east/north, horizontal
+position error in m and nmi (with tick marks every Schuler period, 84.4 min, and
+every 24 h), heading, a map of the GPS track against the INS track, and the
+events as a text log. Several legs go side by side in one recording, on one
+timeline ``leg_time`` that starts at each leg's first message.
+
+Long logs stay responsive: every series goes through a min/max envelope
+decimator (``EnvelopeDecimator``) whose buckets widen as data arrives, so the
+whole recording stays within ``--max-points`` (default 2 M) and a one-sample
+spike still shows as the bucket's max. A truncated log (a crash) is read up to
+its last complete chunk, and how much was recovered is printed.
+
+Without ``--save`` the recording is written to a temporary .rrd and opened in
+the native viewer when a display exists; ``--web`` serves it with the web viewer
+on 127.0.0.1 only (Rerun binds 0.0.0.0 by default: ``--bind`` overrides it) and
+prints the URL. ``rerun LOG.mcap`` works too: Rerun's own MCAP loader shows
+every protobuf channel as queryable fields, just without this blueprint.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import quote
+
+import numpy as np
+
+from bench.mcap_log import (
+    TOPIC_EVENTS,
+    TOPIC_GPS_FIX,
+    TOPIC_IMU_BLOCK,
+    TOPIC_NAV_SOLUTION,
+    TOPIC_TABLE_STATUS,
+    LogColumns,
+    RecoveryReport,
+    RunLogReader,
+    _log_event_from,
+)
+from bench.report import _fix_velocity_en_mps
+
+TIMELINE = "leg_time"  # a duration timeline: seconds since the leg's first message
+DEFAULT_MAX_POINTS = 2_000_000  # per recording, all legs and series together
+MAX_TRACK_POINTS = 20_000  # per map track (GPS, INS); stride-decimated
+MAX_EVENTS = 50_000
+NMI_M = 1852.0
+SCHULER_PERIOD_S = 84.4 * 60
+EARTH_PERIOD_S = 24 * 3600.0
+RAD_S_TO_DEG_H = math.degrees(1.0) * 3600.0
+DEFAULT_WEB_PORT = 9090
+APPLICATION_ID = "rsins_bench"
+_TEXT_LEVELS = {"debug": "DEBUG", "info": "INFO", "warning": "WARN", "error": "ERROR", "fatal": "CRITICAL",
+                "unknown": "INFO"}
+
+
+# =========================================================================== decimation
+class EnvelopeDecimator:
+    """Streaming min/max envelope of ``columns`` series sharing one time base, in at most
+    ``max_buckets`` time buckets.
+
+    Buckets start ``initial_width_s`` wide; whenever there are more than twice the
+    allowed number, the width doubles and neighbours merge (min of mins, max of
+    maxes, so merging is exact and a peak survives every merge). Input is buffered
+    and reduced in large slices, all columns at once: at 200 Hz the per-call numpy
+    overhead would otherwise dominate. NaN samples are ignored (fmin/fmax).
+    """
+
+    def __init__(self, max_buckets: int, columns: int = 1, initial_width_s: float = 1e-3,
+                 buffer_samples: int = 1 << 17):
+        if max_buckets < 1:
+            raise ValueError("max_buckets: must be >= 1")
+        self.max_buckets = int(max_buckets)
+        self.columns = columns
+        self.width_s = float(initial_width_s)
+        self.samples = 0
+        self._origin_s: float | None = None
+        self._buffer_t: list[np.ndarray] = []
+        self._buffer_v: list[np.ndarray] = []
+        self._buffered = 0
+        self._buffer_samples = buffer_samples
+        # Per bucket: index, first sample time, min (n, columns), max (n, columns).
+        self._parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._bucket_count = 0
+        self.merged = False  # True once any bucket holds more than one sample
+
+    def add(self, time_s: np.ndarray, *values: np.ndarray) -> None:
+        """``values``: one array per column, each as long as ``time_s``."""
+        if len(time_s) == 0:
+            return
+        self._buffer_t.append(np.asarray(time_s, np.float64))
+        self._buffer_v.append(values)  # stacked per slice in _process, not per call
+        self._buffered += len(time_s)
+        if self._buffered >= self._buffer_samples:
+            self._process()
+
+    def _process(self) -> None:
+        if not self._buffered:
+            return
+        t = np.concatenate(self._buffer_t)
+        v = np.column_stack([np.concatenate([values[k] for values in self._buffer_v])
+                             for k in range(self.columns)]).astype(np.float64, copy=False)
+        self._buffer_t, self._buffer_v, self._buffered = [], [], 0
+        if not np.isfinite(t).all():
+            keep = np.isfinite(t)
+            t, v = t[keep], v[keep]
+        if len(t) == 0:
+            return
+        if self._origin_s is None:
+            self._origin_s = float(t[0])
+        self.samples += len(t)
+        index = np.floor((t - self._origin_s) / self.width_s).astype(np.int64)
+        self._parts.append(self._reduce(index, t, v, v))
+        self._bucket_count += len(self._parts[-1][0])
+        if self._bucket_count > 2 * self.max_buckets:
+            self._compact()
+
+    @staticmethod
+    def _reduce(index, first_t, low, high):
+        if len(index) > 1 and (index[1:] < index[:-1]).any():  # out of order (rare): sort, ties stable
+            order = np.argsort(index, kind="stable")
+            index, first_t, low, high = index[order], first_t[order], low[order], high[order]
+        starts = np.flatnonzero(np.concatenate(([True], index[1:] != index[:-1])))
+        if len(starts) == len(index):
+            return index, first_t, low, high  # one sample a bucket: nothing to merge
+        with np.errstate(invalid="ignore"):
+            return (index[starts], first_t[starts], np.fmin.reduceat(low, starts, axis=0),
+                    np.fmax.reduceat(high, starts, axis=0))
+
+    def _compact(self) -> None:
+        index, first_t, low, high = (np.concatenate(column) for column in zip(*self._parts))
+        merged = self._reduce(index, first_t, low, high)
+        if len(merged[0]) < len(index):
+            self.merged = True
+        index, first_t, low, high = merged
+        while len(index) > self.max_buckets:
+            self.width_s *= 2
+            index, first_t, low, high = self._reduce(index // 2, first_t, low, high)
+            self.merged = True
+        self._parts = [(index, first_t, low, high)]
+        self._bucket_count = len(index)
+
+    def result(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(time_s of each bucket's first sample, min (n, columns), max (n, columns))."""
+        self._process()
+        if not self._parts:
+            empty = np.empty((0, self.columns))
+            return np.empty(0), empty, empty
+        self._compact()
+        _, first_t, low, high = self._parts[0]
+        return first_t, low, high
+
+
+class TrackDecimator:
+    """Every k-th point of a track, k doubling whenever more than ``max_points`` are kept."""
+
+    def __init__(self, max_points: int = MAX_TRACK_POINTS):
+        self.max_points = max_points
+        self.stride = 1
+        self._phase = 0
+        self._lat: list[float] = []
+        self._lon: list[float] = []
+
+    def add(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> None:
+        n = len(lat_deg)
+        take = slice((-self._phase) % self.stride, n, self.stride)
+        self._lat.extend(np.asarray(lat_deg)[take].tolist())
+        self._lon.extend(np.asarray(lon_deg)[take].tolist())
+        self._phase = (self._phase + n) % self.stride
+        if len(self._lat) > self.max_points:
+            self._lat, self._lon = self._lat[::2], self._lon[::2]
+            self.stride *= 2
+            self._phase = 0
+
+    def add_point(self, lat_deg: float, lon_deg: float) -> None:
+        self._phase = (self._phase + 1) % self.stride
+        if self._phase:
+            return
+        self._lat.append(lat_deg)
+        self._lon.append(lon_deg)
+        if len(self._lat) > self.max_points:
+            self._lat, self._lon = self._lat[::2], self._lon[::2]
+            self.stride *= 2
+            self._phase = 0
+
+    def result(self) -> np.ndarray:
+        return np.column_stack([self._lat, self._lon]) if self._lat else np.empty((0, 2))
+
+
+# =========================================================================== one leg
+# Decimator groups (one shared time base each) -> entity path of each column under the leg.
+GROUPS = {
+    "imu": ["gyro_dph/x", "gyro_dph/y", "gyro_dph/z", "accel_mps2/x", "accel_mps2/y", "accel_mps2/z"],
+    "table": ["table_angle_deg", "table_rate_dps"],
+    "nav": ["velocity_error_mps/east", "velocity_error_mps/north", "position_error_m/horizontal", "heading_deg"],
+}
+# position_error_m is also shown in nmi (same envelope, scaled): one more series in the budget.
+SERIES_SHOWN = sum(len(paths) for paths in GROUPS.values()) + 1
+_FIELDS = {  # only these are decoded (the rest of each message is skipped)
+    TOPIC_IMU_BLOCK: ["device_time_s", "dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_mps", "dv_y_mps",
+                      "dv_z_mps"],
+    TOPIC_TABLE_STATUS: ["time_s", "angle_rad", "rate_rad_s"],
+    TOPIC_NAV_SOLUTION: ["time_s", "lat_rad", "lon_rad", "vel_east_mps", "vel_north_mps",
+                         "position_error_horizontal_m", "heading_rad"],
+}
+
+
+@dataclass
+class LegView:
+    path: Path
+    label: str
+    groups: dict[str, EnvelopeDecimator]
+    gps_track: TrackDecimator = field(default_factory=TrackDecimator)
+    ins_track: TrackDecimator = field(default_factory=TrackDecimator)
+    events: list = field(default_factory=list)
+    events_dropped: int = 0
+    report: RecoveryReport | None = None
+    start_s: float | None = None  # device time of the leg's first message
+    end_s: float | None = None
+
+    @property
+    def duration_s(self) -> float:
+        return 0.0 if self.start_s is None else self.end_s - self.start_s
+
+
+def read_leg(path: str | os.PathLike, label: str, max_points: int) -> LegView:
+    """One streaming pass over a leg log into decimated series (at most ``max_points``
+    points over all series: two, min and max, per bucket)."""
+    reader = RunLogReader(path)  # NotMcapError (a ValueError, one line) for a foreign file
+    buckets = max(1, max_points // (2 * SERIES_SHOWN))
+    leg = LegView(Path(path), label, {name: EnvelopeDecimator(buckets, len(paths)) for name, paths in GROUPS.items()})
+    imu, table, nav = leg.groups["imu"], leg.groups["table"], leg.groups["nav"]
+    gps_velocity_en_mps = (0.0, 0.0)  # zero-order hold of the latest valid fix (GPS at 1 Hz, nav at 10 Hz)
+    imu_dt_s = None
+    topics = [TOPIC_IMU_BLOCK, TOPIC_TABLE_STATUS, TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX, TOPIC_EVENTS]
+    for item in reader.read(topics, _FIELDS, convert=False):
+        t0_s = item.log_time_ns * 1e-9
+        if leg.start_s is None or t0_s < leg.start_s:
+            leg.start_s = t0_s
+        if isinstance(item, LogColumns):
+            columns = item.columns
+            t = columns["time_s"] if item.topic != TOPIC_IMU_BLOCK else columns["device_time_s"]
+            if len(t) == 0:
+                continue
+            if leg.end_s is None or t[-1] > leg.end_s:
+                leg.end_s = float(t[-1])
+            if item.topic == TOPIC_IMU_BLOCK:
+                if len(t) > 1:
+                    imu_dt_s = float(t[-1] - t[0]) / (len(t) - 1)
+                if not imu_dt_s:
+                    continue  # a lone first sample: its interval is not known yet
+                # Increments over one sample interval -> rates (gyro in °/h, accelerometer in m/s²).
+                gyro_scale, accel_scale = RAD_S_TO_DEG_H / imu_dt_s, 1.0 / imu_dt_s
+                imu.add(t, columns["dtheta_x_rad"] * gyro_scale, columns["dtheta_y_rad"] * gyro_scale,
+                        columns["dtheta_z_rad"] * gyro_scale, columns["dv_x_mps"] * accel_scale,
+                        columns["dv_y_mps"] * accel_scale, columns["dv_z_mps"] * accel_scale)
+            elif item.topic == TOPIC_TABLE_STATUS:
+                table.add(t, np.degrees(columns["angle_rad"]), np.degrees(columns["rate_rad_s"]))
+            else:  # nav solutions
+                nav.add(t, columns["vel_east_mps"] - gps_velocity_en_mps[0],
+                        columns["vel_north_mps"] - gps_velocity_en_mps[1], columns["position_error_horizontal_m"],
+                        np.degrees(columns["heading_rad"]) % 360.0)
+                leg.ins_track.add(np.degrees(columns["lat_rad"]), np.degrees(columns["lon_rad"]))
+        elif item.topic == TOPIC_GPS_FIX:
+            fix = item.value  # the LocationFix itself (degrees): cheaper than the GpsFix conversion
+            if leg.end_s is None or t0_s > leg.end_s:
+                leg.end_s = t0_s
+            velocity = _fix_velocity_en_mps(fix)
+            if velocity is not None:
+                gps_velocity_en_mps = velocity
+                leg.gps_track.add_point(fix.latitude, fix.longitude)
+        elif item.topic == TOPIC_EVENTS:
+            if len(leg.events) < MAX_EVENTS:
+                leg.events.append(_log_event_from(item.value))
+            else:
+                leg.events_dropped += 1
+    leg.report = reader.report
+    if leg.end_s is None:
+        leg.end_s = leg.start_s
+    return leg
+
+
+# =========================================================================== recording
+def _entity_name(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_]+", "_", text).strip("_") or "leg"
+
+
+def _leg_labels(paths: list[Path]) -> list[str]:
+    labels, seen = [], {}
+    for path in paths:
+        base = _entity_name(path.stem)
+        seen[base] = seen.get(base, 0) + 1
+        labels.append(base if seen[base] == 1 else f"{base}_{seen[base]}")
+    return labels
+
+
+@dataclass
+class RecordingStats:
+    points: int = 0  # scalar points sent (a min/max pair is 2)
+    points_by_entity: dict[str, int] = field(default_factory=dict)
+    map_points: int = 0
+    events: int = 0
+
+
+def _send_series(rec, entity: str, time_s: np.ndarray, low: np.ndarray, high: np.ndarray, merged: bool,
+                 stats: RecordingStats, scale: float = 1.0) -> None:
+    import rerun as rr
+
+    if len(time_s) == 0:
+        return
+    if merged:
+        # Two lines, min and max, per entity: the envelope; a spike shows in "max".
+        values = np.column_stack([low, high]) * scale
+        rec.log(entity, rr.SeriesLines(names=["min", "max"], widths=[1.0, 1.0]), static=True)
+    else:
+        values = low * scale
+    rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=time_s)],
+                     columns=rr.Scalars.columns(scalars=values))
+    stats.points += values.size
+    stats.points_by_entity[entity] = values.size
+
+
+def _send_leg(rec, leg: LegView, stats: RecordingStats) -> None:
+    import rerun as rr
+
+    root = f"/{leg.label}"
+    start_s = leg.start_s or 0.0
+    for name, entities in GROUPS.items():
+        decimator = leg.groups[name]
+        time_s, low, high = decimator.result()
+        for column, entity in enumerate(entities):
+            _send_series(rec, f"{root}/{entity}", time_s - start_s, low[:, column], high[:, column],
+                         decimator.merged, stats)
+            if entity == "position_error_m/horizontal":
+                _send_series(rec, f"{root}/position_error_nmi/horizontal", time_s - start_s, low[:, column],
+                             high[:, column], decimator.merged, stats, scale=1.0 / NMI_M)
+    # Period ticks on the nmi plot: where the Schuler (84.4 min) and Earth (24 h) cycles turn over.
+    for name, period_s in (("schuler_84_4_min", SCHULER_PERIOD_S), ("earth_24_h", EARTH_PERIOD_S)):
+        ticks_s = np.arange(0.0, leg.duration_s + 1e-9, period_s)  # within the leg: the axis stays the leg's
+        entity = f"{root}/position_error_nmi/{name}"
+        rec.log(entity, rr.SeriesPoints(names=[name.replace("_", " ").replace("4 4", "4.4")],
+                                        marker_sizes=[3.0 if "earth" in name else 1.5]), static=True)
+        rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=ticks_s)],
+                         columns=rr.Scalars.columns(scalars=np.zeros(len(ticks_s))))
+    for track, name, color in ((leg.gps_track, "gps", (40, 180, 60)), (leg.ins_track, "ins", (230, 60, 40))):
+        lat_lon = track.result()
+        if len(lat_lon):
+            rec.log(f"{root}/map/{name}", rr.GeoPoints(lat_lon=lat_lon, radii=rr.Radius.ui_points(2.0),
+                                                       colors=[color]), static=True)
+            stats.map_points += len(lat_lon)
+    if leg.events:
+        times = np.array([e.time_s for e in leg.events]) - start_s
+        text = [f"[{e.name}] {e.message}" + (f" {e.data}" if e.data else "") for e in leg.events]
+        levels = [_TEXT_LEVELS.get(e.level, "INFO") for e in leg.events]
+        rec.send_columns(f"{root}/events", indexes=[rr.TimeColumn(TIMELINE, duration=times)],
+                         columns=rr.TextLog.columns(text=text, level=levels))
+        stats.events += len(text)
+
+
+def blueprint_for(legs: list[LegView]):
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    whole_leg = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.infinite(),
+                                     end=rrb.TimeRangeBoundary.infinite())  # not a window around the cursor
+
+    columns = []
+    for leg in legs:
+        r = f"/{leg.label}"
+        # The x axis opens on the whole leg (otherwise ±30 s around the cursor), so the
+        # Schuler and 24 h swings are visible at once.
+        leg_axis = rrb.TimeAxis(view_range=rr.encodings.TimeRange(
+            start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
+            end=rrb.TimeRangeBoundary.absolute(seconds=max(leg.duration_s, 1.0))))
+
+        def plot(origin: str, name: str):
+            return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=whole_leg, axis_x=leg_axis)
+
+        plots = [
+            plot(f"{r}/table_angle_deg", name=f"{leg.label}: table angle (°)"),
+            plot(f"{r}/table_rate_dps", name=f"{leg.label}: table rate (°/s)"),
+            plot(f"{r}/gyro_dph", name=f"{leg.label}: gyro output (°/h)"),
+            plot(f"{r}/accel_mps2", name=f"{leg.label}: accelerometer output (m/s²)"),
+            plot(f"{r}/velocity_error_mps", name=f"{leg.label}: velocity error E/N (m/s)"),
+            plot(f"{r}/position_error_m", name=f"{leg.label}: horizontal position error (m)"),
+            plot(f"{r}/position_error_nmi",
+                               name=f"{leg.label}: horizontal position error (nmi); ticks: Schuler 84.4 min, 24 h"),
+            plot(f"{r}/heading_deg", name=f"{leg.label}: heading (°)"),
+        ]
+        columns.append(rrb.Vertical(
+            rrb.Grid(*plots, grid_columns=2),
+            rrb.Horizontal(rrb.MapView(origin=f"{r}/map", name=f"{leg.label}: GPS (green) vs INS (red) track"),
+                           rrb.TextLogView(origin=f"{r}/events", name=f"{leg.label}: events")),
+            row_shares=[3, 1], name=leg.label))
+    return rrb.Blueprint(rrb.Horizontal(*columns), rrb.TimePanel(timeline=TIMELINE, play_state="paused"),
+                         collapse_panels=True)
+
+
+def build_recording(paths: list[str | os.PathLike], rrd_path: str | os.PathLike, *,
+                    max_points: int = DEFAULT_MAX_POINTS, out=print) -> tuple[list[LegView], RecordingStats]:
+    """Read every leg and write one .rrd with the blueprint; prints a line per leg."""
+    import rerun as rr
+
+    paths = [Path(p) for p in paths]
+    for path in paths:
+        if not path.is_file():
+            raise ValueError(f"{path}: no such file")
+    if max_points < 2 * SERIES_SHOWN * len(paths):
+        raise ValueError(f"--max-points: at least {2 * SERIES_SHOWN * len(paths)} for {len(paths)} leg(s)")
+    per_leg = max_points // len(paths)
+    legs = []
+    for path, label in zip(paths, _leg_labels(paths)):
+        started = time.perf_counter()
+        leg = read_leg(path, label, per_leg)
+        legs.append(leg)
+        report = leg.report
+        state = ("complete" if report.complete else
+                 f"TRUNCATED ({report.stop_reason}): recovered {report.readable_bytes:,} of "
+                 f"{report.file_bytes:,} bytes ({100 * report.readable_bytes / max(1, report.file_bytes):.1f} %)")
+        out(f"{path}: {state}; {report.messages:,} messages, {leg.duration_s / 3600:.2f} h of log time "
+            f"read in {time.perf_counter() - started:.1f} s")
+        if leg.events_dropped:
+            out(f"{path}: {leg.events_dropped} events beyond the first {MAX_EVENTS} not shown")
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"view-{os.getpid()}-{time.time_ns()}")
+    blueprint = blueprint_for(legs)
+    rec.save(str(rrd_path), default_blueprint=blueprint)
+    stats = RecordingStats()
+    for leg in legs:
+        _send_leg(rec, leg, stats)
+    rec.flush(blocking=True) if _accepts_blocking(rec.flush) else rec.flush()
+    rec.disconnect()
+    return legs, stats
+
+
+def _accepts_blocking(flush) -> bool:
+    import inspect
+
+    return "blocking" in inspect.signature(flush).parameters
+
+
+# =========================================================================== viewers
+def rerun_command() -> list[str]:
+    """The Rerun CLI binary shipped in the installed rerun-sdk (same version). Called
+    directly, not through the ``rerun`` Python wrapper, so stopping it stops the server."""
+    import rerun_cli
+
+    binary = Path(rerun_cli.__file__).with_name("rerun")
+    return [str(binary)] if binary.exists() else [sys.executable, "-m", "rerun_cli"]
+
+
+def stop_process(process: subprocess.Popen) -> None:
+    """Stop a viewer/server we started (its own session: the group goes too)."""
+    if process.poll() is not None:
+        return
+    try:
+        os.killpg(process.pid, signal.SIGTERM)
+    except ProcessLookupError:
+        return
+    try:
+        process.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait(timeout=5)
+
+
+def web_viewer_url(web_port: int, grpc_port: int) -> str:
+    proxy = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+    return f"http://127.0.0.1:{web_port}/?url={quote(proxy, safe='')}"
+
+
+def start_web_viewer(rrd_path: str | os.PathLike, web_port: int, grpc_port: int) -> subprocess.Popen:
+    """Serve ``rrd_path`` with the web viewer on 127.0.0.1 only (HTTP on ``web_port``,
+    the recording over gRPC on ``grpc_port``)."""
+    command = rerun_command() + ["--bind", "127.0.0.1", "--web-viewer", "--web-viewer-port", str(web_port),
+                                 "--port", str(grpc_port), str(rrd_path)]
+    env = dict(os.environ, RERUN_ANALYTICS="false")  # nothing phones home from a review station
+    return subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
+                            start_new_session=True)
+
+
+def has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _port(text: str) -> int:
+    port = int(text)
+    if not 1 <= port <= 65535:
+        raise ValueError
+    return port
+
+
+def add_parser(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "view", help="open run logs in Rerun (or save an .rrd)",
+        description="Build a Rerun recording from one or more leg logs (MCAP), legs side by side on one "
+                    "timeline relative to each leg's start, decimated with min/max envelopes.")
+    parser.add_argument("logs", nargs="+", metavar="LOG.mcap", help="leg logs (truncated logs are recovered)")
+    parser.add_argument("--save", metavar="OUT.rrd", help="write the recording here instead of opening a viewer")
+    parser.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1 and print its URL")
+    parser.add_argument("--port", type=_port, default=DEFAULT_WEB_PORT, metavar="N",
+                        help=f"web viewer HTTP port (default {DEFAULT_WEB_PORT}); the gRPC port is N+1")
+    parser.add_argument("--max-points", type=int, default=DEFAULT_MAX_POINTS, metavar="N",
+                        help=f"point budget of the recording (default {DEFAULT_MAX_POINTS:,})")
+    parser.set_defaults(func=cmd_view)
+
+
+def cmd_view(args) -> int:
+    if args.save and not str(args.save).endswith(".rrd"):
+        raise ValueError(f"--save {args.save}: the output must be an .rrd file")
+    if args.port + 1 > 65535:
+        raise ValueError(f"--port {args.port}: needs port N+1 free for gRPC too")
+    if not args.save and not args.web and not has_display():
+        # Say so before the (long) read, not after.
+        print("bench view: no display (DISPLAY/WAYLAND_DISPLAY unset): use --save OUT.rrd or --web")
+        return 1
+    temp_dir = None
+    if args.save:
+        rrd_path = Path(args.save)
+    else:
+        temp_dir = tempfile.mkdtemp(prefix="bench_view_")
+        rrd_path = Path(temp_dir) / "view.rrd"
+    try:
+        started = time.perf_counter()
+        legs, stats = build_recording(args.logs, rrd_path, max_points=args.max_points)
+        print(f"recording: {len(legs)} leg(s), {stats.points:,} plot points (budget {args.max_points:,}), "
+              f"{stats.map_points:,} map points, {stats.events:,} events; built in "
+              f"{time.perf_counter() - started:.1f} s")
+        if args.save:
+            print(f"saved {rrd_path} ({rrd_path.stat().st_size:,} bytes); open it with: rerun {rrd_path}")
+            if not args.web:
+                return 0
+        if args.web:
+            return _serve_web(rrd_path, args.port)
+        viewer = subprocess.run(rerun_command() + ["--bind", "127.0.0.1", "--port", "0", str(rrd_path)],
+                                env=dict(os.environ, RERUN_ANALYTICS="false"))
+        return viewer.returncode
+    finally:
+        if temp_dir:
+            shutil.rmtree(temp_dir, ignore_errors=True)
+
+
+def _serve_web(rrd_path: Path, web_port: int) -> int:
+    server = start_web_viewer(rrd_path, web_port, web_port + 1)
+    try:
+        time.sleep(1.0)
+        if server.poll() is not None:
+            detail = (server.stderr.read() or b"").decode(errors="replace").strip().splitlines()
+            raise ValueError(f"web viewer did not start (port {web_port} or {web_port + 1} in use?)"
+                             + (f": {detail[-1]}" if detail else ""))
+        print(f"web viewer (127.0.0.1 only): {web_viewer_url(web_port, web_port + 1)}  (Ctrl-C to stop)",
+              flush=True)
+        return server.wait()
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        stop_process(server)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (benchmarks, tests) with the same error handling as ``bench``."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="bench")
+    add_parser(parser.add_subparsers(dest="verb", required=True))
+    args = parser.parse_args(["view", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return args.func(args)
+    except ValueError as exc:
+        print(f"bench view: error: {exc}", file=sys.stderr)
+        return 2
+
+
+__all__ = ["EnvelopeDecimator", "TrackDecimator", "LegView", "RecordingStats", "read_leg", "build_recording",
+           "blueprint_for", "add_parser", "cmd_view", "main", "start_web_viewer", "stop_process", "web_viewer_url", "TIMELINE"]

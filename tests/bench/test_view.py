@@ -1,0 +1,236 @@
+"""`bench view` (bench/view.py): .rrd output, point budget with min/max envelopes, truncated and
+foreign logs, Rerun's own MCAP loader, and the web viewer in a real (headless) browser."""
+from __future__ import annotations
+
+import base64
+import importlib.util
+import io
+import json
+import os
+import shutil
+import socket
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench import view
+
+REPO = Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location("view_report_benchmark", REPO / "benchmarks" / "view_report.py")
+view_report = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(view_report)
+CHROMIUM = Path("/usr/bin/chromium")
+SPIKE_AT_S = 1234.5
+SPIKE_DPH = 5.0 * 3600  # 5 °/s on the x gyro for one sample
+
+
+@pytest.fixture(scope="module")
+def leg(tmp_path_factory):
+    """40 min at the real rates (200 Hz IMU, 100 Hz table and CAN, 10 Hz nav) with one gyro spike."""
+    path = tmp_path_factory.mktemp("view") / "leg1.mcap"
+    view_report.write_synthetic_leg(path, 2400, gyro_spike_at_s=SPIKE_AT_S)
+    return path
+
+
+def rerun_cli(*args, **kwargs):
+    return subprocess.run(view.rerun_command() + list(args), capture_output=True, text=True, timeout=120, **kwargs)
+
+
+def test_save_writes_a_valid_rrd_within_the_point_budget_and_keeps_the_spike(leg, tmp_path, capsys):
+    rrd = tmp_path / "leg1.rrd"
+    budget = 20_000  # far below the 40 min x 200 Hz x 6 IMU series: forces heavy decimation
+    legs, stats = view.build_recording([leg], rrd, max_points=budget)
+    assert stats.points <= budget
+    assert stats.points > budget // 3  # the budget is used, not wasted
+    verify = rerun_cli("rrd", "verify", str(rrd))
+    assert verify.returncode == 0, verify.stderr
+    # The envelope keeps the one-sample spike as the bucket max (a mean or stride would lose it).
+    t, low, high = legs[0].groups["imu"].result()
+    assert legs[0].groups["imu"].merged and len(t) <= budget // (2 * view.SERIES_SHOWN)
+    gyro_x_max = high[:, 0]
+    assert gyro_x_max.max() == pytest.approx(SPIKE_DPH, rel=1e-6)
+    assert abs(t[np.argmax(gyro_x_max)] - SPIKE_AT_S) < (t[1] - t[0]) * 2
+    assert np.median(gyro_x_max) < 100  # elsewhere it is noise around Earth rate
+
+
+def test_cli_save_prints_what_it_did(leg, tmp_path, capsys):
+    rrd = tmp_path / "out.rrd"
+    assert view.main([str(leg), str(leg), "--save", str(rrd), "--max-points", "40000"]) == 0
+    out = capsys.readouterr().out
+    assert "complete" in out and "2 leg(s)" in out and str(rrd) in out
+    assert rrd.stat().st_size > 0
+
+
+def test_envelope_decimator_exact_on_small_input_and_bounded_on_large():
+    small = view.EnvelopeDecimator(1000)
+    t = np.arange(100) / 10
+    small.add(t, np.sin(t))
+    time_s, low, high = small.result()
+    assert not small.merged and np.array_equal(time_s, t) and np.array_equal(low[:, 0], np.sin(t))
+    big = view.EnvelopeDecimator(500, columns=2)
+    for k in range(50):
+        tk = k * 100 + np.arange(10_000) / 100
+        values = np.random.default_rng(k).normal(0, 1, 10_000)
+        if k == 33:
+            values[777] = 99.0  # one peak among 500 k samples
+        big.add(tk, values, -values)
+    time_s, low, high = big.result()
+    assert len(time_s) <= 500 and big.merged
+    assert high[:, 0].max() == 99.0 and low[:, 1].min() == -99.0
+
+
+def test_truncated_log_is_recovered_and_says_how_much(leg, tmp_path, capsys):
+    cut = tmp_path / "crashed.mcap"
+    data = leg.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    assert view.main([str(cut), "--save", str(tmp_path / "cut.rrd")]) == 0
+    out = capsys.readouterr().out
+    assert "TRUNCATED" in out and "recovered" in out and "%" in out
+    assert rerun_cli("rrd", "verify", str(tmp_path / "cut.rrd")).returncode == 0
+
+
+def test_bad_inputs_give_one_line(tmp_path, capsys):
+    bogus = tmp_path / "notes.mcap"
+    bogus.write_text("hello\n")
+    assert view.main([str(bogus), "--save", str(tmp_path / "x.rrd")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "not an MCAP file" in err
+    assert view.main([str(tmp_path / "missing.mcap"), "--save", str(tmp_path / "x.rrd")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert view.main([str(bogus), "--save", str(tmp_path / "x.png")]) == 2
+    assert ".rrd" in capsys.readouterr().err
+
+
+def test_without_display_it_says_so(leg, monkeypatch, capsys):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert view.main([str(leg)]) == 1
+    assert capsys.readouterr().out.strip().count("\n") == 0
+
+
+def test_rerun_own_mcap_loader_shows_our_protobuf_fields(leg, tmp_path):
+    help_text = rerun_cli("mcap", "--help").stdout
+    if "convert" not in help_text:
+        pytest.skip("this rerun version has no `rerun mcap convert`")
+    rrd = tmp_path / "converted.rrd"
+    convert = rerun_cli("mcap", "convert", str(leg), "-o", str(rrd))
+    assert convert.returncode == 0, convert.stderr
+    verify = rerun_cli("rrd", "verify", str(rrd))
+    assert verify.returncode == 0, verify.stderr
+    printed = rerun_cli("rrd", "print", "-vv", str(rrd)).stdout
+    # Each batch is a struct of list columns: the fields are queryable, not opaque bytes.
+    for schema, fields in (("rsins.TableStatusBatch", ("angle_rad", "rate_rad_s")),
+                           ("rsins.NavSolutionBatch", ("position_error_horizontal_m",)),
+                           ("rsins.ImuBlock", ("dtheta_x_rad",)), ("rsins.CanFrameBatch", ("length_bytes",))):
+        assert f"{schema}:message" in printed
+        for name in fields:
+            assert f'"{name}": List(' in printed, (schema, name)
+
+
+# --------------------------------------------------------------------------- browser
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class DevToolsPipe:
+    """Chrome DevTools protocol over --remote-debugging-pipe (fds 3/4, NUL-separated JSON):
+    no websocket library needed."""
+
+    def __init__(self, args: list[str]):
+        to_chrome_r, self._to_chrome = os.pipe()
+        self._from_chrome, from_chrome_w = os.pipe()
+
+        def wire_fds():
+            os.dup2(to_chrome_r, 3)
+            os.dup2(from_chrome_w, 4)
+            os.set_inheritable(3, True)
+            os.set_inheritable(4, True)
+
+        self.process = subprocess.Popen(args + ["--remote-debugging-pipe"], preexec_fn=wire_fds, close_fds=False,
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        os.close(to_chrome_r)
+        os.close(from_chrome_w)
+        self._buffer, self._id = b"", 0
+
+    def call(self, method: str, params: dict | None = None, session: str | None = None) -> dict:
+        self._id += 1
+        message = {"id": self._id, "method": method, "params": params or {}}
+        if session:
+            message["sessionId"] = session
+        os.write(self._to_chrome, json.dumps(message).encode() + b"\0")
+        while True:
+            while b"\0" not in self._buffer:
+                chunk = os.read(self._from_chrome, 1 << 20)
+                if not chunk:
+                    raise RuntimeError("chromium closed the DevTools pipe")
+                self._buffer += chunk
+            raw, self._buffer = self._buffer.split(b"\0", 1)
+            reply = json.loads(raw)
+            if reply.get("id") == self._id:
+                if "error" in reply:
+                    raise RuntimeError(reply["error"])
+                return reply["result"]
+
+    def close(self):
+        view.stop_process(self.process)
+        os.close(self._to_chrome)
+        os.close(self._from_chrome)
+
+
+def plot_ink_fraction(png: bytes, box=(0.02, 0.06, 0.48, 0.16)) -> float:
+    """Share of coloured (saturated) pixels in the first time-series panel's plot area:
+    the loading page is grey there, a rendered plot has coloured lines."""
+    from PIL import Image
+
+    image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    h, w, _ = image.shape
+    x0, y0, x1, y1 = int(box[0] * w), int(box[1] * h), int(box[2] * w), int(box[3] * h)
+    region = image[y0:y1, x0:x1]
+    return float(((region.max(axis=2) - region.min(axis=2)) > 60).mean())
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium (/usr/bin/chromium): "
+                                                   "apt-get install -y chromium")
+def test_web_viewer_renders_the_time_series_in_a_headless_browser(leg, tmp_path):
+    rrd = tmp_path / "web.rrd"
+    view.build_recording([leg], rrd, max_points=100_000)
+    web_port, grpc_port = _free_port(), _free_port()
+    server = view.start_web_viewer(rrd, web_port, grpc_port)
+    browser = None
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", web_port)) == 0:
+                    break
+            time.sleep(0.2)
+        listening = subprocess.run(["ss", "-ltn"], capture_output=True, text=True).stdout if shutil.which("ss") else ""
+        for port in (web_port, grpc_port):
+            assert f"0.0.0.0:{port}" not in listening and f"*:{port}" not in listening  # 127.0.0.1 only
+        profile = tempfile.mkdtemp(dir=tmp_path)
+        browser = DevToolsPipe([str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                                "--no-first-run", "--disable-background-networking", "--disable-component-update",
+                                "--disable-sync", f"--user-data-dir={profile}", "--window-size=1600,1000",
+                                "about:blank"])
+        target = browser.call("Target.createTarget", {"url": view.web_viewer_url(web_port, grpc_port)})["targetId"]
+        session = browser.call("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
+        browser.call("Emulation.setDeviceMetricsOverride",
+                     {"width": 1600, "height": 1000, "deviceScaleFactor": 1, "mobile": False}, session)
+        ink, png = 0.0, b""
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and ink < 0.02:
+            time.sleep(2)
+            png = base64.b64decode(browser.call("Page.captureScreenshot", {"format": "png"}, session)["data"])
+            ink = plot_ink_fraction(png)
+        (tmp_path / "web_viewer.png").write_bytes(png)
+        assert ink >= 0.02, f"time-series panel not rendered (coloured share {ink:.4f}); see {tmp_path}/web_viewer.png"
+    finally:
+        if browser is not None:
+            browser.close()
+        view.stop_process(server)
