@@ -323,6 +323,7 @@ class RunLogWriter:
         self._last_table_state: tuple | None = None
         self._unflushed = False
         self._closed = False
+        self._failed: OSError | None = None  # an error of the background flush, raised to the writer
         self.flushes = 0
         self._mcap.start(profile=PROFILE, library=f"rsins-bench/{_software_version()} (mcap-python)")
         self._write_self_description(campaign_file, imu_spec, metadata)
@@ -385,6 +386,8 @@ class RunLogWriter:
     def _check_open(self) -> None:
         if self._closed:
             raise ValueError(f"{self.path}: log writer is closed")
+        if self._failed is not None:
+            raise self._failed
 
     def _channel_id(self, topic: str, message_class) -> int:
         channel_id = self._channels.get(topic)
@@ -410,7 +413,11 @@ class RunLogWriter:
         # Fixed wall-clock deadlines, so the time a flush takes does not stretch the period.
         next_flush_s = time.monotonic() + self.flush_interval_s
         while not self._stop_flusher.wait(max(0.0, next_flush_s - time.monotonic())):
-            self.flush()
+            try:
+                self.flush()
+            except OSError as exc:  # e.g. disk full: the writing thread raises it at its next call
+                self._failed = exc
+                return
             next_flush_s = max(next_flush_s + self.flush_interval_s, time.monotonic())
 
     def flush(self) -> None:
@@ -426,18 +433,28 @@ class RunLogWriter:
             self.flushes += 1
 
     def close(self) -> None:
-        """Write the summary (indexes, statistics) and footer, fsync, close."""
+        """Write the summary (indexes, statistics) and footer, fsync, close.
+
+        After a write error (disk full) the file is closed as far as it can be and the error
+        is raised once more; the reader recovers what reached the disk.
+        """
         if self._closed:
             return
         self._stop_flusher.set()
         self._flusher.join(timeout=5.0)
         with self._lock:
-            self._write_pending(force=True)
-            self._mcap.finish()
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
-            self._closed = True
+            try:
+                if self._failed is None:
+                    self._write_pending(force=True)
+                    self._mcap.finish()
+                    self._file.flush()
+                    os.fsync(self._file.fileno())
+            finally:
+                self._closed = True
+                try:
+                    self._file.close()
+                except OSError:
+                    pass
 
     def __enter__(self) -> "RunLogWriter":
         return self

@@ -174,11 +174,12 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
     stats = LegStats(site_lat_rad=truth[0], site_lon_rad=truth[1])
     bench.nav.subscribe(stats.add)
     log = _open_log(log_path, campaign, leg, seed)
-    bench.nav.subscribe(log.write_nav_solutions)
-    bench.nav.subscribe_events(log.write_nav_event)
-    bench.on_imu_block.append(log.write_imu_block)
-    bench.on_table_statuses.append(log.write_table_status)
-    bench.on_gps_fixes.append(log.write_gps_fixes)
+    guard = _LogGuard()
+    bench.nav.subscribe(guard.wrap(log.write_nav_solutions))
+    bench.nav.subscribe_events(guard.wrap(log.write_nav_event))
+    bench.on_imu_block.append(guard.wrap(log.write_imu_block))
+    bench.on_table_statuses.append(guard.wrap(log.write_table_status))
+    bench.on_gps_fixes.append(guard.wrap(log.write_gps_fixes))
     total_s = campaign.alignment_s + duration_s
     progress = Progress(leg.label, total_s)
     bench.clock.on_tick.append(lambda now: progress.update(
@@ -194,7 +195,6 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         executor = SchemeExecutor(table, bench.clock, scheme.moves_rad, scheme.rate_rad_s, scheme.accel_rad_s2,
                                   scheme.dwell_s, should_stop=stop)
         executor.run(bench.clock.now() + total_s)
-        table.emergency_stop() if stop.emergency else table.stop()
         if stop():
             status, cause = "aborted", f"{stop.reason} at {bench.clock.now():.1f} s"
             if stop.emergency:
@@ -205,16 +205,30 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         status, cause = "failed", f"log: {exc.strerror or exc}"
     finally:
         progress.done()
+        # the table comes to rest whatever ended the leg (an emergency stop on a second SIGINT)
+        try:
+            bench.table.emergency_stop() if stop.emergency else bench.table.stop()
+            bench.clock.sleep(0.5)
+        except TurntableError as exc:
+            cause = cause or f"turntable: stop failed: {exc}"
         counters = bench.counters()
         bench.table.poll()
         final_status = bench.table.status()
         alignment = bench.nav.alignment
         nav_events = bench.nav.events
         sim_s = bench.clock.now() - clock_start
-        bench.close()
-        log.write_event(sim_s, f"leg {leg.index + 1} {status}" + (f": {cause}" if cause else ""),
-                        level="info" if status == "ok" else "error")
-        log.close()
+        bench.close()  # stops the table first, whatever happened to the log
+        try:
+            if guard.error is None:
+                log.write_event(sim_s, f"leg {leg.index + 1} {status}" + (f": {cause}" if cause else ""),
+                                level="info" if status == "ok" else "error")
+            log.close()
+        except OSError as exc:  # the log's disk is full: the summary says why
+            status, cause = "failed", cause or f"log: {exc.strerror or exc}"
+            try:
+                log.close()
+            except OSError:
+                pass
     wall = time.perf_counter() - wall0
     align = {}
     if alignment is not None:
@@ -257,6 +271,25 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
     }
 
 
+class _LogGuard:
+    """The first write error (a full disk) ends the leg once; after it, logging is off so stopping
+    the table — which keeps the drivers and their callbacks running — cannot fail on it again."""
+
+    def __init__(self):
+        self.error: OSError | None = None
+
+    def wrap(self, write):
+        def guarded(*args):
+            if self.error is not None:
+                return
+            try:
+                write(*args)
+            except OSError as exc:
+                self.error = exc
+                raise
+        return guarded
+
+
 def _open_log(path: Path, campaign: Campaign, leg: Leg, seed: int):
     from bench.mcap_log import RunLogWriter
 
@@ -283,10 +316,26 @@ def _table_text(status) -> str:
     return f"{status.mode.name} {math.degrees(status.angle_rad):6.2f}°"
 
 
+SUMMARY_RESERVE_BYTES = 64 * 1024
+
+
 def _write_summary(run_dir: Path, summary: dict) -> None:
-    tmp = run_dir / (SUMMARY + ".tmp")
-    tmp.write_text(json.dumps(summary, indent=2))
-    os.replace(tmp, run_dir / SUMMARY)  # atomic: a crash never leaves half a summary
+    """Atomically (write + rename); if the disk is full, in place over the space reserved before.
+
+    The file is padded with whitespace (still valid JSON) to a fixed size, so rewriting it in
+    place needs no new disk blocks: a full disk can still be told why the run stopped.
+    """
+    text = json.dumps(summary, indent=2)
+    text += " " * max(0, SUMMARY_RESERVE_BYTES - len(text) - 1) + "\n"
+    path, tmp = run_dir / SUMMARY, run_dir / (SUMMARY + ".tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)  # a crash never leaves half a summary
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        with open(path, "r+") as f:
+            f.write(text)
+            f.truncate()
 
 
 def format_table(legs: list[dict]) -> str:

@@ -201,3 +201,24 @@ def test_sigint_stops_in_a_controlled_way_and_a_second_one_forces_an_emergency_s
     assert "emergency" not in results[1]["cause"]
     assert results[2]["status"] == "aborted" and results[2]["table_final_mode"] == "ESTOP"
     assert "emergency stop" in results[2]["cause"]
+
+
+def test_disk_full_while_logging_stops_the_table_and_the_summary_says_why(tmp_path):
+    mount = tmp_path / "small"
+    mount.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mount)], capture_output=True).returncode:
+        pytest.skip("cannot mount a small tmpfs here (needs root)")
+    try:
+        path = tmp_path / "c.toml"
+        path.write_text(CAMPAIGN)
+        proc = subprocess.run([sys.executable, "-m", "bench.cli", "run", str(path), "-o", str(mount / "run")],
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 1
+        assert "Traceback" not in proc.stderr
+        leg = json.loads((mount / "run" / "summary.json").read_text())["legs"][0]
+        assert leg["status"] == "failed"
+        assert "No space left on device" in leg["cause"]
+        assert leg["table_final_mode"] == "STOP"
+        assert RunLogReader(mount / "run" / "leg1.mcap").scan().messages > 0  # what reached the disk is readable
+    finally:
+        subprocess.run(["umount", str(mount)], capture_output=True)
