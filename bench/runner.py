@@ -180,6 +180,13 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
     bench.on_imu_block.append(guard.wrap(log.write_imu_block))
     bench.on_table_statuses.append(guard.wrap(log.write_table_status))
     bench.on_gps_fixes.append(guard.wrap(log.write_gps_fixes))
+    # raw traffic, stamped with the leg's clock (simulated time; on hardware, host time since the start)
+    bench.table.on_frame.append(guard.wrap(
+        lambda msg, t, sent: log.write_can_frame(msg, time_s=max(0.0, t - clock_start), bus="turntable", tx=sent)))
+    if campaign.raw_serial_log:
+        for port, driver in (("imu", bench.imu), ("gps", bench.gps)):
+            driver.on_bytes.append(guard.wrap(
+                lambda data, t, port=port: log.write_serial_chunk(port, data, max(0.0, t - clock_start))))
     total_s = campaign.alignment_s + duration_s
     progress = Progress(leg.label, total_s)
     bench.clock.on_tick.append(lambda now: progress.update(

@@ -85,6 +85,8 @@ class FogImu:
         self.clock: Clock = clock if clock is not None else MonotonicClock()
 
         self.counters = ImuCounters()
+        # raw bytes as read, for forensics logging: callback(data: bytes, clock_time_s: float)
+        self.on_bytes: list = []
         self._decoder = FrameDecoder(self.counters)
         self._serial: serial.SerialBase | None = None
         self._wanted_open = False
@@ -143,6 +145,9 @@ class FogImu:
                 self._try_reconnect()
             if self._serial is not None:
                 data = self._read_available(wait=self._backlog.size == 0)
+                if data:
+                    for callback in self.on_bytes:
+                        callback(data, self.clock.now())
                 if data:
                     block = self._decoder.feed(data)
                     if len(block):

@@ -159,6 +159,8 @@ class NmeaGps:
         self.reconnect_interval_s = float(reconnect_interval_s)
 
         self.counters = GpsCounters()
+        # raw bytes as read, for forensics logging: callback(data: bytes, clock_time_s: float)
+        self.on_bytes: list = []
         self.last_fix: GpsFix | None = None
         self.last_valid_fix: GpsFix | None = None
         self.last_utc: datetime | None = None
@@ -257,6 +259,9 @@ class NmeaGps:
                     data += chunk
             except (serial.SerialException, OSError):
                 link_lost = True
+        if data:
+            for callback in self.on_bytes:
+                callback(bytes(data), now)
         fixes = self.feed(bytes(data), now)
         if link_lost:
             self._drop_port()

@@ -280,6 +280,8 @@ class Turntable920E:
         self.state_timeout_s = state_timeout_s
         self.on_event = on_event
         self.counters = DriverCounters()
+        # every frame received and sent, for logging: callback(msg: can.Message, clock_time_s, sent: bool)
+        self.on_frame: list = []
         self.events: deque[TableEvent] = deque(maxlen=1000)
 
         self.db = load_dbc()
@@ -394,6 +396,8 @@ class Turntable920E:
                 return
             if msg is None:
                 return
+            for callback in self.on_frame:
+                callback(msg, self.clock.now(), False)
             self._handle(msg)
 
     def _handle(self, msg: can.Message) -> None:
@@ -488,6 +492,8 @@ class Turntable920E:
         msg = can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=spec.encode(signals))
         try:
             self.bus.send(msg)
+            for callback in self.on_frame:
+                callback(msg, self.clock.now(), True)
             return True
         except can.CanError:
             self.counters.send_errors += 1

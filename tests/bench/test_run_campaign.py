@@ -60,6 +60,14 @@ def test_a_leg_runs_and_summarises(campaign, tmp_path):
     assert abs(leg["alignment"]["heading_error_deg"]) < 0.2
     assert leg["counters"]["crc_errors"] == 0 and leg["counters"]["imu_gaps"] == 0
     assert leg["real_time_factor"] > 1.0 and leg["wall_s"] > 0
+    # the leg's log: every stream, raw CAN included (raw serial is off in this campaign)
+    from bench.mcap_log import RunLogReader
+    log = RunLogReader(leg["log"])
+    topics = log.topics()
+    for topic in ("/imu/block", "/table/status", "/gps/fix", "/nav/solution", "/events", "/raw/can"):
+        assert topic in topics
+    assert not any(t.startswith("/raw/serial") for t in topics)
+    assert sum(len(b) for b in log.imu_blocks()) == 200 * 240  # alignment + navigation, no sample lost
 
 
 def test_resume_does_not_repeat_finished_legs(campaign, tmp_path):
