@@ -191,9 +191,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true")
     run.set_defaults(func=cmd_run)
 
-    from bench import design, devices, report, view
+    from bench import design, devices, report, study, view
     devices.add_parser(sub)
     design.add_parser(sub)
+    study.add_parser(sub)
     view.add_parser(sub)
     report.add_parser(sub)
     return parser
