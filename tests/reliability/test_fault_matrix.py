@@ -222,3 +222,40 @@ def test_disk_full_while_logging_stops_the_table_and_the_summary_says_why(tmp_pa
         assert RunLogReader(mount / "run" / "leg1.mcap").scan().messages > 0  # what reached the disk is readable
     finally:
         subprocess.run(["umount", str(mount)], capture_output=True)
+
+
+def test_imu_port_closes_and_reopens_and_the_driver_reconnects_within_2_s(tmp_path):
+    from drivers.fog_imu.driver import FogImu
+
+    links = {name: tmp_path / name for name in ("can", "imu", "gps")}
+    emulate = subprocess.Popen([sys.executable, "-m", "bench.cli", "devices", "emulate", "--can-link", str(links["can"]),
+                                "--imu-link", str(links["imu"]), "--gps-link", str(links["gps"]), "--duration", "20s",
+                                "--faults", "imu.port_outages=[[4.0, 1.0]]"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while not links["imu"].exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        imu = FogImu(str(links["imu"]), rate_hz=200, read_timeout_s=0.0)
+        imu.open()
+        t0 = time.monotonic()
+        frames_at = []  # (wall time, frames so far)
+        while time.monotonic() - t0 < 12.0:
+            block = imu.read_block()
+            if len(block):
+                frames_at.append((time.monotonic() - t0, imu.counters.frames))
+            time.sleep(0.005)
+        imu.close()
+        assert imu.counters.reconnects >= 1
+        assert imu.counters.crc_errors <= 1  # at most the frame cut by the close
+        # the longest silence: the 1 s outage plus the reconnection, which must take under 2 s
+        times = [t for t, _ in frames_at]
+        longest_gap = max(b - a for a, b in zip(times, times[1:]))
+        assert 0.9 < longest_gap < 1.0 + 2.0
+        assert frames_at[-1][0] > 10.0  # data flowed again to the end
+    finally:
+        emulate.send_signal(signal.SIGINT)
+        try:
+            emulate.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            emulate.kill()
