@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test benchmark clean
+.PHONY: demo test benchmark soak soak-ci fuzz-long clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -25,9 +25,19 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
+# every benchmark -> benchmarks/RESULTS.md (reuses a 30-minute soak result when there is one)
 benchmark: $(STAMP)
-	$(PY) benchmarks/simulate_fast_path.py
-	$(PY) benchmarks/imu_decode.py
+	$(PY) benchmarks/report.py $(if $(wildcard benchmarks/soak-30min.json),--soak-json benchmarks/soak-30min.json)
+
+# 30 minutes real time: standalone emulators at 1000 Hz against the bench through the real drivers
+soak: $(STAMP)
+	$(PY) benchmarks/soak.py --minutes 30 | tee benchmarks/soak-30min.json
+
+soak-ci: $(STAMP)
+	$(PY) benchmarks/soak.py --minutes 2 --json
+
+fuzz-long: $(STAMP)
+	RSINS_FUZZ_EXAMPLES=100000 $(PY) -m pytest tests/reliability/test_fuzz.py -q -p no:cacheprovider
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -88,7 +88,10 @@ def _number(table: dict, key: str, where: str, default=None, minimum=None, maxim
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         unit_hint = " (the unit is in the field name)" if isinstance(v, str) else ""
         raise CampaignError(f"{name}: expected a number, got {type(v).__name__}{unit_hint}")
-    v = float(v)
+    try:
+        v = float(v)
+    except OverflowError:  # a TOML integer beyond float range
+        v = math.inf
     if not math.isfinite(v):
         raise CampaignError(f"{name}: must be finite")
     if positive and v <= 0:
@@ -128,9 +131,11 @@ def _imu(spec_text: str, name: str, base_dir: Path) -> ImuErrors:
 def load_campaign(path: str | Path) -> Campaign:
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise CampaignError(f"campaign: cannot read {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise CampaignError(f"campaign: {path} is not UTF-8 text (byte {exc.start})") from None
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -197,7 +202,7 @@ def campaign_from_dict(doc: dict, path: str = "<campaign>", text: str = "", base
             raise CampaignError(f"{where}.scheme: {scheme!r}; choose eight-sequence or back-and-forth")
         positions = leg.get("positions_deg", list(DEFAULT_POSITIONS_DEG))
         if (not isinstance(positions, list)
-                or [float(p) if isinstance(p, (int, float)) and not isinstance(p, bool) else None
+                or [p if isinstance(p, (int, float)) and not isinstance(p, bool) else None
                     for p in positions] != list(DEFAULT_POSITIONS_DEG)):
             raise CampaignError(f"{where}.positions_deg: only the four orthogonal positions [0, 90, 180, 270] "
                                 "are supported")

@@ -59,16 +59,29 @@ class SpecError(ValueError):
     """An invalid IMU spec; the message names the field."""
 
 
+def _finite_float(name: str, value) -> float:
+    try:
+        v = float(value)
+    except OverflowError:  # a TOML integer beyond float range
+        v = math.inf
+    if not math.isfinite(v):
+        raise SpecError(f"{name}: must be finite")
+    return v
+
+
 def _vector3(section: str, key: str, value) -> np.ndarray:
     name = f"{section}.{key}"
     if isinstance(value, bool):
         raise SpecError(f"{name}: expected a number or a list of 3 numbers, got a boolean")
     if isinstance(value, (int, float)):
-        arr = np.full(3, float(value))
+        arr = np.full(3, _finite_float(name, value))
     elif isinstance(value, (list, tuple)):
         if len(value) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
             raise SpecError(f"{name}: expected 3 numbers (x, y, z), got {value!r}")
-        arr = np.array(value, dtype=float)
+        try:
+            arr = np.array(value, dtype=float)
+        except OverflowError:  # a TOML integer beyond float range
+            raise SpecError(f"{name}: must be finite") from None
     else:
         raise SpecError(f"{name}: expected a number or a list of 3 numbers, got {type(value).__name__}")
     if not np.all(np.isfinite(arr)):
@@ -80,9 +93,7 @@ def _scalar(section: str, key: str, value, minimum: float | None = 0.0, positive
     name = f"{section}.{key}"
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise SpecError(f"{name}: expected a number, got {type(value).__name__}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise SpecError(f"{name}: must be finite")
+    v = _finite_float(name, value)
     if positive and v <= 0:
         raise SpecError(f"{name}: must be > 0, got {v}")
     if minimum is not None and v < minimum:

@@ -40,12 +40,18 @@ def load_imu_spec(spec: str | Path) -> ImuErrors:
         name = spec
     else:
         path = Path(spec)
+        if "\x00" in spec:
+            raise SpecError(f"imu: {spec!r} is not a file name (NUL byte)")
         if not path.suffix == ".toml" and not path.exists():
             raise SpecError(f"imu: unknown preset {spec!r}; presets are {', '.join(PRESETS)}, or give a .toml path")
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise SpecError(f"imu: cannot read {spec}: {exc.strerror}") from None
+        except UnicodeDecodeError as exc:
+            raise SpecError(f"imu: {spec} is not UTF-8 text (byte {exc.start})") from None
+        except ValueError as exc:  # e.g. a NUL in the path
+            raise SpecError(f"imu: cannot read {spec!r}: {exc}") from None
         name = path.stem
     try:
         doc = tomllib.loads(text)

@@ -78,6 +78,10 @@ MAX_READS_PER_CALL = 64  # bounds one read_fixes() call even on a firehose
 EPOCH_HISTORY = 3  # epochs whose sentence types define a complete epoch
 
 
+# GPS time begins in 1980; a receiver date outside this range is a garbled sentence
+_PLAUSIBLE_YEARS = (1980, 2200)
+
+
 class GpsLinkError(ConnectionError):
     """The GPS port could not be opened, or stayed lost after the bounded reconnect attempts."""
 
@@ -383,13 +387,20 @@ class NmeaGps:
         zda = epoch.zda
         if zda is not None:
             try:
-                return date(int(zda.year), int(zda.month), int(zda.day))
+                day = date(int(zda.year), int(zda.month), int(zda.day))
+                if _PLAUSIBLE_YEARS[0] <= day.year <= _PLAUSIBLE_YEARS[1]:
+                    return day
             except (TypeError, ValueError, AttributeError):
                 pass  # empty or nonsense date fields: fall back to RMC
         rmc_date = getattr(epoch.rmc, "date", None)
-        return rmc_date if isinstance(rmc_date, date) else None
+        if isinstance(rmc_date, date) and _PLAUSIBLE_YEARS[0] <= rmc_date.year <= _PLAUSIBLE_YEARS[1]:
+            return rmc_date
+        return None
 
     def _unwrapped_time_s(self, seconds_of_day: float, day: date | None) -> float:
+        if day is not None and self._reference_date is not None and abs((day - self._reference_date).days
+                                                                         - self._day_offset) > 1:
+            day = None  # a date jumping by more than a day is garbled: unwrap as if it were absent
         if day is not None:
             if self._reference_date is None:
                 self._reference_date = day - timedelta(days=self._day_offset)
