@@ -69,6 +69,16 @@ def _duration(text: str) -> float:
         raise argparse.ArgumentTypeError(f"duration: {exc}") from None
 
 
+def _gps_rate(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"gps-rate: expected a number of Hz, got {text!r}") from None
+    if not 1.0 <= value <= 10.0:
+        raise argparse.ArgumentTypeError(f"gps-rate: must be within 1-10 Hz, got {text}")
+    return value
+
+
 def _imu_rate(text: str) -> float:
     try:
         value = float(text)
@@ -486,7 +496,7 @@ def cmd_emulate(args) -> int:
     try:
         can_bus = SlcanPtyBus(open_pty(str(links["turntable"])))
         world = VirtualWorld(
-            WorldConfig(imu=imu_spec, imu_rate_hz=imu_rate_hz, seed=args.seed,
+            WorldConfig(imu=imu_spec, imu_rate_hz=imu_rate_hz, seed=args.seed, gps_rate_hz=args.gps_rate,
                         imu_link=str(links["imu"]), gps_link=str(links["gps"]),
                         imu_faults=faults.imu, gps_faults=faults.gps),
             table_bus=can_bus,
@@ -792,6 +802,7 @@ def add_parser(subparsers) -> None:
     emulate.add_argument("--can-link", help="symlink to create for the turntable's slcan pty "
                                             f"(default {DEFAULT_LINKS['turntable']})")
     emulate.add_argument("--imu-rate", type=_imu_rate, help="IMU output rate, Hz, 100-1000 (default 200)")
+    emulate.add_argument("--gps-rate", type=_gps_rate, default=1.0, help="GPS fix rate, Hz, 1-10 (default 1)")
     emulate.add_argument("--imu", default=DEFAULT_IMU_SPEC,
                          help=f"IMU error preset or TOML path (default {DEFAULT_IMU_SPEC})")
     emulate.add_argument("--duration", type=_duration, help="stop after this long, e.g. 30s, 10m (default: until SIGINT)")
