@@ -180,7 +180,3 @@ class VirtualBench:
         self.world.close()
         if self._table_bus_owned is not None:
             self._table_bus_owned.shutdown()
-
-
-def heading_error_deg(measured_rad: float, true_rad: float) -> float:
-    return (math.degrees(measured_rad - true_rad) + 180.0) % 360.0 - 180.0

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nav import earth, strapdown
-from nav.rotation import body_euler, dcm_to_quat, euler_from_body_to_nav, quat_to_dcm, rotvec_quat
+from nav.rotation import body_euler, dcm_to_quat, euler_from_body_to_nav, quat_mul, quat_to_dcm, rotvec_quat
 
 
 def coarse_alignment(dtheta_b_sum: np.ndarray, dv_b_sum: np.ndarray) -> np.ndarray:
@@ -136,7 +136,7 @@ class FineAlignment:
         phi = self.x[0:3]
         qw, qx, qy, qz = rotvec_quat(phi[0], phi[1], phi[2])
         q = state[strapdown.Q0 : strapdown.Q0 + 4]
-        state[strapdown.Q0 : strapdown.Q0 + 4] = _quat_mul(np.array([qw, qx, qy, qz]), q)
+        state[strapdown.Q0 : strapdown.Q0 + 4] = quat_mul(np.array([qw, qx, qy, qz]), q)
         state[strapdown.V0] -= self.x[3]
         state[strapdown.V0 + 1] -= self.x[4]
         self.x[0:5] = 0.0
@@ -144,17 +144,6 @@ class FineAlignment:
 
 def _skew(v):
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _quat_mul(p, q):
-    pw, px, py, pz = p
-    qw, qx, qy, qz = q
-    return np.array([
-        pw * qw - px * qx - py * qy - pz * qz,
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-    ])
 
 
 def _rotate_z(x: np.ndarray, angle: np.ndarray) -> np.ndarray:

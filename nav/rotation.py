@@ -55,21 +55,6 @@ def quat_to_dcm(q):
     )
 
 
-@nb.njit(cache=True)
-def quat_to_rotvec(q):
-    w = q[0]
-    if w < 0.0:
-        q = -q
-        w = -w
-    v2 = q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
-    vn = math.sqrt(v2)
-    if vn < 1e-12:
-        k = 2.0 / w if w > 0 else 2.0
-    else:
-        k = 2.0 * math.atan2(vn, w) / vn
-    return np.array([k * q[1], k * q[2], k * q[3]])
-
-
 def dcm_z(angle_rad: float) -> np.ndarray:
     """Right-handed rotation about z: maps a frame turned by +angle back to the original."""
     c, s = math.cos(angle_rad), math.sin(angle_rad)

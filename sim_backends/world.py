@@ -195,12 +195,6 @@ class VirtualWorld:
     def next_gps_epoch_s(self) -> float:
         return self.gps.next_epoch_time_s
 
-    def true_heading_rad(self) -> float:
-        return self.cfg.heading_rad
-
-    def true_position(self) -> tuple[float, float]:
-        return self.cfg.lat_rad, self.cfg.lon_rad
-
     def close(self) -> None:
         self.imu_link.close()
         self.gps_link.close()
