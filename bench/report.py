@@ -457,17 +457,10 @@ def _finite_or_null(value):
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry (benchmarks, tests) with the same error handling as ``bench``."""
-    import argparse
+    """`bench report ARGS…` for benchmarks and tests (the CLI's own parsing and error handling)."""
+    from bench.cli import main as bench_main
 
-    parser = argparse.ArgumentParser(prog="bench")
-    add_parser(parser.add_subparsers(dest="verb", required=True))
-    args = parser.parse_args(["report", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return args.func(args)
-    except (ValueError, OSError) as exc:
-        print(f"bench report: error: {exc}", file=sys.stderr)
-        return 2
+    return bench_main(["report", *(sys.argv[1:] if argv is None else argv)])
 
 
 __all__ = ["LegData", "ErrorFit", "Oscillation", "LegSummary", "read_leg", "fit_error", "bin_means", "summarize",

@@ -568,17 +568,10 @@ def _serve_web(rrd_path: Path, web_port: int) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry (benchmarks, tests) with the same error handling as ``bench``."""
-    import argparse
+    """`bench view ARGS…` for benchmarks and tests (the CLI's own parsing and error handling)."""
+    from bench.cli import main as bench_main
 
-    parser = argparse.ArgumentParser(prog="bench")
-    add_parser(parser.add_subparsers(dest="verb", required=True))
-    args = parser.parse_args(["view", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return args.func(args)
-    except ValueError as exc:
-        print(f"bench view: error: {exc}", file=sys.stderr)
-        return 2
+    return bench_main(["view", *(sys.argv[1:] if argv is None else argv)])
 
 
 __all__ = ["EnvelopeDecimator", "TrackDecimator", "LegView", "RecordingStats", "read_leg", "build_recording",
