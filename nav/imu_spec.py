@@ -78,14 +78,9 @@ def _vector3(section: str, key: str, value) -> np.ndarray:
     elif isinstance(value, (list, tuple)):
         if len(value) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
             raise SpecError(f"{name}: expected 3 numbers (x, y, z), got {value!r}")
-        try:
-            arr = np.array(value, dtype=float)
-        except OverflowError:  # a TOML integer beyond float range
-            raise SpecError(f"{name}: must be finite") from None
+        arr = np.array([_finite_float(name, v) for v in value])
     else:
         raise SpecError(f"{name}: expected a number or a list of 3 numbers, got {type(value).__name__}")
-    if not np.all(np.isfinite(arr)):
-        raise SpecError(f"{name}: must be finite")
     return arr
 
 
