@@ -21,6 +21,10 @@ TOML, validated on load; every error is one line naming the field, e.g.
     port = "/tmp/rsins-bench/gps"
     baud = 115200
 
+    [devices.host]                   # the bench computer, for --hardware runs (see bench/realtime.py)
+    realtime_priority = 20           # SCHED_FIFO priority 1-99; 0 = normal scheduling
+    lock_memory = true               # mlockall: no page fault waits for the disk
+
 ``load_devices(table)`` takes the already parsed ``devices`` table, so a
 campaign file that carries a ``[devices]`` section reuses it;
 ``load_device_config_file(path)`` reads a file and uses only its ``devices``
@@ -81,10 +85,17 @@ class GpsConfig:
 
 
 @dataclass(frozen=True)
+class HostConfig:
+    realtime_priority: int = 20
+    lock_memory: bool = True
+
+
+@dataclass(frozen=True)
 class DeviceConfig:
     turntable: TurntableConfig | None = None
     imu: ImuConfig | None = None
     gps: GpsConfig | None = None
+    host: HostConfig = HostConfig()
     source: str = ""  # where it came from, for messages
 
 
@@ -188,12 +199,25 @@ def _gps(table: Mapping[str, Any], where: str) -> GpsConfig:
     return GpsConfig(port=_string(table, "port", where, required=True), baud=115200 if baud is None else baud)
 
 
+def _host(table: Mapping[str, Any], where: str) -> HostConfig:
+    _reject_unknown(table, ("realtime_priority", "lock_memory"), where)
+    priority = table.get("realtime_priority", HostConfig.realtime_priority)
+    if not isinstance(priority, int) or isinstance(priority, bool):
+        raise DeviceConfigError(f"{where}.realtime_priority: expected an integer, got {_type_name(priority)}")
+    if not 0 <= priority <= 99:
+        raise DeviceConfigError(f"{where}.realtime_priority: must be 0-99 (0 = normal scheduling), got {priority}")
+    lock_memory = table.get("lock_memory", HostConfig.lock_memory)
+    if not isinstance(lock_memory, bool):
+        raise DeviceConfigError(f"{where}.lock_memory: expected a boolean, got {_type_name(lock_memory)}")
+    return HostConfig(priority, lock_memory)
+
+
 def load_devices(devices: Any, where: str = "devices", source: str = "") -> DeviceConfig:
     """Validate a parsed ``devices`` table (a dict from tomllib) into a ``DeviceConfig``."""
     devices = _table(devices, where)
-    _reject_unknown(devices, ("turntable", "imu", "gps"), where)
+    _reject_unknown(devices, ("turntable", "imu", "gps", "host"), where)
     sections: dict[str, Any] = {}
-    for name, build in (("turntable", _turntable), ("imu", _imu), ("gps", _gps)):
+    for name, build in (("turntable", _turntable), ("imu", _imu), ("gps", _gps), ("host", _host)):
         if name in devices:
             sections[name] = build(_table(devices[name], f"{where}.{name}"), f"{where}.{name}")
     return DeviceConfig(**sections, source=source)

@@ -33,6 +33,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from bench import realtime
 from bench.device_config import (
     IMU_RATE_RANGE_HZ,
     DeviceConfig,
@@ -76,6 +77,16 @@ def _gps_rate(text: str) -> float:
         raise argparse.ArgumentTypeError(f"gps-rate: expected a number of Hz, got {text!r}") from None
     if not 1.0 <= value <= 10.0:
         raise argparse.ArgumentTypeError(f"gps-rate: must be within 1-10 Hz, got {text}")
+    return value
+
+
+def _realtime_priority(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"realtime-priority: expected an integer, got {text!r}") from None
+    if not 0 <= value <= realtime.MAX_PRIORITY:
+        raise argparse.ArgumentTypeError(f"realtime-priority: must be 0-{realtime.MAX_PRIORITY}, got {text}")
     return value
 
 
@@ -491,7 +502,7 @@ def cmd_emulate(args) -> int:
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    can_bus = world = None
+    can_bus = world = rt_session = None
     imu_link_now: list = []  # the IMU's current pty (a port outage replaces it)
     try:
         can_bus = SlcanPtyBus(open_pty(str(links["turntable"])))
@@ -537,6 +548,10 @@ def cmd_emulate(args) -> int:
                     _StaleQueueFlusher(lambda: can_bus.link)]
         runner = RealTimeRunner(world, faults.table_actions, wake_fds=[can_bus.link.master_fd],
                                 flushers=flushers, log=log)
+        if args.realtime_priority:
+            # devices keep their own time on hardware; an emulator that a busy host delays would not
+            rt_session = realtime.enter(args.realtime_priority, lock_memory=False)
+            log(rt_session.describe())
         ran_s = runner.run(stop, args.duration)
         tt = world.turntable.counters
         print(f"bench devices emulate: stopped ({stop_reason[0]}) after {ran_s:.1f} s: "
@@ -545,6 +560,8 @@ def cmd_emulate(args) -> int:
               f"{tt.commands_rejected} rejected; links removed", flush=True)
         return 0
     finally:
+        if rt_session is not None:
+            rt_session.leave()
         if world is not None:
             world.close()
             for link in imu_link_now:
@@ -809,6 +826,8 @@ def add_parser(subparsers) -> None:
     emulate.add_argument("--faults", help="fault TOML file, or inline device.key=value,... "
                                           "e.g. imu.ber=1e-6,turntable.bus_off=[3,0.5]")
     emulate.add_argument("--seed", type=int, default=0, help="random seed (noise, faults)")
+    emulate.add_argument("--realtime-priority", type=_realtime_priority, default=0,
+                         help="SCHED_FIFO priority 1-99 for the emulators, as real devices keep time (default 0: off)")
     emulate.set_defaults(func=cmd_emulate)
 
     check = verbs.add_parser("check", help="open the configured devices and print one status line each",

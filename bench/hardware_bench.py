@@ -16,6 +16,7 @@ from typing import Callable
 
 import numpy as np
 
+from bench import realtime
 from drivers.interfaces import GnssReceiver, InertialSensor, Turntable
 from nav.loop import NavLoop
 
@@ -102,8 +103,9 @@ class HardwareBench:
     """
 
     def __init__(self, table: Turntable, imu: InertialSensor, gps: GnssReceiver, nav: NavLoop,
-                 clock: RealTimeClock):
+                 clock: RealTimeClock, realtime_session: realtime.RealtimeSession | None = None):
         self.table, self.imu, self.gps, self.nav, self.clock = table, imu, gps, nav, clock
+        self.realtime = realtime_session  # undone at close
         self.latency = LatencyStats()
         self.on_imu_block: list = []
         self.on_table_statuses: list = []
@@ -154,6 +156,9 @@ class HardwareBench:
         self.table.close()
         self.imu.close()
         self.gps.close()
+        if self.realtime is not None:
+            self.realtime.leave()
+            self.realtime = None
 
 
 def open_hardware_bench(devices, nav: NavLoop, imu_rate_hz: float) -> HardwareBench:
@@ -171,4 +176,5 @@ def open_hardware_bench(devices, nav: NavLoop, imu_rate_hz: float) -> HardwareBe
     gps = NmeaGps(devices.gps.port, devices.gps.baud, clock=clock)
     imu.open()
     gps.open()
-    return HardwareBench(table, imu, gps, nav, clock)
+    host = devices.host
+    return HardwareBench(table, imu, gps, nav, clock, realtime.enter(host.realtime_priority, host.lock_memory))

@@ -174,6 +174,9 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
     stats = LegStats(site_lat_rad=truth[0], site_lon_rad=truth[1])
     bench.nav.subscribe(stats.add)
     log = _open_log(log_path, campaign, leg, seed)
+    if hardware:
+        log.write_event(0.0, bench.realtime.describe(), name="host",
+                        level="warning" if bench.realtime.refused else "info")
     guard = _LogGuard()
     bench.nav.subscribe(guard.wrap(log.write_nav_solutions))
     bench.nav.subscribe_events(guard.wrap(log.write_nav_event))

@@ -177,19 +177,6 @@ def bench_virtual_bench(opts, log):
     return rows, [r["error"] for r in res if "error" in r]
 
 
-def bench_nav_latency(opts, log):
-    res = runs_of("nav_latency.py", ["--json", "--seconds", "30"], 1, opts.timeout_s, log)
-    d = _data(res)
-    sec = "Real-time nav latency (emulators on a thread, bench on the main thread, 1000 Hz)"
-    rows = [] if not d else [
-        Row(sec, "frame arrival → nav state updated, p99", [x["latency_ms"]["p99"] for x in d], "ms", 5.0,
-            higher_is_better=False, fmt="{:.2f}",
-            note=f"p50 {d[0]['latency_ms']['p50']:.2f} ms, max {d[0]['latency_ms']['max']:.1f} ms, "
-                 f"missing frames {d[0]['missing_frames']}, CPU (both threads) {d[0]['cpu_percent_both_threads']} %"),
-    ]
-    return rows, [r["error"] for r in res if "error" in r]
-
-
 def bench_log_size(opts, log):
     res = runs_of("log_size.py", ["--json", "--duration", "600"], 1, opts.timeout_s, log)
     d = _data(res)
@@ -233,8 +220,7 @@ def bench_soak(opts, log):
         m = x["minutes"]
         rates = x["rates_hz"]
         rate_note = (f"{m:g} min; IMU {rates['imu_measured']} Hz, table {rates['table_status_measured']} Hz, "
-                     f"GPS {rates['gps_fixes_measured']} Hz" + ("" if x.get("gps_10hz_available") else
-                                                                " (emulator has no --gps-rate: 10 Hz GPS not available)"))
+                     f"GPS {rates['gps_fixes_measured']} Hz; {x.get('realtime', 'normal scheduling')}")
         rows += [
             Row(sec, "frames lost (IMU gaps/CRC, NMEA bad, CAN status gaps)", x["frames_lost"], "", 0,
                 higher_is_better=False, note=rate_note),
@@ -253,7 +239,6 @@ BENCHES = {
     "imu_decode": bench_imu_decode,
     "nav_loop": bench_nav_loop,
     "virtual_bench": bench_virtual_bench,
-    "nav_latency": bench_nav_latency,
     "log_size": bench_log_size,
     "view_report": bench_view_report,
     "soak": bench_soak,
@@ -330,8 +315,6 @@ def write_markdown(path: Path, rows: list[Row], errors: dict, info: dict, starte
               "writer thread flooding a pty read by `FogImu`.",
               "- `nav_loop.py`: the nav loop over 1 h of 200 Hz blocks prepared in memory.",
               "- `virtual_bench.py --duration-s 3600 --no-breakdown`: the full lockstep virtual bench.",
-              "- `nav_latency.py --seconds 30`: emulators stepped against the wall clock on a thread; the bench "
-              "on the main thread through the real drivers.",
               "- `soak.py`: `bench devices emulate` as a separate process (ptys, slcan), the bench in the soak "
               "process; RSS growth from the end of the 20 s warm-up; CPU = process CPU time / wall time.",
               "- `view_report.py`: a synthetic 72 h leg log, then `bench view --save` and `bench report` timed in "

@@ -18,9 +18,11 @@ Goals (a run fails, exit status 1, when any is missed):
     .venv/bin/python benchmarks/soak.py --seconds 25 --warmup-s 8 --max-cpu-percent 90 ...  (tests)
 
 Rates: IMU 1000 Hz (``--imu-rate``), table status 100 Hz (fixed by the DBC /
-emulator). GPS: 10 Hz is asked for with ``--gps-rate`` when the emulator CLI
-offers that flag; ``bench devices emulate`` today has no such flag and runs
-GPS at 1 Hz (WorldConfig default) -- the JSON says which rate was used.
+emulator), GPS 10 Hz (``--gps-rate``).
+
+Both processes run at SCHED_FIFO priority 20 (``--realtime-priority``, 0 = off),
+as ``bench run --hardware`` does with ``[devices.host]``: the emulators stand in
+for devices that keep their own time, however busy the host is.
 
 Prints one JSON object (progress lines go to stderr).
 """
@@ -43,6 +45,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
+from bench import realtime  # noqa: E402
 from bench.hardware_bench import HardwareBench, RealTimeClock  # noqa: E402
 from drivers.fog_imu.driver import FogImu  # noqa: E402
 from drivers.gps_nmea.driver import NmeaGps  # noqa: E402
@@ -61,26 +64,17 @@ def rss_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def emulator_flags() -> set[str]:
-    out = subprocess.run([sys.executable, "-c", _EMULATOR, "devices", "emulate", "--help"], capture_output=True,
-                         text=True, cwd=REPO, timeout=120).stdout
-    return {word.split("=")[0].strip(",") for word in out.split() if word.startswith("--")}
-
-
 class Emulator:
     """``bench devices emulate`` as a child process with its links in a private directory."""
 
-    def __init__(self, link_dir: Path, imu_rate_hz: float, gps_rate_hz: float, duration_s: float, seed: int):
+    def __init__(self, link_dir: Path, imu_rate_hz: float, gps_rate_hz: float, duration_s: float, seed: int,
+                 realtime_priority: int = 0):
         self.links = {"can": link_dir / "turntable-can", "imu": link_dir / "imu", "gps": link_dir / "gps"}
-        flags = emulator_flags()
-        self.gps_rate_hz = 1.0
+        self.gps_rate_hz = gps_rate_hz
         args = ["devices", "emulate", "--imu-rate", f"{imu_rate_hz:g}", "--can-link", str(self.links["can"]),
                 "--imu-link", str(self.links["imu"]), "--gps-link", str(self.links["gps"]),
-                "--duration", f"{duration_s:.0f}s", "--seed", str(seed)]
-        if "--gps-rate" in flags:
-            args += ["--gps-rate", f"{gps_rate_hz:g}"]
-            self.gps_rate_hz = gps_rate_hz
-        self.gps_rate_requested_hz = gps_rate_hz
+                "--duration", f"{duration_s:.0f}s", "--seed", str(seed), "--gps-rate", f"{gps_rate_hz:g}",
+                "--realtime-priority", str(realtime_priority)]
         self.log_path = link_dir / "emulator.log"
         self._log = open(self.log_path, "w")
         self.proc = subprocess.Popen([sys.executable, "-c", _EMULATOR, *args], cwd=REPO, stdout=self._log,
@@ -114,10 +108,10 @@ class Emulator:
 
 
 def run(duration_s: float, warmup_s: float, imu_rate_hz: float, gps_rate_hz: float, seed: int,
-        progress: bool) -> dict:
+        progress: bool, realtime_priority: int = 20) -> dict:
     with tempfile.TemporaryDirectory(prefix="rsins-soak-") as tmp:
-        emu = Emulator(Path(tmp), imu_rate_hz, gps_rate_hz, duration_s + warmup_s + 60.0, seed)
-        table = imu = gps = None
+        emu = Emulator(Path(tmp), imu_rate_hz, gps_rate_hz, duration_s + warmup_s + 60.0, seed, realtime_priority)
+        table = imu = gps = bench = None
         try:
             emu.wait_ready()
             clock = RealTimeClock(service_period_s=0.001)
@@ -131,7 +125,8 @@ def run(duration_s: float, warmup_s: float, imu_rate_hz: float, gps_rate_hz: flo
             nav = NavLoop(NavLoopConfig(lat, lon, imu_rate_hz=imu_rate_hz,
                                         align_s=min(600.0, max(30.0, duration_s / 4)),
                                         coarse_align_s=min(60.0, max(10.0, duration_s / 8))))
-            bench = HardwareBench(table, imu, gps, nav, clock)
+            # as open_hardware_bench does for `bench run --hardware`
+            bench = HardwareBench(table, imu, gps, nav, clock, realtime.enter(realtime_priority))
 
             # table status: every frame's device time, to find gaps (a lost frame = a 2-period gap)
             status_times: list[float] = []
@@ -207,10 +202,9 @@ def run(duration_s: float, warmup_s: float, imu_rate_hz: float, gps_rate_hz: flo
                     "imu": imu_rate_hz, "imu_measured": round(imu_frames / wall, 1),
                     "table_status_measured": round((len(status_times) - base["status"]) / wall, 1)
                     if len(status_times) >= base["status"] else None,
-                    "gps_requested": emu.gps_rate_requested_hz, "gps": emu.gps_rate_hz,
+                    "gps": emu.gps_rate_hz,
                     "gps_fixes_measured": round((fixes[0] - base["fixes"]) / wall, 2),
                 },
-                "gps_10hz_available": emu.gps_rate_hz == emu.gps_rate_requested_hz,
                 "imu_frames": imu_frames,
                 "imu_discarded_bytes": c.discarded_bytes - base["discarded"],
                 "lost": lost,
@@ -218,6 +212,7 @@ def run(duration_s: float, warmup_s: float, imu_rate_hz: float, gps_rate_hz: flo
                 "rss_mb": {"start": round(rss0, 1), "end": round(rss1, 1), "max": round(max(rss_samples), 1),
                            "growth": round(rss1 - rss0, 2)},
                 "cpu_percent": round(100.0 * cpu / wall, 1),
+                "realtime": bench.realtime.describe(),
                 "latency_ms": latency,
                 "nav": {"samples": nav.stats.samples, "blocks": nav.stats.blocks,
                         "max_block_samples": nav.stats.max_block_samples,
@@ -232,6 +227,8 @@ def run(duration_s: float, warmup_s: float, imu_rate_hz: float, gps_rate_hz: flo
                         dev.close()
                     except Exception:  # noqa: BLE001 - closing after a failure: report the first error
                         pass
+            if bench is not None:
+                bench.realtime.leave()
             rc = emu.stop()
             if progress:
                 print(f"emulator exit {rc}: {emu.output().strip().splitlines()[-1:]}", file=sys.stderr)
@@ -255,18 +252,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, help="measured duration in seconds (overrides --minutes)")
     ap.add_argument("--warmup-s", type=float, default=20.0, help="not measured: JIT, first pages, alignment start")
     ap.add_argument("--imu-rate", type=float, default=1000.0)
-    ap.add_argument("--gps-rate", type=float, default=10.0, help="asked of the emulator if it has --gps-rate")
+    ap.add_argument("--gps-rate", type=float, default=10.0, help="GPS fix rate of the emulator, Hz")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-rss-growth-mb", type=float, default=GOALS["rss_growth_mb"])
     ap.add_argument("--max-cpu-percent", type=float, default=GOALS["cpu_percent"])
     ap.add_argument("--max-latency-p99-ms", type=float, default=GOALS["latency_p99_ms"])
     ap.add_argument("--max-frames-lost", type=int, default=GOALS["frames_lost"])
+    ap.add_argument("--realtime-priority", type=int, default=20,
+                    help="SCHED_FIFO priority of this process, as [devices.host] sets it for --hardware (0 = off)")
     ap.add_argument("--json", action="store_true", help="compact JSON (no progress lines)")
     opts = ap.parse_args(argv)
     duration_s = opts.seconds if opts.seconds is not None else opts.minutes * 60.0
     goals = {"frames_lost": opts.max_frames_lost, "rss_growth_mb": opts.max_rss_growth_mb,
              "cpu_percent": opts.max_cpu_percent, "latency_p99_ms": opts.max_latency_p99_ms}
-    result = run(duration_s, opts.warmup_s, opts.imu_rate, opts.gps_rate, opts.seed, progress=not opts.json)
+    result = run(duration_s, opts.warmup_s, opts.imu_rate, opts.gps_rate, opts.seed, progress=not opts.json,
+                 realtime_priority=opts.realtime_priority)
     verdict = check(result, goals)
     result["goals"] = goals
     result["verdict"] = verdict

@@ -300,6 +300,10 @@ class Turntable920E:
         if bus is None:
             config = {k: v for k, v in (("interface", interface), ("channel", channel), ("bitrate", bitrate)) if v is not None}
             config.update(bus_kwargs)
+            if config.get("interface") == "slcan":
+                # python-can's slcan reads byte by byte with the serial port's timeout (1 ms by default),
+                # so every empty recv(timeout=0) of our poll would block a millisecond of the nav loop
+                config.setdefault("timeout", 0.0)
             bus = can.Bus(**config)
             self._owns_bus = True
         else:

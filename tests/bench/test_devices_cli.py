@@ -278,6 +278,10 @@ BAD_CONFIGS = [
     ('[devices.turntable]\nmax_accel_dps2 = -1\n', "devices.turntable.max_accel_dps2:"),
     ('[devices.lidar]\nport = "x"\n', "devices.lidar: unknown key"),
     ('[devices]\nimu = 3\n', "devices.imu: expected a table"),
+    ('[devices.host]\nrealtime_priority = 120\n', "devices.host.realtime_priority: must be 0-99"),
+    ('[devices.host]\nrealtime_priority = "high"\n', "devices.host.realtime_priority: expected an integer"),
+    ('[devices.host]\nlock_memory = 1\n', "devices.host.lock_memory: expected a boolean"),
+    ('[devices.host]\nnice = -5\n', "devices.host.nice: unknown key"),
     ('[devices.imu\n', "config:"),
     ('[campaign]\nname = "x"\n', "config:"),
 ]
@@ -322,6 +326,7 @@ BAD_EMULATE_ARGS = [
     (["--faults", "turntable.drop_tx=[1,TT_Nope,3]"], "faults: turntable.drop_tx: unknown CAN message"),
     (["--faults", "FAULTS_FILE"], "faults: gps.outage: unknown key"),
     (["--imu-rate", "50"], "imu-rate:"),
+    (["--realtime-priority", "100"], "realtime-priority: must be 0-99"),
     (["--duration", "forever"], "duration:"),
     (["--imu", "paper-group9"], "imu: unknown preset"),
     (["--config", "CONFIG_FILE"], "devices.imu.rate_hz: expected a number"),

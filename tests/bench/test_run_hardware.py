@@ -54,6 +54,11 @@ def test_a_short_leg_in_real_time_on_emulated_hardware(tmp_path):
         # a 20 s alignment of the experiment's FOG: a coarse heading, but the right one (the emulator sits at 0°)
         assert abs((leg["alignment"]["heading_deg"] + 180.0) % 360.0 - 180.0) < 2.0
         assert leg["truth"] is None and leg["max_position_error_m"] < 100.0
+        # the leg log says which real-time settings the host granted ([devices.host] defaults)
+        from bench.mcap_log import RunLogReader
+
+        host = [e.message for e in RunLogReader(leg["log"]).events() if e.name == "host"]
+        assert len(host) == 1 and host[0].startswith("real-time: ") and "GIL switch interval" in host[0]
     finally:
         emulate.send_signal(signal.SIGINT)
         try:

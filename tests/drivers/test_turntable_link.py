@@ -471,6 +471,9 @@ def test_slcan_on_pty_from_another_process(tmp_path):
         banner = server.stdout.readline()
         assert "slcan turntable on /dev/pts/" in banner, server.stderr.read() if server.poll() is not None else banner
         driver = Turntable920E(interface="slcan", channel=str(link), bitrate=1_000_000, sleep_after_open=0)
+        # python-can's slcan reads byte by byte with the port's timeout: non-zero, every empty poll would
+        # stall the 1 kHz nav service for that long
+        assert driver.bus.serialPortOrig.timeout == 0
         driver.enable()
         driver.move_relative(D(90.0), D(100.0), D(100.0))
         assert driver.wait_in_position(5.0)
