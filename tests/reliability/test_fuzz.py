@@ -48,7 +48,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, seed, settings
+from hypothesis import HealthCheck, assume, example, given, seed, settings
 from hypothesis import strategies as st
 
 from bench.campaign import CampaignError, campaign_from_dict, load_campaign
@@ -153,6 +153,32 @@ _segment = st.one_of(
 )
 
 
+def _crc32_mpeg2(data: bytes) -> int:
+    """CRC-32/MPEG-2 bit by bit (poly 0x04C11DB7, init 0xFFFFFFFF, not reflected, no xor-out)."""
+    crc = 0xFFFFFFFF
+    for byte in data:
+        crc ^= byte << 24
+        for _ in range(8):
+            crc = (((crc << 1) ^ 0x04C11DB7) if crc & 0x80000000 else (crc << 1)) & 0xFFFFFFFF
+    return crc
+
+
+def _reference_scan(data: bytes) -> list[int]:
+    """Offsets of the frames a byte-stream reader can find, from the frame spec alone: at each
+    offset, a header, reserved status bits 3 and 7 clear and a good CRC make a frame (skip it
+    whole); anything else moves one byte on."""
+    offsets, i = [], 0
+    while i + FRAME_SIZE <= len(data):
+        frame = data[i:i + FRAME_SIZE]
+        if (frame[:4] == HEADER and not frame[28] & 0x88
+                and _crc32_mpeg2(frame[:36]) == int.from_bytes(frame[36:], "big")):
+            offsets.append(i)
+            i += FRAME_SIZE
+        else:
+            i += 1
+    return offsets
+
+
 def _split(data: bytes, cuts: list[int]) -> list[bytes]:
     points = sorted({c % (len(data) + 1) for c in cuts} | {0, len(data)})
     return [data[a:b] for a, b in zip(points, points[1:])]
@@ -171,14 +197,18 @@ def _feed_all(decoder: FrameDecoder, chunks: list[bytes]) -> list[np.ndarray]:
 @fuzz_settings(300)
 @given(segments=st.lists(_segment, min_size=1, max_size=40), cuts=st.lists(st.integers(0, 1 << 16), max_size=12),
        seed_=st.integers(0, 2**31))
+# found by the 10^5-case run: frame 6's last CRC byte is 0xFE, so cut at 39 it is completed by the next header
+@example(segments=[("good",)] * 6 + [("cut", 39), ("good",), ("good",), ("good",)], cuts=[], seed_=2**31)
+@example(segments=[("good",)] * 6 + [("cut", 39), ("flip", [8]), ("good",), ("good",)], cuts=[], seed_=2**31)
 def test_imu_decoder_recovers_every_intact_frame_and_counts_the_rest(segments, cuts, seed_):
-    frames = iter(_frames(len(segments) + 1, seed_))
+    sent = _frames(len(segments) + 1, seed_)
+    frames = iter(sent)
     parts, intact, damaged = [], [], 0
     for seg in segments:
         frame = next(frames)
         if seg[0] == "good":
+            intact.append((sum(map(len, parts)), frame))
             parts.append(frame)
-            intact.append(frame)
             continue
         if seg[0] == "flip":
             bad = _flip_bits(frame, seg[1])
@@ -199,15 +229,27 @@ def test_imu_decoder_recovers_every_intact_frame_and_counts_the_rest(segments, c
     # every byte is accounted for: in a good frame, discarded, or kept as a possible frame start
     assert c.frames * FRAME_SIZE + c.discarded_bytes + decoder.pending_bytes == len(data)
     assert c.frames == len(got)
-    # no corrupt sample reaches nav, and no intact frame is lost (a CRC-32 catches every <= 3-bit flip)
-    expected = np.frombuffer(b"".join(intact), np.uint8).reshape(-1, FRAME_SIZE)
-    assert len(got) == len(intact), (c, len(got), len(intact))
-    if len(intact):
+    # The decoder finds exactly the frames the spec says are in the stream. Those are the intact ones,
+    # plus a rare one the damage cannot hide: a frame cut short whose lost tail happens to equal the
+    # bytes that follow it on the wire (e.g. a last CRC byte 0xFE before the next header) is whole
+    # again, byte for byte, and the frame it borrowed from then lacks its start.
+    offsets = _reference_scan(data)
+    found = [data[i:i + FRAME_SIZE] for i in offsets]
+    assert len(got) == len(found), (c, len(got), len(found))
+    # no corrupt sample reaches nav: every frame found is one that was sent (a CRC-32 catches every
+    # <= 3-bit flip) ...
+    assert set(found) <= set(sent)
+    # ... and no intact frame is lost unless an earlier whole frame covers its first bytes
+    covered = [(i, i + FRAME_SIZE) for i in offsets]
+    for start, frame in intact:
+        assert start in offsets or any(a < start < b for a, b in covered), start
+    if found:
+        expected = np.frombuffer(b"".join(found), np.uint8).reshape(-1, FRAME_SIZE)
         want = expected.view(">f4")[:, 1:4].astype(np.float32)
         assert np.array_equal(got["dtheta_rad"].astype(np.float32), want)
         assert np.array_equal(got["sequence"], expected[:, 29])
     if damaged:
-        assert c.discarded_bytes + decoder.pending_bytes == damaged
+        assert c.discarded_bytes + decoder.pending_bytes == len(data) - FRAME_SIZE * len(found)
         assert c.resyncs >= 1 or decoder.pending_bytes == damaged
 
 
