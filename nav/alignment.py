@@ -25,10 +25,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from nav import earth, strapdown
-from nav.rotation import body_euler, dcm_to_quat, euler_from_body_to_nav, quat_mul, quat_to_dcm, rotvec_quat
+from nav.rotation import body_euler, dcm_to_quat, euler_from_body_to_nav, quat_to_dcm, rotvec_quat
 
 
 def coarse_alignment(dtheta_b_sum: np.ndarray, dv_b_sum: np.ndarray) -> np.ndarray:
@@ -86,7 +87,11 @@ class FineAlignmentConfig:
 
 
 class FineAlignment:
-    """Zero-velocity Kalman filter over the strapdown state (nav.strapdown layout)."""
+    """Zero-velocity Kalman filter over the strapdown state (nav.strapdown layout).
+
+    The filter arithmetic lives in the compiled kernels below so that a whole
+    block of KF intervals runs in one call; these methods are one step each.
+    """
 
     N = 10
 
@@ -98,48 +103,143 @@ class FineAlignment:
                       cfg.gyro_bias_sigma_radps, cfg.gyro_bias_sigma_radps, cfg.gyro_bias_sigma_radps,
                       cfg.accel_bias_sigma_mps2, cfg.accel_bias_sigma_mps2])
         self.P = np.diag(s**2)
-        self.H = np.zeros((2, self.N))
-        self.H[0, 3] = self.H[1, 4] = 1.0
-        self.R = np.eye(2) * cfg.velocity_sigma_mps**2
+        self.arw_var = cfg.arw_radpsqrts**2  # per second of interval
+        self.vrw_var = cfg.vrw_mpspsqrts**2
+        self.velocity_var = cfg.velocity_sigma_mps**2
         self.elapsed_s = 0.0
 
     def propagate(self, state: np.ndarray, f_n: np.ndarray, interval_s: float) -> None:
-        lat = state[strapdown.LAT]
-        C = quat_to_dcm(state[strapdown.Q0 : strapdown.Q0 + 4])  # C_s_n
-        w_ie = earth.OMEGA_IE * np.array([0.0, math.cos(lat), math.sin(lat)])
-        F = np.zeros((self.N, self.N))
-        F[0:3, 0:3] = -_skew(w_ie)
-        F[0:3, 5:8] = -C
-        F[3:5, 0:3] = _skew(f_n)[0:2, :]  # f^n x phi
-        F[3:5, 8:10] = C[0:2, 0:2]
-        cor = _skew(2.0 * w_ie)
-        F[3:5, 3:5] = -cor[0:2, 0:2]
-        Phi = np.eye(self.N) + F * interval_s + 0.5 * (F @ F) * interval_s**2
-        Q = np.zeros(self.N)
-        Q[0:3] = self.cfg.arw_radpsqrts**2 * interval_s
-        Q[3:5] = self.cfg.vrw_mpspsqrts**2 * interval_s
-        self.x = Phi @ self.x
-        self.P = Phi @ self.P @ Phi.T + np.diag(Q)
+        _kf_propagate(self.x, self.P, state, np.asarray(f_n, dtype=float), interval_s, self.arw_var, self.vrw_var)
         self.elapsed_s += interval_s
 
     def update_zero_velocity(self, state: np.ndarray) -> None:
-        z = np.array([state[strapdown.V0], state[strapdown.V0 + 1]]) - self.x[3:5]
-        S = self.H @ self.P @ self.H.T + self.R
-        K = self.P @ self.H.T @ np.linalg.inv(S)
-        self.x = self.x + K @ z
-        I_KH = np.eye(self.N) - K @ self.H
-        self.P = I_KH @ self.P @ I_KH.T + K @ self.R @ K.T  # Joseph form: stays symmetric positive
-        self._feed_back(state)
+        _kf_update_zero_velocity(self.x, self.P, state, self.velocity_var)
 
-    def _feed_back(self, state: np.ndarray) -> None:
-        """true = (I + [phi x]) nav: rotate the nav attitude by +phi in n; subtract dv; reset both."""
-        phi = self.x[0:3]
-        qw, qx, qy, qz = rotvec_quat(phi[0], phi[1], phi[2])
-        q = state[strapdown.Q0 : strapdown.Q0 + 4]
-        state[strapdown.Q0 : strapdown.Q0 + 4] = quat_mul(np.array([qw, qx, qy, qz]), q)
-        state[strapdown.V0] -= self.x[3]
-        state[strapdown.V0 + 1] -= self.x[4]
-        self.x[0:5] = 0.0
+
+@nb.njit(cache=True, fastmath=False)
+def _kf_propagate(x, P, state, f_n, interval_s, arw_var, vrw_var):
+    """x <- Phi x, P <- Phi P Phi^T + Q, Phi = I + F T + (F T)^2 / 2 of the error model above."""
+    n = x.shape[0]
+    C = quat_to_dcm(state[strapdown.Q0 : strapdown.Q0 + 4])  # C_s_n
+    lat = state[strapdown.LAT]
+    wn, wu = earth.OMEGA_IE * math.cos(lat), earth.OMEGA_IE * math.sin(lat)  # omega_ie^n = [0, wn, wu]
+    F = np.zeros((n, n))
+    # phi' = -omega_ie x phi - C eps
+    F[0, 1], F[0, 2] = wu, -wn
+    F[1, 0] = -wu
+    F[2, 0] = wn
+    for i in range(3):
+        for j in range(3):
+            F[i, 5 + j] = -C[i, j]
+    # dv' = f^n x phi + C nabla - 2 omega_ie x dv (horizontal rows)
+    F[3, 1], F[3, 2] = -f_n[2], f_n[1]
+    F[4, 0], F[4, 2] = f_n[2], -f_n[0]
+    F[3, 8], F[3, 9], F[4, 8], F[4, 9] = C[0, 0], C[0, 1], C[1, 0], C[1, 1]
+    F[3, 4] = 2.0 * wu
+    F[4, 3] = -2.0 * wu
+    T2 = interval_s * interval_s
+    Phi = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            ff = 0.0
+            for k in range(n):
+                ff += F[i, k] * F[k, j]
+            Phi[i, j] = (1.0 if i == j else 0.0) + F[i, j] * interval_s + 0.5 * ff * T2
+    x_new = np.empty(n)
+    for i in range(n):
+        acc = 0.0
+        for k in range(n):
+            acc += Phi[i, k] * x[k]
+        x_new[i] = acc
+    x[:] = x_new
+    PhiP = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += Phi[i, k] * P[k, j]
+            PhiP[i, j] = acc
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += PhiP[i, k] * Phi[j, k]
+            P[i, j] = acc
+    for i in range(3):
+        P[i, i] += arw_var * interval_s
+    for i in range(3, 5):
+        P[i, i] += vrw_var * interval_s
+
+
+@nb.njit(cache=True, fastmath=False)
+def _kf_update_zero_velocity(x, P, state, velocity_var):
+    """Zero-velocity update (H picks dv_E, dv_N), Joseph form, then closed-loop feedback of phi and dv."""
+    n = x.shape[0]
+    z0 = state[strapdown.V0] - x[3]
+    z1 = state[strapdown.V0 + 1] - x[4]
+    # S = H P H^T + R, 2 x 2, and its inverse
+    s00, s01 = P[3, 3] + velocity_var, P[3, 4]
+    s10, s11 = P[4, 3], P[4, 4] + velocity_var
+    det = s00 * s11 - s01 * s10
+    i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
+    K = np.empty((n, 2))  # P H^T S^-1
+    for i in range(n):
+        K[i, 0] = P[i, 3] * i00 + P[i, 4] * i10
+        K[i, 1] = P[i, 3] * i01 + P[i, 4] * i11
+    for i in range(n):
+        x[i] += K[i, 0] * z0 + K[i, 1] * z1
+    # P <- (I - K H) P (I - K H)^T + K R K^T ; (I - K H) differs from I in columns 3 and 4 only
+    A = np.empty((n, n))  # (I - K H) P
+    for i in range(n):
+        for j in range(n):
+            A[i, j] = P[i, j] - K[i, 0] * P[3, j] - K[i, 1] * P[4, j]
+    for i in range(n):
+        for j in range(n):
+            P[i, j] = (A[i, j] - A[i, 3] * K[j, 0] - A[i, 4] * K[j, 1]
+                       + velocity_var * (K[i, 0] * K[j, 0] + K[i, 1] * K[j, 1]))
+    # feedback: true = (I + [phi x]) nav -> rotate the nav attitude by +phi in n; subtract dv; reset both
+    bw, bx, by, bz = rotvec_quat(x[0], x[1], x[2])
+    qw, qx, qy, qz = state[strapdown.Q0], state[strapdown.Q0 + 1], state[strapdown.Q0 + 2], state[strapdown.Q0 + 3]
+    state[strapdown.Q0] = bw * qw - bx * qx - by * qy - bz * qz
+    state[strapdown.Q0 + 1] = bw * qx + bx * qw + by * qz - bz * qy
+    state[strapdown.Q0 + 2] = bw * qy - bx * qz + by * qw + bz * qx
+    state[strapdown.Q0 + 3] = bw * qz + bx * qy - by * qx + bz * qw
+    state[strapdown.V0] -= x[3]
+    state[strapdown.V0 + 1] -= x[4]
+    for i in range(5):
+        x[i] = 0.0
+
+
+@nb.njit(cache=True, fastmath=False)
+def _fine_alignment_block(state, dtheta, dv, dt, n_kf, lat, lon, x, P, arw_var, vrw_var, velocity_var, out):
+    """Consecutive KF intervals of ``n_kf`` samples over the block (the last one may be shorter).
+
+    Per interval: the mean specific force in n at its start, the strapdown over it, propagate,
+    zero-velocity update; the position is held (moored). Returns the summed interval lengths.
+    """
+    n = dtheta.shape[0]
+    f_n = np.empty(3)
+    elapsed = 0.0
+    k0 = 0
+    while k0 < n:
+        k1 = min(n, k0 + n_kf)
+        interval = (k1 - k0) * dt
+        C = quat_to_dcm(state[strapdown.Q0 : strapdown.Q0 + 4])
+        fx, fy, fz = 0.0, 0.0, 0.0
+        for k in range(k0, k1):
+            fx += dv[k, 0]
+            fy += dv[k, 1]
+            fz += dv[k, 2]
+        fx, fy, fz = fx / interval, fy / interval, fz / interval
+        for i in range(3):
+            f_n[i] = C[i, 0] * fx + C[i, 1] * fy + C[i, 2] * fz
+        strapdown.strapdown_block(state, dtheta[k0:k1], dv[k0:k1], dt, 0.0, 1 << 62, 0, out)
+        _kf_propagate(x, P, state, f_n, interval, arw_var, vrw_var)
+        _kf_update_zero_velocity(x, P, state, velocity_var)
+        state[strapdown.LAT], state[strapdown.LON] = lat, lon
+        elapsed += interval
+        k0 = k1
+    return elapsed
 
 
 def _skew(v):
@@ -206,18 +306,25 @@ class Aligner:
                 if self.count == self.n_coarse:
                     self._start_fine(table_angle_rad[used - 1])
                 continue
-            # fine: one KF interval at a time (a partial one waits for the next block)
-            need = self.n_kf - (0 if self._pending is None else len(self._pending[0]))
-            k = min(n - used, need, self.n_total - self.count)
-            chunk_th, chunk_dv = dtheta[used : used + k], dv[used : used + k]
+            # fine: whole KF intervals straight from the block in one compiled call; a partial
+            # interval at the block's end waits for the next block (the alignment's last may be short)
             if self._pending is not None:
-                chunk_th = np.vstack([self._pending[0], chunk_th])
-                chunk_dv = np.vstack([self._pending[1], chunk_dv])
+                need = self.n_kf - len(self._pending[0])
+                k = min(n - used, need, self.n_total - self.count)
+                chunk_th = np.vstack([self._pending[0], dtheta[used : used + k]])
+                chunk_dv = np.vstack([self._pending[1], dv[used : used + k]])
+            else:
+                k = min(n - used, self.n_total - self.count)
+                if self.count + k < self.n_total:
+                    k -= k % self.n_kf
+                if k == 0:
+                    k = n - used  # less than one interval left in this block
+                chunk_th, chunk_dv = dtheta[used : used + k], dv[used : used + k]
             used += k
             self.count += k
             self._last_angle = table_angle_rad[used - 1]
             if len(chunk_th) < self.n_kf and self.count < self.n_total:
-                self._pending = (chunk_th, chunk_dv)
+                self._pending = (chunk_th.copy(), chunk_dv.copy())
                 continue
             self._pending = None
             self._fine_step(chunk_th, chunk_dv)
@@ -233,14 +340,11 @@ class Aligner:
         self.state = strapdown.new_state(dcm_to_quat(C_s_n), (0.0, 0.0, 0.0), self.lat, self.lon, self.h)
 
     def _fine_step(self, dtheta: np.ndarray, dv: np.ndarray) -> None:
-        interval = len(dtheta) * self.dt
-        C = quat_to_dcm(self.state[strapdown.Q0 : strapdown.Q0 + 4])
-        f_n = C @ (dv.sum(axis=0) / interval)
-        strapdown.strapdown_block(self.state, dtheta, dv, self.dt, 0.0, 1 << 62, 0, self._out)
-        self.kf.propagate(self.state, f_n, interval)
-        self.kf.update_zero_velocity(self.state)
-        # position does not move while moored: hold it (zero-velocity alignment)
-        self.state[strapdown.LAT], self.state[strapdown.LON] = self.lat, self.lon
+        """KF intervals of n_kf samples over these increments (the last may be shorter)."""
+        kf = self.kf
+        kf.elapsed_s += _fine_alignment_block(self.state, np.ascontiguousarray(dtheta), np.ascontiguousarray(dv),
+                                              self.dt, self.n_kf, self.lat, self.lon, kf.x, kf.P, kf.arw_var,
+                                              kf.vrw_var, kf.velocity_var, self._out)
 
     def _finish(self) -> None:
         roll, pitch, heading = body_euler(self.state[strapdown.Q0 : strapdown.Q0 + 4], self._last_angle)
