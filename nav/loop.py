@@ -25,6 +25,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
+import numba as nb
 import numpy as np
 
 from drivers.interfaces import GpsFix, ImuBlock, NavSolution, NavStatus, TableStatus
@@ -80,46 +81,137 @@ class NavStats:
 
 
 class _TableTrack:
-    """Recent table statuses; the angle at any sample time, by interpolation or short extrapolation."""
+    """Recent table statuses; the angle at any sample time, by interpolation or short extrapolation.
+
+    The statuses live in one preallocated buffer (rows: time, unwrapped angle, rate); the window
+    ``[start, end)`` holds the last ``keep`` statuses before the newest batch plus that batch.
+    """
 
     def __init__(self, gap_s: float, extrapolate_s: float, keep: int = 1024):
-        self.t = np.zeros(0)
-        self.angle = np.zeros(0)  # unwrapped
-        self.rate = np.zeros(0)
         self.keep = keep
         self.gap_s, self.extrapolate_s = gap_s, extrapolate_s
+        self._buf = np.empty((3, 4 * keep))
+        self._start = self._end = 0
+
+    @property
+    def t(self) -> np.ndarray:
+        return self._buf[0, self._start : self._end]
+
+    @property
+    def angle(self) -> np.ndarray:
+        return self._buf[1, self._start : self._end]
 
     def add(self, statuses: list[TableStatus]) -> None:
         if not statuses:
             return
-        t = np.array([s.time_s for s in statuses])
-        a = np.array([s.angle_rad for s in statuses])
-        r = np.array([s.rate_rad_s for s in statuses])
-        if len(self.t) and t[0] <= self.t[-1]:  # a driver delivers in order; drop stale or repeated ones
-            keep = t > self.t[-1]
-            t, a, r = t[keep], a[keep], r[keep]
-            if not len(t):
-                return
-        prev = self.angle[-1] if len(self.angle) else a[0]
-        a = prev + np.cumsum((np.diff(np.concatenate([[prev], a])) + math.pi) % (2.0 * math.pi) - math.pi)
-        self.t = np.concatenate([self.t[-self.keep:], t])
-        self.angle = np.concatenate([self.angle[-self.keep:], a])
-        self.rate = np.concatenate([self.rate[-self.keep:], r])
+        m = len(statuses)
+        # rows time, angle, rate; one flat fromiter is the cheapest way from objects to an array
+        new = np.fromiter([s.time_s for s in statuses] + [s.angle_rad for s in statuses]
+                          + [s.rate_rad_s for s in statuses], dtype=float, count=3 * m).reshape(3, m)
+        if self.keep + m > self._buf.shape[1]:  # a batch larger than the spare room: grow once
+            grown = np.empty((3, 2 * (self.keep + m)))
+            count = self._end - self._start
+            grown[:, :count] = self._buf[:, self._start : self._end]
+            self._buf, self._start, self._end = grown, 0, count
+        self._start, self._end = _table_append(self._buf, self._start, self._end, self.keep, new)
 
     def angles_at(self, t: np.ndarray) -> tuple[np.ndarray, int, int]:
         """Angle at each time; counts of samples in a status gap (extrapolated) and stale."""
-        if not len(self.t):
-            return np.zeros_like(t), 0, len(t)
-        ts, an = self.t, self.angle
-        angle = np.interp(t, ts, an)
-        ahead = t > ts[-1]
-        extrapolated = stale = 0
-        if ahead.any():
-            lead = t[ahead] - ts[-1]
-            angle[ahead] = an[-1] + self.rate[-1] * np.minimum(lead, self.extrapolate_s)
-            stale = int(np.count_nonzero(lead > self.extrapolate_s))
-            extrapolated = int(np.count_nonzero(lead > self.gap_s)) - stale
+        angle = np.empty(len(t))
+        extrapolated, stale = _table_angles(t, self._buf, self._start, self._end, self.gap_s, self.extrapolate_s,
+                                            angle)
         return angle, extrapolated, stale
+
+
+@nb.njit(cache=True, fastmath=False)
+def _table_append(buf, start, end, keep, new):
+    """Append statuses (``new``: rows time, angle 0..2pi, rate) to the window; returns the new (start, end).
+
+    A driver delivers in order: statuses not newer than the last one are dropped. Angles are
+    unwrapped against the previous status (each step taken within +-pi).
+    """
+    m = new.shape[1]
+    last_t = buf[0, end - 1] if end > start else 0.0
+    drop_old = end > start and new[0, 0] <= last_t
+    kept = 0
+    for i in range(m):
+        if not drop_old or new[0, i] > last_t:
+            kept += 1
+    if kept == 0:
+        return start, end
+    start = max(start, end - keep)
+    if end + kept > buf.shape[1]:  # slide the window to the front
+        count = end - start
+        for r in range(3):
+            for i in range(count):
+                buf[r, i] = buf[r, start + i]
+        start, end = 0, count
+    prev = buf[1, end - 1] if end > start else -1.0
+    first = True
+    raw_prev = 0.0
+    acc = 0.0
+    j = end
+    for i in range(m):
+        if drop_old and not new[0, i] > last_t:
+            continue
+        a = new[1, i]
+        if first:
+            if end == start:
+                prev = a
+            raw_prev = prev
+            first = False
+        acc += (a - raw_prev + math.pi) % (2.0 * math.pi) - math.pi
+        raw_prev = a
+        buf[0, j], buf[1, j], buf[2, j] = new[0, i], prev + acc, new[2, i]
+        j += 1
+    return start, j
+
+
+@nb.njit(cache=True, fastmath=False)
+def _table_angles(t, buf, start, end, gap_s, extrapolate_s, angle):
+    """Table angle at each time into ``angle``: linear interpolation between statuses (np.interp's
+    arithmetic), past the last one extrapolation with its rate for at most ``extrapolate_s``.
+    Returns (samples extrapolated beyond ``gap_s`` but not stale, stale samples)."""
+    n = t.shape[0]
+    if end == start:
+        angle[:] = 0.0
+        return 0, n
+    ts, an = buf[0], buf[1]
+    last_t, last_a, last_rate = ts[end - 1], an[end - 1], buf[2, end - 1]
+    beyond_gap = stale = 0
+    for i in range(n):
+        x = t[i]
+        if x != x:
+            angle[i] = x
+        elif x > last_t:
+            lead = x - last_t
+            angle[i] = last_a + last_rate * min(lead, extrapolate_s)
+            if lead > extrapolate_s:
+                stale += 1
+            if lead > gap_s:
+                beyond_gap += 1
+        elif x < ts[start]:
+            angle[i] = an[start]
+        else:
+            lo, hi = start, end  # last j with ts[j] <= x
+            while lo < hi:
+                mid = (lo + hi) >> 1
+                if x >= ts[mid]:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            j = lo - 1
+            if j == end - 1 or ts[j] == x:
+                angle[i] = an[j]
+            else:
+                slope = (an[j + 1] - an[j]) / (ts[j + 1] - ts[j])
+                a = slope * (x - ts[j]) + an[j]
+                if a != a:
+                    a = slope * (x - ts[j + 1]) + an[j + 1]
+                    if a != a and an[j] == an[j + 1]:
+                        a = an[j]
+                angle[i] = a
+    return beyond_gap - stale, stale
 
 
 class NavLoop:
@@ -148,6 +240,9 @@ class NavLoop:
         self._last_dv = np.zeros(3)
         self._phase = 0
         self._out = np.empty((64, strapdown.OUT_COLUMNS))
+        self._rows = np.empty((64, _SOL_COLUMNS))
+        self._no_reference = np.zeros(9)
+        self._status_cache: dict = {}
         self.nav_start_time_s: float | None = None
 
     # -------------------------------------------------------------- wiring
@@ -235,9 +330,9 @@ class NavLoop:
         dtheta = np.asarray(block.dtheta_rad, dtype=float)
         dv = np.asarray(block.dv_mps, dtype=float)
         prev = self._last_time
-        steps = np.diff(t, prepend=t[0] - self.dt if prev is None else prev)
-        missing = np.rint(steps / self.dt).astype(np.int64) - 1
-        if np.any(missing > 0):
+        if _has_gap(t, math.nan if prev is None else prev, self.dt):
+            steps = np.diff(t, prepend=t[0] - self.dt if prev is None else prev)
+            missing = np.rint(steps / self.dt).astype(np.int64) - 1
             fill_t, fill_th, fill_dv = [], [], []
             last_th, last_dv = self._last_dtheta, self._last_dv
             start = 0
@@ -274,67 +369,125 @@ class NavLoop:
         need = n // self.out_every + 2
         if self._out.shape[0] < need:
             self._out = np.empty((need, strapdown.OUT_COLUMNS))
-        phase0 = self._phase
-        rows, self._phase = strapdown.strapdown_block(self.state, dtheta, dv, self.dt, 0.0, self.out_every,
-                                                      self._phase, self._out)
-        if rows == 0:
-            return []
-        # the kernel counts samples; map its rows back to the samples (and device times) they belong to
-        idx = (self.out_every - phase0 - 1) + self.out_every * np.arange(rows)
-        out = self._out[:rows]
-        ts, th = t[idx], angle[idx]
-        roll, pitch, heading = _body_euler_rows(out[:, strapdown.OUT_QW : strapdown.OUT_QZ + 1], th)
-        lat, lon = out[:, strapdown.OUT_LAT], out[:, strapdown.OUT_LON]
-        err_n, err_e, gps_missing = self._gps_errors(ts, lat, lon)
-        status = NavStatus.NAVIGATING | table_flags
-        if self.invalid:
-            status |= NavStatus.INVALID
-        h = float(self.state[strapdown.H_REF])
-        with_gps, without_gps = status, status | NavStatus.GPS_MISSING
-        flags = [without_gps if missing else with_gps for missing in gps_missing]
-        cols = (ts, lat, lon, out[:, strapdown.OUT_VE], out[:, strapdown.OUT_VN], roll, pitch, heading, err_n, err_e,
-                np.mod(th, 2.0 * math.pi))
-        return [NavSolution(t_, la, lo, h, (ve, vn, 0.0), ro, pi, he, en, ee, fl, an)
-                for t_, la, lo, ve, vn, ro, pi, he, en, ee, an, fl in zip(*(c.tolist() for c in cols), flags)]
-
-    def _gps_errors(self, ts: np.ndarray, lat: np.ndarray, lon: np.ndarray):
-        """North/east error of each row against the GPS reference, and which rows have none."""
+            self._rows = np.empty((need, _SOL_COLUMNS))
         fix = self._gps
         if fix is None or self._gps_offset_s is None:
-            age = np.full(len(ts), math.inf)
+            ref = self._no_reference
         else:
-            age = ts - (fix.time_s + self._gps_offset_s)
-        ok = np.abs(age) <= self.cfg.gps_max_age_s
-        if not ok[-1] and not self._gps_missing:
+            r_m, r_n = earth.radii(fix.lat_rad)
+            ve, vn = (v if math.isfinite(v) else 0.0 for v in fix.vel_enu_mps[:2])
+            ref = np.array([1.0, fix.time_s + self._gps_offset_s, fix.lat_rad, fix.lon_rad, ve, vn, r_m,
+                            r_n * math.cos(fix.lat_rad), self.cfg.gps_max_age_s])
+        rows, self._phase = _navigate_block(self.state, t, dtheta, dv, angle, self.dt, self.out_every, self._phase,
+                                            self._out, self._rows, ref)
+        if rows == 0:
+            return []
+        cols = self._rows[:rows].T.tolist()
+        ok_last = cols[_SOL_GPS_OK][-1] != 0.0
+        if not ok_last and not self._gps_missing:
             self._gps_missing = True
-            self._event(float(ts[-1]), "gps_missing", "GPS reference missing")
-        elif ok[-1] and self._gps_missing:
+            self._event(cols[_SOL_T][-1], "gps_missing", "GPS reference missing")
+        elif ok_last and self._gps_missing:
             self._gps_missing = False
-            self._event(float(ts[-1]), "gps_back", "GPS reference back")
-        missing = ~ok
-        if not ok.any():
-            nan = np.full(len(ts), math.nan)
-            return nan, nan, missing
-        # the fix moved on by its velocity to each solution time
-        r_m, r_n = earth.radii(fix.lat_rad)
-        ve, vn = (v if math.isfinite(v) else 0.0 for v in fix.vel_enu_mps[:2])
-        ref_lat = fix.lat_rad + vn * age / r_m
-        ref_lon = fix.lon_rad + ve * age / (r_n * math.cos(fix.lat_rad))
-        north, east = earth.position_error_ne_m(lat, lon, ref_lat, ref_lon)
-        return np.where(ok, north, math.nan), np.where(ok, east, math.nan), missing
+            self._event(cols[_SOL_T][-1], "gps_back", "GPS reference back")
+        with_gps, without_gps = self._statuses(table_flags)
+        flags = [with_gps if ok else without_gps for ok in cols[_SOL_GPS_OK]]
+        h = float(self.state[strapdown.H_REF])
+        return [NavSolution(t_, la, lo, h, (ve, vn, 0.0), ro, pi, he, en, ee, fl, an)
+                for t_, la, lo, ve, vn, ro, pi, he, en, ee, an, fl in zip(*cols[:_SOL_GPS_OK], flags)]
+
+    def _statuses(self, table_flags: NavStatus) -> tuple[NavStatus, NavStatus]:
+        """Status of a solution with and without the GPS reference (cached: enum arithmetic is slow)."""
+        key = (int(table_flags), self.invalid)
+        pair = self._status_cache.get(key)
+        if pair is None:
+            status = NavStatus.NAVIGATING | table_flags
+            if self.invalid:
+                status |= NavStatus.INVALID
+            pair = self._status_cache[key] = (status, status | NavStatus.GPS_MISSING)
+        return pair
 
 
-def _body_euler_rows(q: np.ndarray, table_angle: np.ndarray):
-    """Vectorised nav.rotation.body_euler: C_b_n = C_s_n Rz(theta)^T -> roll, pitch, heading."""
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    c, s = np.cos(table_angle), np.sin(table_angle)
+# rows of _navigate_block: one per solution
+_SOL_T, _SOL_LAT, _SOL_LON, _SOL_VE, _SOL_VN, _SOL_ROLL, _SOL_PITCH, _SOL_HEADING, _SOL_ERR_N, _SOL_ERR_E, \
+    _SOL_TABLE_ANGLE, _SOL_GPS_OK = range(12)
+_SOL_COLUMNS = 12
+# the GPS reference of _navigate_block: [has fix, fix time on IMU time, lat, lon, v_E, v_N, R_M, R_N cos(lat), max age]
+_REF_HAS, _REF_T, _REF_LAT, _REF_LON, _REF_VE, _REF_VN, _REF_RM, _REF_RN_COS, _REF_MAX_AGE = range(9)
+
+
+@nb.njit(cache=True, fastmath=False)
+def _has_gap(t, prev_t, dt):
+    """Whether any step between samples (from ``prev_t``, NaN at the start) is more than one interval."""
+    prev = t[0] - dt if prev_t != prev_t else prev_t
+    for i in range(t.shape[0]):
+        r = np.rint((t[i] - prev) / dt)
+        if r > 1.0 and r < 9.2e18:  # as int64(rint(step / dt)) - 1 > 0 (NaN/inf do not count)
+            return True
+        prev = t[i]
+    return False
+
+
+@nb.njit(cache=True, fastmath=False)
+def _navigate_block(state, t, dtheta, dv, angle, dt, out_every, phase, out, rows_out, ref):
+    """Strapdown over the block, then one solution row per output sample: time, position, velocity,
+    ship attitude, error against the GPS reference, table angle. Returns (rows, new phase)."""
+    phase0 = phase
+    rows, phase = strapdown.strapdown_block(state, dtheta, dv, dt, 0.0, out_every, phase, out)
+    two_pi = 2.0 * math.pi
+    for r in range(rows):
+        # the kernel counts samples; map its rows back to the samples (and device times) they belong to
+        k = (out_every - phase0 - 1) + out_every * r
+        ts, th = t[k], angle[k]
+        lat, lon = out[r, strapdown.OUT_LAT], out[r, strapdown.OUT_LON]
+        rows_out[r, _SOL_T], rows_out[r, _SOL_LAT], rows_out[r, _SOL_LON] = ts, lat, lon
+        rows_out[r, _SOL_VE], rows_out[r, _SOL_VN] = out[r, strapdown.OUT_VE], out[r, strapdown.OUT_VN]
+        roll, pitch, heading = _body_euler(out[r, strapdown.OUT_QW], out[r, strapdown.OUT_QX],
+                                           out[r, strapdown.OUT_QY], out[r, strapdown.OUT_QZ], th)
+        rows_out[r, _SOL_ROLL], rows_out[r, _SOL_PITCH], rows_out[r, _SOL_HEADING] = roll, pitch, heading
+        rows_out[r, _SOL_TABLE_ANGLE] = th % two_pi
+        age = ts - ref[_REF_T] if ref[_REF_HAS] != 0.0 else math.inf
+        if abs(age) <= ref[_REF_MAX_AGE]:
+            # the fix moved on by its velocity to the solution time
+            ref_lat = ref[_REF_LAT] + ref[_REF_VN] * age / ref[_REF_RM]
+            ref_lon = ref[_REF_LON] + ref[_REF_VE] * age / ref[_REF_RN_COS]
+            # nav.earth.position_error_ne_m: small-difference form on the radii of the reference
+            sl = math.sin(ref_lat)
+            w2 = 1.0 - earth.E2 * (sl * sl)
+            rows_out[r, _SOL_ERR_N] = (lat - ref_lat) * (earth.A * (1.0 - earth.E2) / (w2 * math.sqrt(w2)))
+            dlon = (lon - ref_lon + math.pi) % two_pi - math.pi
+            rows_out[r, _SOL_ERR_E] = dlon * (earth.A / math.sqrt(w2)) * math.cos(ref_lat)
+            rows_out[r, _SOL_GPS_OK] = 1.0
+        else:
+            rows_out[r, _SOL_ERR_N] = rows_out[r, _SOL_ERR_E] = math.nan
+            rows_out[r, _SOL_GPS_OK] = 0.0
+    return rows, phase
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _body_euler(w, x, y, z, table_angle):
+    """nav.rotation.body_euler from a quaternion: C_b_n = C_s_n Rz(theta)^T -> roll, pitch, heading."""
+    c, s = math.cos(table_angle), math.sin(table_angle)
     # columns 0 and 1 of C_s_n, and row 2; C_b_n = C_s_n Rz(-theta) mixes columns 0 and 1 only
     c00, c10, c20 = w * w + x * x - y * y - z * z, 2 * (x * y + w * z), 2 * (x * z - w * y)
     c01, c11, c21 = 2 * (x * y - w * z), w * w - x * x + y * y - z * z, 2 * (y * z + w * x)
     c22 = w * w - x * x - y * y + z * z
     b01, b11, b21 = s * c00 + c * c01, s * c10 + c * c11, s * c20 + c * c21
     b20 = c * c20 - s * c21
-    pitch = np.arcsin(np.clip(b21, -1.0, 1.0))
-    roll = np.arctan2(-b20, c22)
-    heading = np.mod(np.arctan2(b01, b11), 2.0 * math.pi)
+    pitch = math.asin(min(max(b21, -1.0), 1.0))
+    roll = math.atan2(-b20, c22)
+    heading = math.atan2(b01, b11) % (2.0 * math.pi)
     return roll, pitch, heading
+
+
+@nb.njit(cache=True, fastmath=False)
+def _body_euler_rows_kernel(q, table_angle, out):
+    for i in range(q.shape[0]):
+        out[0, i], out[1, i], out[2, i] = _body_euler(q[i, 0], q[i, 1], q[i, 2], q[i, 3], table_angle[i])
+
+
+def _body_euler_rows(q: np.ndarray, table_angle: np.ndarray):
+    """Roll, pitch, heading arrays of rows of quaternions (s->n) and table angles."""
+    out = np.empty((3, len(table_angle)))
+    _body_euler_rows_kernel(np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(table_angle, dtype=float), out)
+    return out[0], out[1], out[2]
