@@ -89,8 +89,8 @@ class FineAlignmentConfig:
 class FineAlignment:
     """Zero-velocity Kalman filter over the strapdown state (nav.strapdown layout).
 
-    The filter arithmetic lives in the compiled kernels below so that a whole
-    block of KF intervals runs in one call; these methods are one step each.
+    The filter arithmetic is in compiled kernels (10x10 numpy products cost more in
+    call overhead than in arithmetic); these methods are one step each.
     """
 
     N = 10
@@ -211,35 +211,23 @@ def _kf_update_zero_velocity(x, P, state, velocity_var):
 
 
 @nb.njit(cache=True, fastmath=False)
-def _fine_alignment_block(state, dtheta, dv, dt, n_kf, lat, lon, x, P, arw_var, vrw_var, velocity_var, out):
-    """Consecutive KF intervals of ``n_kf`` samples over the block (the last one may be shorter).
-
-    Per interval: the mean specific force in n at its start, the strapdown over it, propagate,
-    zero-velocity update; the position is held (moored). Returns the summed interval lengths.
-    """
-    n = dtheta.shape[0]
+def _kf_interval(x, P, state, q_start, dv, interval_s, arw_var, vrw_var, velocity_var, lat, lon):
+    """The KF work of one interval after its strapdown: propagate with the mean specific force in n
+    (resolved with the attitude ``q_start`` at the interval's start), zero-velocity update, and the
+    position held (moored)."""
+    fx, fy, fz = 0.0, 0.0, 0.0
+    for k in range(dv.shape[0]):
+        fx += dv[k, 0]
+        fy += dv[k, 1]
+        fz += dv[k, 2]
+    fx, fy, fz = fx / interval_s, fy / interval_s, fz / interval_s
+    C = quat_to_dcm(q_start)
     f_n = np.empty(3)
-    elapsed = 0.0
-    k0 = 0
-    while k0 < n:
-        k1 = min(n, k0 + n_kf)
-        interval = (k1 - k0) * dt
-        C = quat_to_dcm(state[strapdown.Q0 : strapdown.Q0 + 4])
-        fx, fy, fz = 0.0, 0.0, 0.0
-        for k in range(k0, k1):
-            fx += dv[k, 0]
-            fy += dv[k, 1]
-            fz += dv[k, 2]
-        fx, fy, fz = fx / interval, fy / interval, fz / interval
-        for i in range(3):
-            f_n[i] = C[i, 0] * fx + C[i, 1] * fy + C[i, 2] * fz
-        strapdown.strapdown_block(state, dtheta[k0:k1], dv[k0:k1], dt, 0.0, 1 << 62, 0, out)
-        _kf_propagate(x, P, state, f_n, interval, arw_var, vrw_var)
-        _kf_update_zero_velocity(x, P, state, velocity_var)
-        state[strapdown.LAT], state[strapdown.LON] = lat, lon
-        elapsed += interval
-        k0 = k1
-    return elapsed
+    for i in range(3):
+        f_n[i] = C[i, 0] * fx + C[i, 1] * fy + C[i, 2] * fz
+    _kf_propagate(x, P, state, f_n, interval_s, arw_var, vrw_var)
+    _kf_update_zero_velocity(x, P, state, velocity_var)
+    state[strapdown.LAT], state[strapdown.LON] = lat, lon
 
 
 def _skew(v):
@@ -306,7 +294,7 @@ class Aligner:
                 if self.count == self.n_coarse:
                     self._start_fine(table_angle_rad[used - 1])
                 continue
-            # fine: whole KF intervals straight from the block in one compiled call; a partial
+            # fine: whole KF intervals straight from the block; a partial
             # interval at the block's end waits for the next block (the alignment's last may be short)
             if self._pending is not None:
                 need = self.n_kf - len(self._pending[0])
@@ -340,11 +328,20 @@ class Aligner:
         self.state = strapdown.new_state(dcm_to_quat(C_s_n), (0.0, 0.0, 0.0), self.lat, self.lon, self.h)
 
     def _fine_step(self, dtheta: np.ndarray, dv: np.ndarray) -> None:
-        """KF intervals of n_kf samples over these increments (the last may be shorter)."""
-        kf = self.kf
-        kf.elapsed_s += _fine_alignment_block(self.state, np.ascontiguousarray(dtheta), np.ascontiguousarray(dv),
-                                              self.dt, self.n_kf, self.lat, self.lon, kf.x, kf.P, kf.arw_var,
-                                              kf.vrw_var, kf.velocity_var, self._out)
+        """KF intervals of n_kf samples over these increments (the last may be shorter).
+
+        The strapdown is called from here, not from inside the KF kernel: numba's cache does not
+        notice edits to a compiled function in another file, so a kernel calling it could run a stale copy.
+        """
+        kf, state, q = self.kf, self.state, self.state[strapdown.Q0 : strapdown.Q0 + 4]
+        for k0 in range(0, len(dtheta), self.n_kf):
+            th, v = dtheta[k0 : k0 + self.n_kf], dv[k0 : k0 + self.n_kf]
+            interval = len(th) * self.dt
+            q_start = q.copy()
+            strapdown.strapdown_block(state, th, v, self.dt, 0.0, 1 << 62, 0, self._out)
+            _kf_interval(kf.x, kf.P, state, q_start, v, interval, kf.arw_var, kf.vrw_var, kf.velocity_var,
+                         self.lat, self.lon)
+            kf.elapsed_s += interval
 
     def _finish(self) -> None:
         roll, pitch, heading = body_euler(self.state[strapdown.Q0 : strapdown.Q0 + 4], self._last_angle)

@@ -378,10 +378,13 @@ class NavLoop:
             ve, vn = (v if math.isfinite(v) else 0.0 for v in fix.vel_enu_mps[:2])
             ref = np.array([1.0, fix.time_s + self._gps_offset_s, fix.lat_rad, fix.lon_rad, ve, vn, r_m,
                             r_n * math.cos(fix.lat_rad), self.cfg.gps_max_age_s])
-        rows, self._phase = _navigate_block(self.state, t, dtheta, dv, angle, self.dt, self.out_every, self._phase,
-                                            self._out, self._rows, ref)
+        phase0 = self._phase
+        rows, self._phase = strapdown.strapdown_block(self.state, dtheta, dv, self.dt, 0.0, self.out_every,
+                                                      self._phase, self._out)
         if rows == 0:
             return []
+        # (a separate call, not from inside a kernel: numba's cache would not see edits to the strapdown)
+        _solution_rows(t, angle, self._out, rows, phase0, self.out_every, ref, self._rows)
         cols = self._rows[:rows].T.tolist()
         ok_last = cols[_SOL_GPS_OK][-1] != 0.0
         if not ok_last and not self._gps_missing:
@@ -408,11 +411,11 @@ class NavLoop:
         return pair
 
 
-# rows of _navigate_block: one per solution
+# columns of _solution_rows: one row per solution
 _SOL_T, _SOL_LAT, _SOL_LON, _SOL_VE, _SOL_VN, _SOL_ROLL, _SOL_PITCH, _SOL_HEADING, _SOL_ERR_N, _SOL_ERR_E, \
     _SOL_TABLE_ANGLE, _SOL_GPS_OK = range(12)
 _SOL_COLUMNS = 12
-# the GPS reference of _navigate_block: [has fix, fix time on IMU time, lat, lon, v_E, v_N, R_M, R_N cos(lat), max age]
+# the GPS reference of _solution_rows: [has fix, fix time on IMU time, lat, lon, v_E, v_N, R_M, R_N cos(lat), max age]
 _REF_HAS, _REF_T, _REF_LAT, _REF_LON, _REF_VE, _REF_VN, _REF_RM, _REF_RN_COS, _REF_MAX_AGE = range(9)
 
 
@@ -429,11 +432,9 @@ def _has_gap(t, prev_t, dt):
 
 
 @nb.njit(cache=True, fastmath=False)
-def _navigate_block(state, t, dtheta, dv, angle, dt, out_every, phase, out, rows_out, ref):
-    """Strapdown over the block, then one solution row per output sample: time, position, velocity,
-    ship attitude, error against the GPS reference, table angle. Returns (rows, new phase)."""
-    phase0 = phase
-    rows, phase = strapdown.strapdown_block(state, dtheta, dv, dt, 0.0, out_every, phase, out)
+def _solution_rows(t, angle, out, rows, phase0, out_every, ref, rows_out):
+    """One solution row per strapdown output row: time, position, velocity, ship attitude, error against
+    the GPS reference, table angle. ``phase0``: the strapdown's output phase before the block."""
     two_pi = 2.0 * math.pi
     for r in range(rows):
         # the kernel counts samples; map its rows back to the samples (and device times) they belong to
@@ -461,7 +462,6 @@ def _navigate_block(state, t, dtheta, dv, angle, dt, out_every, phase, out, rows
         else:
             rows_out[r, _SOL_ERR_N] = rows_out[r, _SOL_ERR_E] = math.nan
             rows_out[r, _SOL_GPS_OK] = 0.0
-    return rows, phase
 
 
 @nb.njit(cache=True, fastmath=False, inline="always")

@@ -161,3 +161,69 @@ def test_vectorised_body_attitude_matches_the_matrix_product():
         r, p, h = _body_euler_rows(dcm_to_quat(C_s_n)[None, :], np.array([theta]))
         assert (r[0], p[0], h[0]) == pytest.approx(euler_from_body_to_nav(C_b_n), abs=1e-12)
         assert (r[0], p[0], h[0]) == pytest.approx((roll, pitch, heading % (2 * math.pi)), abs=1e-12)
+
+
+def _reblocked(blocks, block_samples):
+    """The same samples in blocks of ``block_samples``; each table status and fix is handed over with the
+    first block that reaches its time, as a driver polled after every block would deliver it."""
+    samples = np.concatenate([b.imu.samples for b in blocks])
+    table = [s for b in blocks for s in b.table]
+    fixes = [f for b in blocks for f in b.gps]
+    i_tab = i_gps = 0
+    for k in range(0, len(samples), block_samples):
+        imu = samples[k:k + block_samples]
+        t_end = imu["device_time_s"][-1] + 1e-9
+        i0 = i_tab
+        while i_tab < len(table) and table[i_tab].time_s <= t_end:
+            i_tab += 1
+        j0 = i_gps
+        while i_gps < len(fixes) and fixes[i_gps].time_s <= t_end:
+            i_gps += 1
+        yield table[i0:i_tab], ImuBlock(imu), fixes[j0:i_gps]
+
+
+@pytest.mark.parametrize("align_s", [0.0, 60.0])
+def test_block_size_does_not_change_the_solution(align_s):
+    """Issue 4: a loop that falls behind processes larger blocks, and that must not change the navigation.
+
+    Why it should not: the strapdown is a per-sample recursion whose whole memory (attitude, velocity,
+    position, the previous increments of the coning/sculling terms, the output phase) is in the state
+    carried from block to block, with no per-block step such as a renormalisation; the fine-alignment KF
+    runs on fixed 20-sample intervals, a partial one waiting for the next block. What blocking may move:
+    the table angle at a sample whose status has not arrived yet is extrapolated with the status rate
+    (error <= alpha tau^2 / 2 = 1.5e-7 rad for tau = 5 ms at 0.7 deg/s^2), and the unwrapped table angle
+    is accumulated per batch of statuses (rounding ~1e-13 rad); GPS_MISSING depends on when fixes arrive.
+    """
+    cfg = sim_cfg("harbin-fog", hours=0.05, heading_deg=30.0, seed=5)
+    blocks = list(MemoryFeed(cfg, block_s=25.0))
+    runs = {}
+    for n in (1, 200, 5000):
+        loop = NavLoop(NavLoopConfig(LAT, LON, imu_rate_hz=200.0, align_s=align_s, coarse_align_s=20.0))
+        if not align_s:
+            loop.start_from(MemoryFeed(cfg).true_state(), 0.0)
+        sols = []
+        loop.subscribe(sols.extend)
+        for table, imu, fixes in _reblocked(blocks, n):
+            loop.on_table(table)
+            loop.on_imu(imu)
+            loop.on_gps(fixes)
+        assert loop.stats.blocks == -(-len(np.concatenate([b.imu.samples for b in blocks])) // n)
+        runs[n] = (loop, sols)
+    _, ref = runs[5000]
+    assert len(ref) == (180.0 - align_s) * 10
+    for n in (1, 200):
+        loop, sols = runs[n]
+        assert [s.time_s for s in sols] == [s.time_s for s in ref]
+        assert [s.status & ~NavStatus.GPS_MISSING for s in sols] == [s.status & ~NavStatus.GPS_MISSING for s in ref]
+        pos = np.array([(s.lat_rad, s.lon_rad) for s in sols]) - np.array([(s.lat_rad, s.lon_rad) for s in ref])
+        vel = np.array([s.vel_enu_mps for s in sols]) - np.array([s.vel_enu_mps for s in ref])
+        att = np.array([(s.roll_rad, s.pitch_rad, s.heading_rad, s.table_angle_rad) for s in sols]) \
+            - np.array([(s.roll_rad, s.pitch_rad, s.heading_rad, s.table_angle_rad) for s in ref])
+        assert np.max(np.abs(att)) < 1e-6
+        if align_s:
+            # the alignment sees the (possibly extrapolated) table angles: agreement to their error
+            assert abs(loop.alignment.heading_rad - runs[5000][0].alignment.heading_rad) < 1e-6
+            assert np.max(np.abs(vel)) < 1e-6 and np.max(np.abs(pos)) * earth.A < 1e-3
+        else:
+            # the s-frame navigation does not use the table angle at all: bit for bit
+            assert not np.any(pos) and not np.any(vel)
