@@ -230,10 +230,6 @@ def _kf_interval(x, P, state, q_start, dv, interval_s, arw_var, vrw_var, velocit
     state[strapdown.LAT], state[strapdown.LON] = lat, lon
 
 
-def _skew(v):
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
 def _rotate_z(x: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Rows of x (N, 3) rotated by Rz(angle): s-frame vectors into b (C_s_b = Rz(theta))."""
     c, s = np.cos(angle), np.sin(angle)
