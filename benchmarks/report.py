@@ -158,8 +158,10 @@ def bench_nav_loop(opts, log):
     d = _data(res)
     sec = "Navigation loop"
     rows = [] if not d else [
-        Row(sec, "from memory, navigate (1 h at 200 Hz)", [x["navigate"]["samples_per_s"] for x in d], "samples/s", 1_000_000),
-        Row(sec, "from memory, align + navigate", [x["align+navigate"]["samples_per_s"] for x in d], "samples/s", 1_000_000),
+        Row(sec, f"from memory, {name} ({clock})", [x[key][field] for x in d], "samples/s", 1_000_000,
+            note="insensitive to other load on the machine" if clock == "CPU time" else "")
+        for key, name in (("navigate", "navigate (1 h at 200 Hz)"), ("align+navigate", "align + navigate"))
+        for field, clock in (("samples_per_s", "wall clock"), ("samples_per_cpu_s", "CPU time"))
     ]
     return rows, [r["error"] for r in res if "error" in r]
 
