@@ -191,7 +191,7 @@ def run(duration_s: float, warmup_s: float, imu_rate_hz: float, gps_rate_hz: flo
                 "gps_unparsed": gps.counters.unparsed - base["gps_unparsed"],
                 "table_status_gaps": int((status_dt > 2.5 / TABLE_STATUS_HZ).sum()) if status_dt.size else 0,
                 "table_bad_frames": tt_delta["bad_dlc"] + tt_delta["decode_errors"] + tt_delta["out_of_range"]
-                                    + tt_delta["bus_errors"],
+                                    + tt_delta["bus_errors"] + tt_delta["garbled_frames"],
             }
             table.stop()
             result = {

@@ -206,6 +206,7 @@ class DriverCounters:
     decode_errors: int = 0
     out_of_range: int = 0  # decodable but impossible (angle >= 360°, unknown mode): skipped
     bus_errors: int = 0
+    garbled_frames: int = 0  # the interface could not parse what the adapter sent (e.g. a line cut by an overrun)
     send_errors: int = 0
     commands: int = 0
     retries: int = 0
@@ -398,6 +399,11 @@ class Turntable920E:
             except can.CanError:
                 self.counters.bus_errors += 1
                 return
+            except (ValueError, IndexError):
+                # python-can's serial interfaces (slcan) parse the adapter's text without checking it:
+                # a line cut short by a serial overrun raises here. The line is consumed; go on.
+                self.counters.garbled_frames += 1
+                continue
             if msg is None:
                 return
             for callback in self.on_frame:

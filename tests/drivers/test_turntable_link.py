@@ -458,6 +458,31 @@ def test_slcan_adapter_answers_lawicel_commands():
         bus.shutdown()
 
 
+def test_a_garbled_slcan_line_is_counted_and_the_next_frame_still_arrives():
+    """A serial overrun can cut an slcan line; python-can's slcan parser then raises on the
+    mangled text. The driver counts it and keeps draining (bad input is counted, not fatal)."""
+    from drivers.turntable_920e.driver import load_dbc
+
+    link = open_pty()
+    driver = Turntable920E(interface="slcan", channel=link.slave_path, bitrate=1_000_000, sleep_after_open=0)
+    try:
+        status = load_dbc().get_message_by_name("TT_Status")
+        data = status.encode({"Angle_deg": 12.5, "Rate_dps": 0.0, "TimeStamp_ms": 100.0})
+        good = f"t{status.frame_id:03X}8{data.hex().upper()}\r".encode()
+        # a line cut by an overrun and run into the next one, then a whole frame
+        link.write(good[:7] + good + good)
+        deadline = time.monotonic() + 5.0
+        statuses = []
+        while len(statuses) < 1 and time.monotonic() < deadline:
+            statuses += driver.poll()
+            time.sleep(0.01)
+        assert driver.counters.garbled_frames == 1
+        assert len(statuses) == 1 and math.degrees(statuses[0].angle_rad) == pytest.approx(12.5, abs=1e-4)
+    finally:
+        driver.close()
+        link.close()
+
+
 def test_slcan_on_pty_from_another_process(tmp_path):
     """The emulator as an slcan adapter in a separate process; the driver uses
     python-can's own slcan interface on the pty path, on the wall clock."""
