@@ -212,6 +212,44 @@ class LogColumns:
 
 
 @dataclass(frozen=True)
+class LogBatch:
+    """The messages of one topic in one chunk (``RunLogReader.read_chunks``).
+
+    Flat schemas (IMU blocks, batches): ``columns`` holds each wanted repeated field
+    concatenated over the messages, message k owning ``rows[k]`` rows of it (from
+    ``row_start[k]``), and each scalar field one value per message. Other schemas:
+    ``messages`` holds the decoded protobuf messages. ``order``: each message's place in
+    file order within the pass, comparable across topics (to interleave, e.g. hold the
+    latest GPS fix for the nav rows after it)."""
+
+    topic: str
+    log_time_ns: np.ndarray
+    publish_time_ns: np.ndarray
+    order: np.ndarray
+    rows: np.ndarray | None = None
+    columns: dict[str, Any] = field(default_factory=dict)
+    messages: list = field(default_factory=list)
+    scalars: frozenset = frozenset()  # the columns holding one value per message
+
+    def __len__(self) -> int:
+        return len(self.order)
+
+    def __getitem__(self, name: str):
+        return self.columns[name]
+
+    @property
+    def row_start(self) -> np.ndarray:
+        return np.cumsum(self.rows) - self.rows
+
+    def message_columns(self, k: int) -> dict[str, Any]:
+        """Message ``k`` alone, as ``LogColumns.columns`` would hold it."""
+        start = int(self.row_start[k])
+        stop = start + int(self.rows[k])
+        return {name: (value[k] if name in self.scalars else value[start:stop])
+                for name, value in self.columns.items()}
+
+
+@dataclass(frozen=True)
 class LogAttachment:
     name: str
     media_type: str
@@ -233,6 +271,7 @@ class RecoveryReport:
     messages_by_topic: dict[str, int] = field(default_factory=dict)
     first_log_time_ns: int | None = None
     last_log_time_ns: int | None = None
+    malformed_messages: int = 0  # decoded by read_chunks: counted and skipped (bad protobuf, ragged columns)
 
     @property
     def time_span_s(self) -> float:
@@ -782,8 +821,8 @@ def _open_chunk(body: bytes) -> list:
     return _chunk_records(_record_from(Opcode.CHUNK, body))
 
 
-def _chunk_records(chunk: mcap_records.Chunk) -> list:
-    """Schema, Channel and Message records of a chunk, after its CRC checks out."""
+def _chunk_data(chunk: mcap_records.Chunk) -> bytes:
+    """The chunk's records area, decompressed, after its CRC checks out."""
     if chunk.compression == "zstd":
         data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
     elif chunk.compression == "":
@@ -792,6 +831,12 @@ def _chunk_records(chunk: mcap_records.Chunk) -> list:
         raise _Truncated(f"unsupported chunk compression {chunk.compression!r}")
     if len(data) != chunk.uncompressed_size or (chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc):
         raise _Truncated("chunk CRC mismatch")
+    return data
+
+
+def _chunk_records(chunk: mcap_records.Chunk) -> list:
+    """Schema, Channel and Message records of a chunk, after its CRC checks out."""
+    data = _chunk_data(chunk)
     out, offset, view = [], 0, memoryview(data)
     while offset < len(data):
         if offset + 9 > len(data):
@@ -819,6 +864,237 @@ class _RawMessage(NamedTuple):
     log_time: int
     publish_time: int
     data: memoryview
+
+
+class _ChunkResult(NamedTuple):
+    messages: int
+    by_topic: dict[str, int]
+    first_log_time_ns: int | None
+    last_log_time_ns: int | None
+    malformed: int
+    batches: list[LogBatch]
+
+
+_NO_MESSAGES = _ChunkResult(0, {}, None, None, 0, [])
+_MAX_FLAT_FIELD_NUMBER = 1024  # a layout is an array indexed by field number
+
+
+class _FlatPlan(NamedTuple):
+    """How ``log_kernels.decode_flat`` decodes one flat schema into numpy columns."""
+
+    kind: np.ndarray  # per field number: KIND_*
+    column: np.ndarray  # per field number: output column
+    width: np.ndarray  # per column: bytes per element (0: varint or bytes)
+    names: list[str]
+    dtypes: list  # per column: numpy dtype, or "string"/"bytes"
+    repeated: list[bool]
+
+
+def _flat_plan(layout: dict) -> _FlatPlan | None:
+    from bench import log_kernels as k
+
+    if layout and max(layout) > _MAX_FLAT_FIELD_NUMBER:
+        return None
+    size = max(layout, default=0) + 1
+    kind, column = np.zeros(size, np.int64), np.zeros(size, np.int64)
+    width, names, dtypes, repeated = [], [], [], []
+    for c, (number, (name, wire_kind, dtype, is_repeated)) in enumerate(sorted(layout.items())):
+        column[number] = c
+        names.append(name)
+        repeated.append(is_repeated)
+        if wire_kind == "fixed":
+            kind[number] = k.KIND_FIXED64 if dtype.itemsize == 8 else k.KIND_FIXED32
+            width.append(dtype.itemsize)
+            dtypes.append(dtype)
+        elif wire_kind == "varint":
+            kind[number] = k.KIND_VARINT
+            width.append(0)
+            dtypes.append(dtype)
+        else:
+            kind[number] = k.KIND_BYTES
+            width.append(0)
+            dtypes.append(wire_kind)
+    return _FlatPlan(kind, column, np.array(width, np.int64), names, dtypes, repeated)
+
+
+class _ChunkDecoder:
+    """One pass of ``RunLogReader.read_chunks``: the schemas and channels seen so far
+    and, per chunk, its wanted messages decoded into ``LogBatch``es. Runs on the
+    reader's worker thread, one chunk after the other in file order."""
+
+    def __init__(self, topics: Iterable[str], fields: Mapping[str, Iterable[str]] | None):
+        self.wanted = set(topics)
+        self.fields = dict(fields or {})
+        self.schemas: dict[int, mcap_records.Schema] = {}
+        self.channels: dict[int, mcap_records.Channel] = {}
+        self.plans: dict[int, tuple] = {}  # channel id -> ("flat", plan) | ("value", decode) | ("skip",)
+        self.decoder_factory = DecoderFactory()
+        self.records_seen = 0  # file-order position of the next record
+
+    def _register(self, record) -> None:
+        if isinstance(record, mcap_records.Schema):
+            self.schemas[record.id] = record
+        elif isinstance(record, mcap_records.Channel):
+            self.channels[record.id] = record
+            self.plans.pop(record.id, None)
+
+    def _plan(self, channel_id: int) -> tuple:
+        plan = self.plans.get(channel_id)
+        if plan is None:
+            channel = self.channels[channel_id]
+            schema = self.schemas.get(channel.schema_id)
+            plan = ("skip",)
+            if channel.topic in self.wanted:
+                layout = _wire_layout(schema, self.fields.get(channel.topic))
+                flat = _flat_plan(layout) if layout is not None else None
+                if flat is not None:
+                    plan = ("flat", flat)
+                else:
+                    decode = self.decoder_factory.decoder_for(channel.message_encoding, schema)
+                    plan = ("value", decode) if decode is not None else ("skip",)
+            self.plans[channel_id] = plan
+        return plan
+
+    def chunk(self, body: bytes) -> _ChunkResult:
+        data = _chunk_data(_record_from(Opcode.CHUNK, body))
+        return self._records(np.frombuffer(data, np.uint8))
+
+    def top_level(self, record) -> _ChunkResult:
+        """A record outside any chunk (schemas, channels; messages of an unchunked file)."""
+        self.records_seen += 1
+        if isinstance(record, mcap_records.Message):
+            if record.channel_id not in self.channels:
+                return _NO_MESSAGES
+            data = np.frombuffer(bytes(record.data), np.uint8)
+            topic = self.channels[record.channel_id].topic
+            batch = self._decode(record.channel_id, data, np.zeros(1, np.int64), np.array([len(data)], np.int64),
+                                 np.array([record.log_time], np.int64), np.array([record.publish_time], np.int64),
+                                 np.array([self.records_seen - 1], np.int64))
+            malformed = 1 if batch is not None and len(batch) == 0 else 0
+            return _ChunkResult(1, {topic: 1}, record.log_time, record.log_time, malformed,
+                                [batch] if batch is not None and len(batch) else [])
+        self._register(record)
+        return _NO_MESSAGES
+
+    def _records(self, data: np.ndarray) -> _ChunkResult:
+        from bench import log_kernels as k
+
+        status, opcode, start, end, channel_id, _, log_time, publish_time = k.walk_records(data)
+        if status != k.WALK_OK:
+            raise _Truncated(k.WALK_ERRORS[status])  # as the per-record walk: the chunk is not used
+        order = self.records_seen + np.arange(len(opcode), dtype=np.int64)
+        self.records_seen += len(opcode)
+        is_message = opcode == k.OPCODE_MESSAGE
+        # A message counts only after its channel (as the per-record walk): where a
+        # chunk defines a channel, its messages before that record are dropped.
+        known = set(self.channels)
+        defined_at: dict[int, int] = {}
+        for index in np.flatnonzero((opcode == k.OPCODE_SCHEMA) | (opcode == k.OPCODE_CHANNEL)).tolist():
+            record = _record_from(int(opcode[index]), bytes(data[start[index]:end[index]]))
+            self._register(record)
+            if isinstance(record, mcap_records.Channel) and record.id not in known:
+                defined_at.setdefault(record.id, index)
+        message_index = np.flatnonzero(is_message)
+        ids = channel_id[message_index]
+        valid = np.ones(len(message_index), bool)
+        present = np.unique(ids).tolist()
+        for cid in present:
+            if cid in known:
+                continue
+            if cid not in defined_at:
+                valid &= ids != cid
+            else:
+                valid &= ~((ids == cid) & (message_index < defined_at[cid]))
+        if not valid.all():
+            message_index, ids = message_index[valid], ids[valid]
+            present = np.unique(ids).tolist()
+        if len(message_index) == 0:
+            return _NO_MESSAGES
+        times = log_time[message_index]
+        by_topic: Counter[str] = Counter()
+        batches, malformed = [], 0
+        for cid in present:
+            of_channel = message_index[ids == cid] if len(present) > 1 else message_index
+            by_topic[self.channels[cid].topic] += len(of_channel)
+            batch = self._decode(cid, data, start[of_channel], end[of_channel], log_time[of_channel],
+                                 publish_time[of_channel], order[of_channel])
+            if batch is not None:
+                malformed += len(of_channel) - len(batch)
+                if len(batch):
+                    batches.append(batch)
+        return _ChunkResult(len(message_index), dict(by_topic), int(times.min()), int(times.max()), malformed,
+                            batches)
+
+    def _decode(self, cid, data, starts, ends, log_time, publish_time, order) -> LogBatch | None:
+        """The wanted messages of one channel; None when the topic is not wanted.
+        Messages that do not decode are left out (the caller counts them)."""
+        plan = self._plan(cid)
+        topic = self.channels[cid].topic
+        if plan[0] == "skip":
+            return None
+        if plan[0] == "value":
+            decode, messages, keep = plan[1], [], []
+            for k, (s, e) in enumerate(zip(starts.tolist(), ends.tolist())):
+                try:
+                    messages.append(decode(data[s:e].tobytes()))
+                    keep.append(k)
+                except Exception:  # protobuf's DecodeError and friends: counted, skipped
+                    continue
+            if len(keep) < len(starts):
+                log_time, publish_time, order = log_time[keep], publish_time[keep], order[keep]
+            return LogBatch(topic, log_time, publish_time, order, messages=messages)
+        return _decode_flat_batch(topic, plan[1], data, starts, ends, log_time, publish_time, order)
+
+
+def _decode_flat_batch(topic, plan: _FlatPlan, data, starts, ends, log_time, publish_time, order) -> LogBatch:
+    from bench import log_kernels as k
+
+    n_columns = len(plan.names)
+    result = k.decode_flat(data, starts, ends, plan.kind, plan.column, n_columns, plan.width)
+    if result[0] != k.DECODE_OK:
+        if len(starts) == 1:
+            return LogBatch(topic, log_time[:0], publish_time[:0], order[:0], np.zeros(0, np.int64))
+        # Decode message by message to leave out only the bad ones (rare: a corrupt log).
+        good = [m for m in range(len(starts))
+                if k.decode_flat(data, starts[m:m + 1], ends[m:m + 1], plan.kind, plan.column, n_columns,
+                                 plan.width)[0] == k.DECODE_OK]
+        if not good:
+            return LogBatch(topic, log_time[:0], publish_time[:0], order[:0], np.zeros(0, np.int64))
+        starts, ends, log_time, publish_time, order = (a[good] for a in (starts, ends, log_time, publish_time, order))
+        result = k.decode_flat(data, starts, ends, plan.kind, plan.column, n_columns, plan.width)
+    _, counts, fixed, fixed_base, varints, varint_base, bytes_start, bytes_length = result
+    repeated = [c for c in range(n_columns) if plan.repeated[c]]
+    rows = counts[:, repeated[0]] if repeated else np.zeros(len(starts), np.int64)
+    if repeated and not all(np.array_equal(counts[:, c], rows) for c in repeated[1:]):
+        # Ragged columns (not from our writer): the messages whose fields disagree are left out.
+        aligned = (counts[:, repeated] == rows[:, None]).all(axis=1)
+        good = np.flatnonzero(aligned)
+        if len(good) == 0:
+            return LogBatch(topic, log_time[:0], publish_time[:0], order[:0], np.zeros(0, np.int64))
+        starts, ends, log_time, publish_time, order = (a[good] for a in (starts, ends, log_time, publish_time, order))
+        return _decode_flat_batch(topic, plan, data, starts, ends, log_time, publish_time, order)
+    columns, scalars = {}, set()
+    for c, name in enumerate(plan.names):
+        dtype = plan.dtypes[c]
+        if isinstance(dtype, str):  # a bytes/string scalar
+            values = [b"" if s < 0 else data[s:s + n].tobytes() for s, n in zip(bytes_start[:, c].tolist(),
+                                                                                  bytes_length[:, c].tolist())]
+            columns[name] = [v.decode(errors="replace") for v in values] if dtype == "string" else values
+            scalars.add(name)
+            continue
+        if plan.width[c]:
+            values = fixed[fixed_base[c]:fixed_base[c + 1]].view(dtype)
+        else:
+            values = varints[varint_base[c]:varint_base[c + 1]].astype(dtype)
+        if not plan.repeated[c]:  # a scalar: the last value of each message, 0 when absent
+            present = counts[:, c] > 0
+            last = np.cumsum(counts[:, c]) - 1
+            scalar = np.zeros(len(starts), dtype)
+            scalar[present] = values[last[present]]
+            values = scalar
+            scalars.add(name)
+        columns[name] = values
+    return LogBatch(topic, log_time, publish_time, order, rows.astype(np.int64), columns, scalars=frozenset(scalars))
 
 
 class RunLogReader:
@@ -1046,6 +1322,76 @@ class RunLogReader:
                 message = kind[1](bytes(record.data))
                 yield LogValue(channel.topic, record.log_time, record.publish_time,
                                kind[2](message) if kind[2] else message)
+
+    def read_chunks(self, topics: Iterable[str], fields: Mapping[str, Iterable[str]] | None = None, *,
+                    readahead: int = 3) -> Iterator[list[LogBatch]]:
+        """One pass over several topics, a chunk at a time: per chunk, a ``LogBatch`` per
+        wanted topic in it (flat messages as concatenated numpy columns, the rest as
+        protobuf messages). The fast path of ``bench view`` and ``bench report``: each
+        chunk is decompressed, walked and decoded in whole-chunk kernels on a worker
+        thread, ``readahead`` chunks ahead of the consumer. ``fields`` as in ``read``.
+        Same recovery as every pass: stops at the first incomplete or corrupt record;
+        messages that do not decode are counted (``report.malformed_messages``) and skipped."""
+        report = self._new_report()
+        decoder = _ChunkDecoder(topics, fields)
+        by_topic: Counter[str] = Counter()
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-chunk")
+        pending: deque = deque()  # (offset, end, future | None), in file order
+
+        def resolve(item) -> _ChunkResult | None:
+            offset, end, future = item
+            result = _NO_MESSAGES
+            if future is not None:
+                try:
+                    result = future.result()
+                except _Truncated as exc:
+                    report.stop_reason = f"{exc} at byte {offset}"
+                    return None
+                except Exception as exc:  # a corrupt chunk: mcap/zstd raise struct/zstd errors
+                    report.stop_reason = f"corrupt record at byte {offset} ({type(exc).__name__})"
+                    return None
+            report.readable_bytes = end
+            if result.messages:
+                report.messages += result.messages
+                report.malformed_messages += result.malformed
+                by_topic.update(result.by_topic)
+                if report.first_log_time_ns is None or result.first_log_time_ns < report.first_log_time_ns:
+                    report.first_log_time_ns = result.first_log_time_ns
+                if report.last_log_time_ns is None or result.last_log_time_ns > report.last_log_time_ns:
+                    report.last_log_time_ns = result.last_log_time_ns
+            return result
+
+        try:
+            with open(self.path, "rb", buffering=1024 * 1024) as f:
+                for kind, offset, end, value in self._top_level(f, report, open_chunks=True):
+                    if kind == "stop":
+                        while pending:
+                            result = resolve(pending.popleft())
+                            if result is None:
+                                return
+                            if result.batches:
+                                yield result.batches
+                        report.stop_reason, complete = value
+                        if complete:
+                            report.readable_bytes, report.complete = report.file_bytes, True
+                        return
+                    if kind == "chunk":
+                        future = pool.submit(decoder.chunk, value)
+                    elif isinstance(value, (mcap_records.Schema, mcap_records.Channel, mcap_records.Message)):
+                        future = pool.submit(decoder.top_level, value)
+                    else:
+                        future = None
+                    pending.append((offset, end, future))
+                    while len(pending) > readahead:
+                        result = resolve(pending.popleft())
+                        if result is None:
+                            return
+                        if result.batches:
+                            yield result.batches
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+            report.messages_by_topic = dict(by_topic)
+            self.report = report
 
     def imu_blocks(self) -> Iterator[ImuBlock]:
         return (v.value for v in self.values([TOPIC_IMU_BLOCK]))
@@ -1310,7 +1656,7 @@ def _decode_columns(data, layout: dict) -> dict[str, Any]:
 
 __all__ = [
     "RunLogWriter", "RunLogReader", "RecoveryReport", "NotMcapError", "LogTimeError",
-    "LogMessage", "LogValue", "LogColumns", "LogAttachment", "LogEvent", "TableStateRecord", "CanFrameRecord",
+    "LogMessage", "LogValue", "LogColumns", "LogBatch", "LogAttachment", "LogEvent", "TableStateRecord", "CanFrameRecord",
     "SerialChunkRecord", "seconds_to_ns",
     "TOPIC_IMU_BLOCK", "TOPIC_TABLE_STATUS", "TOPIC_TABLE_STATE", "TOPIC_GPS_FIX", "TOPIC_NAV_SOLUTION",
     "TOPIC_EVENTS", "TOPIC_RAW_CAN", "TOPIC_RAW_SERIAL_PREFIX",

@@ -33,7 +33,6 @@ from bench.mcap_log import (
     TOPIC_GPS_FIX,
     TOPIC_NAV_SOLUTION,
     TOPIC_TABLE_STATUS,
-    LogColumns,
     RunLogReader,
 )
 
@@ -78,6 +77,33 @@ def _fix_velocity_en_mps(fix) -> tuple[float, float] | None:
     return fix.velocity.x, fix.velocity.y
 
 
+def gps_velocity_fixes(batches) -> tuple[np.ndarray, np.ndarray, list]:
+    """(file order, east/north velocity (n, 2), the LocationFix messages) of the valid GPS
+    fixes among ``batches`` (``LogBatch``es of /gps/fix, from ``RunLogReader.read_chunks``)."""
+    order, velocity, fixes = [], [], []
+    for batch in batches:
+        for position, fix in zip(batch.order.tolist(), batch.messages):
+            fix_velocity = _fix_velocity_en_mps(fix)
+            if fix_velocity is not None:
+                order.append(position)
+                velocity.append(fix_velocity)
+                fixes.append(fix)
+    return np.array(order, np.int64), np.array(velocity, np.float64).reshape(-1, 2), fixes
+
+
+def held_gps_velocity(nav, fix_order: np.ndarray, fix_velocity: np.ndarray,
+                      held_en_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order hold (GPS 1 Hz, nav 10 Hz): per row of the ``nav`` batch, the velocity of
+    the latest valid fix before its message in file order; ``held_en_mps`` (the last one
+    of the earlier chunks) before the first. Returns (east, north) per row."""
+    latest = np.searchsorted(fix_order, nav.order) - 1
+    per_message = np.broadcast_to(held_en_mps, (len(nav.order), 2))
+    if len(fix_order):
+        per_message = np.where((latest >= 0)[:, None], fix_velocity[np.maximum(latest, 0)], per_message)
+    per_row = np.repeat(per_message, nav.rows, axis=0)
+    return per_row[:, 0], per_row[:, 1]
+
+
 def _float_or_none(text) -> float | None:
     try:
         value = float(text)
@@ -99,22 +125,27 @@ def read_leg(path: Path, label: str, run_summary: dict | None = None) -> LegData
     need_table = rate_dps is None
     topics = [TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX] + ([TOPIC_TABLE_STATUS] if need_table else [])
     times, errors, vel_e, vel_n = [], [], [], []
-    gps_velocity_en_mps = (0.0, 0.0)  # zero-order hold: GPS 1 Hz, nav 10 Hz; 0 before the first fix
+    held_en_mps = np.zeros(2)  # 0 before the first fix
     table_rate_parts, table_time_parts = [], []
     fields = {TOPIC_NAV_SOLUTION: ["time_s", "position_error_horizontal_m", "vel_east_mps", "vel_north_mps"],
               TOPIC_TABLE_STATUS: ["time_s", "rate_rad_s"]}
-    for item in reader.read(topics, fields, convert=False):
-        if isinstance(item, LogColumns):
-            if item.topic == TOPIC_NAV_SOLUTION:
-                times.append(item["time_s"])
-                errors.append(item["position_error_horizontal_m"])
-                vel_e.append(item["vel_east_mps"] - gps_velocity_en_mps[0])
-                vel_n.append(item["vel_north_mps"] - gps_velocity_en_mps[1])
-            else:
-                table_time_parts.append(item["time_s"][::10])  # 10 Hz is plenty for rate and acceleration
-                table_rate_parts.append(item["rate_rad_s"][::10])
-        else:
-            gps_velocity_en_mps = _fix_velocity_en_mps(item.value) or gps_velocity_en_mps
+    for batches in reader.read_chunks(topics, fields):
+        fix_order, fix_velocity, _ = gps_velocity_fixes(b for b in batches if b.topic == TOPIC_GPS_FIX)
+        for batch in batches:
+            if batch.topic == TOPIC_NAV_SOLUTION:
+                gps_east, gps_north = held_gps_velocity(batch, fix_order, fix_velocity, held_en_mps)
+                times.append(batch["time_s"])
+                errors.append(batch["position_error_horizontal_m"])
+                vel_e.append(batch["vel_east_mps"] - gps_east)
+                vel_n.append(batch["vel_north_mps"] - gps_north)
+            elif batch.topic == TOPIC_TABLE_STATUS:
+                # 10 Hz is plenty for rate and acceleration: every 10th row of each message.
+                row_in_message = np.arange(int(batch.rows.sum())) - np.repeat(batch.row_start, batch.rows)
+                every_tenth = row_in_message % 10 == 0
+                table_time_parts.append(batch["time_s"][every_tenth])
+                table_rate_parts.append(batch["rate_rad_s"][every_tenth])
+        if len(fix_order):
+            held_en_mps = fix_velocity[-1]
     report = reader.report
     if need_table:
         rate_dps, accel_dps2, rate_source = _rate_from_table(table_time_parts, table_rate_parts)

@@ -1,7 +1,7 @@
 """`bench view LOG.mcap [LOG2.mcap …] [--save OUT.rrd] [--web] [--port N]`: run logs in Rerun.
 
-Each log is read in one streaming pass (``RunLogReader.read``: batches decode
-straight into numpy) and turned into a Rerun recording (rerun-sdk, pinned in
+Each log is read in one streaming pass (``RunLogReader.read_chunks``: a chunk's
+messages decode at once into numpy columns) and turned into a Rerun recording (rerun-sdk, pinned in
 pyproject.toml) with ``send_columns`` and a blueprint: table angle and rate,
 gyro and accelerometer outputs, nav velocity error east/north, horizontal
 position error in m and nmi (with tick marks every Schuler period, 84.4 min, and
@@ -44,12 +44,11 @@ from bench.mcap_log import (
     TOPIC_IMU_BLOCK,
     TOPIC_NAV_SOLUTION,
     TOPIC_TABLE_STATUS,
-    LogColumns,
     RecoveryReport,
     RunLogReader,
     _log_event_from,
 )
-from bench.report import _fix_velocity_en_mps
+from bench.report import gps_velocity_fixes, held_gps_velocity
 
 TIMELINE = "leg_time"  # a duration timeline: seconds since the leg's first message
 DEFAULT_MAX_POINTS = 2_000_000  # per recording, all legs and series together
@@ -109,37 +108,47 @@ class EnvelopeDecimator:
         if not self._buffered:
             return
         t = np.concatenate(self._buffer_t)
-        v = np.column_stack([np.concatenate([values[k] for values in self._buffer_v])
-                             for k in range(self.columns)]).astype(np.float64, copy=False)
+        # (columns, n): each column stays contiguous (a column_stack to (n, columns) cost
+        # as much as the reduction itself on a 72 h log).
+        v = np.stack([np.concatenate([values[k] for values in self._buffer_v]).astype(np.float64, copy=False)
+                      for k in range(self.columns)])
         self._buffer_t, self._buffer_v, self._buffered = [], [], 0
         if not np.isfinite(t).all():
             keep = np.isfinite(t)
-            t, v = t[keep], v[keep]
+            t, v = t[keep], v[:, keep]
         if len(t) == 0:
             return
         if self._origin_s is None:
             self._origin_s = float(t[0])
         self.samples += len(t)
         index = np.floor((t - self._origin_s) / self.width_s).astype(np.int64)
-        self._parts.append(self._reduce(index, t, v, v))
-        self._bucket_count += len(self._parts[-1][0])
+        part = self._reduce(index, t, v, v)
+        if len(part[0]) < len(index):
+            self.merged = True
+        self._parts.append(part)
+        self._bucket_count += len(part[0])
         if self._bucket_count > 2 * self.max_buckets:
             self._compact()
 
     @staticmethod
     def _reduce(index, first_t, low, high):
+        """Merge runs of equal bucket index: min of mins, max of maxes (a numba kernel:
+        one pass, all columns; ``low``/``high`` are (columns, n))."""
+        from bench.log_kernels import envelope
+
         if len(index) > 1 and (index[1:] < index[:-1]).any():  # out of order (rare): sort, ties stable
             order = np.argsort(index, kind="stable")
-            index, first_t, low, high = index[order], first_t[order], low[order], high[order]
-        starts = np.flatnonzero(np.concatenate(([True], index[1:] != index[:-1])))
-        if len(starts) == len(index):
-            return index, first_t, low, high  # one sample a bucket: nothing to merge
-        with np.errstate(invalid="ignore"):
-            return (index[starts], first_t[starts], np.fmin.reduceat(low, starts, axis=0),
-                    np.fmax.reduceat(high, starts, axis=0))
+            index, first_t, low, high = index[order], first_t[order], low[:, order], high[:, order]
+        return envelope(np.ascontiguousarray(index), np.ascontiguousarray(first_t), np.ascontiguousarray(low),
+                        np.ascontiguousarray(high))
 
     def _compact(self) -> None:
-        index, first_t, low, high = (np.concatenate(column) for column in zip(*self._parts))
+        if len(self._parts) == 1:
+            index, first_t, low, high = self._parts[0]
+        else:
+            index, first_t = np.concatenate([p[0] for p in self._parts]), np.concatenate([p[1] for p in self._parts])
+            low, high = np.concatenate([p[2] for p in self._parts], axis=1), np.concatenate(
+                [p[3] for p in self._parts], axis=1)
         merged = self._reduce(index, first_t, low, high)
         if len(merged[0]) < len(index):
             self.merged = True
@@ -159,7 +168,7 @@ class EnvelopeDecimator:
             return np.empty(0), empty, empty
         self._compact()
         _, first_t, low, high = self._parts[0]
-        return first_t, low, high
+        return first_t, low.T, high.T
 
 
 class TrackDecimator:
@@ -169,19 +178,22 @@ class TrackDecimator:
         self.max_points = max_points
         self.stride = 1
         self._phase = 0
+        self._count = 0  # points given to add
         self._lat: list[float] = []
         self._lon: list[float] = []
 
     def add(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> None:
+        """Keeps the points whose index since the first is a multiple of the stride, so the
+        result does not depend on how the points were split into calls."""
         n = len(lat_deg)
         take = slice((-self._phase) % self.stride, n, self.stride)
         self._lat.extend(np.asarray(lat_deg)[take].tolist())
         self._lon.extend(np.asarray(lon_deg)[take].tolist())
-        self._phase = (self._phase + n) % self.stride
-        if len(self._lat) > self.max_points:
+        self._count += n
+        while len(self._lat) > self.max_points:
             self._lat, self._lon = self._lat[::2], self._lon[::2]
             self.stride *= 2
-            self._phase = 0
+        self._phase = self._count % self.stride
 
     def add_point(self, lat_deg: float, lon_deg: float) -> None:
         self._phase = (self._phase + 1) % self.stride
@@ -241,54 +253,76 @@ def read_leg(path: str | os.PathLike, label: str, max_points: int) -> LegView:
     buckets = max(1, max_points // (2 * SERIES_SHOWN))
     leg = LegView(Path(path), label, {name: EnvelopeDecimator(buckets, len(paths)) for name, paths in GROUPS.items()})
     imu, table, nav = leg.groups["imu"], leg.groups["table"], leg.groups["nav"]
-    gps_velocity_en_mps = (0.0, 0.0)  # zero-order hold of the latest valid fix (GPS at 1 Hz, nav at 10 Hz)
-    imu_dt_s = None
+    held_en_mps = np.zeros(2)  # GPS velocity, zero-order hold (GPS at 1 Hz, nav at 10 Hz)
+    imu_dt_s = math.nan  # sample interval of the latest IMU block with two samples or more
     topics = [TOPIC_IMU_BLOCK, TOPIC_TABLE_STATUS, TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX, TOPIC_EVENTS]
-    for item in reader.read(topics, _FIELDS, convert=False):
-        t0_s = item.log_time_ns * 1e-9
-        if leg.start_s is None or t0_s < leg.start_s:
-            leg.start_s = t0_s
-        if isinstance(item, LogColumns):
-            columns = item.columns
-            t = columns["time_s"] if item.topic != TOPIC_IMU_BLOCK else columns["device_time_s"]
-            if len(t) == 0:
-                continue
-            if leg.end_s is None or t[-1] > leg.end_s:
-                leg.end_s = float(t[-1])
-            if item.topic == TOPIC_IMU_BLOCK:
-                if len(t) > 1:
-                    imu_dt_s = float(t[-1] - t[0]) / (len(t) - 1)
-                if not imu_dt_s:
-                    continue  # a lone first sample: its interval is not known yet
-                # Increments over one sample interval -> rates (gyro in °/h, accelerometer in m/s²).
-                gyro_scale, accel_scale = RAD_S_TO_DEG_H / imu_dt_s, 1.0 / imu_dt_s
-                imu.add(t, columns["dtheta_x_rad"] * gyro_scale, columns["dtheta_y_rad"] * gyro_scale,
-                        columns["dtheta_z_rad"] * gyro_scale, columns["dv_x_mps"] * accel_scale,
-                        columns["dv_y_mps"] * accel_scale, columns["dv_z_mps"] * accel_scale)
-            elif item.topic == TOPIC_TABLE_STATUS:
-                table.add(t, np.degrees(columns["angle_rad"]), np.degrees(columns["rate_rad_s"]))
-            else:  # nav solutions
-                nav.add(t, columns["vel_east_mps"] - gps_velocity_en_mps[0],
-                        columns["vel_north_mps"] - gps_velocity_en_mps[1], columns["position_error_horizontal_m"],
-                        np.degrees(columns["heading_rad"]) % 360.0)
-                leg.ins_track.add(np.degrees(columns["lat_rad"]), np.degrees(columns["lon_rad"]))
-        elif item.topic == TOPIC_GPS_FIX:
-            fix = item.value  # the LocationFix itself (degrees): cheaper than the GpsFix conversion
-            if leg.end_s is None or t0_s > leg.end_s:
-                leg.end_s = t0_s
-            velocity = _fix_velocity_en_mps(fix)
-            if velocity is not None:
-                gps_velocity_en_mps = velocity
-                leg.gps_track.add_point(fix.latitude, fix.longitude)
-        elif item.topic == TOPIC_EVENTS:
-            if len(leg.events) < MAX_EVENTS:
-                leg.events.append(_log_event_from(item.value))
-            else:
-                leg.events_dropped += 1
+    # A chunk at a time (~2 min of log): every series gets whole-chunk arrays.
+    for batches in reader.read_chunks(topics, _FIELDS):
+        fix_order, fix_velocity, valid_fixes = gps_velocity_fixes(b for b in batches if b.topic == TOPIC_GPS_FIX)
+        for batch in batches:
+            first_s = float(batch.log_time_ns.min()) * 1e-9
+            if leg.start_s is None or first_s < leg.start_s:
+                leg.start_s = first_s
+            if batch.rows is not None:
+                columns, rows = batch.columns, batch.rows
+                t = columns["time_s"] if batch.topic != TOPIC_IMU_BLOCK else columns["device_time_s"]
+                if len(t) == 0:
+                    continue
+                last_s = float(t[batch.row_start[rows > 0] + rows[rows > 0] - 1].max())  # each message's last row
+                if leg.end_s is None or last_s > leg.end_s:
+                    leg.end_s = last_s
+                if batch.topic == TOPIC_IMU_BLOCK:
+                    imu_dt_s, per_row_dt_s = _imu_intervals(t, batch.row_start, rows, imu_dt_s)
+                    known = np.isfinite(per_row_dt_s) & (per_row_dt_s != 0)  # a lone first sample: not yet
+                    if not known.all():
+                        t, per_row_dt_s = t[known], per_row_dt_s[known]
+                        columns = {name: columns[name][known] for name in _FIELDS[TOPIC_IMU_BLOCK]}
+                    # Increments over one sample interval -> rates (gyro in °/h, accelerometer in m/s²).
+                    gyro_scale, accel_scale = RAD_S_TO_DEG_H / per_row_dt_s, 1.0 / per_row_dt_s
+                    imu.add(t, columns["dtheta_x_rad"] * gyro_scale, columns["dtheta_y_rad"] * gyro_scale,
+                            columns["dtheta_z_rad"] * gyro_scale, columns["dv_x_mps"] * accel_scale,
+                            columns["dv_y_mps"] * accel_scale, columns["dv_z_mps"] * accel_scale)
+                elif batch.topic == TOPIC_TABLE_STATUS:
+                    table.add(t, np.degrees(columns["angle_rad"]), np.degrees(columns["rate_rad_s"]))
+                else:  # nav solutions
+                    gps_east, gps_north = held_gps_velocity(batch, fix_order, fix_velocity, held_en_mps)
+                    nav.add(t, columns["vel_east_mps"] - gps_east, columns["vel_north_mps"] - gps_north,
+                            columns["position_error_horizontal_m"], np.degrees(columns["heading_rad"]) % 360.0)
+                    leg.ins_track.add(np.degrees(columns["lat_rad"]), np.degrees(columns["lon_rad"]))
+            elif batch.topic == TOPIC_GPS_FIX:
+                last_s = float(batch.log_time_ns.max()) * 1e-9
+                if leg.end_s is None or last_s > leg.end_s:
+                    leg.end_s = last_s
+            elif batch.topic == TOPIC_EVENTS:
+                for message in batch.messages:
+                    if len(leg.events) < MAX_EVENTS:
+                        leg.events.append(_log_event_from(message))
+                    else:
+                        leg.events_dropped += 1
+        for fix in valid_fixes:  # the LocationFix itself (degrees)
+            leg.gps_track.add_point(fix.latitude, fix.longitude)
+        if len(fix_order):
+            held_en_mps = fix_velocity[-1]
     leg.report = reader.report
     if leg.end_s is None:
         leg.end_s = leg.start_s
     return leg
+
+
+def _imu_intervals(t: np.ndarray, row_start: np.ndarray, rows: np.ndarray,
+                   last_dt_s: float) -> tuple[float, np.ndarray]:
+    """Per row, its block's sample interval ((last - first time) / (samples - 1)); a block
+    of one sample keeps the interval of the block before (``last_dt_s``, NaN at first).
+    Returns (interval of the last block, per-row intervals)."""
+    per_block = np.full(len(rows), np.nan)
+    several = rows > 1
+    first, last = row_start[several], row_start[several] + rows[several] - 1
+    per_block[several] = (t[last] - t[first]) / (rows[several] - 1)
+    # Forward fill: a block without its own interval keeps the latest one before it.
+    known = np.flatnonzero(~np.isnan(per_block))
+    latest = np.searchsorted(known, np.arange(len(rows)), side="right") - 1
+    filled = np.where(latest >= 0, per_block[known[np.maximum(latest, 0)]] if len(known) else last_dt_s, last_dt_s)
+    return float(filled[-1]) if len(filled) else last_dt_s, np.repeat(filled, rows)
 
 
 # =========================================================================== recording

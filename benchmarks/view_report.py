@@ -4,18 +4,22 @@ Writes a synthetic leg through ``RunLogWriter`` (IMU blocks of 1 s at 200 Hz,
 table status and its CAN frames at 100 Hz, nav 10 Hz, GPS 1 Hz, an event per
 hour; raw serial off as on the virtual bench). Its horizontal position error is
 a known ramp + Schuler + Earth-rate oscillation, so the report's fit can be
-checked too. Then times each command in a fresh process and reads its peak
-memory (ru_maxrss of the child). Goals: view ≤ 60 s, report ≤ 30 s, ≤ 2 GB.
+checked too. Then times each command in a fresh process: wall time, CPU time
+(all threads: the reader decompresses and decodes on a second one) and peak
+memory of the child. Goals: view ≤ 60 s, report ≤ 30 s, ≤ 2 GB.
 
-    .venv/bin/python benchmarks/view_report.py [--hours 72] [--log PATH] [--keep] [--json]
+    .venv/bin/python benchmarks/view_report.py [--hours 72] [--log PATH] [--runs N] [--keep] [--json]
 
-``--log PATH`` reuses (or, if missing, writes and keeps) the log at PATH.
+``--log PATH`` reuses (or, if missing, writes and keeps) the log at PATH: writing
+the 72 h log takes ~4 min, so write it once while iterating. ``--runs N``: the
+median of N runs of each command.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
 import resource
 import subprocess
 import sys
@@ -121,16 +125,39 @@ def write_synthetic_leg(path, duration_s: float, *, imu_rate_hz: int = 200, tabl
 
 
 def _timed(command: list[str]) -> dict:
-    """Run ``command``; wall time and the child's peak resident memory."""
+    """Run ``command``; wall time, CPU time (user + system, all its threads) and peak
+    resident memory of the child. ru_maxrss of RUSAGE_CHILDREN is the max over all
+    children so far, so it is only known when this child set a new max; the child
+    reports its own (``_PEAK_RSS``) to be sure."""
     started = time.perf_counter()
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     done = subprocess.run(command, capture_output=True, text=True)
     wall_s = time.perf_counter() - started
-    peak_kib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # max over children so far
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(command)} failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
-    return {"wall_s": round(wall_s, 1), "peak_memory_bytes": peak_kib * 1024 if peak_kib > before else None,
-            "stdout": done.stdout.strip()}
+    cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    stdout, _, peak_kib = done.stdout.strip().rpartition(_PEAK_RSS)
+    return {"wall_s": round(wall_s, 1), "cpu_s": round(cpu_s, 1), "peak_memory_bytes": int(peak_kib) * 1024,
+            "stdout": stdout.strip()}
+
+
+_PEAK_RSS = "peak_rss_kib="
+# Run a bench command's main in this child and print its own peak RSS last.
+_CHILD = ("import resource, sys; from bench import {module}; code = {module}.main(sys.argv[1:]); "
+          "print('" + _PEAK_RSS + "' + str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)); sys.exit(code)")
+
+
+def _median_run(command: list[str], runs: int) -> dict:
+    """``runs`` runs of ``command``: the median wall and CPU time, the largest peak memory."""
+    results = [_timed(command) for _ in range(runs)]
+    out = dict(results[0])
+    for key in ("wall_s", "cpu_s"):
+        values = sorted(r[key] for r in results)
+        out[key] = values[len(values) // 2]
+        out[key + "_all"] = [r[key] for r in results]
+    out["peak_memory_bytes"] = max(r["peak_memory_bytes"] for r in results)
+    return out
 
 
 def main(argv=None) -> int:
@@ -138,6 +165,7 @@ def main(argv=None) -> int:
     parser.add_argument("--hours", type=float, default=72.0)
     parser.add_argument("--log", type=Path, help="reuse this log (written there if missing)")
     parser.add_argument("--keep", action="store_true", help="keep the temporary directory")
+    parser.add_argument("--runs", type=int, default=1, help="runs of each command (median reported)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="view_report_"))
@@ -150,13 +178,14 @@ def main(argv=None) -> int:
     results["log_bytes"] = log_path.stat().st_size
     python = sys.executable
     # Each in its own process, so ru_maxrss is that command's peak alone (view first: the larger).
-    view_cmd = [python, "-c", "import sys; from bench import view; sys.exit(view.main(sys.argv[1:]))",
-                str(log_path), "--save", str(tmp / "leg1.rrd")]
-    report_cmd = [python, "-c", "import sys; from bench import report; sys.exit(report.main(sys.argv[1:]))",
-                  str(log_path), "-o", str(tmp / "report")]
-    results["view"] = _timed(view_cmd)
+    # Each in its own process, so its peak memory is that command's alone.
+    view_cmd = [python, "-c", _CHILD.format(module="view"), str(log_path), "--save", str(tmp / "leg1.rrd")]
+    report_cmd = [python, "-c", _CHILD.format(module="report"), str(log_path), "-o", str(tmp / "report")]
+    started_load = os.getloadavg()
+    results["view"] = _median_run(view_cmd, args.runs)
     results["view"]["rrd_bytes"] = (tmp / "leg1.rrd").stat().st_size
-    results["report"] = _timed(report_cmd)
+    results["report"] = _median_run(report_cmd, args.runs)
+    results["load_average_start_end"] = [round(started_load[0], 2), round(os.getloadavg()[0], 2)]
     for name, goal_s in (("view", GOALS["view_s"]), ("report", GOALS["report_s"])):
         r = results[name]
         r["goal_s"] = goal_s
@@ -169,8 +198,9 @@ def main(argv=None) -> int:
         for name in ("view", "report"):
             r = results[name]
             memory = f"{r['peak_memory_bytes'] / 1e9:.2f} GB" if r["peak_memory_bytes"] else "n/a"
-            print(f"bench {name:6s}: {r['wall_s']:6.1f} s (goal {r['goal_s']:.0f} s), peak memory {memory} "
-                  f"(goal 2 GB) -> {'ok' if r['ok'] else 'OVER'}")
+            print(f"bench {name:6s}: {r['wall_s']:6.1f} s (goal {r['goal_s']:.0f} s; CPU {r['cpu_s']:.1f} s), "
+                  f"peak memory {memory} (goal 2 GB) -> {'ok' if r['ok'] else 'OVER'}")
+        print(f"load average (1 min) at start / end: {results['load_average_start_end']} on {os.cpu_count()} cores")
         print(results["view"]["stdout"])
         print(results["report"]["stdout"])
     if args.keep or args.log:

@@ -1,0 +1,244 @@
+"""Numba kernels of the log reader and viewer: the record walk of a decompressed MCAP
+chunk and the decoding of flat protobuf messages (packed repeated scalars, as ours
+are) of a whole chunk at once (``RunLogReader.read_chunks``), and the min/max
+envelope of ``bench view``.
+
+A 72 h leg log holds ~1.3 M messages; walking and decoding them one Python call per
+record or field cost most of ``bench view`` / ``bench report``. Here each is one
+pass over the chunk's bytes, with the GIL released, so it also overlaps the
+consumer on a second core. Both kernels check every length against the buffer and
+return an error code instead of reading past it (a corrupt chunk must not crash).
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+OPCODE_SCHEMA, OPCODE_CHANNEL, OPCODE_MESSAGE = 0x03, 0x04, 0x05
+MESSAGE_HEADER_BYTES = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
+
+# walk_records status
+WALK_OK, WALK_HEADER_CUT, WALK_RECORD_CUT, WALK_MESSAGE_SHORT = 0, 1, 2, 3
+WALK_ERRORS = {WALK_HEADER_CUT: "chunk record header cut", WALK_RECORD_CUT: "chunk record cut",
+               WALK_MESSAGE_SHORT: "message record too short"}
+
+# Field kinds of a decode layout (index = protobuf field number).
+KIND_SKIP, KIND_FIXED64, KIND_FIXED32, KIND_VARINT, KIND_BYTES = 0, 1, 2, 3, 4
+# decode_flat status
+DECODE_OK, DECODE_TRUNCATED, DECODE_BAD_WIRE_TYPE, DECODE_BAD_LENGTH = 0, 1, 2, 3
+DECODE_ERRORS = {DECODE_TRUNCATED: "message cut inside a field", DECODE_BAD_WIRE_TYPE: "unsupported wire type",
+                 DECODE_BAD_LENGTH: "packed field length not a multiple of its width"}
+
+
+@nb.njit(cache=True, nogil=True)
+def _u64(data, offset):
+    value = np.uint64(0)
+    for k in range(8):
+        value |= np.uint64(data[offset + k]) << np.uint64(8 * k)
+    return value
+
+
+@nb.njit(cache=True, nogil=True)
+def walk_records(data):
+    """Records of a chunk's record area: (status, opcode, start, end, channel_id,
+    sequence, log_time, publish_time), one entry per complete record in order.
+    ``start``: where the record's body begins (for a message, its payload); ``end``:
+    where the record ends. ``status``: WALK_OK or why the walk stopped early."""
+    size = data.shape[0]
+    count, offset, status = 0, 0, WALK_OK
+    while offset < size:  # pass 1: how many records, and whether they all fit
+        if offset + 9 > size:
+            status = WALK_HEADER_CUT
+            break
+        length = _u64(data, offset + 1)
+        if length > np.uint64(size - offset - 9):
+            status = WALK_RECORD_CUT
+            break
+        if data[offset] == OPCODE_MESSAGE and length < MESSAGE_HEADER_BYTES:
+            status = WALK_MESSAGE_SHORT
+            break
+        offset += 9 + np.int64(length)
+        count += 1
+    opcode = np.empty(count, np.uint8)
+    start = np.empty(count, np.int64)
+    end = np.empty(count, np.int64)
+    channel_id = np.zeros(count, np.int32)
+    sequence = np.zeros(count, np.int64)
+    log_time = np.zeros(count, np.int64)
+    publish_time = np.zeros(count, np.int64)
+    offset = 0
+    for k in range(count):
+        op = data[offset]
+        body_end = offset + 9 + np.int64(_u64(data, offset + 1))
+        opcode[k] = op
+        end[k] = body_end
+        if op == OPCODE_MESSAGE:
+            b = offset + 9
+            channel_id[k] = np.int32(data[b]) | (np.int32(data[b + 1]) << 8)
+            sequence[k] = (np.int64(data[b + 2]) | (np.int64(data[b + 3]) << 8) | (np.int64(data[b + 4]) << 16)
+                           | (np.int64(data[b + 5]) << 24))
+            log_time[k] = np.int64(_u64(data, b + 6))
+            publish_time[k] = np.int64(_u64(data, b + 14))
+            start[k] = b + MESSAGE_HEADER_BYTES
+        else:
+            start[k] = offset + 9
+        offset = body_end
+    return status, opcode, start, end, channel_id, sequence, log_time, publish_time
+
+
+@nb.njit(cache=True, nogil=True)
+def _varint(data, offset, limit):
+    """(value, next offset); next offset -1 when the varint runs past ``limit``."""
+    value = np.uint64(0)
+    shift = np.uint64(0)
+    while offset < limit:
+        byte = data[offset]
+        offset += 1
+        if shift < 64:
+            value |= np.uint64(byte & 0x7F) << shift
+        if byte < 0x80:
+            return value, offset
+        shift += np.uint64(7)
+    return value, -1
+
+
+@nb.njit(cache=True, nogil=True)
+def _scan_flat(data, starts, ends, kind, column, n_columns, fill, counts, fixed_out, fixed_base, varint_out,
+               varint_base, bytes_start, bytes_length):
+    """Pass over every message; counts elements per (message, column) when ``fill`` is
+    False, writes them when True (outputs sized from the counts). Returns a status."""
+    n_messages = starts.shape[0]
+    position = np.zeros(n_columns, np.int64)  # elements (bytes, for fixed) written per column
+    for m in range(n_messages):
+        offset, limit = starts[m], ends[m]
+        while offset < limit:
+            key, offset = _varint(data, offset, limit)
+            if offset < 0:
+                return DECODE_TRUNCATED
+            number = np.int64(key >> np.uint64(3))
+            wire = np.int64(key & np.uint64(7))
+            k = kind[number] if number < kind.shape[0] else KIND_SKIP
+            c = column[number] if number < kind.shape[0] else 0
+            if wire == 2:
+                length, offset = _varint(data, offset, limit)
+                if offset < 0 or length > np.uint64(limit - offset):
+                    return DECODE_TRUNCATED
+                n = np.int64(length)
+                if k == KIND_FIXED64 or k == KIND_FIXED32:
+                    width = 8 if k == KIND_FIXED64 else 4
+                    if n % width:
+                        return DECODE_BAD_LENGTH
+                    if fill:
+                        base = fixed_base[c] + position[c]
+                        fixed_out[base:base + n] = data[offset:offset + n]
+                    position[c] += n
+                    counts[m, c] += n // width
+                elif k == KIND_VARINT:
+                    p, stop = offset, offset + n
+                    while p < stop:
+                        value, p = _varint(data, p, stop)
+                        if p < 0:
+                            return DECODE_TRUNCATED
+                        if fill:
+                            varint_out[varint_base[c] + position[c]] = value
+                        position[c] += 1
+                        counts[m, c] += 1
+                elif k == KIND_BYTES:  # a scalar: the last occurrence wins, as in protobuf
+                    bytes_start[m, c] = offset
+                    bytes_length[m, c] = n
+                    counts[m, c] = 1
+                offset += n
+            elif wire == 0:
+                value, offset = _varint(data, offset, limit)
+                if offset < 0:
+                    return DECODE_TRUNCATED
+                if k == KIND_VARINT:
+                    if fill:
+                        varint_out[varint_base[c] + position[c]] = value
+                    position[c] += 1
+                    counts[m, c] += 1
+            elif wire == 1 or wire == 5:
+                width = 8 if wire == 1 else 4
+                if width > limit - offset:
+                    return DECODE_TRUNCATED
+                if (k == KIND_FIXED64 and width == 8) or (k == KIND_FIXED32 and width == 4):
+                    if fill:
+                        base = fixed_base[c] + position[c]
+                        fixed_out[base:base + width] = data[offset:offset + width]
+                    position[c] += width
+                    counts[m, c] += 1
+                offset += width
+            else:
+                return DECODE_BAD_WIRE_TYPE
+    return DECODE_OK
+
+
+@nb.njit(cache=True, nogil=True)
+def decode_flat(data, starts, ends, kind, column, n_columns, width):
+    """Decode messages ``data[starts[m]:ends[m]]`` of one flat schema.
+
+    ``kind[number]`` / ``column[number]``: per protobuf field number, its KIND_* and
+    output column; ``width[column]``: bytes per element of a fixed column.
+    Returns (status, counts (messages, columns), fixed bytes (per column, concatenated
+    over messages, little-endian), fixed column offsets in them, varint values, varint
+    column offsets, bytes start / length (messages, columns), -1 where absent)."""
+    n_messages = starts.shape[0]
+    counts = np.zeros((n_messages, n_columns), np.int64)
+    bytes_start = np.full((n_messages, n_columns), -1, np.int64)
+    bytes_length = np.zeros((n_messages, n_columns), np.int64)
+    empty_u8 = np.empty(0, np.uint8)
+    empty_u64 = np.empty(0, np.uint64)
+    base = np.zeros(n_columns, np.int64)
+    status = _scan_flat(data, starts, ends, kind, column, n_columns, False, counts, empty_u8, base, empty_u64,
+                        base, bytes_start, bytes_length)
+    fixed_base = np.zeros(n_columns + 1, np.int64)
+    varint_base = np.zeros(n_columns + 1, np.int64)
+    if status != DECODE_OK:
+        return status, counts, empty_u8, fixed_base, empty_u64, varint_base, bytes_start, bytes_length
+    for c in range(n_columns):
+        total = 0
+        for m in range(n_messages):
+            total += counts[m, c]
+        fixed_base[c + 1] = fixed_base[c] + total * width[c]
+        varint_base[c + 1] = varint_base[c] + (total if width[c] == 0 else 0)
+    fixed_out = np.empty(fixed_base[n_columns], np.uint8)
+    varint_out = np.empty(varint_base[n_columns], np.uint64)
+    counts[:, :] = 0
+    status = _scan_flat(data, starts, ends, kind, column, n_columns, True, counts, fixed_out, fixed_base,
+                        varint_out, varint_base, bytes_start, bytes_length)
+    return status, counts, fixed_out, fixed_base, varint_out, varint_base, bytes_start, bytes_length
+
+
+@nb.njit(cache=True, nogil=True)
+def envelope(index, first_t, low, high):
+    """Min/max per run of equal ``index`` (sorted), NaN ignored as by fmin/fmax.
+    ``low``/``high``: (columns, n). Returns (index, first_t, low, high) per run."""
+    n = index.shape[0]
+    runs = 0
+    for k in range(n):
+        if k == 0 or index[k] != index[k - 1]:
+            runs += 1
+    columns = low.shape[0]
+    out_index = np.empty(runs, index.dtype)
+    out_t = np.empty(runs, first_t.dtype)
+    out_low = np.empty((columns, runs), low.dtype)
+    out_high = np.empty((columns, runs), high.dtype)
+    r = -1
+    for k in range(n):
+        if k == 0 or index[k] != index[k - 1]:
+            r += 1
+            out_index[r] = index[k]
+            out_t[r] = first_t[k]
+            for c in range(columns):
+                out_low[c, r] = low[c, k]
+                out_high[c, r] = high[c, k]
+        else:
+            for c in range(columns):
+                a, b = low[c, k], high[c, k]
+                current = out_low[c, r]
+                if current != current or a < current:  # NaN so far, or a new min (never for a NaN)
+                    out_low[c, r] = a
+                current = out_high[c, r]
+                if current != current or b > current:
+                    out_high[c, r] = b
+    return out_index, out_t, out_low, out_high
