@@ -223,22 +223,25 @@ def envelope(index, first_t, low, high):
     out_t = np.empty(runs, first_t.dtype)
     out_low = np.empty((columns, runs), low.dtype)
     out_high = np.empty((columns, runs), high.dtype)
-    r = -1
+    run_start = np.empty(runs + 1, np.int64)
+    r = 0
     for k in range(n):
         if k == 0 or index[k] != index[k - 1]:
-            r += 1
+            run_start[r] = k
             out_index[r] = index[k]
             out_t[r] = first_t[k]
-            for c in range(columns):
-                out_low[c, r] = low[c, k]
-                out_high[c, r] = high[c, k]
-        else:
-            for c in range(columns):
+            r += 1
+    run_start[runs] = n
+    for c in range(columns):  # column by column: each inner loop runs over contiguous memory
+        for r in range(runs):
+            s, e = run_start[r], run_start[r + 1]
+            lo, hi = low[c, s], high[c, s]
+            for k in range(s + 1, e):
                 a, b = low[c, k], high[c, k]
-                current = out_low[c, r]
-                if current != current or a < current:  # NaN so far, or a new min (never for a NaN)
-                    out_low[c, r] = a
-                current = out_high[c, r]
-                if current != current or b > current:
-                    out_high[c, r] = b
+                if a < lo or lo != lo:  # a new min, or NaN so far (never taken for a NaN a)
+                    lo = a
+                if b > hi or hi != hi:
+                    hi = b
+            out_low[c, r] = lo
+            out_high[c, r] = hi
     return out_index, out_t, out_low, out_high

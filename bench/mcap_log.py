@@ -955,9 +955,21 @@ class _ChunkDecoder:
             self.plans[channel_id] = plan
         return plan
 
-    def chunk(self, body: bytes) -> _ChunkResult:
-        data = _chunk_data(_record_from(Opcode.CHUNK, body))
-        return self._records(np.frombuffer(data, np.uint8))
+    @staticmethod
+    def unpack(body: bytes) -> tuple:
+        """A chunk's records, decompressed, CRC-checked and walked (no pass state: chunks
+        can be unpacked in parallel). Raises ``_Truncated`` for a bad chunk."""
+        from bench import log_kernels as k
+
+        data = np.frombuffer(_chunk_data(_record_from(Opcode.CHUNK, body)), np.uint8)
+        walk = k.walk_records(data)
+        if walk[0] != k.WALK_OK:
+            raise _Truncated(k.WALK_ERRORS[walk[0]])  # as the per-record walk: the chunk is not used
+        return data, walk
+
+    def chunk(self, unpacked: Future) -> _ChunkResult:
+        """The messages of an unpacked chunk (in file order: this one holds the pass's state)."""
+        return self._records(*unpacked.result())
 
     def top_level(self, record) -> _ChunkResult:
         """A record outside any chunk (schemas, channels; messages of an unchunked file)."""
@@ -976,12 +988,10 @@ class _ChunkDecoder:
         self._register(record)
         return _NO_MESSAGES
 
-    def _records(self, data: np.ndarray) -> _ChunkResult:
+    def _records(self, data: np.ndarray, walk: tuple) -> _ChunkResult:
         from bench import log_kernels as k
 
-        status, opcode, start, end, channel_id, _, log_time, publish_time = k.walk_records(data)
-        if status != k.WALK_OK:
-            raise _Truncated(k.WALK_ERRORS[status])  # as the per-record walk: the chunk is not used
+        _, opcode, start, end, channel_id, _, log_time, publish_time = walk
         order = self.records_seen + np.arange(len(opcode), dtype=np.int64)
         self.records_seen += len(opcode)
         is_message = opcode == k.OPCODE_MESSAGE
@@ -1324,18 +1334,20 @@ class RunLogReader:
                                kind[2](message) if kind[2] else message)
 
     def read_chunks(self, topics: Iterable[str], fields: Mapping[str, Iterable[str]] | None = None, *,
-                    readahead: int = 3) -> Iterator[list[LogBatch]]:
+                    readahead: int = 4) -> Iterator[list[LogBatch]]:
         """One pass over several topics, a chunk at a time: per chunk, a ``LogBatch`` per
         wanted topic in it (flat messages as concatenated numpy columns, the rest as
-        protobuf messages). The fast path of ``bench view`` and ``bench report``: each
-        chunk is decompressed, walked and decoded in whole-chunk kernels on a worker
-        thread, ``readahead`` chunks ahead of the consumer. ``fields`` as in ``read``.
+        protobuf messages). The fast path of ``bench view`` and ``bench report``: chunks
+        are decompressed and CRC-checked on two threads (zstd and crc32 release the GIL),
+        then walked and decoded in whole-chunk kernels on a third, in file order,
+        ``readahead`` chunks ahead of the consumer. ``fields`` as in ``read``.
         Same recovery as every pass: stops at the first incomplete or corrupt record;
         messages that do not decode are counted (``report.malformed_messages``) and skipped."""
         report = self._new_report()
         decoder = _ChunkDecoder(topics, fields)
         by_topic: Counter[str] = Counter()
-        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-chunk")
+        unpack_pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="mcap-unpack")
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-decode")
         pending: deque = deque()  # (offset, end, future | None), in file order
 
         def resolve(item) -> _ChunkResult | None:
@@ -1376,7 +1388,7 @@ class RunLogReader:
                             report.readable_bytes, report.complete = report.file_bytes, True
                         return
                     if kind == "chunk":
-                        future = pool.submit(decoder.chunk, value)
+                        future = pool.submit(decoder.chunk, unpack_pool.submit(decoder.unpack, value))
                     elif isinstance(value, (mcap_records.Schema, mcap_records.Channel, mcap_records.Message)):
                         future = pool.submit(decoder.top_level, value)
                     else:
@@ -1389,7 +1401,9 @@ class RunLogReader:
                         if result.batches:
                             yield result.batches
         finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+            pool.shutdown(wait=False, cancel_futures=True)
+            unpack_pool.shutdown(wait=True, cancel_futures=True)
+            pool.shutdown(wait=True)
             report.messages_by_topic = dict(by_topic)
             self.report = report
 

@@ -456,3 +456,94 @@ def test_pending_rows_reach_the_file_by_the_flush_deadline(tmp_path):
         assert len(list(RunLogReader(path).can_frames())) == 1
     finally:
         log.close()
+
+
+# --------------------------------------------------------------------------- chunk-at-a-time pass
+ALL_TOPICS = [TOPIC_IMU_BLOCK, TOPIC_TABLE_STATUS, TOPIC_TABLE_STATE, TOPIC_GPS_FIX, TOPIC_NAV_SOLUTION, TOPIC_EVENTS,
+              TOPIC_RAW_CAN, "/raw/serial/imu", "/raw/serial/gps"]
+
+
+def _per_message(reader, topics, fields=None):
+    """read_chunks flattened back to one (topic, log time, columns or protobuf) per message, in file order."""
+    out = []
+    for batches in reader.read_chunks(topics, fields):
+        for batch in batches:
+            for k in range(len(batch)):
+                item = batch.message_columns(k) if batch.rows is not None else batch.messages[k]
+                out.append((int(batch.order[k]), batch.topic, int(batch.log_time_ns[k]), item))
+    return [item[1:] for item in sorted(out, key=lambda item: item[0])]
+
+
+def test_read_chunks_gives_what_protobuf_gives_message_by_message(full_log):
+    path, _ = full_log
+    reader = RunLogReader(path)
+    fast = _per_message(reader, ALL_TOPICS)
+    fast_report = reader.report
+    slow = list(reader.messages(ALL_TOPICS))
+    assert [(topic, t) for topic, t, _ in fast] == [(m.topic, m.log_time_ns) for m in slow]
+    for (_, _, got), message in zip(fast, slow):
+        if not isinstance(got, dict):  # not a flat schema: the protobuf message itself
+            assert got.SerializeToString() == message.message.SerializeToString()
+            continue
+        for descriptor in message.message.DESCRIPTOR.fields:
+            value = getattr(message.message, descriptor.name)
+            if descriptor.is_repeated:
+                np.testing.assert_array_equal(got[descriptor.name], np.array(list(value), got[descriptor.name].dtype))
+            else:
+                assert got[descriptor.name] == value, descriptor.name
+    assert fast_report.complete and fast_report.malformed_messages == 0
+    assert (fast_report.messages, fast_report.messages_by_topic) == (reader.report.messages,
+                                                                     reader.report.messages_by_topic)
+    # Only the fields asked for are decoded.
+    nav = _per_message(RunLogReader(path), [TOPIC_NAV_SOLUTION], {TOPIC_NAV_SOLUTION: ["time_s", "status"]})
+    assert {tuple(columns) for _, _, columns in nav} == {("time_s", "status")}
+
+
+def test_read_chunks_recovers_the_same_prefix_as_the_record_walk(tmp_path):
+    rng = np.random.default_rng(4)
+    full = tmp_path / "full.mcap"
+    with RunLogWriter(full, chunk_size_bytes=8 * 1024) as log:
+        for k in range(20):
+            log.write_imu_block(make_block(k * 50, 50, rng))
+            log.write_table_status([TableStatus(k * 0.25 + j * 0.01, 0.1 * j, 0.3) for j in range(25)])
+            log.write_event(k * 0.25, f"block {k}")
+    data = full.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    for offset in sorted({0, 9, len(data) - 1, *random.Random(6).sample(range(len(data)), 25)}):
+        cut.write_bytes(data[:offset])
+        reference = RunLogReader(cut)
+        walked = [(v.topic, v.log_time_ns) for v in reference.values([TOPIC_IMU_BLOCK, TOPIC_EVENTS])]
+        reader = RunLogReader(cut)
+        got = [(topic, t) for topic, t, _ in _per_message(reader, [TOPIC_IMU_BLOCK, TOPIC_EVENTS])]
+        assert got == walked, offset
+        assert (reader.report.messages, reader.report.readable_bytes, reader.report.complete,
+                reader.report.stop_reason) == (reference.report.messages, reference.report.readable_bytes,
+                                               reference.report.complete, reference.report.stop_reason), offset
+
+
+def test_read_chunks_counts_and_skips_messages_that_do_not_decode(tmp_path):
+    from mcap.writer import Writer
+    from mcap_protobuf.schema import register_schema
+
+    path = tmp_path / "odd.mcap"
+    good = proto.NavSolutionBatch(time_s=[1.0, 1.1], lat_rad=[0.7, 0.7])
+    payloads = [good.SerializeToString(),
+                b"\x0a\xff\x01\x00",  # packed time_s claiming 255 bytes: cut
+                proto.NavSolutionBatch(time_s=[2.0, 2.1, 2.2], lat_rad=[0.7]).SerializeToString(),  # ragged rows
+                b"\x0b",  # wire type 3 (groups): not ours
+                proto.NavSolutionBatch(time_s=[3.0], lat_rad=[0.8]).SerializeToString()]
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start()
+        channel = writer.register_channel(TOPIC_NAV_SOLUTION, "protobuf", register_schema(writer, proto.NavSolutionBatch))
+        for k, payload in enumerate(payloads):
+            writer.add_message(channel, log_time=k, data=payload, publish_time=k)
+        writer.finish()
+    reader = RunLogReader(path)
+    batches = [b for chunk in reader.read_chunks([TOPIC_NAV_SOLUTION], {TOPIC_NAV_SOLUTION: ["time_s", "lat_rad"]})
+               for b in chunk]
+    assert reader.report.messages == 5 and reader.report.malformed_messages == 3 and reader.report.complete
+    assert [t for b in batches for t in b.log_time_ns.tolist()] == [0, 4]
+    assert np.concatenate([b["time_s"] for b in batches]).tolist() == [1.0, 1.1, 3.0]
+    assert np.concatenate([b["lat_rad"] for b in batches]).tolist() == [0.7, 0.7, 0.8]
+    assert [r for b in batches for r in b.rows.tolist()] == [2, 1]

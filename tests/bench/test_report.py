@@ -117,3 +117,17 @@ def test_fit_alone_on_clean_data():
     assert fit.schuler.phase_rad == pytest.approx(1.0, abs=1e-3)
     assert fit.earth.period_s == pytest.approx(86000, rel=1e-3)
     assert math.isclose(fit.earth.amplitude_nmi, 0.6, rel_tol=1e-3)
+
+
+def test_nav_rows_hold_the_latest_gps_velocity_before_them_in_file_order():
+    from bench.mcap_log import LogBatch
+
+    # Messages in file order: nav@1 (2 rows), fix@2, nav@5 (1 row), fix@7, nav@9 (3 rows).
+    nav = LogBatch("/nav/solution", np.zeros(3, np.int64), np.zeros(3, np.int64), np.array([1, 5, 9]),
+                   rows=np.array([2, 1, 3]))
+    fix_order, fix_velocity = np.array([2, 7]), np.array([[1.0, -1.0], [2.0, -2.0]])
+    east, north = report.held_gps_velocity(nav, fix_order, fix_velocity, held_en_mps=np.array([0.5, -0.5]))
+    assert east.tolist() == [0.5, 0.5, 1.0, 2.0, 2.0, 2.0]
+    assert north.tolist() == [-0.5, -0.5, -1.0, -2.0, -2.0, -2.0]
+    east, _ = report.held_gps_velocity(nav, np.empty(0, np.int64), np.empty((0, 2)), np.array([3.0, 0.0]))
+    assert east.tolist() == [3.0] * 6  # no fix in this chunk: the one held from before

@@ -234,3 +234,42 @@ def test_web_viewer_renders_the_time_series_in_a_headless_browser(leg, tmp_path)
         if browser is not None:
             browser.close()
         view.stop_process(server)
+
+
+def test_envelope_is_the_min_and_max_of_each_bucket_nan_ignored():
+    rng = np.random.default_rng(2)
+    t = np.sort(rng.uniform(0.0, 10.0, 5000))
+    values = rng.normal(0, 1, (2, 5000))
+    values[0, rng.choice(5000, 300, replace=False)] = np.nan
+    values[1, 100:140] = np.nan  # a whole bucket of NaN stays NaN
+    decimator = view.EnvelopeDecimator(1000, columns=2, initial_width_s=0.05, buffer_samples=777)
+    for part in np.array_split(np.arange(5000), 13):  # uneven slices: buffering must not matter
+        decimator.add(t[part], values[0, part], values[1, part])
+    time_s, low, high = decimator.result()
+    # Reference: numpy's fmin/fmax over the same buckets (width 0.05 s from the first sample).
+    index = np.floor((t - t[0]) / decimator.width_s).astype(np.int64)
+    starts = np.flatnonzero(np.r_[True, index[1:] != index[:-1]])
+    with np.errstate(invalid="ignore"):
+        np.testing.assert_array_equal(low, np.fmin.reduceat(values, starts, axis=1).T)
+        np.testing.assert_array_equal(high, np.fmax.reduceat(values, starts, axis=1).T)
+    np.testing.assert_array_equal(time_s, t[starts])
+    assert decimator.merged
+
+
+def test_envelope_says_merged_when_samples_share_a_bucket_from_the_start():
+    decimator = view.EnvelopeDecimator(1000)
+    decimator.add(np.array([0.0, 0.0, 1.0]), np.array([1.0, 5.0, 2.0]))  # two samples at one time
+    time_s, low, high = decimator.result()
+    assert decimator.merged and low[:, 0].tolist() == [1.0, 2.0] and high[:, 0].tolist() == [5.0, 2.0]
+
+
+def test_track_decimator_keeps_every_stride_th_point_however_the_points_arrive():
+    points = np.arange(50_000, dtype=float)
+    whole = view.TrackDecimator(1000)
+    whole.add(points, -points)
+    pieces = view.TrackDecimator(1000)
+    for part in np.array_split(points, 997):
+        pieces.add(part, -part)
+    assert len(whole.result()) <= 1000 and whole.stride == pieces.stride == 64
+    np.testing.assert_array_equal(whole.result()[:, 0], points[::64])
+    np.testing.assert_array_equal(pieces.result(), whole.result())
