@@ -245,3 +245,98 @@ def envelope(index, first_t, low, high):
             out_low[c, r] = lo
             out_high[c, r] = hi
     return out_index, out_t, out_low, out_high
+
+
+@nb.njit(cache=True, nogil=True)
+def _f64(data, offset):
+    return data[offset:offset + 8].view(np.float64)[0]
+
+
+@nb.njit(cache=True, nogil=True)
+def _equals(data, offset, length, text):
+    if length != text.shape[0]:
+        return False
+    for k in range(length):
+        if data[offset + k] != text[k]:
+            return False
+    return True
+
+
+@nb.njit(cache=True, nogil=True)
+def location_fixes(data, starts, ends, numbers, quality_key, invalid_value):
+    """foxglove.LocationFix messages -> (status, latitude, longitude, altitude, velocity
+    x, y, z, invalid), one per message, 0 where absent (as protobuf). ``numbers``: the
+    field numbers of latitude, longitude, altitude, velocity, metadata, and of the
+    Vector3's x, y, z and the KeyValuePair's key, value. ``invalid``: a metadata entry
+    ``quality_key`` = ``invalid_value`` (how RunLogWriter marks an invalid fix)."""
+    n = starts.shape[0]
+    values = np.zeros((6, n), np.float64)
+    invalid = np.zeros(n, np.bool_)
+    for m in range(n):
+        offset, limit = starts[m], ends[m]
+        quality_seen = False
+        while offset < limit:
+            key, offset = _varint(data, offset, limit)
+            if offset < 0:
+                return DECODE_TRUNCATED, values, invalid
+            number = np.int64(key >> np.uint64(3))
+            wire = np.int64(key & np.uint64(7))
+            if wire == 0:
+                _, offset = _varint(data, offset, limit)
+                if offset < 0:
+                    return DECODE_TRUNCATED, values, invalid
+            elif wire == 1 or wire == 5:
+                width = 8 if wire == 1 else 4
+                if width > limit - offset:
+                    return DECODE_TRUNCATED, values, invalid
+                if wire == 1:
+                    for c in range(3):
+                        if number == numbers[c]:
+                            values[c, m] = _f64(data, offset)
+                offset += width
+            elif wire == 2:
+                length, offset = _varint(data, offset, limit)
+                if offset < 0 or length > np.uint64(limit - offset):
+                    return DECODE_TRUNCATED, values, invalid
+                stop = offset + np.int64(length)
+                if number == numbers[3] or number == numbers[4]:  # velocity / a metadata entry
+                    p = offset
+                    key_at, key_length, value_at, value_length = -1, 0, -1, 0
+                    while p < stop:
+                        inner, p = _varint(data, p, stop)
+                        if p < 0:
+                            return DECODE_TRUNCATED, values, invalid
+                        inner_number = np.int64(inner >> np.uint64(3))
+                        inner_wire = np.int64(inner & np.uint64(7))
+                        if inner_wire == 0:
+                            _, p = _varint(data, p, stop)
+                            if p < 0:
+                                return DECODE_TRUNCATED, values, invalid
+                        elif inner_wire == 1 or inner_wire == 5:
+                            width = 8 if inner_wire == 1 else 4
+                            if width > stop - p:
+                                return DECODE_TRUNCATED, values, invalid
+                            if inner_wire == 1 and number == numbers[3]:
+                                for c in range(3):
+                                    if inner_number == numbers[5 + c]:
+                                        values[3 + c, m] = _f64(data, p)
+                            p += width
+                        elif inner_wire == 2:
+                            inner_length, p = _varint(data, p, stop)
+                            if p < 0 or inner_length > np.uint64(stop - p):
+                                return DECODE_TRUNCATED, values, invalid
+                            if inner_number == numbers[8]:
+                                key_at, key_length = p, np.int64(inner_length)
+                            elif inner_number == numbers[9]:
+                                value_at, value_length = p, np.int64(inner_length)
+                            p += np.int64(inner_length)
+                        else:
+                            return DECODE_BAD_WIRE_TYPE, values, invalid
+                    if number == numbers[4] and not quality_seen and key_at >= 0 and _equals(
+                            data, key_at, key_length, quality_key):
+                        quality_seen = True  # the first quality entry decides
+                        invalid[m] = value_at >= 0 and _equals(data, value_at, value_length, invalid_value)
+                offset = stop
+            else:
+                return DECODE_BAD_WIRE_TYPE, values, invalid
+    return DECODE_OK, values, invalid

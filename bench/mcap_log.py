@@ -947,7 +947,10 @@ class _ChunkDecoder:
             if channel.topic in self.wanted:
                 layout = _wire_layout(schema, self.fields.get(channel.topic))
                 flat = _flat_plan(layout) if layout is not None else None
-                if flat is not None:
+                fix_numbers = _location_fix_numbers(schema) if channel.topic in self.fields else None
+                if fix_numbers is not None and set(self.fields[channel.topic]) <= set(LOCATION_FIX_COLUMNS):
+                    plan = ("location_fix", fix_numbers, list(self.fields[channel.topic]))
+                elif flat is not None:
                     plan = ("flat", flat)
                 else:
                     decode = self.decoder_factory.decoder_for(channel.message_encoding, schema)
@@ -1042,6 +1045,8 @@ class _ChunkDecoder:
         topic = self.channels[cid].topic
         if plan[0] == "skip":
             return None
+        if plan[0] == "location_fix":
+            return _decode_location_fixes(topic, plan[1], plan[2], data, starts, ends, log_time, publish_time, order)
         if plan[0] == "value":
             decode, messages, keep = plan[1], [], []
             for k, (s, e) in enumerate(zip(starts.tolist(), ends.tolist())):
@@ -1054,6 +1059,50 @@ class _ChunkDecoder:
                 log_time, publish_time, order = log_time[keep], publish_time[keep], order[keep]
             return LogBatch(topic, log_time, publish_time, order, messages=messages)
         return _decode_flat_batch(topic, plan[1], data, starts, ends, log_time, publish_time, order)
+
+
+# foxglove.LocationFix (nested: velocity, metadata) as columns, one value per message: the
+# GPS fixes of a 72 h log are 259 k messages, too many to decode as protobuf objects.
+LOCATION_FIX_COLUMNS = ("latitude", "longitude", "altitude", "velocity_x", "velocity_y", "velocity_z",
+                        "quality_invalid")
+_QUALITY_KEY = np.frombuffer(b"quality", np.uint8)
+_INVALID_QUALITY = np.frombuffer(FixQuality.INVALID.name.encode(), np.uint8)
+
+
+def _location_fix_numbers(schema) -> np.ndarray | None:
+    """Field numbers ``log_kernels.location_fixes`` needs, from the schema stored in the
+    file; None when it is not a foxglove.LocationFix with those fields."""
+    if schema is None or schema.name != "foxglove.LocationFix" or schema.encoding != "protobuf":
+        return None
+    try:
+        files = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+    except Exception:
+        return None
+    messages = {f"{file.package}.{m.name}": {field.name: field for field in m.field}
+                for file in files.file for m in file.message_type}
+    fix, vector, pair = (messages.get(name, {}) for name in
+                         ("foxglove.LocationFix", "foxglove.Vector3", "foxglove.KeyValuePair"))
+    wanted = [(fix, "latitude", _FD.TYPE_DOUBLE), (fix, "longitude", _FD.TYPE_DOUBLE),
+              (fix, "altitude", _FD.TYPE_DOUBLE), (fix, "velocity", _FD.TYPE_MESSAGE),
+              (fix, "metadata", _FD.TYPE_MESSAGE), (vector, "x", _FD.TYPE_DOUBLE), (vector, "y", _FD.TYPE_DOUBLE),
+              (vector, "z", _FD.TYPE_DOUBLE), (pair, "key", _FD.TYPE_STRING), (pair, "value", _FD.TYPE_STRING)]
+    if any(name not in fields or fields[name].type != kind for fields, name, kind in wanted):
+        return None
+    return np.array([fields[name].number for fields, name, _ in wanted], np.int64)
+
+
+def _decode_location_fixes(topic, numbers, names, data, starts, ends, log_time, publish_time, order) -> LogBatch:
+    from bench import log_kernels as k
+
+    status, values, invalid = k.location_fixes(data, starts, ends, numbers, _QUALITY_KEY, _INVALID_QUALITY)
+    if status != k.DECODE_OK:  # leave out only the messages that do not decode (a corrupt log)
+        good = [m for m in range(len(starts)) if k.location_fixes(
+            data, starts[m:m + 1], ends[m:m + 1], numbers, _QUALITY_KEY, _INVALID_QUALITY)[0] == k.DECODE_OK]
+        starts, ends, log_time, publish_time, order = (a[good] for a in (starts, ends, log_time, publish_time, order))
+        status, values, invalid = k.location_fixes(data, starts, ends, numbers, _QUALITY_KEY, _INVALID_QUALITY)
+    columns = dict(zip(LOCATION_FIX_COLUMNS, [*values, invalid]))
+    return LogBatch(topic, log_time, publish_time, order, np.ones(len(starts), np.int64),
+                    {name: columns[name] for name in names}, scalars=frozenset(names))
 
 
 def _decode_flat_batch(topic, plan: _FlatPlan, data, starts, ends, log_time, publish_time, order) -> LogBatch:
@@ -1340,7 +1389,9 @@ class RunLogReader:
         protobuf messages). The fast path of ``bench view`` and ``bench report``: chunks
         are decompressed and CRC-checked on two threads (zstd and crc32 release the GIL),
         then walked and decoded in whole-chunk kernels on a third, in file order,
-        ``readahead`` chunks ahead of the consumer. ``fields`` as in ``read``.
+        ``readahead`` chunks ahead of the consumer. ``fields`` as in ``read``; for
+        foxglove.LocationFix (GPS) fields among ``LOCATION_FIX_COLUMNS`` give those as
+        columns, one value per fix, instead of protobuf messages.
         Same recovery as every pass: stops at the first incomplete or corrupt record;
         messages that do not decode are counted (``report.malformed_messages``) and skipped."""
         report = self._new_report()

@@ -77,18 +77,28 @@ def _fix_velocity_en_mps(fix) -> tuple[float, float] | None:
     return fix.velocity.x, fix.velocity.y
 
 
-def gps_velocity_fixes(batches) -> tuple[np.ndarray, np.ndarray, list]:
-    """(file order, east/north velocity (n, 2), the LocationFix messages) of the valid GPS
-    fixes among ``batches`` (``LogBatch``es of /gps/fix, from ``RunLogReader.read_chunks``)."""
-    order, velocity, fixes = [], [], []
+GPS_FIELDS = ["velocity_x", "velocity_y", "quality_invalid", "latitude", "longitude"]  # read_chunks' LocationFix columns
+
+
+def gps_velocity_fixes(batches) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(file order, east/north velocity (n, 2), latitude/longitude in degrees (n, 2)) of the
+    valid GPS fixes among ``batches`` (``LogBatch``es of /gps/fix from
+    ``RunLogReader.read_chunks``, as columns (``GPS_FIELDS``) or as LocationFix messages)."""
+    order, velocity, position = [np.empty(0, np.int64)], [np.empty((0, 2))], [np.empty((0, 2))]
     for batch in batches:
-        for position, fix in zip(batch.order.tolist(), batch.messages):
+        if batch.rows is not None:
+            valid = ~batch["quality_invalid"]
+            order.append(batch.order[valid])
+            velocity.append(np.column_stack([batch["velocity_x"][valid], batch["velocity_y"][valid]]))
+            position.append(np.column_stack([batch["latitude"][valid], batch["longitude"][valid]]))
+            continue
+        for at, fix in zip(batch.order.tolist(), batch.messages):
             fix_velocity = _fix_velocity_en_mps(fix)
             if fix_velocity is not None:
-                order.append(position)
-                velocity.append(fix_velocity)
-                fixes.append(fix)
-    return np.array(order, np.int64), np.array(velocity, np.float64).reshape(-1, 2), fixes
+                order.append(np.array([at], np.int64))
+                velocity.append(np.array([fix_velocity]))
+                position.append(np.array([[fix.latitude, fix.longitude]]))
+    return np.concatenate(order), np.concatenate(velocity), np.concatenate(position)
 
 
 def held_gps_velocity(nav, fix_order: np.ndarray, fix_velocity: np.ndarray,
@@ -128,7 +138,7 @@ def read_leg(path: Path, label: str, run_summary: dict | None = None) -> LegData
     held_en_mps = np.zeros(2)  # 0 before the first fix
     table_rate_parts, table_time_parts = [], []
     fields = {TOPIC_NAV_SOLUTION: ["time_s", "position_error_horizontal_m", "vel_east_mps", "vel_north_mps"],
-              TOPIC_TABLE_STATUS: ["time_s", "rate_rad_s"]}
+              TOPIC_TABLE_STATUS: ["time_s", "rate_rad_s"], TOPIC_GPS_FIX: GPS_FIELDS}
     for batches in reader.read_chunks(topics, fields):
         fix_order, fix_velocity, _ = gps_velocity_fixes(b for b in batches if b.topic == TOPIC_GPS_FIX)
         for batch in batches:

@@ -48,7 +48,7 @@ from bench.mcap_log import (
     RunLogReader,
     _log_event_from,
 )
-from bench.report import gps_velocity_fixes, held_gps_velocity
+from bench.report import GPS_FIELDS, gps_velocity_fixes, held_gps_velocity
 
 TIMELINE = "leg_time"  # a duration timeline: seconds since the leg's first message
 DEFAULT_MAX_POINTS = 2_000_000  # per recording, all legs and series together
@@ -225,6 +225,7 @@ _FIELDS = {  # only these are decoded (the rest of each message is skipped)
     TOPIC_TABLE_STATUS: ["time_s", "angle_rad", "rate_rad_s"],
     TOPIC_NAV_SOLUTION: ["time_s", "lat_rad", "lon_rad", "vel_east_mps", "vel_north_mps",
                          "position_error_horizontal_m", "heading_rad"],
+    TOPIC_GPS_FIX: GPS_FIELDS,
 }
 
 
@@ -258,12 +259,17 @@ def read_leg(path: str | os.PathLike, label: str, max_points: int) -> LegView:
     topics = [TOPIC_IMU_BLOCK, TOPIC_TABLE_STATUS, TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX, TOPIC_EVENTS]
     # A chunk at a time (~2 min of log): every series gets whole-chunk arrays.
     for batches in reader.read_chunks(topics, _FIELDS):
-        fix_order, fix_velocity, valid_fixes = gps_velocity_fixes(b for b in batches if b.topic == TOPIC_GPS_FIX)
+        fix_order, fix_velocity, fix_position_deg = gps_velocity_fixes(
+            b for b in batches if b.topic == TOPIC_GPS_FIX)
         for batch in batches:
             first_s = float(batch.log_time_ns.min()) * 1e-9
             if leg.start_s is None or first_s < leg.start_s:
                 leg.start_s = first_s
-            if batch.rows is not None:
+            if batch.topic == TOPIC_GPS_FIX:
+                last_s = float(batch.log_time_ns.max()) * 1e-9
+                if leg.end_s is None or last_s > leg.end_s:
+                    leg.end_s = last_s
+            elif batch.rows is not None:
                 columns, rows = batch.columns, batch.rows
                 t = columns["time_s"] if batch.topic != TOPIC_IMU_BLOCK else columns["device_time_s"]
                 if len(t) == 0:
@@ -289,18 +295,14 @@ def read_leg(path: str | os.PathLike, label: str, max_points: int) -> LegView:
                     nav.add(t, columns["vel_east_mps"] - gps_east, columns["vel_north_mps"] - gps_north,
                             columns["position_error_horizontal_m"], np.degrees(columns["heading_rad"]) % 360.0)
                     leg.ins_track.add(np.degrees(columns["lat_rad"]), np.degrees(columns["lon_rad"]))
-            elif batch.topic == TOPIC_GPS_FIX:
-                last_s = float(batch.log_time_ns.max()) * 1e-9
-                if leg.end_s is None or last_s > leg.end_s:
-                    leg.end_s = last_s
             elif batch.topic == TOPIC_EVENTS:
                 for message in batch.messages:
                     if len(leg.events) < MAX_EVENTS:
                         leg.events.append(_log_event_from(message))
                     else:
                         leg.events_dropped += 1
-        for fix in valid_fixes:  # the LocationFix itself (degrees)
-            leg.gps_track.add_point(fix.latitude, fix.longitude)
+        for lat_deg, lon_deg in fix_position_deg.tolist():
+            leg.gps_track.add_point(lat_deg, lon_deg)
         if len(fix_order):
             held_en_mps = fix_velocity[-1]
     leg.report = reader.report

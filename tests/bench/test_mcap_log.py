@@ -547,3 +547,20 @@ def test_read_chunks_counts_and_skips_messages_that_do_not_decode(tmp_path):
     assert np.concatenate([b["time_s"] for b in batches]).tolist() == [1.0, 1.1, 3.0]
     assert np.concatenate([b["lat_rad"] for b in batches]).tolist() == [0.7, 0.7, 0.8]
     assert [r for b in batches for r in b.rows.tolist()] == [2, 1]
+
+
+def test_read_chunks_gives_gps_fixes_as_columns_equal_to_the_protobuf_fields(full_log):
+    from bench.mcap_log import LOCATION_FIX_COLUMNS
+
+    path, w = full_log
+    reader = RunLogReader(path)
+    fixes = [columns for _, _, columns in _per_message(reader, [TOPIC_GPS_FIX], {TOPIC_GPS_FIX: LOCATION_FIX_COLUMNS})]
+    messages = [m.message for m in reader.messages([TOPIC_GPS_FIX])]
+    assert len(fixes) == len(messages) == len(w["fixes"]) == 2
+    for columns, message, written in zip(fixes, messages, w["fixes"]):
+        assert (columns["latitude"], columns["longitude"], columns["altitude"]) == (
+            message.latitude, message.longitude, message.altitude)
+        assert (columns["velocity_x"], columns["velocity_y"], columns["velocity_z"]) == (
+            message.velocity.x, message.velocity.y, message.velocity.z)
+        assert columns["quality_invalid"] == (written.quality == FixQuality.INVALID)
+    assert [bool(c["quality_invalid"]) for c in fixes] == [False, True]
