@@ -818,7 +818,28 @@ def _record_from(opcode: int, body: bytes):
 
 
 def _open_chunk(body: bytes) -> list:
-    return _chunk_records(_record_from(Opcode.CHUNK, body))
+    return _chunk_records(_chunk_record(body))
+
+
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start/end time, uncompressed size and CRC, compression name length
+
+
+def _chunk_record(body: bytes) -> mcap_records.Chunk:
+    """The Chunk record of ``body``, its compressed records as a view (mcap's reader
+    copies them: ~3 GB of memcpy on a 72 h log)."""
+    view = memoryview(body)
+    if len(view) < _CHUNK_HEAD.size:
+        raise ValueError("chunk header cut")
+    start_ns, end_ns, uncompressed_size, crc, name_length = _CHUNK_HEAD.unpack_from(view)
+    at = _CHUNK_HEAD.size + name_length
+    if at + 8 > len(view):
+        raise ValueError("chunk header cut")
+    (data_length,) = struct.unpack_from("<Q", view, at)
+    if at + 8 + data_length > len(view):
+        raise ValueError("chunk records cut")
+    return mcap_records.Chunk(compression=str(view[_CHUNK_HEAD.size:at], "utf-8"),
+                              data=view[at + 8:at + 8 + data_length], message_end_time=end_ns,
+                              message_start_time=start_ns, uncompressed_crc=crc, uncompressed_size=uncompressed_size)
 
 
 def _chunk_data(chunk: mcap_records.Chunk) -> bytes:
@@ -964,7 +985,7 @@ class _ChunkDecoder:
         can be unpacked in parallel). Raises ``_Truncated`` for a bad chunk."""
         from bench import log_kernels as k
 
-        data = np.frombuffer(_chunk_data(_record_from(Opcode.CHUNK, body)), np.uint8)
+        data = np.frombuffer(_chunk_data(_chunk_record(body)), np.uint8)
         walk = k.walk_records(data)
         if walk[0] != k.WALK_OK:
             raise _Truncated(k.WALK_ERRORS[walk[0]])  # as the per-record walk: the chunk is not used

@@ -564,3 +564,31 @@ def test_read_chunks_gives_gps_fixes_as_columns_equal_to_the_protobuf_fields(ful
             message.velocity.x, message.velocity.y, message.velocity.z)
         assert columns["quality_invalid"] == (written.quality == FixQuality.INVALID)
     assert [bool(c["quality_invalid"]) for c in fixes] == [False, True]
+
+
+def test_read_chunks_survives_flipped_bytes_anywhere(tmp_path):
+    """Corrupt bytes (in chunk headers, records, payloads, the summary): the pass ends or
+    skips, counted, and never raises."""
+    path = tmp_path / "good.mcap"
+    rng = np.random.default_rng(8)
+    with RunLogWriter(path, chunk_size_bytes=16 * 1024, message_indexes=False) as log:
+        for k in range(12):
+            log.write_imu_block(make_block(k * 50, 50, rng))
+            log.write_nav_solution_columns(
+                time_s=k + np.arange(10) / 10, lat_rad=np.full(10, 0.7), lon_rad=np.full(10, 2.2),
+                height_m=np.zeros(10), vel_east_mps=np.zeros(10), vel_north_mps=np.zeros(10),
+                vel_up_mps=np.zeros(10), roll_rad=np.zeros(10), pitch_rad=np.zeros(10), heading_rad=np.zeros(10))
+            log.write_gps_fixes(GpsFix(float(k), 0.7, 2.2, 0.0))
+    data = path.read_bytes()
+    bad = tmp_path / "bad.mcap"
+    topics = [TOPIC_IMU_BLOCK, TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX]
+    fields = {TOPIC_GPS_FIX: ["velocity_x", "quality_invalid"]}
+    for trial in range(40):
+        corrupt = bytearray(data)
+        for at in random.Random(trial).sample(range(len(data)), 1 + trial % 3):
+            corrupt[at] ^= 1 << random.Random(at).randrange(8)
+        bad.write_bytes(bytes(corrupt))
+        reader = RunLogReader(bad)
+        rows = sum(int(b.rows.sum()) for chunk in reader.read_chunks(topics, fields) for b in chunk)
+        assert reader.report is not None and rows >= 0
+        assert reader.report.messages <= 12 * 3 + 1
