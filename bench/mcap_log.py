@@ -817,6 +817,11 @@ def _record_from(opcode: int, body: bytes):
     return reader(stream) if reader else None  # indexes and statistics: not needed to stream
 
 
+# Top-level records a pass parses; the rest (indexes, statistics) _record_from ignores.
+_PARSED_OPCODES = frozenset({Opcode.HEADER, Opcode.FOOTER, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE,
+                             Opcode.CHUNK, Opcode.METADATA, Opcode.ATTACHMENT, Opcode.DATA_END})
+
+
 def _open_chunk(body: bytes) -> list:
     return _chunk_records(_chunk_record(body))
 
@@ -885,6 +890,15 @@ class _RawMessage(NamedTuple):
     log_time: int
     publish_time: int
     data: memoryview
+
+
+_GROUP_BYTES = 1 << 20  # compressed bytes of chunks unpacked and decoded together
+
+
+class _Stop(NamedTuple):
+    """resolve(): the last batches of a pass that stops at a bad record."""
+
+    batches: list
 
 
 class _ChunkResult(NamedTuple):
@@ -991,9 +1005,32 @@ class _ChunkDecoder:
             raise _Truncated(k.WALK_ERRORS[walk[0]])  # as the per-record walk: the chunk is not used
         return data, walk
 
-    def chunk(self, unpacked: Future) -> _ChunkResult:
-        """The messages of an unpacked chunk (in file order: this one holds the pass's state)."""
-        return self._records(*unpacked.result())
+    @staticmethod
+    def unpack_group(bodies: list) -> tuple:
+        """Several consecutive chunks unpacked into one records area (records never span
+        chunks, so they can be walked as one): (data, walk, chunks unpacked, the
+        exception that stopped at the next one or None). A real-time log ends a chunk
+        every flush (~0.5 s): per-chunk overhead would dominate, so chunks go in groups."""
+        datas, walks, error = [], [], None
+        for body in bodies:
+            try:
+                data, walk = _ChunkDecoder.unpack(body)
+            except Exception as exc:
+                error = exc
+                break
+            datas.append(data)
+            walks.append(walk)
+        if len(datas) <= 1:
+            return (datas[0], walks[0], 1, error) if datas else (None, None, 0, error)
+        base = np.cumsum([0] + [len(d) for d in datas[:-1]])
+        walk = (0, *(np.concatenate([w[k] + (b if k in (2, 3) else 0) for w, b in zip(walks, base)])
+                     for k in range(1, 8)))
+        return np.concatenate(datas), walk, len(datas), error
+
+    def chunk(self, unpacked: Future) -> tuple[_ChunkResult, int, Exception | None]:
+        """The messages of unpacked chunks (in file order: this one holds the pass's state)."""
+        data, walk, good, error = unpacked.result()
+        return (self._records(data, walk) if good else _NO_MESSAGES), good, error
 
     def top_level(self, record) -> _ChunkResult:
         """A record outside any chunk (schemas, channels; messages of an unchunked file)."""
@@ -1264,8 +1301,10 @@ class RunLogReader:
             if end > report.file_bytes:
                 yield "stop", offset, offset, (f"record at byte {offset} cut", False)
                 return
-            if opcode == Opcode.CHUNK and not open_chunks:
-                f.seek(length, io.SEEK_CUR)  # skip the body unread: metadata/attachment scans stay cheap
+            if (opcode == Opcode.CHUNK and not open_chunks) or opcode not in _PARSED_OPCODES:
+                # Skip the body unread: metadata/attachment scans stay cheap, and the message
+                # indexes after each chunk (7 records a chunk) are not needed to stream.
+                f.seek(length, io.SEEK_CUR)
                 yield "record", offset, end, None
             elif opcode == Opcode.CHUNK:
                 yield "chunk", offset, end, f.read(length)
@@ -1410,7 +1449,9 @@ class RunLogReader:
         protobuf messages). The fast path of ``bench view`` and ``bench report``: chunks
         are decompressed and CRC-checked on two threads (zstd and crc32 release the GIL),
         then walked and decoded in whole-chunk kernels on a third, in file order,
-        ``readahead`` chunks ahead of the consumer. ``fields`` as in ``read``; for
+        ``readahead`` groups ahead of the consumer. Small chunks (a real-time log ends
+        one per flush) are taken together, ~1 MB compressed a group, so a "chunk" here
+        may be several of the file's. ``fields`` as in ``read``; for
         foxglove.LocationFix (GPS) fields among ``LOCATION_FIX_COLUMNS`` give those as
         columns, one value per fix, instead of protobuf messages.
         Same recovery as every pass: stops at the first incomplete or corrupt record;
@@ -1420,21 +1461,37 @@ class RunLogReader:
         by_topic: Counter[str] = Counter()
         unpack_pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="mcap-unpack")
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-decode")
-        pending: deque = deque()  # (offset, end, future | None), in file order
+        # In file order: (items, future | None); items: the (offset, end, is_chunk) of the
+        # top-level records the entry covers (a group of chunks and the indexes between).
+        pending: deque = deque()
+        group: list = []  # records not submitted yet
+        group_bodies: list[bytes] = []
+        group_bytes = 0
 
-        def resolve(item) -> _ChunkResult | None:
-            offset, end, future = item
-            result = _NO_MESSAGES
+        def resolve(entry) -> _ChunkResult | None:
+            items, future = entry
+            result, good, error = _NO_MESSAGES, None, None
             if future is not None:
                 try:
                     result = future.result()
-                except _Truncated as exc:
-                    report.stop_reason = f"{exc} at byte {offset}"
-                    return None
-                except Exception as exc:  # a corrupt chunk: mcap/zstd raise struct/zstd errors
-                    report.stop_reason = f"corrupt record at byte {offset} ({type(exc).__name__})"
-                    return None
-            report.readable_bytes = end
+                    if not isinstance(result, _ChunkResult):  # a group of chunks: how many unpacked, why not more
+                        result, good, error = result
+                except Exception as exc:
+                    error, good = exc, 0
+            if error is not None:
+                chunks_seen, stop_at = 0, len(items)
+                for k, (_, _, is_chunk) in enumerate(items):
+                    if is_chunk:
+                        if chunks_seen == good:
+                            stop_at = k
+                            break
+                        chunks_seen += 1
+                offset = items[stop_at][0] if stop_at < len(items) else items[-1][1]
+                report.stop_reason = (f"{error} at byte {offset}" if isinstance(error, _Truncated) else
+                                      f"corrupt record at byte {offset} ({type(error).__name__})")
+                items = items[:stop_at]
+            if items:
+                report.readable_bytes = items[-1][1]
             if result.messages:
                 report.messages += result.messages
                 report.malformed_messages += result.malformed
@@ -1443,35 +1500,49 @@ class RunLogReader:
                     report.first_log_time_ns = result.first_log_time_ns
                 if report.last_log_time_ns is None or result.last_log_time_ns > report.last_log_time_ns:
                     report.last_log_time_ns = result.last_log_time_ns
-            return result
+            return result if error is None else _Stop(result.batches)
+
+        def submit_group() -> None:
+            nonlocal group, group_bodies, group_bytes
+            if group:
+                future = (pool.submit(decoder.chunk, unpack_pool.submit(decoder.unpack_group, group_bodies))
+                          if group_bodies else None)
+                pending.append((group, future))
+            group, group_bodies, group_bytes = [], [], 0
+
+        def drain(limit: int):
+            while len(pending) > limit:
+                result = resolve(pending.popleft())
+                if result.batches:
+                    yield result.batches
+                if isinstance(result, _Stop):
+                    return True
+            return False
 
         try:
             with open(self.path, "rb", buffering=1024 * 1024) as f:
                 for kind, offset, end, value in self._top_level(f, report, open_chunks=True):
                     if kind == "stop":
-                        while pending:
-                            result = resolve(pending.popleft())
-                            if result is None:
-                                return
-                            if result.batches:
-                                yield result.batches
+                        submit_group()
+                        if (yield from drain(0)):
+                            return
                         report.stop_reason, complete = value
                         if complete:
                             report.readable_bytes, report.complete = report.file_bytes, True
                         return
                     if kind == "chunk":
-                        future = pool.submit(decoder.chunk, unpack_pool.submit(decoder.unpack, value))
+                        group.append((offset, end, True))
+                        group_bodies.append(value)
+                        group_bytes += len(value)
+                        if group_bytes >= _GROUP_BYTES:
+                            submit_group()
                     elif isinstance(value, (mcap_records.Schema, mcap_records.Channel, mcap_records.Message)):
-                        future = pool.submit(decoder.top_level, value)
+                        submit_group()  # after the chunks before it, in order
+                        pending.append(([(offset, end, False)], pool.submit(decoder.top_level, value)))
                     else:
-                        future = None
-                    pending.append((offset, end, future))
-                    while len(pending) > readahead:
-                        result = resolve(pending.popleft())
-                        if result is None:
-                            return
-                        if result.batches:
-                            yield result.batches
+                        group.append((offset, end, False))
+                    if (yield from drain(readahead)):
+                        return
         finally:
             pool.shutdown(wait=False, cancel_futures=True)
             unpack_pool.shutdown(wait=True, cancel_futures=True)

@@ -49,12 +49,16 @@ def write_synthetic_leg(path, duration_s: float, *, imu_rate_hz: int = 200, tabl
                         schuler_amplitude_nmi: float = 0.4, schuler_period_s: float = SCHULER_PERIOD_S,
                         earth_amplitude_nmi: float = 0.8, earth_period_s: float = EARTH_PERIOD_S,
                         noise_m: float = 20.0, gyro_spike_at_s: float | None = None, raw_can: bool = True,
-                        rate_dps: float = 21.6, accel_dps2: float = 10.0, seed: int = 1, block_s: int = 1) -> dict:
+                        rate_dps: float = 21.6, accel_dps2: float = 10.0, seed: int = 1, block_s: int = 1,
+                        flush_every_block: bool = False) -> dict:
     """A leg log whose north position error is ``offset + ramp t + A_s sin(2π t/P_s) +
     A_e sin(2π t/P_e)`` (+ noise; east 0), so the horizontal error is that too.
     ``gyro_spike_at_s``: one IMU sample with a large x rate (a peak decimation must keep).
     ``block_s``: seconds per IMU block / write call (1 as the real driver; more is faster
-    to write, for tests that only need the nav stream). Returns the true parameters."""
+    to write, for tests that only need the nav stream). ``flush_every_block``: end a
+    chunk after every block, as the writer's wall-clock flusher does in a real-time run
+    (~1 chunk per second of log; written as fast as possible, a chunk holds ~2 min).
+    Returns the true parameters."""
     rng = np.random.default_rng(seed)
     rate_rad_s = math.radians(rate_dps)
     truth = dict(ramp_nmi_per_h=ramp_nmi_per_h, offset_nmi=offset_nmi, schuler_amplitude_nmi=schuler_amplitude_nmi,
@@ -120,6 +124,8 @@ def write_synthetic_leg(path, duration_s: float, *, imu_rate_hz: int = 200, tabl
                                    1.2, second + 0.05))
         if second % 3600 < block_s:
             log.write_event(float(second), f"hour {second // 3600}", name="campaign")
+        if flush_every_block:
+            log.flush()
     log.close()
     return truth
 

@@ -592,3 +592,30 @@ def test_read_chunks_survives_flipped_bytes_anywhere(tmp_path):
         rows = sum(int(b.rows.sum()) for chunk in reader.read_chunks(topics, fields) for b in chunk)
         assert reader.report is not None and rows >= 0
         assert reader.report.messages <= 12 * 3 + 1
+
+
+def test_read_chunks_takes_small_chunks_together_and_stops_at_a_corrupt_one_as_the_walk(tmp_path):
+    """A real-time log ends a chunk every flush; read_chunks unpacks many at once. A chunk
+    whose CRC fails in the middle of such a group ends the pass right there: the chunks
+    before it are read, as by the record walk."""
+    path = tmp_path / "small_chunks.mcap"
+    rng = np.random.default_rng(9)
+    with RunLogWriter(path) as log:
+        for k in range(30):
+            log.write_imu_block(make_block(k * 20, 20, rng))
+            log.flush()  # one chunk per block
+    with open(path, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) == 30
+    data = bytearray(path.read_bytes())
+    middle = chunks[17]
+    data[middle.chunk_start_offset + middle.chunk_length - 5] ^= 0x40  # inside its compressed records
+    path.write_bytes(bytes(data))
+    walk = RunLogReader(path)
+    walked = [v.log_time_ns for v in walk.values([TOPIC_IMU_BLOCK])]
+    reader = RunLogReader(path)
+    got = [t for _, t, _ in _per_message(reader, [TOPIC_IMU_BLOCK])]
+    assert len(walked) == 17 and got == walked
+    assert (reader.report.readable_bytes, reader.report.stop_reason) == (walk.report.readable_bytes,
+                                                                        walk.report.stop_reason)
+    assert str(middle.chunk_start_offset) in reader.report.stop_reason
