@@ -212,6 +212,44 @@ class LogColumns:
 
 
 @dataclass(frozen=True)
+class LogBatch:
+    """The messages of one topic in one chunk (``RunLogReader.read_chunks``).
+
+    Flat schemas (IMU blocks, batches): ``columns`` holds each wanted repeated field
+    concatenated over the messages, message k owning ``rows[k]`` rows of it (from
+    ``row_start[k]``), and each scalar field one value per message. Other schemas:
+    ``messages`` holds the decoded protobuf messages. ``order``: each message's place in
+    file order within the pass, comparable across topics (to interleave, e.g. hold the
+    latest GPS fix for the nav rows after it)."""
+
+    topic: str
+    log_time_ns: np.ndarray
+    publish_time_ns: np.ndarray
+    order: np.ndarray
+    rows: np.ndarray | None = None
+    columns: dict[str, Any] = field(default_factory=dict)
+    messages: list = field(default_factory=list)
+    scalars: frozenset = frozenset()  # the columns holding one value per message
+
+    def __len__(self) -> int:
+        return len(self.order)
+
+    def __getitem__(self, name: str):
+        return self.columns[name]
+
+    @property
+    def row_start(self) -> np.ndarray:
+        return np.cumsum(self.rows) - self.rows
+
+    def message_columns(self, k: int) -> dict[str, Any]:
+        """Message ``k`` alone, as ``LogColumns.columns`` would hold it."""
+        start = int(self.row_start[k])
+        stop = start + int(self.rows[k])
+        return {name: (value[k] if name in self.scalars else value[start:stop])
+                for name, value in self.columns.items()}
+
+
+@dataclass(frozen=True)
 class LogAttachment:
     name: str
     media_type: str
@@ -233,6 +271,7 @@ class RecoveryReport:
     messages_by_topic: dict[str, int] = field(default_factory=dict)
     first_log_time_ns: int | None = None
     last_log_time_ns: int | None = None
+    malformed_messages: int = 0  # decoded by read_chunks: counted and skipped (bad protobuf, ragged columns)
 
     @property
     def time_span_s(self) -> float:
@@ -778,12 +817,38 @@ def _record_from(opcode: int, body: bytes):
     return reader(stream) if reader else None  # indexes and statistics: not needed to stream
 
 
+# Top-level records a pass parses; the rest (indexes, statistics) _record_from ignores.
+_PARSED_OPCODES = frozenset({Opcode.HEADER, Opcode.FOOTER, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE,
+                             Opcode.CHUNK, Opcode.METADATA, Opcode.ATTACHMENT, Opcode.DATA_END})
+
+
 def _open_chunk(body: bytes) -> list:
-    return _chunk_records(_record_from(Opcode.CHUNK, body))
+    return _chunk_records(_chunk_record(body))
 
 
-def _chunk_records(chunk: mcap_records.Chunk) -> list:
-    """Schema, Channel and Message records of a chunk, after its CRC checks out."""
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start/end time, uncompressed size and CRC, compression name length
+
+
+def _chunk_record(body: bytes) -> mcap_records.Chunk:
+    """The Chunk record of ``body``, its compressed records as a view (mcap's reader
+    copies them: ~3 GB of memcpy on a 72 h log)."""
+    view = memoryview(body)
+    if len(view) < _CHUNK_HEAD.size:
+        raise ValueError("chunk header cut")
+    start_ns, end_ns, uncompressed_size, crc, name_length = _CHUNK_HEAD.unpack_from(view)
+    at = _CHUNK_HEAD.size + name_length
+    if at + 8 > len(view):
+        raise ValueError("chunk header cut")
+    (data_length,) = struct.unpack_from("<Q", view, at)
+    if at + 8 + data_length > len(view):
+        raise ValueError("chunk records cut")
+    return mcap_records.Chunk(compression=str(view[_CHUNK_HEAD.size:at], "utf-8"),
+                              data=view[at + 8:at + 8 + data_length], message_end_time=end_ns,
+                              message_start_time=start_ns, uncompressed_crc=crc, uncompressed_size=uncompressed_size)
+
+
+def _chunk_data(chunk: mcap_records.Chunk) -> bytes:
+    """The chunk's records area, decompressed, after its CRC checks out."""
     if chunk.compression == "zstd":
         data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
     elif chunk.compression == "":
@@ -792,6 +857,12 @@ def _chunk_records(chunk: mcap_records.Chunk) -> list:
         raise _Truncated(f"unsupported chunk compression {chunk.compression!r}")
     if len(data) != chunk.uncompressed_size or (chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc):
         raise _Truncated("chunk CRC mismatch")
+    return data
+
+
+def _chunk_records(chunk: mcap_records.Chunk) -> list:
+    """Schema, Channel and Message records of a chunk, after its CRC checks out."""
+    data = _chunk_data(chunk)
     out, offset, view = [], 0, memoryview(data)
     while offset < len(data):
         if offset + 9 > len(data):
@@ -819,6 +890,328 @@ class _RawMessage(NamedTuple):
     log_time: int
     publish_time: int
     data: memoryview
+
+
+_GROUP_BYTES = 1 << 20  # compressed bytes of chunks unpacked and decoded together
+
+
+class _Stop(NamedTuple):
+    """resolve(): the last batches of a pass that stops at a bad record."""
+
+    batches: list
+
+
+class _ChunkResult(NamedTuple):
+    messages: int
+    by_topic: dict[str, int]
+    first_log_time_ns: int | None
+    last_log_time_ns: int | None
+    malformed: int
+    batches: list[LogBatch]
+
+
+_NO_MESSAGES = _ChunkResult(0, {}, None, None, 0, [])
+_MAX_FLAT_FIELD_NUMBER = 1024  # a layout is an array indexed by field number
+
+
+class _FlatPlan(NamedTuple):
+    """How ``log_kernels.decode_flat`` decodes one flat schema into numpy columns."""
+
+    kind: np.ndarray  # per field number: KIND_*
+    column: np.ndarray  # per field number: output column
+    width: np.ndarray  # per column: bytes per element (0: varint or bytes)
+    names: list[str]
+    dtypes: list  # per column: numpy dtype, or "string"/"bytes"
+    repeated: list[bool]
+
+
+def _flat_plan(layout: dict) -> _FlatPlan | None:
+    from bench import log_kernels as k
+
+    if layout and max(layout) > _MAX_FLAT_FIELD_NUMBER:
+        return None
+    size = max(layout, default=0) + 1
+    kind, column = np.zeros(size, np.int64), np.zeros(size, np.int64)
+    width, names, dtypes, repeated = [], [], [], []
+    for c, (number, (name, wire_kind, dtype, is_repeated)) in enumerate(sorted(layout.items())):
+        column[number] = c
+        names.append(name)
+        repeated.append(is_repeated)
+        if wire_kind == "fixed":
+            kind[number] = k.KIND_FIXED64 if dtype.itemsize == 8 else k.KIND_FIXED32
+            width.append(dtype.itemsize)
+            dtypes.append(dtype)
+        elif wire_kind == "varint":
+            kind[number] = k.KIND_VARINT
+            width.append(0)
+            dtypes.append(dtype)
+        else:
+            kind[number] = k.KIND_BYTES
+            width.append(0)
+            dtypes.append(wire_kind)
+    return _FlatPlan(kind, column, np.array(width, np.int64), names, dtypes, repeated)
+
+
+class _ChunkDecoder:
+    """One pass of ``RunLogReader.read_chunks``: the schemas and channels seen so far
+    and, per chunk, its wanted messages decoded into ``LogBatch``es. Runs on the
+    reader's worker thread, one chunk after the other in file order."""
+
+    def __init__(self, topics: Iterable[str], fields: Mapping[str, Iterable[str]] | None):
+        self.wanted = set(topics)
+        self.fields = dict(fields or {})
+        self.schemas: dict[int, mcap_records.Schema] = {}
+        self.channels: dict[int, mcap_records.Channel] = {}
+        self.plans: dict[int, tuple] = {}  # channel id -> ("flat", plan) | ("value", decode) | ("skip",)
+        self.decoder_factory = DecoderFactory()
+        self.records_seen = 0  # file-order position of the next record
+
+    def _register(self, record) -> None:
+        if isinstance(record, mcap_records.Schema):
+            self.schemas[record.id] = record
+        elif isinstance(record, mcap_records.Channel):
+            self.channels[record.id] = record
+            self.plans.pop(record.id, None)
+
+    def _plan(self, channel_id: int) -> tuple:
+        plan = self.plans.get(channel_id)
+        if plan is None:
+            channel = self.channels[channel_id]
+            schema = self.schemas.get(channel.schema_id)
+            plan = ("skip",)
+            if channel.topic in self.wanted:
+                layout = _wire_layout(schema, self.fields.get(channel.topic))
+                flat = _flat_plan(layout) if layout is not None else None
+                fix_numbers = _location_fix_numbers(schema) if channel.topic in self.fields else None
+                if fix_numbers is not None and set(self.fields[channel.topic]) <= set(LOCATION_FIX_COLUMNS):
+                    plan = ("location_fix", fix_numbers, list(self.fields[channel.topic]))
+                elif flat is not None:
+                    plan = ("flat", flat)
+                else:
+                    decode = self.decoder_factory.decoder_for(channel.message_encoding, schema)
+                    plan = ("value", decode) if decode is not None else ("skip",)
+            self.plans[channel_id] = plan
+        return plan
+
+    @staticmethod
+    def unpack(body: bytes) -> tuple:
+        """A chunk's records, decompressed, CRC-checked and walked (no pass state: chunks
+        can be unpacked in parallel). Raises ``_Truncated`` for a bad chunk."""
+        from bench import log_kernels as k
+
+        data = np.frombuffer(_chunk_data(_chunk_record(body)), np.uint8)
+        walk = k.walk_records(data)
+        if walk[0] != k.WALK_OK:
+            raise _Truncated(k.WALK_ERRORS[walk[0]])  # as the per-record walk: the chunk is not used
+        return data, walk
+
+    @staticmethod
+    def unpack_group(bodies: list) -> tuple:
+        """Several consecutive chunks unpacked into one records area (records never span
+        chunks, so they can be walked as one): (data, walk, chunks unpacked, the
+        exception that stopped at the next one or None). A real-time log ends a chunk
+        every flush (~0.5 s): per-chunk overhead would dominate, so chunks go in groups."""
+        datas, walks, error = [], [], None
+        for body in bodies:
+            try:
+                data, walk = _ChunkDecoder.unpack(body)
+            except Exception as exc:
+                error = exc
+                break
+            datas.append(data)
+            walks.append(walk)
+        if len(datas) <= 1:
+            return (datas[0], walks[0], 1, error) if datas else (None, None, 0, error)
+        base = np.cumsum([0] + [len(d) for d in datas[:-1]])
+        walk = (0, *(np.concatenate([w[k] + (b if k in (2, 3) else 0) for w, b in zip(walks, base)])
+                     for k in range(1, 8)))
+        return np.concatenate(datas), walk, len(datas), error
+
+    def chunk(self, unpacked: Future) -> tuple[_ChunkResult, int, Exception | None]:
+        """The messages of unpacked chunks (in file order: this one holds the pass's state)."""
+        data, walk, good, error = unpacked.result()
+        return (self._records(data, walk) if good else _NO_MESSAGES), good, error
+
+    def top_level(self, record) -> _ChunkResult:
+        """A record outside any chunk (schemas, channels; messages of an unchunked file)."""
+        self.records_seen += 1
+        if isinstance(record, mcap_records.Message):
+            if record.channel_id not in self.channels:
+                return _NO_MESSAGES
+            data = np.frombuffer(bytes(record.data), np.uint8)
+            topic = self.channels[record.channel_id].topic
+            batch = self._decode(record.channel_id, data, np.zeros(1, np.int64), np.array([len(data)], np.int64),
+                                 np.array([record.log_time], np.int64), np.array([record.publish_time], np.int64),
+                                 np.array([self.records_seen - 1], np.int64))
+            malformed = 1 if batch is not None and len(batch) == 0 else 0
+            return _ChunkResult(1, {topic: 1}, record.log_time, record.log_time, malformed,
+                                [batch] if batch is not None and len(batch) else [])
+        self._register(record)
+        return _NO_MESSAGES
+
+    def _records(self, data: np.ndarray, walk: tuple) -> _ChunkResult:
+        from bench import log_kernels as k
+
+        _, opcode, start, end, channel_id, _, log_time, publish_time = walk
+        order = self.records_seen + np.arange(len(opcode), dtype=np.int64)
+        self.records_seen += len(opcode)
+        is_message = opcode == k.OPCODE_MESSAGE
+        # A message counts only after its channel (as the per-record walk): where a
+        # chunk defines a channel, its messages before that record are dropped.
+        known = set(self.channels)
+        defined_at: dict[int, int] = {}
+        for index in np.flatnonzero((opcode == k.OPCODE_SCHEMA) | (opcode == k.OPCODE_CHANNEL)).tolist():
+            record = _record_from(int(opcode[index]), bytes(data[start[index]:end[index]]))
+            self._register(record)
+            if isinstance(record, mcap_records.Channel) and record.id not in known:
+                defined_at.setdefault(record.id, index)
+        message_index = np.flatnonzero(is_message)
+        ids = channel_id[message_index]
+        valid = np.ones(len(message_index), bool)
+        present = np.unique(ids).tolist()
+        for cid in present:
+            if cid in known:
+                continue
+            if cid not in defined_at:
+                valid &= ids != cid
+            else:
+                valid &= ~((ids == cid) & (message_index < defined_at[cid]))
+        if not valid.all():
+            message_index, ids = message_index[valid], ids[valid]
+            present = np.unique(ids).tolist()
+        if len(message_index) == 0:
+            return _NO_MESSAGES
+        times = log_time[message_index]
+        by_topic: Counter[str] = Counter()
+        batches, malformed = [], 0
+        for cid in present:
+            of_channel = message_index[ids == cid] if len(present) > 1 else message_index
+            by_topic[self.channels[cid].topic] += len(of_channel)
+            batch = self._decode(cid, data, start[of_channel], end[of_channel], log_time[of_channel],
+                                 publish_time[of_channel], order[of_channel])
+            if batch is not None:
+                malformed += len(of_channel) - len(batch)
+                if len(batch):
+                    batches.append(batch)
+        return _ChunkResult(len(message_index), dict(by_topic), int(times.min()), int(times.max()), malformed,
+                            batches)
+
+    def _decode(self, cid, data, starts, ends, log_time, publish_time, order) -> LogBatch | None:
+        """The wanted messages of one channel; None when the topic is not wanted.
+        Messages that do not decode are left out (the caller counts them)."""
+        plan = self._plan(cid)
+        topic = self.channels[cid].topic
+        if plan[0] == "skip":
+            return None
+        if plan[0] == "location_fix":
+            return _decode_location_fixes(topic, plan[1], plan[2], data, starts, ends, log_time, publish_time, order)
+        if plan[0] == "value":
+            decode, messages, keep = plan[1], [], []
+            for k, (s, e) in enumerate(zip(starts.tolist(), ends.tolist())):
+                try:
+                    messages.append(decode(data[s:e].tobytes()))
+                    keep.append(k)
+                except Exception:  # protobuf's DecodeError and friends: counted, skipped
+                    continue
+            if len(keep) < len(starts):
+                log_time, publish_time, order = log_time[keep], publish_time[keep], order[keep]
+            return LogBatch(topic, log_time, publish_time, order, messages=messages)
+        return _decode_flat_batch(topic, plan[1], data, starts, ends, log_time, publish_time, order)
+
+
+# foxglove.LocationFix (nested: velocity, metadata) as columns, one value per message: the
+# GPS fixes of a 72 h log are 259 k messages, too many to decode as protobuf objects.
+LOCATION_FIX_COLUMNS = ("latitude", "longitude", "altitude", "velocity_x", "velocity_y", "velocity_z",
+                        "quality_invalid")
+_QUALITY_KEY = np.frombuffer(b"quality", np.uint8)
+_INVALID_QUALITY = np.frombuffer(FixQuality.INVALID.name.encode(), np.uint8)
+
+
+def _location_fix_numbers(schema) -> np.ndarray | None:
+    """Field numbers ``log_kernels.location_fixes`` needs, from the schema stored in the
+    file; None when it is not a foxglove.LocationFix with those fields."""
+    if schema is None or schema.name != "foxglove.LocationFix" or schema.encoding != "protobuf":
+        return None
+    try:
+        files = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+    except Exception:
+        return None
+    messages = {f"{file.package}.{m.name}": {field.name: field for field in m.field}
+                for file in files.file for m in file.message_type}
+    fix, vector, pair = (messages.get(name, {}) for name in
+                         ("foxglove.LocationFix", "foxglove.Vector3", "foxglove.KeyValuePair"))
+    wanted = [(fix, "latitude", _FD.TYPE_DOUBLE), (fix, "longitude", _FD.TYPE_DOUBLE),
+              (fix, "altitude", _FD.TYPE_DOUBLE), (fix, "velocity", _FD.TYPE_MESSAGE),
+              (fix, "metadata", _FD.TYPE_MESSAGE), (vector, "x", _FD.TYPE_DOUBLE), (vector, "y", _FD.TYPE_DOUBLE),
+              (vector, "z", _FD.TYPE_DOUBLE), (pair, "key", _FD.TYPE_STRING), (pair, "value", _FD.TYPE_STRING)]
+    if any(name not in fields or fields[name].type != kind for fields, name, kind in wanted):
+        return None
+    return np.array([fields[name].number for fields, name, _ in wanted], np.int64)
+
+
+def _decode_location_fixes(topic, numbers, names, data, starts, ends, log_time, publish_time, order) -> LogBatch:
+    from bench import log_kernels as k
+
+    status, values, invalid = k.location_fixes(data, starts, ends, numbers, _QUALITY_KEY, _INVALID_QUALITY)
+    if status != k.DECODE_OK:  # leave out only the messages that do not decode (a corrupt log)
+        good = [m for m in range(len(starts)) if k.location_fixes(
+            data, starts[m:m + 1], ends[m:m + 1], numbers, _QUALITY_KEY, _INVALID_QUALITY)[0] == k.DECODE_OK]
+        starts, ends, log_time, publish_time, order = (a[good] for a in (starts, ends, log_time, publish_time, order))
+        status, values, invalid = k.location_fixes(data, starts, ends, numbers, _QUALITY_KEY, _INVALID_QUALITY)
+    columns = dict(zip(LOCATION_FIX_COLUMNS, [*values, invalid]))
+    return LogBatch(topic, log_time, publish_time, order, np.ones(len(starts), np.int64),
+                    {name: columns[name] for name in names}, scalars=frozenset(names))
+
+
+def _decode_flat_batch(topic, plan: _FlatPlan, data, starts, ends, log_time, publish_time, order) -> LogBatch:
+    from bench import log_kernels as k
+
+    n_columns = len(plan.names)
+    result = k.decode_flat(data, starts, ends, plan.kind, plan.column, n_columns, plan.width)
+    if result[0] != k.DECODE_OK:
+        if len(starts) == 1:
+            return LogBatch(topic, log_time[:0], publish_time[:0], order[:0], np.zeros(0, np.int64))
+        # Decode message by message to leave out only the bad ones (rare: a corrupt log).
+        good = [m for m in range(len(starts))
+                if k.decode_flat(data, starts[m:m + 1], ends[m:m + 1], plan.kind, plan.column, n_columns,
+                                 plan.width)[0] == k.DECODE_OK]
+        if not good:
+            return LogBatch(topic, log_time[:0], publish_time[:0], order[:0], np.zeros(0, np.int64))
+        starts, ends, log_time, publish_time, order = (a[good] for a in (starts, ends, log_time, publish_time, order))
+        result = k.decode_flat(data, starts, ends, plan.kind, plan.column, n_columns, plan.width)
+    _, counts, fixed, fixed_base, varints, varint_base, bytes_start, bytes_length = result
+    repeated = [c for c in range(n_columns) if plan.repeated[c]]
+    rows = counts[:, repeated[0]] if repeated else np.zeros(len(starts), np.int64)
+    if repeated and not all(np.array_equal(counts[:, c], rows) for c in repeated[1:]):
+        # Ragged columns (not from our writer): the messages whose fields disagree are left out.
+        aligned = (counts[:, repeated] == rows[:, None]).all(axis=1)
+        good = np.flatnonzero(aligned)
+        if len(good) == 0:
+            return LogBatch(topic, log_time[:0], publish_time[:0], order[:0], np.zeros(0, np.int64))
+        starts, ends, log_time, publish_time, order = (a[good] for a in (starts, ends, log_time, publish_time, order))
+        return _decode_flat_batch(topic, plan, data, starts, ends, log_time, publish_time, order)
+    columns, scalars = {}, set()
+    for c, name in enumerate(plan.names):
+        dtype = plan.dtypes[c]
+        if isinstance(dtype, str):  # a bytes/string scalar
+            values = [b"" if s < 0 else data[s:s + n].tobytes() for s, n in zip(bytes_start[:, c].tolist(),
+                                                                                  bytes_length[:, c].tolist())]
+            columns[name] = [v.decode(errors="replace") for v in values] if dtype == "string" else values
+            scalars.add(name)
+            continue
+        if plan.width[c]:
+            values = fixed[fixed_base[c]:fixed_base[c + 1]].view(dtype)
+        else:
+            values = varints[varint_base[c]:varint_base[c + 1]].astype(dtype)
+        if not plan.repeated[c]:  # a scalar: the last value of each message, 0 when absent
+            present = counts[:, c] > 0
+            last = np.cumsum(counts[:, c]) - 1
+            scalar = np.zeros(len(starts), dtype)
+            scalar[present] = values[last[present]]
+            values = scalar
+            scalars.add(name)
+        columns[name] = values
+    return LogBatch(topic, log_time, publish_time, order, rows.astype(np.int64), columns, scalars=frozenset(scalars))
 
 
 class RunLogReader:
@@ -908,8 +1301,10 @@ class RunLogReader:
             if end > report.file_bytes:
                 yield "stop", offset, offset, (f"record at byte {offset} cut", False)
                 return
-            if opcode == Opcode.CHUNK and not open_chunks:
-                f.seek(length, io.SEEK_CUR)  # skip the body unread: metadata/attachment scans stay cheap
+            if (opcode == Opcode.CHUNK and not open_chunks) or opcode not in _PARSED_OPCODES:
+                # Skip the body unread: metadata/attachment scans stay cheap, and the message
+                # indexes after each chunk (7 records a chunk) are not needed to stream.
+                f.seek(length, io.SEEK_CUR)
                 yield "record", offset, end, None
             elif opcode == Opcode.CHUNK:
                 yield "chunk", offset, end, f.read(length)
@@ -1046,6 +1441,114 @@ class RunLogReader:
                 message = kind[1](bytes(record.data))
                 yield LogValue(channel.topic, record.log_time, record.publish_time,
                                kind[2](message) if kind[2] else message)
+
+    def read_chunks(self, topics: Iterable[str], fields: Mapping[str, Iterable[str]] | None = None, *,
+                    readahead: int = 4) -> Iterator[list[LogBatch]]:
+        """One pass over several topics, a chunk at a time: per chunk, a ``LogBatch`` per
+        wanted topic in it (flat messages as concatenated numpy columns, the rest as
+        protobuf messages). The fast path of ``bench view`` and ``bench report``: chunks
+        are decompressed and CRC-checked on two threads (zstd and crc32 release the GIL),
+        then walked and decoded in whole-chunk kernels on a third, in file order,
+        ``readahead`` groups ahead of the consumer. Small chunks (a real-time log ends
+        one per flush) are taken together, ~1 MB compressed a group, so a "chunk" here
+        may be several of the file's. ``fields`` as in ``read``; for
+        foxglove.LocationFix (GPS) fields among ``LOCATION_FIX_COLUMNS`` give those as
+        columns, one value per fix, instead of protobuf messages.
+        Same recovery as every pass: stops at the first incomplete or corrupt record;
+        messages that do not decode are counted (``report.malformed_messages``) and skipped."""
+        report = self._new_report()
+        decoder = _ChunkDecoder(topics, fields)
+        by_topic: Counter[str] = Counter()
+        unpack_pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="mcap-unpack")
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-decode")
+        # In file order: (items, future | None); items: the (offset, end, is_chunk) of the
+        # top-level records the entry covers (a group of chunks and the indexes between).
+        pending: deque = deque()
+        group: list = []  # records not submitted yet
+        group_bodies: list[bytes] = []
+        group_bytes = 0
+
+        def resolve(entry) -> _ChunkResult | None:
+            items, future = entry
+            result, good, error = _NO_MESSAGES, None, None
+            if future is not None:
+                try:
+                    result = future.result()
+                    if not isinstance(result, _ChunkResult):  # a group of chunks: how many unpacked, why not more
+                        result, good, error = result
+                except Exception as exc:
+                    error, good = exc, 0
+            if error is not None:
+                chunks_seen, stop_at = 0, len(items)
+                for k, (_, _, is_chunk) in enumerate(items):
+                    if is_chunk:
+                        if chunks_seen == good:
+                            stop_at = k
+                            break
+                        chunks_seen += 1
+                offset = items[stop_at][0] if stop_at < len(items) else items[-1][1]
+                report.stop_reason = (f"{error} at byte {offset}" if isinstance(error, _Truncated) else
+                                      f"corrupt record at byte {offset} ({type(error).__name__})")
+                items = items[:stop_at]
+            if items:
+                report.readable_bytes = items[-1][1]
+            if result.messages:
+                report.messages += result.messages
+                report.malformed_messages += result.malformed
+                by_topic.update(result.by_topic)
+                if report.first_log_time_ns is None or result.first_log_time_ns < report.first_log_time_ns:
+                    report.first_log_time_ns = result.first_log_time_ns
+                if report.last_log_time_ns is None or result.last_log_time_ns > report.last_log_time_ns:
+                    report.last_log_time_ns = result.last_log_time_ns
+            return result if error is None else _Stop(result.batches)
+
+        def submit_group() -> None:
+            nonlocal group, group_bodies, group_bytes
+            if group:
+                future = (pool.submit(decoder.chunk, unpack_pool.submit(decoder.unpack_group, group_bodies))
+                          if group_bodies else None)
+                pending.append((group, future))
+            group, group_bodies, group_bytes = [], [], 0
+
+        def drain(limit: int):
+            while len(pending) > limit:
+                result = resolve(pending.popleft())
+                if result.batches:
+                    yield result.batches
+                if isinstance(result, _Stop):
+                    return True
+            return False
+
+        try:
+            with open(self.path, "rb", buffering=1024 * 1024) as f:
+                for kind, offset, end, value in self._top_level(f, report, open_chunks=True):
+                    if kind == "stop":
+                        submit_group()
+                        if (yield from drain(0)):
+                            return
+                        report.stop_reason, complete = value
+                        if complete:
+                            report.readable_bytes, report.complete = report.file_bytes, True
+                        return
+                    if kind == "chunk":
+                        group.append((offset, end, True))
+                        group_bodies.append(value)
+                        group_bytes += len(value)
+                        if group_bytes >= _GROUP_BYTES:
+                            submit_group()
+                    elif isinstance(value, (mcap_records.Schema, mcap_records.Channel, mcap_records.Message)):
+                        submit_group()  # after the chunks before it, in order
+                        pending.append(([(offset, end, False)], pool.submit(decoder.top_level, value)))
+                    else:
+                        group.append((offset, end, False))
+                    if (yield from drain(readahead)):
+                        return
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
+            unpack_pool.shutdown(wait=True, cancel_futures=True)
+            pool.shutdown(wait=True)
+            report.messages_by_topic = dict(by_topic)
+            self.report = report
 
     def imu_blocks(self) -> Iterator[ImuBlock]:
         return (v.value for v in self.values([TOPIC_IMU_BLOCK]))
@@ -1310,7 +1813,7 @@ def _decode_columns(data, layout: dict) -> dict[str, Any]:
 
 __all__ = [
     "RunLogWriter", "RunLogReader", "RecoveryReport", "NotMcapError", "LogTimeError",
-    "LogMessage", "LogValue", "LogColumns", "LogAttachment", "LogEvent", "TableStateRecord", "CanFrameRecord",
+    "LogMessage", "LogValue", "LogColumns", "LogBatch", "LogAttachment", "LogEvent", "TableStateRecord", "CanFrameRecord",
     "SerialChunkRecord", "seconds_to_ns",
     "TOPIC_IMU_BLOCK", "TOPIC_TABLE_STATUS", "TOPIC_TABLE_STATE", "TOPIC_GPS_FIX", "TOPIC_NAV_SOLUTION",
     "TOPIC_EVENTS", "TOPIC_RAW_CAN", "TOPIC_RAW_SERIAL_PREFIX",

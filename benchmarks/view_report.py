@@ -4,18 +4,22 @@ Writes a synthetic leg through ``RunLogWriter`` (IMU blocks of 1 s at 200 Hz,
 table status and its CAN frames at 100 Hz, nav 10 Hz, GPS 1 Hz, an event per
 hour; raw serial off as on the virtual bench). Its horizontal position error is
 a known ramp + Schuler + Earth-rate oscillation, so the report's fit can be
-checked too. Then times each command in a fresh process and reads its peak
-memory (ru_maxrss of the child). Goals: view ≤ 60 s, report ≤ 30 s, ≤ 2 GB.
+checked too. Then times each command in a fresh process: wall time, CPU time
+(all threads: the reader decompresses and decodes on a second one) and peak
+memory of the child. Goals: view ≤ 60 s, report ≤ 30 s, ≤ 2 GB.
 
-    .venv/bin/python benchmarks/view_report.py [--hours 72] [--log PATH] [--keep] [--json]
+    .venv/bin/python benchmarks/view_report.py [--hours 72] [--log PATH] [--runs N] [--keep] [--json]
 
-``--log PATH`` reuses (or, if missing, writes and keeps) the log at PATH.
+``--log PATH`` reuses (or, if missing, writes and keeps) the log at PATH: writing
+the 72 h log takes ~4 min, so write it once while iterating. ``--runs N``: the
+median of N runs of each command.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
 import resource
 import subprocess
 import sys
@@ -45,12 +49,16 @@ def write_synthetic_leg(path, duration_s: float, *, imu_rate_hz: int = 200, tabl
                         schuler_amplitude_nmi: float = 0.4, schuler_period_s: float = SCHULER_PERIOD_S,
                         earth_amplitude_nmi: float = 0.8, earth_period_s: float = EARTH_PERIOD_S,
                         noise_m: float = 20.0, gyro_spike_at_s: float | None = None, raw_can: bool = True,
-                        rate_dps: float = 21.6, accel_dps2: float = 10.0, seed: int = 1, block_s: int = 1) -> dict:
+                        rate_dps: float = 21.6, accel_dps2: float = 10.0, seed: int = 1, block_s: int = 1,
+                        flush_every_block: bool = False) -> dict:
     """A leg log whose north position error is ``offset + ramp t + A_s sin(2π t/P_s) +
     A_e sin(2π t/P_e)`` (+ noise; east 0), so the horizontal error is that too.
     ``gyro_spike_at_s``: one IMU sample with a large x rate (a peak decimation must keep).
     ``block_s``: seconds per IMU block / write call (1 as the real driver; more is faster
-    to write, for tests that only need the nav stream). Returns the true parameters."""
+    to write, for tests that only need the nav stream). ``flush_every_block``: end a
+    chunk after every block, as the writer's wall-clock flusher does in a real-time run
+    (~1 chunk per second of log; written as fast as possible, a chunk holds ~2 min).
+    Returns the true parameters."""
     rng = np.random.default_rng(seed)
     rate_rad_s = math.radians(rate_dps)
     truth = dict(ramp_nmi_per_h=ramp_nmi_per_h, offset_nmi=offset_nmi, schuler_amplitude_nmi=schuler_amplitude_nmi,
@@ -116,21 +124,46 @@ def write_synthetic_leg(path, duration_s: float, *, imu_rate_hz: int = 200, tabl
                                    1.2, second + 0.05))
         if second % 3600 < block_s:
             log.write_event(float(second), f"hour {second // 3600}", name="campaign")
+        if flush_every_block:
+            log.flush()
     log.close()
     return truth
 
 
 def _timed(command: list[str]) -> dict:
-    """Run ``command``; wall time and the child's peak resident memory."""
+    """Run ``command``; wall time, CPU time (user + system, all its threads) and peak
+    resident memory of the child. ru_maxrss of RUSAGE_CHILDREN is the max over all
+    children so far, so it is only known when this child set a new max; the child
+    reports its own (``_PEAK_RSS``) to be sure."""
     started = time.perf_counter()
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     done = subprocess.run(command, capture_output=True, text=True)
     wall_s = time.perf_counter() - started
-    peak_kib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # max over children so far
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(command)} failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
-    return {"wall_s": round(wall_s, 1), "peak_memory_bytes": peak_kib * 1024 if peak_kib > before else None,
-            "stdout": done.stdout.strip()}
+    cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    stdout, _, peak_kib = done.stdout.strip().rpartition(_PEAK_RSS)
+    return {"wall_s": round(wall_s, 1), "cpu_s": round(cpu_s, 1), "peak_memory_bytes": int(peak_kib) * 1024,
+            "stdout": stdout.strip()}
+
+
+_PEAK_RSS = "peak_rss_kib="
+# Run a bench command's main in this child and print its own peak RSS last.
+_CHILD = ("import resource, sys; from bench import {module}; code = {module}.main(sys.argv[1:]); "
+          "print('" + _PEAK_RSS + "' + str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)); sys.exit(code)")
+
+
+def _median_run(command: list[str], runs: int) -> dict:
+    """``runs`` runs of ``command``: the median wall and CPU time, the largest peak memory."""
+    results = [_timed(command) for _ in range(runs)]
+    out = dict(results[0])
+    for key in ("wall_s", "cpu_s"):
+        values = sorted(r[key] for r in results)
+        out[key] = values[len(values) // 2]
+        out[key + "_all"] = [r[key] for r in results]
+    out["peak_memory_bytes"] = max(r["peak_memory_bytes"] for r in results)
+    return out
 
 
 def main(argv=None) -> int:
@@ -138,6 +171,7 @@ def main(argv=None) -> int:
     parser.add_argument("--hours", type=float, default=72.0)
     parser.add_argument("--log", type=Path, help="reuse this log (written there if missing)")
     parser.add_argument("--keep", action="store_true", help="keep the temporary directory")
+    parser.add_argument("--runs", type=int, default=1, help="runs of each command (median reported)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="view_report_"))
@@ -150,13 +184,14 @@ def main(argv=None) -> int:
     results["log_bytes"] = log_path.stat().st_size
     python = sys.executable
     # Each in its own process, so ru_maxrss is that command's peak alone (view first: the larger).
-    view_cmd = [python, "-c", "import sys; from bench import view; sys.exit(view.main(sys.argv[1:]))",
-                str(log_path), "--save", str(tmp / "leg1.rrd")]
-    report_cmd = [python, "-c", "import sys; from bench import report; sys.exit(report.main(sys.argv[1:]))",
-                  str(log_path), "-o", str(tmp / "report")]
-    results["view"] = _timed(view_cmd)
+    # Each in its own process, so its peak memory is that command's alone.
+    view_cmd = [python, "-c", _CHILD.format(module="view"), str(log_path), "--save", str(tmp / "leg1.rrd")]
+    report_cmd = [python, "-c", _CHILD.format(module="report"), str(log_path), "-o", str(tmp / "report")]
+    started_load = os.getloadavg()
+    results["view"] = _median_run(view_cmd, args.runs)
     results["view"]["rrd_bytes"] = (tmp / "leg1.rrd").stat().st_size
-    results["report"] = _timed(report_cmd)
+    results["report"] = _median_run(report_cmd, args.runs)
+    results["load_average_start_end"] = [round(started_load[0], 2), round(os.getloadavg()[0], 2)]
     for name, goal_s in (("view", GOALS["view_s"]), ("report", GOALS["report_s"])):
         r = results[name]
         r["goal_s"] = goal_s
@@ -169,8 +204,9 @@ def main(argv=None) -> int:
         for name in ("view", "report"):
             r = results[name]
             memory = f"{r['peak_memory_bytes'] / 1e9:.2f} GB" if r["peak_memory_bytes"] else "n/a"
-            print(f"bench {name:6s}: {r['wall_s']:6.1f} s (goal {r['goal_s']:.0f} s), peak memory {memory} "
-                  f"(goal 2 GB) -> {'ok' if r['ok'] else 'OVER'}")
+            print(f"bench {name:6s}: {r['wall_s']:6.1f} s (goal {r['goal_s']:.0f} s; CPU {r['cpu_s']:.1f} s), "
+                  f"peak memory {memory} (goal 2 GB) -> {'ok' if r['ok'] else 'OVER'}")
+        print(f"load average (1 min) at start / end: {results['load_average_start_end']} on {os.cpu_count()} cores")
         print(results["view"]["stdout"])
         print(results["report"]["stdout"])
     if args.keep or args.log:
