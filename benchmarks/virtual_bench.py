@@ -27,7 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.virtual_bench import VirtualBench, heading_error_deg  # noqa: E402
+from bench.virtual_bench import VirtualBench  # noqa: E402
 from nav.loop import NavLoopConfig  # noqa: E402
 from sim_backends.imu_errors import load_imu_spec  # noqa: E402
 from sim_backends.motion import RotationScheme  # noqa: E402
@@ -35,15 +35,16 @@ from sim_backends.world import WorldConfig  # noqa: E402
 
 
 class _Timers:
-    """Exclusive wall time per label (nested timed calls are subtracted from their parent)."""
+    """Exclusive time (wall, or CPU with ``clock=time.process_time``) per label (nested timed calls are subtracted from their parent)."""
 
-    def __init__(self) -> None:
+    def __init__(self, clock=time.perf_counter) -> None:
+        self.clock = clock
         self.total = defaultdict(float)
         self.calls = defaultdict(int)
         self._stack: list[list] = []
 
     def wrap(self, label: str, fn):
-        perf = time.perf_counter
+        perf = self.clock
         stack = self._stack
         total, calls = self.total, self.calls
 
@@ -78,8 +79,12 @@ def _instrument(bench: VirtualBench, timers: _Timers) -> None:
     bench.nav.on_gps = timers.wrap("nav: on_gps", bench.nav.on_gps)
 
 
+def _heading_error_deg(measured_rad: float, true_rad: float) -> float:
+    return (math.degrees(measured_rad - true_rad) + 180.0) % 360.0 - 180.0
+
+
 def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s: float | None,
-        breakdown: bool) -> dict:
+        breakdown: bool, cpu_breakdown: bool = False) -> dict:
     lat, lon = math.radians(45.7), math.radians(126.6)
     world_cfg = WorldConfig(load_imu_spec("harbin-fog"), lat_rad=lat, lon_rad=lon, imu_rate_hz=200.0,
                             table_status_rate_hz=100.0, gps_rate_hz=1.0, seed=seed)
@@ -91,7 +96,7 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
     warm.close()
 
     bench = VirtualBench(world_cfg, nav_cfg, **kwargs)
-    timers = _Timers()
+    timers = _Timers(time.process_time if cpu_breakdown else time.perf_counter)
     if breakdown:
         _instrument(bench, timers)
     scheme = RotationScheme("eight-sequence", math.radians(rate_dps), math.radians(accel_dps2))
@@ -116,7 +121,7 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
         "moves_done": bench.executor.moves_done,
         "scheme_events": len(bench.executor.events),
         "imu_counters": {k: v for k, v in c.imu.items() if isinstance(v, int)},
-        "heading_error_deg": (round(heading_error_deg(bench.nav.alignment.heading_rad, bench.world.true_heading_rad()), 5)
+        "heading_error_deg": (round(_heading_error_deg(bench.nav.alignment.heading_rad, world_cfg.heading_rad), 5)
                               if bench.nav.alignment is not None and hasattr(bench.nav.alignment, "heading_rad") else None),
         "final_position_error_m": None,
     }
@@ -132,9 +137,11 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
     result["solutions_sha256"] = digest.hexdigest()[:16]
     if breakdown:
         accounted = sum(timers.total.values())
+        total = cpu if cpu_breakdown else wall
         rows = sorted(timers.total.items(), key=lambda kv: -kv[1])
-        rows.append(("other (clock, executor, bench glue)", max(wall - accounted, 0.0)))
-        result["breakdown"] = {k: {"wall_s": round(v, 3), "share": round(v / wall, 4), "calls": timers.calls.get(k, 0),
+        rows.append(("other (clock, executor, bench glue)", max(total - accounted, 0.0)))
+        result["breakdown_clock"] = "cpu" if cpu_breakdown else "wall"
+        result["breakdown"] = {k: {"wall_s": round(v, 3), "share": round(v / total, 4), "calls": timers.calls.get(k, 0),
                                    "us_per_sim_s": round(v / max(bench.clock.now(), 1e-9) * 1e6, 1)}
                                for k, v in rows}
     bench.close()
@@ -149,9 +156,12 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--tick-s", type=float, default=None, help="lockstep tick (default: VirtualBench's)")
     ap.add_argument("--no-breakdown", action="store_true", help="skip the per-component timers")
+    ap.add_argument("--cpu-breakdown", action="store_true",
+                    help="time the breakdown in this process's CPU time instead of wall time (robust on a loaded machine)")
     ap.add_argument("--json", action="store_true")
     opts = ap.parse_args()
-    r = run(opts.duration_s, opts.rate_dps, opts.accel_dps2, opts.seed, opts.tick_s, not opts.no_breakdown)
+    r = run(opts.duration_s, opts.rate_dps, opts.accel_dps2, opts.seed, opts.tick_s, not opts.no_breakdown,
+            opts.cpu_breakdown)
     if opts.json:
         print(json.dumps(r, indent=2))
         return 0
@@ -165,7 +175,7 @@ def main() -> int:
     print(f"  heading error after alignment {r['heading_error_deg']} deg, final position error "
           f"{r['final_position_error_m']} m, solutions sha256 {r['solutions_sha256']}")
     if "breakdown" in r:
-        print("  where the wall time went:")
+        print(f"  where the {r['breakdown_clock']} time went:")
         for k, v in r["breakdown"].items():
             print(f"    {k:42s} {v['wall_s']:8.3f} s  {100 * v['share']:5.1f} %  {v['us_per_sim_s']:9.1f} us/sim-s"
                   f"  {v['calls']:>9,} calls")
