@@ -127,6 +127,11 @@ class TurntableEmulator:
         self._codecs = {m.name: fast_codec(m.name) for m in (self._msg_command, self._msg_heartbeat, self._msg_status,
                                                             self._msg_state)}
         self._ts_modulus_ticks = round(STATUS_TIMESTAMP_MODULUS_S * 1e4)
+        status_codec = self._codecs["TT_Status"]
+        order = [status_codec.signal_names.index(name) for name in ("Angle_deg", "Rate_dps", "TimeStamp_ms")]
+        # (angle, rate, time stamp) -> frame data
+        self._status_encode = status_codec.encode_values if order == [0, 1, 2] else (
+            lambda v: status_codec.encode(dict(zip(("Angle_deg", "Rate_dps", "TimeStamp_ms"), v))))
         self.rng = np.random.default_rng(seed)
         self.counters = EmulatorCounters()
         self.executed: deque[ExecutedCommand] = deque(maxlen=1000)
@@ -288,8 +293,11 @@ class TurntableEmulator:
                 _, _, callback = heapq.heappop(self._timers)
                 callback()
             elif t_status <= t_next:
-                self._k_status += 1
-                self._send_status()
+                if self._tx_plain():  # the common case: a run of status frames in one pass
+                    self._send_status_run(min(until_s, t_state), min(t_watchdog, t_timer))
+                else:
+                    self._k_status += 1
+                    self._send_status()
             else:
                 self._k_state += 1
                 self._send_state()
@@ -543,6 +551,61 @@ class TurntableEmulator:
             self._msg_status,
             {"Angle_deg": angle_deg, "Rate_dps": rate_dps, "TimeStamp_ms": self._timestamp_ms()},
         )
+
+    def _tx_plain(self) -> bool:
+        """No transmit fault is armed now: frames go out exactly as ``_send_now`` sends them."""
+        f = self.tx_faults
+        return (self._t >= self._bus_off_until_s and not self.tx_drop_probability
+                and not any(f.drop.values()) and not any(d[1] > 0 for d in f.delay.values()))
+
+    def _send_status_run(self, until_s: float, stop_before_s: float) -> None:
+        """Every status frame due at or before ``until_s`` and before ``stop_before_s``.
+
+        ``_send_status`` + ``_transmit`` + ``_send_now`` for a run of frames with
+        nothing else due in between (the caller checked that no transmit fault
+        is armed), with the same arithmetic in the same order, so the bytes are
+        the same; only the per-frame lookups and the signal dict are gone.
+        """
+        period = self.status_period_s
+        k = self._k_status
+        seg_t, seg = self._seg_t, self._seg
+        res = self.encoder_resolution_deg
+        glitch_until, glitch_offset = self._encoder_glitch_until_s, self._encoder_offset_deg
+        modulus = self._ts_modulus_ticks
+        encode = self._status_encode
+        frame_id = self._msg_status.frame_id
+        send = self.bus.send
+        message = can.Message
+        bisect_right = bisect.bisect_right
+        counters = self.counters
+        now = self._t
+        while True:
+            t = k * period
+            if t > until_s or t >= stop_before_s:
+                break
+            k += 1
+            if t > now:
+                now = t
+            i = bisect_right(seg_t, now) - 1
+            t0, a0, w0, acc = seg[i if i > 0 else 0]
+            tau = now - t0
+            angle, rate = a0 + w0 * tau + 0.5 * acc * tau * tau, w0 + acc * tau
+            angle_deg = angle / _DEG
+            if now < glitch_until:
+                angle_deg += glitch_offset
+            q = round(angle_deg / res)
+            angle_deg = (q * res) % 360.0
+            if angle_deg > 359.9999:
+                angle_deg = 0.0
+            rate_dps = max(-838.8608, min(838.8607, rate / _DEG))
+            data = encode((angle_deg, rate_dps, (round(now * 1e4) % modulus) * 0.1))
+            try:
+                send(message(arbitration_id=frame_id, is_extended_id=False, data=data), timeout=0)
+                counters.tx_frames += 1
+            except can.CanError:
+                counters.tx_errors += 1
+        self._k_status = k
+        self._t = now
 
     def _send_state(self) -> None:
         _, rate = self.angle_rate()

@@ -123,6 +123,51 @@ class FastMessageCodec:
             return self.message.encode(signals, scaling=True, strict=False)  # cantools decides (or raises)
         return acc.to_bytes(self.length, "little")
 
+    @property
+    def signal_names(self) -> tuple[str, ...]:
+        """The signals in the order ``encode_values`` takes and ``decode_values`` returns them."""
+        return tuple(sig.name for sig in self.message.signals)
+
+    def encode_values(self, values) -> bytes:
+        """As ``encode`` from values in ``signal_names`` order: no dict per frame on a hot path."""
+        if self.fast:
+            acc = 0
+            for (_, start, mask, lo, hi, kind, scale, offset, to_raw), value in zip(self._enc, values):
+                if not isinstance(value, (int, float)):
+                    break
+                if kind == 1:
+                    raw = round((value - offset) / scale)
+                elif kind == 2:
+                    raw = round(value)
+                else:
+                    break
+                if not lo <= raw <= hi:
+                    break
+                acc |= (raw & mask) << start
+            else:
+                if len(values) == len(self._enc):
+                    return acc.to_bytes(self.length, "little")
+        return self.encode(dict(zip(self.signal_names, values)))  # the general path decides (or raises)
+
+    def decode_values(self, data: bytes) -> tuple:
+        """As ``decode`` as a tuple in ``signal_names`` order."""
+        if not self.fast or len(data) != self.length:
+            decoded = self.decode(data)
+            return tuple(decoded[name] for name in self.signal_names)
+        acc = int.from_bytes(data, "little")
+        out = []
+        for _, start, mask, sign, span, kind, scale, offset, to_scaled in self._dec:
+            raw = (acc >> start) & mask
+            if raw & sign:
+                raw -= span
+            if kind == 1:
+                out.append(raw * scale + offset)
+            elif kind == 2:
+                out.append(raw)
+            else:
+                out.append(to_scaled(raw, False))
+        return tuple(out)
+
     def decode(self, data: bytes) -> dict:
         """As ``message.decode(data, decode_choices=False)`` (scaled values)."""
         if not self.fast or len(data) != self.length:
@@ -296,6 +341,9 @@ class Turntable920E:
         self._codec_state = fast_codec("TT_State")
         self._status_id = self._codec_status.frame_id
         self._state_id = self._codec_state.frame_id
+        order = [self._codec_status.signal_names.index(n) for n in ("Angle_deg", "Rate_dps", "TimeStamp_ms")]
+        # (angle, rate, time stamp) of a TT_Status payload; None: the DBC orders them otherwise, use _handle
+        self._decode_status = self._codec_status.decode_values if order == [0, 1, 2] else None
 
         if bus is None:
             config = {k: v for k, v in (("interface", interface), ("channel", channel), ("bitrate", bitrate)) if v is not None}
@@ -388,17 +436,41 @@ class Turntable920E:
 
     def _pump(self) -> None:
         self._service_heartbeat()
+        recv, callbacks, now = self.bus.recv, self.on_frame, self.clock.now
+        status_id, status_length = self._status_id, self._codec_status.length
+        decode_status = self._decode_status
+        counters = self.counters
         for _ in range(10_000):  # bounded drain
             try:
-                msg = self.bus.recv(timeout=0)
+                msg = recv(timeout=0)
             except can.CanError:
-                self.counters.bus_errors += 1
+                counters.bus_errors += 1
                 return
             if msg is None:
                 return
-            for callback in self.on_frame:
-                callback(msg, self.clock.now(), False)
-            self._handle(msg)
+            for callback in callbacks:
+                callback(msg, now(), False)
+            # TT_Status (100 Hz, ~90 % of the traffic) straight through; anything else via _handle
+            if (msg.arbitration_id == status_id and len(msg.data) == status_length and not (
+                    msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd)
+                    and decode_status is not None):
+                counters.frames += 1
+                try:
+                    angle_deg, rate_dps, timestamp_ms = decode_status(bytes(msg.data))
+                except Exception:  # noqa: BLE001 - a bad frame is counted, never a traceback
+                    counters.decode_errors += 1
+                    continue
+                if not 0.0 <= angle_deg < 360.0:
+                    counters.out_of_range += 1
+                    continue
+                counters.status_frames += 1
+                mode, in_position, ack_counter = self._state_fields
+                status = TableStatus(self._unwrap_status(timestamp_ms / 1000.0, now()), float(angle_deg) * _DEG,
+                                     float(rate_dps) * _DEG, mode, in_position, self.faults, ack_counter)
+                self._status = status
+                self._pending.append(status)
+            else:
+                self._handle(msg)
 
     def _handle(self, msg: can.Message) -> None:
         counters = self.counters

@@ -48,11 +48,19 @@ def test_fast_can_codec_matches_cantools(name):
         except Exception as exc:  # noqa: BLE001
             got = type(exc)
         assert got == expected, values
+        try:  # the positional form (signals in DBC order, no dict per frame)
+            got = fast.encode_values(tuple(values[name] for name in fast.signal_names))
+        except Exception as exc:  # noqa: BLE001
+            got = type(exc)
+        assert got == expected, values
         data = bytes(rnd.getrandbits(8) for _ in range(msg.length))
         ref = msg.decode(data, decode_choices=False)
         out = fast.decode(data)
         assert list(out.items()) == list(ref.items())
         assert all(type(out[k]) is type(ref[k]) for k in ref)
+        positional = fast.decode_values(data)
+        assert positional == tuple(ref[name] for name in fast.signal_names)
+        assert all(type(v) is type(ref[name]) for v, name in zip(positional, fast.signal_names))
 
 
 def test_compiled_crc_matches_numpy():
@@ -104,3 +112,44 @@ def test_lockstep_can_bus_delivers_in_order_and_honours_filters():
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def _table_frames(force_per_frame_path: bool) -> list[tuple]:
+    """Every frame a table emulator sends through a few moves, stepped in uneven steps."""
+    from drivers.interfaces import TableMode
+    from drivers.turntable_920e.driver import fast_codec
+    from sim_backends.turntable_emulator import TurntableEmulator
+
+    controller, table_bus = lockstep_can_pair()
+    table = TurntableEmulator(table_bus, seed=5)
+    if force_per_frame_path:
+        # a delay armed for a frame the table never sends: every status goes the per-frame way
+        table.tx_faults.delay["TT_Heartbeat"] = [0.1, 1]
+    command, heartbeat = fast_codec("TT_Command"), fast_codec("TT_Heartbeat")
+    frames, t, counter = [], 0.0, 0
+    rnd = random.Random(3)
+    for i in range(3000):
+        if i % 7 == 0:
+            controller.send(can.Message(arbitration_id=heartbeat.frame_id, is_extended_id=False,
+                                        data=heartbeat.encode({"Counter": i & 0xFF})))
+        if i % 400 == 50:
+            counter = (counter + 1) & 0xF
+            signals = {"Mode": int(TableMode.RELATIVE), "FaultReset": 1, "Counter": counter, "RateDemand_dps": 20.0,
+                       "PositionDemand_deg": 90.0, "AccelLimit_dps2": 5.6}
+            controller.send(can.Message(arbitration_id=command.frame_id, is_extended_id=False,
+                                        data=command.encode(signals)))
+        if i == 2000:
+            table.inject_encoder_glitch(0.5, 0.05)
+        t += rnd.choice((0.001, 0.013, 0.02, 0.1, 0.137))
+        table.step(t)
+        while (msg := controller.recv(timeout=0)) is not None:
+            frames.append((msg.arbitration_id, bytes(msg.data)))
+    controller.shutdown()
+    table_bus.shutdown()
+    return frames
+
+
+def test_table_status_runs_send_the_frames_of_the_per_frame_path():
+    fast, reference = _table_frames(False), _table_frames(True)
+    assert len(reference) > 10_000
+    assert fast == reference
