@@ -640,9 +640,25 @@ class RunLogWriter:
         flags |= CAN_FLAG_TX if is_tx else 0
         bus_time_s = float(getattr(frame, "timestamp", 0.0) or 0.0)
         bus_name = bus if bus is not None else str(getattr(frame, "channel", "") or "")
-        self.write_can_frame_columns(time_s=[bus_time_s if time_s is None else time_s], bus_time_s=[bus_time_s],
-                                     id=[int(frame.arbitration_id)], flags=[flags], data=[bytes(frame.data)],
-                                     bus=bus_name)
+        # One row straight into the bus's pending batch (what write_can_frame_columns does for
+        # n rows, without building and checking six one-element columns: ~110 frames a second).
+        log_time_s = bus_time_s if time_s is None else time_s
+        if not (math.isfinite(float(log_time_s)) and log_time_s >= 0):
+            raise LogTimeError(f"log time must be finite and >= 0 s, got {float(log_time_s)!r}")
+        payload = bytes(frame.data)
+        row = (log_time_s, bus_time_s, int(frame.arbitration_id), flags, len(payload), payload)
+        with self._lock:
+            self._check_open()
+            pending = self._pending.get((TOPIC_RAW_CAN, str(bus_name)))
+            if pending is None:
+                pending = self._pending[(TOPIC_RAW_CAN, str(bus_name))] = _PendingBatch(
+                    TOPIC_RAW_CAN, str(bus_name), {name: [] for name in _CAN_COLUMNS})
+            columns = pending.columns
+            for name, value in zip(_CAN_COLUMNS, row):
+                columns[name].append(value)
+            times = columns["time_s"]
+            if times[-1] >= times[0] + self.batch_span_s or len(times) >= self.max_batch_rows:
+                self._write_full_batches(pending, force=False)
 
     def write_can_frame_columns(self, *, time_s, id, data, bus: str = "", bus_time_s=None, flags=None) -> None:
         """Frames of one bus from equal-length columns: ``data`` a list of payloads
@@ -708,6 +724,10 @@ class RunLogWriter:
             else:
                 message = proto.NavSolutionBatch(**batch)
             self._write(pending.topic, message, log_time_ns, self._wall_clock_ns())
+
+
+# the columns of a raw CAN batch, in the order write_can_frame_columns buffers them
+_CAN_COLUMNS = ("time_s", "bus_time_s", "id", "flags", "length_bytes", "data")
 
 
 @dataclass
