@@ -121,12 +121,132 @@ def crc32_mpeg2(data: bytes) -> int:
 # Every frame starts with the same 4 header bytes, so the CRC state after them
 # is a constant: frame CRCs start from it and skip 4 of the 36 steps.
 _CRC_AFTER_HEADER = np.uint32(crc32_mpeg2(HEADER))
+_CRC_AFTER_HEADER_I64 = np.int64(_CRC_AFTER_HEADER)
+if "_CRC_TABLE_I64" not in globals():  # pragma: no cover - numba missing
+    _CRC_TABLE_I64 = _CRC_TABLE.astype(np.int64)
 
 
 def _frame_crcs(rows: np.ndarray) -> np.ndarray:
     """CRC of bytes 0..35 of (n, 40) frame rows whose header is already known good."""
     crc = np.full(rows.shape[0], _CRC_AFTER_HEADER, np.uint32)
     return _crc_update_rows(crc, rows[:, 4:CRC_SPAN])
+
+
+try:  # the decoder's clean path in two compiled passes (the numpy code below stays the reference)
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def _count_good_kernel(buf, pos, k, table, crc_after_header):  # pragma: no cover - compiled
+        """Frames starting at buf[pos] that pass _valid_rows' checks, up to the first that fails."""
+        for i in range(k):
+            p = pos + i * 40
+            if buf[p] != 0xFE or buf[p + 1] != 0x81 or buf[p + 2] != 0xFF or buf[p + 3] != 0x56:
+                return i
+            if (buf[p + 28] & 0x88) != 0 or buf[p + 29] >= 128:
+                return i
+            c = np.int64(crc_after_header)
+            for j in range(4, 36):
+                c = ((c << 8) & 0xFFFFFFFF) ^ table[((c >> 24) ^ buf[p + j]) & 0xFF]
+            stored = (np.int64(buf[p + 36]) << 24) | (np.int64(buf[p + 37]) << 16) | (np.int64(buf[p + 38]) << 8) \
+                | np.int64(buf[p + 39])
+            if c != stored:
+                return i
+        return k
+
+    @numba.njit(cache=True, nogil=True)
+    def _samples_kernel(rows, has_last, last_sequence, last_time_us, period_us):  # pragma: no cover - compiled
+        """FrameDecoder._to_samples_numpy over (k, 40) good rows, as one pass. Returns the sample
+        columns, then (last sequence, last unwrapped time, period (0: none), sequence gaps,
+        missing frames, invalid samples)."""
+        k = rows.shape[0]
+        bits = np.empty(6 * k, np.uint32)
+        for i in range(k):
+            for a in range(6):
+                o = 4 + 4 * a
+                bits[6 * i + a] = (np.uint32(rows[i, o]) << 24) | (np.uint32(rows[i, o + 1]) << 16) \
+                    | (np.uint32(rows[i, o + 2]) << 8) | np.uint32(rows[i, o + 3])
+        values = bits.view(np.float32)
+        dtheta = np.empty((k, 3))
+        dv = np.empty((k, 3))
+        status = np.empty(k, np.uint8)
+        sequence = np.empty(k, np.uint8)
+        temperature = np.empty(k, np.float32)
+        time_s = np.empty(k)
+        time_us = np.empty(k, np.int64)
+        lsb = np.float32(0.01)
+        invalid = 0
+        for i in range(k):
+            for a in range(3):
+                dtheta[i, a] = values[6 * i + a]
+                dv[i, a] = values[6 * i + 3 + a]
+            st = rows[i, 28]
+            status[i] = st
+            if (st & 0x77) != 0x77:
+                invalid += 1
+            sequence[i] = rows[i, 29]
+            centi = (np.int64(rows[i, 30]) << 8) | np.int64(rows[i, 31])
+            if centi >= 32768:
+                centi -= 65536
+            temperature[i] = np.float32(centi) * lsb
+        # unwrap the uint32 us time: a backwards step of more than half the range is a wrap
+        modulo = np.int64(1) << 32
+        raw0 = (np.int64(rows[0, 32]) << 24) | (np.int64(rows[0, 33]) << 16) | (np.int64(rows[0, 34]) << 8) \
+            | np.int64(rows[0, 35])
+        prev = last_time_us % modulo if has_last else raw0
+        base = last_time_us - prev if has_last else np.int64(0)
+        wraps = np.int64(0)
+        for i in range(k):
+            raw = (np.int64(rows[i, 32]) << 24) | (np.int64(rows[i, 33]) << 16) | (np.int64(rows[i, 34]) << 8) \
+                | np.int64(rows[i, 35])
+            if raw - prev < -(modulo // 2):
+                wraps += 1
+            prev = raw
+            time_us[i] = raw + base + wraps * modulo
+            time_s[i] = time_us[i] * 1e-6
+        # sequence steps between consecutive good frames (including across feeds)
+        first = 0 if has_last else 1
+        m = k - first
+        seq_step = np.empty(max(m, 0), np.int64)
+        dt_us = np.empty(max(m, 0), np.int64)
+        for j in range(m):
+            i = j + first
+            if i == 0:
+                seq_step[j] = np.int64(sequence[0]) - last_sequence
+                dt_us[j] = time_us[0] - last_time_us
+            else:
+                seq_step[j] = np.int64(sequence[i]) - np.int64(sequence[i - 1])
+                dt_us[j] = time_us[i] - time_us[i - 1]
+            seq_step[j] %= 128
+        n_pos = 0
+        for j in range(m):
+            if seq_step[j] == 1 and dt_us[j] > 0:
+                n_pos += 1
+        if n_pos:
+            dts = np.empty(n_pos, np.int64)
+            n_pos = 0
+            for j in range(m):
+                if seq_step[j] == 1 and dt_us[j] > 0:
+                    dts[n_pos] = dt_us[j]
+                    n_pos += 1
+            period_us = np.median(dts.astype(np.float64))
+        gaps = 0
+        missing = 0
+        for j in range(m):
+            if seq_step[j] == 1:
+                continue
+            gaps += 1
+            counted = np.int64(128) if seq_step[j] == 0 else seq_step[j]
+            if period_us != 0.0:
+                extra = np.rint((dt_us[j] / period_us - counted) / 128)
+                if extra > 0:
+                    counted += np.int64(extra) * 128
+            missing += counted - 1
+        return (time_s, dtheta, dv, sequence, status, temperature,
+                np.int64(sequence[k - 1]), time_us[k - 1], period_us, gaps, missing, invalid)
+
+    _HAVE_KERNELS = True
+except ImportError:  # pragma: no cover - numba is a project dependency; numpy still works
+    _HAVE_KERNELS = False
 
 
 # --------------------------------------------------------------------------- encode
@@ -289,8 +409,11 @@ class FrameDecoder:
             # Clean path: lay whole frames over the buffer and check them all at once.
             k = min((n - pos) // FRAME_SIZE, self._block_frames)
             rows = buf[pos : pos + k * FRAME_SIZE].reshape(k, FRAME_SIZE)
-            ok = _valid_rows(rows)
-            n_good = k if ok.all() else int(np.argmin(ok))
+            if _HAVE_KERNELS:
+                n_good = int(_count_good_kernel(buf, pos, k, _CRC_TABLE_I64, _CRC_AFTER_HEADER_I64))
+            else:
+                ok = _valid_rows(rows)
+                n_good = k if ok.all() else int(np.argmin(ok))
             if n_good:
                 good_blocks.append(rows[:n_good])
                 pos += n_good * FRAME_SIZE
@@ -307,7 +430,9 @@ class FrameDecoder:
         if not good_blocks:
             return ImuBlock.empty()
         rows = good_blocks[0] if len(good_blocks) == 1 else np.concatenate(good_blocks)
-        return ImuBlock(self._to_samples(rows.view(FRAME_DTYPE)[:, 0]))
+        if _HAVE_KERNELS:
+            return ImuBlock(self._to_samples(rows))
+        return ImuBlock(self._to_samples_numpy(rows.view(FRAME_DTYPE)[:, 0]))
 
     def _resync(self, buf: np.ndarray, pos: int) -> int:
         """From a bad frame at ``pos``, find the next position where a good frame starts.
@@ -351,7 +476,32 @@ class FrameDecoder:
         self._discard(pos - start)
         return pos
 
-    def _to_samples(self, frames: np.ndarray) -> np.ndarray:
+    def _to_samples(self, rows: np.ndarray) -> np.ndarray:
+        """Samples of (k, 40) good frame rows, and the counters they move (compiled)."""
+        has_last = self._last_sequence is not None
+        (time_s, dtheta, dv, sequence, status, temperature, last_sequence, last_time_us, period_us, gaps, missing,
+         invalid) = _samples_kernel(np.ascontiguousarray(rows), has_last, self._last_sequence if has_last else 0,
+                                    self._last_time_us if has_last else 0, self._period_us or 0.0)
+        out = np.empty(rows.shape[0], IMU_SAMPLE_DTYPE)
+        out["device_time_s"] = time_s
+        out["dtheta_rad"] = dtheta
+        out["dv_mps"] = dv
+        out["status"] = status
+        out["sequence"] = sequence
+        out["temperature_c"] = temperature
+        c = self.counters
+        if period_us:
+            self._period_us = float(period_us)
+        c.sequence_gaps += int(gaps)
+        c.missing_frames += int(missing)
+        c.frames += rows.shape[0]
+        c.invalid_samples += int(invalid)
+        self._last_sequence = int(last_sequence)
+        self._last_time_us = int(last_time_us)
+        return out
+
+    def _to_samples_numpy(self, frames: np.ndarray) -> np.ndarray:
+        """The reference of ``_to_samples`` (numpy over a FRAME_DTYPE array)."""
         c = self.counters
         k = frames.size
         out = np.empty(k, IMU_SAMPLE_DTYPE)

@@ -153,3 +153,41 @@ def test_table_status_runs_send_the_frames_of_the_per_frame_path():
     fast, reference = _table_frames(False), _table_frames(True)
     assert len(reference) > 10_000
     assert fast == reference
+
+
+def _imu_stream(seed: int) -> list[bytes]:
+    """Frames with lost runs, stalls, a device-time wrap, odd status bits and corrupted bytes, in random chunks."""
+    rng = np.random.default_rng(seed)
+    n = 6000
+    keep = np.ones(n, bool)
+    for start in rng.integers(0, n, 12):  # lost runs, some longer than the 128-frame counter
+        keep[start : start + int(rng.choice([1, 3, 127, 128, 129, 300]))] = False
+    index = np.flatnonzero(keep)
+    period_us = int(rng.choice([1000, 2500, 5000]))
+    time_us = (2**32 - 3_000_000) + index.astype(np.int64) * period_us  # wraps inside the stream
+    time_us[len(time_us) // 2 :] += period_us // 3  # one uneven step: the period's median must shrug it off
+    status = np.where(rng.random(index.size) < 0.02, 0x07, codec.STATUS_ALL_VALID)
+    data = bytearray(codec.encode_frames(rng.normal(size=(index.size, 3)) * 1e-3, rng.normal(size=(index.size, 3)),
+                                         index, time_us, status, rng.uniform(-20, 60, index.size)))
+    for pos in rng.integers(0, len(data), 25):  # bit flips and garbage: resync, CRC errors
+        data[pos] ^= 1 << int(rng.integers(0, 8))
+    data[1000:1000] = rng.integers(0, 256, 77, dtype=np.uint8).tobytes()
+    cuts = np.sort(rng.integers(0, len(data), 60))
+    return [bytes(data[a:b]) for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(data)])]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_imu_decoder_matches_numpy_reference(seed, monkeypatch):
+    chunks = _imu_stream(seed)
+    fast = codec.FrameDecoder()
+    got = [fast.feed(c).samples for c in chunks]
+    monkeypatch.setattr(codec, "_HAVE_KERNELS", False)
+    reference = codec.FrameDecoder()
+    expected = [reference.feed(c).samples for c in chunks]
+    assert sum(len(s) for s in expected) > 4000
+    assert vars(fast.counters) == vars(reference.counters)
+    assert reference.counters.missing_frames > 0 and reference.counters.crc_errors > 0
+    assert reference.counters.invalid_samples > 0
+    for a, b in zip(got, expected):
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
+    assert fast.period_s == reference.period_s
