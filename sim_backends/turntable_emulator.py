@@ -57,6 +57,13 @@ from drivers.turntable_920e.driver import (
 _DEG = math.pi / 180.0
 _ARCSEC = _DEG / 3600.0
 _MOTION_MODES = (TableMode.RATE, TableMode.POSITION, TableMode.RELATIVE)
+_INTERLOCK_OPEN, _OVERSPEED, _WATCHDOG, _ENCODER, _AMPLIFIER = (
+    int(f) for f in (TableFault.INTERLOCK_OPEN, TableFault.OVERSPEED, TableFault.WATCHDOG, TableFault.ENCODER,
+                     TableFault.AMPLIFIER))
+# TT_State's signals in the order _send_state gives them
+_STATE_SIGNALS = ("Mode", "InPosition", "Fault_InterlockOpen", "Fault_Overspeed", "Fault_Watchdog", "Fault_Encoder",
+                  "Fault_Amplifier", "HeartbeatAlive", "Moving", "AckCounter", "RejectCounter", "RejectReason",
+                  "StateCounter", "TimeStamp_ms")
 
 
 @dataclass
@@ -129,6 +136,7 @@ class TurntableEmulator:
         self._ts_modulus_ticks = round(STATUS_TIMESTAMP_MODULUS_S * 1e4)
         status_codec = self._codecs["TT_Status"]
         order = [status_codec.signal_names.index(name) for name in ("Angle_deg", "Rate_dps", "TimeStamp_ms")]
+        self._state_positional = self._codecs["TT_State"].signal_names == _STATE_SIGNALS
         # (angle, rate, time stamp) -> frame data
         self._status_encode = status_codec.encode_values if order == [0, 1, 2] else (
             lambda v: status_codec.encode(dict(zip(("Angle_deg", "Rate_dps", "TimeStamp_ms"), v))))
@@ -610,25 +618,25 @@ class TurntableEmulator:
     def _send_state(self) -> None:
         _, rate = self.angle_rate()
         self._state_counter = (self._state_counter + 1) & 0xFF
-        f = self.faults
+        f = int(self.faults)  # plain int bit tests: IntFlag operators cost ~1 us each
         self._transmit(
             self._msg_state,
-            {
-                "Mode": int(self.mode),
-                "InPosition": int(self.in_position),
-                "Fault_InterlockOpen": int(bool(f & TableFault.INTERLOCK_OPEN)),
-                "Fault_Overspeed": int(bool(f & TableFault.OVERSPEED)),
-                "Fault_Watchdog": int(bool(f & TableFault.WATCHDOG)),
-                "Fault_Encoder": int(bool(f & TableFault.ENCODER)),
-                "Fault_Amplifier": int(bool(f & TableFault.AMPLIFIER)),
-                "HeartbeatAlive": int(self.heartbeat_alive),
-                "Moving": int(rate != 0.0),
-                "AckCounter": self._ack_counter,
-                "RejectCounter": self._reject_counter,
-                "RejectReason": self._reject_reason,
-                "StateCounter": self._state_counter,
-                "TimeStamp_ms": self._timestamp_ms(),
-            },
+            (
+                int(self.mode),
+                int(self.in_position),
+                int(bool(f & _INTERLOCK_OPEN)),
+                int(bool(f & _OVERSPEED)),
+                int(bool(f & _WATCHDOG)),
+                int(bool(f & _ENCODER)),
+                int(bool(f & _AMPLIFIER)),
+                int(self.heartbeat_alive),
+                int(rate != 0.0),
+                self._ack_counter,
+                self._reject_counter,
+                self._reject_reason,
+                self._state_counter,
+                self._timestamp_ms(),
+            ),
         )
 
     @staticmethod
@@ -649,11 +657,13 @@ class TurntableEmulator:
         ):
             self.counters.tx_dropped += 1
             return
-        msg = can.Message(
-            arbitration_id=spec.frame_id,
-            is_extended_id=False,
-            data=self._codecs[name].encode(signals),
-        )
+        codec = self._codecs[name]
+        if isinstance(signals, tuple):  # values in _STATE_SIGNALS order
+            data = codec.encode_values(signals) if self._state_positional else codec.encode(
+                dict(zip(_STATE_SIGNALS, signals)))
+        else:
+            data = codec.encode(signals)
+        msg = can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=data)
         delay = self.tx_faults.delay.get(name) if self.tx_faults.delay else None
         if delay and delay[1] > 0:
             delay[1] -= 1

@@ -213,6 +213,9 @@ _FAULT_SIGNALS = {
 }
 
 
+_FAULT_BITS = tuple((name, int(bit)) for name, bit in _FAULT_SIGNALS.items())
+
+
 class CommandRejected(TurntableError):
     """The table refused a command (reason from TT_State.RejectReason)."""
 
@@ -538,19 +541,25 @@ class Turntable920E:
         self._state = sig
         self._state_fields = (self._mode_of(sig), bool(sig.get("InPosition", 0)), int(sig.get("AckCounter", 0)))
         self._state_serial += 1
-        faults = TableFault.NONE
-        for name, bit in _FAULT_SIGNALS.items():
+        bits = 0
+        for name, bit in _FAULT_BITS:  # plain ints: IntFlag operators cost ~1 us each
             if sig.get(name):
-                faults |= bit
+                bits |= bit
+        if bits == int(self.faults):
+            return self._keep_status_current(sig, self.faults)
+        faults = TableFault(bits)
         raised, cleared = faults & ~self.faults, self.faults & ~faults
         self.faults = faults
         if raised:
             self._event("fault_raised", faults, f"raised {raised!r}")
         if cleared:
             self._event("fault_cleared", faults, f"cleared {cleared!r}")
+        self._keep_status_current(sig, faults)
+
+    def _keep_status_current(self, sig: dict, faults: TableFault) -> None:
         if self._status is not None:  # keep status() current between TT_Status frames
             s = self._status
-            self._status = TableStatus(s.time_s, s.angle_rad, s.rate_rad_s, self._mode_of(sig),
+            self._status = TableStatus(s.time_s, s.angle_rad, s.rate_rad_s, self._state_fields[0],
                                        bool(sig["InPosition"]), faults, int(sig["AckCounter"]))
 
     def _event(self, kind: str, faults: TableFault, detail: str = "") -> None:
@@ -561,7 +570,9 @@ class Turntable920E:
 
     # ----------------------------------------------------------------- send
     def _send(self, spec, signals: dict) -> bool:
-        msg = can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=spec.encode(signals))
+        # the DBC-derived codec: the same bytes as cantools for the in-range values sent here
+        # (a command is checked by cantools' strict encode before it gets this far)
+        msg = can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=fast_codec(spec.name).encode(signals))
         try:
             self.bus.send(msg)
             for callback in self.on_frame:
