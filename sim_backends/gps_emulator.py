@@ -296,9 +296,11 @@ class GpsEmulator:
         written: list[bytes] = []
         if not (in_outage and self.faults.outage_silent):
             fix = _EpochFix(utc, lat_rep, lon_rep, h_rep, v_east, v_north, quality, satellites, hdop)
+            out: list[bytes] = []  # the epoch's bytes, garbage included, go out in one write
             for sentence_type in self.sentence_types:
                 raw = self._build(sentence_type, fix)
-                written.append(self._write_sentence(raw))
+                written.append(self._write_sentence(raw, out))
+            self.sink.write(b"".join(out))
 
         self.counters.epochs += 1
         self.counters.outage_epochs += in_outage
@@ -323,11 +325,12 @@ class GpsEmulator:
         if self.on_epoch is not None:
             self.on_epoch(epoch)
 
-    def _write_sentence(self, raw: bytes) -> bytes:
+    def _write_sentence(self, raw: bytes, out: list[bytes]) -> bytes:
+        """Append ``raw`` (after any injected garbage or checksum fault) to ``out``; return the sentence sent."""
         faults, rng = self.faults, self._fault_rng
         if faults.garbage_probability and rng.random() < faults.garbage_probability:
             burst = rng.integers(0, 256, size=int(rng.integers(1, faults.garbage_max_bytes + 1)), dtype=np.uint8)
-            self.sink.write(burst.tobytes())
+            out.append(burst.tobytes())
             self.counters.garbage_bursts += 1
             self.counters.garbage_bytes += len(burst)
         if faults.bad_checksum_probability and rng.random() < faults.bad_checksum_probability:
@@ -335,7 +338,7 @@ class GpsEmulator:
             bad = good ^ int(rng.integers(1, 256))  # never equal to the good one
             raw = raw[:-4] + f"{bad:02X}".encode("ascii") + b"\r\n"
             self.counters.bad_checksums += 1
-        self.sink.write(raw)
+        out.append(raw)
         self.counters.sentences += 1
         return raw
 
