@@ -191,3 +191,71 @@ def test_compiled_imu_decoder_matches_numpy_reference(seed, monkeypatch):
     for a, b in zip(got, expected):
         assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
     assert fast.period_s == reference.period_s
+
+
+def _nmea_lines(seed: int) -> list[bytes]:
+    """Emulator sentences (fixes, outages, both hemispheres) and mutations of them, checksums fixed or not."""
+    from sim_backends.gps_emulator import BytesCollector, GpsEmulator, GpsFaults
+
+    rnd = random.Random(seed)
+    lines: list[bytes] = []
+    for lat, lon in ((45.7, 126.6), (-33.9, -70.6), (0.0, 0.0)):
+        sink = BytesCollector()
+        truth = (lambda t, lat=lat, lon=lon: (np.radians(lat), np.radians(lon), 150.0, (3.0, -1.0, 0.0)))
+        emulator = GpsEmulator(truth, sink, rate_hz=5.0, seed=seed, faults=GpsFaults(outages=((2.0, 2.0),)),
+                               talker=rnd.choice(ge.TALKERS))
+        emulator.step(8.0)
+        lines += [line.strip() for line in bytes(sink.buffer).split(b"\n") if line.strip()]
+    mutated = []
+    alphabet = b"0123456789.,-+ENSWAVMKTD*$eZ\x80 "
+    for line in lines:
+        for _ in range(3):
+            b = bytearray(line)
+            for _ in range(rnd.randint(1, 3)):
+                i = rnd.randrange(1, len(b))
+                op = rnd.random()
+                if op < 0.5:
+                    b[i] = rnd.choice(alphabet)
+                elif op < 0.75:
+                    del b[i]
+                else:
+                    b.insert(i, rnd.choice(alphabet))
+            if rnd.random() < 0.7 and b.count(b"*") == 1:  # a right checksum for the damaged content
+                body = bytes(b[1 : b.index(b"*")])
+                x = 0
+                for c in body:
+                    x ^= c
+                b = bytearray(b[: b.index(b"*") + 1] + f"{x:02X}".encode())
+            mutated.append(bytes(b))
+    return lines + mutated
+
+
+def _outcome(parse, line: bytes):
+    try:
+        msg = parse(line)
+    except Exception as exc:  # noqa: BLE001
+        return ("raises", type(exc))
+    if msg is None:
+        return None
+    # the payload's fields (pynmeagps keeps talker and msgID as properties, ParsedSentence as attributes)
+    fields = {k: v for k, v in vars(msg).items() if not k.startswith("_") and k not in ("talker", "msgID")}
+    return (msg.msgID, {k: (type(v), v) for k, v in fields.items()})
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_nmea_fast_parse_matches_pynmeagps(seed):
+    from pynmeagps import NMEAReader, VALCKSUM
+
+    from drivers.gps_nmea.driver import ParsedSentence, parse_sentence
+
+    lines = _nmea_lines(seed)
+    fast_hits = 0
+    for line in lines:
+        got, expected = _outcome(parse_sentence, line), _outcome(
+            lambda b: NMEAReader.parse(b, msgmode=GET, validate=VALCKSUM), line)
+        try:
+            fast_hits += isinstance(parse_sentence(line), ParsedSentence)
+        except Exception:  # noqa: BLE001 - pynmeagps' own errors (the fallback)
+            pass
+        assert got == expected, line
+    assert fast_hits > len(lines) // 4  # the fast path did take the well-formed ones
