@@ -98,6 +98,54 @@ class FastMessageCodec:
                           for name, start, mask, _, _, lo, hi, kind, scale, offset, to_raw, _ in layout)
         self._dec = tuple((name, start, mask, sign, span, kind, scale, offset, to_scaled)
                           for name, start, mask, sign, span, _, _, kind, scale, offset, _, to_scaled in layout)
+        if self.fast and self._enc and all(e[5] in (1, 2) for e in self._enc):
+            self.encode_values, self.decode_values = self._compile_positional()
+
+    def _compile_positional(self):
+        """``encode_values``/``decode_values`` unrolled for this message's signals (as namedtuple
+        builds its class): the same expressions as the loops below, without the loop, zip and
+        tuple unpacking per signal. The constants are the conversion objects' own values."""
+        ns = {"_number": (int, float), "_encode_general": self._encode_values_loop,
+              "_decode_general": self._decode_values_loop, "_length": self.length}
+        args = ", ".join(f"v{i}" for i in range(len(self._enc)))
+        checks = " and ".join(f"isinstance(v{i}, _number)" for i in range(len(self._enc)))
+        raws, ranges, packs = [], [], []
+        for i, (_, start, mask, lo, hi, kind, scale, offset, _) in enumerate(self._enc):
+            ns.update({f"_o{i}": offset, f"_s{i}": scale, f"_lo{i}": lo, f"_hi{i}": hi})
+            raws.append(f"r{i} = round((v{i} - _o{i}) / _s{i})" if kind == 1 else f"r{i} = round(v{i})")
+            ranges.append(f"_lo{i} <= r{i} <= _hi{i}")
+            packs.append(f"((r{i} & {mask}) << {start})")
+        nl = "\n            "
+        source = f"""
+def encode_values(values):
+    try:
+        {args}, = values
+        if {checks}:
+            {nl.join(raws)}
+            if {" and ".join(ranges)}:
+                return ({" | ".join(packs)}).to_bytes(_length, "little")
+    except (TypeError, ValueError, OverflowError):
+        pass
+    return _encode_general(values)
+"""
+        outs, lines = [], []
+        for i, (_, start, mask, sign, span, kind, scale, offset, _) in enumerate(self._dec):
+            ns.update({f"_o{i}": offset, f"_s{i}": scale})
+            lines.append(f"r{i} = (acc >> {start}) & {mask}")
+            if sign:
+                lines.append(f"if r{i} & {sign}: r{i} -= {span}")
+            outs.append(f"r{i} * _s{i} + _o{i}" if kind == 1 else f"r{i}")
+        nl = "\n    "
+        source += f"""
+def decode_values(data):
+    if len(data) != _length:
+        return _decode_general(data)
+    acc = int.from_bytes(data, "little")
+    {nl.join(lines)}
+    return ({", ".join(outs)},)
+"""
+        exec(compile(source, f"<fast codec {self.name}>", "exec"), ns)
+        return ns["encode_values"], ns["decode_values"]
 
     def encode(self, signals: Mapping[str, Any]) -> bytes:
         """As ``message.encode(signals, scaling=True, strict=False)``."""
@@ -130,6 +178,13 @@ class FastMessageCodec:
 
     def encode_values(self, values) -> bytes:
         """As ``encode`` from values in ``signal_names`` order: no dict per frame on a hot path."""
+        return self._encode_values_loop(values)
+
+    def decode_values(self, data: bytes) -> tuple:
+        """As ``decode`` as a tuple in ``signal_names`` order."""
+        return self._decode_values_loop(data)
+
+    def _encode_values_loop(self, values) -> bytes:
         if self.fast:
             acc = 0
             for (_, start, mask, lo, hi, kind, scale, offset, to_raw), value in zip(self._enc, values):
@@ -149,8 +204,7 @@ class FastMessageCodec:
                     return acc.to_bytes(self.length, "little")
         return self.encode(dict(zip(self.signal_names, values)))  # the general path decides (or raises)
 
-    def decode_values(self, data: bytes) -> tuple:
-        """As ``decode`` as a tuple in ``signal_names`` order."""
+    def _decode_values_loop(self, data: bytes) -> tuple:
         if not self.fast or len(data) != self.length:
             decoded = self.decode(data)
             return tuple(decoded[name] for name in self.signal_names)

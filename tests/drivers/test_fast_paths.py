@@ -63,6 +63,31 @@ def test_fast_can_codec_matches_cantools(name):
         assert all(type(v) is type(ref[name]) for v, name in zip(positional, fast.signal_names))
 
 
+@pytest.mark.parametrize("name", [m.name for m in load_dbc().messages])
+def test_fast_can_codec_hands_odd_values_to_cantools(name):
+    msg = load_dbc().get_message_by_name(name)
+    fast = fast_codec(name)
+    names = fast.signal_names
+    good = {sig.name: sig.minimum for sig in msg.signals}
+    for odd in (float("nan"), float("inf"), -float("inf"), "1", None, 10**30):
+        values = dict(good, **{names[-1]: odd})
+        try:
+            expected = msg.encode(values, scaling=True, strict=False)
+        except Exception as exc:  # noqa: BLE001
+            expected = type(exc)
+        for encode in (lambda: fast.encode(values), lambda: fast.encode_values(tuple(values[n] for n in names))):
+            try:
+                got = encode()
+            except Exception as exc:  # noqa: BLE001
+                got = type(exc)
+            assert got == expected, odd
+    short = bytes(msg.length - 1)
+    with pytest.raises(Exception) as expected_error:
+        msg.decode(short, decode_choices=False)
+    with pytest.raises(expected_error.type):
+        fast.decode_values(short)
+
+
 def test_compiled_crc_matches_numpy():
     rng = np.random.default_rng(7)
     for n in (0, 1, 5, 200, 3000):
