@@ -244,6 +244,44 @@ try:  # the decoder's clean path in two compiled passes (the numpy code below st
         return (time_s, dtheta, dv, sequence, status, temperature,
                 np.int64(sequence[k - 1]), time_us[k - 1], period_us, gaps, missing, invalid)
 
+    @numba.njit(cache=True, nogil=True)
+    def _encode_kernel(dtheta, dv, sequence, time_us, status, temperature_c, table, crc_after_header):  # pragma: no cover
+        """Frames of n samples in one pass: what encode_frames' structured array holds, bytes and CRC.
+        Returns (bytes, True), or (anything, False) for a temperature with no int16 (NaN)."""
+        n = dtheta.shape[0]
+        out = np.empty(n * 40, np.uint8)
+        centi = np.empty(n, np.int64)
+        for i in range(n):
+            x = np.rint(temperature_c[i] / 0.01)
+            if not np.isfinite(x):
+                return out, False
+            centi[i] = np.int64(min(max(x, -32768.0), 32767.0))
+        f32 = np.empty(6, np.float32)
+        bits = f32.view(np.uint32)
+        for i in range(n):
+            p = i * 40
+            out[p], out[p + 1], out[p + 2], out[p + 3] = 0xFE, 0x81, 0xFF, 0x56
+            for a in range(3):
+                f32[a] = dtheta[i, a]
+                f32[3 + a] = dv[i, a]
+            for a in range(6):
+                b = bits[a]
+                o = p + 4 + 4 * a
+                out[o], out[o + 1], out[o + 2], out[o + 3] = (b >> 24) & 0xFF, (b >> 16) & 0xFF, (b >> 8) & 0xFF, b & 0xFF
+            out[p + 28] = status[i] & 0xFF
+            out[p + 29] = sequence[i] % 128
+            c16 = centi[i] & 0xFFFF
+            out[p + 30], out[p + 31] = (c16 >> 8) & 0xFF, c16 & 0xFF
+            t = time_us[i] % (np.int64(1) << 32)
+            out[p + 32], out[p + 33], out[p + 34], out[p + 35] = (t >> 24) & 0xFF, (t >> 16) & 0xFF, (t >> 8) & 0xFF, \
+                t & 0xFF
+            c = np.int64(crc_after_header)
+            for j in range(4, 36):
+                c = ((c << 8) & 0xFFFFFFFF) ^ table[((c >> 24) ^ out[p + j]) & 0xFF]
+            out[p + 36], out[p + 37], out[p + 38], out[p + 39] = (c >> 24) & 0xFF, (c >> 16) & 0xFF, (c >> 8) & 0xFF, \
+                c & 0xFF
+        return out, True
+
     _HAVE_KERNELS = True
 except ImportError:  # pragma: no cover - numba is a project dependency; numpy still works
     _HAVE_KERNELS = False
@@ -270,6 +308,20 @@ def encode_frames(
     n = dtheta.shape[0]
     if dv.shape[0] != n:
         raise ValueError(f"dv_mps has {dv.shape[0]} samples, dtheta_rad has {n}")
+    if _HAVE_KERNELS and n:
+        # scalars broadcast as zero-stride views: no copies
+        sequence_, time_us_, status_ = (np.broadcast_to(np.asarray(v, np.int64), n)
+                                        for v in (sequence, device_time_us, status))
+        out, ok = _encode_kernel(dtheta, dv, sequence_, time_us_, status_,
+                                 np.broadcast_to(np.asarray(temperature_c, np.float64), n),
+                                 _CRC_TABLE_I64, _CRC_AFTER_HEADER_I64)
+        if ok:  # else a NaN temperature: the numpy path below decides
+            return out.tobytes()
+    return _encode_frames_numpy(dtheta, dv, n, sequence, device_time_us, status, temperature_c)
+
+
+def _encode_frames_numpy(dtheta, dv, n, sequence, device_time_us, status, temperature_c) -> bytes:
+    """The reference of the compiled encoder: a FRAME_DTYPE array filled column by column."""
     frames = np.zeros(n, FRAME_DTYPE)
     frames["header"] = HEADER_U32
     frames["gyro_rad"] = dtheta

@@ -284,3 +284,16 @@ def test_nmea_fast_parse_matches_pynmeagps(seed):
             pass
         assert got == expected, line
     assert fast_hits > len(lines) // 4  # the fast path did take the well-formed ones
+
+
+@pytest.mark.parametrize("n", [1, 7, 200, 1000])
+def test_compiled_imu_encoder_matches_numpy_reference(n):
+    rng = np.random.default_rng(n)
+    dtheta = rng.normal(size=(n, 3)) * rng.choice([1e-6, 1e-3, 1.0, 1e39], size=(n, 3))  # 1e39: beyond float32
+    dv = rng.normal(size=(n, 3))
+    dv[0, 0] = np.nan
+    sequence = rng.integers(-1000, 1000, n)
+    time_us = rng.integers(-(2**40), 2**40, n)
+    for status, temperature in ((codec.STATUS_ALL_VALID, 25.0), (rng.integers(0, 512, n), rng.uniform(-400, 400, n))):
+        expected = codec._encode_frames_numpy(dtheta, dv, n, sequence, time_us, status, temperature)
+        assert codec.encode_frames(dtheta, dv, sequence, time_us, status, temperature) == expected
