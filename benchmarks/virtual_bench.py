@@ -113,6 +113,7 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
         "real_time_factor": round(bench.clock.now() / wall, 1),
         "cpu_s": round(cpu, 3),  # this process's CPU time: robust against other load on the machine
         "real_time_factor_cpu": round(bench.clock.now() / cpu, 1),
+        "samples_per_cpu_s": round(samples / cpu),  # what one core sustains, whatever else runs on the machine
         "clock_steps": bench.clock.ticks,
         "table_statuses": c.table.get("status_frames", 0),
         "table_status_hz": round(c.table.get("status_frames", 0) / max(bench.clock.now(), 1e-9), 2),
@@ -167,7 +168,8 @@ def main() -> int:
         return 0
     print(f"simulated {r['simulated_s']:.0f} s in {r['wall_s']:.2f} s wall: real-time factor {r['real_time_factor']:.0f}x "
           f"(goal >= 300x), {r['samples_per_s']:,} IMU samples/s through the drivers (goal >= 100,000)")
-    print(f"  CPU {r['cpu_s']:.2f} s: real-time factor on CPU time {r['real_time_factor_cpu']:.0f}x; "
+    print(f"  CPU {r['cpu_s']:.2f} s: real-time factor on CPU time {r['real_time_factor_cpu']:.0f}x, "
+          f"{r['samples_per_cpu_s']:,} IMU samples per CPU second; "
           f"{r['clock_steps']:,} lockstep clock steps")
     print(f"  {r['imu_samples']:,} IMU samples, {r['table_statuses']:,} table statuses ({r['table_status_hz']} Hz), "
           f"{r['solutions']:,} nav solutions, {r['moves_done']} moves, {r['scheme_events']} scheme events")
