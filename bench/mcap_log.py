@@ -304,6 +304,7 @@ class RunLogWriter:
         self.batch_span_s = float(batch_span_s)
         self.max_batch_rows = int(max_batch_rows)
         self._pending: dict[tuple[str, str], _PendingBatch] = {}  # (topic, bus) -> rows not yet written
+        self._can_appenders: dict[str, tuple] = {}  # bus -> its raw CAN batch's column appends
         self.path = Path(path)
         self.raw_serial = raw_serial
         self.raw_can = raw_can
@@ -646,19 +647,34 @@ class RunLogWriter:
         if not (math.isfinite(float(log_time_s)) and log_time_s >= 0):
             raise LogTimeError(f"log time must be finite and >= 0 s, got {float(log_time_s)!r}")
         payload = bytes(frame.data)
-        row = (log_time_s, bus_time_s, int(frame.arbitration_id), flags, len(payload), payload)
         with self._lock:
             self._check_open()
-            pending = self._pending.get((TOPIC_RAW_CAN, str(bus_name)))
-            if pending is None:
-                pending = self._pending[(TOPIC_RAW_CAN, str(bus_name))] = _PendingBatch(
-                    TOPIC_RAW_CAN, str(bus_name), {name: [] for name in _CAN_COLUMNS})
-            columns = pending.columns
-            for name, value in zip(_CAN_COLUMNS, row):
-                columns[name].append(value)
-            times = columns["time_s"]
+            bus_name = str(bus_name)
+            appenders = self._can_appenders.get(bus_name)
+            if appenders is None:
+                appenders = self._can_row_appenders(bus_name)
+            pending, times, add_time, add_bus_time, add_id, add_flags, add_length, add_data = appenders
+            add_time(log_time_s)
+            add_bus_time(bus_time_s)
+            add_id(int(frame.arbitration_id))
+            add_flags(flags)
+            add_length(len(payload))
+            add_data(payload)
             if times[-1] >= times[0] + self.batch_span_s or len(times) >= self.max_batch_rows:
                 self._write_full_batches(pending, force=False)
+
+    def _can_row_appenders(self, bus: str) -> tuple:
+        """The pending raw CAN batch of ``bus`` and the ``append`` of each of its columns (the
+        column lists live as long as the batch: written rows are deleted from them in place)."""
+        # Caller holds the lock.
+        pending = self._pending.get((TOPIC_RAW_CAN, bus))
+        if pending is None:
+            pending = self._pending[(TOPIC_RAW_CAN, bus)] = _PendingBatch(
+                TOPIC_RAW_CAN, bus, {name: [] for name in _CAN_COLUMNS})
+        columns = pending.columns
+        appenders = (pending, columns["time_s"], *(columns[name].append for name in _CAN_COLUMNS))
+        self._can_appenders[bus] = appenders
+        return appenders
 
     def write_can_frame_columns(self, *, time_s, id, data, bus: str = "", bus_time_s=None, flags=None) -> None:
         """Frames of one bus from equal-length columns: ``data`` a list of payloads
