@@ -118,6 +118,13 @@ class Progress:
         self._last_wall = 0.0
         self._last_decile = -1
 
+    def due(self, sim_s: float) -> bool:
+        """Whether ``update`` would write now (so a caller can skip building its arguments)."""
+        frac = min(1.0, sim_s / self.total_s) if self.total_s else 1.0
+        if self.tty:
+            return time.perf_counter() - self.wall0 - self._last_wall >= 0.2 or frac >= 1.0
+        return int(frac * 10) != self._last_decile
+
     def update(self, sim_s: float, table: str, error_m: float) -> None:
         wall = time.perf_counter() - self.wall0
         frac = min(1.0, sim_s / self.total_s) if self.total_s else 1.0
@@ -189,7 +196,8 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
                 lambda data, t, port=port: log.write_serial_chunk(port, data, max(0.0, t - clock_start))))
     total_s = campaign.alignment_s + duration_s
     progress = Progress(leg.label, total_s)
-    bench.clock.on_tick.append(lambda now: progress.update(
+    # every tick (14 a simulated second): the line is built only when it will be written
+    bench.clock.on_tick.append(lambda now: progress.due(now - clock_start) and progress.update(
         now - clock_start, _table_text(bench.table.status()), stats.final_error_m if stats.solutions else math.nan))
     status, cause = "ok", ""
     try:
