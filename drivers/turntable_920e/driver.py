@@ -98,54 +98,44 @@ class FastMessageCodec:
                           for name, start, mask, _, _, lo, hi, kind, scale, offset, to_raw, _ in layout)
         self._dec = tuple((name, start, mask, sign, span, kind, scale, offset, to_scaled)
                           for name, start, mask, sign, span, _, _, kind, scale, offset, _, to_scaled in layout)
-        if self.fast and self._enc and all(e[5] in (1, 2) for e in self._enc):
-            self.encode_values, self.decode_values = self._compile_positional()
+        if self.fast and len(self._enc) == 3 and all(e[5] == 1 for e in self._enc):
+            self.encode_values, self.decode_values = self._unrolled_three_linear()
 
-    def _compile_positional(self):
-        """``encode_values``/``decode_values`` unrolled for this message's signals (as namedtuple
-        builds its class): the same expressions as the loops below, without the loop, zip and
-        tuple unpacking per signal. The constants are the conversion objects' own values."""
-        ns = {"_number": (int, float), "_encode_general": self._encode_values_loop,
-              "_decode_general": self._decode_values_loop, "_length": self.length}
-        args = ", ".join(f"v{i}" for i in range(len(self._enc)))
-        checks = " and ".join(f"isinstance(v{i}, _number)" for i in range(len(self._enc)))
-        raws, ranges, packs = [], [], []
-        for i, (_, start, mask, lo, hi, kind, scale, offset, _) in enumerate(self._enc):
-            ns.update({f"_o{i}": offset, f"_s{i}": scale, f"_lo{i}": lo, f"_hi{i}": hi})
-            raws.append(f"r{i} = round((v{i} - _o{i}) / _s{i})" if kind == 1 else f"r{i} = round(v{i})")
-            ranges.append(f"_lo{i} <= r{i} <= _hi{i}")
-            packs.append(f"((r{i} & {mask}) << {start})")
-        nl = "\n            "
-        source = f"""
-def encode_values(values):
-    try:
-        {args}, = values
-        if {checks}:
-            {nl.join(raws)}
-            if {" and ".join(ranges)}:
-                return ({" | ".join(packs)}).to_bytes(_length, "little")
-    except (TypeError, ValueError, OverflowError):
-        pass
-    return _encode_general(values)
-"""
-        outs, lines = [], []
-        for i, (_, start, mask, sign, span, kind, scale, offset, _) in enumerate(self._dec):
-            ns.update({f"_o{i}": offset, f"_s{i}": scale})
-            lines.append(f"r{i} = (acc >> {start}) & {mask}")
-            if sign:
-                lines.append(f"if r{i} & {sign}: r{i} -= {span}")
-            outs.append(f"r{i} * _s{i} + _o{i}" if kind == 1 else f"r{i}")
-        nl = "\n    "
-        source += f"""
-def decode_values(data):
-    if len(data) != _length:
-        return _decode_general(data)
-    acc = int.from_bytes(data, "little")
-    {nl.join(lines)}
-    return ({", ".join(outs)},)
-"""
-        exec(compile(source, f"<fast codec {self.name}>", "exec"), ns)
-        return ns["encode_values"], ns["decode_values"]
+    def _unrolled_three_linear(self):
+        """``encode_values``/``decode_values`` written out for a message of three linear signals
+        (TT_Status, 100 a simulated second): the loops' expressions without the loop, zip and
+        per-signal unpacking, on the conversions' own constants. Anything odd takes the loops."""
+        (_, st0, m0, lo0, hi0, _, s0, o0, _), (_, st1, m1, lo1, hi1, _, s1, o1, _), \
+            (_, st2, m2, lo2, hi2, _, s2, o2, _) = self._enc
+        (_, _, _, sg0, sp0, _, _, _, _), (_, _, _, sg1, sp1, _, _, _, _), (_, _, _, sg2, sp2, _, _, _, _) = self._dec
+        length, number = self.length, (int, float)
+        encode_general, decode_general = self._encode_values_loop, self._decode_values_loop
+
+        def encode_values(values) -> bytes:
+            try:
+                v0, v1, v2 = values
+                if isinstance(v0, number) and isinstance(v1, number) and isinstance(v2, number):
+                    r0, r1, r2 = round((v0 - o0) / s0), round((v1 - o1) / s1), round((v2 - o2) / s2)
+                    if lo0 <= r0 <= hi0 and lo1 <= r1 <= hi1 and lo2 <= r2 <= hi2:
+                        return ((r0 & m0) << st0 | (r1 & m1) << st1 | (r2 & m2) << st2).to_bytes(length, "little")
+            except (TypeError, ValueError, OverflowError):
+                pass
+            return encode_general(values)
+
+        def decode_values(data: bytes) -> tuple:
+            if len(data) != length:
+                return decode_general(data)
+            acc = int.from_bytes(data, "little")
+            r0, r1, r2 = (acc >> st0) & m0, (acc >> st1) & m1, (acc >> st2) & m2
+            if r0 & sg0:
+                r0 -= sp0
+            if r1 & sg1:
+                r1 -= sp1
+            if r2 & sg2:
+                r2 -= sp2
+            return (r0 * s0 + o0, r1 * s1 + o1, r2 * s2 + o2)
+
+        return encode_values, decode_values
 
     def encode(self, signals: Mapping[str, Any]) -> bytes:
         """As ``message.encode(signals, scaling=True, strict=False)``."""
