@@ -121,12 +121,170 @@ def crc32_mpeg2(data: bytes) -> int:
 # Every frame starts with the same 4 header bytes, so the CRC state after them
 # is a constant: frame CRCs start from it and skip 4 of the 36 steps.
 _CRC_AFTER_HEADER = np.uint32(crc32_mpeg2(HEADER))
+_CRC_AFTER_HEADER_I64 = np.int64(_CRC_AFTER_HEADER)
+if "_CRC_TABLE_I64" not in globals():  # pragma: no cover - numba missing
+    _CRC_TABLE_I64 = _CRC_TABLE.astype(np.int64)
 
 
 def _frame_crcs(rows: np.ndarray) -> np.ndarray:
     """CRC of bytes 0..35 of (n, 40) frame rows whose header is already known good."""
     crc = np.full(rows.shape[0], _CRC_AFTER_HEADER, np.uint32)
     return _crc_update_rows(crc, rows[:, 4:CRC_SPAN])
+
+
+try:  # the decoder's clean path in two compiled passes (the numpy code below stays the reference)
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def _count_good_kernel(buf, pos, k, table, crc_after_header):  # pragma: no cover - compiled
+        """Frames starting at buf[pos] that pass _valid_rows' checks, up to the first that fails."""
+        for i in range(k):
+            p = pos + i * 40
+            if buf[p] != 0xFE or buf[p + 1] != 0x81 or buf[p + 2] != 0xFF or buf[p + 3] != 0x56:
+                return i
+            if (buf[p + 28] & 0x88) != 0 or buf[p + 29] >= 128:
+                return i
+            c = np.int64(crc_after_header)
+            for j in range(4, 36):
+                c = ((c << 8) & 0xFFFFFFFF) ^ table[((c >> 24) ^ buf[p + j]) & 0xFF]
+            stored = (np.int64(buf[p + 36]) << 24) | (np.int64(buf[p + 37]) << 16) | (np.int64(buf[p + 38]) << 8) \
+                | np.int64(buf[p + 39])
+            if c != stored:
+                return i
+        return k
+
+    @numba.njit(cache=True, nogil=True)
+    def _samples_kernel(rows, has_last, last_sequence, last_time_us, period_us):  # pragma: no cover - compiled
+        """FrameDecoder._to_samples_numpy over (k, 40) good rows, as one pass. Returns the sample
+        columns, then (last sequence, last unwrapped time, period (0: none), sequence gaps,
+        missing frames, invalid samples)."""
+        k = rows.shape[0]
+        bits = np.empty(6 * k, np.uint32)
+        for i in range(k):
+            for a in range(6):
+                o = 4 + 4 * a
+                bits[6 * i + a] = (np.uint32(rows[i, o]) << 24) | (np.uint32(rows[i, o + 1]) << 16) \
+                    | (np.uint32(rows[i, o + 2]) << 8) | np.uint32(rows[i, o + 3])
+        values = bits.view(np.float32)
+        dtheta = np.empty((k, 3))
+        dv = np.empty((k, 3))
+        status = np.empty(k, np.uint8)
+        sequence = np.empty(k, np.uint8)
+        temperature = np.empty(k, np.float32)
+        time_s = np.empty(k)
+        time_us = np.empty(k, np.int64)
+        lsb = np.float32(0.01)
+        invalid = 0
+        for i in range(k):
+            for a in range(3):
+                dtheta[i, a] = values[6 * i + a]
+                dv[i, a] = values[6 * i + 3 + a]
+            st = rows[i, 28]
+            status[i] = st
+            if (st & 0x77) != 0x77:
+                invalid += 1
+            sequence[i] = rows[i, 29]
+            centi = (np.int64(rows[i, 30]) << 8) | np.int64(rows[i, 31])
+            if centi >= 32768:
+                centi -= 65536
+            temperature[i] = np.float32(centi) * lsb
+        # unwrap the uint32 us time: a backwards step of more than half the range is a wrap
+        modulo = np.int64(1) << 32
+        raw0 = (np.int64(rows[0, 32]) << 24) | (np.int64(rows[0, 33]) << 16) | (np.int64(rows[0, 34]) << 8) \
+            | np.int64(rows[0, 35])
+        prev = last_time_us % modulo if has_last else raw0
+        base = last_time_us - prev if has_last else np.int64(0)
+        wraps = np.int64(0)
+        for i in range(k):
+            raw = (np.int64(rows[i, 32]) << 24) | (np.int64(rows[i, 33]) << 16) | (np.int64(rows[i, 34]) << 8) \
+                | np.int64(rows[i, 35])
+            if raw - prev < -(modulo // 2):
+                wraps += 1
+            prev = raw
+            time_us[i] = raw + base + wraps * modulo
+            time_s[i] = time_us[i] * 1e-6
+        # sequence steps between consecutive good frames (including across feeds)
+        first = 0 if has_last else 1
+        m = k - first
+        seq_step = np.empty(max(m, 0), np.int64)
+        dt_us = np.empty(max(m, 0), np.int64)
+        for j in range(m):
+            i = j + first
+            if i == 0:
+                seq_step[j] = np.int64(sequence[0]) - last_sequence
+                dt_us[j] = time_us[0] - last_time_us
+            else:
+                seq_step[j] = np.int64(sequence[i]) - np.int64(sequence[i - 1])
+                dt_us[j] = time_us[i] - time_us[i - 1]
+            seq_step[j] %= 128
+        n_pos = 0
+        for j in range(m):
+            if seq_step[j] == 1 and dt_us[j] > 0:
+                n_pos += 1
+        if n_pos:
+            dts = np.empty(n_pos, np.int64)
+            n_pos = 0
+            for j in range(m):
+                if seq_step[j] == 1 and dt_us[j] > 0:
+                    dts[n_pos] = dt_us[j]
+                    n_pos += 1
+            period_us = np.median(dts.astype(np.float64))
+        gaps = 0
+        missing = 0
+        for j in range(m):
+            if seq_step[j] == 1:
+                continue
+            gaps += 1
+            counted = np.int64(128) if seq_step[j] == 0 else seq_step[j]
+            if period_us != 0.0:
+                extra = np.rint((dt_us[j] / period_us - counted) / 128)
+                if extra > 0:
+                    counted += np.int64(extra) * 128
+            missing += counted - 1
+        return (time_s, dtheta, dv, sequence, status, temperature,
+                np.int64(sequence[k - 1]), time_us[k - 1], period_us, gaps, missing, invalid)
+
+    @numba.njit(cache=True, nogil=True)
+    def _encode_kernel(dtheta, dv, sequence, time_us, status, temperature_c, table, crc_after_header):  # pragma: no cover
+        """Frames of n samples in one pass: what encode_frames' structured array holds, bytes and CRC.
+        Returns (bytes, True), or (anything, False) for a temperature with no int16 (NaN)."""
+        n = dtheta.shape[0]
+        out = np.empty(n * 40, np.uint8)
+        centi = np.empty(n, np.int64)
+        for i in range(n):
+            x = np.rint(temperature_c[i] / 0.01)
+            if not np.isfinite(x):
+                return out, False
+            centi[i] = np.int64(min(max(x, -32768.0), 32767.0))
+        f32 = np.empty(6, np.float32)
+        bits = f32.view(np.uint32)
+        for i in range(n):
+            p = i * 40
+            out[p], out[p + 1], out[p + 2], out[p + 3] = 0xFE, 0x81, 0xFF, 0x56
+            for a in range(3):
+                f32[a] = dtheta[i, a]
+                f32[3 + a] = dv[i, a]
+            for a in range(6):
+                b = bits[a]
+                o = p + 4 + 4 * a
+                out[o], out[o + 1], out[o + 2], out[o + 3] = (b >> 24) & 0xFF, (b >> 16) & 0xFF, (b >> 8) & 0xFF, b & 0xFF
+            out[p + 28] = status[i] & 0xFF
+            out[p + 29] = sequence[i] % 128
+            c16 = centi[i] & 0xFFFF
+            out[p + 30], out[p + 31] = (c16 >> 8) & 0xFF, c16 & 0xFF
+            t = time_us[i] % (np.int64(1) << 32)
+            out[p + 32], out[p + 33], out[p + 34], out[p + 35] = (t >> 24) & 0xFF, (t >> 16) & 0xFF, (t >> 8) & 0xFF, \
+                t & 0xFF
+            c = np.int64(crc_after_header)
+            for j in range(4, 36):
+                c = ((c << 8) & 0xFFFFFFFF) ^ table[((c >> 24) ^ out[p + j]) & 0xFF]
+            out[p + 36], out[p + 37], out[p + 38], out[p + 39] = (c >> 24) & 0xFF, (c >> 16) & 0xFF, (c >> 8) & 0xFF, \
+                c & 0xFF
+        return out, True
+
+    _HAVE_KERNELS = True
+except ImportError:  # pragma: no cover - numba is a project dependency; numpy still works
+    _HAVE_KERNELS = False
 
 
 # --------------------------------------------------------------------------- encode
@@ -150,6 +308,20 @@ def encode_frames(
     n = dtheta.shape[0]
     if dv.shape[0] != n:
         raise ValueError(f"dv_mps has {dv.shape[0]} samples, dtheta_rad has {n}")
+    if _HAVE_KERNELS and n:
+        # scalars broadcast as zero-stride views: no copies
+        sequence_, time_us_, status_ = (np.broadcast_to(np.asarray(v, np.int64), n)
+                                        for v in (sequence, device_time_us, status))
+        out, ok = _encode_kernel(dtheta, dv, sequence_, time_us_, status_,
+                                 np.broadcast_to(np.asarray(temperature_c, np.float64), n),
+                                 _CRC_TABLE_I64, _CRC_AFTER_HEADER_I64)
+        if ok:  # else a NaN temperature: the numpy path below decides
+            return out.tobytes()
+    return _encode_frames_numpy(dtheta, dv, n, sequence, device_time_us, status, temperature_c)
+
+
+def _encode_frames_numpy(dtheta, dv, n, sequence, device_time_us, status, temperature_c) -> bytes:
+    """The reference of the compiled encoder: a FRAME_DTYPE array filled column by column."""
     frames = np.zeros(n, FRAME_DTYPE)
     frames["header"] = HEADER_U32
     frames["gyro_rad"] = dtheta
@@ -289,8 +461,11 @@ class FrameDecoder:
             # Clean path: lay whole frames over the buffer and check them all at once.
             k = min((n - pos) // FRAME_SIZE, self._block_frames)
             rows = buf[pos : pos + k * FRAME_SIZE].reshape(k, FRAME_SIZE)
-            ok = _valid_rows(rows)
-            n_good = k if ok.all() else int(np.argmin(ok))
+            if _HAVE_KERNELS:
+                n_good = int(_count_good_kernel(buf, pos, k, _CRC_TABLE_I64, _CRC_AFTER_HEADER_I64))
+            else:
+                ok = _valid_rows(rows)
+                n_good = k if ok.all() else int(np.argmin(ok))
             if n_good:
                 good_blocks.append(rows[:n_good])
                 pos += n_good * FRAME_SIZE
@@ -307,7 +482,9 @@ class FrameDecoder:
         if not good_blocks:
             return ImuBlock.empty()
         rows = good_blocks[0] if len(good_blocks) == 1 else np.concatenate(good_blocks)
-        return ImuBlock(self._to_samples(rows.view(FRAME_DTYPE)[:, 0]))
+        if _HAVE_KERNELS:
+            return ImuBlock(self._to_samples(rows))
+        return ImuBlock(self._to_samples_numpy(rows.view(FRAME_DTYPE)[:, 0]))
 
     def _resync(self, buf: np.ndarray, pos: int) -> int:
         """From a bad frame at ``pos``, find the next position where a good frame starts.
@@ -351,7 +528,32 @@ class FrameDecoder:
         self._discard(pos - start)
         return pos
 
-    def _to_samples(self, frames: np.ndarray) -> np.ndarray:
+    def _to_samples(self, rows: np.ndarray) -> np.ndarray:
+        """Samples of (k, 40) good frame rows, and the counters they move (compiled)."""
+        has_last = self._last_sequence is not None
+        (time_s, dtheta, dv, sequence, status, temperature, last_sequence, last_time_us, period_us, gaps, missing,
+         invalid) = _samples_kernel(np.ascontiguousarray(rows), has_last, self._last_sequence if has_last else 0,
+                                    self._last_time_us if has_last else 0, self._period_us or 0.0)
+        out = np.empty(rows.shape[0], IMU_SAMPLE_DTYPE)
+        out["device_time_s"] = time_s
+        out["dtheta_rad"] = dtheta
+        out["dv_mps"] = dv
+        out["status"] = status
+        out["sequence"] = sequence
+        out["temperature_c"] = temperature
+        c = self.counters
+        if period_us:
+            self._period_us = float(period_us)
+        c.sequence_gaps += int(gaps)
+        c.missing_frames += int(missing)
+        c.frames += rows.shape[0]
+        c.invalid_samples += int(invalid)
+        self._last_sequence = int(last_sequence)
+        self._last_time_us = int(last_time_us)
+        return out
+
+    def _to_samples_numpy(self, frames: np.ndarray) -> np.ndarray:
+        """The reference of ``_to_samples`` (numpy over a FRAME_DTYPE array)."""
         c = self.counters
         k = frames.size
         out = np.empty(k, IMU_SAMPLE_DTYPE)

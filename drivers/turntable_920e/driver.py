@@ -98,6 +98,44 @@ class FastMessageCodec:
                           for name, start, mask, _, _, lo, hi, kind, scale, offset, to_raw, _ in layout)
         self._dec = tuple((name, start, mask, sign, span, kind, scale, offset, to_scaled)
                           for name, start, mask, sign, span, _, _, kind, scale, offset, _, to_scaled in layout)
+        if self.fast and len(self._enc) == 3 and all(e[5] == 1 for e in self._enc):
+            self.encode_values, self.decode_values = self._unrolled_three_linear()
+
+    def _unrolled_three_linear(self):
+        """``encode_values``/``decode_values`` written out for a message of three linear signals
+        (TT_Status, 100 a simulated second): the loops' expressions without the loop, zip and
+        per-signal unpacking, on the conversions' own constants. Anything odd takes the loops."""
+        (_, st0, m0, lo0, hi0, _, s0, o0, _), (_, st1, m1, lo1, hi1, _, s1, o1, _), \
+            (_, st2, m2, lo2, hi2, _, s2, o2, _) = self._enc
+        (_, _, _, sg0, sp0, _, _, _, _), (_, _, _, sg1, sp1, _, _, _, _), (_, _, _, sg2, sp2, _, _, _, _) = self._dec
+        length, number = self.length, (int, float)
+        encode_general, decode_general = self._encode_values_loop, self._decode_values_loop
+
+        def encode_values(values) -> bytes:
+            try:
+                v0, v1, v2 = values
+                if isinstance(v0, number) and isinstance(v1, number) and isinstance(v2, number):
+                    r0, r1, r2 = round((v0 - o0) / s0), round((v1 - o1) / s1), round((v2 - o2) / s2)
+                    if lo0 <= r0 <= hi0 and lo1 <= r1 <= hi1 and lo2 <= r2 <= hi2:
+                        return ((r0 & m0) << st0 | (r1 & m1) << st1 | (r2 & m2) << st2).to_bytes(length, "little")
+            except (TypeError, ValueError, OverflowError):
+                pass
+            return encode_general(values)
+
+        def decode_values(data: bytes) -> tuple:
+            if len(data) != length:
+                return decode_general(data)
+            acc = int.from_bytes(data, "little")
+            r0, r1, r2 = (acc >> st0) & m0, (acc >> st1) & m1, (acc >> st2) & m2
+            if r0 & sg0:
+                r0 -= sp0
+            if r1 & sg1:
+                r1 -= sp1
+            if r2 & sg2:
+                r2 -= sp2
+            return (r0 * s0 + o0, r1 * s1 + o1, r2 * s2 + o2)
+
+        return encode_values, decode_values
 
     def encode(self, signals: Mapping[str, Any]) -> bytes:
         """As ``message.encode(signals, scaling=True, strict=False)``."""
@@ -122,6 +160,57 @@ class FastMessageCodec:
         except (TypeError, OverflowError, KeyError, ValueError):
             return self.message.encode(signals, scaling=True, strict=False)  # cantools decides (or raises)
         return acc.to_bytes(self.length, "little")
+
+    @property
+    def signal_names(self) -> tuple[str, ...]:
+        """The signals in the order ``encode_values`` takes and ``decode_values`` returns them."""
+        return tuple(sig.name for sig in self.message.signals)
+
+    def encode_values(self, values) -> bytes:
+        """As ``encode`` from values in ``signal_names`` order: no dict per frame on a hot path."""
+        return self._encode_values_loop(values)
+
+    def decode_values(self, data: bytes) -> tuple:
+        """As ``decode`` as a tuple in ``signal_names`` order."""
+        return self._decode_values_loop(data)
+
+    def _encode_values_loop(self, values) -> bytes:
+        if self.fast:
+            acc = 0
+            for (_, start, mask, lo, hi, kind, scale, offset, to_raw), value in zip(self._enc, values):
+                if not isinstance(value, (int, float)):
+                    break
+                if kind == 1:
+                    raw = round((value - offset) / scale)
+                elif kind == 2:
+                    raw = round(value)
+                else:
+                    break
+                if not lo <= raw <= hi:
+                    break
+                acc |= (raw & mask) << start
+            else:
+                if len(values) == len(self._enc):
+                    return acc.to_bytes(self.length, "little")
+        return self.encode(dict(zip(self.signal_names, values)))  # the general path decides (or raises)
+
+    def _decode_values_loop(self, data: bytes) -> tuple:
+        if not self.fast or len(data) != self.length:
+            decoded = self.decode(data)
+            return tuple(decoded[name] for name in self.signal_names)
+        acc = int.from_bytes(data, "little")
+        out = []
+        for _, start, mask, sign, span, kind, scale, offset, to_scaled in self._dec:
+            raw = (acc >> start) & mask
+            if raw & sign:
+                raw -= span
+            if kind == 1:
+                out.append(raw * scale + offset)
+            elif kind == 2:
+                out.append(raw)
+            else:
+                out.append(to_scaled(raw, False))
+        return tuple(out)
 
     def decode(self, data: bytes) -> dict:
         """As ``message.decode(data, decode_choices=False)`` (scaled values)."""
@@ -166,6 +255,9 @@ _FAULT_SIGNALS = {
     "Fault_Encoder": TableFault.ENCODER,
     "Fault_Amplifier": TableFault.AMPLIFIER,
 }
+
+
+_FAULT_BITS = tuple((name, int(bit)) for name, bit in _FAULT_SIGNALS.items())
 
 
 class CommandRejected(TurntableError):
@@ -297,6 +389,9 @@ class Turntable920E:
         self._codec_state = fast_codec("TT_State")
         self._status_id = self._codec_status.frame_id
         self._state_id = self._codec_state.frame_id
+        order = [self._codec_status.signal_names.index(n) for n in ("Angle_deg", "Rate_dps", "TimeStamp_ms")]
+        # (angle, rate, time stamp) of a TT_Status payload; None: the DBC orders them otherwise, use _handle
+        self._decode_status = self._codec_status.decode_values if order == [0, 1, 2] else None
 
         if bus is None:
             config = {k: v for k, v in (("interface", interface), ("channel", channel), ("bitrate", bitrate)) if v is not None}
@@ -393,11 +488,15 @@ class Turntable920E:
 
     def _pump(self) -> None:
         self._service_heartbeat()
+        recv, callbacks, now = self.bus.recv, self.on_frame, self.clock.now
+        status_id, status_length = self._status_id, self._codec_status.length
+        decode_status = self._decode_status
+        counters = self.counters
         for _ in range(10_000):  # bounded drain
             try:
-                msg = self.bus.recv(timeout=0)
+                msg = recv(timeout=0)
             except can.CanError:
-                self.counters.bus_errors += 1
+                counters.bus_errors += 1
                 return
             except (ValueError, IndexError):
                 # python-can's serial interfaces (slcan) parse the adapter's text without checking it:
@@ -406,9 +505,29 @@ class Turntable920E:
                 continue
             if msg is None:
                 return
-            for callback in self.on_frame:
-                callback(msg, self.clock.now(), False)
-            self._handle(msg)
+            for callback in callbacks:
+                callback(msg, now(), False)
+            # TT_Status (100 Hz, ~90 % of the traffic) straight through; anything else via _handle
+            if (msg.arbitration_id == status_id and len(msg.data) == status_length and not (
+                    msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd)
+                    and decode_status is not None):
+                counters.frames += 1
+                try:
+                    angle_deg, rate_dps, timestamp_ms = decode_status(bytes(msg.data))
+                except Exception:  # noqa: BLE001 - a bad frame is counted, never a traceback
+                    counters.decode_errors += 1
+                    continue
+                if not 0.0 <= angle_deg < 360.0:
+                    counters.out_of_range += 1
+                    continue
+                counters.status_frames += 1
+                mode, in_position, ack_counter = self._state_fields
+                status = TableStatus(self._unwrap_status(timestamp_ms / 1000.0, now()), float(angle_deg) * _DEG,
+                                     float(rate_dps) * _DEG, mode, in_position, self.faults, ack_counter)
+                self._status = status
+                self._pending.append(status)
+            else:
+                self._handle(msg)
 
     def _handle(self, msg: can.Message) -> None:
         counters = self.counters
@@ -476,19 +595,25 @@ class Turntable920E:
         self._state = sig
         self._state_fields = (self._mode_of(sig), bool(sig.get("InPosition", 0)), int(sig.get("AckCounter", 0)))
         self._state_serial += 1
-        faults = TableFault.NONE
-        for name, bit in _FAULT_SIGNALS.items():
+        bits = 0
+        for name, bit in _FAULT_BITS:  # plain ints: IntFlag operators cost ~1 us each
             if sig.get(name):
-                faults |= bit
+                bits |= bit
+        if bits == int(self.faults):
+            return self._keep_status_current(sig, self.faults)
+        faults = TableFault(bits)
         raised, cleared = faults & ~self.faults, self.faults & ~faults
         self.faults = faults
         if raised:
             self._event("fault_raised", faults, f"raised {raised!r}")
         if cleared:
             self._event("fault_cleared", faults, f"cleared {cleared!r}")
+        self._keep_status_current(sig, faults)
+
+    def _keep_status_current(self, sig: dict, faults: TableFault) -> None:
         if self._status is not None:  # keep status() current between TT_Status frames
             s = self._status
-            self._status = TableStatus(s.time_s, s.angle_rad, s.rate_rad_s, self._mode_of(sig),
+            self._status = TableStatus(s.time_s, s.angle_rad, s.rate_rad_s, self._state_fields[0],
                                        bool(sig["InPosition"]), faults, int(sig["AckCounter"]))
 
     def _event(self, kind: str, faults: TableFault, detail: str = "") -> None:
@@ -499,7 +624,9 @@ class Turntable920E:
 
     # ----------------------------------------------------------------- send
     def _send(self, spec, signals: dict) -> bool:
-        msg = can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=spec.encode(signals))
+        # the DBC-derived codec: the same bytes as cantools for the in-range values sent here
+        # (a command is checked by cantools' strict encode before it gets this far)
+        msg = can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=fast_codec(spec.name).encode(signals))
         try:
             self.bus.send(msg)
             for callback in self.on_frame:

@@ -48,11 +48,44 @@ def test_fast_can_codec_matches_cantools(name):
         except Exception as exc:  # noqa: BLE001
             got = type(exc)
         assert got == expected, values
+        try:  # the positional form (signals in DBC order, no dict per frame)
+            got = fast.encode_values(tuple(values[name] for name in fast.signal_names))
+        except Exception as exc:  # noqa: BLE001
+            got = type(exc)
+        assert got == expected, values
         data = bytes(rnd.getrandbits(8) for _ in range(msg.length))
         ref = msg.decode(data, decode_choices=False)
         out = fast.decode(data)
         assert list(out.items()) == list(ref.items())
         assert all(type(out[k]) is type(ref[k]) for k in ref)
+        positional = fast.decode_values(data)
+        assert positional == tuple(ref[name] for name in fast.signal_names)
+        assert all(type(v) is type(ref[name]) for v, name in zip(positional, fast.signal_names))
+
+
+@pytest.mark.parametrize("name", [m.name for m in load_dbc().messages])
+def test_fast_can_codec_hands_odd_values_to_cantools(name):
+    msg = load_dbc().get_message_by_name(name)
+    fast = fast_codec(name)
+    names = fast.signal_names
+    good = {sig.name: sig.minimum for sig in msg.signals}
+    for odd in (float("nan"), float("inf"), -float("inf"), "1", None, 10**30):
+        values = dict(good, **{names[-1]: odd})
+        try:
+            expected = msg.encode(values, scaling=True, strict=False)
+        except Exception as exc:  # noqa: BLE001
+            expected = type(exc)
+        for encode in (lambda: fast.encode(values), lambda: fast.encode_values(tuple(values[n] for n in names))):
+            try:
+                got = encode()
+            except Exception as exc:  # noqa: BLE001
+                got = type(exc)
+            assert got == expected, odd
+    short = bytes(msg.length - 1)
+    with pytest.raises(Exception) as expected_error:
+        msg.decode(short, decode_choices=False)
+    with pytest.raises(expected_error.type):
+        fast.decode_values(short)
 
 
 def test_compiled_crc_matches_numpy():
@@ -104,3 +137,163 @@ def test_lockstep_can_bus_delivers_in_order_and_honours_filters():
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def _table_frames(force_per_frame_path: bool) -> list[tuple]:
+    """Every frame a table emulator sends through a few moves, stepped in uneven steps."""
+    from drivers.interfaces import TableMode
+    from drivers.turntable_920e.driver import fast_codec
+    from sim_backends.turntable_emulator import TurntableEmulator
+
+    controller, table_bus = lockstep_can_pair()
+    table = TurntableEmulator(table_bus, seed=5)
+    if force_per_frame_path:
+        # a delay armed for a frame the table never sends: every status goes the per-frame way
+        table.tx_faults.delay["TT_Heartbeat"] = [0.1, 1]
+    command, heartbeat = fast_codec("TT_Command"), fast_codec("TT_Heartbeat")
+    frames, t, counter = [], 0.0, 0
+    rnd = random.Random(3)
+    for i in range(3000):
+        if i % 7 == 0:
+            controller.send(can.Message(arbitration_id=heartbeat.frame_id, is_extended_id=False,
+                                        data=heartbeat.encode({"Counter": i & 0xFF})))
+        if i % 400 == 50:
+            counter = (counter + 1) & 0xF
+            signals = {"Mode": int(TableMode.RELATIVE), "FaultReset": 1, "Counter": counter, "RateDemand_dps": 20.0,
+                       "PositionDemand_deg": 90.0, "AccelLimit_dps2": 5.6}
+            controller.send(can.Message(arbitration_id=command.frame_id, is_extended_id=False,
+                                        data=command.encode(signals)))
+        if i == 2000:
+            table.inject_encoder_glitch(0.5, 0.05)
+        t += rnd.choice((0.001, 0.013, 0.02, 0.1, 0.137))
+        table.step(t)
+        while (msg := controller.recv(timeout=0)) is not None:
+            frames.append((msg.arbitration_id, bytes(msg.data)))
+    controller.shutdown()
+    table_bus.shutdown()
+    return frames
+
+
+def test_table_status_runs_send_the_frames_of_the_per_frame_path():
+    fast, reference = _table_frames(False), _table_frames(True)
+    assert len(reference) > 10_000
+    assert fast == reference
+
+
+def _imu_stream(seed: int) -> list[bytes]:
+    """Frames with lost runs, stalls, a device-time wrap, odd status bits and corrupted bytes, in random chunks."""
+    rng = np.random.default_rng(seed)
+    n = 6000
+    keep = np.ones(n, bool)
+    for start in rng.integers(0, n, 12):  # lost runs, some longer than the 128-frame counter
+        keep[start : start + int(rng.choice([1, 3, 127, 128, 129, 300]))] = False
+    index = np.flatnonzero(keep)
+    period_us = int(rng.choice([1000, 2500, 5000]))
+    time_us = (2**32 - 3_000_000) + index.astype(np.int64) * period_us  # wraps inside the stream
+    time_us[len(time_us) // 2 :] += period_us // 3  # one uneven step: the period's median must shrug it off
+    status = np.where(rng.random(index.size) < 0.02, 0x07, codec.STATUS_ALL_VALID)
+    data = bytearray(codec.encode_frames(rng.normal(size=(index.size, 3)) * 1e-3, rng.normal(size=(index.size, 3)),
+                                         index, time_us, status, rng.uniform(-20, 60, index.size)))
+    for pos in rng.integers(0, len(data), 25):  # bit flips and garbage: resync, CRC errors
+        data[pos] ^= 1 << int(rng.integers(0, 8))
+    data[1000:1000] = rng.integers(0, 256, 77, dtype=np.uint8).tobytes()
+    cuts = np.sort(rng.integers(0, len(data), 60))
+    return [bytes(data[a:b]) for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(data)])]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_imu_decoder_matches_numpy_reference(seed, monkeypatch):
+    chunks = _imu_stream(seed)
+    fast = codec.FrameDecoder()
+    got = [fast.feed(c).samples for c in chunks]
+    monkeypatch.setattr(codec, "_HAVE_KERNELS", False)
+    reference = codec.FrameDecoder()
+    expected = [reference.feed(c).samples for c in chunks]
+    assert sum(len(s) for s in expected) > 4000
+    assert vars(fast.counters) == vars(reference.counters)
+    assert reference.counters.missing_frames > 0 and reference.counters.crc_errors > 0
+    assert reference.counters.invalid_samples > 0
+    for a, b in zip(got, expected):
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
+    assert fast.period_s == reference.period_s
+
+
+def _nmea_lines(seed: int) -> list[bytes]:
+    """Emulator sentences (fixes, outages, both hemispheres) and mutations of them, checksums fixed or not."""
+    from sim_backends.gps_emulator import BytesCollector, GpsEmulator, GpsFaults
+
+    rnd = random.Random(seed)
+    lines: list[bytes] = []
+    for lat, lon in ((45.7, 126.6), (-33.9, -70.6), (0.0, 0.0)):
+        sink = BytesCollector()
+        truth = (lambda t, lat=lat, lon=lon: (np.radians(lat), np.radians(lon), 150.0, (3.0, -1.0, 0.0)))
+        emulator = GpsEmulator(truth, sink, rate_hz=5.0, seed=seed, faults=GpsFaults(outages=((2.0, 2.0),)),
+                               talker=rnd.choice(ge.TALKERS))
+        emulator.step(8.0)
+        lines += [line.strip() for line in bytes(sink.buffer).split(b"\n") if line.strip()]
+    mutated = []
+    alphabet = b"0123456789.,-+ENSWAVMKTD*$eZ\x80 "
+    for line in lines:
+        for _ in range(3):
+            b = bytearray(line)
+            for _ in range(rnd.randint(1, 3)):
+                i = rnd.randrange(1, len(b))
+                op = rnd.random()
+                if op < 0.5:
+                    b[i] = rnd.choice(alphabet)
+                elif op < 0.75:
+                    del b[i]
+                else:
+                    b.insert(i, rnd.choice(alphabet))
+            if rnd.random() < 0.7 and b.count(b"*") == 1:  # a right checksum for the damaged content
+                body = bytes(b[1 : b.index(b"*")])
+                x = 0
+                for c in body:
+                    x ^= c
+                b = bytearray(b[: b.index(b"*") + 1] + f"{x:02X}".encode())
+            mutated.append(bytes(b))
+    return lines + mutated
+
+
+def _outcome(parse, line: bytes):
+    try:
+        msg = parse(line)
+    except Exception as exc:  # noqa: BLE001
+        return ("raises", type(exc))
+    if msg is None:
+        return None
+    # the payload's fields (pynmeagps keeps talker and msgID as properties, ParsedSentence as attributes)
+    fields = {k: v for k, v in vars(msg).items() if not k.startswith("_") and k not in ("talker", "msgID")}
+    return (msg.msgID, {k: (type(v), v) for k, v in fields.items()})
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_nmea_fast_parse_matches_pynmeagps(seed):
+    from pynmeagps import NMEAReader, VALCKSUM
+
+    from drivers.gps_nmea.driver import ParsedSentence, parse_sentence
+
+    lines = _nmea_lines(seed)
+    fast_hits = 0
+    for line in lines:
+        got, expected = _outcome(parse_sentence, line), _outcome(
+            lambda b: NMEAReader.parse(b, msgmode=GET, validate=VALCKSUM), line)
+        try:
+            fast_hits += isinstance(parse_sentence(line), ParsedSentence)
+        except Exception:  # noqa: BLE001 - pynmeagps' own errors (the fallback)
+            pass
+        assert got == expected, line
+    assert fast_hits > len(lines) // 4  # the fast path did take the well-formed ones
+
+
+@pytest.mark.parametrize("n", [1, 7, 200, 1000])
+def test_compiled_imu_encoder_matches_numpy_reference(n):
+    rng = np.random.default_rng(n)
+    dtheta = rng.normal(size=(n, 3)) * rng.choice([1e-6, 1e-3, 1.0, 1e39], size=(n, 3))  # 1e39: beyond float32
+    dv = rng.normal(size=(n, 3))
+    dv[0, 0] = np.nan
+    sequence = rng.integers(-1000, 1000, n)
+    time_us = rng.integers(-(2**40), 2**40, n)
+    for status, temperature in ((codec.STATUS_ALL_VALID, 25.0), (rng.integers(0, 512, n), rng.uniform(-400, 400, n))):
+        expected = codec._encode_frames_numpy(dtheta, dv, n, sequence, time_us, status, temperature)
+        assert codec.encode_frames(dtheta, dv, sequence, time_us, status, temperature) == expected
