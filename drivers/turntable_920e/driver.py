@@ -501,7 +501,7 @@ class Turntable920E:
             except (ValueError, IndexError):
                 # python-can's serial interfaces (slcan) parse the adapter's text without checking it:
                 # a line cut short by a serial overrun raises here. The line is consumed; go on.
-                self.counters.garbled_frames += 1
+                counters.garbled_frames += 1
                 continue
             if msg is None:
                 return
