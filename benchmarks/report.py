@@ -168,15 +168,24 @@ def bench_nav_loop(opts, log):
 
 def bench_virtual_bench(opts, log):
     res = runs_of("virtual_bench.py", ["--json", "--duration-s", "3600", "--no-breakdown"], opts.runs, opts.timeout_s, log)
-    d = _data(res)
+    fast = runs_of("virtual_bench.py", ["--json", "--duration-s", "1200", "--no-breakdown", "--imu-rate", "1000"],
+                   opts.runs, opts.timeout_s, log)
+    d, d_fast = _data(res), _data(fast)
     sec = "Virtual bench (lockstep: emulators, ptys/virtual CAN, real drivers, nav, scheme executor)"
-    rows = [] if not d else [
-        Row(sec, "IMU samples through the drivers (1 h simulated)", [x["samples_per_s"] for x in d], "samples/s", 100_000),
+    rows = [] if not d_fast else [
+        Row(sec, f"IMU samples through the drivers at 1000 Hz IMU (20 min simulated, {clock})",
+            [x[field] for x in d_fast], "samples/s", 100_000,
+            note="the table (100 Hz) and GPS cost the same per simulated second at any IMU rate")
+        for field, clock in (("samples_per_s", "wall clock"), ("samples_per_cpu_s", "CPU time"))
+    ]
+    rows += [] if not d else [
+        Row(sec, "IMU samples through the drivers at 200 Hz IMU (1 h simulated)", [x["samples_per_s"] for x in d],
+            "samples/s", 100_000, note="at 200 Hz, 100 k samples/s would need a 500× real-time factor"),
         Row(sec, "real-time factor (wall clock)", [x["real_time_factor"] for x in d], "×", 300, fmt="{:,.0f}"),
         Row(sec, "real-time factor (CPU time of the process)", [x["real_time_factor_cpu"] for x in d], "×", 300, fmt="{:,.0f}",
             note="insensitive to other load on the machine"),
     ]
-    return rows, [r["error"] for r in res if "error" in r]
+    return rows, [r["error"] for r in res + fast if "error" in r]
 
 
 def bench_log_size(opts, log):

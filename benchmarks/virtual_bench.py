@@ -4,10 +4,13 @@ Emulators (table on a python-can virtual bus, IMU and GPS on ptys), the real
 drivers, the nav loop with its 10 min alignment and the scheme executor, all
 in lockstep, at 200 Hz IMU / 100 Hz table status / 1 Hz GPS:
 
-    python benchmarks/virtual_bench.py [--duration-s 3600] [--rate-dps 7] [--accel-dps2 0.7] [--json]
+    python benchmarks/virtual_bench.py [--duration-s 3600] [--rate-dps 7] [--accel-dps2 0.7] [--imu-rate 200] [--json]
 
 Prints IMU samples/s through the drivers (goal >= 100,000, issue 4), the
-real-time factor (goal >= 300x, issue 5) and a breakdown of where the wall
+real-time factor (goal >= 300x, issue 5; at 200 Hz). The table (100 Hz) and
+GPS cost the same per simulated second whatever the IMU rate, so at 200 Hz
+samples/s is mostly a table figure; ``--imu-rate 1000`` (the IMU's fastest)
+measures what the IMU path through the drivers sustains and a breakdown of where the wall
 time went: the world's step (table emulator, IMU truth + error model, IMU
 framing and pty write, GPS emulator), each driver, the nav loop, and the rest
 (clock, scheme executor, bench glue). The breakdown wraps the components'
@@ -84,11 +87,11 @@ def _heading_error_deg(measured_rad: float, true_rad: float) -> float:
 
 
 def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s: float | None,
-        breakdown: bool, cpu_breakdown: bool = False) -> dict:
+        breakdown: bool, cpu_breakdown: bool = False, imu_rate_hz: float = 200.0) -> dict:
     lat, lon = math.radians(45.7), math.radians(126.6)
-    world_cfg = WorldConfig(load_imu_spec("harbin-fog"), lat_rad=lat, lon_rad=lon, imu_rate_hz=200.0,
+    world_cfg = WorldConfig(load_imu_spec("harbin-fog"), lat_rad=lat, lon_rad=lon, imu_rate_hz=imu_rate_hz,
                             table_status_rate_hz=100.0, gps_rate_hz=1.0, seed=seed)
-    nav_cfg = NavLoopConfig(lat, lon, imu_rate_hz=200.0, align_s=600.0)
+    nav_cfg = NavLoopConfig(lat, lon, imu_rate_hz=imu_rate_hz, align_s=600.0)
     kwargs = {} if tick_s is None else {"tick_s": tick_s}
     # warm-up: load/compile the numba kernels outside the timing
     warm = VirtualBench(world_cfg, nav_cfg, **kwargs)
@@ -106,6 +109,7 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
     samples = bench.nav.stats.samples
     c = bench.counters()
     result = {
+        "imu_rate_hz": imu_rate_hz,
         "simulated_s": round(bench.clock.now(), 3),
         "wall_s": round(wall, 3),
         "imu_samples": samples,
@@ -155,6 +159,8 @@ def main() -> int:
     ap.add_argument("--rate-dps", type=float, default=7.0)
     ap.add_argument("--accel-dps2", type=float, default=0.7)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--imu-rate", type=float, default=200.0,
+                    help="IMU rate, Hz (200 for the RTF goal; 1000, the IMU's fastest, for the samples/s figure)")
     ap.add_argument("--tick-s", type=float, default=None, help="lockstep tick (default: VirtualBench's)")
     ap.add_argument("--no-breakdown", action="store_true", help="skip the per-component timers")
     ap.add_argument("--cpu-breakdown", action="store_true",
@@ -162,7 +168,7 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     opts = ap.parse_args()
     r = run(opts.duration_s, opts.rate_dps, opts.accel_dps2, opts.seed, opts.tick_s, not opts.no_breakdown,
-            opts.cpu_breakdown)
+            opts.cpu_breakdown, opts.imu_rate)
     if opts.json:
         print(json.dumps(r, indent=2))
         return 0
