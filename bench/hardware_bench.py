@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from bench import realtime
+from bench.device_bench import DeviceBench
 from drivers.interfaces import GnssReceiver, InertialSensor, Turntable
 from nav.loop import NavLoop
 
@@ -94,7 +95,7 @@ class DeviceTimeOffset:
         return self.offset_s
 
 
-class HardwareBench:
+class HardwareBench(DeviceBench):
     """Real devices (or emulators in real time) through the drivers into the nav loop.
 
     Device clocks differ: the table's status times are mapped onto the IMU's device time
@@ -107,9 +108,7 @@ class HardwareBench:
         self.table, self.imu, self.gps, self.nav, self.clock = table, imu, gps, nav, clock
         self.realtime = realtime_session  # undone at close
         self.latency = LatencyStats()
-        self.on_imu_block: list = []
-        self.on_table_statuses: list = []
-        self.on_gps_fixes: list = []
+        self._init_hooks()
         self._imu_offset = DeviceTimeOffset()
         self._table_offset = DeviceTimeOffset()
         self._previous_read = time.monotonic()
@@ -142,20 +141,8 @@ class HardwareBench:
             for callback in self.on_gps_fixes:
                 callback(fixes)
 
-    def counters(self):
-        from bench.virtual_bench import BenchCounters
-
-        return BenchCounters(imu=vars(self.imu.counters).copy(), gps=vars(self.gps.counters).copy(),
-                             table=vars(getattr(self.table, "counters", object())).copy())
-
     def close(self) -> None:
-        try:
-            self.table.stop()
-        except Exception:  # noqa: BLE001 - closing must not raise over a stop that failed
-            pass
-        self.table.close()
-        self.imu.close()
-        self.gps.close()
+        self._close_devices()
         if self.realtime is not None:
             self.realtime.leave()
             self.realtime = None

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
 
 import can
 
 from bench.clock import LockstepClock
+from bench.device_bench import DeviceBench
 from bench.scheme_executor import SchemeExecutor
 from drivers.fog_imu.driver import FogImu
 from drivers.gps_nmea.driver import NmeaGps
@@ -25,14 +25,7 @@ from sim_backends.motion import RotationScheme
 from sim_backends.world import VirtualWorld, WorldConfig, lockstep_can_pair
 
 
-@dataclass
-class BenchCounters:
-    imu: dict = field(default_factory=dict)
-    gps: dict = field(default_factory=dict)
-    table: dict = field(default_factory=dict)
-
-
-class VirtualBench:
+class VirtualBench(DeviceBench):
     """Emulators, drivers and the nav loop on one lockstep clock.
 
     Two rates, one clock. Every clock tick (``tick_s``, and every driver or
@@ -84,10 +77,7 @@ class VirtualBench:
         self.imu.open()
         self.gps.open()
         self.nav = NavLoop(nav_cfg)
-        # what the drivers delivered, for the logger: callbacks get each batch as the nav loop does
-        self.on_imu_block: list = []
-        self.on_table_statuses: list = []
-        self.on_gps_fixes: list = []
+        self._init_hooks()
         self.solutions: list[NavSolution] | None = [] if keep_solutions else None
         if keep_solutions:
             self.nav.subscribe(self.solutions.extend)
@@ -164,19 +154,9 @@ class VirtualBench:
         self.executor = executor
         self.wall_s += time.perf_counter() - wall0
 
-    def counters(self) -> BenchCounters:
-        return BenchCounters(imu=vars(self.imu.counters).copy(), gps=vars(self.gps.counters).copy(),
-                             table=vars(self.table.counters).copy())
-
     def close(self) -> None:
-        try:
-            self.table.stop()
-        except Exception:  # noqa: BLE001 - closing must not raise over a stop that failed
-            pass
-        self.table.close()
+        self._close_devices()
         self._controller_bus.shutdown()  # given to the driver, so not the driver's to close
-        self.imu.close()
-        self.gps.close()
         self.world.close()
         if self._table_bus_owned is not None:
             self._table_bus_owned.shutdown()

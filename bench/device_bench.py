@@ -1,0 +1,42 @@
+"""What the virtual and the hardware bench share: three devices behind their driver interfaces,
+the nav loop they feed, the hooks the logger listens on, the counters, and a safe close."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from drivers.interfaces import GnssReceiver, InertialSensor, Turntable
+from nav.loop import NavLoop
+
+
+@dataclass
+class BenchCounters:
+    imu: dict = field(default_factory=dict)
+    gps: dict = field(default_factory=dict)
+    table: dict = field(default_factory=dict)
+
+
+class DeviceBench:
+    table: Turntable
+    imu: InertialSensor
+    gps: GnssReceiver
+    nav: NavLoop
+
+    def _init_hooks(self) -> None:
+        # what the drivers delivered, for the logger: callbacks get each batch as the nav loop does
+        self.on_imu_block: list = []
+        self.on_table_statuses: list = []
+        self.on_gps_fixes: list = []
+
+    def counters(self) -> BenchCounters:
+        return BenchCounters(imu=vars(self.imu.counters).copy(), gps=vars(self.gps.counters).copy(),
+                             table=vars(getattr(self.table, "counters", object())).copy())
+
+    def _close_devices(self) -> None:
+        """Stop the table (best effort), then close all three drivers."""
+        try:
+            self.table.stop()
+        except Exception:  # noqa: BLE001 - closing must not raise over a stop that failed
+            pass
+        self.table.close()
+        self.imu.close()
+        self.gps.close()
