@@ -15,6 +15,17 @@ d_ij between sensor axis i and body axis j enters the sensed rate as
 (the signs read off the paper's eq. (8) expansion; its eq. (8) matrix prints
 d_yz where the expansion needs d_zy). The accelerometer misalignment uses
 the same matrix form.
+
+Two optional tables describe the installation rather than the sensors:
+
+    [mounting] lever_arm_m = [x, y, z]   IMU centre from the table's rotation axis, sensor frame, m
+    [table]    angle_offset_arcsec       constant encoder zero error of the reported table angle
+               angle_cyclic_arcsec       once-per-revolution encoder error amplitude (a sin(theta))
+               time_offset_ms            how late the table status is against the IMU samples
+
+The lever arm changes what the accelerometers sense (the size effect, in the
+truth); the table terms only change the table angle the navigation is told,
+so they bias the ship attitude derived from it, not the sensor-frame solution.
 """
 from __future__ import annotations
 
@@ -39,7 +50,9 @@ ACCEL_FIELDS = {
     "bias_ug", "scale_factor_ppm", "misalignment_arcsec", "vrw_ugpsqrthz",
     "bias_instability_ug", "bias_instability_tau_s", "quantization_umps", "range_g",
 }
-TOP_FIELDS = {"name", "description", "gyro", "accel"}
+MOUNTING_FIELDS = {"lever_arm_m"}
+TABLE_FIELDS = {"angle_offset_arcsec", "angle_cyclic_arcsec", "time_offset_ms"}
+TOP_FIELDS = {"name", "description", "gyro", "accel", "mounting", "table"}
 
 # Keys that users commonly write with another unit: point them at the right one.
 _UNIT_HINTS = {
@@ -140,10 +153,23 @@ class ImuErrors:
     accel_bias_instability_tau_s: float = 3600.0
     accel_quantization: float = 0.0  # m/s
     accel_range: float = 4.0 * G0  # m/s^2
+    lever_arm: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, sensor frame
+    table_angle_offset: float = 0.0  # rad, reported minus true table angle
+    table_angle_cyclic: float = 0.0  # rad, amplitude of the once-per-revolution encoder error
+    table_time_offset: float = 0.0  # s, reported table angle is the angle this long before the IMU sample
     description: str = ""
 
     @property
+    def has_lever_arm(self) -> bool:
+        return bool(np.any(self.lever_arm))
+
+    @property
+    def has_table_errors(self) -> bool:
+        return bool(self.table_angle_offset or self.table_angle_cyclic or self.table_time_offset)
+
+    @property
     def is_ideal(self) -> bool:
+        """No sensor errors (the lever arm and the table terms are not sensor errors: see the module doc)."""
         arrays = (self.gyro_bias, self.gyro_scale_factor, self.gyro_scale_factor_asym, self.gyro_installation,
                   self.accel_bias, self.accel_scale_factor, self.accel_misalignment)
         scalars = (self.gyro_arw, self.gyro_bias_instability, self.gyro_quantization, self.accel_vrw,
@@ -161,9 +187,10 @@ def imu_errors_from_dict(doc: dict, name: str = "custom") -> ImuErrors:
         raise SpecError("spec: expected a table")
     for key in doc:
         if key not in TOP_FIELDS:
-            raise SpecError(f"{key}: unknown field; expected [gyro] and [accel] tables")
+            raise SpecError(f"{key}: unknown field; expected [gyro], [accel], [mounting] and [table] tables")
     out: dict = {"name": str(doc.get("name", name)), "description": str(doc.get("description", ""))}
-    for section, allowed in (("gyro", GYRO_FIELDS), ("accel", ACCEL_FIELDS)):
+    for section, allowed in (("gyro", GYRO_FIELDS), ("accel", ACCEL_FIELDS), ("mounting", MOUNTING_FIELDS),
+                             ("table", TABLE_FIELDS)):
         table = doc.get(section, {})
         if not isinstance(table, dict):
             raise SpecError(f"{section}: expected a table")
@@ -208,4 +235,22 @@ def imu_errors_from_dict(doc: dict, name: str = "custom") -> ImuErrors:
         out["accel_quantization"] = _scalar("accel", "quantization_umps", a["quantization_umps"]) * 1e-6
     if "range_g" in a:
         out["accel_range"] = _scalar("accel", "range_g", a["range_g"], positive=True) * G0
+    m = doc.get("mounting", {})
+    if "lever_arm_m" in m:
+        if not isinstance(m["lever_arm_m"], (list, tuple)):
+            raise SpecError(f"mounting.lever_arm_m: expected 3 numbers (x, y, z), got {m['lever_arm_m']!r}")
+        arm = _vector3("mounting", "lever_arm_m", m["lever_arm_m"])
+        if np.any(np.abs(arm) > 10.0):
+            raise SpecError(f"mounting.lever_arm_m: each component must be within ±10 m, got {list(arm)}")
+        out["lever_arm"] = arm
+    t = doc.get("table", {})
+    if "angle_offset_arcsec" in t:
+        out["table_angle_offset"] = _scalar("table", "angle_offset_arcsec", t["angle_offset_arcsec"], minimum=None) * ARCSEC
+    if "angle_cyclic_arcsec" in t:
+        out["table_angle_cyclic"] = _scalar("table", "angle_cyclic_arcsec", t["angle_cyclic_arcsec"], minimum=None) * ARCSEC
+    if "time_offset_ms" in t:
+        dt_ms = _scalar("table", "time_offset_ms", t["time_offset_ms"], minimum=None)
+        if abs(dt_ms) > 1000.0:
+            raise SpecError(f"table.time_offset_ms: must be within ±1000 ms, got {dt_ms:g}")
+        out["table_time_offset"] = dt_ms * 1e-3
     return ImuErrors(**out)

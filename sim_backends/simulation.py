@@ -5,6 +5,14 @@ no devices, no wire formats, just the physics, streamed in fixed-size blocks
 so a 72 h run at 1000 Hz holds only one block of samples at a time. Like the
 paper's simulations it starts from the true initial state (perfect
 alignment) and navigates free-inertially.
+
+Installation terms of the spec (nav.imu_spec [mounting], [table]): the lever
+arm is part of the truth the accelerometers sense (sim_backends.imu_truth);
+the table-status errors (encoder offset and cyclic error, status time lag)
+do not touch the sensor-frame navigation at all — they only change the table
+angle reported beside it, so they appear in the ship heading derived as
+C_b_n = C_s_n Rz(theta_reported)^T (``ship_heading_error_rad``):
+delta psi = (theta_reported - theta) - phi_U, i.e. -omega_r dt for a lag dt.
 """
 from __future__ import annotations
 
@@ -59,6 +67,8 @@ class SimulationConfig:
             raise ValueError("align: the zero-velocity alignment needs a moored (stationary) base")
         if self.align_s and not self.align_s > 60.0:
             raise ValueError("align: alignment time must be longer than the 60 s coarse phase")
+        if self.ship is not None and self.imu.has_lever_arm:
+            raise ValueError("mounting.lever_arm_m: the size effect is modelled on a stationary base only")
 
 
 def check_rates(scheme: RotationScheme, imu: ImuErrors, imu_rate_hz: float) -> None:
@@ -89,6 +99,8 @@ class SimulationResult:
     wall_s: float
     config: SimulationConfig = field(repr=False, default=None)
     alignment: AlignmentResult | None = None
+    reported_table_angle_rad: np.ndarray | None = None  # what the table status says (encoder error, lag)
+    ship_heading_error_rad: np.ndarray | None = None  # ship heading from C_s_n and the reported angle, minus truth
 
     @property
     def position_error_m(self) -> np.ndarray:
@@ -117,6 +129,8 @@ class SimulationResult:
             "final_position_error_m": float(err[-1]),
             "final_position_error_nmi": float(err[-1] / earth.NMI_M),
             "final_heading_error_deg": float(math.degrees(self.heading_error_rad[-1])),
+            "final_ship_heading_error_deg": float(math.degrees(self.ship_heading_error_rad[-1])),
+            "max_ship_heading_error_deg": float(math.degrees(np.abs(self.ship_heading_error_rad).max())),
             "samples": int(self.samples),
             "wall_s": round(self.wall_s, 3),
             "samples_per_s": round(self.samples / self.wall_s) if self.wall_s > 0 else None,
@@ -138,6 +152,8 @@ class SimulationResult:
             "attitude_error_north_rad": self.attitude_error_enu_rad[:, 1],
             "attitude_error_up_rad": self.attitude_error_enu_rad[:, 2],
             "table_angle_rad": self.table_angle_rad,
+            "reported_table_angle_rad": self.reported_table_angle_rad,
+            "ship_heading_error_rad": self.ship_heading_error_rad,
         }
         if path.endswith(".npz"):
             np.savez_compressed(path, **cols)
@@ -184,6 +200,27 @@ def _attitude_error(q_nav: np.ndarray, C_true: np.ndarray) -> np.ndarray:
     return 0.5 * np.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]], axis=1)
 
 
+def reported_table_angle(cfg: SimulationConfig, t_s: np.ndarray) -> np.ndarray:
+    """The table angle the status reports for IMU time t (navigation time, after any alignment).
+
+    theta_rep(t) = theta(t - dt_lag) + offset + cyclic sin(theta(t - dt_lag)); before the run
+    starts the table was at rest at its start angle (no history before t = 0).
+    """
+    imu = cfg.imu
+    t_abs = np.maximum(np.asarray(t_s, dtype=float) + cfg.align_s - imu.table_time_offset, 0.0)
+    angle, _ = angle_rate_at(cfg.scheme.segments(float(t_abs.min()), float(t_abs.max())), t_abs)
+    return angle + imu.table_angle_offset + imu.table_angle_cyclic * np.sin(angle)
+
+
+def _heading_from_table(q: np.ndarray, table_angle: np.ndarray) -> np.ndarray:
+    """Ship heading of C_b_n = C_s_n Rz(theta)^T (as nav.rotation.body_euler), vectorised."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    c, s = np.cos(table_angle), np.sin(table_angle)
+    c00, c10 = w * w + x * x - y * y - z * z, 2 * (x * y + w * z)
+    c01, c11 = 2 * (x * y - w * z), w * w - x * x + y * y - z * z
+    return np.arctan2(s * c00 + c * c01, s * c10 + c * c11)
+
+
 def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
     """Run the fast path. ``progress(fraction)`` is called after each block if given."""
     wall0 = time.perf_counter()
@@ -193,7 +230,7 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
     errors = None if cfg.imu.is_ideal else ImuErrorModel(cfg.imu, dt, cfg.seed)
     ship = cfg.ship
     if ship is None:
-        base = StationaryBase(cfg.lat_rad, cfg.lon_rad, cfg.height_m, cfg.heading_rad)
+        base = StationaryBase(cfg.lat_rad, cfg.lon_rad, cfg.height_m, cfg.heading_rad, lever_arm_m=cfg.imu.lever_arm)
         lat0, lon0, h0 = cfg.lat_rad, cfg.lon_rad, cfg.height_m
         heading0, v0 = cfg.heading_rad, (0.0, 0.0, 0.0)
     else:
@@ -255,15 +292,23 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
         lat_true, lon_true = np.full(rows, lat0), np.full(rows, lon0)
         vel_true = np.zeros((rows, 2))
         C_true = _true_attitude(0.0, 0.0, heading0, angle)
+        heading_true = np.full(rows, heading0)
     else:
         tr = truth_rows[:n_truth]
         angle = np.mod(tr[:, 8], 2 * math.pi)
         lat_true, lon_true, vel_true = tr[:, 1], tr[:, 2], tr[:, 3:5]
         C_true = _true_attitude(tr[:, 7], tr[:, 6], tr[:, 5], tr[:, 8])
+        heading_true = tr[:, 5]
     north, east = earth.position_error_ne_m(out[:, strapdown.OUT_LAT], out[:, strapdown.OUT_LON],
                                             lat_true, lon_true, h0)
     att = _attitude_error(out[:, strapdown.OUT_QW : strapdown.OUT_QZ + 1], C_true)
     vel = out[:, strapdown.OUT_VE : strapdown.OUT_VU + 1].copy()
     vel[:, :2] -= vel_true
+    q = out[:, strapdown.OUT_QW : strapdown.OUT_QZ + 1]
+    if cfg.imu.has_table_errors:
+        reported = reported_table_angle(cfg, t)
+    else:
+        reported = angle
+    ship_heading_err = np.remainder(_heading_from_table(q, reported) - heading_true + math.pi, 2 * math.pi) - math.pi
     return SimulationResult(t, north, east, vel, att, angle, lat_true, lon_true, n_total,
-                            time.perf_counter() - wall0, cfg, alignment)
+                            time.perf_counter() - wall0, cfg, alignment, reported, ship_heading_err)

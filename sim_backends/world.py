@@ -125,7 +125,7 @@ class VirtualWorld:
     def __init__(self, cfg: WorldConfig, table_bus: can.BusABC | None = None):
         self.cfg = cfg
         self.dt = 1.0 / cfg.imu_rate_hz
-        self.base = StationaryBase(cfg.lat_rad, cfg.lon_rad, cfg.height_m, cfg.heading_rad)
+        self.base = StationaryBase(cfg.lat_rad, cfg.lon_rad, cfg.height_m, cfg.heading_rad, lever_arm_m=cfg.imu.lever_arm)
         self.errors = None if cfg.imu.is_ideal else ImuErrorModel(cfg.imu, self.dt, cfg.seed)
         self.can_channel = cfg.can_channel or f"rsins-world-{os.getpid()}-{next(_channels)}"
         self._own_bus = table_bus is None
