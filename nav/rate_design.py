@@ -52,6 +52,21 @@ sqrt(dV_E^2 + dV_N^2), zero initial error, rotation starting at theta = 0):
 
 The design objective is the ``peak`` of the total (all sources superposed,
 with their signs, the linear model's eq. 38), minimised over 0.005-100 °/s.
+
+Beyond the paper (docs/rate_design.md, "Installation and rate-dependent sources"):
+
+* lever arm r (IMU centre off the axis, sensor frame): the accelerometers sense
+  -(w_r^2 + 2 w_r W sL) [r_x, r_y] (centripetal plus the table-rate x Earth-rate
+  term, sim_backends.imu_truth), a rotating accelerometer error, and the spin-up
+  at t = 0 gives the tangential impulse w_r z x r. Both enter the linear model as
+  inputs (the impulse as an initial velocity); together they give a pure
+  rotation-frequency velocity of amplitude ~(w_r + 2 W sL)|r_h| — proportional to
+  the rate, the speed of the IMU point on its circle, not a drift.
+* asymmetric gyro scale factor K_a: under constant rotation the z gyro's sensed
+  rate W sL + w_r never changes sign (w_r >= 0.005 °/s > W), so K_a,z acts exactly
+  like K_z. K_a,x/y see W cL |sin(theta)|: <= K_a W cL, below 1e-10 rad/s for
+  ppm-class K_a — left out. In reversing schemes it rectifies instead of
+  cancelling (``reversing_asym_drift``).
 """
 from __future__ import annotations
 
@@ -77,13 +92,18 @@ TERMS = (
     "accel_bias_x", "accel_bias_y",
     "gyro_sf_x", "gyro_sf_y", "gyro_sf_z",
     "gyro_inst_xy", "gyro_inst_xz", "gyro_inst_yx", "gyro_inst_yz", "gyro_inst_zx", "gyro_inst_zy",
+    "gyro_sf_asym_z", "lever_arm_x", "lever_arm_y",
 )
 GROUPS = {
     "gyro_bias": TERMS[0:3],
     "accel_bias": TERMS[3:5],
     "gyro_scale_factor": TERMS[5:8],
     "gyro_installation": TERMS[8:14],
+    "gyro_scale_factor_asym": TERMS[14:15],
+    "lever_arm": TERMS[15:17],
 }
+# groups that are reported only when the spec has them (the paper's four always are)
+OPTIONAL_GROUPS = ("gyro_scale_factor_asym", "lever_arm")
 
 AMPLITUDE_DEFINITION = (
     "peak of |dV_h| = sqrt(dV_E^2 + dV_N^2) over [0, window] of the linear 6-state model "
@@ -235,6 +255,8 @@ def term_values(imu) -> dict[str, float]:
         "gyro_sf_z": float(imu.gyro_scale_factor[2]),
         "gyro_inst_xy": float(D[0, 2]), "gyro_inst_xz": float(-D[0, 1]), "gyro_inst_yx": float(-D[1, 2]),
         "gyro_inst_yz": float(D[1, 0]), "gyro_inst_zx": float(D[2, 1]), "gyro_inst_zy": float(-D[2, 0]),
+        "gyro_sf_asym_z": float(imu.gyro_scale_factor_asym[2]),
+        "lever_arm_x": float(imu.lever_arm[0]), "lever_arm_y": float(imu.lever_arm[1]),
     }
 
 
@@ -371,7 +393,51 @@ def term_modes(rates_rad_s, lat_rad: float, coriolis: bool = True) -> dict[str, 
         Wp = np.einsum("jkr,pkr->pjr", c, 1.0 / denom)  # (6 poles, 6 comps, nr)
         N = np.einsum("pij,pjr->pri", res_p, Wp)
         out[name] = Modes(wr, F, N, poles)
+    # K_a,z: the sensed z rate W sL + w_r > 0 at every design rate, so sign() = +1 and it is K_z's input
+    out["gyro_sf_asym_z"] = out["gyro_sf_z"]
+    # lever arm, per metre: rotating accelerometer input -(w^2 + 2 w W sL) Rz(theta) e_i and the spin-up
+    # impulse w z x e_i at theta = 0 as an initial velocity (module docstring)
+    cen = wr * wr + 2.0 * wr * p.omega * math.sin(p.lat_rad)
+    kk = np.array(KS, dtype=float)
+    denom = poles[:, None, None] - 1j * kk[None, :, None] * wr[None, None, :]
+    for name, (ce, cn, x0) in {
+        # grad^n = -cen [cos th, sin th] for e_x; -cen [-sin th, cos th] for e_y  (cos = (z+1/z)/2, sin = (z-1/z)/2i)
+        "lever_arm_x": ((-0.5, -0.5), (0.5j, -0.5j), (0.0, 1.0)),
+        "lever_arm_y": ((-0.5j, 0.5j), (-0.5, -0.5), (-1.0, 0.0)),
+    }.items():
+        c = np.zeros((6, len(KS), nr), dtype=complex)
+        c[0, 3], c[0, 1] = ce[0] * cen, ce[1] * cen  # k = +1 at index 3, k = -1 at index 1
+        c[1, 3], c[1, 1] = cn[0] * cen, cn[1] * cen
+        F = np.zeros((3, nr, 2), dtype=complex)
+        F[1] = np.einsum("rij,jr->ri", Mk[1], c[:, 3])
+        Wp = np.einsum("jkr,pkr->pjr", c, 1.0 / denom)
+        Wp[:, 0] += x0[0] * wr  # the impulse's Laplace transform is the constant jump
+        Wp[:, 1] += x0[1] * wr
+        N = np.einsum("pij,pjr->pri", res_p, Wp)
+        out[name] = Modes(wr, F, N, poles)
     return out
+
+
+def reversing_asym_drift(k_asym: float, rate_rad_s, accel_rad_s2: float, dwell_s: float,
+                         moves_rad=(math.pi, math.pi / 2) * 4) -> np.ndarray:
+    """Equivalent constant z drift (rad/s) of an asymmetric scale factor in a reversing scheme.
+
+    dtheta~ - dtheta = K dtheta + K_a |dtheta| (sim_backends.imu_errors): over a cycle the K part
+    integrates to K * 0 (the cycle returns to its start angle), the K_a part to K_a sum|delta_i|,
+    so the heading error ramps at K_a sum|delta_i| / T_cycle, T_cycle = sum(dwell + move time).
+    Rises ~K_a w_r while moves dominate, levels off at K_a sum|delta| / (n dwell) once dwells do.
+    """
+    w = np.atleast_1d(np.asarray(rate_rad_s, dtype=float))
+    total = sum(abs(m) for m in moves_rad)
+    t_cycle = np.zeros_like(w)
+    for m in moves_rad:
+        d = abs(m)
+        if math.isinf(accel_rad_s2):
+            t_move = d / w
+        else:
+            t_move = np.where(d >= w * w / accel_rad_s2, d / w + w / accel_rad_s2, 2.0 * np.sqrt(d / accel_rad_s2))
+        t_cycle = t_cycle + dwell_s + t_move
+    return k_asym * total / t_cycle
 
 
 # --------------------------------------------------------------------------- amplitudes and the optimum
@@ -402,14 +468,16 @@ def amplitude_curve(imu, rates_dps, lat_rad: float, window_s: float = DEFAULT_WI
     modes = term_modes(np.radians(rates_dps), lat_rad, coriolis)
     values = {k: v for k, v in term_values(imu).items() if k not in exclude}
     zeros = np.zeros(len(rates_dps))
-    names = list(GROUPS.items()) + [("total", TERMS)]
+    groups = {g: t for g, t in GROUPS.items()
+              if g not in OPTIONAL_GROUPS or any(values.get(n, 0.0) for n in t)}
+    names = list(groups.items()) + [("total", TERMS)]
     if terms:
         names += [(n, (n,)) for n in TERMS]
     combos = {k: combine(modes, values, v) for k, v in names}
     live = [k for k, m in combos.items() if m is not None]
     pk = dict(zip(live, peaks([combos[k] for k in live], window_s))) if live else {}
     get = lambda k: pk.get(k, zeros.copy())  # noqa: E731
-    by_source = {g: get(g) for g in GROUPS}
+    by_source = {g: get(g) for g in groups}
     total = get("total")
     omega_r = zeros.copy() if combos["total"] is None else combos["total"].omega_r_amplitude()
     by_term = {n: get(n) for n in TERMS} if terms else None
@@ -489,7 +557,11 @@ def sensor_inputs(t: np.ndarray, rate_rad_s: float, values: dict[str, float], p:
     c, s = np.cos(th), np.sin(th)
     eE = c * e_s[:, 0] - s * e_s[:, 1]
     eN = s * e_s[:, 0] + c * e_s[:, 1]
-    ax, ay = v.get("accel_bias_x", 0.0), v.get("accel_bias_y", 0.0)
+    e_s[:, 2] += v.get("gyro_sf_asym_z", 0.0) * np.abs(w_s[:, 2])  # K_a |w|: the rectified part
+    # lever arm: centripetal plus table-rate x Earth-rate, in s, as an accelerometer error
+    cen = rate_rad_s * rate_rad_s + 2.0 * rate_rad_s * p.omega * math.sin(L)
+    ax = v.get("accel_bias_x", 0.0) - cen * v.get("lever_arm_x", 0.0)
+    ay = v.get("accel_bias_y", 0.0) - cen * v.get("lever_arm_y", 0.0)
     return np.stack([c * ax - s * ay, s * ax + c * ay, np.zeros_like(th), -eE, -eN, -e_s[:, 2]], axis=-1)
 
 
@@ -508,7 +580,11 @@ def simulate_linear(rate_rad_s: float, values: dict[str, float], lat_rad: float,
         return As @ y + scale * sensor_inputs(np.array([t]), rate_rad_s, values, p)[0]
 
     max_step = np.inf if rate_rad_s == 0 else 2 * math.pi / rate_rad_s / 20.0
-    sol = solve_ivp(rhs, (0.0, float(t_eval[-1])), np.zeros(6), method="DOP853", t_eval=t_eval,
+    # the spin-up at t = 0 gives the lever arm its tangential velocity w z x r at once
+    x0 = np.zeros(6)
+    x0[0] = -rate_rad_s * values.get("lever_arm_y", 0.0)
+    x0[1] = rate_rad_s * values.get("lever_arm_x", 0.0)
+    sol = solve_ivp(rhs, (0.0, float(t_eval[-1])), x0 * scale, method="DOP853", t_eval=t_eval,
                     rtol=rtol, atol=1e-16, max_step=max_step)
     if not sol.success:
         raise RuntimeError(sol.message)
@@ -519,5 +595,5 @@ __all__ = [
     "AMPLITUDE_DEFINITION", "GROUPS", "TERMS", "PAPER_RATES_DPS", "RATE_MIN_DPS", "RATE_MAX_DPS",
     "EarthParams", "Modes", "peaks", "Curve", "Optimum", "amplitude_curve", "optimal_rate", "term_modes",
     "term_values", "simulate_linear", "sensor_inputs", "system_matrix", "symbolic_model",
-    "velocity_transfer_functions", "natural_poles",
+    "velocity_transfer_functions", "natural_poles", "reversing_asym_drift", "OPTIONAL_GROUPS",
 ]

@@ -169,3 +169,62 @@ def test_500_rate_curve_is_fast_after_the_derivation():
     import os
     load = max(1.0, os.getloadavg()[0] / (os.cpu_count() or 1))
     assert best <= 2.0 * load, (best, load)
+
+
+# --------------------------------------------------------------------------- beyond the paper: installation terms
+INSTALL = {"lever_arm_x": 0.1, "lever_arm_y": -0.05, "gyro_sf_asym_z": 2e-6, "gyro_bias_x": 1e-8}
+
+
+@pytest.mark.parametrize("rate_dps", [0.05, 3.0, 30.0])
+def test_lever_arm_and_asymmetric_sf_modes_match_the_ode_to_1e9(rate_dps):
+    """The ODE builds its input from the s-frame model (centripetal -(w^2 + 2 w W sL) r rotated, K_a |w_z|,
+    the spin-up impulse as X(0)); the modes use the Fourier/residue form."""
+    t = np.linspace(0.0, 2 * 3600.0, 241)
+    X = rd.simulate_linear(math.radians(rate_dps), INSTALL, LAT, t)
+    v = modal_velocity(rate_dps, INSTALL, t)
+    assert np.max(np.abs(v - X[:, :2])) <= 1e-9 * np.max(np.abs(X[:, :2]))
+
+
+def test_lever_arm_amplitude_is_the_arm_speed_proportional_to_the_rate():
+    """Rigid body: the IMU point circles the axis at w |r_h|; the specific-force error grows as w^2 but
+    integrates (1/(i w)) to a velocity proportional to w. Bounds: w r <= peak <= (w + w_s + 2 W) r."""
+    imu = load_imu_spec("ideal").replace(lever_arm=np.array([0.08, 0.06, 0.3]))  # |r_h| = 0.1 m
+    rates = np.array([1.0, 5.0, 50.0, 100.0])
+    c = rd.amplitude_curve(imu, rates, LAT)
+    amp = c.by_source["lever_arm"]
+    w = np.radians(rates)
+    p = rd.EarthParams.at(LAT)
+    assert np.all(amp >= w * 0.1 * (1 - 1e-9))
+    assert np.all(amp <= (w + p.omega_s + 2 * p.omega) * 0.1)
+    assert amp[2] / amp[1] == pytest.approx(10.0, rel=0.03)  # x10 in rate -> x10 (less the w_s r part), not x100
+    assert np.allclose(c.total, amp)  # the only source here
+
+
+def test_asymmetric_z_scale_factor_is_the_symmetric_one_under_constant_rotation():
+    k = 3e-6
+    sym = load_imu_spec("ideal").replace(gyro_scale_factor=np.array([0.0, 0.0, k]))
+    asym = load_imu_spec("ideal").replace(gyro_scale_factor_asym=np.array([0.0, 0.0, k]))
+    rates = np.geomspace(0.01, 100, 7)
+    a = rd.amplitude_curve(sym, rates, LAT)
+    b = rd.amplitude_curve(asym, rates, LAT)
+    assert set(b.by_source) == {"gyro_bias", "accel_bias", "gyro_scale_factor", "gyro_installation",
+                                "gyro_scale_factor_asym"}
+    assert np.allclose(b.by_source["gyro_scale_factor_asym"], a.by_source["gyro_scale_factor"], rtol=1e-12)
+    assert "lever_arm" not in a.by_source  # optional groups appear only when the spec has them
+
+
+@pytest.mark.parametrize("name, turned", [("back-and-forth", 3 * math.pi), ("eight-sequence", 6 * math.pi)])
+def test_reversing_asym_drift_times_the_cycle_is_ka_times_the_angle_turned(name, turned):
+    from sim_backends.motion import RotationScheme
+
+    k_a = 2e-6
+    for rate_dps, accel_dps2, dwell in ((10.0, math.inf, 45.0), (40.0, 2.0, 10.0), (0.5, 5.0, 100.0)):
+        scheme = RotationScheme(name, math.radians(rate_dps), math.radians(accel_dps2), dwell)
+        _, period = scheme.cycle()
+        drift = rd.reversing_asym_drift(k_a, math.radians(rate_dps), math.radians(accel_dps2), dwell,
+                                        scheme.moves_rad)[0]
+        assert drift * period == pytest.approx(k_a * turned, rel=1e-12)
+    # fast moves: the drift levels off at K_a * turned / (n dwell), the dwell-vs-move balance
+    fast = rd.reversing_asym_drift(k_a, math.radians(1e4), math.inf, 45.0, RotationScheme(name).moves_rad)[0]
+    n = len(RotationScheme(name).moves_rad)
+    assert fast == pytest.approx(k_a * turned / (n * 45.0), rel=1e-3)
