@@ -7,6 +7,11 @@
   over the rate grid for the given scheme, dwell and acceleration, in a process pool;
   the rate with the smallest maximum horizontal position error wins (refined by a
   parabola in log-rate through the best grid point and its neighbours).
+* ``--method simulation --optimize rate,accel,dwell`` (any subset): joint minimisation of
+  the maximum horizontal position error over bounded ranges, in log coordinates — a
+  coarse grid (local process pool or a Dask cluster), then a bounded Nelder-Mead
+  (scipy) from the best grid point with an evaluation budget. Deterministic: the runs
+  are seeded and the search has no random element.
 
 Bad input raises ValueError naming the field (bench.cli prints it as one line).
 """
@@ -26,6 +31,15 @@ SIMULATION_DEFAULT_RATES = "7.2,21.6,45,64.8"
 SCHEMES = ("eight-sequence", "back-and-forth", "continuous")
 MAX_SIM_RATES = 64
 DEFAULT_WORKERS = 2
+OPTIMIZE_KNOBS = ("rate", "accel", "dwell")
+# bounds: the table's usable rate range here, the 920E-class table's acceleration limit
+# (sim_backends.turntable_emulator max_accel_dps2), dwell from 1 s to an hour
+KNOB_LIMITS = {"rate": (0.005, 100.0), "accel": (0.01, 200.0), "dwell": (0.1, 3600.0)}
+DEFAULT_RANGES = {"rate": (1.0, 100.0), "accel": (1.0, 200.0), "dwell": (5.0, 300.0)}
+KNOB_UNITS = {"rate": "rate_dps", "accel": "accel_dps2", "dwell": "dwell_s"}
+DEFAULT_GRID = 3
+DEFAULT_BUDGET = 12
+MAX_OPT_RUNS = 400
 
 
 def parse_rates(text: str, lo_limit: float, hi_limit: float, max_n: int = 100_000) -> np.ndarray:
@@ -75,6 +89,19 @@ def _number(name: str, value, positive: bool = False) -> float:
         raise ValueError(f"{name}: must be finite, got {value!r}")
     if positive and not v > 0:
         raise ValueError(f"{name}: must be > 0, got {v:g}")
+    return v
+
+
+def _count(name: str, value) -> int:
+    """A non-negative integer from a number or its text; ValueError names the field."""
+    if isinstance(value, bool):
+        raise ValueError(f"{name}: expected a non-negative integer, got {value!r}")
+    try:
+        v = int(str(value).strip())
+    except ValueError:
+        raise ValueError(f"{name}: expected a non-negative integer, got {value!r}") from None
+    if v < 0:
+        raise ValueError(f"{name}: expected a non-negative integer, got {value!r}")
     return v
 
 
@@ -208,6 +235,175 @@ def design_simulation(imu, lat_deg: float, rates_dps: np.ndarray, scheme: str, d
     }
 
 
+# --------------------------------------------------------------------------- joint optimisation
+def parse_optimize(text) -> tuple[str, ...]:
+    names = [t.strip() for t in str(text).split(",") if t.strip()]
+    if not names:
+        raise ValueError(f"optimize: expected a list of {', '.join(OPTIMIZE_KNOBS)}, got {text!r}")
+    for n in names:
+        if n not in OPTIMIZE_KNOBS:
+            raise ValueError(f"optimize: unknown {n!r}; choose from {', '.join(OPTIMIZE_KNOBS)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"optimize: {text!r} names a parameter twice")
+    return tuple(k for k in OPTIMIZE_KNOBS if k in names)
+
+
+def parse_range(name: str, text, default: tuple[float, float], limits: tuple[float, float]) -> tuple[float, float]:
+    """'LO:HI' within the limits, 0 < LO < HI; ValueError names the field."""
+    field = f"{name}-range"
+    if text is None:
+        lo, hi = default
+    else:
+        parts = str(text).split(":")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            lo, hi = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise ValueError(f"{field}: expected LO:HI, got {text!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ValueError(f"{field}: must be finite, got {text!r}")
+        if not 0 < lo < hi:
+            raise ValueError(f"{field}: need 0 < LO < HI, got {text!r}")
+    if lo < limits[0] * (1 - 1e-12) or hi > limits[1] * (1 + 1e-12):
+        raise ValueError(f"{field}: must lie within {limits[0]:g}-{limits[1]:g}, got {lo:g}-{hi:g}")
+    return float(lo), float(hi)
+
+
+class _Evaluator:
+    """Runs of the fast path for (rate, accel, dwell) points; memoised, in order, one job per point.
+
+    The grid goes out as one batch (process pool or Dask: bench.study.execute); the sequential
+    refinement runs in this process for the local case (no pool start-up per step) or one job
+    at a time on the cluster. A job is pure, so both give the same numbers bit for bit.
+    """
+
+    def __init__(self, base_job: dict, workers: int, scheduler: str | None, progress=None):
+        self.base_job, self.workers, self.scheduler, self.progress = base_job, workers, scheduler, progress
+        self.points: list[dict] = []
+        self._cache: dict[tuple, dict] = {}
+        self.wall_s = 0.0
+
+    def job(self, rate, accel, dwell) -> dict:
+        return {**self.base_job, "rate_dps": float(rate), "accel_dps2": None if accel is None else float(accel),
+                "dwell_s": float(dwell)}
+
+    def run(self, params: list[tuple], phase: str) -> list[dict]:
+        from bench import study
+
+        todo = [p for p in dict.fromkeys(params) if p not in self._cache]
+        t0 = time.perf_counter()
+        if todo:
+            jobs = [self.job(*p) for p in todo]
+            if self.scheduler or len(jobs) > 1:
+                results, _ = study.execute(jobs, self.workers, self.scheduler)
+            else:
+                results = [study.run_job(jobs[0])]
+            for p, r in zip(todo, results):
+                entry = {"phase": phase, "rate_dps": p[0], "accel_dps2": p[1], "dwell_s": p[2],
+                         "max_position_error_nmi": r["max_position_error_nmi"],
+                         "final_position_error_nmi": r["final_position_error_nmi"],
+                         "max_velocity_error_mps": r["max_velocity_error_mps"], "wall_s": round(r["wall_s"], 3)}
+                self._cache[p] = entry
+                self.points.append(entry)
+        self.wall_s += time.perf_counter() - t0
+        return [self._cache[p] for p in params]
+
+
+def design_joint(imu, lat_deg: float, scheme: str, optimize: tuple[str, ...], ranges: dict, fixed: dict,
+                 duration_s: float, imu_rate_hz: float, grid: int, budget: int, seed: int,
+                 workers: int = DEFAULT_WORKERS, scheduler: str | None = None, progress=None) -> dict:
+    """Coarse log grid over the optimised knobs, then bounded Nelder-Mead in log coordinates."""
+    import itertools
+
+    from scipy.optimize import minimize
+
+    from sim_backends.motion import RotationScheme
+    from sim_backends.simulation import check_rates
+
+    dims = list(optimize)
+    lo = np.log([ranges[k][0] for k in dims])
+    hi = np.log([ranges[k][1] for k in dims])
+
+    def params(u) -> tuple:
+        x = dict(fixed)
+        for k, v in zip(dims, np.exp(np.clip(u, lo, hi))):
+            x[k] = float(f"{v:.6g}")  # 6 significant digits: the memo key and the reported value agree
+        return (x["rate"], x["accel"], x["dwell"])
+
+    for corner in itertools.product(*[(a, b) for a, b in zip(lo, hi)]):  # every bound is a legal table setting
+        r, a, d = params(np.array(corner))
+        check_rates(RotationScheme(scheme, math.radians(r), math.inf if a is None else math.radians(a), d), imu,
+                    imu_rate_hz)
+    base = {"imu": imu, "scheme": scheme, "duration_s": duration_s, "imu_rate_hz": imu_rate_hz, "lat_deg": lat_deg,
+            "seed": seed}
+    ev = _Evaluator(base, workers, scheduler, progress)
+    axes = [np.linspace(a, b, grid) for a, b in zip(lo, hi)]
+    grid_u = [np.array(u) for u in itertools.product(*axes)]
+    grid_res = ev.run([params(u) for u in grid_u], "grid")
+    errs = np.array([g["max_position_error_nmi"] for g in grid_res])
+    best = int(np.argmin(errs))
+    u0 = grid_u[best]
+    step = (hi - lo) / max(grid - 1, 1) / 2.0  # half a grid cell: the simplex starts inside the best cell
+    simplex = [u0] + [np.clip(u0 + np.where(np.arange(len(dims)) == i, np.where(u0 + step < hi, step, -step), 0.0),
+                              lo, hi) for i in range(len(dims))]
+    n_refine = [0]
+
+    def f(u):
+        n_refine[0] += 1
+        return ev.run([params(u)], "refine")[0]["max_position_error_nmi"]
+
+    res = None
+    if budget > 0:
+        res = minimize(f, u0, method="Nelder-Mead", bounds=list(zip(lo, hi)),
+                       options={"maxfev": budget, "initial_simplex": np.array(simplex), "xatol": 0.01,
+                                "fatol": 1e-4 * max(float(errs.min()), 1e-9)})
+    opt = min(ev.points, key=lambda p: p["max_position_error_nmi"])
+    return {
+        "method": "simulation",
+        "optimize": dims,
+        "imu": imu.name,
+        "lat_deg": lat_deg,
+        "scheme": scheme,
+        "duration_s": duration_s,
+        "imu_rate_hz": imu_rate_hz,
+        "seed": seed,
+        "amplitude_definition": "simulation: the objective is the maximum horizontal position error over the run (nmi)",
+        "objective": "max_position_error_nmi",
+        "bounds": {KNOB_UNITS[k]: list(ranges[k]) for k in dims},
+        "fixed": {KNOB_UNITS[k]: v for k, v in fixed.items() if k not in dims},
+        "search": {"grid_per_axis": grid, "grid_runs": len(grid_u), "refine_budget": budget,
+                   "refine_runs": n_refine[0], "minimizer": "scipy Nelder-Mead (bounded), log coordinates",
+                   "converged": None if res is None else bool(res.success)},
+        "optimal_rate_dps": opt["rate_dps"],
+        "optimal_accel_dps2": opt["accel_dps2"],
+        "optimal_dwell_s": opt["dwell_s"],
+        "optimal_max_position_error_nmi": opt["max_position_error_nmi"],
+        "optimum": opt,
+        "curve": [{**g, "amplitude_mps": g["max_velocity_error_mps"], "by_source": None} for g in grid_res],
+        "evaluated": ev.points,
+        "timing_s": {"wall": round(ev.wall_s, 3), "runs": len(ev.points), "workers": workers,
+                     "engine": f"dask.distributed at {scheduler}" if scheduler else "local process pool + in-process"},
+    }
+
+
+def _joint_text(doc: dict) -> str:
+    fixed = ", ".join(f"{k} {v}" for k, v in doc["fixed"].items()) or "none"
+    lines = [f"{doc['imu']} at {doc['lat_deg']:g}° — simulation, {doc['scheme']}, {doc['duration_s'] / 3600:g} h, "
+             f"optimising {', '.join(doc['optimize'])} (fixed: {fixed})"]
+    o = doc["optimum"]
+    acc = "instantaneous" if o["accel_dps2"] is None else f"{o['accel_dps2']:.4g} °/s²"
+    lines.append(f"  optimum           rate {o['rate_dps']:.4g} °/s, accel {acc}, dwell {o['dwell_s']:.4g} s")
+    lines.append(f"  max position error there {o['max_position_error_nmi']:.4g} nmi")
+    lines.append(f"  {'phase':>6} {'rate °/s':>9} {'accel °/s²':>11} {'dwell s':>8} {'max err nmi':>12}")
+    for p in doc["evaluated"]:
+        a = "inf" if p["accel_dps2"] is None else f"{p['accel_dps2']:.4g}"
+        lines.append(f"  {p['phase']:>6} {p['rate_dps']:9.4g} {a:>11} {p['dwell_s']:8.4g} {p['max_position_error_nmi']:12.4g}")
+    s = doc["search"]
+    lines.append(f"  {s['grid_runs']} grid + {s['refine_runs']} refinement runs in {doc['timing_s']['wall']:.1f} s")
+    return "\n".join(lines)
+
+
 # --------------------------------------------------------------------------- command
 def _plot(doc: dict, path: str) -> str:
     try:
@@ -238,7 +434,9 @@ def _plot(doc: dict, path: str) -> str:
 
 def run_design(imu: str, lat: float = 45.7, rates: str | None = None, method: str = "analytic",
                scheme: str = "eight-sequence", dwell: float = 45.0, accel: float | None = None,
-               duration="72h", imu_rate: float = 200.0, workers: int = DEFAULT_WORKERS, progress=None) -> dict:
+               duration="72h", imu_rate: float = 200.0, workers: int = DEFAULT_WORKERS, progress=None,
+               optimize=None, rate_range=None, accel_range=None, dwell_range=None, grid=DEFAULT_GRID,
+               budget=DEFAULT_BUDGET, seed=0, scheduler=None) -> dict:
     """Validate the inputs (ValueError naming the field) and run the chosen method."""
     from sim_backends.imu_errors import load_imu_spec
 
@@ -256,8 +454,42 @@ def run_design(imu: str, lat: float = 45.7, rates: str | None = None, method: st
     imu_rate = _number("imu-rate", imu_rate, positive=True)
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers: expected a positive integer, got {workers!r}")
+    knobs = None
+    if optimize is not None:
+        knobs = parse_optimize(optimize)
+        if method != "simulation":
+            raise ValueError("optimize: needs --method simulation (the objective is the simulated position error)")
+        if scheme == "continuous" and "dwell" in knobs:
+            raise ValueError("optimize: the continuous scheme has no dwell to optimise")
+        if rates is not None and "rate" in knobs:
+            raise ValueError("rates: the rate is optimised; give its bounds with --rate-range LO:HI")
+        grid, budget, seed = (_count(n, v) for n, v in (("grid", grid), ("budget", budget), ("seed", seed)))
+        if grid < 2:
+            raise ValueError(f"grid: at least 2 points per optimised parameter, got {grid}")
+        if grid ** len(knobs) + budget > MAX_OPT_RUNS:
+            raise ValueError(f"grid: {grid}^{len(knobs)} grid runs + budget {budget} exceed {MAX_OPT_RUNS} runs")
+        from bench.study import check_scheduler
+        scheduler = check_scheduler(scheduler)
+    elif any(v is not None for v in (rate_range, accel_range, dwell_range)):
+        raise ValueError("optimize: --rate-range/--accel-range/--dwell-range need --optimize")
     spec = load_imu_spec(imu)
     hi = min(100.0, math.degrees(spec.gyro_range))
+    if knobs is not None:
+        rate_limits = (KNOB_LIMITS["rate"][0], hi)
+        ranges = {}
+        for k, text in (("rate", rate_range), ("accel", accel_range), ("dwell", dwell_range)):
+            limits = rate_limits if k == "rate" else KNOB_LIMITS[k]
+            if k in knobs:
+                default = DEFAULT_RANGES[k] if k != "rate" else (DEFAULT_RANGES["rate"][0], min(DEFAULT_RANGES["rate"][1], hi))
+                ranges[k] = parse_range(k, text, default, limits)
+            elif text is not None:
+                raise ValueError(f"{k}-range: {k} is not optimised (add it to --optimize)")
+        fixed_rate = parse_rates(rates or "21.6", 0.005, hi)
+        if "rate" not in knobs and fixed_rate.size != 1:
+            raise ValueError("rates: give one rate when the rate is not optimised")
+        fixed = {"rate": float(fixed_rate[0]), "accel": accel, "dwell": dwell}
+        return design_joint(spec, lat, scheme, knobs, ranges, fixed, duration_s, imu_rate, grid, budget, seed,
+                            workers, scheduler, progress)
     if method == "analytic":
         grid = parse_rates(rates or ANALYTIC_DEFAULT_RATES, 0.005, hi)
         if grid.size < 3:
@@ -269,6 +501,8 @@ def run_design(imu: str, lat: float = 45.7, rates: str | None = None, method: st
 
 def format_text(doc: dict) -> str:
     lines = []
+    if "optimize" in doc:
+        return _joint_text(doc)
     if doc["method"] == "analytic":
         h = doc["window_s"] / 3600.0
         lines.append(f"{doc['imu']} at {doc['lat_deg']:g}° — analytic (linear 6-state model, constant rotation, "
@@ -313,7 +547,9 @@ def cmd_design(args) -> int:
                 sys.stderr.write(f"\rdesign: {int(f * 100):3d}%" + ("\n" if f >= 1 else ""))
                 sys.stderr.flush()
     doc = run_design(args.imu, args.lat, args.rates, args.method, args.scheme, args.dwell, args.accel,
-                     args.duration, args.imu_rate, args.workers, progress)
+                     args.duration, args.imu_rate, args.workers, progress, optimize=args.optimize,
+                     rate_range=args.rate_range, accel_range=args.accel_range, dwell_range=args.dwell_range,
+                     grid=args.grid, budget=args.budget, seed=args.seed, scheduler=args.scheduler)
     note = _plot(doc, args.plot) if args.plot else None
     if note:
         doc["plot"] = note
@@ -339,6 +575,15 @@ def add_parser(subparsers) -> None:
     p.add_argument("--duration", default="72h", help="analytic window / simulated time, e.g. 72h (default)")
     p.add_argument("--imu-rate", default="200", help="simulation IMU sample rate, Hz (default 200)")
     p.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help="simulation processes (default 2)")
+    p.add_argument("--optimize", metavar="rate,accel,dwell",
+                   help="simulation: minimise the max position error jointly over these (coarse grid + Nelder-Mead)")
+    p.add_argument("--rate-range", metavar="LO:HI", help="rate bounds, °/s (default 1:100; usable 0.005-100)")
+    p.add_argument("--accel-range", metavar="LO:HI", help="acceleration bounds, °/s² (default 1:200, the table's limit)")
+    p.add_argument("--dwell-range", metavar="LO:HI", help="dwell bounds, s (default 5:300)")
+    p.add_argument("--grid", default=str(DEFAULT_GRID), help="coarse grid points per optimised parameter (default 3)")
+    p.add_argument("--budget", default=str(DEFAULT_BUDGET), help="refinement runs after the grid (default 12)")
+    p.add_argument("--seed", default="0", help="simulation seed (sensor noise, default 0)")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run the simulations on this Dask scheduler")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="FILE.png", help="amplitude (or error) versus rate, if matplotlib is installed")
     p.set_defaults(func=cmd_design)

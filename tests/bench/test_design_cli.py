@@ -55,6 +55,26 @@ def test_analytic_text_and_plot_note(capsys, tmp_path):
     (["--imu", "paper-group1", "--accel", "0"], "accel"),
     (["--imu", "paper-group1", "--duration", "soon"], "duration"),
     (["--imu", "paper-group1", "--plot", "curve.pdf"], "plot"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate,speed"], "optimize"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate,rate"], "optimize"),
+    (["--imu", "paper-group1", "--optimize", "rate"], "optimize"),
+    (["--imu", "paper-group1", "--method", "simulation", "--scheme", "continuous", "--optimize", "dwell"], "optimize"),
+    (["--imu", "paper-group1", "--method", "simulation", "--rate-range", "1:10"], "optimize"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate", "--rate-range", "0:10"], "rate-range"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate", "--rate-range", "1:500"], "rate-range"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate", "--rate-range", "fast"], "rate-range"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "accel", "--accel-range", "5:1"], "accel-range"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "accel", "--accel-range", "1:900"], "accel-range"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "dwell", "--dwell-range", "0:30"], "dwell-range"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate", "--dwell-range", "1:30"], "dwell-range"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate", "--grid", "1"], "grid"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate", "--grid", "many"], "grid"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate", "--budget", "-2"], "budget"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate", "--seed", "x"], "seed"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate,accel,dwell", "--grid", "8"], "grid"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate", "--rates", "5"], "rates"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "dwell", "--rates", "5,6"], "rates"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate", "--scheduler", "localhost"], "scheduler"),
 ])
 def test_bad_input_names_the_field(argv, field):
     args = parser().parse_args(["design", *argv])
@@ -73,3 +93,44 @@ def test_simulation_method_two_rates_short(capsys):
     errs = [c["max_position_error_nmi"] for c in doc["curve"]]
     assert doc["optimal_rate_dps"] == [10.0, 40.0][errs.index(min(errs))]
     assert all(c["amplitude_mps"] > 0 for c in doc["curve"])
+
+
+JOINT = ["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate,accel,dwell", "--duration", "20m",
+         "--imu-rate", "100", "--grid", "2", "--budget", "3", "--rate-range", "5:50", "--accel-range", "2:100",
+         "--dwell-range", "10:60", "--json"]
+
+
+def test_joint_optimisation_short_is_bounded_deterministic_and_reports_every_point(capsys):
+    doc = json.loads(run(JOINT, capsys))
+    assert doc["optimize"] == ["rate", "accel", "dwell"]
+    pts = doc["evaluated"]
+    assert [p["phase"] for p in pts[:8]] == ["grid"] * 8 and len(pts) <= 8 + 3
+    assert {(p["rate_dps"], p["accel_dps2"], p["dwell_s"]) for p in pts[:8]} == {
+        (r, a, d) for r in (5.0, 50.0) for a in (2.0, 100.0) for d in (10.0, 60.0)}
+    for p in pts:
+        assert 5.0 <= p["rate_dps"] <= 50.0 and 2.0 <= p["accel_dps2"] <= 100.0 and 10.0 <= p["dwell_s"] <= 60.0
+    best = min(pts, key=lambda p: p["max_position_error_nmi"])
+    assert doc["optimum"] == best
+    assert (doc["optimal_rate_dps"], doc["optimal_accel_dps2"], doc["optimal_dwell_s"]) == (
+        best["rate_dps"], best["accel_dps2"], best["dwell_s"])
+    # the optimum really is the run with those settings: rerun it alone through bench simulate's fast path
+    from bench import study
+    from sim_backends.imu_errors import load_imu_spec
+    alone = study.run_job({"imu": load_imu_spec("paper-group1"), "scheme": "eight-sequence", "rate_dps": best["rate_dps"],
+                           "accel_dps2": best["accel_dps2"], "dwell_s": best["dwell_s"], "duration_s": 1200.0,
+                           "imu_rate_hz": 100.0, "lat_deg": 45.7, "seed": 0})
+    assert alone["max_position_error_nmi"] == best["max_position_error_nmi"]
+    again = json.loads(run(JOINT, capsys))
+    assert again["evaluated"] == [{**p, "wall_s": q["wall_s"]} for p, q in zip(doc["evaluated"], again["evaluated"])]
+
+
+def test_joint_optimisation_of_one_knob_keeps_the_others_fixed(capsys):
+    doc = json.loads(run(["--imu", "paper-group1", "--method", "simulation", "--optimize", "dwell", "--rates", "20",
+                          "--accel", "10", "--duration", "10m", "--imu-rate", "100", "--grid", "3", "--budget", "2",
+                          "--dwell-range", "5:80", "--json"], capsys))
+    assert doc["fixed"] == {"rate_dps": 20.0, "accel_dps2": 10.0}
+    assert all(p["rate_dps"] == 20.0 and p["accel_dps2"] == 10.0 for p in doc["evaluated"])
+    assert [p["dwell_s"] for p in doc["evaluated"][:3]] == [5.0, 20.0, 80.0]
+    text = run(["--imu", "paper-group1", "--method", "simulation", "--optimize", "dwell", "--rates", "20",
+                "--duration", "10m", "--imu-rate", "100", "--grid", "2", "--budget", "0"], capsys)
+    assert "optimum" in text and "grid" in text
