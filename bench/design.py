@@ -117,7 +117,48 @@ def _duration_s(value) -> float:
 
 
 # --------------------------------------------------------------------------- analytic
-def design_analytic(imu, lat_deg: float, rates_dps: np.ndarray, window_s: float) -> dict:
+def installation_effects(imu, rates_dps, scheme: str, dwell_s: float, accel_dps2: float | None) -> list[dict] | None:
+    """What the linear curve cannot show of the installation terms, per rate, in closed form.
+
+    * lever arm: the IMU point's peak speed during a move, w_peak |r_h| (w_peak = the rate, or
+      sqrt(|delta| a) when the move is too short to reach it) — the transient the nav reports as
+      velocity while the table turns, zero in the dwells; position stays within 2|r_h|.
+    * asymmetric z scale factor in a reversing scheme: the heading drift K_a sum|delta| / T_cycle
+      (nav.rate_design.reversing_asym_drift); for continuous rotation it is in the curve as K_z.
+    * table status: the ship heading derived from the table angle is off by the encoder error
+      and by -w dt for a status lag dt while the table turns (the sensor-frame solution is not).
+    None when the spec has none of these.
+    """
+    from nav import rate_design as rd
+    from sim_backends.motion import RotationScheme
+
+    k_a = float(imu.gyro_scale_factor_asym[2])
+    r_h = float(np.hypot(imu.lever_arm[0], imu.lever_arm[1]))
+    if not (k_a or r_h or imu.has_table_errors):
+        return None
+    accel = math.inf if accel_dps2 is None else math.radians(accel_dps2)
+    moves = RotationScheme(scheme if scheme != "continuous" else "eight-sequence").moves_rad
+    out = []
+    for r in rates_dps:
+        w = math.radians(r)
+        if scheme == "continuous" or math.isinf(accel):
+            w_peak = w
+        else:  # the largest move reaches the rate, or peaks at sqrt(|delta| a) (triangular profile)
+            w_peak = max(min(w, math.sqrt(abs(m) * accel)) for m in moves)
+        row = {"rate_dps": float(r), "lever_arm_peak_velocity_mps": w_peak * r_h}
+        if scheme == "continuous":
+            row["asym_sf_heading_drift_dph"] = math.degrees(k_a * w) * 3600.0  # = K_a w_r, in the curve
+        else:
+            row["asym_sf_heading_drift_dph"] = math.degrees(
+                float(rd.reversing_asym_drift(k_a, w, accel, dwell_s, moves)[0])) * 3600.0
+        row["ship_heading_bias_moving_arcsec"] = math.degrees(
+            abs(imu.table_angle_offset) + abs(imu.table_angle_cyclic) + abs(w * imu.table_time_offset)) * 3600.0
+        out.append(row)
+    return out
+
+
+def design_analytic(imu, lat_deg: float, rates_dps: np.ndarray, window_s: float, scheme: str = "eight-sequence",
+                    dwell_s: float = 45.0, accel_dps2: float | None = None) -> dict:
     from nav import rate_design as rd
 
     lat = math.radians(lat_deg)
@@ -162,6 +203,7 @@ def design_analytic(imu, lat_deg: float, rates_dps: np.ndarray, window_s: float)
         ],
         "timing_s": {"derivation": round(t_derive, 3), "curve": round(t_curve, 3), "rates": len(rates_dps),
                      "minimiser_evaluations": opt.evaluations},
+        "installation_effects": installation_effects(imu, report_rates, scheme, dwell_s, accel_dps2),
     }
 
 
@@ -494,7 +536,7 @@ def run_design(imu: str, lat: float = 45.7, rates: str | None = None, method: st
         grid = parse_rates(rates or ANALYTIC_DEFAULT_RATES, 0.005, hi)
         if grid.size < 3:
             raise ValueError("rates: the analytic method needs at least 3 rates for its coarse grid")
-        return design_analytic(spec, lat, np.sort(grid), duration_s)
+        return design_analytic(spec, lat, np.sort(grid), duration_s, scheme, dwell, accel)
     grid = parse_rates(rates or SIMULATION_DEFAULT_RATES, 0.005, hi, max_n=MAX_SIM_RATES)
     return design_simulation(spec, lat, np.sort(grid), scheme, dwell, accel, duration_s, imu_rate, workers, progress)
 
@@ -522,6 +564,12 @@ def format_text(doc: dict) -> str:
                          + ", ".join(f"{k} {v:.3g}" for k, v in sorted(terms.items(), key=lambda kv: -kv[1])))
         t = doc["timing_s"]
         lines.append(f"  {t['rates']} rates in {t['curve']:.2f} s (derivation {t['derivation']:.2f} s)")
+        if doc.get("installation_effects"):
+            lines.append("  installation, beyond the curve (rate °/s: lever-arm peak velocity m/s, "
+                         "asym-SF heading drift °/h, ship-heading bias while turning ″):")
+            for e in doc["installation_effects"]:
+                lines.append(f"  {e['rate_dps']:9.4g} {e['lever_arm_peak_velocity_mps']:10.4g} "
+                             f"{e['asym_sf_heading_drift_dph']:10.4g} {e['ship_heading_bias_moving_arcsec']:10.4g}")
     else:
         lines.append(f"{doc['imu']} at {doc['lat_deg']:g}° — simulation, {doc['scheme']}, dwell {doc['dwell_s']:g} s, "
                      f"accel {'instantaneous' if doc['accel_dps2'] is None else str(doc['accel_dps2']) + ' °/s²'}, "

@@ -134,3 +134,39 @@ def test_joint_optimisation_of_one_knob_keeps_the_others_fixed(capsys):
     text = run(["--imu", "paper-group1", "--method", "simulation", "--optimize", "dwell", "--rates", "20",
                 "--duration", "10m", "--imu-rate", "100", "--grid", "2", "--budget", "0"], capsys)
     assert "optimum" in text and "grid" in text
+
+
+def test_joint_optimisation_on_a_local_dask_cluster_equals_the_local_run(capsys):
+    distributed = pytest.importorskip("distributed")
+    argv = ["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate,dwell", "--duration", "10m",
+            "--imu-rate", "100", "--grid", "2", "--budget", "2", "--rate-range", "5:40", "--dwell-range", "10:40",
+            "--json"]
+    local = json.loads(run(argv, capsys))
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        remote = json.loads(run([*argv, "--scheduler", cluster.scheduler_address], capsys))
+    assert "dask" in remote["timing_s"]["engine"]
+    strip = lambda pts: [{k: v for k, v in p.items() if k != "wall_s"} for p in pts]  # noqa: E731
+    assert strip(remote["evaluated"]) == strip(local["evaluated"])  # exact float equality
+    assert remote["optimum"]["max_position_error_nmi"] == local["optimum"]["max_position_error_nmi"]
+
+
+def test_analytic_reports_the_installation_terms(capsys, tmp_path):
+    import math
+    spec = tmp_path / "installed.toml"
+    spec.write_text('[gyro]\nbias_dph = 0.003\nscale_factor_asym_ppm = [0, 0, 1.0]\n'
+                    '[mounting]\nlever_arm_m = [0.06, 0.08, 0.2]\n[table]\ntime_offset_ms = 2.0\n')
+    doc = json.loads(run(["--imu", str(spec), "--rates", "1:100:30", "--scheme", "back-and-forth", "--dwell", "30",
+                          "--json"], capsys))
+    assert {"lever_arm", "gyro_scale_factor_asym"} <= set(doc["curve"][0]["by_source"])
+    eff = {round(e["rate_dps"], 6): e for e in doc["installation_effects"]}
+    e = eff[21.6]
+    w = math.radians(21.6)
+    assert e["lever_arm_peak_velocity_mps"] == pytest.approx(w * 0.1)  # |r_h| = 0.1 m, instantaneous steps
+    assert e["ship_heading_bias_moving_arcsec"] == pytest.approx(math.degrees(w * 2e-3) * 3600)
+    # back-and-forth, instantaneous: 3 pi turned per cycle of 6 (dwell + (pi/2)/w)
+    drift = 1e-6 * 3 * math.pi / (6 * (30.0 + (math.pi / 2) / w))
+    assert e["asym_sf_heading_drift_dph"] == pytest.approx(math.degrees(drift) * 3600)
+    plain = json.loads(run(["--imu", "paper-group1", "--rates", "1:100:5", "--json"], capsys))
+    assert plain["installation_effects"] is None
