@@ -74,7 +74,7 @@ def test_lever_arm_matches_the_second_derivative_of_the_inertial_position():
     for i in (1, 2, 3, 100, 350, 699):  # rest, the step into the ramp, ramp, cruise
         ta, tb = (k0 + i) * dt, (k0 + i + 1) * dt
         pts = [p for p in breaks if ta < p < tb] or None
-        ref = [quad(f_lever, ta, tb, args=(j,), points=pts, epsabs=1e-15, limit=200)[0] for j in range(3)]
+        ref = [quad(f_lever, ta, tb, args=(j,), points=pts, epsabs=1e-14, limit=200)[0] for j in range(3)]
         # left out by the model: u x (u x r) ~ Omega^2 |r| = 8e-10 m/s^2 -> 1e-11 m/s per sample
         assert np.allclose(extra[i], ref, rtol=0, atol=2e-11), (i, extra[i] - ref)
 
