@@ -9,7 +9,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy.integrate import quad
 
 from nav import earth
 from nav.imu_spec import SpecError, imu_errors_from_dict
@@ -20,6 +19,12 @@ from sim_backends.simulation import SimulationConfig, simulate
 DEG = math.pi / 180
 ARCSEC = DEG / 3600
 LAT = math.radians(45.7)
+
+
+def _gauss(fun, a, b, n=16):
+    x, w = np.polynomial.legendre.leggauss(n)
+    half, mid = 0.5 * (b - a), 0.5 * (a + b)
+    return half * sum(wi * fun(mid + half * xi) for xi, wi in zip(x, w))
 
 
 def _rz(a):
@@ -34,7 +39,7 @@ def _c_n_e(lat, lon):
 
 
 def test_lever_arm_matches_the_second_derivative_of_the_inertial_position():
-    """Independent of the closed form: f_r^s = C_i_s d2/dt2 (C_s_i(t) r), by central differences and quadrature.
+    """Independent of the closed form: f_r^s = C_i_s d2/dt2 (C_s_i(t) r), by central differences and Gauss quadrature.
 
     C_s_i(t) = Rz(Omega t) C_n_e C_b_n Rz(theta(t)); the base's own acceleration is already in f^b, so the
     extra specific force of the offset point is the second derivative of the rotated lever arm.
@@ -73,8 +78,9 @@ def test_lever_arm_matches_the_second_derivative_of_the_inertial_position():
     breaks = list(seg[:, 0])
     for i in (1, 2, 3, 100, 350, 699):  # rest, the step into the ramp, ramp, cruise
         ta, tb = (k0 + i) * dt, (k0 + i + 1) * dt
-        pts = [p for p in breaks if ta < p < tb] or None
-        ref = [quad(f_lever, ta, tb, args=(j,), points=pts, epsabs=1e-14, limit=200)[0] for j in range(3)]
+        # the integrand is smooth inside each piece: split at the breaks, 16-point Gauss-Legendre on each
+        edges = [ta, *[p for p in breaks if ta < p < tb], tb]
+        ref = [sum(_gauss(lambda t: f_lever(t, j), a, b) for a, b in zip(edges[:-1], edges[1:])) for j in range(3)]
         # left out by the model: u x (u x r) ~ Omega^2 |r| = 8e-10 m/s^2 -> 1e-11 m/s per sample
         assert np.allclose(extra[i], ref, rtol=0, atol=2e-11), (i, extra[i] - ref)
 
