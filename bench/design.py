@@ -503,6 +503,8 @@ def run_design(imu: str, lat: float = 45.7, rates: str | None = None, method: st
             raise ValueError("optimize: needs --method simulation (the objective is the simulated position error)")
         if scheme == "continuous" and "dwell" in knobs:
             raise ValueError("optimize: the continuous scheme has no dwell to optimise")
+        if accel is not None and "accel" in knobs:
+            raise ValueError("accel: the acceleration is optimised; give its bounds with --accel-range LO:HI")
         if rates is not None and "rate" in knobs:
             raise ValueError("rates: the rate is optimised; give its bounds with --rate-range LO:HI")
         grid, budget, seed = (_count(n, v) for n, v in (("grid", grid), ("budget", budget), ("seed", seed)))

@@ -73,6 +73,7 @@ def test_analytic_text_and_plot_note(capsys, tmp_path):
     (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate", "--seed", "x"], "seed"),
     (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate,accel,dwell", "--grid", "8"], "grid"),
     (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate", "--rates", "5"], "rates"),
+    (["--imu", "paper-group1", "--method", "simulation", "--optimize", "accel", "--accel", "5"], "accel"),
     (["--imu", "paper-group1", "--method", "simulation", "--optimize", "dwell", "--rates", "5,6"], "rates"),
     (["--imu", "paper-group1", "--method", "simulation", "--optimize", "rate", "--scheduler", "localhost"], "scheduler"),
 ])
