@@ -39,7 +39,7 @@ class MemoryFeed:
         self.block = max(1, int(round(block_s * cfg.imu_rate_hz)))
         self.table_dt = 1.0 / table_rate_hz
         self.gps_dt = 1.0 / gps_rate_hz
-        self.base = StationaryBase(cfg.lat_rad, cfg.lon_rad, cfg.height_m, cfg.heading_rad)
+        self.base = StationaryBase(cfg.lat_rad, cfg.lon_rad, cfg.height_m, cfg.heading_rad, lever_arm_m=cfg.imu.lever_arm)
         self.errors = None if cfg.imu.is_ideal else ImuErrorModel(cfg.imu, self.dt, cfg.seed)
         self.n_total = int(round((cfg.align_s + cfg.duration_s) * cfg.imu_rate_hz))
 
