@@ -10,6 +10,7 @@ dropped. Latency and block sizes are measured and exposed.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 from typing import Callable
@@ -148,6 +149,33 @@ class HardwareBench(DeviceBench):
             self.realtime = None
 
 
+def warm_up_kernels(nav_cfg) -> None:
+    """Compile (or load from numba's cache) the decode and nav kernels now, at normal priority.
+
+    Compiling takes seconds of a full core; done on the first frames under SCHED_FIFO it
+    would starve the host, and the first frames would wait for it.
+    """
+    from drivers.fog_imu.codec import FrameDecoder, encode_frames
+    from nav.loop import NavLoopConfig
+    from sim_backends.imu_errors import load_imu_spec
+    from sim_backends.memory_feed import MemoryFeed
+    from sim_backends.motion import RotationScheme
+    from sim_backends.simulation import SimulationConfig
+
+    n = 8
+    FrameDecoder()._feed(encode_frames(np.zeros((n, 3)), np.zeros((n, 3)), np.arange(n), 1000 * np.arange(n),
+                                       status=0x77, temperature_c=25.0))
+    sim = SimulationConfig(load_imu_spec("ideal"), RotationScheme("eight-sequence", math.radians(10.0)),
+                           duration_s=4.0, imu_rate_hz=nav_cfg.imu_rate_hz, lat_rad=nav_cfg.lat_rad,
+                           lon_rad=nav_cfg.lon_rad)
+    # through coarse and fine alignment into navigation, with GPS comparison
+    nav = NavLoop(replace(nav_cfg, align_s=2.0, coarse_align_s=1.0))
+    for block in MemoryFeed(sim, block_s=0.5):
+        nav.on_table(block.table)
+        nav.on_imu(block.imu)
+        nav.on_gps(block.gps)
+
+
 def open_hardware_bench(devices, nav: NavLoop, imu_rate_hz: float) -> HardwareBench:
     """A HardwareBench on the devices of a campaign's [devices] table (bench.device_config.DeviceConfig)."""
     from drivers.fog_imu.driver import FogImu
@@ -164,4 +192,5 @@ def open_hardware_bench(devices, nav: NavLoop, imu_rate_hz: float) -> HardwareBe
     imu.open()
     gps.open()
     host = devices.host
+    warm_up_kernels(nav.cfg)
     return HardwareBench(table, imu, gps, nav, clock, realtime.enter(host.realtime_priority, host.lock_memory))

@@ -46,7 +46,7 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 
 from bench import realtime  # noqa: E402
-from bench.hardware_bench import HardwareBench, RealTimeClock  # noqa: E402
+from bench.hardware_bench import HardwareBench, RealTimeClock, warm_up_kernels  # noqa: E402
 from drivers.fog_imu.driver import FogImu  # noqa: E402
 from drivers.gps_nmea.driver import NmeaGps  # noqa: E402
 from drivers.turntable_920e.driver import Turntable920E  # noqa: E402
@@ -126,6 +126,7 @@ def run(duration_s: float, warmup_s: float, imu_rate_hz: float, gps_rate_hz: flo
                                         align_s=min(600.0, max(30.0, duration_s / 4)),
                                         coarse_align_s=min(60.0, max(10.0, duration_s / 8))))
             # as open_hardware_bench does for `bench run --hardware`
+            warm_up_kernels(nav.cfg)
             bench = HardwareBench(table, imu, gps, nav, clock, realtime.enter(realtime_priority))
 
             # table status: every frame's device time, to find gaps (a lost frame = a 2-period gap)
