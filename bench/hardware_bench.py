@@ -185,6 +185,7 @@ def open_hardware_bench(devices, nav: NavLoop, imu_rate_hz: float) -> HardwareBe
     for name in ("turntable", "imu", "gps"):
         if getattr(devices, name) is None:
             raise ValueError(f"devices.{name}: missing; --hardware needs all three devices configured")
+    warm_up_kernels(nav.cfg)  # before the ports open: nothing queues up meanwhile
     clock = RealTimeClock()
     table = Turntable920E.from_config(devices.turntable.driver_options(), clock=clock)
     imu = FogImu(devices.imu.port, devices.imu.baudrate, rate_hz=imu_rate_hz, read_timeout_s=0.0, clock=clock)
@@ -192,5 +193,4 @@ def open_hardware_bench(devices, nav: NavLoop, imu_rate_hz: float) -> HardwareBe
     imu.open()
     gps.open()
     host = devices.host
-    warm_up_kernels(nav.cfg)
     return HardwareBench(table, imu, gps, nav, clock, realtime.enter(host.realtime_priority, host.lock_memory))

@@ -114,6 +114,11 @@ def run(duration_s: float, warmup_s: float, imu_rate_hz: float, gps_rate_hz: flo
         table = imu = gps = bench = None
         try:
             emu.wait_ready()
+            lat, lon = math.radians(LAT_DEG), math.radians(LON_DEG)
+            nav = NavLoop(NavLoopConfig(lat, lon, imu_rate_hz=imu_rate_hz,
+                                        align_s=min(600.0, max(30.0, duration_s / 4)),
+                                        coarse_align_s=min(60.0, max(10.0, duration_s / 8))))
+            warm_up_kernels(nav.cfg)  # as open_hardware_bench does for `bench run --hardware`
             clock = RealTimeClock(service_period_s=0.001)
             table = Turntable920E(interface="slcan", channel=str(emu.links["can"]), bitrate=1_000_000,
                                   sleep_after_open=0, clock=clock)
@@ -121,12 +126,6 @@ def run(duration_s: float, warmup_s: float, imu_rate_hz: float, gps_rate_hz: flo
             gps = NmeaGps(str(emu.links["gps"]))
             imu.open()
             gps.open()
-            lat, lon = math.radians(LAT_DEG), math.radians(LON_DEG)
-            nav = NavLoop(NavLoopConfig(lat, lon, imu_rate_hz=imu_rate_hz,
-                                        align_s=min(600.0, max(30.0, duration_s / 4)),
-                                        coarse_align_s=min(60.0, max(10.0, duration_s / 8))))
-            # as open_hardware_bench does for `bench run --hardware`
-            warm_up_kernels(nav.cfg)
             bench = HardwareBench(table, imu, gps, nav, clock, realtime.enter(realtime_priority))
 
             # table status: every frame's device time, to find gaps (a lost frame = a 2-period gap)
