@@ -46,12 +46,7 @@ class RealTimeClock:
 
 @dataclass
 class LatencyStats:
-    """Upper bound of frame arrival -> nav state updated, per processed IMU block.
-
-    A frame read now was not there when the previous read started, so
-    (state updated) - (start of the previous read) bounds its latency.
-    Kept in a bounded ring so a 72 h run does not grow.
-    """
+    """A latency per processed IMU block, in a bounded ring so a 72 h run does not grow."""
 
     capacity: int = 100_000
     values_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -108,7 +103,13 @@ class HardwareBench(DeviceBench):
                  clock: RealTimeClock, realtime_session: realtime.RealtimeSession | None = None):
         self.table, self.imu, self.gps, self.nav, self.clock = table, imu, gps, nav, clock
         self.realtime = realtime_session  # undone at close
+        # Frame arrival -> nav state updated, for the oldest frame of each block. Its arrival is its
+        # device time on the host clock (DeviceTimeOffset: the least-delayed arrival seen), so this
+        # counts the time in the port's queue, the read and the nav update, beyond the transport's floor.
         self.latency = LatencyStats()
+        # A bound that needs no clock model: a frame read now was not there when the previous read
+        # started. Looser by up to one service period plus a read.
+        self.latency_bound = LatencyStats()
         self._init_hooks()
         self._imu_offset = DeviceTimeOffset()
         self._table_offset = DeviceTimeOffset()
@@ -120,7 +121,7 @@ class HardwareBench(DeviceBench):
         read_start = time.monotonic()
         block = self.imu.read_block()
         if len(block):
-            self._imu_offset.observe(read_start, float(block.device_time_s[-1]))
+            imu_offset = self._imu_offset.observe(read_start, float(block.device_time_s[-1]))
         if statuses:
             host = time.monotonic()
             table_offset = self._table_offset.observe(host, statuses[-1].time_s)
@@ -132,7 +133,9 @@ class HardwareBench(DeviceBench):
                     callback(statuses)
         if len(block):
             self.nav.on_imu(block)
-            self.latency.add(time.monotonic() - self._previous_read, len(block))
+            updated = time.monotonic()
+            self.latency.add(updated - (float(block.device_time_s[0]) + imu_offset), len(block))
+            self.latency_bound.add(updated - self._previous_read, len(block))
             for callback in self.on_imu_block:
                 callback(block)
         self._previous_read = read_start

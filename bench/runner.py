@@ -283,6 +283,8 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         "wall_s": round(wall, 2),
         "simulated_s": sim_s,  # clock time of the leg (wall time on hardware)
         "real_time_factor": round(sim_s / wall, 1) if wall > 0 else None,
+        # hardware: frame arrival -> nav state updated, and the largest block the nav loop caught up with
+        "latency_ms": bench.latency.percentiles_ms() if hardware else None,
         "status": status,
         "cause": cause,
         "log": str(log_path),
