@@ -103,13 +103,10 @@ class HardwareBench(DeviceBench):
                  clock: RealTimeClock, realtime_session: realtime.RealtimeSession | None = None):
         self.table, self.imu, self.gps, self.nav, self.clock = table, imu, gps, nav, clock
         self.realtime = realtime_session  # undone at close
-        # Frame arrival -> nav state updated, for the oldest frame of each block. Its arrival is its
-        # device time on the host clock (DeviceTimeOffset: the least-delayed arrival seen), so this
-        # counts the time in the port's queue, the read and the nav update, beyond the transport's floor.
+        # Frame arrival -> nav state updated, bounded per block: the previous read drained the port,
+        # so every frame read now arrived after it began. (A model from device time stamps would
+        # also count the device's own output latency and tick, which are not the nav loop's.)
         self.latency = LatencyStats()
-        # A bound that needs no clock model: a frame read now was not there when the previous read
-        # started. Looser by up to one service period plus a read.
-        self.latency_bound = LatencyStats()
         self._init_hooks()
         self._imu_offset = DeviceTimeOffset()
         self._table_offset = DeviceTimeOffset()
@@ -121,7 +118,9 @@ class HardwareBench(DeviceBench):
         read_start = time.monotonic()
         block = self.imu.read_block()
         if len(block):
-            imu_offset = self._imu_offset.observe(read_start, float(block.device_time_s[-1]))
+            # the last frame was there when the read returned (not when it began: a read drains
+            # the port, and frames arriving meanwhile come with it)
+            self._imu_offset.observe(time.monotonic(), float(block.device_time_s[-1]))
         if statuses:
             host = time.monotonic()
             table_offset = self._table_offset.observe(host, statuses[-1].time_s)
@@ -133,9 +132,7 @@ class HardwareBench(DeviceBench):
                     callback(statuses)
         if len(block):
             self.nav.on_imu(block)
-            updated = time.monotonic()
-            self.latency.add(updated - (float(block.device_time_s[0]) + imu_offset), len(block))
-            self.latency_bound.add(updated - self._previous_read, len(block))
+            self.latency.add(time.monotonic() - self._previous_read, len(block))
             for callback in self.on_imu_block:
                 callback(block)
         self._previous_read = read_start

@@ -11,8 +11,7 @@ Goals (a run fails, exit status 1, when any is missed):
     NMEA sentence, no turntable frame dropped (status gaps <= 3 periods);
   * RSS growth < 20 MB (from the end of the warm-up to the end);
   * CPU of the bench process < 50 % of one core (user + system, whole process);
-  * nav latency p99 <= 5 ms (frame arrival -> nav state updated, the oldest frame of each block,
-    arrival from its device time: HardwareBench.latency; the looser bound is reported beside it).
+  * nav latency p99 <= 5 ms (frame arrival -> nav state updated, HardwareBench's bound).
 
     .venv/bin/python benchmarks/soak.py --minutes 30            # full soak (make soak)
     .venv/bin/python benchmarks/soak.py --minutes 2 --json      # CI
@@ -158,7 +157,7 @@ def run(duration_s: float, warmup_s: float, imu_rate_hz: float, gps_rate_hz: flo
                         discarded=c0.discarded_bytes, gps_bad=gps.counters.bad_checksums,
                         gps_unparsed=gps.counters.unparsed, fixes=fixes[0], status=len(status_times),
                         tt=dict(vars(table.counters)))
-            bench.latency, bench.latency_bound = type(bench.latency)(), type(bench.latency)()
+            bench.latency = type(bench.latency)()
             rss0 = rss_mb()
             cpu0 = time.process_time()
             wall0 = time.monotonic()
@@ -215,7 +214,6 @@ def run(duration_s: float, warmup_s: float, imu_rate_hz: float, gps_rate_hz: flo
                 "cpu_percent": round(100.0 * cpu / wall, 1),
                 "realtime": bench.realtime.describe(),
                 "latency_ms": latency,
-                "latency_bound_ms": bench.latency_bound.percentiles_ms(),
                 "nav": {"samples": nav.stats.samples, "blocks": nav.stats.blocks,
                         "max_block_samples": nav.stats.max_block_samples,
                         "max_block_wall_ms": round(nav.stats.max_block_wall_s * 1e3, 3)},

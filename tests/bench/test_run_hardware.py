@@ -54,8 +54,7 @@ def test_a_short_leg_in_real_time_on_emulated_hardware(tmp_path):
         # a 20 s alignment of the experiment's FOG: a coarse heading, but the right one (the emulator sits at 0°)
         assert abs((leg["alignment"]["heading_deg"] + 180.0) % 360.0 - 180.0) < 2.0
         assert leg["truth"] is None and leg["max_position_error_m"] < 100.0
-        # the nav loop's latency is exposed: every block measured, none negative (the arrival estimate
-        # is the least-delayed one, so no frame can look as if it arrived early)
+        # the nav loop's latency (frame arrival -> state updated, bounded per block) is exposed
         latency = leg["latency_ms"]
         assert latency["blocks"] > 100 and 0.0 <= latency["p50"] <= latency["p99"] <= latency["max"]
         # the leg log says which real-time settings the host granted ([devices.host] defaults)
