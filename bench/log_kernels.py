@@ -86,6 +86,42 @@ def walk_records(data):
     return status, opcode, start, end, channel_id, sequence, log_time, publish_time
 
 
+# chunk_indexes status
+INDEX_OK, INDEX_CUT = 0, 1
+
+
+@nb.njit(cache=True, nogil=True)
+def chunk_indexes(data, starts, ends, wanted_channel):
+    """The ChunkIndex records of a summary section (bodies ``data[starts[k]:ends[k]]``):
+    (status, chunk_start_offset, chunk_length, channel count, holds a wanted channel),
+    one entry per record. ``wanted_channel``: bool per channel id. The channels of a
+    chunk are the keys of its message-index offsets (0 of them: the file was written
+    without message indexes, so the chunk's channels are unknown). A real-time 72 h
+    log has ~1 M chunk indexes: one Python call each would cost seconds."""
+    n = starts.shape[0]
+    offset_out = np.zeros(n, np.int64)
+    length_out = np.zeros(n, np.int64)
+    channels_out = np.zeros(n, np.int64)
+    wanted_out = np.zeros(n, np.bool_)
+    for k in range(n):
+        b, e = starts[k], ends[k]
+        if b + 36 > e:  # start/end time, offset, length, map byte length
+            return INDEX_CUT, offset_out, length_out, channels_out, wanted_out
+        offset_out[k] = np.int64(_u64(data, b + 16))
+        length_out[k] = np.int64(_u64(data, b + 24))
+        map_bytes = np.int64(data[b + 32]) | (np.int64(data[b + 33]) << 8) | (np.int64(data[b + 34]) << 16) \
+            | (np.int64(data[b + 35]) << 24)
+        if map_bytes % 10 != 0 or b + 36 + map_bytes > e:  # entries: u16 channel id, u64 offset
+            return INDEX_CUT, offset_out, length_out, channels_out, wanted_out
+        channels_out[k] = map_bytes // 10
+        for entry in range(map_bytes // 10):
+            at = b + 36 + 10 * entry
+            channel = np.int64(data[at]) | (np.int64(data[at + 1]) << 8)
+            if channel < wanted_channel.shape[0] and wanted_channel[channel]:
+                wanted_out[k] = True
+    return INDEX_OK, offset_out, length_out, channels_out, wanted_out
+
+
 @nb.njit(cache=True, nogil=True)
 def _varint(data, offset, limit):
     """(value, next offset); next offset -1 when the varint runs past ``limit``."""

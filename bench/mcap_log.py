@@ -88,6 +88,11 @@ TOPIC_EVENTS = "/events"
 TOPIC_RAW_CAN = "/raw/can"
 TOPIC_RAW_SERIAL_PREFIX = "/raw/serial/"
 
+# The small channels a review (``bench report``) needs. The writer puts them in chunks
+# of their own (one per flush, after the bulky chunk of IMU blocks, table status and
+# raw frames), so a reader wanting only these decompresses ~5 % of a leg's log.
+REVIEW_TOPICS = frozenset({TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX, TOPIC_EVENTS, TOPIC_TABLE_STATE})
+
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PROFILE = ""  # no ROS profile: plain protobuf channels
 DEFAULT_FLUSH_INTERVAL_S = 0.5  # half the 1 s budget: margin for thread wake-up and the write itself
@@ -272,6 +277,7 @@ class RecoveryReport:
     first_log_time_ns: int | None = None
     last_log_time_ns: int | None = None
     malformed_messages: int = 0  # decoded by read_chunks: counted and skipped (bad protobuf, ragged columns)
+    chunks_skipped: int = 0  # read_chunks: chunks left unread (the chunk index says no wanted channel is in them)
 
     @property
     def time_span_s(self) -> float:
@@ -362,6 +368,7 @@ class RunLogWriter:
         self._serial_offset_bytes: Counter[str] = Counter()
         self._last_table_state: tuple | None = None
         self._unflushed = False
+        self._review: list[tuple] = []  # review-topic messages until the next flush
         self._closed = False
         self._failed: OSError | None = None  # an error of the background flush, raised to the writer
         self.flushes = 0
@@ -443,11 +450,30 @@ class RunLogWriter:
 
     def _write(self, topic: str, message, log_time_ns: int, publish_time_ns: int) -> None:
         # Caller holds the lock.
-        channel_id = self._channel_id(topic, type(message))
-        self._mcap.add_message(channel_id=channel_id, log_time=log_time_ns, data=message.SerializeToString(),
-                               publish_time=publish_time_ns, sequence=self._sequence[topic])
+        sequence = self._sequence[topic]
         self._sequence[topic] += 1
         self._unflushed = True
+        if topic in REVIEW_TOPICS:
+            # Held for the review chunk of the next flush (registered there too, so the
+            # channel record sits in a review chunk).
+            self._review.append((topic, type(message), message.SerializeToString(), log_time_ns,
+                                 publish_time_ns, sequence))
+            return
+        channel_id = self._channel_id(topic, type(message))
+        self._mcap.add_message(channel_id=channel_id, log_time=log_time_ns, data=message.SerializeToString(),
+                               publish_time=publish_time_ns, sequence=sequence)
+
+    def _write_review_chunk(self) -> None:
+        """End the open (bulky) chunk, then write the held review messages: they get
+        chunk(s) of their own, which ``read_chunks`` can pick from the chunk index."""
+        # Caller holds the lock.
+        if not self._review:
+            return
+        self._mcap.flush()
+        held, self._review = self._review, []
+        for topic, message_class, data, log_time_ns, publish_time_ns, sequence in held:
+            self._mcap.add_message(channel_id=self._channel_id(topic, message_class), log_time=log_time_ns,
+                                   data=data, publish_time=publish_time_ns, sequence=sequence)
 
     def _flush_periodically(self) -> None:
         # Fixed wall-clock deadlines, so the time a flush takes does not stretch the period.
@@ -468,6 +494,7 @@ class RunLogWriter:
             self._write_pending(force=True)
             if not self._unflushed:
                 return
+            self._write_review_chunk()
             self._mcap.flush()
             self._unflushed = False
             self.flushes += 1
@@ -486,6 +513,7 @@ class RunLogWriter:
             try:
                 if self._failed is None:
                     self._write_pending(force=True)
+                    self._write_review_chunk()
                     self._mcap.finish()
                     self._file.flush()
                     os.fsync(self._file.fileno())
@@ -935,6 +963,16 @@ class _Stop(NamedTuple):
     """resolve(): the last batches of a pass that stops at a bad record."""
 
     batches: list
+
+
+class _IndexedChunks(NamedTuple):
+    """``RunLogReader._indexed_chunks``: what the summary says a pass must read."""
+
+    records: list  # schemas and channels
+    offsets: list[int]  # of the chunk records to read, in file order
+    lengths: list[int]  # whole records (opcode and length included)
+    statistics: Any  # mcap Statistics or None
+    skipped: int  # chunks not holding a wanted channel
 
 
 class _ChunkResult(NamedTuple):
@@ -1478,8 +1516,67 @@ class RunLogReader:
                 yield LogValue(channel.topic, record.log_time, record.publish_time,
                                kind[2](message) if kind[2] else message)
 
+    def _indexed_chunks(self, topics: set[str]) -> "_IndexedChunks | None":
+        """The chunks holding any of ``topics``, from the summary of a complete file (its
+        chunk index lists the channels of each chunk), or None when that cannot be
+        trusted: no footer or summary (a crashed run), a summary CRC mismatch, no message
+        indexes (a chunk's channels unknown), anything malformed. None means: scan every
+        chunk, which is always correct."""
+        from bench import log_kernels as k
+
+        size = self.path.stat().st_size
+        footer_bytes = 9 + 20  # opcode, length, summary start, summary offset start, CRC
+        footer_offset = size - len(MCAP_MAGIC) - footer_bytes
+        if footer_offset < len(MCAP_MAGIC):
+            return None
+        try:
+            with open(self.path, "rb") as f:
+                f.seek(footer_offset)
+                tail = f.read(footer_bytes + len(MCAP_MAGIC))
+                if tail[-len(MCAP_MAGIC):] != MCAP_MAGIC or struct.unpack_from("<BQ", tail) != (Opcode.FOOTER, 20):
+                    return None
+                summary_start, summary_offset_start, summary_crc = struct.unpack_from("<QQI", tail, 9)
+                if not len(MCAP_MAGIC) < summary_start <= footer_offset:
+                    return None
+                f.seek(summary_start)
+                blob = f.read(footer_offset + 9 + 16 - summary_start)  # the CRC covers up to the footer's CRC
+                if summary_crc and zlib.crc32(blob) != summary_crc:
+                    return None
+                summary_end = summary_offset_start if summary_start <= summary_offset_start <= footer_offset \
+                    else footer_offset
+                data = np.frombuffer(blob, np.uint8)[:summary_end - summary_start]
+                walk = k.walk_records(data)
+                if walk[0] != k.WALK_OK:
+                    return None
+                _, opcode, start, end = walk[:4]
+                records, statistics = [], None
+                for index in np.flatnonzero((opcode == Opcode.SCHEMA) | (opcode == Opcode.CHANNEL)
+                                            | (opcode == Opcode.STATISTICS)).tolist():
+                    body = blob[start[index]:end[index]]
+                    if opcode[index] == Opcode.STATISTICS:
+                        statistics = mcap_records.Statistics.read(ReadDataStream(io.BytesIO(body)))
+                    else:
+                        records.append(_record_from(int(opcode[index]), body))
+                is_index = opcode == Opcode.CHUNK_INDEX
+                if not is_index.any():
+                    return None
+                wanted = np.zeros(1 << 16, np.bool_)
+                for record in records:
+                    if isinstance(record, mcap_records.Channel) and record.topic in topics:
+                        wanted[record.id] = True
+                status, offsets, lengths, channels, has_wanted = k.chunk_indexes(
+                    data, start[is_index], end[is_index], wanted)
+                if status != k.INDEX_OK or (channels == 0).any() or \
+                        ((offsets < len(MCAP_MAGIC)) | (offsets + lengths > summary_start)).any():
+                    return None
+        except Exception:  # a malformed summary: the full scan will say what is wrong
+            return None
+        order = np.argsort(offsets[has_wanted], kind="stable")  # file order, as a scan reads them
+        return _IndexedChunks(records, offsets[has_wanted][order].tolist(), lengths[has_wanted][order].tolist(),
+                              statistics, int((~has_wanted).sum()))
+
     def read_chunks(self, topics: Iterable[str], fields: Mapping[str, Iterable[str]] | None = None, *,
-                    readahead: int = 4) -> Iterator[list[LogBatch]]:
+                    readahead: int = 4, use_index: bool = True) -> Iterator[list[LogBatch]]:
         """One pass over several topics, a chunk at a time: per chunk, a ``LogBatch`` per
         wanted topic in it (flat messages as concatenated numpy columns, the rest as
         protobuf messages). The fast path of ``bench view`` and ``bench report``: chunks
@@ -1491,9 +1588,15 @@ class RunLogReader:
         foxglove.LocationFix (GPS) fields among ``LOCATION_FIX_COLUMNS`` give those as
         columns, one value per fix, instead of protobuf messages.
         Same recovery as every pass: stops at the first incomplete or corrupt record;
-        messages that do not decode are counted (``report.malformed_messages``) and skipped."""
+        messages that do not decode are counted (``report.malformed_messages``) and skipped.
+        A complete file is read by its chunk index: only the chunks that hold a wanted
+        channel are read (the writer keeps the review topics in chunks of their own, so
+        ``bench report`` skips the IMU and raw-frame chunks; ``report.chunks_skipped``);
+        the report's message counts then come from the file's statistics. A file without
+        a usable summary (a crashed run), or ``use_index=False``, is scanned chunk by chunk."""
         report = self._new_report()
         decoder = _ChunkDecoder(topics, fields)
+        indexed = self._indexed_chunks(decoder.wanted) if use_index else None
         by_topic: Counter[str] = Counter()
         unpack_pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="mcap-unpack")
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-decode")
@@ -1526,6 +1629,10 @@ class RunLogReader:
                 report.stop_reason = (f"{error} at byte {offset}" if isinstance(error, _Truncated) else
                                       f"corrupt record at byte {offset} ({type(error).__name__})")
                 items = items[:stop_at]
+                if indexed is not None:
+                    # Read by the index: what precedes the bad chunk in the file is whole (the
+                    # summary vouches for it), as a scan would have found it.
+                    report.readable_bytes, items = offset, []
             if items:
                 report.readable_bytes = items[-1][1]
             if result.messages:
@@ -1557,6 +1664,41 @@ class RunLogReader:
 
         try:
             with open(self.path, "rb", buffering=1024 * 1024) as f:
+                if indexed is not None:
+                    for record in indexed.records:  # the summary's schemas and channels
+                        decoder._register(record)
+                    for offset, length in zip(indexed.offsets, indexed.lengths):
+                        f.seek(offset)
+                        head = f.read(9)
+                        if len(head) < 9 or struct.unpack("<BQ", head) != (Opcode.CHUNK, length - 9):
+                            submit_group()
+                            if (yield from drain(0)):
+                                return
+                            report.stop_reason = f"the chunk index points at no chunk at byte {offset}"
+                            return
+                        body = f.read(length - 9)
+                        group.append((offset, offset + length, True))
+                        group_bodies.append(body)
+                        group_bytes += len(body)
+                        if group_bytes >= _GROUP_BYTES:
+                            submit_group()
+                        if (yield from drain(readahead)):
+                            return
+                    submit_group()
+                    if (yield from drain(0)):
+                        return
+                    report.readable_bytes, report.complete = report.file_bytes, True
+                    report.chunks_skipped = indexed.skipped
+                    stats = indexed.statistics
+                    if stats is not None and stats.message_count:  # the whole file's, not just the chunks read
+                        topic_of = {r.id: r.topic for r in indexed.records if isinstance(r, mcap_records.Channel)}
+                        by_topic.clear()
+                        for channel_id, count in stats.channel_message_counts.items():
+                            by_topic[topic_of.get(channel_id, str(channel_id))] += count
+                        report.messages = stats.message_count
+                        report.first_log_time_ns = stats.message_start_time
+                        report.last_log_time_ns = stats.message_end_time
+                    return
                 for kind, offset, end, value in self._top_level(f, report, open_chunks=True):
                     if kind == "stop":
                         submit_group()
@@ -1852,5 +1994,5 @@ __all__ = [
     "LogMessage", "LogValue", "LogColumns", "LogBatch", "LogAttachment", "LogEvent", "TableStateRecord", "CanFrameRecord",
     "SerialChunkRecord", "seconds_to_ns",
     "TOPIC_IMU_BLOCK", "TOPIC_TABLE_STATUS", "TOPIC_TABLE_STATE", "TOPIC_GPS_FIX", "TOPIC_NAV_SOLUTION",
-    "TOPIC_EVENTS", "TOPIC_RAW_CAN", "TOPIC_RAW_SERIAL_PREFIX",
+    "TOPIC_EVENTS", "TOPIC_RAW_CAN", "TOPIC_RAW_SERIAL_PREFIX", "REVIEW_TOPICS",
 ]

@@ -619,3 +619,120 @@ def test_read_chunks_takes_small_chunks_together_and_stops_at_a_corrupt_one_as_t
     assert (reader.report.readable_bytes, reader.report.stop_reason) == (walk.report.readable_bytes,
                                                                         walk.report.stop_reason)
     assert str(middle.chunk_start_offset) in reader.report.stop_reason
+
+
+# --------------------------------------------------------------------------- review chunks
+# Written out here, not taken from the writer: what `bench report` needs.
+REVIEW = {TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX, TOPIC_EVENTS, TOPIC_TABLE_STATE}
+
+
+def _leg_with_flushes(path, seconds: int, rng, **writer_options):
+    """IMU, table status, CAN, nav, GPS and an event per second, one explicit flush a second
+    (as the wall-clock flusher in a real-time run). Returns the nav and GPS times written."""
+    nav_times, fix_times = [], []
+    with RunLogWriter(path, **writer_options) as log:
+        for second in range(seconds):
+            log.write_imu_block(make_block(second * IMU_RATE_HZ, IMU_RATE_HZ, rng))
+            log.write_table_status([TableStatus(second + j / 100, 0.01 * j, 0.377, TableMode.RATE) for j in range(100)])
+            for j in range(20):
+                log.write_can_frame(CanMessage(0x181, bytes(8), second + j / 20), bus="can0")
+            times = [second + j / 10 for j in range(10)]
+            log.write_nav_solutions([NavSolution(t, 0.7876, 2.2096, 30.0, (0.0, 0.0, 0.0), 0.0, 0.0, 0.5)
+                                     for t in times])
+            log.write_gps_fixes(GpsFix(second + 0.5, 0.7876, 2.2096, 30.0))
+            log.write_event(second + 0.25, f"second {second}")
+            nav_times += times
+            fix_times.append(second + 0.5)
+            log.flush()
+    return np.array(nav_times), np.array(fix_times)
+
+
+def _chunk_topics(path) -> list[set[str]]:
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    return [{summary.channels[c].topic for c in index.message_index_offsets} for index in summary.chunk_indexes]
+
+
+def _log_times(reader, topics, **options) -> dict[str, np.ndarray]:
+    got: dict[str, list] = {}
+    for batches in reader.read_chunks(topics, **options):
+        for batch in batches:
+            got.setdefault(batch.topic, []).append(batch.log_time_ns)
+    return {topic: np.concatenate(parts) for topic, parts in got.items()}
+
+
+def test_review_topics_get_chunks_of_their_own_at_most_two_chunks_a_flush(tmp_path):
+    path = tmp_path / "leg.mcap"
+    _leg_with_flushes(path, 12, np.random.default_rng(3), chunk_size_bytes=64 * 1024 * 1024)
+    chunks = _chunk_topics(path)
+    assert all(topics <= REVIEW or not topics & REVIEW for topics in chunks), chunks
+    review = [topics for topics in chunks if topics <= REVIEW]
+    assert len(review) == 12 and len(chunks) == 24  # one bulky, one review chunk per flush
+
+
+def test_read_chunks_reads_only_the_review_chunks_and_gives_what_a_full_scan_gives(tmp_path):
+    path = tmp_path / "leg.mcap"
+    nav_times, fix_times = _leg_with_flushes(path, 10, np.random.default_rng(5))
+    bulky_chunks = sum(1 for topics in _chunk_topics(path) if not topics & REVIEW)
+    reader = RunLogReader(path)
+    indexed = _log_times(reader, [TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX, TOPIC_EVENTS])
+    report = reader.report
+    scanned = _log_times(reader, [TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX, TOPIC_EVENTS], use_index=False)
+    assert bulky_chunks > 0 and report.chunks_skipped == bulky_chunks and reader.report.chunks_skipped == 0
+    assert indexed.keys() == scanned.keys() == {TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX, TOPIC_EVENTS}
+    for topic in indexed:
+        np.testing.assert_array_equal(indexed[topic], scanned[topic])
+    np.testing.assert_array_equal(indexed[TOPIC_GPS_FIX], np.round(fix_times * 1e9).astype(np.int64))
+    # The counts describe the whole file, not just the chunks read.
+    assert report.complete and report.messages == reader.report.messages
+    assert report.messages_by_topic == reader.report.messages_by_topic
+    assert (report.first_log_time_ns, report.last_log_time_ns) == (reader.report.first_log_time_ns,
+                                                                   reader.report.last_log_time_ns)
+    # An IMU pass reads the bulky chunks and skips the review ones.
+    imu_reader = RunLogReader(path)
+    imu = _log_times(imu_reader, [TOPIC_IMU_BLOCK])[TOPIC_IMU_BLOCK]
+    np.testing.assert_array_equal(imu, np.arange(10) * 1_000_000_000)
+    assert imu_reader.report.chunks_skipped == len(_chunk_topics(path)) - bulky_chunks
+
+
+def test_per_topic_order_is_time_order_although_chunk_time_ranges_overlap(tmp_path):
+    """Nav rows wait in their batch while IMU blocks of the same second are written: the
+    review chunk and the bulky chunk of a flush cover overlapping log times (MCAP allows
+    it). Each topic must still come out in time order, in either way of reading."""
+    path = tmp_path / "leg.mcap"
+    nav_times, _ = _leg_with_flushes(path, 8, np.random.default_rng(8))
+    with open(path, "rb") as f:
+        indexes = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    overlapping = sum(1 for a, b in zip(indexes, indexes[1:]) if b.message_start_time <= a.message_end_time)
+    assert overlapping > 0
+    for use_index in (True, False):
+        reader = RunLogReader(path)
+        times = _log_times(reader, sorted(ALL_TOPICS), use_index=use_index)
+        for topic, t in times.items():
+            assert (np.diff(t) >= 0).all(), (topic, use_index)
+        got = np.concatenate([b["time_s"] for batches in reader.read_chunks(
+            [TOPIC_NAV_SOLUTION], {TOPIC_NAV_SOLUTION: ["time_s"]}, use_index=use_index) for b in batches])
+        np.testing.assert_array_equal(got, nav_times)
+
+
+def test_read_chunks_scans_every_chunk_without_a_usable_summary(tmp_path):
+    """A crashed run has no summary, a log written without message indexes has chunks of
+    unknown channels: both are read chunk by chunk, as before, and give the same."""
+    path = tmp_path / "leg.mcap"
+    nav_times, _ = _leg_with_flushes(path, 6, np.random.default_rng(2))
+    reference = _log_times(RunLogReader(path), [TOPIC_NAV_SOLUTION])[TOPIC_NAV_SOLUTION]
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:len(data) - 100])  # footer and part of the summary lost
+    reader = RunLogReader(cut)
+    got = _log_times(reader, [TOPIC_NAV_SOLUTION])[TOPIC_NAV_SOLUTION]
+    assert not reader.report.complete and reader.report.chunks_skipped == 0
+    np.testing.assert_array_equal(got, reference)
+    no_index = tmp_path / "no_index.mcap"
+    _leg_with_flushes(no_index, 6, np.random.default_rng(2), message_indexes=False)
+    reader = RunLogReader(no_index)
+    got = _log_times(reader, [TOPIC_NAV_SOLUTION])[TOPIC_NAV_SOLUTION]
+    assert reader.report.complete and reader.report.chunks_skipped == 0
+    np.testing.assert_array_equal(got, reference)
+    assert len(reference) == 6  # one nav batch a second
+    np.testing.assert_array_equal(reference, np.arange(6) * 1_000_000_000)
