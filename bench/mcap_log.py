@@ -26,7 +26,15 @@ Times: the MCAP log time is the device (or simulated) time of the measurement in
 integer nanoseconds (of the first row for a batch); the publish time is the wall
 time (Unix ns) it was written.
 
-Crash safety: a background thread finishes the open chunk (zstd) and flushes it to
+Chunk layout: the review topics (``REVIEW_TOPICS``: nav solutions, GPS fixes,
+events, table state; ~8 % of a 200 Hz leg's bytes) wait in the writer until the
+next flush and then go in a chunk of their own, after the chunk of the bulky ones
+(IMU blocks, table status, raw CAN and serial). A chunk index entry lists a chunk's channels, so
+``read_chunks`` on a complete file reads only the chunks holding a wanted topic:
+``bench report`` skips the bulky ones. The two kinds' log-time ranges overlap
+(allowed by MCAP); each topic still comes in time order, as it was written.
+
+Crash safety: a background thread finishes the open chunks (zstd) and flushes them to
 the OS at least every ``flush_interval_s`` of wall time, so a kill -9 loses at most
 that much; ``close`` writes the summary and fsyncs. The reader walks records
 itself (never loading the file) and stops cleanly at the first incomplete or
@@ -90,7 +98,7 @@ TOPIC_RAW_SERIAL_PREFIX = "/raw/serial/"
 
 # The small channels a review (``bench report``) needs. The writer puts them in chunks
 # of their own (one per flush, after the bulky chunk of IMU blocks, table status and
-# raw frames), so a reader wanting only these decompresses ~5 % of a leg's log.
+# raw frames), so a reader wanting only these decompresses ~8 % of a leg's log.
 REVIEW_TOPICS = frozenset({TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX, TOPIC_EVENTS, TOPIC_TABLE_STATE})
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -911,10 +919,16 @@ def _chunk_record(body: bytes) -> mcap_records.Chunk:
                               message_start_time=start_ns, uncompressed_crc=crc, uncompressed_size=uncompressed_size)
 
 
+_ZSTD = threading.local()
+
+
 def _chunk_data(chunk: mcap_records.Chunk) -> bytes:
     """The chunk's records area, decompressed, after its CRC checks out."""
     if chunk.compression == "zstd":
-        data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+        decompressor = getattr(_ZSTD, "decompressor", None)
+        if decompressor is None:  # one per thread (not thread-safe): a new one per chunk costs ~15 µs
+            decompressor = _ZSTD.decompressor = zstandard.ZstdDecompressor()
+        data = decompressor.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
     elif chunk.compression == "":
         data = chunk.data
     else:
@@ -1292,7 +1306,8 @@ class RunLogReader:
     """Streaming reader of a run log, tolerant of a truncated (crashed) file.
 
     Every pass walks the records from the start, one at a time (at most one chunk
-    in memory) and stops at the first incomplete or corrupt record. After a pass,
+    in memory) and stops at the first incomplete or corrupt record; only
+    ``read_chunks`` on a complete file goes by the chunk index instead. After a pass,
     ``report`` says how much was read. A file that is not MCAP is refused in the
     constructor with ``NotMcapError`` (one line).
     """

@@ -55,9 +55,10 @@ def write_synthetic_leg(path, duration_s: float, *, imu_rate_hz: int = 200, tabl
     A_e sin(2π t/P_e)`` (+ noise; east 0), so the horizontal error is that too.
     ``gyro_spike_at_s``: one IMU sample with a large x rate (a peak decimation must keep).
     ``block_s``: seconds per IMU block / write call (1 as the real driver; more is faster
-    to write, for tests that only need the nav stream). ``flush_every_block``: end a
-    chunk after every block, as the writer's wall-clock flusher does in a real-time run
-    (~1 chunk per second of log; written as fast as possible, a chunk holds ~2 min).
+    to write, for tests that only need the nav stream). ``flush_every_block``: flush
+    after every block, as the writer's wall-clock flusher does in a real-time run (a
+    bulky and a review chunk per second of log; written as fast as possible, a flush
+    holds ~2 min).
     Returns the true parameters."""
     rng = np.random.default_rng(seed)
     rate_rad_s = math.radians(rate_dps)
