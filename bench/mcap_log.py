@@ -979,6 +979,34 @@ class _Stop(NamedTuple):
     batches: list
 
 
+_SPAN_GAP_BYTES = 4096  # chunks closer than this are read in one go, the bytes between unused
+_SPAN_BYTES = 8 * 1024 * 1024
+
+
+def _spans(path: Path, offsets: list[int], lengths: list[int]) -> Iterator[tuple]:
+    """(offset, length, span, span start) per chunk record, read unbuffered: exactly
+    the chunks' bytes (adjacent ones in one read). A real-time log has a review chunk
+    every ~13 kB between bulky ones; through a buffered file every read refilled the
+    buffer, reading the whole file again (9 s of a 72 h report)."""
+    with open(path, "rb", buffering=0) as f:
+        yield from _spans_of(f, offsets, lengths)
+
+
+def _spans_of(f, offsets: list[int], lengths: list[int]) -> Iterator[tuple]:
+    k, n = 0, len(offsets)
+    while k < n:
+        start, end, last = offsets[k], offsets[k] + lengths[k], k + 1
+        while last < n and offsets[last] - end <= _SPAN_GAP_BYTES and offsets[last] + lengths[last] - start \
+                <= _SPAN_BYTES:
+            end = offsets[last] + lengths[last]
+            last += 1
+        f.seek(start)
+        span = memoryview(f.read(end - start))
+        for j in range(k, last):
+            yield offsets[j], lengths[j], span, start
+        k = last
+
+
 class _IndexedChunks(NamedTuple):
     """``RunLogReader._indexed_chunks``: what the summary says a pass must read."""
 
@@ -1098,7 +1126,30 @@ class _ChunkDecoder:
         """Several consecutive chunks unpacked into one records area (records never span
         chunks, so they can be walked as one): (data, walk, chunks unpacked, the
         exception that stopped at the next one or None). A real-time log ends a chunk
-        every flush (~0.5 s): per-chunk overhead would dominate, so chunks go in groups."""
+        every flush (~0.5 s): per-chunk overhead would dominate, so chunks go in groups,
+        decompressed one by one and walked as one (one kernel call a group)."""
+        from bench import log_kernels as k
+
+        datas, error = [], None
+        for body in bodies:
+            try:
+                datas.append(_chunk_data(_chunk_record(body)))
+            except Exception as exc:
+                error = exc
+                break
+        if not datas:
+            return None, None, 0, error
+        data = np.frombuffer(datas[0] if len(datas) == 1 else b"".join(datas), np.uint8)
+        walk = k.walk_records(data)
+        # Every chunk must end on a record end, or a record cut at a chunk's end would
+        # have been read on into the next chunk: then walk chunk by chunk to say which.
+        if walk[0] == k.WALK_OK and np.isin(np.cumsum([len(d) for d in datas]), walk[3]).all():
+            return data, walk, len(datas), error
+        return _ChunkDecoder._unpack_each(bodies)
+
+    @staticmethod
+    def _unpack_each(bodies: list) -> tuple:
+        """``unpack_group`` one chunk at a time (stops at the first bad one)."""
         datas, walks, error = [], [], None
         for body in bodies:
             try:
@@ -1682,16 +1733,16 @@ class RunLogReader:
                 if indexed is not None:
                     for record in indexed.records:  # the summary's schemas and channels
                         decoder._register(record)
-                    for offset, length in zip(indexed.offsets, indexed.lengths):
-                        f.seek(offset)
-                        head = f.read(9)
-                        if len(head) < 9 or struct.unpack("<BQ", head) != (Opcode.CHUNK, length - 9):
+                    for offset, length, span, span_start in _spans(self.path, indexed.offsets, indexed.lengths):
+                        at = offset - span_start
+                        if len(span) < at + length or struct.unpack_from("<BQ", span, at) != (Opcode.CHUNK,
+                                                                                              length - 9):
                             submit_group()
                             if (yield from drain(0)):
                                 return
                             report.stop_reason = f"the chunk index points at no chunk at byte {offset}"
                             return
-                        body = f.read(length - 9)
+                        body = span[at + 9:at + length]
                         group.append((offset, offset + length, True))
                         group_bodies.append(body)
                         group_bytes += len(body)
