@@ -736,3 +736,45 @@ def test_read_chunks_scans_every_chunk_without_a_usable_summary(tmp_path):
     np.testing.assert_array_equal(got, reference)
     assert len(reference) == 6  # one nav batch a second
     np.testing.assert_array_equal(reference, np.arange(6) * 1_000_000_000)
+
+
+def test_a_chunk_ending_inside_a_record_stops_a_group_there_although_its_crc_holds(tmp_path):
+    """Chunks of a group are walked as one records area: a chunk whose last record claims
+    to run on exactly over the next chunk's records (CRC recomputed, so only the walk can
+    tell) must stop the pass there, as the per-record walk does, not swallow that chunk."""
+    import struct
+    import zlib
+
+    import zstandard
+
+    path = tmp_path / "small_chunks.mcap"
+    rng = np.random.default_rng(11)
+    with RunLogWriter(path) as log:
+        for k in range(12):
+            log.write_imu_block(make_block(k * 20, 20, rng))
+            log.flush()
+    with open(path, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    bad = chunks[5]
+    data = path.read_bytes()
+    body = data[bad.chunk_start_offset + 9:bad.chunk_start_offset + bad.chunk_length]
+    start_ns, end_ns, _, _, name_length = struct.unpack_from("<QQQII", body)
+    head = 8 + 8 + 8 + 4 + 4 + name_length
+    records = bytearray(zstandard.ZstdDecompressor().decompress(body[head + 8:], max_output_size=1 << 24))
+    offset = last = 0
+    while offset < len(records):
+        last, offset = offset, offset + 9 + struct.unpack_from("<Q", records, offset + 1)[0]
+    struct.pack_into("<Q", records, last + 1, struct.unpack_from("<Q", records, last + 1)[0]
+                     + chunks[6].uncompressed_size)
+    records = bytes(records)
+    compressed = zstandard.ZstdCompressor().compress(records)
+    new_body = (struct.pack("<QQQI", start_ns, end_ns, len(records), zlib.crc32(records))
+                + body[24 + 4:head] + struct.pack("<Q", len(compressed)) + compressed)
+    path.write_bytes(data[:bad.chunk_start_offset] + struct.pack("<BQ", 0x06, len(new_body)) + new_body
+                     + data[bad.chunk_start_offset + bad.chunk_length:])
+    walk = RunLogReader(path)
+    walked = [v.log_time_ns for v in walk.values([TOPIC_IMU_BLOCK])]
+    reader = RunLogReader(path)
+    got = [t for _, t, _ in _per_message(reader, [TOPIC_IMU_BLOCK])]
+    assert len(walked) == 5 and got == walked
+    assert "record cut" in reader.report.stop_reason and str(bad.chunk_start_offset) in reader.report.stop_reason
