@@ -461,15 +461,18 @@ class Turntable920E:
             self._heartbeat_task = None
         self._heartbeat_due_s = None
 
+    def _beat(self) -> None:
+        self._send(self._msg_heartbeat, {"Counter": self._heartbeat_counter})
+        self.counters.heartbeats_sent += 1
+        self._heartbeat_counter = (self._heartbeat_counter + 1) & 0xFF
+
     def _service_heartbeat(self) -> None:
         if self._heartbeat_due_s is None:
             return
         now = self.clock.now()
         if now < self._heartbeat_due_s:
             return
-        self._send(self._msg_heartbeat, {"Counter": self._heartbeat_counter})
-        self.counters.heartbeats_sent += 1
-        self._heartbeat_counter = (self._heartbeat_counter + 1) & 0xFF
+        self._beat()
         self._heartbeat_due_s += self.heartbeat_period_s
         if self._heartbeat_due_s <= now:  # after a pause: one beat, not a burst
             self._heartbeat_due_s = now + self.heartbeat_period_s
@@ -668,6 +671,11 @@ class Turntable920E:
     def enable(self) -> None:
         """Reset latched faults whose cause has gone and hold (STOP with FaultReset).
         Raises TableFaultError if faults remain (e.g. the interlock is still open)."""
+        if self._heartbeat_task is not None:
+            # The table clears a watchdog fault only with a live heartbeat. The periodic task's first
+            # beat comes from its own thread, which a busy host may run after this command: one beat
+            # here puts a heartbeat on the wire before the reset.
+            self._beat()
         self._command(TableMode.STOP, accel_dps2=self.stop_accel_dps2, fault_reset=True, check_faults=False)
         if self.faults:
             raise TableFaultError(self.faults, f"enable: turntable faults remain after reset: {self.faults!r}")

@@ -668,7 +668,9 @@ def _mutate(doc, path, action, value, key):
     last = path[-1] if path else None
     if not path:
         target = node
-    elif isinstance(node, dict) or (isinstance(node, list) and isinstance(last, int) and last < len(node)):
+    # a TOML table's keys are strings: a list index into what a mutation turned into a table is void
+    elif (isinstance(node, dict) and isinstance(last, str)) or (
+            isinstance(node, list) and isinstance(last, int) and last < len(node)):
         target = node
     else:
         return
@@ -715,6 +717,7 @@ def test_campaign_from_dict_rejects_with_the_field_named(mutations, tmp_path):
 
 @fuzz_settings(100)
 @given(mutations=st.lists(_mutation, min_size=1, max_size=6))
+@example(mutations=[(("legs",), "set", {}, "_"), (("legs", 0), "set", [], "_")])  # once made a key 0
 def test_load_campaign_from_random_toml_documents(mutations, tmp_path_factory):
     doc = copy.deepcopy(BASE_CAMPAIGN)
     for path, action, value, key in mutations:
