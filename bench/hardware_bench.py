@@ -150,21 +150,17 @@ class HardwareBench(DeviceBench):
 
 
 def warm_up_kernels(nav_cfg) -> None:
-    """Compile (or load from numba's cache) the decode and nav kernels now, at normal priority.
+    """Compile (or load from numba's cache) the nav kernels now, at normal priority (FogImu.open
+    does the decoder's).
 
     Compiling takes seconds of a full core; done on the first frames under SCHED_FIFO it
     would starve the host, and the first frames would wait for it.
     """
-    from drivers.fog_imu.codec import FrameDecoder, encode_frames
-    from nav.loop import NavLoopConfig
     from sim_backends.imu_errors import load_imu_spec
     from sim_backends.memory_feed import MemoryFeed
     from sim_backends.motion import RotationScheme
     from sim_backends.simulation import SimulationConfig
 
-    n = 8
-    FrameDecoder()._feed(encode_frames(np.zeros((n, 3)), np.zeros((n, 3)), np.arange(n), 1000 * np.arange(n),
-                                       status=0x77, temperature_c=25.0))
     sim = SimulationConfig(load_imu_spec("ideal"), RotationScheme("eight-sequence", math.radians(10.0)),
                            duration_s=4.0, imu_rate_hz=nav_cfg.imu_rate_hz, lat_rad=nav_cfg.lat_rad,
                            lon_rad=nav_cfg.lon_rad)

@@ -606,6 +606,16 @@ class FrameDecoder:
         return out
 
 
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the encode and decode kernels now.
+
+    The first call otherwise does it: seconds on a cold cache, during which a live
+    port's frames queue up (and a listener's time runs out).
+    """
+    n = 4
+    FrameDecoder()._feed(encode_frames(np.zeros((n, 3)), np.zeros((n, 3)), np.arange(n), 1000 * np.arange(n)))
+
+
 def decode_frames(data: bytes) -> tuple[ImuBlock, ImuCounters]:
     """One-shot decode of a byte buffer: (good samples, counters)."""
     decoder = FrameDecoder()

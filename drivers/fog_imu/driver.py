@@ -15,7 +15,7 @@ import math
 import numpy as np
 import serial
 
-from drivers.fog_imu.codec import FrameDecoder
+from drivers.fog_imu.codec import FrameDecoder, warm_up
 from drivers.interfaces import IMU_SAMPLE_DTYPE, Clock, ImuBlock, ImuCounters, MonotonicClock
 
 DEFAULT_BAUDRATE = 921600
@@ -101,6 +101,7 @@ class FogImu:
         """Open the port; raises ``serial.SerialException`` if the first open fails."""
         self._wanted_open = True
         if self._serial is None:
+            warm_up()  # before the port opens, so no frames wait for the compiler
             self._serial = self._open_port()
             self._ever_opened = True
 
