@@ -17,6 +17,7 @@ import statistics
 import sys
 import time
 
+from bench.hardware_bench import warm_up_kernels
 from nav.loop import NavLoop, NavLoopConfig
 from sim_backends.imu_errors import load_imu_spec
 from sim_backends.memory_feed import MemoryFeed
@@ -53,13 +54,7 @@ def main() -> int:
     blocks = list(MemoryFeed(cfg, block_s=opts.block_s))
     samples = sum(len(b.imu) for b in blocks)
     # warm-up: load the compiled kernels (navigation and both alignment phases) outside the timing
-    warm = NavLoop(NavLoopConfig(cfg.lat_rad, cfg.lon_rad, imu_rate_hz=200.0, align_s=2.0, coarse_align_s=1.0))
-    for b in MemoryFeed(cfg, block_s=opts.block_s):
-        warm.on_table(b.table)
-        warm.on_imu(b.imu)
-        warm.on_gps(b.gps)
-        if warm.stats.samples > 4 * 200 + 2 * warm.out_every:
-            break
+    warm_up_kernels(NavLoopConfig(cfg.lat_rad, cfg.lon_rad, imu_rate_hz=200.0))
     results = {}
     for label, align in (("align+navigate", 600.0), ("navigate", 0.0)):
         passes = [_one_pass(cfg, blocks, align) for _ in range(opts.repeat)]
