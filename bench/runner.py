@@ -184,19 +184,7 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
     if hardware:
         log.write_event(0.0, bench.realtime.describe(), name="host",
                         level="warning" if bench.realtime.refused else "info")
-    guard = _LogGuard()
-    bench.nav.subscribe(guard.wrap(log.write_nav_solutions))
-    bench.nav.subscribe_events(guard.wrap(log.write_nav_event))
-    bench.on_imu_block.append(guard.wrap(log.write_imu_block))
-    bench.on_table_statuses.append(guard.wrap(log.write_table_status))
-    bench.on_gps_fixes.append(guard.wrap(log.write_gps_fixes))
-    # raw traffic, stamped with the leg's clock (simulated time; on hardware, host time since the start)
-    bench.table.on_frame.append(guard.wrap(
-        lambda msg, t, sent: log.write_can_frame(msg, time_s=max(0.0, t - clock_start), bus="turntable", tx=sent)))
-    if campaign.raw_serial_log:
-        for port, driver in (("imu", bench.imu), ("gps", bench.gps)):
-            driver.on_bytes.append(guard.wrap(
-                lambda data, t, port=port: log.write_serial_chunk(port, data, max(0.0, t - clock_start))))
+    guard = log_bench(bench, log, clock_start, campaign.raw_serial_log)
     total_s = campaign.alignment_s + duration_s
     progress = Progress(leg.label, total_s)
     # every tick (14 a simulated second): the line is built only when it will be written
@@ -289,6 +277,26 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         "cause": cause,
         "log": str(log_path),
     }
+
+
+def log_bench(bench, log, clock_start: float = 0.0, raw_serial: bool = False) -> "_LogGuard":
+    """Everything ``bench`` (a DeviceBench) delivers into ``log`` (a RunLogWriter): nav solutions and
+    events, IMU blocks, table statuses, GPS fixes, raw CAN and, with ``raw_serial``, the serial bytes.
+    Raw traffic is stamped with the leg's clock (simulated time; on hardware, host time since
+    ``clock_start``). Returns the guard that holds the first write error."""
+    guard = _LogGuard()
+    bench.nav.subscribe(guard.wrap(log.write_nav_solutions))
+    bench.nav.subscribe_events(guard.wrap(log.write_nav_event))
+    bench.on_imu_block.append(guard.wrap(log.write_imu_block))
+    bench.on_table_statuses.append(guard.wrap(log.write_table_status))
+    bench.on_gps_fixes.append(guard.wrap(log.write_gps_fixes))
+    bench.table.on_frame.append(guard.wrap(
+        lambda frame, t, sent: log.write_can_frame(frame, time_s=max(0.0, t - clock_start), bus="turntable", tx=sent)))
+    if raw_serial:
+        for port, driver in (("imu", bench.imu), ("gps", bench.gps)):
+            driver.on_bytes.append(guard.wrap(
+                lambda data, t, port=port: log.write_serial_chunk(port, data, max(0.0, t - clock_start))))
+    return guard
 
 
 class _LogGuard:

@@ -1,10 +1,11 @@
 """Real-time factor of the full virtual bench (issues 4 and 5).
 
 Emulators (table on a python-can virtual bus, IMU and GPS on ptys), the real
-drivers, the nav loop with its 10 min alignment and the scheme executor, all
+drivers, the nav loop with its 10 min alignment, the scheme executor and the
+leg's MCAP log wired as ``bench run`` wires it (``--no-log``: without it), all
 in lockstep, at 200 Hz IMU / 100 Hz table status / 1 Hz GPS:
 
-    python benchmarks/virtual_bench.py [--duration-s 3600] [--rate-dps 7] [--accel-dps2 0.7] [--imu-rate 200] [--json]
+    python benchmarks/virtual_bench.py [--duration-s 3600] [--rate-dps 7] [--accel-dps2 0.7] [--imu-rate 200] [--no-log] [--json]
 
 Prints IMU samples/s through the drivers (goal >= 100,000, issue 4), the
 real-time factor (goal >= 300x, issue 5; at 200 Hz). The table (100 Hz) and
@@ -24,12 +25,15 @@ import hashlib
 import json
 import math
 import sys
+import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.mcap_log import RunLogWriter  # noqa: E402
+from bench.runner import log_bench  # noqa: E402
 from bench.virtual_bench import VirtualBench  # noqa: E402
 from nav.loop import NavLoopConfig  # noqa: E402
 from sim_backends.imu_errors import load_imu_spec  # noqa: E402
@@ -44,6 +48,7 @@ class _Timers:
         self.clock = clock
         self.total = defaultdict(float)
         self.calls = defaultdict(int)
+        self.background = defaultdict(float)  # other threads' CPU time, timed apart
         self._stack: list[list] = []
 
     def wrap(self, label: str, fn):
@@ -68,6 +73,23 @@ class _Timers:
         return timed
 
 
+def _instrument_log(log: RunLogWriter, timers: _Timers) -> None:
+    """The log's write calls (before ``log_bench`` subscribes them); the flusher thread's CPU apart."""
+    for name, label in (("write_can_frame", "log: raw CAN"), ("write_imu_block", "log: IMU blocks"),
+                        ("write_table_status", "log: table status"), ("write_nav_solutions", "log: nav solutions"),
+                        ("write_gps_fixes", "log: GPS fixes"), ("_write", "log: serialize + MCAP records")):
+        setattr(log, name, timers.wrap(label, getattr(log, name)))
+    flush = log.flush
+
+    def timed_flush():  # runs on the flusher thread: its own CPU clock, off the main thread's stack
+        t0 = time.thread_time()
+        try:
+            flush()
+        finally:
+            timers.background["log: flush thread (zstd, file write)"] += time.thread_time() - t0
+    log.flush = timed_flush
+
+
 def _instrument(bench: VirtualBench, timers: _Timers) -> None:
     w = bench.world
     w.turntable.step = timers.wrap("world: table emulator", w.turntable.step)
@@ -87,7 +109,7 @@ def _heading_error_deg(measured_rad: float, true_rad: float) -> float:
 
 
 def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s: float | None,
-        breakdown: bool, cpu_breakdown: bool = False, imu_rate_hz: float = 200.0) -> dict:
+        breakdown: bool, cpu_breakdown: bool = False, imu_rate_hz: float = 200.0, log: bool = True) -> dict:
     lat, lon = math.radians(45.7), math.radians(126.6)
     world_cfg = WorldConfig(load_imu_spec("harbin-fog"), lat_rad=lat, lon_rad=lon, imu_rate_hz=imu_rate_hz,
                             table_status_rate_hz=100.0, gps_rate_hz=1.0, seed=seed)
@@ -99,17 +121,31 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
     warm.close()
 
     bench = VirtualBench(world_cfg, nav_cfg, **kwargs)
-    timers = _Timers(time.process_time if cpu_breakdown else time.perf_counter)
+    # the main thread's own CPU clock: the log's flusher thread is timed apart
+    timers = _Timers(time.thread_time if cpu_breakdown else time.perf_counter)
     if breakdown:
         _instrument(bench, timers)
+    log_dir = tempfile.TemporaryDirectory(prefix="rsins-virtual-bench-")
+    writer = None
+    if log:
+        writer = RunLogWriter(Path(log_dir.name) / "leg.mcap", metadata={"benchmark": "virtual_bench"})
+        if breakdown:
+            _instrument_log(writer, timers)
+        log_bench(bench, writer)
     scheme = RotationScheme("eight-sequence", math.radians(rate_dps), math.radians(accel_dps2))
     t0, cpu0 = time.perf_counter(), time.process_time()
     bench.run_scheme(scheme, duration_s)
+    if writer is not None:
+        writer.close()  # the summary, the last chunk and the fsync are part of the leg's cost
     wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    log_bytes = (Path(log_dir.name) / "leg.mcap").stat().st_size if writer is not None else 0
+    log_dir.cleanup()
     samples = bench.nav.stats.samples
     c = bench.counters()
     result = {
         "imu_rate_hz": imu_rate_hz,
+        "log": log,
+        "log_mb_per_h": round(log_bytes / 1e6 / (bench.clock.now() / 3600.0), 1) if log else None,
         "simulated_s": round(bench.clock.now(), 3),
         "wall_s": round(wall, 3),
         "imu_samples": samples,
@@ -141,9 +177,12 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
         digest.update(repr(dataclasses.astuple(s)).encode())
     result["solutions_sha256"] = digest.hexdigest()[:16]
     if breakdown:
-        accounted = sum(timers.total.values())
+        totals = dict(timers.total)
+        if cpu_breakdown:
+            totals.update(timers.background)
+        accounted = sum(totals.values())
         total = cpu if cpu_breakdown else wall
-        rows = sorted(timers.total.items(), key=lambda kv: -kv[1])
+        rows = sorted(totals.items(), key=lambda kv: -kv[1])
         rows.append(("other (clock, executor, bench glue)", max(total - accounted, 0.0)))
         result["breakdown_clock"] = "cpu" if cpu_breakdown else "wall"
         result["breakdown"] = {k: {"wall_s": round(v, 3), "share": round(v / total, 4), "calls": timers.calls.get(k, 0),
@@ -165,10 +204,11 @@ def main() -> int:
     ap.add_argument("--no-breakdown", action="store_true", help="skip the per-component timers")
     ap.add_argument("--cpu-breakdown", action="store_true",
                     help="time the breakdown in this process's CPU time instead of wall time (robust on a loaded machine)")
+    ap.add_argument("--no-log", action="store_true", help="without the leg's MCAP log (emulators, drivers, nav only)")
     ap.add_argument("--json", action="store_true")
     opts = ap.parse_args()
     r = run(opts.duration_s, opts.rate_dps, opts.accel_dps2, opts.seed, opts.tick_s, not opts.no_breakdown,
-            opts.cpu_breakdown, opts.imu_rate)
+            opts.cpu_breakdown, opts.imu_rate, not opts.no_log)
     if opts.json:
         print(json.dumps(r, indent=2))
         return 0
@@ -180,6 +220,7 @@ def main() -> int:
     print(f"  {r['imu_samples']:,} IMU samples, {r['table_statuses']:,} table statuses ({r['table_status_hz']} Hz), "
           f"{r['solutions']:,} nav solutions, {r['moves_done']} moves, {r['scheme_events']} scheme events")
     print(f"  IMU counters: {r['imu_counters']}")
+    print("  log: " + (f"{r['log_mb_per_h']} MB per simulated hour (raw CAN on, raw serial off)" if r["log"] else "off"))
     print(f"  heading error after alignment {r['heading_error_deg']} deg, final position error "
           f"{r['final_position_error_m']} m, solutions sha256 {r['solutions_sha256']}")
     if "breakdown" in r:
