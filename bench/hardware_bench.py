@@ -126,7 +126,7 @@ class HardwareBench(DeviceBench):
             table_offset = self._table_offset.observe(host, statuses[-1].time_s)
             if self._imu_offset.offset_s is not None:
                 shift = table_offset - self._imu_offset.offset_s
-                statuses = [replace(s, time_s=s.time_s + shift) for s in statuses]
+                statuses = [s._replace(time_s=s.time_s + shift) for s in statuses]
                 self.nav.on_table(statuses)
                 for callback in self.on_table_statuses:
                     callback(statuses)

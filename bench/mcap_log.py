@@ -77,6 +77,7 @@ from mcap_protobuf.schema import register_schema
 from bench import proto
 from drivers.interfaces import (
     IMU_SAMPLE_DTYPE,
+    CanFrameRun,
     FixQuality,
     GpsFix,
     ImuBlock,
@@ -567,11 +568,11 @@ class RunLogWriter:
         statuses = list(statuses)
         if not statuses:
             return
+        # TableStatus is a NamedTuple: one zip makes the columns
+        time_s, angle_rad, rate_rad_s, mode, in_position, faults, ack_counter = zip(*statuses)
         self.write_table_status_columns(
-            time_s=[s.time_s for s in statuses], angle_rad=[s.angle_rad for s in statuses],
-            rate_rad_s=[s.rate_rad_s for s in statuses], mode=[int(s.mode) for s in statuses],
-            in_position=[bool(s.in_position) for s in statuses], faults=[int(s.faults) for s in statuses],
-            ack_counter=[int(s.ack_counter) for s in statuses])
+            time_s=time_s, angle_rad=angle_rad, rate_rad_s=rate_rad_s, mode=_plain(mode, int),
+            in_position=_plain(in_position, bool), faults=_plain(faults, int), ack_counter=ack_counter)
 
     def write_table_status_columns(self, *, time_s, angle_rad, rate_rad_s, mode=None, in_position=None,
                                    faults=None, ack_counter=None) -> None:
@@ -703,11 +704,13 @@ class RunLogWriter:
 
     def write_can_frame(self, frame, *, time_s: float | None = None, bus: str | None = None,
                         tx: bool | None = None) -> None:
-        """A python-can ``Message`` (or anything with its attributes), buffered into a ~1 s
-        batch of its bus. Log time = ``time_s`` if given (e.g. simulated time) else the
-        frame's bus time stamp."""
+        """A python-can ``Message`` (or anything with its attributes) or a ``CanFrameRun``,
+        buffered into a ~1 s batch of its bus. Log time = ``time_s`` if given (e.g.
+        simulated time) else the frame's bus time stamp."""
         if not self.raw_can:
             return
+        if type(frame) is CanFrameRun:
+            return self._write_can_run(frame, time_s, bus, tx)
         flags = ((CAN_FLAG_EXTENDED_ID if getattr(frame, "is_extended_id", False) else 0)
                  | (CAN_FLAG_REMOTE if getattr(frame, "is_remote_frame", False) else 0)
                  | (CAN_FLAG_ERROR if getattr(frame, "is_error_frame", False) else 0)
@@ -735,6 +738,27 @@ class RunLogWriter:
             add_flags(flags)
             add_length(len(payload))
             add_data(payload)
+            if times[-1] >= times[0] + self.batch_span_s or len(times) >= self.max_batch_rows:
+                self._write_full_batches(pending, force=False)
+
+    def _write_can_run(self, run: CanFrameRun, time_s: float | None, bus: str | None, tx: bool | None) -> None:
+        """The frames of a run: one row each, like ``write_can_frame`` of each frame in turn."""
+        bus_time_s = float(run.timestamp or 0.0)
+        log_time_s = bus_time_s if time_s is None else time_s
+        if not (math.isfinite(float(log_time_s)) and log_time_s >= 0):
+            raise LogTimeError(f"log time must be finite and >= 0 s, got {float(log_time_s)!r}")
+        n = run.count
+        flags = CAN_FLAG_TX if tx else 0
+        with self._lock:
+            self._check_open()
+            bus_name = str(bus or "")
+            pending = (self._can_appenders.get(bus_name) or self._can_row_appenders(bus_name))[0]
+            columns = pending.columns
+            for name, values in (("time_s", [log_time_s] * n), ("bus_time_s", [bus_time_s] * n),
+                                 ("id", [int(run.arbitration_id)] * n), ("flags", [flags] * n),
+                                 ("length_bytes", [run.dlc] * n), ("data", run.payloads())):
+                columns[name].extend(values)
+            times = columns["time_s"]
             if times[-1] >= times[0] + self.batch_span_s or len(times) >= self.max_batch_rows:
                 self._write_full_batches(pending, force=False)
 
@@ -843,22 +867,29 @@ def _columns(defaults: Mapping[str, Any], **columns) -> dict[str, list] | None:
         if len(values) != n:
             raise ValueError(f"{name}: {len(values)} values for {n} rows")
         out[name] = values
-    times = np.asarray(out["time_s"], dtype=np.float64)
-    if not (np.isfinite(times).all() and (times >= 0).all()):
-        bad = times[~(np.isfinite(times) & (times >= 0))][0]
+    # a plain loop: batches are ~100 rows, where numpy's per-call cost is more than the work
+    if not all(0.0 <= t < math.inf for t in out["time_s"]):  # NaN fails both comparisons
+        bad = next(t for t in out["time_s"] if not 0.0 <= t < math.inf)
         raise LogTimeError(f"log time must be finite and >= 0 s, got {float(bad)!r}")
     return out
 
 
+def _plain(values: tuple, kind: type) -> list:
+    """``[kind(v) for v in values]`` for a column that is one value in nearly every batch (a
+    status's mode, faults): converting an enum member costs ~0.2 us, comparing it much less."""
+    first = values[0]
+    if values.count(first) == len(values):
+        return [kind(first)] * len(values)
+    return [kind(v) for v in values]
+
+
 def _change_indices(last_state, modes, in_position, faults) -> Iterator[int]:
     """Rows whose (mode, in_position, faults) differs from the row before (or ``last_state``)."""
-    state = np.column_stack([np.asarray(modes, np.int64), np.asarray(in_position, np.int64),
-                             np.asarray(faults, np.int64)])
-    changed = np.empty(len(state), bool)
-    changed[1:] = (state[1:] != state[:-1]).any(axis=1)
-    changed[0] = last_state is None or tuple(state[0]) != (int(last_state[0]), int(last_state[1]),
-                                                           int(last_state[2]))
-    return iter(np.flatnonzero(changed).tolist())
+    states = list(zip(modes, in_position, faults))  # ints or int enums: compared, never converted
+    previous = None if last_state is None else tuple(map(int, last_state))
+    if states[0] == previous and states.count(previous) == len(states):
+        return iter(())  # the common case: nothing changed in the batch
+    return (k for k, (state, before) in enumerate(zip(states, [previous] + states[:-1])) if state != before)
 
 
 def _json_default(value):

@@ -13,7 +13,7 @@ from __future__ import annotations
 import enum
 import time
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -124,8 +124,10 @@ class TableFault(enum.IntFlag):
     AMPLIFIER = 16
 
 
-@dataclass(frozen=True)
-class TableStatus:
+class TableStatus(NamedTuple):
+    """One status report. A NamedTuple, not a dataclass: about 110 are made per second of table
+    time, and a batch turns into columns with ``zip(*statuses)`` (the log, the nav loop)."""
+
     time_s: float  # table device time
     angle_rad: float  # 0 .. 2*pi
     rate_rad_s: float
@@ -133,6 +135,32 @@ class TableStatus:
     in_position: bool = False
     faults: TableFault = TableFault.NONE
     ack_counter: int = 0  # counter of the last accepted command
+
+
+class CanFrameRun:
+    """Frames of one standard (11-bit) id that follow each other on the bus, as one record.
+
+    What a bus with a bulk receive delivers (``recv_frames``, the lockstep virtual bus
+    here): the frames' payloads end to end in ``data``, ``dlc`` bytes each, so a run of
+    status frames crosses the bus, the driver and the log without a ``can.Message`` per
+    frame. The bytes are the frames' own; a driver decodes every payload as it would
+    decode the frame.
+    """
+
+    __slots__ = ("arbitration_id", "dlc", "data", "timestamp")
+
+    def __init__(self, arbitration_id: int, dlc: int, data: bytes, timestamp: float = 0.0):
+        if not 0 < dlc <= 8 or len(data) % dlc:
+            raise ValueError(f"CanFrameRun: {len(data)} bytes are not whole frames of dlc {dlc}")
+        self.arbitration_id, self.dlc, self.data, self.timestamp = arbitration_id, dlc, data, timestamp
+
+    @property
+    def count(self) -> int:
+        return len(self.data) // self.dlc
+
+    def payloads(self) -> list[bytes]:
+        data, dlc = self.data, self.dlc
+        return [data[i:i + dlc] for i in range(0, len(data), dlc)]
 
 
 class TurntableError(Exception):

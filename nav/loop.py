@@ -105,9 +105,9 @@ class _TableTrack:
         if not statuses:
             return
         m = len(statuses)
-        # rows time, angle, rate; one flat fromiter is the cheapest way from objects to an array
-        new = np.fromiter([s.time_s for s in statuses] + [s.angle_rad for s in statuses]
-                          + [s.rate_rad_s for s in statuses], dtype=float, count=3 * m).reshape(3, m)
+        # rows time, angle, rate (TableStatus is a NamedTuple: zip gives its columns)
+        time_s, angle_rad, rate_rad_s = list(zip(*statuses))[:3]
+        new = np.fromiter(time_s + angle_rad + rate_rad_s, dtype=float, count=3 * m).reshape(3, m)
         if self.keep + m > self._buf.shape[1]:  # a batch larger than the spare room: grow once
             grown = np.empty((3, 2 * (self.keep + m)))
             count = self._end - self._start

@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
-from drivers.interfaces import TableFault, TableMode
+from drivers.interfaces import CanFrameRun, TableFault, TableMode
 from drivers.turntable_920e.driver import (
     REJECT_REASONS,
     STATUS_TIMESTAMP_MODULUS_S,
@@ -125,6 +125,7 @@ class TurntableEmulator:
         max_history_s: float = 600.0,
     ):
         self.bus = bus
+        self._send_run = getattr(bus, "send_run", None)  # a bus with a bulk send takes a status run whole
         self.db = load_dbc()
         self._msg_command = self.db.get_message_by_name("TT_Command")
         self._msg_heartbeat = self.db.get_message_by_name("TT_Heartbeat")
@@ -572,7 +573,8 @@ class TurntableEmulator:
         ``_send_status`` + ``_transmit`` + ``_send_now`` for a run of frames with
         nothing else due in between (the caller checked that no transmit fault
         is armed), with the same arithmetic in the same order, so the bytes are
-        the same; only the per-frame lookups and the signal dict are gone.
+        the same; only the per-frame lookups and the signal dict are gone. On a
+        bus with a bulk send (``send_run``) the run goes out as one ``CanFrameRun``.
         """
         period = self.status_period_s
         k = self._k_status
@@ -584,6 +586,7 @@ class TurntableEmulator:
         frame_id = self._msg_status.frame_id
         send = self.bus.send
         message = can.Message
+        payloads = [] if self._send_run is not None else None
         bisect_right = bisect.bisect_right
         counters = self.counters
         now = self._t
@@ -607,11 +610,20 @@ class TurntableEmulator:
                 angle_deg = 0.0
             rate_dps = max(-838.8608, min(838.8607, rate / _DEG))
             data = encode((angle_deg, rate_dps, (round(now * 1e4) % modulus) * 0.1))
+            if payloads is not None:
+                payloads.append(data)
+                continue
             try:
                 send(message(arbitration_id=frame_id, is_extended_id=False, data=data), timeout=0)
                 counters.tx_frames += 1
             except can.CanError:
                 counters.tx_errors += 1
+        if payloads:
+            try:
+                self._send_run(CanFrameRun(frame_id, len(payloads[0]), b"".join(payloads)), timeout=0)
+                counters.tx_frames += len(payloads)
+            except can.CanError:
+                counters.tx_errors += len(payloads)
         self._k_status = k
         self._t = now
 

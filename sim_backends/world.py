@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
+from drivers.interfaces import CanFrameRun
 from nav.imu_spec import ImuErrors
 from sim_backends.fog_imu_emulator import FogImuEmulator, ImuFaults
 from sim_backends.gps_emulator import GpsEmulator, GpsFaults
@@ -44,6 +45,9 @@ class LockstepCanBus(can.BusABC):
     mutates one (``send_periodic``, which reuses its frames, only runs with
     the wall clock). Filters set on a bus are honoured (python-can's
     ``_matches_filters``). Make a connected pair with ``lockstep_can_pair``.
+
+    Bulk transfer: ``send_run`` puts a ``CanFrameRun`` (frames of one id, back to
+    back) on the bus; ``recv_frames`` hands it over whole, ``recv`` frame by frame.
     """
 
     def __init__(self, channel: str = "lockstep", **kwargs):
@@ -64,29 +68,53 @@ class LockstepCanBus(can.BusABC):
             if peer._open:
                 peer._rx.append(msg)
 
+    def send_run(self, run: CanFrameRun, timeout: float | None = None) -> None:
+        """Send the frames of ``run`` back to back (one record on the bus)."""
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
+        for peer in self._peers:
+            if peer._open:
+                peer._rx.append(run)
+
     def _recv_internal(self, timeout: float | None):
+        return self._next_message(), False
+
+    def _next_message(self) -> can.Message | None:
+        """The next frame as a ``can.Message`` (a received run is split into its frames)."""
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")
         rx = self._rx
-        return (rx.popleft() if rx else None), False
+        if not rx:
+            return None
+        item = rx.popleft()
+        if type(item) is CanFrameRun:
+            messages = [can.Message(arbitration_id=item.arbitration_id, is_extended_id=False, data=data,
+                                    timestamp=item.timestamp) for data in item.payloads()]
+            rx.extendleft(reversed(messages[1:]))
+            return messages[0]
+        return item
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """The next received frame that passes the filters, or None; never blocks (in lockstep
         nothing can arrive while the receiver waits, so ``timeout`` is irrelevant)."""
+        while True:
+            msg = self._next_message()
+            if msg is None or self._filters is None or self._matches_filters(msg):
+                return msg
+
+    def recv_frames(self, timeout: float | None = None) -> can.Message | CanFrameRun | None:
+        """Like ``recv``, but a run sent with ``send_run`` comes as it was sent (a bulk receive)."""
+        if self._filters is not None:
+            return self.recv()
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")
         rx = self._rx
-        if self._filters is None:
-            return rx.popleft() if rx else None
-        while rx:
-            msg = rx.popleft()
-            if self._matches_filters(msg):
-                return msg
-        return None
+        return rx.popleft() if rx else None
 
     @property
     def pending(self) -> int:
-        return len(self._rx)
+        """Frames waiting to be received."""
+        return sum(item.count if type(item) is CanFrameRun else 1 for item in self._rx)
 
     def shutdown(self) -> None:
         if self._open:

@@ -38,6 +38,7 @@ from cantools.database.conversion import IdentityConversion, LinearConversion, N
 
 from drivers.interfaces import (
     AckTimeout,
+    CanFrameRun,
     Clock,
     LimitError,
     MonotonicClock,
@@ -373,7 +374,8 @@ class Turntable920E:
         self.state_timeout_s = state_timeout_s
         self.on_event = on_event
         self.counters = DriverCounters()
-        # every frame received and sent, for logging: callback(msg: can.Message, clock_time_s, sent: bool)
+        # every frame received and sent, for logging: callback(frame, clock_time_s, sent: bool), frame a
+        # can.Message or, from a bus with a bulk receive (recv_frames), a CanFrameRun of received frames
         self.on_frame: list = []
         self.events: deque[TableEvent] = deque(maxlen=1000)
 
@@ -491,9 +493,10 @@ class Turntable920E:
 
     def _pump(self) -> None:
         self._service_heartbeat()
-        recv, callbacks, now = self.bus.recv, self.on_frame, self.clock.now
+        bus = self.bus
+        recv, callbacks, now = getattr(bus, "recv_frames", bus.recv), self.on_frame, self.clock.now
         status_id, status_length = self._status_id, self._codec_status.length
-        decode_status = self._decode_status
+        fast_status = self._decode_status is not None
         counters = self.counters
         for _ in range(10_000):  # bounded drain
             try:
@@ -510,27 +513,43 @@ class Turntable920E:
                 return
             for callback in callbacks:
                 callback(msg, now(), False)
+            if type(msg) is CanFrameRun:  # a bus's bulk receive: frames of one id back to back
+                if msg.arbitration_id == status_id and msg.dlc == status_length and fast_status:
+                    counters.frames += msg.count
+                    self._on_status_payloads(msg.payloads(), now())
+                else:
+                    for data in msg.payloads():
+                        self._handle(can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False,
+                                                 data=data, timestamp=msg.timestamp))
             # TT_Status (100 Hz, ~90 % of the traffic) straight through; anything else via _handle
-            if (msg.arbitration_id == status_id and len(msg.data) == status_length and not (
-                    msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd)
-                    and decode_status is not None):
+            elif (msg.arbitration_id == status_id and len(msg.data) == status_length and fast_status and not (
+                    msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd)):
                 counters.frames += 1
-                try:
-                    angle_deg, rate_dps, timestamp_ms = decode_status(bytes(msg.data))
-                except Exception:  # noqa: BLE001 - a bad frame is counted, never a traceback
-                    counters.decode_errors += 1
-                    continue
-                if not 0.0 <= angle_deg < 360.0:
-                    counters.out_of_range += 1
-                    continue
-                counters.status_frames += 1
-                mode, in_position, ack_counter = self._state_fields
-                status = TableStatus(self._unwrap_status(timestamp_ms / 1000.0, now()), float(angle_deg) * _DEG,
-                                     float(rate_dps) * _DEG, mode, in_position, self.faults, ack_counter)
-                self._status = status
-                self._pending.append(status)
+                self._on_status_payloads((bytes(msg.data),), now())
             else:
                 self._handle(msg)
+
+    def _on_status_payloads(self, payloads, now_s: float) -> None:
+        """TT_Status payloads of the right length, in order: decoded, checked, queued for ``poll``."""
+        counters, decode_status, unwrap = self.counters, self._decode_status, self._unwrap_status
+        mode, in_position, ack_counter = self._state_fields
+        faults, pending = self.faults, self._pending
+        status = None
+        for data in payloads:
+            try:
+                angle_deg, rate_dps, timestamp_ms = decode_status(data)
+            except Exception:  # noqa: BLE001 - a bad frame is counted, never a traceback
+                counters.decode_errors += 1
+                continue
+            if not 0.0 <= angle_deg < 360.0:
+                counters.out_of_range += 1
+                continue
+            counters.status_frames += 1
+            status = TableStatus(unwrap(timestamp_ms / 1000.0, now_s), float(angle_deg) * _DEG,
+                                 float(rate_dps) * _DEG, mode, in_position, faults, ack_counter)
+            pending.append(status)
+        if status is not None:
+            self._status = status
 
     def _handle(self, msg: can.Message) -> None:
         counters = self.counters

@@ -34,6 +34,7 @@ from bench.mcap_log import (
 )
 from drivers.interfaces import (
     IMU_SAMPLE_DTYPE,
+    CanFrameRun,
     FixQuality,
     GpsFix,
     ImuBlock,
@@ -73,8 +74,10 @@ def same_float(a: float, b: float) -> bool:
 
 
 def assert_dataclass_equal(a, b):
+    """Field by field (a dataclass or a NamedTuple), NaN equal to NaN."""
     assert type(a) is type(b)
-    for name, value in vars(a).items():
+    fields = a._asdict() if hasattr(a, "_asdict") else vars(a)
+    for name, value in fields.items():
         other = getattr(b, name)
         if isinstance(value, float):
             assert same_float(value, other), (name, value, other)
@@ -167,6 +170,25 @@ def test_every_channel_round_trips(full_log):
     assert b"".join(c.data for c in imu_bytes) == b"\xfe\x81\xff\x56" + bytes(range(36)) + b"\x00\x01"
     assert {c.port for c in log.serial_chunks()} == {"imu", "gps"}
     assert log.report.complete
+
+
+def test_a_can_frame_run_is_logged_as_its_frames_one_by_one(tmp_path):
+    """A bus's bulk receive (CanFrameRun) gives the same log rows as its frames sent one at a time."""
+    payloads = [bytes([k, 0x10 + k, 0, 0, 0, 0, 0xAA, k ^ 0xFF]) for k in range(7)]
+    frames = [CanMessage(0x181, data, 0.0, channel="turntable") for data in payloads]
+    for name, write in (("runs", lambda log: log.write_can_frame(CanFrameRun(0x181, 8, b"".join(payloads)),
+                                                                 time_s=4.25, bus="turntable", tx=False)),
+                        ("frames", lambda log: [log.write_can_frame(f, time_s=4.25, bus="turntable", tx=False)
+                                                for f in frames])):
+        with RunLogWriter(tmp_path / f"{name}.mcap") as log:
+            write(log)
+            log.write_can_frame(CanFrameRun(0x100, 2, b"\x01\x02\x03\x04"), time_s=4.5, bus="turntable", tx=True)
+    rows = {name: [(f.time_s, f.bus_time_s, f.arbitration_id, f.data, f.flags, f.bus)
+                   for f in RunLogReader(tmp_path / f"{name}.mcap").can_frames()] for name in ("runs", "frames")}
+    assert rows["runs"] == rows["frames"]
+    assert [r[3] for r in rows["runs"]] == payloads + [b"\x01\x02", b"\x03\x04"]
+    tx = [f.is_tx for f in RunLogReader(tmp_path / "runs.mcap").can_frames()]
+    assert tx == [False] * 7 + [True, True]
 
 
 def test_log_time_is_device_time_in_ns_and_publish_time_is_wall_time(full_log):

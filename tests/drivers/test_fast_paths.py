@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import datetime
+import math
 import random
 
 import can
@@ -16,6 +17,7 @@ import pytest
 from pynmeagps import GET, NMEAMessage
 
 from drivers.fog_imu import codec
+from drivers.interfaces import CanFrameRun
 from drivers.turntable_920e.driver import fast_codec, load_dbc
 from sim_backends import gps_emulator as ge
 from sim_backends.world import lockstep_can_pair
@@ -137,6 +139,80 @@ def test_lockstep_can_bus_delivers_in_order_and_honours_filters():
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_lockstep_can_bus_passes_a_run_whole_or_frame_by_frame():
+    a, b = lockstep_can_pair()
+    try:
+        payloads = [bytes([k] * 8) for k in range(5)]
+        run = CanFrameRun(0x181, 8, b"".join(payloads))
+        for _ in range(2):
+            a.send(can.Message(arbitration_id=0x182, data=b"\x09", is_extended_id=False))
+            a.send_run(run)
+        assert b.pending == 12
+        # bulk receive: the run as it was sent, in order with the other frames
+        assert b.recv_frames(timeout=0).arbitration_id == 0x182
+        assert b.recv_frames(timeout=0) is run
+        # python-can's recv: the run's frames one by one, with their own bytes
+        got = [b.recv(timeout=0) for _ in range(6)]
+        assert [(m.arbitration_id, bytes(m.data)) for m in got] == [(0x182, b"\x09")] + [(0x181, p) for p in payloads]
+        assert b.recv(timeout=0) is None and b.pending == 0
+        # a filter applies to every frame of a run (bulk receive falls back to frames)
+        b.set_filters([{"can_id": 0x182, "can_mask": 0x7FF}])
+        a.send_run(run)
+        a.send(can.Message(arbitration_id=0x182, data=b"\x07", is_extended_id=False))
+        assert bytes(b.recv_frames(timeout=0).data) == b"\x07" and b.recv_frames(timeout=0) is None
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_a_can_frame_run_must_hold_whole_frames():
+    with pytest.raises(ValueError, match="whole frames"):
+        CanFrameRun(0x181, 8, bytes(12))
+
+
+def test_turntable_driver_decodes_a_run_as_its_frames_one_by_one():
+    """The same table traffic, delivered in runs (bulk receive) or frame by frame: the same statuses."""
+    from drivers.turntable_920e.driver import Turntable920E
+    from sim_backends.turntable_emulator import TurntableEmulator
+
+    def statuses(bulk: bool):
+        controller, table_bus = lockstep_can_pair()
+        if not bulk:
+            controller.recv_frames = controller.recv  # hide the bulk receive: frames one by one
+        emulator = TurntableEmulator(table_bus, seed=2)
+        t = [0.0]
+
+        class Clock:
+            def now(self):
+                return t[0]
+
+            def sleep(self, seconds):
+                t[0] += seconds
+                emulator.step(t[0])
+
+        driver = Turntable920E(bus=controller, clock=Clock(), heartbeat="poll", poll_interval_s=0.02)
+        emulator.inject_encoder_glitch(0.5, 0.0)  # a fault raised and (after enable) cleared on the way
+        out, runs = [], []
+        driver.on_frame.append(lambda frame, _t, _sent: runs.append(type(frame) is CanFrameRun))
+        try:
+            driver.enable()
+            driver.move_relative(math.radians(90.0), math.radians(20.0), math.radians(5.6))
+            for _ in range(60):
+                Clock().sleep(0.137)
+                out.extend(driver.poll())
+            return out, vars(driver.counters).copy(), any(runs)
+        finally:
+            driver.close()
+            emulator.bus.shutdown()
+
+    bulk, bulk_counters, saw_runs = statuses(True)
+    single, single_counters, saw_runs_single = statuses(False)
+    assert saw_runs and not saw_runs_single
+    assert len(bulk) > 700 and bulk == single
+    assert bulk_counters == single_counters
+    assert any(s.rate_rad_s != 0.0 for s in bulk) and bulk[-1].in_position
 
 
 def _table_frames(force_per_frame_path: bool) -> list[tuple]:
