@@ -44,6 +44,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import can
+import numba as nb
 import numpy as np
 
 from drivers.interfaces import CanFrameRun, TableFault, TableMode
@@ -64,6 +65,73 @@ _INTERLOCK_OPEN, _OVERSPEED, _WATCHDOG, _ENCODER, _AMPLIFIER = (
 _STATE_SIGNALS = ("Mode", "InPosition", "Fault_InterlockOpen", "Fault_Overspeed", "Fault_Watchdog", "Fault_Encoder",
                   "Fault_Amplifier", "HeartbeatAlive", "Moving", "AckCounter", "RejectCounter", "RejectReason",
                   "StateCounter", "TimeStamp_ms")
+
+
+_RUN_COMPLETE, _RUN_BUFFER_FULL, _RUN_UNENCODABLE = 0, 1, 2
+
+
+@nb.njit(cache=True)
+def _status_frames(k, period, until_s, stop_before_s, now, seg_t, seg, res, glitch_until, glitch_offset, modulus,
+                   layout, conversion, out):
+    """TT_Status payloads of a run into ``out`` (n, length) uint8: ``_send_status_run``'s loop.
+
+    The same expressions in the same order as the Python loop (numba's ``round`` and float ``%``
+    are Python's: half to even, sign of the divisor), so the bytes are the same; a test compares
+    them with the per-frame path. ``layout`` rows (start bit, mask, lo, hi) and ``conversion``
+    rows (scale, offset) are the DBC's three linear signals (angle, rate, time stamp). Stops at
+    the run's end, when ``out`` is full, or before a value the signal cannot hold (NaN, out of
+    range: the Python path decides). Returns (frames, k, now, why stopped).
+    """
+    n = 0
+    values = np.empty(3)
+    while True:
+        t = k * period
+        if t > until_s or t >= stop_before_s:
+            return n, k, now, _RUN_COMPLETE
+        if n == out.shape[0]:
+            return n, k, now, _RUN_BUFFER_FULL
+        t_now = t if t > now else now
+        i = np.searchsorted(seg_t, t_now, side="right") - 1
+        if i < 0:
+            i = 0
+        t0, a0, w0, acc = seg[i, 0], seg[i, 1], seg[i, 2], seg[i, 3]
+        tau = t_now - t0
+        angle, rate = a0 + w0 * tau + 0.5 * acc * tau * tau, w0 + acc * tau
+        angle_deg = angle / _DEG
+        if t_now < glitch_until:
+            angle_deg += glitch_offset
+        if not math.isfinite(angle_deg) or not math.isfinite(rate) or not math.isfinite(t_now):
+            return n, k, now, _RUN_UNENCODABLE
+        q = round(angle_deg / res)
+        angle_deg = (q * res) % 360.0
+        if angle_deg > 359.9999:
+            angle_deg = 0.0
+        values[0] = angle_deg
+        values[1] = max(-838.8608, min(838.8607, rate / _DEG))
+        values[2] = (round(t_now * 1e4) % modulus) * 0.1
+        bits = np.int64(0)
+        for j in range(3):
+            raw = round((values[j] - conversion[j, 1]) / conversion[j, 0])
+            if raw < layout[j, 2] or raw > layout[j, 3]:
+                return n, k, now, _RUN_UNENCODABLE
+            bits |= (raw & layout[j, 1]) << layout[j, 0]
+        for b in range(out.shape[1]):
+            out[n, b] = (bits >> (8 * b)) & 0xFF
+        n += 1
+        k += 1
+        now = t_now
+
+
+def _status_layout(codec) -> tuple[np.ndarray, np.ndarray] | None:
+    """``_status_frames``' layout of TT_Status: three linear signals (angle, rate, time stamp) in
+    one little-endian word of at most 8 bytes, else None (the Python loop sends)."""
+    if not codec.fast or codec.length > 8 or codec.signal_names != ("Angle_deg", "Rate_dps", "TimeStamp_ms"):
+        return None
+    if any(kind != 1 for _, _, _, _, _, kind, _, _, _ in codec._enc):
+        return None
+    layout = np.array([(start, mask, lo, hi) for _, start, mask, lo, hi, _, _, _, _ in codec._enc], np.int64)
+    conversion = np.array([(scale, offset) for _, _, _, _, _, _, scale, offset, _ in codec._enc], np.float64)
+    return layout, conversion
 
 
 @dataclass
@@ -141,6 +209,11 @@ class TurntableEmulator:
         # (angle, rate, time stamp) -> frame data
         self._status_encode = status_codec.encode_values if order == [0, 1, 2] else (
             lambda v: status_codec.encode(dict(zip(("Angle_deg", "Rate_dps", "TimeStamp_ms"), v))))
+        # a bulk-send bus gets status runs from the compiled loop (same bytes)
+        self._status_kernel = _status_layout(status_codec) if self._send_run is not None else None
+        self._status_buffer = np.empty((256, status_codec.length), np.uint8)
+        self._seg_version = 0  # bumped whenever the motion pieces change
+        self._seg_arrays: tuple[int, np.ndarray, np.ndarray] | None = None
         self.rng = np.random.default_rng(seed)
         self.counters = EmulatorCounters()
         self.executed: deque[ExecutedCommand] = deque(maxlen=1000)
@@ -499,6 +572,7 @@ class TurntableEmulator:
 
     def _replace_future(self, pieces: list) -> None:
         """Replace the plan from now on by ``pieces`` (the first starts now)."""
+        self._seg_version += 1
         cut = bisect.bisect_left(self._seg_t, self._t)
         del self._seg[cut:], self._seg_t[cut:]
         for p in pieces:
@@ -516,6 +590,7 @@ class TurntableEmulator:
         idx = bisect.bisect_right(self._seg_t, t_keep_s) - 1
         if idx > 0:
             del self._seg[:idx], self._seg_t[:idx]
+            self._seg_version += 1
         self._history_floor_s = self._seg_t[0]  # any t0 from here on still has its piece
 
     def _trip(self, fault: TableFault, mode: TableMode = TableMode.ESTOP) -> None:
@@ -567,6 +642,13 @@ class TurntableEmulator:
         return (self._t >= self._bus_off_until_s and not self.tx_drop_probability
                 and not any(f.drop.values()) and not any(d[1] > 0 for d in f.delay.values()))
 
+    def _segment_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The motion pieces as arrays (rebuilt only after they changed)."""
+        if self._seg_arrays is None or self._seg_arrays[0] != self._seg_version:
+            self._seg_arrays = (self._seg_version, np.array(self._seg_t, np.float64),
+                                np.array(self._seg, np.float64).reshape(-1, 4))
+        return self._seg_arrays[1], self._seg_arrays[2]
+
     def _send_status_run(self, until_s: float, stop_before_s: float) -> None:
         """Every status frame due at or before ``until_s`` and before ``stop_before_s``.
 
@@ -590,7 +672,17 @@ class TurntableEmulator:
         bisect_right = bisect.bisect_right
         counters = self.counters
         now = self._t
-        while True:
+        if self._status_kernel is not None:
+            layout, conversion = self._status_kernel
+            seg_t_array, seg_array = self._segment_arrays()
+            buffer = self._status_buffer
+            stopped = _RUN_BUFFER_FULL
+            while stopped == _RUN_BUFFER_FULL:
+                n, k, now, stopped = _status_frames(k, period, until_s, stop_before_s, now, seg_t_array, seg_array, res,
+                                                    glitch_until, glitch_offset, modulus, layout, conversion, buffer)
+                if n:
+                    payloads.append(buffer[:n].tobytes())  # n payloads end to end
+        while True:  # what the compiled loop left (all of it without one)
             t = k * period
             if t > until_s or t >= stop_before_s:
                 break
@@ -619,11 +711,12 @@ class TurntableEmulator:
             except can.CanError:
                 counters.tx_errors += 1
         if payloads:
+            run = CanFrameRun(frame_id, self._msg_status.length, b"".join(payloads))
             try:
-                self._send_run(CanFrameRun(frame_id, len(payloads[0]), b"".join(payloads)), timeout=0)
-                counters.tx_frames += len(payloads)
+                self._send_run(run, timeout=0)
+                counters.tx_frames += run.count
             except can.CanError:
-                counters.tx_errors += len(payloads)
+                counters.tx_errors += run.count
         self._k_status = k
         self._t = now
 
