@@ -168,9 +168,11 @@ def bench_nav_loop(opts, log):
 
 def bench_virtual_bench(opts, log):
     res = runs_of("virtual_bench.py", ["--json", "--duration-s", "3600", "--no-breakdown"], opts.runs, opts.timeout_s, log)
-    fast = runs_of("virtual_bench.py", ["--json", "--duration-s", "1200", "--no-breakdown", "--imu-rate", "1000"],
-                   opts.runs, opts.timeout_s, log)
-    d, d_fast = _data(res), _data(fast)
+    no_log = runs_of("virtual_bench.py", ["--json", "--duration-s", "3600", "--no-breakdown", "--no-log"], opts.runs,
+                     opts.timeout_s, log)
+    fast = runs_of("virtual_bench.py", ["--json", "--duration-s", "1200", "--no-breakdown", "--imu-rate", "1000",
+                                        "--no-log"], opts.runs, opts.timeout_s, log)
+    d, d_fast, d_no_log = _data(res), _data(fast), _data(no_log)
     sec = "Virtual bench (lockstep: emulators, ptys/virtual CAN, real drivers, nav, scheme executor)"
     rows = [] if not d_fast else [
         Row(sec, f"IMU samples through the drivers at 1000 Hz IMU (20 min simulated, {clock})",
@@ -181,11 +183,17 @@ def bench_virtual_bench(opts, log):
     rows += [] if not d else [
         Row(sec, "IMU samples through the drivers at 200 Hz IMU (1 h simulated)", [x["samples_per_s"] for x in d],
             "samples/s", 100_000, note="at 200 Hz, 100 k samples/s would need a 500× real-time factor"),
-        Row(sec, "real-time factor (wall clock)", [x["real_time_factor"] for x in d], "×", 300, fmt="{:,.0f}"),
-        Row(sec, "real-time factor (CPU time of the process)", [x["real_time_factor_cpu"] for x in d], "×", 300, fmt="{:,.0f}",
-            note="insensitive to other load on the machine"),
+        Row(sec, "real-time factor with the leg's MCAP log (wall clock)", [x["real_time_factor"] for x in d], "×", 300,
+            fmt="{:,.0f}"),
+        Row(sec, "real-time factor with the leg's MCAP log (CPU time of the process)",
+            [x["real_time_factor_cpu"] for x in d], "×", 300, fmt="{:,.0f}",
+            note="all threads (the log's flusher too); less sensitive to other load on the machine"),
     ]
-    return rows, [r["error"] for r in res + fast if "error" in r]
+    rows += [] if not d_no_log else [
+        Row(sec, "real-time factor without the log (CPU time)", [x["real_time_factor_cpu"] for x in d_no_log], "×",
+            None, fmt="{:,.0f}", note="emulators, drivers and nav only: what the log costs is the difference"),
+    ]
+    return rows, [r["error"] for r in res + no_log + fast if "error" in r]
 
 
 def bench_log_size(opts, log):
@@ -325,7 +333,8 @@ def write_markdown(path: Path, rows: list[Row], errors: dict, info: dict, starte
               "- `imu_decode.py --soak-minutes 0`: decode of a 1 M-frame buffer (whole, and in 64 kB chunks); a "
               "writer thread flooding a pty read by `FogImu`.",
               "- `nav_loop.py`: the nav loop over 1 h of 200 Hz blocks prepared in memory.",
-              "- `virtual_bench.py --duration-s 3600 --no-breakdown`: the full lockstep virtual bench.",
+              "- `virtual_bench.py --duration-s 3600 --no-breakdown`: the full lockstep virtual bench with the leg's "
+              "MCAP log wired as `bench run` wires it (`--no-log`: without; the 1000 Hz samples/s run is without).",
               "- `soak.py`: `bench devices emulate` as a separate process (ptys, slcan), the bench in the soak "
               "process; RSS growth from the end of the 20 s warm-up; CPU = process CPU time / wall time.",
               "- `view_report.py`: a synthetic 72 h leg log, then `bench view --save` and `bench report` timed in "
