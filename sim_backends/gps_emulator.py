@@ -452,7 +452,6 @@ def serialize_sentence(talker: str, msg_id: str, **fields) -> bytes:
     if pdict is None or talker not in _TALKERS_OK:
         return NMEAMessage(talker, msg_id, GET, **fields).serialize()
     from pynmeagps import nmeatypes_core as nmt
-    from pynmeagps.nmeahelpers import calc_checksum
 
     val2str, nomval = NMEAMessage.val2str, NMEAMessage.nomval
     payload = []
@@ -468,8 +467,11 @@ def serialize_sentence(talker: str, msg_id: str, **fields) -> bytes:
             val = fields[name] if name in fields else nomval(adef, GET)
         seen[name] = val
         payload.append(val2str(val, adef, False))
-    body = talker + msg_id + "," + ",".join(payload) if payload else talker + msg_id
-    return f"${body}*{calc_checksum(body)}\r\n".encode("utf-8")
+    body = (talker + msg_id + "," + ",".join(payload) if payload else talker + msg_id).encode("utf-8")
+    checksum = 0
+    for byte in body:  # NMEA's XOR of the bytes between $ and * (pynmeagps' calc_checksum, without ord per char)
+        checksum ^= byte
+    return b"$" + body + b"*%02X\r\n" % checksum
 
 
 try:
