@@ -36,11 +36,10 @@ soak: $(STAMP)
 soak-ci: $(STAMP)
 	$(PY) benchmarks/soak.py --minutes 2 --json
 
-# 1e5 cases per fuzz target (several hours on 2 cores); hypothesis' statistics show the cases each target ran.
-# One target: make fuzz-long FUZZ_TARGET=test_nmea_reader_never_raises_and_counts_every_line
+# 1e5 cases per fuzz target, one process each (several hours on 2 cores) -> benchmarks/FUZZ.md.
+# Some targets: make fuzz-long FUZZ_TARGETS=test_nmea_reader_never_raises_and_counts_every_line,...
 fuzz-long: $(STAMP)
-	RSINS_FUZZ_EXAMPLES=100000 RSINS_FUZZ_SEED=$${RSINS_FUZZ_SEED:-20261212} $(PY) -m pytest \
-		tests/reliability/test_fuzz.py$(if $(FUZZ_TARGET),::$(FUZZ_TARGET)) -q -p no:cacheprovider --hypothesis-show-statistics
+	$(PY) benchmarks/fuzz_long.py $(if $(FUZZ_TARGETS),--only $(FUZZ_TARGETS))
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -22,6 +22,8 @@ run (issue 8: >= 1e5 cases per target)::
 
 ``RSINS_FUZZ_EXAMPLES`` sets hypothesis' ``max_examples`` of every fuzz target
 (the MCAP target uses a tenth of it: each case writes and reads a file).
+``benchmarks/fuzz_long.py`` (``make fuzz-long``) runs each target in its own process and
+writes the cases each ran to ``benchmarks/FUZZ.md``.
 ``RSINS_FUZZ_DEADLINE_MS`` (default 2000) is hypothesis' per-case deadline;
 ``RSINS_FUZZ_SEED`` makes a run reproducible.
 
