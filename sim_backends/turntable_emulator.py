@@ -73,9 +73,9 @@ _RUN_COMPLETE, _RUN_BUFFER_FULL, _RUN_UNENCODABLE = 0, 1, 2
 @nb.njit(cache=True)
 def _status_frames(k, period, until_s, stop_before_s, now, seg_t, seg, res, glitch_until, glitch_offset, modulus,
                    layout, conversion, out):
-    """TT_Status payloads of a run into ``out`` (n, length) uint8: ``_send_status_run``'s loop.
+    """TT_Status payloads of a run into ``out`` (n, length) uint8, for ``_send_status_run``.
 
-    The same expressions in the same order as the Python loop (numba's ``round`` and float ``%``
+    ``_send_status`` and its encode, expression for expression (numba's ``round`` and float ``%``
     are Python's: half to even, sign of the divisor), so the bytes are the same; a test compares
     them with the per-frame path. ``layout`` rows (start bit, mask, lo, hi) and ``conversion``
     rows (scale, offset) are the DBC's three linear signals (angle, rate, time stamp). Stops at
@@ -204,13 +204,9 @@ class TurntableEmulator:
                                                             self._msg_state)}
         self._ts_modulus_ticks = round(STATUS_TIMESTAMP_MODULUS_S * 1e4)
         status_codec = self._codecs["TT_Status"]
-        order = [status_codec.signal_names.index(name) for name in ("Angle_deg", "Rate_dps", "TimeStamp_ms")]
         self._state_positional = self._codecs["TT_State"].signal_names == _STATE_SIGNALS
-        # (angle, rate, time stamp) -> frame data
-        self._status_encode = status_codec.encode_values if order == [0, 1, 2] else (
-            lambda v: status_codec.encode(dict(zip(("Angle_deg", "Rate_dps", "TimeStamp_ms"), v))))
-        # a bulk-send bus gets status runs from the compiled loop (same bytes)
-        self._status_kernel = _status_layout(status_codec) if self._send_run is not None else None
+        # status runs come from the compiled loop (same bytes as the per-frame path)
+        self._status_kernel = _status_layout(status_codec)
         self._status_buffer = np.empty((256, status_codec.length), np.uint8)
         self._seg_version = 0  # bumped whenever the motion pieces change
         self._seg_arrays: tuple[int, np.ndarray, np.ndarray] | None = None
@@ -652,73 +648,62 @@ class TurntableEmulator:
     def _send_status_run(self, until_s: float, stop_before_s: float) -> None:
         """Every status frame due at or before ``until_s`` and before ``stop_before_s``.
 
-        ``_send_status`` + ``_transmit`` + ``_send_now`` for a run of frames with
-        nothing else due in between (the caller checked that no transmit fault
-        is armed), with the same arithmetic in the same order, so the bytes are
-        the same; only the per-frame lookups and the signal dict are gone. On a
-        bus with a bulk send (``send_run``) the run goes out as one ``CanFrameRun``.
+        The caller checked that nothing else is due in between and that no
+        transmit fault is armed. The payloads come from the compiled loop
+        (``_status_frames``: ``_send_status``'s arithmetic, so the same bytes);
+        a bus with a bulk send (``send_run``) gets them as one ``CanFrameRun``,
+        any other bus frame by frame. A frame the compiled loop cannot encode,
+        and every frame of a DBC whose TT_Status it does not know, goes the
+        per-frame way (``_send_status``: cantools decides).
         """
         period = self.status_period_s
-        k = self._k_status
-        seg_t, seg = self._seg_t, self._seg
-        res = self.encoder_resolution_deg
-        glitch_until, glitch_offset = self._encoder_glitch_until_s, self._encoder_offset_deg
-        modulus = self._ts_modulus_ticks
-        encode = self._status_encode
-        frame_id = self._msg_status.frame_id
-        send = self.bus.send
-        message = can.Message
-        payloads = [] if self._send_run is not None else None
-        bisect_right = bisect.bisect_right
-        counters = self.counters
-        now = self._t
-        if self._status_kernel is not None:
-            layout, conversion = self._status_kernel
-            seg_t_array, seg_array = self._segment_arrays()
-            buffer = self._status_buffer
-            stopped = _RUN_BUFFER_FULL
-            while stopped == _RUN_BUFFER_FULL:
-                n, k, now, stopped = _status_frames(k, period, until_s, stop_before_s, now, seg_t_array, seg_array, res,
-                                                    glitch_until, glitch_offset, modulus, layout, conversion, buffer)
-                if n:
-                    payloads.append(buffer[:n].tobytes())  # n payloads end to end
-        while True:  # what the compiled loop left (all of it without one)
-            t = k * period
-            if t > until_s or t >= stop_before_s:
+        if self._status_kernel is None:
+            while (t := self._k_status * period) <= until_s and t < stop_before_s:
+                self._t = max(self._t, t)
+                self._k_status += 1
+                self._send_status()
+            return
+        layout, conversion = self._status_kernel
+        seg_t, seg = self._segment_arrays()
+        buffer = self._status_buffer
+        chunks: list[bytes] = []
+        while True:
+            n, self._k_status, self._t, stopped = _status_frames(
+                self._k_status, period, until_s, stop_before_s, self._t, seg_t, seg, self.encoder_resolution_deg,
+                self._encoder_glitch_until_s, self._encoder_offset_deg, self._ts_modulus_ticks, layout, conversion,
+                buffer)
+            if n:
+                chunks.append(buffer[:n].tobytes())  # n payloads end to end
+            if stopped == _RUN_COMPLETE:
                 break
-            k += 1
-            if t > now:
-                now = t
-            i = bisect_right(seg_t, now) - 1
-            t0, a0, w0, acc = seg[i if i > 0 else 0]
-            tau = now - t0
-            angle, rate = a0 + w0 * tau + 0.5 * acc * tau * tau, w0 + acc * tau
-            angle_deg = angle / _DEG
-            if now < glitch_until:
-                angle_deg += glitch_offset
-            q = round(angle_deg / res)
-            angle_deg = (q * res) % 360.0
-            if angle_deg > 359.9999:
-                angle_deg = 0.0
-            rate_dps = max(-838.8608, min(838.8607, rate / _DEG))
-            data = encode((angle_deg, rate_dps, (round(now * 1e4) % modulus) * 0.1))
-            if payloads is not None:
-                payloads.append(data)
-                continue
-            try:
-                send(message(arbitration_id=frame_id, is_extended_id=False, data=data), timeout=0)
-                counters.tx_frames += 1
-            except can.CanError:
-                counters.tx_errors += 1
-        if payloads:
-            run = CanFrameRun(frame_id, self._msg_status.length, b"".join(payloads))
+            if stopped == _RUN_UNENCODABLE:
+                self._emit_status_payloads(chunks)  # the frames before it go first
+                chunks = []
+                self._t = max(self._t, self._k_status * period)
+                self._k_status += 1
+                self._send_status()
+        self._emit_status_payloads(chunks)
+
+    def _emit_status_payloads(self, chunks: list[bytes]) -> None:
+        if not chunks:
+            return
+        data, frame_id, length = b"".join(chunks), self._msg_status.frame_id, self._msg_status.length
+        counters = self.counters
+        if self._send_run is not None:
+            run = CanFrameRun(frame_id, length, data)
             try:
                 self._send_run(run, timeout=0)
                 counters.tx_frames += run.count
             except can.CanError:
                 counters.tx_errors += run.count
-        self._k_status = k
-        self._t = now
+            return
+        send, message = self.bus.send, can.Message
+        for i in range(0, len(data), length):
+            try:
+                send(message(arbitration_id=frame_id, is_extended_id=False, data=data[i:i + length]), timeout=0)
+                counters.tx_frames += 1
+            except can.CanError:
+                counters.tx_errors += 1
 
     def _send_state(self) -> None:
         _, rate = self.angle_rate()
