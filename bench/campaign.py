@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bench.units import UnitError, parse_duration_s
-from nav.imu_spec import ImuErrors, SpecError
+from nav.imu_spec import ImuErrors, SpecError, toml_key
 from sim_backends.imu_errors import load_imu_spec
 from sim_backends.motion import SCHEMES
 from sim_backends.simulation import IMU_RATE_MAX_HZ, IMU_RATE_MIN_HZ, TABLE_RATE_MAX_DPS, TABLE_RATE_MIN_DPS
@@ -75,7 +75,8 @@ def _check_keys(table, allowed: set, where: str) -> None:
         raise CampaignError(f"{where}: expected a table")
     for key in table:
         if key not in allowed:
-            raise CampaignError(f"{where + '.' if where else ''}{key}: unknown field; known: {', '.join(sorted(allowed))}")
+            raise CampaignError(f"{where + '.' if where else ''}{toml_key(key)}: unknown field; "
+                                f"known: {', '.join(sorted(allowed))}")
 
 
 def _number(table: dict, key: str, where: str, default=None, minimum=None, maximum=None, positive=False) -> float:

@@ -39,6 +39,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from nav.imu_spec import toml_key
+
 IMU_RATE_RANGE_HZ = (100.0, 1000.0)
 GPS_BAUD_RATES = (9600, 19200, 38400, 57600, 115200)
 _LIMIT_KEYS = ("table_min_rate_dps", "table_max_rate_dps", "imu_max_rate_dps", "max_accel_dps2", "min_accel_dps2")
@@ -114,7 +116,7 @@ def _table(value: Any, where: str) -> Mapping[str, Any]:
 def _reject_unknown(table: Mapping[str, Any], known: tuple[str, ...], where: str) -> None:
     for key in table:
         if key not in known:
-            raise DeviceConfigError(f"{where}.{key}: unknown key (known: {', '.join(known)})")
+            raise DeviceConfigError(f"{where}.{toml_key(key)}: unknown key (known: {', '.join(known)})")
 
 
 def _string(table: Mapping[str, Any], key: str, where: str, required: bool = False) -> str | None:

@@ -29,7 +29,9 @@ so they bias the ship attitude derived from it, not the sensor-frame solution.
 """
 from __future__ import annotations
 
+import json
 import math
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -181,13 +183,24 @@ class ImuErrors:
         return replace(self, **changes)
 
 
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def toml_key(key) -> str:
+    """A key as TOML writes it, for the field path of a message: bare (``0name``, ``rate_dps``)
+    when TOML allows it, else a quoted string (``"a b"``), so an unknown key holding a dot, a
+    colon or a space cannot be mistaken for a path. The campaign and device loaders use it too."""
+    key = str(key)
+    return key if _BARE_KEY.fullmatch(key) else json.dumps(key, ensure_ascii=False)
+
+
 def imu_errors_from_dict(doc: dict, name: str = "custom") -> ImuErrors:
     """Validate a parsed spec document (TOML tables) and convert it to SI."""
     if not isinstance(doc, dict):
         raise SpecError("spec: expected a table")
     for key in doc:
         if key not in TOP_FIELDS:
-            raise SpecError(f"{key}: unknown field; expected [gyro], [accel], [mounting] and [table] tables")
+            raise SpecError(f"{toml_key(key)}: unknown field; expected [gyro], [accel], [mounting] and [table] tables")
     out: dict = {"name": str(doc.get("name", name)), "description": str(doc.get("description", ""))}
     for section, allowed in (("gyro", GYRO_FIELDS), ("accel", ACCEL_FIELDS), ("mounting", MOUNTING_FIELDS),
                              ("table", TABLE_FIELDS)):
@@ -198,7 +211,7 @@ def imu_errors_from_dict(doc: dict, name: str = "custom") -> ImuErrors:
             if key not in allowed:
                 hint = _UNIT_HINTS.get(key)
                 why = f"; did you mean {hint}?" if hint else f"; known fields: {', '.join(sorted(allowed))}"
-                raise SpecError(f"{section}.{key}: unknown field{why}")
+                raise SpecError(f"{section}.{toml_key(key)}: unknown field{why}")
     g = doc.get("gyro", {})
     a = doc.get("accel", {})
     if "bias_dph" in g:

@@ -120,8 +120,10 @@ def no_hang(seconds: float = CASE_TIMEOUT_S):
 
 
 # Field path at the start of a loader message: "legs[0].rate_dps: ...", "gyro.bias_dph: ...",
-# "campaign: ..." (file-level), "spec: ..." (the document itself).
-FIELD_PATH = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?(\.[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?)*: \S")
+# "campaign: ..." (file-level), "spec: ..." (the document itself). An unknown key is written as
+# TOML writes it: bare ("0name") or quoted ('"a b"').
+_PATH_SEGMENT = r'(?:[A-Za-z0-9_-]+|"(?:[^"\\]|\\.)*")(?:\[\d+\])?'
+FIELD_PATH = re.compile(rf"^{_PATH_SEGMENT}(?:\.{_PATH_SEGMENT})*: \S")
 
 
 
@@ -1009,6 +1011,22 @@ def test_nmea_implausible_dates_do_not_move_fix_time_by_millennia():
         gps.feed(_zda(t, year), float(i))
         times += [f.time_s for f in gps.feed(_gga(t), float(i))]
     assert times and all(abs(b - a) < 2 * 86400 for a, b in zip(times, times[1:])), times
+
+
+@pytest.mark.parametrize("key, path", [("0name", "0name"), ("a b: c", '"a b: c"'), ("legs.x", '"legs.x"'),
+                                       ('q"uote', '"q\\"uote"')])
+def test_an_unknown_key_is_named_as_toml_writes_it(key, path):
+    """Found at 1e5 cases: a key TOML allows but our path pattern did not ("0name", a quoted key
+    with a colon) must still be named unambiguously: bare when TOML allows it, else quoted."""
+    doc = copy.deepcopy(BASE_CAMPAIGN)
+    doc[key] = 1
+    with pytest.raises(CampaignError) as exc:
+        campaign_from_dict(doc)
+    assert str(exc.value).startswith(f"{path}: unknown field"), str(exc.value)
+    assert FIELD_PATH.match(str(exc.value))
+    with pytest.raises(SpecError) as exc:
+        imu_errors_from_dict({"gyro": {key: 1.0}})
+    assert str(exc.value).startswith(f"gyro.{path}: unknown field"), str(exc.value)
 
 
 def test_campaign_huge_integer_is_a_campaign_error():
