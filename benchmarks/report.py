@@ -182,7 +182,8 @@ def bench_virtual_bench(opts, log):
     ]
     rows += [] if not d else [
         Row(sec, "IMU samples through the drivers at 200 Hz IMU (1 h simulated)", [x["samples_per_s"] for x in d],
-            "samples/s", 100_000, note="at 200 Hz, 100 k samples/s would need a 500× real-time factor"),
+            "samples/s", None, note="no goal at 200 Hz: samples/s = 200 × the real-time factor, so 100 k would "
+            "need 500×; the 100 k goal is shown at 1000 Hz above"),
         Row(sec, "real-time factor with the leg's MCAP log (wall clock)", [x["real_time_factor"] for x in d], "×", 300,
             fmt="{:,.0f}"),
         Row(sec, "real-time factor with the leg's MCAP log (CPU time of the process)",
