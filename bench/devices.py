@@ -487,6 +487,7 @@ def cmd_emulate(args) -> int:
     from sim_backends.imu_errors import load_imu_spec
     from sim_backends.pty_link import open_pty
     from sim_backends.slcan_server import SlcanPtyBus
+    from sim_backends.turntable_emulator import warm_up_status_kernel
     from sim_backends.world import VirtualWorld, WorldConfig
 
     imu_spec = load_imu_spec(args.imu)
@@ -505,6 +506,7 @@ def cmd_emulate(args) -> int:
     can_bus = world = rt_session = None
     imu_link_now: list = []  # the IMU's current pty (a port outage replaces it)
     try:
+        warm_up_status_kernel()  # before the links exist: a host that opens one finds a responsive table
         can_bus = SlcanPtyBus(open_pty(str(links["turntable"])))
         world = VirtualWorld(
             WorldConfig(imu=imu_spec, imu_rate_hz=imu_rate_hz, seed=args.seed, gps_rate_hz=args.gps_rate,

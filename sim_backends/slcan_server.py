@@ -38,7 +38,7 @@ from typing import Any
 import can
 
 from sim_backends.pty_link import PtyLink, open_pty
-from sim_backends.turntable_emulator import TurntableEmulator
+from sim_backends.turntable_emulator import TurntableEmulator, warm_up_status_kernel
 
 _OK = b"\r"
 _BELL = b"\a"
@@ -208,6 +208,7 @@ class SlcanServer:
     """A turntable emulator behind an slcan adapter on a pty, run in a thread."""
 
     def __init__(self, link_path: str | None = None, **emulator_kwargs: Any):
+        warm_up_status_kernel()  # before the link exists: a host that opens it finds a responsive table
         self.link = open_pty(link_path)
         self.bus = SlcanPtyBus(self.link)
         self.emulator = TurntableEmulator(self.bus, **emulator_kwargs)

@@ -122,6 +122,15 @@ def _status_frames(k, period, until_s, stop_before_s, now, seg_t, seg, res, glit
         now = t_now
 
 
+def warm_up_status_kernel() -> None:
+    """Compile ``_status_frames`` (or load it from numba's cache) now. Its first call in a process
+    takes from a fraction of a second (cache) to seconds (compile): a real-time emulator must not
+    spend that while a host waits for its frames and heartbeat acknowledgements, so a server calls
+    this before it publishes a link. Argument types are those ``_send_status_run`` passes."""
+    _status_frames(0, 0.01, -1.0, 0.0, 0.0, np.zeros(1), np.zeros((1, 4)), 0.001, -math.inf, 0.0, 1,
+                   np.zeros((3, 4), np.int64), np.ones((3, 2)), np.zeros((1, 8), np.uint8))
+
+
 def _status_layout(codec) -> tuple[np.ndarray, np.ndarray] | None:
     """``_status_frames``' layout of TT_Status: three linear signals (angle, rate, time stamp) in
     one little-endian word of at most 8 bytes, else None (the Python loop sends)."""
@@ -207,6 +216,8 @@ class TurntableEmulator:
         self._state_positional = self._codecs["TT_State"].signal_names == _STATE_SIGNALS
         # status runs come from the compiled loop (same bytes as the per-frame path)
         self._status_kernel = _status_layout(status_codec)
+        if self._status_kernel is not None:
+            warm_up_status_kernel()  # a few microseconds once compiled; servers call it before their link exists
         self._status_buffer = np.empty((256, status_codec.length), np.uint8)
         self._seg_version = 0  # bumped whenever the motion pieces change
         self._seg_arrays: tuple[int, np.ndarray, np.ndarray] | None = None
@@ -668,10 +679,11 @@ class TurntableEmulator:
         buffer = self._status_buffer
         chunks: list[bytes] = []
         while True:
+            # scalars cast to the types warm_up_status_kernel compiled for (a config's int would be a new compile)
             n, self._k_status, self._t, stopped = _status_frames(
-                self._k_status, period, until_s, stop_before_s, self._t, seg_t, seg, self.encoder_resolution_deg,
-                self._encoder_glitch_until_s, self._encoder_offset_deg, self._ts_modulus_ticks, layout, conversion,
-                buffer)
+                int(self._k_status), float(period), float(until_s), float(stop_before_s), float(self._t), seg_t, seg,
+                float(self.encoder_resolution_deg), float(self._encoder_glitch_until_s),
+                float(self._encoder_offset_deg), int(self._ts_modulus_ticks), layout, conversion, buffer)
             if n:
                 chunks.append(buffer[:n].tobytes())  # n payloads end to end
             if stopped == _RUN_COMPLETE:

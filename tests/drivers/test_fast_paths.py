@@ -256,6 +256,25 @@ def test_table_status_runs_send_the_frames_of_the_per_frame_path():
     assert fast == reference
 
 
+def test_the_status_loop_warm_up_compiles_what_the_emulator_then_calls():
+    """Servers warm the compiled status loop before they publish a link: compiling it (or loading
+    it from numba's cache) in the middle of the heartbeat exchange tripped the table's watchdog.
+    That helps only if the emulator's own calls use the signature the warm-up compiled, whatever
+    types a configuration gives (ints here)."""
+    from sim_backends import turntable_emulator
+
+    turntable_emulator.warm_up_status_kernel()
+    compiled = set(turntable_emulator._status_frames.signatures)
+    controller, table_bus = lockstep_can_pair()
+    table = turntable_emulator.TurntableEmulator(table_bus, seed=1, encoder_resolution_deg=1, status_rate_hz=100)
+    for k in range(1, 40):
+        table.step(k * 0.05)
+    assert table.counters.tx_frames > 150
+    assert set(turntable_emulator._status_frames.signatures) == compiled
+    controller.shutdown()
+    table_bus.shutdown()
+
+
 def _imu_stream(seed: int) -> list[bytes]:
     """Frames with lost runs, stalls, a device-time wrap, odd status bits and corrupted bytes, in random chunks."""
     rng = np.random.default_rng(seed)
