@@ -309,15 +309,24 @@ def encode_frames(
     if dv.shape[0] != n:
         raise ValueError(f"dv_mps has {dv.shape[0]} samples, dtheta_rad has {n}")
     if _HAVE_KERNELS and n:
-        # scalars broadcast as zero-stride views: no copies
-        sequence_, time_us_, status_ = (np.broadcast_to(np.asarray(v, np.int64), n)
-                                        for v in (sequence, device_time_us, status))
-        out, ok = _encode_kernel(dtheta, dv, sequence_, time_us_, status_,
-                                 np.broadcast_to(np.asarray(temperature_c, np.float64), n),
+        # Every argument a fresh C-contiguous writable array: one compiled signature whatever the caller
+        # passed (scalar or array, a read-only or strided view). A second signature compiled on first
+        # use — seconds on a fresh clone — stalled a real-time emulator mid-stream.
+        out, ok = _encode_kernel(_kernel_array(dtheta, np.float64), _kernel_array(dv, np.float64),
+                                 _kernel_array(sequence, np.int64, n), _kernel_array(device_time_us, np.int64, n),
+                                 _kernel_array(status, np.int64, n), _kernel_array(temperature_c, np.float64, n),
                                  _CRC_TABLE_I64, _CRC_AFTER_HEADER_I64)
         if ok:  # else a NaN temperature: the numpy path below decides
             return out.tobytes()
     return _encode_frames_numpy(dtheta, dv, n, sequence, device_time_us, status, temperature_c)
+
+
+def _kernel_array(value, dtype, n: int | None = None) -> np.ndarray:
+    """``value`` (broadcast to ``n`` rows if given) as a new C-contiguous writable ``dtype`` array."""
+    value = np.asarray(value, dtype)
+    out = np.empty(value.shape if n is None else n, dtype)
+    out[...] = value
+    return out
 
 
 def _encode_frames_numpy(dtheta, dv, n, sequence, device_time_us, status, temperature_c) -> bytes:

@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from bench.cli import main
+from drivers.fog_imu.codec import warm_up as warm_up_imu_kernels
 from drivers.fog_imu.driver import FogImu
 from drivers.gps_nmea.driver import NmeaGps
 from drivers.interfaces import FixQuality
@@ -118,6 +119,9 @@ baud = 115200
 
 @pytest.fixture(scope="module")
 def emulator(tmp_path_factory):
+    # the decoder's kernels compile (seconds on a fresh clone) before the emulator streams, as `bench run
+    # --hardware` compiles before it opens the ports: else the IMU port opens on seconds of backlog
+    warm_up_imu_kernels()
     emu = Emulator(tmp_path_factory.mktemp("links"))
     try:
         emu.wait_ready()

@@ -275,6 +275,22 @@ def test_the_status_loop_warm_up_compiles_what_the_emulator_then_calls():
     table_bus.shutdown()
 
 
+def test_the_imu_encoder_compiles_one_signature_whatever_it_is_given():
+    """Scalars, arrays, read-only and strided views all reach the kernel as one array type: a
+    second signature compiled mid-stream (seconds on a fresh clone) froze a real-time emulator
+    long enough for the table's watchdog to trip."""
+    codec.warm_up()
+    compiled = set(codec._encode_kernel.signatures)
+    n = 8
+    readonly = np.zeros((n, 3))
+    readonly.flags.writeable = False
+    frames = [codec.encode_frames(np.zeros((n, 3)), np.ones((n, 3)), np.arange(n), 1000 * np.arange(n)),
+              codec.encode_frames(readonly, np.ones((2 * n, 3))[::2], np.arange(n, dtype=np.int32), 5,
+                                  status=np.full(n, 0x77), temperature_c=np.linspace(20, 30, n))]
+    assert all(len(f) == n * codec.FRAME_SIZE for f in frames)
+    assert set(codec._encode_kernel.signatures) == compiled
+
+
 def _imu_stream(seed: int) -> list[bytes]:
     """Frames with lost runs, stalls, a device-time wrap, odd status bits and corrupted bytes, in random chunks."""
     rng = np.random.default_rng(seed)
