@@ -65,12 +65,12 @@ def run_target(name: str, examples: int, seed: str, out_dir: Path, timeout_s: fl
     return text
 
 
-def write_table(rows: list[tuple[str, dict]], path: Path, examples: int, seed: str) -> None:
+def write_table(rows: list[tuple[str, dict]], path: Path, examples: int, seed: str, note: str = "") -> None:
     lines = ["# Fuzz targets at benchmark length", "",
              f"Written by `benchmarks/fuzz_long.py` on {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC; "
              f"{examples:,} cases asked per target, seed {seed}; one pytest process per target. Cases as "
              "hypothesis counts them: *invalid* are draws a strategy rejected (an `assume` or filter), not "
-             "inputs the code refused.", "",
+             "inputs the code refused." + (f" {note}" if note else ""), "",
              "| target | passing | failing | invalid | wall s | outcome | why hypothesis stopped |",
              "|---|---|---|---|---|---|---|"]
     for name, r in rows:
@@ -91,6 +91,7 @@ def main() -> int:
     ap.add_argument("--parse", type=Path, help="do not run: build the table from the outputs in this directory")
     ap.add_argument("--timeout-s", type=float, default=4 * 3600.0, help="per target")
     ap.add_argument("-o", "--output", type=Path, default=REPO / "benchmarks" / "FUZZ.md")
+    ap.add_argument("--note", default="", help="a sentence for the table's header (how the run was made)")
     opts = ap.parse_args()
     names = opts.only.split(",") if opts.only else fuzz_targets()
     rows = []
@@ -107,7 +108,7 @@ def main() -> int:
             rows.append((name, r))
             print(f"{name}: {r['passing']} passing, {r['failing']} failing, {r['result']} "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
-    write_table(rows, opts.output, opts.examples, opts.seed)
+    write_table(rows, opts.output, opts.examples, opts.seed, opts.note)
     print(f"wrote {opts.output}")
     return 0 if all(r["failing"] == 0 for _, r in rows) else 1
 
