@@ -216,8 +216,6 @@ class TurntableEmulator:
         self._state_positional = self._codecs["TT_State"].signal_names == _STATE_SIGNALS
         # status runs come from the compiled loop (same bytes as the per-frame path)
         self._status_kernel = _status_layout(status_codec)
-        if self._status_kernel is not None:
-            warm_up_status_kernel()  # a few microseconds once compiled; servers call it before their link exists
         self._status_buffer = np.empty((256, status_codec.length), np.uint8)
         self._seg_version = 0  # bumped whenever the motion pieces change
         self._seg_arrays: tuple[int, np.ndarray, np.ndarray] | None = None
