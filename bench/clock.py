@@ -1,5 +1,8 @@
 """Clocks: wall time for hardware, lockstep simulated time for the virtual bench.
 
+Each declares ``realtime`` (``drivers.interfaces.Clock``): drivers pick what depends
+on the kind of time (the turntable's heartbeat: ``send_periodic`` or polled) from it.
+
 The lockstep clock is the SITL pattern (PX4, ArduPilot): ``sleep(s)`` advances
 the simulated world tick by tick and, after each tick, runs the bench's
 service callbacks (drain the drivers, feed the navigation), so code written
@@ -9,6 +12,7 @@ dwell — runs unchanged and as fast as the CPU allows.
 from __future__ import annotations
 
 import math
+import time
 from typing import Callable
 
 from drivers.interfaces import MonotonicClock
@@ -16,7 +20,32 @@ from drivers.interfaces import MonotonicClock
 WallClock = MonotonicClock
 
 
+class RealTimeClock:
+    """Wall clock whose sleep keeps servicing the devices (the hardware bench's clock)."""
+
+    realtime = True
+
+    def __init__(self, service_period_s: float = 0.001):
+        self.service_period_s = service_period_s
+        self.on_tick: list[Callable[[float], None]] = []
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def sleep(self, seconds: float) -> None:
+        deadline = time.monotonic() + max(0.0, seconds)
+        while True:
+            for callback in self.on_tick:
+                callback(time.monotonic())
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            time.sleep(min(self.service_period_s, remaining))
+
+
 class LockstepClock:
+    realtime = False  # simulated time: only sleep() moves it
+
     def __init__(self, step_world: Callable[[float], None], tick_s: float = 0.1):
         if not tick_s > 0:
             raise ValueError("tick_s: must be > 0")

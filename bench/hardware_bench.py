@@ -1,47 +1,31 @@
 """The bench in real time: real (or real-time emulated) devices, the same drivers and nav loop.
 
 One thread does everything, like the lockstep bench: the controller's waits
-go through ``RealTimeClock.sleep``, which services the drivers every
+go through ``RealTimeClock.sleep`` (``bench.clock``), which services the drivers every
 ``service_period_s`` (1 ms) — drain the table status, the IMU port and the GPS
 port into the nav loop — and sleeps in between. Whatever arrived since the
 last service is processed as one block, so when the loop falls behind it
 processes larger blocks; nothing is queued without bound and nothing is
-dropped. Latency and block sizes are measured and exposed.
+dropped. Latency and block sizes are measured and exposed. Table statuses that come
+before the first IMU block (no time offset to map them with yet) are held, bounded, until it does.
 """
 from __future__ import annotations
 
+import logging
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field, replace
-from typing import Callable
 
 import numpy as np
 
 from bench import realtime
-from bench.device_bench import DeviceBench
-from drivers.interfaces import GnssReceiver, InertialSensor, Turntable
+from bench.clock import RealTimeClock  # lived here: callers import it from here as before
+from bench.device_bench import BenchCounters, DeviceBench
+from drivers.interfaces import GnssReceiver, InertialSensor, TableStatus, Turntable
 from nav.loop import NavLoop
 
-
-class RealTimeClock:
-    """Wall clock whose sleep keeps servicing the devices."""
-
-    def __init__(self, service_period_s: float = 0.001):
-        self.service_period_s = service_period_s
-        self.on_tick: list[Callable[[float], None]] = []
-
-    def now(self) -> float:
-        return time.monotonic()
-
-    def sleep(self, seconds: float) -> None:
-        deadline = time.monotonic() + max(0.0, seconds)
-        while True:
-            for callback in self.on_tick:
-                callback(time.monotonic())
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return
-            time.sleep(min(self.service_period_s, remaining))
+_log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -99,6 +83,12 @@ class HardwareBench(DeviceBench):
     angle on IMU time as it does on the virtual bench (where all share the simulated time).
     """
 
+    # table statuses that arrive before the first IMU block (no IMU offset yet to map them with)
+    # are held, up to this much table time, and delivered when it comes; older ones are dropped
+    # and counted (``early_statuses_dropped``). The count cap bounds memory whatever the stamps.
+    EARLY_STATUS_WINDOW_S = 5.0
+    EARLY_STATUS_MAX = 5_000  # 5 s at 1 kHz; the table sends ~110 Hz
+
     def __init__(self, table: Turntable, imu: InertialSensor, gps: GnssReceiver, nav: NavLoop,
                  clock: RealTimeClock, realtime_session: realtime.RealtimeSession | None = None):
         self.table, self.imu, self.gps, self.nav, self.clock = table, imu, gps, nav, clock
@@ -110,8 +100,29 @@ class HardwareBench(DeviceBench):
         self._init_hooks()
         self._imu_offset = DeviceTimeOffset()
         self._table_offset = DeviceTimeOffset()
+        self._early_statuses: deque[TableStatus] = deque()  # table device time, before the IMU offset
+        self.early_statuses_dropped = 0
         self._previous_read = time.monotonic()
         clock.on_tick.append(self.service)
+
+    def counters(self) -> BenchCounters:
+        counters = super().counters()
+        counters.table["early_statuses_dropped"] = self.early_statuses_dropped
+        return counters
+
+    def _hold_early(self, statuses: list[TableStatus]) -> None:
+        early = self._early_statuses
+        early.extend(statuses)
+        dropped = 0
+        newest_s = early[-1].time_s
+        while len(early) > self.EARLY_STATUS_MAX or newest_s - early[0].time_s > self.EARLY_STATUS_WINDOW_S:
+            early.popleft()
+            dropped += 1
+        if dropped:
+            if not self.early_statuses_dropped:
+                _log.warning("no IMU data yet: table statuses older than %g s are dropped (not logged) "
+                             "until it comes", self.EARLY_STATUS_WINDOW_S)
+            self.early_statuses_dropped += dropped
 
     def service(self, now: float) -> None:
         statuses = self.table.poll()
@@ -123,13 +134,25 @@ class HardwareBench(DeviceBench):
             self._imu_offset.observe(time.monotonic(), float(block.device_time_s[-1]))
         if statuses:
             host = time.monotonic()
-            table_offset = self._table_offset.observe(host, statuses[-1].time_s)
-            if self._imu_offset.offset_s is not None:
-                shift = table_offset - self._imu_offset.offset_s
-                statuses = [s._replace(time_s=s.time_s + shift) for s in statuses]
-                self.nav.on_table(statuses)
-                for callback in self.on_table_statuses:
-                    callback(statuses)
+            self._table_offset.observe(host, statuses[-1].time_s)
+            if self._imu_offset.offset_s is None:
+                self._hold_early(statuses)
+                statuses = []
+        if self._imu_offset.offset_s is not None and (statuses or self._early_statuses):
+            if self._early_statuses:
+                # the held ones first, in order, with this batch's shift: the table offset estimate
+                # now is the least-delayed of all arrivals so far, theirs included, so it is at least
+                # as good as the one at their arrival, and one shift keeps the time line continuous
+                statuses = [*self._early_statuses, *statuses]
+                self._early_statuses.clear()
+                if self.early_statuses_dropped:
+                    _log.warning("%d table statuses before the first IMU block were dropped (beyond %g s)",
+                                 self.early_statuses_dropped, self.EARLY_STATUS_WINDOW_S)
+            shift = self._table_offset.offset_s - self._imu_offset.offset_s
+            statuses = [s._replace(time_s=s.time_s + shift) for s in statuses]
+            self.nav.on_table(statuses)
+            for callback in self.on_table_statuses:
+                callback(statuses)
         if len(block):
             self.nav.on_imu(block)
             self.latency.add(time.monotonic() - self._previous_read, len(block))

@@ -26,7 +26,14 @@ class Clock(Protocol):
     Hardware mode uses the wall clock. The virtual bench uses a lockstep clock
     whose ``sleep`` advances the simulated world (emulators produce that tick's
     frames), so a driver waiting for an acknowledgement works unchanged.
+
+    ``realtime`` says which: True for wall time (a background thread may keep time
+    for the caller, e.g. python-can's ``send_periodic``), False for simulated time
+    (only the caller's ``sleep`` moves time, so anything periodic must be driven
+    from the caller's own calls). Drivers choose by it, never by the clock's type.
     """
+
+    realtime: bool
 
     def now(self) -> float: ...
 
@@ -35,6 +42,8 @@ class Clock(Protocol):
 
 class MonotonicClock:
     """Wall clock (real time); the default for hardware."""
+
+    realtime = True
 
     def now(self) -> float:
         return time.monotonic()

@@ -11,13 +11,15 @@ the bus without blocking (``recv(timeout=0)``). In the lockstep virtual bench
 ``clock.sleep`` advances the simulated world, so waiting for an
 acknowledgement works unchanged.
 
-Heartbeat (TT_Heartbeat, 10 Hz, rolling counter): with the wall clock
-(``MonotonicClock``) it is ``bus.send_periodic`` over a sequence of 256 frames
-(counter 0..255; the kernel's broadcast manager sends it on socketcan). With
-any other clock (lockstep simulated time) a wall-clock thread would be wrong,
-so the driver sends the heartbeat from ``poll()`` (and from its own waits)
-whenever one is due on the clock: the caller must call ``poll()`` at least a
-few times a second or the table's 0.5 s watchdog trips.
+Heartbeat (TT_Heartbeat, 10 Hz, rolling counter): with a real-time clock
+(``clock.realtime`` True: ``MonotonicClock``, the hardware bench's clock) it is
+``bus.send_periodic`` over a sequence of 256 frames (counter 0..255; the
+kernel's broadcast manager sends it on socketcan). With simulated time
+(``clock.realtime`` False, or a clock that does not say) a wall-clock thread
+would be wrong, so the driver sends the heartbeat from ``poll()`` (and from its
+own waits) whenever one is due on the clock: the caller must call ``poll()`` at
+least a few times a second or the table's 0.5 s watchdog trips. An explicit
+``heartbeat=`` overrides the choice.
 
 Commands each wait for their acknowledgement (TT_State.AckCounter equal to the
 command's counter). A lost command or acknowledgement is retried with the SAME
@@ -415,7 +417,10 @@ class Turntable920E:
         self._state_serial = 0  # TT_State frames decoded so far
         self.faults = TableFault.NONE
         self._next_counter: int | None = None
-        lockstep = not isinstance(self.clock, MonotonicClock)
+        # the clock says what kind of time it keeps; one that does not say is taken as simulated
+        # (a polled heartbeat is right on either kind as long as the caller polls; a wall-clock
+        # thread is wrong on simulated time)
+        lockstep = not getattr(self.clock, "realtime", False)
         initial = (lambda: self.clock.now()) if lockstep else (lambda: None)
         self._unwrap_status = _TimeUnwrapper(STATUS_TIMESTAMP_MODULUS_S, initial)
         self._unwrap_state = _TimeUnwrapper(STATUS_TIMESTAMP_MODULUS_S, initial)

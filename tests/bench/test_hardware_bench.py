@@ -91,3 +91,108 @@ def test_table_times_land_on_imu_time_and_the_latency_bound_holds(monkeypatch):
     latency = bench.latency.percentiles_ms()
     assert latency["p50"] == pytest.approx(1.4, abs=0.01)
     assert latency["max"] == pytest.approx(41.4, abs=0.01)
+
+
+class Counted:
+    def __init__(self):
+        self.frames = 0
+
+
+class LateImu(FakeImu):
+    """An IMU whose first frame comes ``start_after_s`` after the bench starts servicing."""
+
+    def __init__(self, start_after_s: float):
+        super().__init__()
+        self.slow_read_at = None
+        self.start_at = Host.now + start_after_s
+        self.counters = Counted()
+
+    def read_block(self) -> ImuBlock:
+        if Host.now < self.start_at:
+            return ImuBlock.empty()
+        self.sent_until = max(self.sent_until, self.start_at)  # no frames from before it started
+        return super().read_block()
+
+
+class SlowStartTable(FakeTable):
+    """The table's statuses from its first ``slow_s`` arrive 20 ms late (the bus busy at start-up);
+    later ones 1 ms after their stamp, like FakeTable's. The bus delivers in order. Every status
+    polled is kept in ``sent`` (in table device time)."""
+
+    def __init__(self, slow_s: float = 0.2):
+        super().__init__()
+        self.slow_until = Host.now + slow_s
+        self.sent: list[TableStatus] = []
+        self.counters = Counted()
+
+    def poll(self) -> list[TableStatus]:
+        out = []
+        while True:
+            lag_s = 0.020 if self.next_s < self.slow_until else TRANSPORT_S
+            if self.next_s > Host.now - lag_s:
+                break
+            out.append(TableStatus(self.next_s + TABLE_CLOCK_S, self.next_s - 100.0, 0.0))
+            self.next_s += 0.01
+        self.sent += out
+        return out
+
+
+class CountedGps(FakeGps):
+    def __init__(self):
+        self.counters = Counted()
+
+
+def _run(bench, seconds: float) -> None:
+    for _ in range(round(seconds / 0.001)):  # 1 ms services
+        bench.service(Host.now)
+        Host.now += 0.001
+
+
+def test_table_statuses_before_the_first_imu_block_are_delivered_on_imu_time(monkeypatch):
+    # the IMU's first frame comes 0.3 s after the table's first status; those 0.3 s of statuses were
+    # once dropped (neither the nav loop nor the log saw them)
+    monkeypatch.setattr(hardware_bench.time, "monotonic", lambda: Host.now)
+    monkeypatch.setattr(Host, "now", 100.0)
+    nav, logged = RecordingNav(), []
+    table = SlowStartTable()
+    bench = HardwareBench(table, LateImu(start_after_s=0.3), CountedGps(), nav, RealTimeClock())
+    bench.on_table_statuses.append(logged.extend)
+    _run(bench, 1.0)
+    early = [s for s in table.sent if s.angle_rad + 100.0 < bench.imu.start_at]
+    assert len(early) >= 29  # 0.3 s at 100 Hz
+    # every status reached the log and the nav loop, in order, early ones first
+    assert [s.angle_rad for s in logged] == [s.angle_rad for s in table.sent]
+    assert nav.statuses == logged
+    times = np.array([s.time_s for s in logged])
+    assert np.all(np.diff(times) > 0)
+    # on IMU time: a status stamped at host time h is at h + IMU_CLOCK_S. The early ones too: their
+    # shift comes from the least-delayed table arrival seen by the time the IMU offset is known, not
+    # from the 20 ms late arrivals of the first 0.2 s (19 ms off). What is left is the IMU offset's
+    # first estimate, from one block's last frame: up to one IMU frame period (1 ms) late
+    errors = np.abs(times - (np.array([s.angle_rad for s in logged]) + 100.0 + IMU_CLOCK_S))
+    assert errors.max() < 1.0 / RATE_HZ + 0.5e-3
+    later = [e for s, e in zip(logged, errors) if s.angle_rad > 0.6]  # once both estimates settled
+    assert later and max(later) < 0.5e-3
+    assert bench.early_statuses_dropped == 0
+
+
+def test_early_table_statuses_are_bounded_and_the_dropped_ones_counted(monkeypatch, caplog):
+    monkeypatch.setattr(hardware_bench.time, "monotonic", lambda: Host.now)
+    monkeypatch.setattr(Host, "now", 100.0)
+    nav, logged = RecordingNav(), []
+    table = SlowStartTable(slow_s=0.0)
+    bench = HardwareBench(table, LateImu(start_after_s=8.0), CountedGps(), nav, RealTimeClock())
+    bench.on_table_statuses.append(logged.extend)
+    with caplog.at_level("WARNING", logger="bench.hardware_bench"):
+        _run(bench, 8.5)
+    window_s = HardwareBench.EARLY_STATUS_WINDOW_S
+    held = [s for s in table.sent if s.angle_rad + 100.0 < bench.imu.start_at]
+    dropped = len(table.sent) - len(logged)
+    # 8 s before the IMU: about 3 s of the oldest dropped and counted; the newest 5 s delivered
+    assert dropped == bench.early_statuses_dropped == bench.counters().table["early_statuses_dropped"]
+    assert 290 <= dropped <= 310
+    assert [s.angle_rad for s in logged] == [s.angle_rad for s in table.sent[dropped:]]
+    assert held[-1].time_s - table.sent[dropped].time_s <= window_s
+    assert any(str(dropped) in r.getMessage() for r in caplog.records)
+    errors = [abs(s.time_s - (s.angle_rad + 100.0 + IMU_CLOCK_S)) for s in logged]
+    assert max(errors) < 1.0 / RATE_HZ + 0.5e-3

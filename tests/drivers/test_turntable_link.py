@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import serial
 
-from drivers.interfaces import AckTimeout, LimitError, MonotonicClock, TableFault, TableFaultError, TableMode, Turntable
+from drivers.interfaces import AckTimeout, LimitError, TableFault, TableFaultError, TableMode, Turntable
 from drivers.turntable_920e.driver import CommandRejected, Turntable920E, TurntableLimits
 from sim_backends.pty_link import open_pty
 from sim_backends.slcan_server import SlcanPtyBus
@@ -29,6 +29,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 class TtLockstepClock:
     """Simulated time: sleeping advances the emulator (the lockstep bench in miniature)."""
+
+    realtime = False
 
     def __init__(self, emulator: TurntableEmulator):
         self.t = emulator.time_s
@@ -395,7 +397,7 @@ def test_wall_clock_heartbeat_uses_send_periodic():
     thread.start()
     driver = Turntable920E(interface="virtual", channel=channel)
     try:
-        assert driver.heartbeat_mode == "periodic" and isinstance(driver.clock, MonotonicClock)
+        assert driver.heartbeat_mode == "periodic" and driver.clock.realtime
         driver.enable()
         driver.rate_mode(D(30.0), D(100.0))
         time.sleep(1.0)  # no poll(): only the periodic task talks
