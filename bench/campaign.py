@@ -10,6 +10,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from bench.record import RecordError, check_run_name
 from bench.units import UnitError, parse_duration_s
 from nav.imu_spec import ImuErrors, SpecError, toml_key
 from sim_backends.imu_errors import load_imu_spec
@@ -19,6 +20,10 @@ from sim_backends.simulation import IMU_RATE_MAX_HZ, IMU_RATE_MIN_HZ, TABLE_RATE
 TABLE_MAX_ACCEL_DPS2 = 100.0  # the driver's acceleration limit (drivers/turntable_920e TurntableLimits)
 TABLE_MIN_ACCEL_DPS2 = 0.1
 DEFAULT_POSITIONS_DEG = (0.0, 90.0, 180.0, 270.0)
+MAX_LEG_DURATION_S = 30 * 86400.0  # a month: longer than any trial, short of a typo's 10^6 h
+MIN_ALIGNMENT_S = 10.0  # the coarse alignment averages the first half: below this it is noise
+MAX_ALIGNMENT_S = 86400.0
+DEFAULT_MAX_HEADING_SIGMA_DEG = 0.5  # an alignment that ends less sure than this leaves the leg degraded
 ON_FAULT = ("abort", "skip-leg", "retry")
 
 
@@ -37,6 +42,16 @@ class Leg:
     positions_deg: tuple[float, ...] = DEFAULT_POSITIONS_DEG
     imu: ImuErrors | None = None  # error spec for the virtual bench
     imu_spec: str = ""
+
+    def first_turn_s(self) -> float:
+        """The first dwell and the first move: a leg shorter than this never turns the table."""
+        from sim_backends.motion import RotationScheme
+
+        scheme = RotationScheme(self.scheme, math.radians(self.rate_dps), math.radians(self.accel_dps2), self.dwell_s)
+        delta = abs(scheme.moves_rad[0])
+        rate, accel = scheme.rate_rad_s, scheme.accel_rad_s2
+        move_s = delta / rate + rate / accel if delta >= rate**2 / accel else 2.0 * math.sqrt(delta / accel)
+        return self.dwell_s + move_s
 
     @property
     def label(self) -> str:
@@ -60,12 +75,23 @@ class Campaign:
     raw_serial_log: bool = False
     devices: dict = field(default_factory=dict)
     description: str = ""
+    max_heading_sigma_deg: float = DEFAULT_MAX_HEADING_SIGMA_DEG
+
+    def check_duration(self, duration_s: float, name: str) -> None:
+        """A navigation duration (a leg's, or --duration-override for every leg): one line naming ``name``."""
+        if not 0 < duration_s <= MAX_LEG_DURATION_S:
+            raise CampaignError(f"{name}: {duration_s:g} s; a leg navigates for more than 0 and at most "
+                                f"{MAX_LEG_DURATION_S / 86400:g} days")
+        for leg in self.legs:
+            if duration_s < leg.first_turn_s():
+                raise CampaignError(f"{name}: {duration_s:g} s is shorter than leg {leg.index + 1}'s first dwell "
+                                    f"and move ({leg.first_turn_s():.1f} s): the table would never turn")
 
 
 _TOP = {"name", "description", "on_fault", "retries", "site", "imu", "alignment", "logging", "devices", "legs"}
 _SITE = {"lat_deg", "lon_deg", "height_m", "heading_deg"}
 _IMU = {"rate_hz", "spec"}
-_ALIGN = {"duration"}
+_ALIGN = {"duration", "max_heading_sigma_deg"}
 _LOG = {"raw_serial"}
 _LEG = {"rate_dps", "accel_dps2", "dwell_s", "duration", "scheme", "positions_deg", "imu_spec"}
 
@@ -207,13 +233,33 @@ def campaign_from_dict(doc: dict, path: str = "<campaign>", text: str = "", base
                     for p in positions] != list(DEFAULT_POSITIONS_DEG)):
             raise CampaignError(f"{where}.positions_deg: only the four orthogonal positions [0, 90, 180, 270] "
                                 "are supported")
-        legs.append(Leg(i, rate, accel, dwell, duration, scheme, DEFAULT_POSITIONS_DEG, leg_imu, spec_text))
+        if not duration <= MAX_LEG_DURATION_S:
+            raise CampaignError(f"{where}.duration: {duration / 3600:g} h is beyond "
+                                f"{MAX_LEG_DURATION_S / 86400:g} days")
+        new_leg = Leg(i, rate, accel, dwell, duration, scheme, DEFAULT_POSITIONS_DEG, leg_imu, spec_text)
+        if duration < new_leg.first_turn_s():
+            raise CampaignError(f"{where}.dwell_s: {dwell:g} s leaves no time to turn in a {duration:g} s leg "
+                                f"(first dwell and move take {new_leg.first_turn_s():.1f} s)")
+        legs.append(new_leg)
+    alignment_s = _duration(align, "duration", "alignment", default="10m")
+    if not MIN_ALIGNMENT_S <= alignment_s <= MAX_ALIGNMENT_S:
+        raise CampaignError(f"alignment.duration: {alignment_s:g} s; must be {MIN_ALIGNMENT_S:g} s to "
+                            f"{MAX_ALIGNMENT_S / 3600:g} h")
+    max_sigma = _number(align, "max_heading_sigma_deg", "alignment", default=DEFAULT_MAX_HEADING_SIGMA_DEG,
+                        positive=True, maximum=180.0)
+    name = doc.get("name", Path(path).stem)
+    if not isinstance(name, str):
+        raise CampaignError("name: expected a string")
+    try:
+        check_run_name(name)
+    except RecordError as exc:
+        raise CampaignError(str(exc)) from None
     return Campaign(
-        name=str(doc.get("name", Path(path).stem)), path=path, text=text,
+        name=name, path=path, text=text,
         lat_deg=lat, lon_deg=_number(site, "lon_deg", "site", default=126.6, minimum=-180.0, maximum=360.0),
         height_m=_number(site, "height_m", "site", default=0.0, minimum=-500.0, maximum=10000.0),
         heading_deg=_number(site, "heading_deg", "site", default=0.0, minimum=-360.0, maximum=360.0),
-        imu_rate_hz=imu_rate, alignment_s=_duration(align, "duration", "alignment", default="10m"),
+        imu_rate_hz=imu_rate, alignment_s=alignment_s, max_heading_sigma_deg=max_sigma,
         legs=tuple(legs), on_fault=on_fault, retries=retries, raw_serial_log=raw_serial, devices=devices,
         description=str(doc.get("description", "")),
     )

@@ -27,6 +27,10 @@ class DeviceBench:
         self.on_table_statuses: list = []
         self.on_gps_fixes: list = []
 
+    def imu_time_now(self) -> float | None:
+        """Now on the IMU's device time line (the log's time line); the lockstep world shares one."""
+        return self.clock.now()
+
     def counters(self) -> BenchCounters:
         return BenchCounters(imu=vars(self.imu.counters).copy(), gps=vars(self.gps.counters).copy(),
                              table=vars(getattr(self.table, "counters", object())).copy())

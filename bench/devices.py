@@ -504,7 +504,6 @@ def cmd_emulate(args) -> int:
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     can_bus = world = rt_session = None
-    imu_link_now: list = []  # the IMU's current pty (a port outage replaces it)
     try:
         warm_up_status_kernel()  # before the links exist: a host that opens one finds a responsive table
         can_bus = SlcanPtyBus(open_pty(str(links["turntable"])))
@@ -514,10 +513,6 @@ def cmd_emulate(args) -> int:
                         imu_faults=faults.imu, gps_faults=faults.gps),
             table_bus=can_bus,
         )
-        imu_link_now.append(world.imu_link)
-        # A port outage closes the pty (its link disappears) and reopens a new one at the same path.
-        world.imu.sink_factory = lambda: open_pty(str(links["imu"]))
-        world.imu.on_port_change = lambda sink: sink is not None and imu_link_now.append(sink)
         for key, value in faults.table_settings.items():
             setattr(world.turntable, key, value)
         world.step(1.0 / imu_rate_hz)  # warm up (JIT, first frames) before announcing the links
@@ -545,7 +540,7 @@ def cmd_emulate(args) -> int:
         def log(line: str) -> None:
             print(f"bench devices emulate: {line}", file=sys.stderr, flush=True)
 
-        flushers = [_StaleQueueFlusher(lambda: imu_link_now[-1]),
+        flushers = [_StaleQueueFlusher(lambda: world.imu_link),  # a port outage replaces the pty
                     _StaleQueueFlusher(lambda: world.gps_link),
                     _StaleQueueFlusher(lambda: can_bus.link)]
         runner = RealTimeRunner(world, faults.table_actions, wake_fds=[can_bus.link.master_fd],
@@ -565,9 +560,7 @@ def cmd_emulate(args) -> int:
         if rt_session is not None:
             rt_session.leave()
         if world is not None:
-            world.close()
-            for link in imu_link_now:
-                link.close()
+            world.close()  # closes the IMU's current pty (earlier ones closed at their outage)
         if can_bus is not None:
             can_bus.shutdown()  # closes its pty and removes the link
         for path in links.values():  # whatever failed above, leave no link behind

@@ -165,6 +165,12 @@ class HardwareBench(DeviceBench):
             for callback in self.on_gps_fixes:
                 callback(fixes)
 
+    def imu_time_now(self) -> float | None:
+        """Now on the IMU's device time line (the log's), from its offset to the host clock;
+        None before the IMU has been heard."""
+        offset = self._imu_offset.offset_s
+        return None if offset is None else time.monotonic() - offset
+
     def close(self) -> None:
         self._close_devices()
         if self.realtime is not None:

@@ -424,21 +424,29 @@ def resolve_inputs(items: list[str]) -> list[tuple[Path, dict | None]]:
     for item in items:
         path = Path(item)
         if path.is_dir():
-            logs = sorted(path.glob("*.mcap"))
-            if not logs:
-                raise ValueError(f"{path}: no .mcap logs in this run directory")
-            legs = {}
-            summary_path = path / "summary.json"
-            if summary_path.is_file():
-                try:
-                    legs = {f"leg{leg['leg']}": leg for leg in json.loads(summary_path.read_text()).get("legs", [])}
-                except (ValueError, KeyError, TypeError):
-                    legs = {}  # a damaged summary: the logs still describe themselves
-            out += [(log, legs.get(log.stem)) for log in logs]
+            out += _run_dir_logs(path)
         elif path.is_file():
             out.append((path, None))
         else:
             raise ValueError(f"{path}: no such file or directory")
+    return out
+
+
+def _run_dir_logs(run_dir: Path) -> list[tuple[Path, dict | None]]:
+    """The log of each leg's latest attempt, as summary.json lists them (earlier attempts of a
+    retried or resumed leg stay in the directory, unreported); every log when there is no summary."""
+    summary_path = run_dir / "summary.json"
+    legs = []
+    if summary_path.is_file():
+        try:
+            legs = [leg for leg in json.loads(summary_path.read_text()).get("legs", []) if leg.get("log")]
+        except (ValueError, KeyError, TypeError, AttributeError):
+            legs = []  # a damaged summary: the logs still describe themselves
+    out = [(run_dir / Path(leg["log"]).name, leg) for leg in legs if (run_dir / Path(leg["log"]).name).is_file()]
+    if not out:
+        out = [(log, None) for log in sorted(run_dir.glob("*.mcap"))]
+    if not out:
+        raise ValueError(f"{run_dir}: no .mcap logs in this run directory")
     return out
 
 

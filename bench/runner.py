@@ -9,9 +9,8 @@ emergency stop.
 """
 from __future__ import annotations
 
-import json
+import hashlib
 import math
-import os
 import signal
 import socket
 import sys
@@ -20,14 +19,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bench.campaign import Campaign, Leg
+from bench.health import DeviceHealth
+from bench.record import (
+    RecordError,
+    claim_new_run_dir,
+    identity_differences,
+    judge_leg,
+    new_log_path,
+    read_summary,
+    write_summary,
+)
 from bench.scheme_executor import SchemeExecutor
-from drivers.interfaces import NavSolution, NavStatus, TurntableError
+from drivers.interfaces import NavSolution, NavStatus, TableMode, TurntableError
 from nav import earth
 from nav.loop import NavLoop, NavLoopConfig
 from sim_backends.motion import RotationScheme
-
-SUMMARY = "summary.json"
-
 
 @dataclass
 class LegStats:
@@ -74,8 +80,10 @@ class RunOptions:
     seed: int = 0
     run_dir: Path = Path("runs/latest")
     resume: bool = False
+    force: bool = False  # resume a run made with another campaign file, seed, duration or faults
     faults: str | None = None  # bench.devices fault spec, injected into the virtual bench
     tick_s: float = 0.1  # lockstep tick; the table watchdog (0.5 s) needs a heartbeat every tick
+    progress: bool = True  # the live line on stderr
 
 
 class StopRequest:
@@ -113,7 +121,7 @@ class Progress:
 
     def __init__(self, label: str, total_s: float, stream=sys.stderr):
         self.label, self.total_s, self.stream = label, total_s, stream
-        self.tty = stream.isatty()
+        self.tty = stream is not None and stream.isatty()
         self.wall0 = time.perf_counter()
         self._last_wall = 0.0
         self._last_decile = -1
@@ -123,7 +131,7 @@ class Progress:
         frac = min(1.0, sim_s / self.total_s) if self.total_s else 1.0
         if self.tty:
             return time.perf_counter() - self.wall0 - self._last_wall >= 0.2 or frac >= 1.0
-        return int(frac * 10) != self._last_decile
+        return self.stream is not None and int(frac * 10) != self._last_decile
 
     def update(self, sim_s: float, table: str, error_m: float) -> None:
         wall = time.perf_counter() - self.wall0
@@ -152,13 +160,15 @@ def _leg_scheme(leg: Leg) -> RotationScheme:
 
 
 def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path: Path,
-            stop: StopRequest, tick_s: float, faults_spec: str | None = None, hardware: bool = False) -> dict:
+            stop: StopRequest, tick_s: float, faults_spec: str | None = None, hardware: bool = False,
+            progress_stream=sys.stderr) -> dict:
     """One leg on the virtual bench (lockstep) or, with ``hardware``, on the campaign's devices in real time."""
     lat, lon = math.radians(campaign.lat_deg), math.radians(campaign.lon_deg)
     heading = math.radians(campaign.heading_deg)
     nav_cfg = NavLoopConfig(lat, lon, campaign.height_m, campaign.imu_rate_hz, align_s=campaign.alignment_s,
                             coarse_align_s=min(60.0, campaign.alignment_s / 2))
     wall0 = time.perf_counter()
+    faults = None
     if hardware:
         from bench.device_config import load_devices
         from bench.hardware_bench import open_hardware_bench
@@ -185,63 +195,90 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         log.write_event(0.0, bench.realtime.describe(), name="host",
                         level="warning" if bench.realtime.refused else "info")
     guard = log_bench(bench, log, clock_start, campaign.raw_serial_log)
+    health = DeviceHealth(campaign.imu_rate_hz, clock_start_s=clock_start, start_s=None if hardware else 0.0,
+                          on_event=guard.wrap(lambda t, message, **kw: log.write_event(t, message, **kw)))
+    health.attach(bench)
+    if faults is not None and faults.summary:
+        log.write_event(0.0, "faults injected: " + ", ".join(faults.summary), level="warning", name="faults",
+                        data={"spec": faults_spec})
+        bench.on_fault_injected.append(guard.wrap(
+            lambda action: log.write_event(action.time_s, f"fault injected: {action.description}", level="warning",
+                                           name="faults.injected")))
     total_s = campaign.alignment_s + duration_s
-    progress = Progress(leg.label, total_s)
+    progress = Progress(leg.label, total_s, progress_stream)
     # every tick (14 a simulated second): the line is built only when it will be written
     bench.clock.on_tick.append(lambda now: progress.due(now - clock_start) and progress.update(
         now - clock_start, _table_text(bench.table.status()), stats.final_error_m if stats.solutions else math.nan))
     status, cause = "ok", ""
+    scheme = _leg_scheme(leg)
+    executor = SchemeExecutor(bench.table, bench.clock, scheme.moves_rad, scheme.rate_rad_s, scheme.accel_rad_s2,
+                              scheme.dwell_s, should_stop=stop)
+    executor.on_event = guard.wrap(lambda ev: log.write_event(ev.time_s - clock_start, f"scheme {ev.kind}: {ev.message}",
+                                                              level="info" if ev.kind == "arrived" else "warning",
+                                                              name=f"scheme.{ev.kind}", data=ev.data))
     try:
-        scheme = _leg_scheme(leg)
-        table = bench.table
-        table.enable()
-        # table to 0° before the leg (the scheme's reference position)
-        table.move_absolute(0.0, scheme.rate_rad_s, scheme.accel_rad_s2)
-        table.wait_in_position(timeout_s=600.0)
-        executor = SchemeExecutor(table, bench.clock, scheme.moves_rad, scheme.rate_rad_s, scheme.accel_rad_s2,
-                                  scheme.dwell_s, should_stop=stop)
-        executor.run(bench.clock.now() + total_s)
+        bench.table.enable()
+        # table to 0° before the leg (the scheme's reference position), through bus-offs as the scheme does
+        if executor.home(0.0, timeout_s=600.0):
+            executor.run(bench.clock.now() + total_s)
         if stop():
-            status, cause = "aborted", f"{stop.reason} at {bench.clock.now():.1f} s"
-            if stop.emergency:
-                cause += f"; {stop.reason} again: emergency stop"
+            status, cause = "aborted", f"{stop.reason} at {bench.clock.now() - clock_start:.1f} s"
     except TurntableError as exc:
         status, cause = "failed", f"turntable: {exc}"
     except OSError as exc:  # the log's disk: stop the leg cleanly and say why
         status, cause = "failed", f"log: {exc.strerror or exc}"
     finally:
         progress.done()
-        # the table comes to rest whatever ended the leg (an emergency stop on a second SIGINT)
-        try:
-            bench.table.emergency_stop() if stop.emergency else bench.table.stop()
-            bench.clock.sleep(0.5)
-        except TurntableError as exc:
-            cause = cause or f"turntable: stop failed: {exc}"
+        # the table comes to rest whatever ended the leg; a second SIGINT meanwhile is an emergency stop
+        stop_problem = _bring_to_rest(bench, stop, pace_wall=not hardware and stop(),
+                                      on_event=guard.wrap(lambda t, m: log.write_event(t - clock_start, m,
+                                                                                       level="warning", name="stop")))
+        if stop_problem and status == "ok":
+            status, cause = "failed", f"turntable: {stop_problem}"
+        elif stop_problem:
+            cause += f"; {stop_problem}"
+        if stop.emergency:
+            cause += f"; {stop.reason} again: emergency stop"
+        _deliver_everything(bench)  # the final statuses and samples reach the nav loop and the log
+        sim_s = bench.clock.now() - clock_start
+        nav_start = bench.nav.nav_start_time_s  # on the IMU's time line, as every datum the health monitor sees
+        nav_window = None if nav_start is None else (nav_start, nav_start + duration_s)
+        health.finish(imu_time_now=bench.imu_time_now(), clock_now=sim_s)
         counters = bench.counters()
-        bench.table.poll()
         final_status = bench.table.status()
         alignment = bench.nav.alignment
         nav_events = bench.nav.events
-        sim_s = bench.clock.now() - clock_start
         bench.close()  # stops the table first, whatever happened to the log
-        try:
-            if guard.error is None:
-                log.write_event(sim_s, f"leg {leg.index + 1} {status}" + (f": {cause}" if cause else ""),
-                                level="info" if status == "ok" else "error")
-            log.close()
-        except OSError as exc:  # the log's disk is full: the summary says why
-            status, cause = "failed", cause or f"log: {exc.strerror or exc}"
-            try:
-                log.close()
-            except OSError:
-                pass
     wall = time.perf_counter() - wall0
     align = {}
     if alignment is not None:
         align = {"heading_deg": math.degrees(alignment.heading_rad),
                  "heading_sigma_deg": math.degrees(alignment.heading_sigma_rad),
                  "heading_error_deg": (math.degrees(alignment.heading_rad) - campaign.heading_deg + 180.0) % 360.0 - 180.0}
-    nav_s = 0.0 if stats.nav_start_s is None else stats.last_time_s - stats.nav_start_s
+    # navigated: from the end of alignment to the leg's end (the stop's seconds do not count)
+    nav_s = 0.0
+    if stats.solutions and nav_window is not None:
+        nav_s = max(0.0, min(stats.last_time_s, nav_window[1]) - nav_window[0])
+    lost_s = 0.0 if nav_window is None else health.lost_s("imu", longer_than_s=nav_cfg.max_gap_s, window=nav_window)
+    if nav_window is None and status == "ok":
+        status, cause = "degraded", "never navigated: the alignment did not complete"
+    status, cause = judge_leg(status, cause, duration_s, nav_s, lost_s, stats.invalid,
+                              tolerance_s=2.0 / campaign.imu_rate_hz + 1e-6,
+                              heading_sigma_deg=align.get("heading_sigma_deg"),
+                              max_heading_sigma_deg=campaign.max_heading_sigma_deg)
+    try:
+        if guard.error is None:
+            log.write_event(sim_s, f"leg {leg.index + 1} {status}" + (f": {cause}" if cause else ""),
+                            level="info" if status == "ok" else "error", name="leg")
+        log.close()
+    except OSError as exc:  # the log's disk is full: the summary says why
+        status, cause = "failed", cause or f"log: {exc.strerror or exc}"
+        try:
+            log.close()
+        except OSError:
+            pass
+    if guard.error is not None and status in ("ok", "degraded"):
+        status, cause = "failed", f"log: {guard.error.strerror or guard.error}"
     return {
         "leg": leg.index + 1,
         "rate_dps": leg.rate_dps,
@@ -249,24 +286,35 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         "dwell_s": leg.dwell_s,
         "scheme": leg.scheme,
         "imu_spec": leg.imu.name,
+        "seed": seed,
+        "faults": faults_spec,
         "duration_s": duration_s,
-        "navigated_s": nav_s,
-        "max_position_error_nmi": stats.max_error_m / earth.NMI_M,
+        "nav_start_s": None if nav_window is None else nav_window[0],  # the alignment's end, IMU time line
+        "navigated_s": round(nav_s, 6),
+        "lost_s": round(lost_s, 6),
+        "max_position_error_nmi": stats.max_error_m / earth.NMI_M if stats.solutions else None,
         "final_position_error_nmi": stats.final_error_m / earth.NMI_M,
-        "max_position_error_m": stats.max_error_m,
-        "truth": None if truth[0] is None else {"max_position_error_m": stats.max_truth_error_m,
+        "max_position_error_m": stats.max_error_m if stats.solutions else None,
+        "truth": None if truth[0] is None else {"max_position_error_m": stats.max_truth_error_m if stats.solutions else None,
                                                 "final_position_error_m": stats.final_truth_error_m},
         "alignment": align,
         "solution_invalid": stats.invalid,
         "table_final_mode": final_status.mode.name if final_status else None,
+        "table_final_rate_dps": math.degrees(final_status.rate_rad_s) if final_status else None,
         "nav_events": {kind: sum(e.kind == kind for e in nav_events) for kind in sorted({e.kind for e in nav_events})},
+        "scheme_events": {"moves": executor.moves_done, "recoveries": executor.recoveries,
+                          **{kind: sum(e.kind == kind for e in executor.events)
+                             for kind in sorted({e.kind for e in executor.events})}},
         "counters": {
             "crc_errors": counters.imu.get("crc_errors", 0),
             "imu_gaps": counters.imu.get("sequence_gaps", 0),
+            "imu_missing_frames": counters.imu.get("missing_frames", 0),
             "resyncs": counters.imu.get("resyncs", 0),
             "gps_bad_sentences": counters.gps.get("bad_checksums", 0) + counters.gps.get("unparsed", 0),
-            "table_faults": len([e for e in getattr(bench.table, "events", []) if e.kind == "fault_raised"]),
+            "table_faults": health.table_events.get("fault_raised", 0),
             "ack_retries": counters.table.get("retries", 0),
+            "ack_timeouts": counters.table.get("ack_timeouts", 0),
+            **health.counters(),
         },
         "wall_s": round(wall, 2),
         "simulated_s": sim_s,  # clock time of the leg (wall time on hardware)
@@ -277,6 +325,62 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         "cause": cause,
         "log": str(log_path),
     }
+
+
+STOP_SETTLE_S = 0.3  # statuses after the table is at rest, so the log ends on the final state
+STOP_GRACE_WALL_S = 2.0  # after a SIGINT the virtual bench's stop runs in real time this long (a second press)
+
+
+def _bring_to_rest(bench, stop: StopRequest, pace_wall: bool, on_event) -> str:
+    """Stop the table and wait until a fresh status shows it at rest; returns "" or what went wrong.
+
+    A stop command the bus loses is sent again; a second SIGINT at any moment of this is an
+    emergency stop. After a SIGINT the virtual bench runs this in real time for a moment (even
+    with the table already at rest), so an operator's second Ctrl-C lands while the stop is
+    still under way, as it would on the rig."""
+    table, clock = bench.table, bench.clock
+    emergency_sent = False
+    last_command_s = -math.inf
+    commanded_status = None
+    failures = 0
+    deadline = clock.now() + 60.0
+    wall0 = time.perf_counter()
+    while clock.now() < deadline:
+        want_emergency = stop.emergency and not emergency_sent
+        if want_emergency or (commanded_status is None and clock.now() - last_command_s >= 1.0):
+            last_command_s = clock.now()
+            try:
+                table.emergency_stop() if stop.emergency else table.stop()
+                emergency_sent = stop.emergency
+                commanded_status = table.status() or _NO_STATUS
+            except TurntableError as exc:
+                failures += 1
+                on_event(clock.now(), f"stop command failed ({exc}); sending it again")
+        st = table.status()
+        in_grace = pace_wall and not emergency_sent and time.perf_counter() - wall0 < STOP_GRACE_WALL_S
+        if (commanded_status is not None and st is not None and st is not commanded_status and not in_grace
+                and abs(st.rate_rad_s) < AT_REST_RAD_S and st.mode in (TableMode.STOP, TableMode.ESTOP, TableMode.OFF)):
+            clock.sleep(STOP_SETTLE_S)
+            return ""
+        clock.sleep(0.02)
+        if in_grace:
+            time.sleep(0.02)
+    st = table.status()
+    return (f"table not at rest 60 s after the stop ({failures} stop commands lost; "
+            f"last status {_table_text(st)} at {math.degrees(st.rate_rad_s) if st else math.nan:.4f} °/s)")
+
+
+AT_REST_RAD_S = math.radians(1e-3)
+_NO_STATUS = object()
+
+
+def _deliver_everything(bench) -> None:
+    """Whatever the devices sent up to now reaches the nav loop and the log's callbacks."""
+    sync = getattr(bench, "sync_sensors", None)  # the virtual bench batches the sensors
+    if sync is not None:
+        sync()
+    else:
+        bench.service(bench.clock.now())
 
 
 def log_bench(bench, log, clock_start: float = 0.0, raw_serial: bool = False) -> "_LogGuard":
@@ -307,11 +411,11 @@ class _LogGuard:
         self.error: OSError | None = None
 
     def wrap(self, write):
-        def guarded(*args):
+        def guarded(*args, **kwargs):
             if self.error is not None:
                 return
             try:
-                write(*args)
+                write(*args, **kwargs)
             except OSError as exc:
                 self.error = exc
                 raise
@@ -344,69 +448,111 @@ def _table_text(status) -> str:
     return f"{status.mode.name} {math.degrees(status.angle_rad):6.2f}°"
 
 
-SUMMARY_RESERVE_BYTES = 64 * 1024
-
-
-def _write_summary(run_dir: Path, summary: dict) -> None:
-    """Atomically (write + rename); if the disk is full, in place over the space reserved before.
-
-    The file is padded with whitespace (still valid JSON) to a fixed size, so rewriting it in
-    place needs no new disk blocks: a full disk can still be told why the run stopped.
-    """
-    text = json.dumps(summary, indent=2)
-    text += " " * max(0, SUMMARY_RESERVE_BYTES - len(text) - 1) + "\n"
-    path, tmp = run_dir / SUMMARY, run_dir / (SUMMARY + ".tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)  # a crash never leaves half a summary
-    except OSError:
-        tmp.unlink(missing_ok=True)
-        with open(path, "r+") as f:
-            f.write(text)
-            f.truncate()
-
-
 def format_table(legs: list[dict]) -> str:
+    """The result table, then one line per leg that is not ok saying why."""
     lines = ["rate °/s | accel °/s² | duration | max pos. error (nmi) | final pos. error (nmi) | status",
              "---------|------------|----------|----------------------|------------------------|--------"]
     for leg in legs:
         lines.append(f"{leg['rate_dps']:8g} | {leg['accel_dps2']:10g} | {leg['duration_s'] / 3600:7.2f}h | "
-                     f"{leg['max_position_error_nmi']:20.3f} | {leg['final_position_error_nmi']:22.3f} | {leg['status']}")
+                     f"{_number(leg.get('max_position_error_nmi'), 20)} | "
+                     f"{_number(leg.get('final_position_error_nmi'), 22)} | {leg['status']}")
+    for leg in legs:
+        if leg["status"] != "ok" and leg.get("cause"):
+            lines.append(f"leg {leg['leg']} {leg['status']}: {leg['cause']}")
     return "\n".join(lines)
 
 
+def _number(value, width: int) -> str:
+    if value is None or not math.isfinite(value):
+        return f"{'—':>{width}}"
+    return f"{value:{width}.3f}"
+
+
+def run_identity(campaign: Campaign, opts: "RunOptions") -> dict:
+    return {"campaign_sha256": hashlib.sha256(campaign.text.encode()).hexdigest(),
+            "mode": "virtual" if opts.virtual else "hardware", "seed": opts.seed,
+            "duration_override_s": opts.duration_override_s, "faults": opts.faults}
+
+
 def run_campaign(campaign: Campaign, opts: RunOptions) -> dict:
+    """Run the selected legs into ``opts.run_dir``. A new run claims an empty directory; a resume
+    keeps every leg already ok (its entry and its log untouched) and runs the rest, each attempt
+    into a log of its own. summary.json is rewritten atomically at every change of a leg."""
     run_dir = Path(opts.run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    previous = {}
-    if opts.resume and (run_dir / SUMMARY).exists():
-        previous = {leg["leg"]: leg for leg in json.loads((run_dir / SUMMARY).read_text()).get("legs", [])}
+    identity = run_identity(campaign, opts)
+    previous: dict[int, dict] = {}
+    history: list[dict] = []
+    if opts.resume:
+        old = read_summary(run_dir)
+        differences = identity_differences(old.get("identity", {}), identity)
+        if differences and not opts.force:
+            raise RecordError(f"resume: {run_dir} is another run ({'; '.join(differences)}); "
+                              "use --force to resume it anyway")
+        history = list(old.get("history", []))
+        history.append({"resumed_utc": _utc_now(), "forced_differences": differences})
+        previous = {leg["leg"]: leg for leg in old["legs"] if isinstance(leg, dict) and "leg" in leg}
+        summary = {**old, "identity": old.get("identity", identity) if not differences else identity}
+    else:
+        claim_new_run_dir(run_dir)
+        summary = {"campaign": campaign.name, "campaign_file": campaign.path,
+                   "mode": identity["mode"], "seed": opts.seed, "duration_override_s": opts.duration_override_s,
+                   "host": socket.gethostname(), "identity": identity, "legs": []}
+    summary["history"] = history
+    summary["status"] = "running"
+    # entries of legs this run will not touch stay as they were, in leg order
+    entries: dict[int, dict] = dict(previous)
     selected = [leg for leg in campaign.legs if opts.legs is None or leg.index in opts.legs]
-    summary = {"campaign": campaign.name, "campaign_file": campaign.path, "mode": "virtual" if opts.virtual else "hardware",
-               "seed": opts.seed, "duration_override_s": opts.duration_override_s, "host": socket.gethostname(),
-               "legs": []}
-    _write_summary(run_dir, summary)  # from the start: a crash in leg 1 still leaves a run to --resume
+
+    def publish(status: str | None = None) -> None:
+        if status is not None:
+            summary["status"] = status
+        summary["legs"] = [entries[k] for k in sorted(entries)]
+        write_summary(run_dir, summary)
+
+    publish()  # from the start: a crash in leg 1 still leaves a run to --resume
     stop = StopRequest()
     stop.install()
+    final = "complete"
     try:
         for leg in selected:
-            done = previous.get(leg.index + 1)
+            number = leg.index + 1
+            done = previous.get(number)
             if done is not None and done.get("status") == "ok":
-                summary["legs"].append(done)
-                continue
+                continue  # never redone, never rewritten
+            if stop():
+                final = "aborted"
+                break
+            attempts = list(done.get("attempts", [])) if done else []
+            if done is not None:  # a leg that failed, or was cut by a kill ("running" when it died)
+                attempts.append({k: done.get(k) for k in ("status", "cause", "log")}
+                                | ({"status": "interrupted", "cause": "the process ended during the leg"}
+                                   if done.get("status") == "running" else {}))
             duration = opts.duration_override_s or leg.duration_s
-            log_path = run_dir / f"leg{leg.index + 1}.mcap"
-            attempts = 1 + (campaign.retries if campaign.on_fault == "retry" else 0)
-            for attempt in range(attempts):
+            tries = 1 + (campaign.retries if campaign.on_fault == "retry" else 0)
+            for attempt in range(tries):
+                log_path = new_log_path(run_dir, number)
+                entries[number] = {"leg": number, "rate_dps": leg.rate_dps, "accel_dps2": leg.accel_dps2,
+                                   "duration_s": duration, "status": "running", "cause": "", "log": str(log_path),
+                                   "attempts": attempts}
+                publish()
                 result = run_leg(campaign, leg, duration, opts.seed * 1000 + leg.index, log_path, stop,
-                                 opts.tick_s, opts.faults, hardware=not opts.virtual)
-                if result["status"] != "failed":
+                                 opts.tick_s, opts.faults, hardware=not opts.virtual,
+                                 progress_stream=sys.stderr if opts.progress else None)
+                result["attempts"] = attempts
+                entries[number] = result
+                publish()
+                if result["status"] != "failed" or stop():
                     break
-            summary["legs"].append(result)
-            _write_summary(run_dir, summary)
+                attempts = attempts + [{k: result[k] for k in ("status", "cause", "log")}]
             if result["status"] == "aborted" or (result["status"] == "failed" and campaign.on_fault == "abort"):
+                final = result["status"]
                 break
     finally:
         stop.restore()
-    _write_summary(run_dir, summary)
+        publish(final if all(e["status"] != "running" for e in entries.values()) else "interrupted")
     return summary
+
+
+def _utc_now() -> str:
+    from datetime import datetime, timezone
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")

@@ -15,10 +15,19 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable
 
-from drivers.interfaces import Clock, TableFault, TableFaultError, Turntable
+from drivers.interfaces import AckTimeout, Clock, TableFault, TableFaultError, Turntable, TurntableError
 
 ARRIVAL_TOLERANCE_RAD = math.radians(3.0 / 3600.0)
 CONFIRMATION_WINDOW_S = 0.25  # TT_State period (0.1 s) with margin
+RECOVERY_TIMEOUT_S = 30.0  # a bus that stays off longer than this ends the leg
+
+
+def recoverable(exc: TurntableError) -> bool:
+    """The table lost the controller for a while (a bus-off, a stalled bus): a watchdog trip, or a
+    command whose acknowledgement never came. Any other fault needs a person."""
+    if isinstance(exc, TableFaultError):
+        return exc.faults == TableFault.WATCHDOG
+    return isinstance(exc, AckTimeout)
 
 
 @dataclass
@@ -78,39 +87,67 @@ class SchemeExecutor:
             raise TableFaultError(st.faults)
         return self.stopped
 
+    def home(self, angle_rad: float = 0.0, timeout_s: float = 600.0) -> bool:
+        """Bring the table to ``angle_rad`` (the scheme's reference position), through the same
+        recoveries as the scheme; True when in position, False when a stop was requested."""
+        deadline = self.clock.now() + timeout_s
+        while True:
+            try:
+                self.table.move_absolute(angle_rad, self.rate, self.accel)
+                while True:
+                    st = self.table.status()
+                    if st is not None and st.in_position and abs(wrap_pi(st.angle_rad - angle_rad)) <= ARRIVAL_TOLERANCE_RAD:
+                        return True
+                    if self._stop_requested():
+                        return False
+                    if self.clock.now() >= deadline:
+                        raise TurntableError(f"homing: not in position at {math.degrees(angle_rad):g}° "
+                                             f"within {timeout_s:g} s")
+                    self.clock.sleep(self.check_interval_s)
+            except TurntableError as exc:
+                if not recoverable(exc) or self.recoveries >= self.max_recoveries:
+                    raise
+                self._recover(exc)
+
     def run(self, end_time_s: float, arrived_at_s: float | None = None) -> None:
         """``arrived_at_s``: when the table came to rest at its start position (default: now).
 
-        A watchdog fault alone means the table lost the controller for a while (a bus-off, a
-        stalled bus): the executor resets it, waits for the table to settle, and moves on to
-        the same target — the move is never counted or commanded twice. Any other fault
-        (interlock, overspeed, encoder, amplifier) ends the run with TableFaultError.
+        A watchdog fault alone, or a lost acknowledgement, means the table lost the controller
+        for a while (a bus-off, a stalled bus): the executor resets it, waits for the table to
+        settle, and moves on to the same target — the move is never counted or commanded twice
+        (it is commanded from the actual angle). Any other fault (interlock, overspeed,
+        encoder, amplifier) ends the run with TableFaultError.
         """
         status = self.table.status()
         target = status.angle_rad if status else 0.0
         start = self.clock.now() if arrived_at_s is None else arrived_at_s
-        self._sleep_until(min(end_time_s, start + self.dwell_s))
+        self._dwell_until(min(end_time_s, start + self.dwell_s))
         i = 0
         while self.clock.now() < end_time_s and not self._stop_requested():
             if i == self.moves_done:  # a new move (after a recovery the target stays)
                 target = target + self.moves[i % len(self.moves)]
             try:
                 arrival = self._move_to(target, i, end_time_s)
-            except TableFaultError as exc:
-                if exc.faults != TableFault.WATCHDOG or self.recoveries >= self.max_recoveries:
+            except TurntableError as exc:
+                if not recoverable(exc) or self.recoveries >= self.max_recoveries:
                     raise
-                self._recover(exc.faults)
+                self._recover(exc)
                 continue
             if arrival is None:
                 return
             self.moves_done += 1
             i += 1
-            try:
-                self._sleep_until(min(end_time_s, arrival + self.dwell_s))
-            except TableFaultError as exc:
-                if exc.faults != TableFault.WATCHDOG or self.recoveries >= self.max_recoveries:
-                    raise
-                self._recover(exc.faults)
+            self._dwell_until(min(end_time_s, arrival + self.dwell_s))
+
+    def _dwell_until(self, t_end: float) -> None:
+        """Rest at the position until ``t_end``; a watchdog trip meanwhile is reset (the table was
+        at rest, so the dwell goes on from where it is)."""
+        try:
+            self._sleep_until(t_end)
+        except TurntableError as exc:
+            if not recoverable(exc) or self.recoveries >= self.max_recoveries:
+                raise
+            self._recover(exc)
 
     def _move_to(self, target: float, i: int, end_time_s: float) -> float | None:
         """Command the move to ``target`` and wait for it; returns the arrival time (None: run over)."""
@@ -136,11 +173,19 @@ class SchemeExecutor:
             self._event("late", f"move {i + 1} confirmed {confirmed - planned_arrival:.2f} s after its planned end")
         return planned_arrival if on_time else confirmed
 
-    def _recover(self, faults: TableFault) -> None:
+    def _recover(self, exc: TurntableError) -> None:
         self.recoveries += 1
-        self._event("recovery", f"table {faults!r}: resetting and continuing the scheme", faults=int(faults))
-        self.table.enable()  # clears the latched watchdog once heartbeats are heard again
-        deadline = self.clock.now() + 30.0
+        faults = getattr(exc, "faults", TableFault.NONE)
+        self._event("recovery", f"table {exc}: resetting and continuing the scheme", faults=int(faults))
+        deadline = self.clock.now() + RECOVERY_TIMEOUT_S
+        while True:  # the bus may still be off: keep resetting until the table answers
+            try:
+                self.table.enable()  # clears the latched watchdog once heartbeats are heard again
+                break
+            except TurntableError as again:
+                if not recoverable(again) or self.clock.now() >= deadline:
+                    raise
+                self.clock.sleep(0.1)
         while self.clock.now() < deadline:  # let the table come to rest before the next command
             st = self.table.status()
             if st is not None and abs(st.rate_rad_s) < 1e-6:

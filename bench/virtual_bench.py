@@ -78,6 +78,7 @@ class VirtualBench(DeviceBench):
         self.gps.open()
         self.nav = NavLoop(nav_cfg)
         self._init_hooks()
+        self.on_fault_injected: list = []  # callback(bench.devices.TableAction) as each is applied
         self.solutions: list[NavSolution] | None = [] if keep_solutions else None
         if keep_solutions:
             self.nav.subscribe(self.solutions.extend)
@@ -92,6 +93,8 @@ class VirtualBench(DeviceBench):
             action = self._table_actions.pop(0)
             self.world.step_table(action.time_s)
             action.apply(self.world.turntable)
+            for callback in self.on_fault_injected:
+                callback(action)
         self.world.step_table(until_s)
 
     def service(self, now: float) -> None:
@@ -99,7 +102,9 @@ class VirtualBench(DeviceBench):
         statuses = self.table.poll()
         if statuses:
             self._table_backlog.extend(statuses)
-        if self.sensor_batch_s is None or now >= self._next_sync_s - 1e-9:
+        # while the IMU port is gone the driver is read every tick, as a real-time loop reads it every
+        # millisecond, so it reconnects within its own backoff and not at the next batch
+        if self.sensor_batch_s is None or now >= self._next_sync_s - 1e-9 or not self.imu.connected:
             self.sync_sensors(now)
 
     def sync_sensors(self, until_s: float | None = None) -> None:
@@ -107,8 +112,8 @@ class VirtualBench(DeviceBench):
         until = self.clock.now() if until_s is None else until_s
         world = self.world
         while world.time_s < until:
-            t_gps = world.next_gps_epoch_s
-            t = t_gps if world.time_s < t_gps < until else until
+            t_cut = world.next_sensor_cut_s
+            t = t_cut if world.time_s < t_cut < until else until
             world.step_sensors(t)
             self._drain_sensors()
         if self.sensor_batch_s is not None:

@@ -203,6 +203,15 @@ class FogImuEmulator:
         return float(self.sample_time_s(self._frame_index))
 
     @property
+    def next_port_close_s(self) -> float:
+        """Sample time of the last frame before the next port outage (inf: none pending). A reader
+        that drains the line up to here loses only what a real outage loses: the frames after it."""
+        for event in self._events:
+            if event.kind == "port_close":
+                return float(self.sample_time_s(event.frame_index - 1))
+        return math.inf
+
+    @property
     def outbox_bytes(self) -> int:
         """Bytes waiting for the sink to take them (a full pty)."""
         return len(self._outbox)

@@ -15,6 +15,8 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import shutil
+import tempfile
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -160,17 +162,28 @@ class VirtualWorld:
         self.table_bus = table_bus or can.Bus(interface="virtual", channel=self.can_channel)
         self.turntable = TurntableEmulator(self.table_bus, seed=cfg.seed, status_rate_hz=cfg.table_status_rate_hz,
                                            **cfg.turntable_options)
-        self.imu_link = open_pty(cfg.imu_link)
+        # The IMU port is reached through a link with a fixed name, as /dev/ttyUSB0 is: a port outage
+        # closes the pty (the link disappears) and the device comes back on a new pty at the same name.
+        self._link_dir = None if cfg.imu_link else tempfile.mkdtemp(prefix="rsins-world-")
+        self._imu_link_path = cfg.imu_link or os.path.join(self._link_dir, "imu")
+        self.imu_link = open_pty(self._imu_link_path)
         self.gps_link = open_pty(cfg.gps_link)
-        self.imu = FogImuEmulator(self._imu_source, self.imu_link, rate_hz=cfg.imu_rate_hz, faults=cfg.imu_faults)
+        self.imu = FogImuEmulator(self._imu_source, self.imu_link, rate_hz=cfg.imu_rate_hz, faults=cfg.imu_faults,
+                                  sink_factory=lambda: open_pty(self._imu_link_path),
+                                  on_port_change=self._imu_port_changed)
         self.gps = GpsEmulator(self._gps_truth, self.gps_link, rate_hz=cfg.gps_rate_hz, seed=cfg.seed,
                                faults=cfg.gps_faults)
         self._samples = 0
         self.time_s = 0.0
 
+    def _imu_port_changed(self, sink) -> None:
+        if sink is not None:
+            self.imu_link = sink
+
     @property
     def imu_port(self) -> str:
-        return self.cfg.imu_link or self.imu_link.slave_path
+        """The link the driver opens (it survives port outages; the pty behind it does not)."""
+        return self._imu_link_path
 
     @property
     def gps_port(self) -> str:
@@ -223,8 +236,17 @@ class VirtualWorld:
     def next_gps_epoch_s(self) -> float:
         return self.gps.next_epoch_time_s
 
+    @property
+    def next_sensor_cut_s(self) -> float:
+        """Where a batched reader must drain the sensors to see what a reader in real time sees:
+        the next GPS epoch, and the last frame before an IMU port outage (closing the pty drops
+        whatever is unread in it, as unplugging a device does)."""
+        return min(self.gps.next_epoch_time_s, self.imu.next_port_close_s)
+
     def close(self) -> None:
         self.imu_link.close()
         self.gps_link.close()
+        if self._link_dir is not None:
+            shutil.rmtree(self._link_dir, ignore_errors=True)
         if self._own_bus:
             self.table_bus.shutdown()

@@ -6,6 +6,7 @@ import sys
 import textwrap
 import time
 
+import numpy as np
 import pytest
 
 CAMPAIGN = textwrap.dedent("""
@@ -67,7 +68,16 @@ def test_a_leg_runs_and_summarises(campaign, tmp_path):
     for topic in ("/imu/block", "/table/status", "/gps/fix", "/nav/solution", "/events", "/raw/can"):
         assert topic in topics
     assert not any(t.startswith("/raw/serial") for t in topics)
-    assert sum(len(b) for b in log.imu_blocks()) == 200 * 240  # alignment + navigation, no sample lost
+    # alignment + navigation + the controlled stop, no sample lost: consecutive device times to the end
+    times = np.concatenate([b.device_time_s for b in log.imu_blocks()])
+    assert times[0] == pytest.approx(0.005) and np.all(np.abs(np.diff(times) - 0.005) < 1e-6)
+    assert times[-1] >= 240.0 + 0.3
+    # the log ends with the table at rest in STOP (issue 13 #7: it used to end mid-move), then the verdict
+    statuses = list(log.table_statuses())
+    assert statuses[-1].mode.name == "STOP" and abs(statuses[-1].rate_rad_s) < 1e-6
+    assert statuses[-1].time_s >= times[-1] - 0.05
+    events = list(log.events())
+    assert events[-1].message == "leg 1 ok"
 
 
 def test_resume_does_not_repeat_finished_legs(campaign, tmp_path):

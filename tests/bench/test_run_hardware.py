@@ -25,6 +25,7 @@ def test_a_short_leg_in_real_time_on_emulated_hardware(tmp_path):
             name = "hw"
             [alignment]
             duration = "20s"
+            max_heading_sigma_deg = 2.0  # a smoke test's short alignment: its heading is coarse, and says so
             [devices.turntable]
             interface = "slcan"
             channel = "{links['can']}"
@@ -45,8 +46,8 @@ def test_a_short_leg_in_real_time_on_emulated_hardware(tmp_path):
         proc = subprocess.run([sys.executable, "-m", "bench.cli", "run", str(campaign), "--hardware", "-o",
                                str(tmp_path / "run")], capture_output=True, text=True, timeout=120)
         wall = time.monotonic() - t0
-        assert proc.returncode == 0, proc.stderr[-2000:]
         leg = json.loads((tmp_path / "run" / "summary.json").read_text())["legs"][0]
+        assert proc.returncode == 0, (leg["status"], leg["cause"], proc.stderr[-1000:])
         assert leg["status"] == "ok"
         assert wall >= 35.0  # real time: 20 s alignment + 15 s navigation
         assert leg["counters"]["crc_errors"] == 0 and leg["counters"]["imu_gaps"] == 0

@@ -60,12 +60,14 @@ def test_a_garbage_burst_is_resynced_and_costs_no_frame(tmp_path, clean):
     assert leg["truth"]["final_position_error_m"] == pytest.approx(clean["truth"]["final_position_error_m"], abs=1e-6)
 
 
-def test_a_five_second_imu_stall_is_a_gap_event_and_the_leg_continues(tmp_path):
+def test_a_five_second_imu_stall_is_a_gap_event_and_the_leg_continues_degraded(tmp_path):
     leg = run(tmp_path, "imu.stalls=[[200, 5]]")[0]
-    assert leg["status"] == "ok"
+    # 5 s is beyond the nav loop's 1 s limit: flagged, not hidden, and the leg is not ok
+    assert leg["status"] == "degraded" and "5.00 s of IMU data lost" in leg["cause"]
     assert leg["nav_events"].get("imu_gap") == 1
-    assert leg["solution_invalid"]  # 5 s is beyond the nav loop's 1 s limit: flagged, not hidden
+    assert leg["solution_invalid"]
     assert leg["navigated_s"] == pytest.approx(300.0, abs=0.5)
+    assert leg["counters"]["imu_outages"] == 1 and leg["counters"]["imu_lost_s"] == pytest.approx(5.0, abs=0.01)
 
 
 def test_gps_outage_and_garbage_leave_the_navigation_untouched(tmp_path, clean):
