@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test benchmark soak soak-ci fuzz-long clean
+.PHONY: demo test benchmark soak soak-ci chaos fuzz-long clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,11 +16,13 @@ $(STAMP): pyproject.toml
 		echo "chromium not installed: the browser test will be skipped"
 	touch $(STAMP)
 
-# The paper's river-trial campaign (2/7/20 °/s) on the virtual bench, legs shortened to 2 h.
+# The paper's river-trial campaign (2/7/20 °/s) on the virtual bench, legs shortened to 2 h,
+# into a run directory of its own (a run never writes into another's).
+DEMO_DIR := runs/demo-$(shell date -u +%Y%m%d-%H%M%S)
 demo: $(STAMP)
-	$(VENV)/bin/bench run bench/campaigns/paper-experiment.toml --virtual --duration-override 2h -o runs/demo
-	@echo "review the logs: $(VENV)/bin/bench view runs/demo/leg1.mcap runs/demo/leg2.mcap runs/demo/leg3.mcap"
-	@echo "report:          $(VENV)/bin/bench report runs/demo" 
+	$(VENV)/bin/bench run bench/campaigns/paper-experiment.toml --virtual --duration-override 2h -o $(DEMO_DIR)
+	@echo "review the logs: $(VENV)/bin/bench view $(DEMO_DIR)/leg1.mcap $(DEMO_DIR)/leg2.mcap $(DEMO_DIR)/leg3.mcap"
+	@echo "report:          $(VENV)/bin/bench report $(DEMO_DIR)"
 
 test: $(STAMP)
 	$(PY) -m pytest -q
@@ -35,6 +37,10 @@ soak: $(STAMP)
 
 soak-ci: $(STAMP)
 	$(PY) benchmarks/soak.py --minutes 2 --json
+
+# >= 1000 random fault schedules (and some kill -9 + resume) against the record's invariants -> benchmarks/CHAOS.md
+chaos: $(STAMP)
+	$(PY) benchmarks/chaos.py --schedules 1000 --kill-schedules 12
 
 # 1e5 cases per fuzz target, one process each (several hours on 2 cores) -> benchmarks/FUZZ.md.
 # Some targets: make fuzz-long FUZZ_TARGETS=test_nmea_reader_never_raises_and_counts_every_line,...

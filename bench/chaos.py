@@ -418,7 +418,7 @@ def replay_command(opts: ChaosOptions, seed: int) -> str:
 
 
 def run_chaos(campaign, opts: ChaosOptions, schedules: int, seed: int, replay: int | None = None,
-              shrink_budget: int = 24, progress=None) -> dict:
+              shrink_budget: int = 24, progress=None, on_violation=None) -> dict:
     cpu0 = time.process_time()
     children0 = os.times()
     wall0 = time.perf_counter()
@@ -443,6 +443,8 @@ def run_chaos(campaign, opts: ChaosOptions, schedules: int, seed: int, replay: i
                     shrunk = shrink(campaign, s, schedule, v.invariant, opts, sub, shrink_budget)
                 violations.append({"seed": s, "schedule": schedule_spec(schedule), "minimal": schedule_spec(shrunk),
                                    "invariant": v.invariant, "detail": v.detail, "replay": replay_command(opts, s)})
+                if on_violation:
+                    on_violation(violations[-1])
             if opts.keep_dir is not None and (found or replay is not None):
                 shutil.copytree(sub, opts.keep_dir / f"run{s}", dirs_exist_ok=True)
             shutil.rmtree(sub, ignore_errors=True)
