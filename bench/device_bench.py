@@ -27,9 +27,10 @@ class DeviceBench:
         self.on_table_statuses: list = []
         self.on_gps_fixes: list = []
 
-    def imu_time_now(self) -> float | None:
-        """Now on the IMU's device time line (the log's time line); the lockstep world shares one."""
-        return self.clock.now()
+    def log_time(self, clock_s: float) -> float:
+        """A time on the bench's clock as a time on the log's time line (the IMU's device time);
+        the lockstep world has one time for all."""
+        return clock_s
 
     def counters(self) -> BenchCounters:
         return BenchCounters(imu=vars(self.imu.counters).copy(), gps=vars(self.gps.counters).copy(),

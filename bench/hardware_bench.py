@@ -102,7 +102,7 @@ class HardwareBench(DeviceBench):
         self._table_offset = DeviceTimeOffset()
         self._early_statuses: deque[TableStatus] = deque()  # table device time, before the IMU offset
         self.early_statuses_dropped = 0
-        self._previous_read = time.monotonic()
+        self._previous_read = self._opened_s = time.monotonic()
         clock.on_tick.append(self.service)
 
     def counters(self) -> BenchCounters:
@@ -165,11 +165,11 @@ class HardwareBench(DeviceBench):
             for callback in self.on_gps_fixes:
                 callback(fixes)
 
-    def imu_time_now(self) -> float | None:
-        """Now on the IMU's device time line (the log's), from its offset to the host clock;
-        None before the IMU has been heard."""
+    def log_time(self, clock_s: float) -> float:
+        """A host time on the log's time line (the IMU's device time), through the IMU's offset to
+        the host clock; before the IMU is heard, seconds since the bench opened."""
         offset = self._imu_offset.offset_s
-        return None if offset is None else time.monotonic() - offset
+        return clock_s - (self._opened_s if offset is None else offset)
 
     def close(self) -> None:
         self._close_devices()

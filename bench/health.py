@@ -1,7 +1,7 @@
 """Device health during a leg: every outage of a device's data is an event with its start and end.
 
-Each device's data carries its own time (IMU device time, table status time on the IMU's time
-line, GPS arrival time on the leg's clock). A jump in that time longer than the device's normal
+Each device's data carries its time on the log's time line (IMU device time, table status time
+mapped onto it, GPS arrival time through the bench's ``log_time``). A jump in that time longer than the device's normal
 spacing is an outage from the last datum to the next; data that never comes back is an outage
 open until the leg's end. Reconnects (a driver's counter) and table faults (the driver's events)
 are events too. The monitor only listens: it changes nothing the devices or the nav loop see.
@@ -45,11 +45,13 @@ class _Track:
 class DeviceHealth:
     """Wire with ``attach(bench)``; ``on_event(time_s, message, level, name, data)`` gets each event."""
 
-    def __init__(self, imu_rate_hz: float, gps_rate_hz: float = 1.0, clock_start_s: float = 0.0,
+    def __init__(self, imu_rate_hz: float, gps_rate_hz: float = 1.0, log_time: Callable[[float], float] = float,
                  on_event: Callable[..., None] | None = None, start_s: float | None = None):
-        """``start_s``: when every device's data should begin (the lockstep world's t = 0), so silence
-        from the leg's first instant is an outage too; None where device time lines start unknown."""
-        self.clock_start_s = clock_start_s
+        """``log_time``: the bench's clock time -> the log's time line (GPS arrivals and driver events
+        are stamped on the clock). ``start_s``: when every device's data should begin (the lockstep
+        world's t = 0), so silence from the leg's first instant is an outage too; None where the
+        device time lines start unknown."""
+        self.log_time = log_time
         self.on_event = on_event or (lambda *a, **k: None)
         self.tracks = {"imu": _Track("imu", max(IMU_OUTAGE_S, 1.5 / imu_rate_hz)),
                        "table": _Track("table", TABLE_OUTAGE_S),
@@ -79,16 +81,16 @@ class DeviceHealth:
         self._data("table", float(times[0]), float(times[-1]), internal=np.diff(times))
 
     def _gps(self, fixes) -> None:
-        times = [f.received_time_s - self.clock_start_s for f in fixes if f.quality != FixQuality.INVALID]
+        times = [self.log_time(f.received_time_s) for f in fixes if f.quality != FixQuality.INVALID]
         if times:
             self._data("gps", times[0], times[-1], internal=np.diff(times))
         if fixes:
-            self._reconnects("gps", self._bench.gps.counters.reconnects, fixes[0].received_time_s - self.clock_start_s)
+            self._reconnects("gps", self._bench.gps.counters.reconnects, self.log_time(fixes[0].received_time_s))
 
     def _table_event(self, event) -> None:
         self.table_events[event.kind] = self.table_events.get(event.kind, 0) + 1
         level = "error" if event.kind == "fault_raised" else "warning"
-        self.on_event(event.time_s - self.clock_start_s, f"turntable {event.kind.replace('_', ' ')}: {event.detail}",
+        self.on_event(self.log_time(event.time_s), f"turntable {event.kind.replace('_', ' ')}: {event.detail}",
                       level=level, name=f"turntable.{event.kind}", data={"faults": int(event.faults)})
 
     # ------------------------------------------------------------------ outages
@@ -117,17 +119,13 @@ class DeviceHealth:
             self.on_event(time_s, f"{device.upper()} port reconnected", level="warning", name=f"{device}.reconnect",
                           data={"reconnects": self.reconnects[device]})
 
-    def finish(self, imu_time_now: float | None, clock_now: float) -> None:
-        """At the leg's end (after the last data was delivered): a device whose data stopped is an
-        outage still open. The IMU and the table live on the IMU's time line (``imu_time_now``;
-        None when the IMU was never heard), GPS on the leg's clock."""
-        for device, track in self.tracks.items():
-            now = clock_now if device == "gps" else imu_time_now
-            if now is None:
-                now = clock_now
+    def finish(self, now_s: float) -> None:
+        """At the leg's end (after the last data was delivered; ``now_s`` on the log's time line): a
+        device whose data stopped is an outage still open."""
+        for track in self.tracks.values():
             last = 0.0 if track.last_s is None else track.last_s
-            if now - last > track.gap_s:
-                self._outage(track, last, now, open_=True)
+            if now_s - last > track.gap_s:
+                self._outage(track, last, now_s, open_=True)
 
     # ------------------------------------------------------------------ summary
     def lost_s(self, device: str, longer_than_s: float = 0.0, window: tuple[float, float] = (-math.inf, math.inf)) -> float:

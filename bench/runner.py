@@ -195,7 +195,7 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         log.write_event(0.0, bench.realtime.describe(), name="host",
                         level="warning" if bench.realtime.refused else "info")
     guard = log_bench(bench, log, clock_start, campaign.raw_serial_log)
-    health = DeviceHealth(campaign.imu_rate_hz, clock_start_s=clock_start, start_s=None if hardware else 0.0,
+    health = DeviceHealth(campaign.imu_rate_hz, log_time=bench.log_time, start_s=None if hardware else 0.0,
                           on_event=guard.wrap(lambda t, message, **kw: log.write_event(t, message, **kw)))
     health.attach(bench)
     if faults is not None and faults.summary:
@@ -213,7 +213,7 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
     scheme = _leg_scheme(leg)
     executor = SchemeExecutor(bench.table, bench.clock, scheme.moves_rad, scheme.rate_rad_s, scheme.accel_rad_s2,
                               scheme.dwell_s, should_stop=stop)
-    executor.on_event = guard.wrap(lambda ev: log.write_event(ev.time_s - clock_start, f"scheme {ev.kind}: {ev.message}",
+    executor.on_event = guard.wrap(lambda ev: log.write_event(bench.log_time(ev.time_s), f"scheme {ev.kind}: {ev.message}",
                                                               level="info" if ev.kind == "arrived" else "warning",
                                                               name=f"scheme.{ev.kind}", data=ev.data))
     try:
@@ -231,7 +231,7 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         progress.done()
         # the table comes to rest whatever ended the leg; a second SIGINT meanwhile is an emergency stop
         stop_problem = _bring_to_rest(bench, stop, pace_wall=not hardware and stop(),
-                                      on_event=guard.wrap(lambda t, m: log.write_event(t - clock_start, m,
+                                      on_event=guard.wrap(lambda t, m: log.write_event(bench.log_time(t), m,
                                                                                        level="warning", name="stop")))
         if stop_problem and status == "ok":
             status, cause = "failed", f"turntable: {stop_problem}"
@@ -243,7 +243,8 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         sim_s = bench.clock.now() - clock_start
         nav_start = bench.nav.nav_start_time_s  # on the IMU's time line, as every datum the health monitor sees
         nav_window = None if nav_start is None else (nav_start, nav_start + duration_s)
-        health.finish(imu_time_now=bench.imu_time_now(), clock_now=sim_s)
+        end_log_s = bench.log_time(bench.clock.now())
+        health.finish(end_log_s)
         counters = bench.counters()
         final_status = bench.table.status()
         alignment = bench.nav.alignment
@@ -268,7 +269,7 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
                               max_heading_sigma_deg=campaign.max_heading_sigma_deg)
     try:
         if guard.error is None:
-            log.write_event(sim_s, f"leg {leg.index + 1} {status}" + (f": {cause}" if cause else ""),
+            log.write_event(end_log_s, f"leg {leg.index + 1} {status}" + (f": {cause}" if cause else ""),
                             level="info" if status == "ok" else "error", name="leg")
         log.close()
     except OSError as exc:  # the log's disk is full: the summary says why

@@ -338,8 +338,9 @@ class TurntableEmulator:
         self._trip(TableFault.AMPLIFIER)
 
     def inject_bus_off(self, duration_s: float) -> None:
-        """Neither send nor receive for ``duration_s`` (received frames are lost)."""
-        self._bus_off_until_s = self._t + duration_s
+        """Neither send nor receive for ``duration_s`` (received frames are lost). Overlapping
+        bus-offs add up: a short one inside a long one does not end it early."""
+        self._bus_off_until_s = max(self._bus_off_until_s, self._t + duration_s)
 
     def drop_tx(self, message_name: str, count: int = 1) -> None:
         """Drop the next ``count`` frames of ``message_name`` the table sends."""

@@ -231,3 +231,12 @@ def test_two_sigints_on_the_virtual_bench_are_an_emergency_stop(campaign_file, t
     leg = strict((run_dir / "summary.json").read_text())["legs"][0]
     assert leg["status"] == "aborted" and "emergency stop" in leg["cause"]
     assert leg["table_final_mode"] == "ESTOP" and abs(leg["table_final_rate_dps"]) < 1e-3
+
+
+def test_a_short_bus_off_inside_a_long_one_does_not_end_it(tmp_path):
+    # found by bench chaos (seed 1000004): the emulator's second bus-off cut the first one short
+    doc = {**DOC, "legs": [{**DOC["legs"][0], "duration": "1m"}]}
+    run_campaign(campaign_from_dict(doc), RunOptions(run_dir=tmp_path / "run", progress=False,
+                                                     faults="turntable.bus_off=[[30,1.5],[30.2,0.1]]"))
+    (table,) = outage_events(RunLogReader(tmp_path / "run" / "leg1.mcap"), "table")
+    assert table.data["start_s"] == pytest.approx(30.0, abs=0.02) and table.data["end_s"] == pytest.approx(31.5, abs=0.02)
