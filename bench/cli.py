@@ -60,36 +60,143 @@ def _progress_printer(label: str):
 
 
 # --------------------------------------------------------------------------- simulate
+def check_writable(path: str, field: str) -> None:
+    """Fail now, not after a long job, if ``path`` cannot be written: an existing file must be
+    writable, else its directory must exist and take a new file. That is probed by creating and at
+    once removing a hidden file beside it (os.access says yes to root where the kernel still
+    refuses, e.g. /sys); the target itself is not created.
+    Raises ValueError, not CliError: other verbs' modules call it, and under `python -m bench.cli`
+    their `bench.cli.CliError` is not the class main() catches (that one is `__main__.CliError`)."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    target = Path(path)
+    parent = target.parent
+    if target.is_dir():
+        raise ValueError(f"{field}: {path} is a directory")
+    if not parent.exists():
+        raise ValueError(f"{field}: directory {parent} does not exist")
+    if not parent.is_dir():
+        raise ValueError(f"{field}: {parent} is not a directory")
+    if target.exists():  # overwritten in place: the file, not the directory, must be writable
+        if not os.access(target, os.W_OK):
+            raise ValueError(f"{field}: {path} is not writable")
+        return
+    try:
+        fd, probe = tempfile.mkstemp(dir=parent, prefix=f".{target.name}.", suffix=".write-check")
+    except OSError as exc:
+        raise ValueError(f"{field}: cannot write in {parent}: {exc.strerror or exc}") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+class _Unparsed:
+    """A value argparse could not parse, kept for the verb to report as `field: reason` (argparse
+    itself would print `argument --flag: ...`)."""
+
+    def __init__(self, message: str):
+        self.message = message
+
+
+def _lenient(parse):
+    def wrapped(text: str):
+        try:
+            return parse(text)
+        except argparse.ArgumentTypeError as exc:
+            return _Unparsed(str(exc))
+    return wrapped
+
+
+def _whole(name: str):
+    def parse(text: str) -> int:
+        try:
+            return int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected a whole number, got {text!r}") from None
+    return parse
+
+
+def _json_safe(value):
+    """NaN/inf (a diverged solution) -> None: --json must stay strict JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+# flag -> dest of every numeric option of `bench simulate` (all must parse and be finite)
+_SIMULATE_NUMBERS = {"rate": "rate", "accel": "accel", "dwell": "dwell", "lat": "lat", "lon": "lon",
+                     "heading": "heading", "imu-rate": "imu_rate", "output-rate": "output_rate",
+                     "duration": "duration", "align-time": "align_time", "seed": "seed"}
+DEFAULT_DWELL_S = 45.0
+
+
 def cmd_simulate(args) -> int:
     from sim_backends.imu_errors import load_imu_spec
     from sim_backends.motion import RotationScheme
     from sim_backends.simulation import SimulationConfig, simulate
 
+    for flag, dest in _SIMULATE_NUMBERS.items():
+        value = getattr(args, dest)
+        if isinstance(value, _Unparsed):
+            raise CliError(value.message)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise CliError(f"{flag}: must be a finite number, got {value:g}")
     imu = load_imu_spec(args.imu)
-    if args.rate is None and args.scheme != "none":
+    # Options that mean nothing for the chosen scheme are errors, not silently ignored.
+    if args.scheme == "none":
+        for flag in ("rate", "accel", "dwell"):
+            if getattr(args, flag) is not None:
+                raise CliError(f"{flag}: means nothing with --scheme none (the table stays at 0°)")
+    elif args.rate is None:
         raise CliError("rate: required for a rotating scheme (use --scheme none for no rotation)")
+    elif args.rate <= 0:
+        raise CliError(f"rate: must be > 0 °/s, got {args.rate:g}")
+    if args.accel is not None and args.accel <= 0:
+        raise CliError(f"accel: must be > 0 °/s², got {args.accel:g} (omit it for instantaneous rate steps)")
+    dwell_s = DEFAULT_DWELL_S if args.dwell is None else args.dwell
+    if dwell_s <= 0:
+        raise CliError(f"dwell: must be > 0 s, got {dwell_s:g}")
     rate_dps = args.rate if args.rate is not None else 0.0
-    if args.scheme != "none" and rate_dps <= 0:
-        raise CliError(f"rate: must be > 0 °/s, got {rate_dps:g}")
-    accel = math.inf if args.accel is None else args.accel
-    if accel <= 0:
-        raise CliError(f"accel: must be > 0 °/s², got {accel:g}")
-    if args.dwell <= 0:
-        raise CliError(f"dwell: must be > 0 s, got {args.dwell:g}")
-    if args.output and not re.search(r"\.(npz|csv)$", args.output):
-        raise CliError(f"output: {args.output!r} must end in .npz or .csv")
-    scheme = RotationScheme(args.scheme, math.radians(rate_dps), math.radians(accel), args.dwell)
+    accel = math.inf if args.accel is None else math.radians(args.accel)
+    scheme = RotationScheme(args.scheme, math.radians(rate_dps), accel, dwell_s)
+    if args.dwell is not None and not scheme.moves_rad:
+        raise CliError(f"dwell: means nothing with --scheme {args.scheme} (it never stops at a position)")
+    if not -90.0 < args.lat < 90.0:  # the navigation divides by cos(lat)
+        raise CliError(f"lat: must be strictly between -90 and 90°, got {args.lat:g}")
+    # Range, rate-divides and minimum-duration rules live in SimulationConfig (one implementation).
     cfg = SimulationConfig(imu=imu, scheme=scheme, duration_s=args.duration, imu_rate_hz=args.imu_rate,
                            lat_rad=math.radians(args.lat), lon_rad=math.radians(args.lon),
                            heading_rad=math.radians(args.heading), seed=args.seed,
                            output_rate_hz=args.output_rate, align_s=args.align_time if args.align else 0.0)
-    result = simulate(cfg, progress=_progress_printer("simulate"))
-    summary = result.summary()
     if args.output:
-        result.save(args.output)
+        if not re.search(r"\.(npz|csv)$", args.output):
+            raise CliError(f"output: {args.output!r} must end in .npz or .csv")
+        check_writable(args.output, "output")
+    result = simulate(cfg, progress=_progress_printer("simulate"))
+    # The inputs as typed (not round-tripped through radians: 6 stays 6, not 6.000000000000001);
+    # None where the scheme has no such quantity.
+    inputs = {
+        "rate_dps": args.rate, "accel_dps2": args.accel,
+        "dwell_s": dwell_s if scheme.moves_rad else None,
+        "lat_deg": args.lat, "lon_deg": args.lon, "heading_deg": args.heading, "duration_s": args.duration,
+        "imu_rate_hz": args.imu_rate, "output_rate_hz": args.output_rate,
+    }
+    computed = result.summary()
+    summary = {"imu": computed["imu"], "scheme": computed["scheme"], **inputs,
+               **{k: v for k, v in computed.items() if k not in inputs}}
+    if args.output:
+        try:
+            result.save(args.output)
+        except OSError as exc:  # e.g. the disk filled up during the run
+            raise CliError(f"output: cannot write {args.output}: {exc.strerror or exc}") from None
         summary["output"] = args.output
     if args.json:
-        print(json.dumps(summary))
+        print(json.dumps(_json_safe(summary), allow_nan=False))
     else:
         hours = cfg.duration_s / 3600.0
         print(f"{imu.name}, {scheme.name} at {rate_dps:g} °/s, {hours:g} h at {args.lat:g}° N, {args.imu_rate:g} Hz")
@@ -157,24 +264,35 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
 
     sim = sub.add_parser("simulate", help="fast-path simulation: truth + IMU errors + strapdown")
+    # Numbers parse leniently: cmd_simulate reports a bad one as `field: reason` with the other checks.
     sim.add_argument("--imu", required=True, help="preset (paper-group1..3, harbin-fog, ideal) or TOML path")
-    sim.add_argument("--rate", type=_float("rate"), help="rotation rate, °/s")
-    sim.add_argument("--duration", type=_duration, required=True, help="e.g. 90s, 20m, 72h")
-    sim.add_argument("--accel", type=_float("accel"), help="angular acceleration, °/s² (default: instantaneous)")
-    sim.add_argument("--dwell", type=_float("dwell"), default=45.0, help="dwell per position, s (default 45)")
-    sim.add_argument("--lat", type=_float("lat"), default=45.7, help="latitude, ° (default 45.7, Harbin)")
-    sim.add_argument("--lon", type=_float("lon"), default=126.6, help="longitude, ° (default 126.6)")
-    sim.add_argument("--heading", type=_float("heading"), default=0.0, help="ship heading, ° (default 0)")
-    sim.add_argument("--imu-rate", type=_float("imu-rate"), default=200.0, help="IMU sample rate, Hz (default 200)")
-    sim.add_argument("--output-rate", type=_float("output-rate"), default=1.0, help="output rate, Hz (default 1)")
-    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--rate", type=_lenient(_float("rate")),
+                     help="rotation rate, °/s: within the table's 0.005-200 °/s and the IMU's gyro range; "
+                          "required for a rotating scheme, an error with --scheme none")
+    sim.add_argument("--duration", type=_lenient(_duration), required=True,
+                     help="e.g. 90s, 20m, 72h; at least one output interval (1/--output-rate); need not be a "
+                          "multiple of it: the last row, and the final errors, are at the last IMU sample")
+    sim.add_argument("--accel", type=_lenient(_float("accel")),
+                     help="angular acceleration, °/s² (default: instantaneous rate steps)")
+    sim.add_argument("--dwell", type=_lenient(_float("dwell")),
+                     help=f"dwell per position, s (default {DEFAULT_DWELL_S:g}); eight-sequence and back-and-forth "
+                          "only")
+    sim.add_argument("--lat", type=_lenient(_float("lat")), default=45.7,
+                     help="latitude, °, strictly between -90 and 90 (default 45.7, Harbin)")
+    sim.add_argument("--lon", type=_lenient(_float("lon")), default=126.6, help="longitude, ° (default 126.6)")
+    sim.add_argument("--heading", type=_lenient(_float("heading")), default=0.0, help="ship heading, ° (default 0)")
+    sim.add_argument("--imu-rate", type=_lenient(_float("imu-rate")), default=200.0,
+                     help="IMU sample rate, Hz, within the IMU's sample-rate range (default 200)")
+    sim.add_argument("--output-rate", type=_lenient(_float("output-rate")), default=1.0,
+                     help="output rate, Hz (default 1); must divide --imu-rate exactly (IMU rate / N)")
+    sim.add_argument("--seed", type=_lenient(_whole("seed")), default=0)
     sim.add_argument("--scheme", default="eight-sequence",
                      choices=["eight-sequence", "back-and-forth", "continuous", "none"])
     sim.add_argument("--align", action="store_true",
                      help="coarse + fine (zero-velocity Kalman) alignment while rotating, then free inertial")
-    sim.add_argument("--align-time", type=_duration, default=600.0, help="alignment time (default 10m)")
-    sim.add_argument("--json", action="store_true", help="print one JSON object")
-    sim.add_argument("-o", "--output", help="decimated time series, .npz or .csv")
+    sim.add_argument("--align-time", type=_lenient(_duration), default=600.0, help="alignment time (default 10m)")
+    sim.add_argument("--json", action="store_true", help="print one JSON object (strict: NaN/inf as null)")
+    sim.add_argument("-o", "--output", help="decimated time series, .npz or .csv (its directory must be writable)")
     sim.set_defaults(func=cmd_simulate)
 
     run = sub.add_parser("run", help="run a campaign on the virtual bench (default) or on hardware")

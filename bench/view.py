@@ -18,8 +18,11 @@ its last complete chunk, and how much was recovered is printed.
 Without ``--save`` the recording is written to a temporary .rrd and opened in
 the native viewer when a display exists; ``--web`` serves it with the web viewer
 on 127.0.0.1 only (Rerun binds 0.0.0.0 by default: ``--bind`` overrides it) and
-prints the URL. ``rerun LOG.mcap`` works too: Rerun's own MCAP loader shows
-every protobuf channel as queryable fields, just without this blueprint.
+prints the URL once both ports answer; SIGINT, SIGTERM or SIGHUP stops the server
+(freeing its ports) and removes the temporary recording. The ports and the --save
+path are checked before the logs are read. ``rerun LOG.mcap`` works too: Rerun's
+own MCAP loader shows every protobuf channel as queryable fields, just without
+this blueprint.
 """
 from __future__ import annotations
 
@@ -28,10 +31,13 @@ import os
 import re
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import quote
@@ -59,6 +65,7 @@ SCHULER_PERIOD_S = 84.4 * 60
 EARTH_PERIOD_S = 24 * 3600.0
 RAD_S_TO_DEG_H = math.degrees(1.0) * 3600.0
 DEFAULT_WEB_PORT = 9090
+WEB_START_TIMEOUT_S = 30.0  # the server binds within a second or two; a cold start on a loaded host is slower
 APPLICATION_ID = "rsins_bench"
 _TEXT_LEVELS = {"debug": "DEBUG", "info": "INFO", "warning": "WARN", "error": "ERROR", "fatal": "CRITICAL",
                 "unknown": "INFO"}
@@ -470,7 +477,10 @@ def build_recording(paths: list[str | os.PathLike], rrd_path: str | os.PathLike,
             out(f"{path}: {leg.events_dropped} events beyond the first {MAX_EVENTS} not shown")
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"view-{os.getpid()}-{time.time_ns()}")
     blueprint = blueprint_for(legs)
-    rec.save(str(rrd_path), default_blueprint=blueprint)
+    try:
+        rec.save(str(rrd_path), default_blueprint=blueprint)
+    except RuntimeError as exc:  # rerun reports I/O errors as RuntimeError: one line, not a traceback
+        raise ValueError(f"save: {exc}") from None
     stats = RecordingStats()
     for leg in legs:
         _send_leg(rec, leg, stats)
@@ -515,14 +525,107 @@ def web_viewer_url(web_port: int, grpc_port: int) -> str:
     return f"http://127.0.0.1:{web_port}/?url={quote(proxy, safe='')}"
 
 
-def start_web_viewer(rrd_path: str | os.PathLike, web_port: int, grpc_port: int) -> subprocess.Popen:
+def start_web_viewer(rrd_path: str | os.PathLike, web_port: int, grpc_port: int,
+                     stderr=subprocess.DEVNULL) -> subprocess.Popen:
     """Serve ``rrd_path`` with the web viewer on 127.0.0.1 only (HTTP on ``web_port``,
-    the recording over gRPC on ``grpc_port``)."""
+    the recording over gRPC on ``grpc_port``). In its own session, so a terminal's Ctrl-C reaches
+    only us and we stop it (``stop_process``). ``stderr``: a file, not a pipe nobody reads (a full
+    pipe would block the server)."""
     command = rerun_command() + ["--bind", "127.0.0.1", "--web-viewer", "--web-viewer-port", str(web_port),
                                  "--port", str(grpc_port), str(rrd_path)]
-    env = dict(os.environ, RERUN_ANALYTICS="false")  # nothing phones home from a review station
-    return subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
-                            start_new_session=True)
+    # nothing phones home from a review station; plain log lines (we may quote one in an error)
+    env = dict(os.environ, RERUN_ANALYTICS="false", NO_COLOR="1")
+    return subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=stderr, env=env, start_new_session=True)
+
+
+_ANSI = re.compile(r"\x1b\[[0-9;?]*[ -/]*[@-~]")
+
+
+def _last_log_line(stream) -> str:
+    """The server's last stderr line without terminal colour codes."""
+    stream.seek(0)
+    lines = [line.strip() for line in _ANSI.sub("", stream.read().decode(errors="replace")).splitlines()]
+    lines = [line for line in lines if line]
+    return lines[-1] if lines else ""
+
+
+def _port_free(port: int) -> bool:
+    """Nothing listens on 127.0.0.1:port. SO_REUSEADDR as the server binds, so a TIME_WAIT left by
+    an earlier viewer does not count as taken."""
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+        return True
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(1.0)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def check_web_ports(web_port: int) -> None:
+    """Before the (long) read: both ports the web viewer needs must be free."""
+    for port, what in ((web_port, "HTTP"), (web_port + 1, "gRPC")):
+        if not _port_free(port):
+            raise ValueError(f"port: 127.0.0.1:{port} ({what}) is in use; the web viewer needs {web_port} and "
+                             f"{web_port + 1}: choose another --port")
+
+
+class _Stopped(KeyboardInterrupt):
+    """SIGTERM/SIGHUP unwind like Ctrl-C, so every ``finally`` runs: the server stopped, ports freed,
+    the temp dir removed. (Python's default for SIGTERM is to die on the spot, leaving all three.)"""
+
+
+class StopSignals:
+    """While active (main thread only), SIGINT/SIGTERM/SIGHUP raise ``_Stopped``. ``held()`` holds a
+    signal across a section that must not be cut (starting the server: interrupted between fork
+    and return, the child would run on unknown to us); ``finishing()`` ignores signals once we are
+    cleaning up anyway."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+    def __init__(self):
+        self._previous: dict = {}
+        self._holding = False
+        self._pending: int | None = None
+        self._finishing = False
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {signum: signal.signal(signum, self._handle) for signum in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous = {}
+
+    def _handle(self, signum, frame) -> None:
+        if self._finishing:
+            return
+        if self._holding:
+            self._pending = signum
+            return
+        self._finishing = True
+        raise _Stopped(signal.Signals(signum).name)
+
+    @contextmanager
+    def held(self):
+        self._holding = True
+        try:
+            yield
+        finally:
+            self._holding = False
+        if self._pending is not None and not self._finishing:
+            self._finishing = True
+            raise _Stopped(signal.Signals(self._pending).name)
+
+    def finishing(self) -> None:
+        self._finishing = True
 
 
 def has_display() -> bool:
@@ -552,14 +655,25 @@ def add_parser(subparsers) -> None:
 
 
 def cmd_view(args) -> int:
+    from bench.cli import check_writable
+
+    # Everything that can be checked is checked before the (long) read, not after.
     if args.save and not str(args.save).endswith(".rrd"):
-        raise ValueError(f"--save {args.save}: the output must be an .rrd file")
+        raise ValueError(f"save: {args.save}: the output must be an .rrd file")
+    if args.save:
+        check_writable(args.save, "save")
     if args.port + 1 > 65535:
-        raise ValueError(f"--port {args.port}: needs port N+1 free for gRPC too")
+        raise ValueError(f"port: {args.port}: needs port N+1 free for gRPC too")
+    if args.web:
+        check_web_ports(args.port)
     if not args.save and not args.web and not has_display():
-        # Say so before the (long) read, not after.
         print("bench view: no display (DISPLAY/WAYLAND_DISPLAY unset): use --save OUT.rrd or --web")
         return 1
+    with StopSignals() as stop:
+        return _view(args, stop)
+
+
+def _view(args, stop: StopSignals) -> int:
     temp_dir = None
     if args.save:
         rrd_path = Path(args.save)
@@ -577,30 +691,50 @@ def cmd_view(args) -> int:
             if not args.web:
                 return 0
         if args.web:
-            return _serve_web(rrd_path, args.port)
+            return _serve_web(rrd_path, args.port, stop)
         viewer = subprocess.run(rerun_command() + ["--bind", "127.0.0.1", "--port", "0", str(rrd_path)],
                                 env=dict(os.environ, RERUN_ANALYTICS="false"))
         return viewer.returncode
     finally:
+        stop.finishing()
         if temp_dir:
             shutil.rmtree(temp_dir, ignore_errors=True)
 
 
-def _serve_web(rrd_path: Path, web_port: int) -> int:
-    server = start_web_viewer(rrd_path, web_port, web_port + 1)
-    try:
-        time.sleep(1.0)
+def _serve_web(rrd_path: Path, web_port: int, stop: StopSignals) -> int:
+    """Serve until the server exits or a stop signal (then exit status 0: stopping is how one ends it)."""
+    server = None
+    with tempfile.TemporaryFile() as log:  # unlinked at once: nothing left behind, however we end
+        try:
+            with stop.held():
+                server = start_web_viewer(rrd_path, web_port, web_port + 1, stderr=log)
+            _wait_until_serving(server, web_port, log)
+            print(f"web viewer (127.0.0.1 only): {web_viewer_url(web_port, web_port + 1)}  (Ctrl-C to stop)",
+                  flush=True)
+            return server.wait()
+        except _Stopped:
+            return 0
+        finally:
+            stop.finishing()
+            if server is not None:
+                stop_process(server)
+
+
+def _wait_until_serving(server: subprocess.Popen, web_port: int, log) -> None:
+    """Until both ports accept connections; the server's own reason, without colour codes, if it exits."""
+    deadline = time.monotonic() + WEB_START_TIMEOUT_S
+    while not (_listening(web_port) and _listening(web_port + 1)):
         if server.poll() is not None:
-            detail = (server.stderr.read() or b"").decode(errors="replace").strip().splitlines()
-            raise ValueError(f"web viewer did not start (port {web_port} or {web_port + 1} in use?)"
-                             + (f": {detail[-1]}" if detail else ""))
-        print(f"web viewer (127.0.0.1 only): {web_viewer_url(web_port, web_port + 1)}  (Ctrl-C to stop)",
-              flush=True)
-        return server.wait()
-    except KeyboardInterrupt:
-        return 0
-    finally:
-        stop_process(server)
+            detail = _last_log_line(log)
+            if "address already in use" in detail.lower() or "os error 98" in detail:
+                raise ValueError(f"port: 127.0.0.1:{web_port} or {web_port + 1} was taken as the web viewer started "
+                                 f"({detail}); choose another --port")
+            raise ValueError(f"web: the web viewer exited with status {server.returncode}"
+                             + (f": {detail}" if detail else ""))
+        if time.monotonic() > deadline:
+            raise ValueError(f"web: the web viewer did not listen on 127.0.0.1:{web_port} within "
+                             f"{WEB_START_TIMEOUT_S:g} s")
+        time.sleep(0.1)
 
 
 def main(argv: list[str] | None = None) -> int:

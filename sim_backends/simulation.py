@@ -56,13 +56,22 @@ class SimulationConfig:
     align_s: float = 0.0  # > 0: coarse + fine alignment (nav.alignment) before free inertial
 
     def __post_init__(self):
+        for name, value in (("duration", self.duration_s), ("imu-rate", self.imu_rate_hz), ("lat", self.lat_rad),
+                            ("lon", self.lon_rad), ("height", self.height_m), ("heading", self.heading_rad),
+                            ("output-rate", self.output_rate_hz), ("align", self.align_s)):
+            if not math.isfinite(value):  # inf/NaN would run and print NaN, or never end
+                raise ValueError(f"{name}: must be a finite number, got {value}")
         check_rates(self.scheme, self.imu, self.imu_rate_hz)
         if not self.duration_s > 0:
             raise ValueError("duration: must be > 0")
-        if not -90.0 < math.degrees(self.lat_rad) < 90.0:
+        # strictly inside: the mechanization divides by cos(lat) (east rate, meridian convergence)
+        if not abs(self.lat_rad) < math.pi / 2:
             raise ValueError("lat: must be strictly between -90 and 90 degrees")
         if not 0 < self.output_rate_hz <= self.imu_rate_hz:
-            raise ValueError("output-rate: must be > 0 and at most the IMU rate")
+            raise ValueError(f"output-rate: must be > 0 and at most the IMU rate {self.imu_rate_hz:g} Hz, "
+                             f"got {self.output_rate_hz:g}")
+        samples_per_row(self.imu_rate_hz, self.output_rate_hz)  # raises when it does not divide
+        check_duration(self.duration_s, self.imu_rate_hz, self.output_rate_hz)
         if self.align_s and self.ship is not None:
             raise ValueError("align: the zero-velocity alignment needs a moored (stationary) base")
         if self.align_s and not self.align_s > 60.0:
@@ -71,18 +80,49 @@ class SimulationConfig:
             raise ValueError("mounting.lever_arm_m: the size effect is modelled on a stationary base only")
 
 
+def samples_per_row(imu_rate_hz: float, output_rate_hz: float) -> int:
+    """IMU samples per output row. The output rate must divide the IMU rate exactly: rounding it
+    would silently give another rate than the one asked for."""
+    ratio = imu_rate_hz / output_rate_hz
+    k = round(ratio)
+    if k < 1 or abs(ratio - k) > 1e-9 * ratio:
+        raise ValueError(f"output-rate: {output_rate_hz:g} Hz must divide the IMU rate {imu_rate_hz:g} Hz: "
+                         f"e.g. {', '.join(f'{r:g}' for r in _dividing_rates(imu_rate_hz))} ...")
+    return k
+
+
+def _dividing_rates(imu_rate_hz: float) -> list[float]:
+    if float(imu_rate_hz).is_integer():
+        whole = int(imu_rate_hz)
+        return [d for d in range(1, whole + 1) if whole % d == 0][:8]
+    return [imu_rate_hz / n for n in (1000, 100, 10, 2, 1)]
+
+
+def check_duration(duration_s: float, imu_rate_hz: float, output_rate_hz: float) -> None:
+    """The run must hold at least one output interval (so at least one IMU sample and one row)."""
+    if round(duration_s * imu_rate_hz) < samples_per_row(imu_rate_hz, output_rate_hz):
+        raise ValueError(f"duration: {duration_s:g} s is shorter than one output interval "
+                         f"({1.0 / output_rate_hz:g} s at output-rate {output_rate_hz:g} Hz): "
+                         "the run must hold at least one")
+
+
 def check_rates(scheme: RotationScheme, imu: ImuErrors, imu_rate_hz: float) -> None:
-    """Limits of the table (paper Table 10) and the IMU (Table 8 range, sample rate)."""
+    """Limits of the table (paper Table 10) and the IMU (Table 8 range, sample rate).
+
+    Compared in rad/s against the limits converted the same way as the user's °/s, so a rate typed
+    exactly at a limit is accepted (a round trip through radians would add float noise)."""
     if not IMU_RATE_MIN_HZ <= imu_rate_hz <= IMU_RATE_MAX_HZ:
         raise ValueError(f"imu-rate: {imu_rate_hz:g} Hz outside the IMU's {IMU_RATE_MIN_HZ:g}-{IMU_RATE_MAX_HZ:g} Hz")
     if scheme.name == "none":
         return
-    rate_dps = math.degrees(scheme.rate_rad_s)
-    if not TABLE_RATE_MIN_DPS <= rate_dps <= TABLE_RATE_MAX_DPS:
+    rate = scheme.rate_rad_s
+    rate_dps = math.degrees(rate)
+    if not math.radians(TABLE_RATE_MIN_DPS) <= rate <= math.radians(TABLE_RATE_MAX_DPS):
         raise ValueError(f"rate: {rate_dps:g} °/s outside the table's {TABLE_RATE_MIN_DPS:g}-{TABLE_RATE_MAX_DPS:g} °/s")
-    imu_range_dps = math.degrees(imu.gyro_range)
-    if rate_dps > imu_range_dps:
-        raise ValueError(f"rate: {rate_dps:g} °/s beyond the IMU's ±{imu_range_dps:g} °/s gyro range")
+    if rate > imu.gyro_range:
+        raise ValueError(f"rate: {rate_dps:g} °/s beyond the IMU's ±{math.degrees(imu.gyro_range):g} °/s gyro range")
+    if scheme.moves_rad and not math.isfinite(scheme.dwell_s):  # an infinite dwell never moves again
+        raise ValueError(f"dwell: must be a finite number, got {scheme.dwell_s}")
 
 
 @dataclass
@@ -117,9 +157,11 @@ class SimulationResult:
         return {
             "imu": cfg.imu.name,
             "scheme": cfg.scheme.name,
-            "rate_dps": math.degrees(cfg.scheme.rate_rad_s),
-            "accel_dps2": None if math.isinf(cfg.scheme.accel_rad_s2) else math.degrees(cfg.scheme.accel_rad_s2),
-            "dwell_s": cfg.scheme.dwell_s,
+            # None where the scheme has no such thing (no rotation: no rate; no dwells in continuous/none)
+            "rate_dps": None if cfg.scheme.name == "none" else math.degrees(cfg.scheme.rate_rad_s),
+            "accel_dps2": None if cfg.scheme.name == "none" or math.isinf(cfg.scheme.accel_rad_s2)
+            else math.degrees(cfg.scheme.accel_rad_s2),
+            "dwell_s": cfg.scheme.dwell_s if cfg.scheme.moves_rad else None,
             "lat_deg": math.degrees(cfg.lat_rad),
             "duration_s": cfg.duration_s,
             "imu_rate_hz": cfg.imu_rate_hz,
@@ -226,7 +268,9 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
     wall0 = time.perf_counter()
     dt = 1.0 / cfg.imu_rate_hz
     n_total = int(round(cfg.duration_s * cfg.imu_rate_hz))
-    out_every = max(1, int(round(cfg.imu_rate_hz / cfg.output_rate_hz)))
+    out_every = samples_per_row(cfg.imu_rate_hz, cfg.output_rate_hz)
+    n_align = int(round(cfg.align_s * cfg.imu_rate_hz))
+    n_end = n_align + n_total
     errors = None if cfg.imu.is_ideal else ImuErrorModel(cfg.imu, dt, cfg.seed)
     ship = cfg.ship
     if ship is None:
@@ -240,11 +284,9 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
         heading0 = heading_p[0, 1]
         v0 = (speed_p[0, 1] * math.sin(heading0), speed_p[0, 1] * math.cos(heading0), 0.0)
         pos = np.array([lat0, lon0])
-        truth_rows = np.empty((n_total // out_every + 1, 9))
-        truth_block = np.empty((cfg.block_samples // out_every + 2, 9))
+        truth_rows = np.empty((n_total // out_every + 2, 9))  # + the last sample's row
+        truth_block = np.empty((cfg.block_samples // out_every + 3, 9))
     truth_phase, n_truth = 0, 0
-
-    n_align = int(round(cfg.align_s * cfg.imu_rate_hz))
 
     def blocks(start: int, stop: int):
         """Truth + sensor errors for samples start..stop-1, block by block."""
@@ -256,8 +298,16 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
                 dtheta, dv = base.increments(segments, k0, dt, n)
             else:
                 dtheta, dv = np.empty((n, 3)), np.empty((n, 3))
-                r, truth_phase = ship_increments(heading_p, speed_p, segments, waves, h0, k0, dt, pos, dtheta, dv,
-                                                 out_every, truth_phase, truth_block)
+                # the run's very last sample goes on its own with a row forced, as in the nav loop below
+                m = n - 1 if k0 + n == n_end else n
+                r = 0
+                if m:
+                    r, truth_phase = ship_increments(heading_p, speed_p, segments, waves, h0, k0, dt, pos,
+                                                     dtheta[:m], dv[:m], out_every, truth_phase, truth_block)
+                if m < n:
+                    r1, _ = ship_increments(heading_p, speed_p, segments, waves, h0, k0 + m, dt, pos, dtheta[m:],
+                                            dv[m:], 1, 0, truth_block[r:])
+                    r += r1
                 truth_rows[n_truth : n_truth + r] = truth_block[:r]
                 n_truth += r
             if errors is not None:
@@ -275,11 +325,21 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
         # the true initial state: table at 0 (s = b), level ship (waves start at zero phase)
         C_b_n0 = _true_attitude(0.0, 0.0, heading0, np.zeros(1))[0]
         state = strapdown.new_state(dcm_to_quat(C_b_n0), v0, lat0, lon0, h0)
-    out = np.empty((n_total // out_every + 1, strapdown.OUT_COLUMNS))
+    out = np.empty((n_total // out_every + 2, strapdown.OUT_COLUMNS))  # + the last sample's row
     rows, phase = 0, 0
-    block_out = np.empty((cfg.block_samples // out_every + 2, strapdown.OUT_COLUMNS))
-    for k0, n, segments, dtheta, dv in blocks(n_align, n_align + n_total):
-        r, phase = strapdown.strapdown_block(state, dtheta, dv, dt, (k0 - n_align) * dt, out_every, phase, block_out)
+    block_out = np.empty((cfg.block_samples // out_every + 3, strapdown.OUT_COLUMNS))
+    for k0, n, segments, dtheta, dv in blocks(n_align, n_end):
+        # The last sample runs on its own with a row forced, so the decimated series (and the
+        # "final" errors) end at t = duration even when it is not a whole number of output intervals.
+        # Splitting a block does not change the arithmetic: the kernel carries its state across calls.
+        m = n - 1 if k0 + n == n_end else n
+        t0 = (k0 - n_align) * dt
+        r = 0
+        if m:
+            r, phase = strapdown.strapdown_block(state, dtheta[:m], dv[:m], dt, t0, out_every, phase, block_out)
+        if m < n:
+            r1, _ = strapdown.strapdown_block(state, dtheta[m:], dv[m:], dt, t0 + m * dt, 1, 0, block_out[r:])
+            r += r1
         out[rows : rows + r] = block_out[:r]
         rows += r
         if progress is not None:
