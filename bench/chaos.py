@@ -180,6 +180,7 @@ def _check_log(reader, leg: dict, schedule: dict, label: str) -> list[Violation]
             out.append(Violation("log-matches-summary", f"{label}: log ends {final.mode.name}, summary says "
                                  f"{leg.get('table_final_mode')}"))
     end_s = statuses[-1].time_s if statuses else 0.0
+    begin_s = statuses[0].time_s if statuses else 0.0  # a real device's clock may have run long before
     outages: dict[str, list] = {"imu": [], "table": [], "gps": []}
     for e in events:
         device, _, kind = e.name.partition(".")
@@ -198,7 +199,7 @@ def _check_log(reader, leg: dict, schedule: dict, label: str) -> list[Violation]
     # every injected outage that the leg lived through is an event covering it
     for device, windows in injected.items():
         for a, b in windows:
-            if b - a < minimum[device] or b > end_s - allowance[device]:
+            if b - a < minimum[device] or b > end_s - allowance[device] or a < begin_s:
                 continue
             if not any(o["start_s"] <= a + allowance[device] and o["end_s"] >= b - allowance[device]
                        for o in outages[device]):
@@ -400,8 +401,7 @@ def shrink(campaign, seed: int, schedule: dict, invariant: str, opts: ChaosOptio
                 break
             candidate = without(best, device, key, row)
             tries += 1
-            sub = work / f"shrink{tries}"
-            sub.mkdir()
+            sub = Path(tempfile.mkdtemp(prefix=f"shrink{tries}-", dir=work))
             if any(v.invariant == invariant for v in run_schedule(campaign, seed, candidate, opts, sub)):
                 best, changed = candidate, True
                 break

@@ -10,6 +10,7 @@ import json
 import math
 import re
 import sys
+import time
 
 from bench.units import UnitError, parse_duration_s
 
@@ -226,12 +227,15 @@ def cmd_run(args) -> int:
     from pathlib import Path
 
     from bench.campaign import load_campaign
+    from bench.record import dumps, read_summary
     from bench.runner import RunOptions, format_table, run_campaign
 
+    if args.resume and args.output:
+        raise CliError("output: give -o for a new run or --resume for an existing one, not both")
+    if args.force and not args.resume:
+        raise CliError("force: only with --resume")
     if args.resume:
-        summary_file = Path(args.resume) / "summary.json"
-        if not summary_file.exists():
-            raise CliError(f"resume: {args.resume} has no summary.json")
+        read_summary(Path(args.resume))  # a run to resume: before loading anything else
     campaign = load_campaign(args.campaign)
     if args.hardware:
         from bench.device_config import load_devices
@@ -243,15 +247,19 @@ def cmd_run(args) -> int:
                 raise CliError(f"devices.{name}: missing; --hardware needs all three devices in the campaign file")
     if args.legs and max(args.legs) >= len(campaign.legs):
         raise CliError(f"legs: the campaign has {len(campaign.legs)} legs")
-    run_dir = Path(args.resume or args.output or f"runs/{campaign.name}")
+    if args.duration_override is not None:
+        campaign.check_duration(args.duration_override, "duration-override")
+    # a new run gets a directory of its own: runs/NAME-<UTC time> unless -o names one
+    run_dir = Path(args.resume or args.output or f"runs/{campaign.name}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}")
     if args.faults:
         from bench.devices import parse_faults
         parse_faults(args.faults)  # validate before anything runs
     opts = RunOptions(virtual=not args.hardware, legs=args.legs, duration_override_s=args.duration_override,
-                      seed=args.seed, run_dir=run_dir, resume=bool(args.resume), faults=args.faults)
+                      seed=args.seed, run_dir=run_dir, resume=bool(args.resume), force=args.force,
+                      faults=args.faults)
     summary = run_campaign(campaign, opts)
     if args.json:
-        print(json.dumps(summary))
+        print(dumps(summary))
     else:
         print(format_table(summary["legs"]))
         print(f"summary: {run_dir / 'summary.json'}")
@@ -303,13 +311,16 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--legs", type=_leg_list, help="legs to run, e.g. 1,3")
     run.add_argument("--duration-override", type=_duration, help="every leg's duration, e.g. 2h")
     run.add_argument("--seed", type=int, default=0)
-    run.add_argument("-o", "--output", help="run directory (default runs/CAMPAIGN)")
+    run.add_argument("-o", "--output", help="run directory, new or empty (default runs/CAMPAIGN-UTCTIME)")
     run.add_argument("--resume", metavar="RUN_DIR", help="continue a run: legs already ok are not repeated")
+    run.add_argument("--force", action="store_true",
+                     help="with --resume: go on although the campaign file, seed, duration or faults differ")
     run.add_argument("--faults", help="virtual bench fault injection, as for `bench devices emulate --faults`")
     run.add_argument("--json", action="store_true")
     run.set_defaults(func=cmd_run)
 
-    from bench import design, devices, report, study, view
+    from bench import chaos, design, devices, report, study, view
+    chaos.add_parser(sub)
     devices.add_parser(sub)
     design.add_parser(sub)
     study.add_parser(sub)

@@ -214,7 +214,7 @@ def open_hardware_bench(devices, nav: NavLoop, imu_rate_hz: float) -> HardwareBe
     clock = RealTimeClock()
     table = Turntable920E.from_config(devices.turntable.driver_options(), clock=clock)
     imu = FogImu(devices.imu.port, devices.imu.baudrate, rate_hz=imu_rate_hz, read_timeout_s=0.0, clock=clock)
-    gps = NmeaGps(devices.gps.port, devices.gps.baud, clock=clock)
+    gps = NmeaGps(devices.gps.port, devices.gps.baud, clock=clock, reconnect_attempts=None)  # GPS may come back
     imu.open()
     gps.open()
     host = devices.host

@@ -15,6 +15,7 @@ import signal
 import socket
 import sys
 import time
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -227,19 +228,28 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         status, cause = "failed", f"turntable: {exc}"
     except OSError as exc:  # the log's disk: stop the leg cleanly and say why
         status, cause = "failed", f"log: {exc.strerror or exc}"
+    except Exception as exc:  # noqa: BLE001 - a device library's surprise or a bug: the record still tells it
+        status, cause = "failed", _unexpected(exc, log, guard)
     finally:
         progress.done()
         # the table comes to rest whatever ended the leg; a second SIGINT meanwhile is an emergency stop
-        stop_problem = _bring_to_rest(bench, stop, pace_wall=not hardware and stop(),
-                                      on_event=guard.wrap(lambda t, m: log.write_event(bench.log_time(t), m,
-                                                                                       level="warning", name="stop")))
+        try:
+            stop_problem = _bring_to_rest(bench, stop, pace_wall=not hardware and stop(),
+                                          on_event=guard.wrap(lambda t, m: log.write_event(
+                                              bench.log_time(t), m, level="warning", name="stop")))
+        except Exception as exc:  # noqa: BLE001
+            stop_problem = "stop: " + _unexpected(exc, log, guard)
         if stop_problem and status == "ok":
             status, cause = "failed", f"turntable: {stop_problem}"
         elif stop_problem:
             cause += f"; {stop_problem}"
         if stop.emergency:
             cause += f"; {stop.reason} again: emergency stop"
-        _deliver_everything(bench)  # the final statuses and samples reach the nav loop and the log
+        try:
+            _deliver_everything(bench)  # the final statuses and samples reach the nav loop and the log
+        except Exception as exc:  # noqa: BLE001
+            problem = "final read: " + _unexpected(exc, log, guard)
+            status, cause = ("failed", problem) if status == "ok" else (status, f"{cause}; {problem}")
         sim_s = bench.clock.now() - clock_start
         nav_start = bench.nav.nav_start_time_s  # on the IMU's time line, as every datum the health monitor sees
         nav_window = None if nav_start is None else (nav_start, nav_start + duration_s)
@@ -249,7 +259,11 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         final_status = bench.table.status()
         alignment = bench.nav.alignment
         nav_events = bench.nav.events
-        bench.close()  # stops the table first, whatever happened to the log
+        try:
+            bench.close()  # stops the table first, whatever happened to the log
+        except Exception as exc:  # noqa: BLE001 - devices that died cannot be closed cleanly; said, not raised
+            problem = "close: " + _unexpected(exc, log, guard)  # an event; a leg already at rest stays as it was
+            cause += f"; {problem}" if status != "ok" else ""
     wall = time.perf_counter() - wall0
     align = {}
     if alignment is not None:
@@ -328,6 +342,15 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
     }
 
 
+def _unexpected(exc: Exception, log, guard) -> str:
+    """One line for the summary; the traceback goes into the leg's log for whoever debugs it."""
+    line = f"{type(exc).__name__}: {exc}".splitlines()[0]
+    guard.wrap(log.write_event)(0.0, f"unexpected error: {line}", level="error", name="bench.error",
+                                data={"traceback": traceback.format_exc()})
+    return line
+
+
+TABLE_SILENT_S = 5.0  # no status at all for this long: the table (or its bus) is gone
 STOP_SETTLE_S = 0.3  # statuses after the table is at rest, so the log ends on the final state
 STOP_GRACE_WALL_S = 2.0  # after a SIGINT the virtual bench's stop runs in real time this long (a second press)
 
@@ -346,7 +369,12 @@ def _bring_to_rest(bench, stop: StopRequest, pace_wall: bool, on_event) -> str:
     failures = 0
     deadline = clock.now() + 60.0
     wall0 = time.perf_counter()
+    last_seen, last_seen_s = table.status(), clock.now()
     while clock.now() < deadline:
+        if table.status() is not last_seen:
+            last_seen, last_seen_s = table.status(), clock.now()
+        elif clock.now() - last_seen_s > TABLE_SILENT_S:
+            return f"table silent for {TABLE_SILENT_S:g} s: its stop cannot be confirmed"
         want_emergency = stop.emergency and not emergency_sent
         if want_emergency or (commanded_status is None and clock.now() - last_command_s >= 1.0):
             last_command_s = clock.now()

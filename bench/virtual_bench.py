@@ -25,6 +25,37 @@ from sim_backends.motion import RotationScheme
 from sim_backends.world import VirtualWorld, WorldConfig, lockstep_can_pair
 
 
+MAX_DRAIN_POLLS = 5000
+DRAIN_POLL_S = 20e-6
+
+
+class _LineAccount:
+    """Bytes an emulator's pty accepted against bytes its driver read.
+
+    A pty hands a write to the reader through a kernel worker, and a read that comes first finds
+    nothing: which bytes a batch holds, or a port outage drops, would then depend on the host's
+    timing, and the record on more than the seed. A drain waits until the driver has read all."""
+
+    def __init__(self, driver, link_of):
+        self.driver, self.link_of = driver, link_of
+        self.link = link_of()
+        self.base, self.read = self.link.bytes_written, 0
+        self.reconnects = driver.counters.reconnects
+        driver.on_bytes.append(self._count)
+
+    def _count(self, data: bytes, _time_s: float) -> None:
+        self.read += len(data)
+
+    def behind(self) -> bool:
+        link = self.link_of()
+        if link is not self.link or self.driver.counters.reconnects != self.reconnects:
+            # a new pty, or the driver opened the port again: what the line held was flushed at the open
+            self.link, self.reconnects = link, self.driver.counters.reconnects
+            self.base, self.read = link.bytes_written, 0
+            return False
+        return self.driver.connected and self.read < link.bytes_written - self.base
+
+
 class VirtualBench(DeviceBench):
     """Emulators, drivers and the nav loop on one lockstep clock.
 
@@ -73,9 +104,11 @@ class VirtualBench(DeviceBench):
         self.table = Turntable920E(bus=controller_bus, clock=self.clock, heartbeat="poll", poll_interval_s=0.02)
         self._controller_bus = controller_bus
         self.imu = FogImu(self.world.imu_port, rate_hz=world_cfg.imu_rate_hz, read_timeout_s=0.0, clock=self.clock)
-        self.gps = NmeaGps(self.world.gps_port, clock=self.clock)
+        self.gps = NmeaGps(self.world.gps_port, clock=self.clock, reconnect_attempts=None)
         self.imu.open()
         self.gps.open()
+        self._imu_line = _LineAccount(self.imu, lambda: self.world.imu_link)
+        self._gps_line = _LineAccount(self.gps, lambda: self.world.gps_link)
         self.nav = NavLoop(nav_cfg)
         self._init_hooks()
         self.on_fault_injected: list = []  # callback(bench.devices.TableAction) as each is applied
@@ -126,22 +159,28 @@ class VirtualBench(DeviceBench):
             for callback in self.on_table_statuses:
                 callback(self._table_backlog)
             self._table_backlog = []
-        for _ in range(64):  # the emulator's outbox may exceed what the pty holds at once
+        for _ in range(MAX_DRAIN_POLLS):
             block = self.imu.read_block()
             self.nav.on_imu(block)
             if len(block):
                 for callback in self.on_imu_block:
                     callback(block)
-            if not self.world.imu.outbox_bytes:
-                if len(block) == 0:
-                    break
-            else:
+            if self.world.imu.outbox_bytes:  # the emulator's outbox may exceed what the pty holds at once
                 self.world.imu.flush()
-        fixes = self.gps.read_fixes()
-        self.nav.on_gps(fixes)
-        if fixes:
-            for callback in self.on_gps_fixes:
-                callback(fixes)
+            elif len(block) == 0:
+                if not self._imu_line.behind():
+                    break
+                time.sleep(DRAIN_POLL_S)
+        for _ in range(MAX_DRAIN_POLLS):
+            fixes = self.gps.read_fixes()
+            self.nav.on_gps(fixes)
+            if fixes:
+                for callback in self.on_gps_fixes:
+                    callback(fixes)
+            if not self._gps_line.behind():
+                break
+            if not fixes:
+                time.sleep(DRAIN_POLL_S)
 
     def run_scheme(self, scheme: RotationScheme, duration_s: float) -> None:
         """Enable the table, run the scheme for duration_s of clock time, stop the table.

@@ -202,13 +202,22 @@ class FogImuEmulator:
         """Sample time of the last frame sampled."""
         return float(self.sample_time_s(self._frame_index))
 
-    @property
-    def next_port_close_s(self) -> float:
-        """Sample time of the last frame before the next port outage (inf: none pending). A reader
-        that drains the line up to here loses only what a real outage loses: the frames after it."""
+    def next_port_cut_s(self, after_s: float) -> float:
+        """The first time after ``after_s`` at which a reader should drain the line to see a port
+        outage as a reader in real time does: the last frame before the port goes (closing the pty
+        drops whatever is unread in it, as unplugging a device does), the moment it goes (the
+        reader's next read fails), and the moment it comes back. inf: none pending."""
         for event in self._events:
             if event.kind == "port_close":
-                return float(self.sample_time_s(event.frame_index - 1))
+                candidates = (event.frame_index - 1, event.frame_index)
+            elif event.kind == "port_reopen":
+                candidates = (event.frame_index,)
+            else:
+                continue
+            for index in candidates:
+                t = float(self.sample_time_s(index))
+                if t > after_s + 1e-9:
+                    return t
         return math.inf
 
     @property

@@ -21,6 +21,7 @@ class PtyLink:
     slave_path: str
     link_path: str | None = None
     _slave_fd: int = -1
+    bytes_written: int = 0  # accepted by the pty since it opened (a lockstep reader waits for them all)
 
     def write(self, data: bytes) -> int:
         """Write all of ``data``; returns bytes written (0 if nobody reads and the buffer is full)."""
@@ -36,6 +37,7 @@ class PtyLink:
                     break
                 raise
             written += n
+        self.bytes_written += written
         return written
 
     def read(self, max_bytes: int = 65536) -> bytes:

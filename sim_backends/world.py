@@ -239,9 +239,8 @@ class VirtualWorld:
     @property
     def next_sensor_cut_s(self) -> float:
         """Where a batched reader must drain the sensors to see what a reader in real time sees:
-        the next GPS epoch, and the last frame before an IMU port outage (closing the pty drops
-        whatever is unread in it, as unplugging a device does)."""
-        return min(self.gps.next_epoch_time_s, self.imu.next_port_close_s)
+        the next GPS epoch, and the edges of an IMU port outage (``FogImuEmulator.next_port_cut_s``)."""
+        return min(self.gps.next_epoch_time_s, self.imu.next_port_cut_s(self.time_s))
 
     def close(self) -> None:
         self.imu_link.close()

@@ -50,7 +50,8 @@ Units and conventions of the returned fixes
 
 Link loss: when reading fails (port closed, device unplugged, socket closed) the
 port is closed and reopened from ``read_fixes`` every ``reconnect_interval_s``;
-after ``reconnect_attempts`` consecutive failures :class:`GpsLinkError` is raised.
+after ``reconnect_attempts`` consecutive failures :class:`GpsLinkError` is raised
+(``reconnect_attempts=None``: keep trying for ever, as a bench whose reference may come back does).
 """
 from __future__ import annotations
 
@@ -219,7 +220,7 @@ class NmeaGps:
         clock: Clock | None = None,
         epoch_sentences: Iterable[str] | None = None,
         epoch_timeout_s: float = 1.5,
-        reconnect_attempts: int = 10,
+        reconnect_attempts: int | None = 10,
         reconnect_interval_s: float = 0.5,
     ) -> None:
         if baud not in BAUD_RATES:
@@ -233,8 +234,8 @@ class NmeaGps:
                 )
         if not epoch_timeout_s > 0:
             raise ValueError(f"epoch_timeout_s must be > 0, got {epoch_timeout_s}")
-        if reconnect_attempts < 0:
-            raise ValueError(f"reconnect_attempts must be >= 0, got {reconnect_attempts}")
+        if reconnect_attempts is not None and reconnect_attempts < 0:
+            raise ValueError(f"reconnect_attempts must be >= 0 or None, got {reconnect_attempts}")
         if not reconnect_interval_s >= 0:
             raise ValueError(f"reconnect_interval_s must be >= 0, got {reconnect_interval_s}")
 
@@ -243,7 +244,7 @@ class NmeaGps:
         self.clock: Clock = clock or MonotonicClock()
         self.epoch_sentences = epoch_sentences
         self.epoch_timeout_s = float(epoch_timeout_s)
-        self.reconnect_attempts = int(reconnect_attempts)
+        self.reconnect_attempts = None if reconnect_attempts is None else int(reconnect_attempts)
         self.reconnect_interval_s = float(reconnect_interval_s)
 
         self.counters = GpsCounters()
@@ -285,6 +286,10 @@ class NmeaGps:
         self._drop_port()
         self._pending = None
 
+    @property
+    def connected(self) -> bool:
+        return self._serial is not None
+
     def _drop_port(self) -> None:
         if self._serial is not None:
             try:
@@ -318,7 +323,7 @@ class NmeaGps:
             self._serial = self._open_port()
         except (serial.SerialException, OSError, ValueError) as err:
             self._failed_reconnects += 1
-            if self._failed_reconnects > self.reconnect_attempts:
+            if self.reconnect_attempts is not None and self._failed_reconnects > self.reconnect_attempts:
                 self._opened = False
                 raise GpsLinkError(
                     f"GPS: lost {self.port!r}; {self._failed_reconnects} reconnect attempts failed: {err}"

@@ -28,6 +28,7 @@ counter, which the table acknowledges again without executing twice.
 from __future__ import annotations
 
 import functools
+import logging
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -282,6 +283,11 @@ class TurntableLimits:
     min_accel_dps2: float = 0.1  # DBC resolution; 0 on the wire means "table default"
 
 
+# python-can logs every failed periodic send with its traceback; the driver counts them instead
+logging.getLogger("can.bcm").addHandler(logging.NullHandler())
+logging.getLogger("can.bcm").propagate = False
+
+
 @dataclass(frozen=True)
 class TableEvent:
     time_s: float  # driver clock
@@ -458,8 +464,16 @@ class Turntable920E:
                 for i in range(256)
             ]  # one frame per period, cycling: a rolling counter without a modifier callback
             self._heartbeat_task = self.bus.send_periodic(frames, self.heartbeat_period_s)
+            if hasattr(self._heartbeat_task, "on_error"):  # python-can's thread-based task
+                # a bus that fails (adapter unplugged) is counted and tried again every period; without
+                # this the task's thread dies with a traceback and the table's watchdog stops the table
+                self._heartbeat_task.on_error = self._heartbeat_failed
         elif self.heartbeat_mode == "poll":
             self._heartbeat_due_s = self.clock.now()
+
+    def _heartbeat_failed(self, exc: Exception) -> bool:
+        self.counters.send_errors += 1
+        return True  # keep the task: the bus may come back
 
     def stop_heartbeat(self) -> None:
         """Stop sending heartbeats (the table's watchdog will then stop it)."""
