@@ -15,8 +15,9 @@ import time
 from bench.units import UnitError, parse_duration_s
 
 
-class CliError(Exception):
-    """Bad user input: printed as one line, exit status 2."""
+class CliError(ValueError):
+    """Bad user input: printed as one line, exit status 2. A ValueError, so ``main`` catches it also
+    when this module runs as ``__main__`` and another module raised ``bench.cli.CliError``."""
 
 
 def _float(name: str):

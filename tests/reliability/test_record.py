@@ -240,3 +240,15 @@ def test_a_short_bus_off_inside_a_long_one_does_not_end_it(tmp_path):
                                                      faults="turntable.bus_off=[[30,1.5],[30.2,0.1]]"))
     (table,) = outage_events(RunLogReader(tmp_path / "run" / "leg1.mcap"), "table")
     assert table.data["start_s"] == pytest.approx(30.0, abs=0.02) and table.data["end_s"] == pytest.approx(31.5, abs=0.02)
+
+
+def test_a_retried_leg_keeps_every_attempt_and_its_log(tmp_path):
+    doc = {**DOC, "on_fault": "retry", "retries": 1, "legs": [{**DOC["legs"][0], "duration": "1m"}]}
+    summary = run_campaign(campaign_from_dict(doc), RunOptions(run_dir=tmp_path / "run", progress=False,
+                                                               faults="turntable.interlock_open=[[5,1000]]"))
+    (leg,) = summary["legs"]
+    assert leg["status"] == "failed" and "INTERLOCK" in leg["cause"]
+    assert Path(leg["log"]).name == "leg1-attempt2.mcap"
+    assert [Path(a["log"]).name for a in leg["attempts"]] == ["leg1.mcap"] and leg["attempts"][0]["status"] == "failed"
+    for name in ("leg1.mcap", "leg1-attempt2.mcap"):  # both attempts on the record, each complete
+        assert RunLogReader(tmp_path / "run" / name).scan().complete
