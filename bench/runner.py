@@ -229,7 +229,7 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
     except OSError as exc:  # the log's disk: stop the leg cleanly and say why
         status, cause = "failed", f"log: {exc.strerror or exc}"
     except Exception as exc:  # noqa: BLE001 - a device library's surprise or a bug: the record still tells it
-        status, cause = "failed", _unexpected(exc, log, guard)
+        status, cause = "failed", _unexpected(exc, bench, log, guard)
     finally:
         progress.done()
         # the table comes to rest whatever ended the leg; a second SIGINT meanwhile is an emergency stop
@@ -238,7 +238,7 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
                                           on_event=guard.wrap(lambda t, m: log.write_event(
                                               bench.log_time(t), m, level="warning", name="stop")))
         except Exception as exc:  # noqa: BLE001
-            stop_problem = "stop: " + _unexpected(exc, log, guard)
+            stop_problem = "stop: " + _unexpected(exc, bench, log, guard)
         if stop_problem and status == "ok":
             status, cause = "failed", f"turntable: {stop_problem}"
         elif stop_problem:
@@ -248,7 +248,7 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         try:
             _deliver_everything(bench)  # the final statuses and samples reach the nav loop and the log
         except Exception as exc:  # noqa: BLE001
-            problem = "final read: " + _unexpected(exc, log, guard)
+            problem = "final read: " + _unexpected(exc, bench, log, guard)
             status, cause = ("failed", problem) if status == "ok" else (status, f"{cause}; {problem}")
         sim_s = bench.clock.now() - clock_start
         nav_start = bench.nav.nav_start_time_s  # on the IMU's time line, as every datum the health monitor sees
@@ -262,7 +262,7 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         try:
             bench.close()  # stops the table first, whatever happened to the log
         except Exception as exc:  # noqa: BLE001 - devices that died cannot be closed cleanly; said, not raised
-            problem = "close: " + _unexpected(exc, log, guard)  # an event; a leg already at rest stays as it was
+            problem = "close: " + _unexpected(exc, bench, log, guard)  # an event; a leg already at rest stays as it was
             cause += f"; {problem}" if status != "ok" else ""
     wall = time.perf_counter() - wall0
     align = {}
@@ -342,16 +342,16 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
     }
 
 
-def _unexpected(exc: Exception, log, guard) -> str:
+def _unexpected(exc: Exception, bench, log, guard) -> str:
     """One line for the summary; the traceback goes into the leg's log for whoever debugs it."""
     line = f"{type(exc).__name__}: {exc}".splitlines()[0]
-    guard.wrap(log.write_event)(0.0, f"unexpected error: {line}", level="error", name="bench.error",
-                                data={"traceback": traceback.format_exc()})
+    guard.wrap(log.write_event)(bench.log_time(bench.clock.now()), f"unexpected error: {line}", level="error",
+                                name="bench.error", data={"traceback": traceback.format_exc()})
     return line
 
 
 TABLE_SILENT_S = 5.0  # no status at all for this long: the table (or its bus) is gone
-STOP_SETTLE_S = 0.3  # statuses after the table is at rest, so the log ends on the final state
+STOP_SETTLE_S = 0.3  # at rest this long before the leg ends, so the log ends on the final state
 STOP_GRACE_WALL_S = 2.0  # after a SIGINT the virtual bench's stop runs in real time this long (a second press)
 
 
@@ -370,6 +370,7 @@ def _bring_to_rest(bench, stop: StopRequest, pace_wall: bool, on_event) -> str:
     deadline = clock.now() + 60.0
     wall0 = time.perf_counter()
     last_seen, last_seen_s = table.status(), clock.now()
+    rest_since_s = None
     while clock.now() < deadline:
         if table.status() is not last_seen:
             last_seen, last_seen_s = table.status(), clock.now()
@@ -387,10 +388,17 @@ def _bring_to_rest(bench, stop: StopRequest, pace_wall: bool, on_event) -> str:
                 on_event(clock.now(), f"stop command failed ({exc}); sending it again")
         st = table.status()
         in_grace = pace_wall and not emergency_sent and time.perf_counter() - wall0 < STOP_GRACE_WALL_S
-        if (commanded_status is not None and st is not None and st is not commanded_status and not in_grace
-                and abs(st.rate_rad_s) < AT_REST_RAD_S and st.mode in (TableMode.STOP, TableMode.ESTOP, TableMode.OFF)):
-            clock.sleep(STOP_SETTLE_S)
-            return ""
+        at_rest = (commanded_status is not None and st is not None and st is not commanded_status
+                   and abs(st.rate_rad_s) < AT_REST_RAD_S and st.mode in (TableMode.STOP, TableMode.ESTOP, TableMode.OFF))
+        if not at_rest:
+            if rest_since_s is not None:  # it moved again (a runaway drive): stop it again
+                on_event(clock.now(), f"table moving again after it came to rest ({_table_text(st)})")
+                commanded_status, last_command_s = None, -math.inf
+            rest_since_s = None
+        elif rest_since_s is None:
+            rest_since_s = clock.now()
+        elif clock.now() - rest_since_s >= STOP_SETTLE_S and not in_grace:
+            return ""  # at rest for a while: the log ends on the table's final state
         clock.sleep(0.02)
         if in_grace:
             time.sleep(0.02)

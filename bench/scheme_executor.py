@@ -19,7 +19,8 @@ from drivers.interfaces import AckTimeout, Clock, TableFault, TableFaultError, T
 
 ARRIVAL_TOLERANCE_RAD = math.radians(3.0 / 3600.0)
 CONFIRMATION_WINDOW_S = 0.25  # TT_State period (0.1 s) with margin
-RECOVERY_TIMEOUT_S = 30.0  # a bus that stays off longer than this ends the leg
+RECOVERY_TIMEOUT_S = 10.0  # a table that stays unreachable longer than this ends the leg (its watchdog
+# stopped it within 0.5 s; a longer wait only delays telling the operator, who can --resume)
 
 
 def recoverable(exc: TurntableError) -> bool:

@@ -13,8 +13,9 @@ import pytest
 
 from bench.chaos import check_run
 
-EMULATOR_FAULTS = {"imu": {"port_outages": [[14.0, 1.0]]}, "gps": {"outages": [[16.0, 4.0]]},
-                   "turntable": {"bus_off": [[24.0, 0.3]]}}
+# on the emulators' clock (from their start; the leg runs from about 2.5 s to 27 s of it)
+EMULATOR_FAULTS = {"imu": {"port_outages": [[12.0, 1.0]]}, "gps": {"outages": [[14.0, 4.0]]},
+                   "turntable": {"bus_off": [[21.0, 0.3]]}}
 
 
 def strict(text: str):
@@ -94,7 +95,7 @@ def run_hardware(campaign: Path, *args, timeout=180):
 @pytest.mark.parametrize("emulators", [EMULATOR_FAULTS], indirect=True)
 def test_faults_in_real_time_keep_the_invariants(emulators, tmp_path):
     # The emulators' fault times are on their own clock, the IMU's device time: the log's time line.
-    campaign = emulators.campaign(tmp_path / "hw.toml", duration="20s")
+    campaign = emulators.campaign(tmp_path / "hw.toml")
     proc = run_hardware(campaign, "--legs", "1", "-o", str(tmp_path / "run"))
     assert "Traceback" not in proc.stderr
     leg = strict((tmp_path / "run" / "summary.json").read_text())["legs"][0]
@@ -145,7 +146,7 @@ def test_kill_9_of_the_emulators_ends_the_leg_with_a_cause(emulators, tmp_path):
         deadline = time.monotonic() + 60
         while not (run_dir / "leg1.mcap").exists() and time.monotonic() < deadline:
             time.sleep(0.05)
-        time.sleep(16.0)  # into navigation
+        time.sleep(6.0)  # the table turning, the alignment under way
         emulators.proc.send_signal(signal.SIGKILL)  # the devices die, links and all
         emulators.proc.wait(timeout=10)
         out, err = proc.communicate(timeout=150)  # bounded: the bench gives up, it does not hang
