@@ -104,7 +104,10 @@ def claim_new_run_dir(run_dir: Path) -> None:
         if any(run_dir.iterdir()):
             raise RecordError(f"output: {run_dir} is not empty; a new run needs a new directory "
                               f"(or continue that run with --resume {run_dir})")
-    run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RecordError(f"output: cannot create {run_dir}: {exc.strerror or exc}") from None
 
 
 def new_log_path(run_dir: Path, leg_number: int) -> Path:

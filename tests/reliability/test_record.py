@@ -132,6 +132,9 @@ def test_a_new_run_never_writes_into_a_non_empty_directory(campaign_file, tmp_pa
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "output:" in proc.stderr and "not empty" in proc.stderr
     assert snapshot(run_dir) == before
+    for output in (str(campaign_file), "/proc/no-run-here"):  # a file; a place no directory can be made
+        proc = bench("run", str(campaign_file), "-o", output)
+        assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "output:" in proc.stderr, proc.stderr
 
 
 def test_a_resume_refuses_another_seed_unless_forced(campaign_file, tmp_path):
