@@ -621,8 +621,14 @@ def warm_up() -> None:
     The first call otherwise does it: seconds on a cold cache, during which a live
     port's frames queue up (and a listener's time runs out).
     """
-    n = 4
-    FrameDecoder()._feed(encode_frames(np.zeros((n, 3)), np.zeros((n, 3)), np.arange(n), 1000 * np.arange(n)))
+    n = 12
+    frames = encode_frames(np.zeros((n, 3)), np.zeros((n, 3)), np.arange(n), 1000 * np.arange(n))
+    FrameDecoder()._feed(frames)
+    # a live port is opened mid-stream: a cut frame and a corrupt one take the resync path, whose
+    # arrays (a gathered copy, strided rows) are other kernel signatures than a clean read's
+    damaged = bytearray(frames)
+    damaged[5 * FRAME_SIZE + 9] ^= 0xFF
+    FrameDecoder()._feed(bytes(damaged[FRAME_SIZE // 2:]))
 
 
 def decode_frames(data: bytes) -> tuple[ImuBlock, ImuCounters]:

@@ -10,6 +10,10 @@ from __future__ import annotations
 import datetime
 import math
 import random
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import can
 import numpy as np
@@ -289,6 +293,32 @@ def test_the_imu_encoder_compiles_one_signature_whatever_it_is_given():
                                   status=np.full(n, 0x77), temperature_c=np.linspace(20, 30, n))]
     assert all(len(f) == n * codec.FRAME_SIZE for f in frames)
     assert set(codec._encode_kernel.signatures) == compiled
+
+
+def test_the_imu_decoder_compiles_nothing_after_warm_up_on_a_live_stream():
+    """A port opened mid-stream (a cut frame, a corrupt one, garbage, then clean frames) used to
+    compile two more kernel signatures in the first read: two seconds on a fresh clone, in which
+    `bench devices check` missed its GPS epochs (the CI flake of test_devices_cli). In a fresh
+    process, so kernels other tests compiled here do not hide a missing warm-up."""
+    script = textwrap.dedent("""
+        import numpy as np
+        from drivers.fog_imu import codec
+        codec.warm_up()
+        compiled = (set(codec._crc_rows_kernel.signatures), set(codec._samples_kernel.signatures))
+        n = 50
+        frames = codec.encode_frames(np.zeros((n, 3)), np.zeros((n, 3)), np.arange(n) % 128, 2500 * np.arange(n))
+        damaged = bytearray(frames)
+        damaged[7 * codec.FRAME_SIZE + 5] ^= 0xFF
+        decoder = codec.FrameDecoder()
+        blocks = [decoder.feed(chunk) for chunk in (bytes(damaged[17:]), b"\\x00" * 33 + bytes(frames[:120]))]
+        assert sum(len(b) for b in blocks) == n - 2 + 3 and decoder.counters.crc_errors >= 1
+        after = (set(codec._crc_rows_kernel.signatures), set(codec._samples_kernel.signatures))
+        print("new signatures:", [sorted(map(str, a - c)) for a, c in zip(after, compiled)])
+        assert after == compiled
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
+                          cwd=Path(__file__).resolve().parents[2])
+    assert proc.returncode == 0, proc.stdout + proc.stderr[-2000:]
 
 
 def _imu_stream(seed: int) -> list[bytes]:
