@@ -34,7 +34,7 @@ class DeviceBench:
 
     def counters(self) -> BenchCounters:
         return BenchCounters(imu=vars(self.imu.counters).copy(), gps=vars(self.gps.counters).copy(),
-                             table=vars(getattr(self.table, "counters", object())).copy())
+                             table=vars(self.table.counters).copy())
 
     def _close_devices(self) -> None:
         """Stop the table (best effort), then close all three drivers."""

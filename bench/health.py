@@ -14,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from drivers.interfaces import FixQuality
+from drivers.interfaces import FixQuality, TableEvent
 
 # Outage thresholds: longer than normal spacing and jitter, shorter than anything that matters.
 IMU_OUTAGE_S = 0.05  # 10 samples at 200 Hz; single lost frames are sequence gaps, counted by the driver
@@ -68,8 +68,7 @@ class DeviceHealth:
         bench.on_imu_block.append(self._imu)
         bench.on_table_statuses.append(self._table)
         bench.on_gps_fixes.append(self._gps)
-        if hasattr(bench.table, "on_event"):
-            bench.table.on_event = self._table_event
+        bench.table.on_event = self._table_event
 
     def _imu(self, block) -> None:
         t = block.device_time_s
@@ -87,7 +86,7 @@ class DeviceHealth:
         if fixes:
             self._reconnects("gps", self._bench.gps.counters.reconnects, self.log_time(fixes[0].received_time_s))
 
-    def _table_event(self, event) -> None:
+    def _table_event(self, event: TableEvent) -> None:
         self.table_events[event.kind] = self.table_events.get(event.kind, 0) + 1
         level = "error" if event.kind == "fault_raised" else "warning"
         self.on_event(self.log_time(event.time_s), f"turntable {event.kind.replace('_', ' ')}: {event.detail}",

@@ -13,7 +13,7 @@ from __future__ import annotations
 import enum
 import time
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol, runtime_checkable
+from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -190,37 +190,94 @@ class TableFaultError(TurntableError):
         super().__init__(message or f"turntable fault: {self.faults!r}")
 
 
+@dataclass(frozen=True)
+class TableEvent:
+    """Something the table driver saw that the bench should hear of (``Turntable.on_event``)."""
+
+    time_s: float  # the driver's clock
+    kind: str  # fault_raised, fault_cleared, command_rejected, ack_retry, ack_timeout
+    faults: TableFault
+    detail: str = ""
+
+
 @runtime_checkable
 class Turntable(Protocol):
-    def enable(self) -> None: ...
+    """A single-axis turntable, as the bench uses it (``bench.scheme_executor``, ``bench.runner``,
+    ``bench.health``, both benches). SI units: rad, rad/s, rad/s².
 
-    def rate_mode(self, rate_rad_s: float, accel_rad_s2: float) -> None: ...
+    Commands return once the table acknowledged them; they raise ``LimitError`` (nothing sent),
+    ``AckTimeout`` (no acknowledgement, e.g. a bus-off) or ``TableFaultError`` (the table is
+    faulted). The table stops itself when the controller goes silent, so the bench calls ``poll``
+    regularly (every tick / service); ``status`` does no I/O.
+    """
 
-    def move_absolute(self, angle_rad: float, rate_rad_s: float, accel_rad_s2: float) -> None: ...
+    counters: object
+    """A dataclass of int counts. The bench copies ``vars()`` of it into the leg's counters and reads
+    ``retries`` and ``ack_timeouts`` from it where present (0 otherwise)."""
 
-    def move_relative(self, delta_rad: float, rate_rad_s: float, accel_rad_s2: float) -> None: ...
+    on_frame: list[Callable[[Any, float, bool], None]]
+    """Raw traffic for the log: each ``callback(frame, clock_time_s, sent)`` for every frame received
+    and sent; ``frame`` a ``can.Message`` or a ``CanFrameRun``. Starts empty; a backend without a
+    frame-level wire never calls it."""
 
-    def stop(self) -> None: ...
+    on_event: Callable[[TableEvent], None] | None
+    """Set by the bench to hear each ``TableEvent`` (faults raised and cleared, rejected, retried
+    and unacknowledged commands) as it happens. None (the default): nobody listens."""
 
-    def emergency_stop(self) -> None: ...
+    def enable(self) -> None:
+        """Reset latched faults whose cause has gone and hold at rest; ``TableFaultError`` if faults remain."""
 
-    def status(self) -> TableStatus | None: ...
+    def rate_mode(self, rate_rad_s: float, accel_rad_s2: float) -> None:
+        """Turn at a constant rate (signed), reached at ``accel_rad_s2``."""
 
-    def poll(self) -> list[TableStatus]: ...
+    def move_absolute(self, angle_rad: float, rate_rad_s: float, accel_rad_s2: float) -> None:
+        """Go to ``angle_rad`` (wrapped to 0..2π) the shortest way; ``status().in_position`` on arrival."""
 
-    def close(self) -> None: ...
+    def move_relative(self, delta_rad: float, rate_rad_s: float, accel_rad_s2: float) -> None:
+        """Turn by ``delta_rad`` (signed, as commanded) from the current angle."""
+
+    def stop(self) -> None:
+        """Controlled stop; sent also while faulted."""
+
+    def emergency_stop(self) -> None:
+        """Stop at the table's maximum deceleration; sent also while faulted."""
+
+    def status(self) -> TableStatus | None:
+        """The latest status as of the last ``poll`` or command (None before the first)."""
+
+    def poll(self) -> list[TableStatus]:
+        """Take in what the table sent; the statuses new since the last poll, in order, stamped
+        with the table's device time."""
+
+    def close(self) -> None:
+        """Release the bus (not the table: stop it first)."""
 
 
 # --------------------------------------------------------------------------- IMU device
 @runtime_checkable
 class InertialSensor(Protocol):
+    """An IMU delivering increments (``ImuBlock``), as both benches and the leg's health monitor use it."""
+
     counters: ImuCounters
+    """Link and frame counts; the bench logs them all and reports each ``reconnects`` step as an event."""
 
-    def open(self) -> None: ...
+    on_bytes: list[Callable[[bytes, float], None]]
+    """Raw bytes as read, for the log: each ``callback(data, clock_time_s)``. Starts empty; a backend
+    without a byte stream never calls it."""
 
-    def read_block(self, max_samples: int | None = None) -> ImuBlock: ...
+    @property
+    def connected(self) -> bool:
+        """Whether the link is up now; False during an outage, while the driver reconnects by itself."""
 
-    def close(self) -> None: ...
+    def open(self) -> None:
+        """Open the link; raises (an ``OSError``) if the first open fails."""
+
+    def read_block(self, max_samples: int | None = None) -> ImuBlock:
+        """The samples that arrived since the last read (never blocks long, never raises for a lost
+        link: it returns what it has and reconnects later); with ``max_samples`` the rest waits."""
+
+    def close(self) -> None:
+        """Close the link."""
 
 
 # --------------------------------------------------------------------------- GNSS
@@ -263,13 +320,28 @@ class GpsCounters:
 
 @runtime_checkable
 class GnssReceiver(Protocol):
+    """A GNSS receiver delivering fixes, as both benches and the leg's health monitor use it."""
+
     counters: GpsCounters
+    """Sentence and fix counts; the bench logs them all and reports each ``reconnects`` step as an event."""
 
-    def open(self) -> None: ...
+    on_bytes: list[Callable[[bytes, float], None]]
+    """Raw bytes as read, for the log: each ``callback(data, clock_time_s)``. Starts empty; a backend
+    without a byte stream never calls it."""
 
-    def read_fixes(self) -> list[GpsFix]: ...
+    @property
+    def connected(self) -> bool:
+        """Whether the link is up now; False during an outage, while the driver reconnects by itself."""
 
-    def close(self) -> None: ...
+    def open(self) -> None:
+        """Open the link; raises (an ``OSError``) if it cannot."""
+
+    def read_fixes(self) -> list[GpsFix]:
+        """The fixes completed since the last read, valid or not, each with ``received_time_s`` on the
+        caller's clock (never blocks)."""
+
+    def close(self) -> None:
+        """Close the link."""
 
 
 # --------------------------------------------------------------------------- navigation

@@ -45,6 +45,7 @@ from drivers.interfaces import (
     Clock,
     LimitError,
     MonotonicClock,
+    TableEvent,  # defined there: the Turntable protocol's on_event hands it to the bench
     TableFault,
     TableFaultError,
     TableMode,
@@ -286,14 +287,6 @@ class TurntableLimits:
 # python-can logs every failed periodic send with its traceback; the driver counts them instead
 logging.getLogger("can.bcm").addHandler(logging.NullHandler())
 logging.getLogger("can.bcm").propagate = False
-
-
-@dataclass(frozen=True)
-class TableEvent:
-    time_s: float  # driver clock
-    kind: str  # fault_raised, fault_cleared, command_rejected, ack_retry, ack_timeout
-    faults: TableFault
-    detail: str = ""
 
 
 @dataclass
