@@ -15,10 +15,6 @@ import math
 import time
 from typing import Callable
 
-from drivers.interfaces import MonotonicClock
-
-WallClock = MonotonicClock
-
 
 class RealTimeClock:
     """Wall clock whose sleep keeps servicing the devices (the hardware bench's clock)."""
@@ -52,7 +48,6 @@ class LockstepClock:
         self.tick_s = tick_s
         self._step_world = step_world
         self._t = 0.0
-        self._ticks = 0
         self._steps = 0
         self.on_tick: list[Callable[[float], None]] = []
 
@@ -60,8 +55,9 @@ class LockstepClock:
         return self._t
 
     @property
-    def ticks(self) -> int:
-        """World steps taken so far."""
+    def steps(self) -> int:
+        """World steps taken so far (a sleep shorter than a tick is a step too, so this is not
+        ``now / tick_s``)."""
         return self._steps
 
     def sleep(self, seconds: float) -> None:
@@ -84,7 +80,6 @@ class LockstepClock:
             else:
                 t = (math.floor(self._t / tick + 1e-9) + 1) * tick  # the next grid point
             self._t = t
-            self._ticks = math.floor(t / tick + 1e-9)
             self._steps += 1
             step_world(t)
             for callback in callbacks:

@@ -154,7 +154,7 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
         "cpu_s": round(cpu, 3),  # this process's CPU time: robust against other load on the machine
         "real_time_factor_cpu": round(bench.clock.now() / cpu, 1),
         "samples_per_cpu_s": round(samples / cpu),  # what one core sustains, whatever else runs on the machine
-        "clock_steps": bench.clock.ticks,
+        "clock_steps": bench.clock.steps,
         "table_statuses": c.table.get("status_frames", 0),
         "table_status_hz": round(c.table.get("status_frames", 0) / max(bench.clock.now(), 1e-9), 2),
         "gps_fixes": c.gps.get("fixes", None),

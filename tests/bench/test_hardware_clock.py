@@ -50,6 +50,15 @@ def test_every_clock_says_what_kind_of_time_it_keeps():
     assert LockstepClock(lambda t: None).realtime is False
 
 
+def test_lockstep_clock_counts_the_world_steps_it_took():
+    stepped = []
+    clock = LockstepClock(stepped.append, tick_s=0.1)
+    clock.sleep(0.25)  # on the grid, the last step ends at the target
+    clock.sleep(0.05)  # within one tick: one step, not cut at the grid
+    assert stepped == pytest.approx([0.1, 0.2, 0.25, 0.3])
+    assert clock.steps == len(stepped) == 4 and clock.now() == pytest.approx(0.3)
+
+
 def test_hardware_bench_clock_heartbeat_is_send_periodic(channel):
     name, other_end = channel
     driver = Turntable920E(interface="virtual", channel=name, clock=RealTimeClock())
