@@ -26,8 +26,6 @@ WALK_ERRORS = {WALK_HEADER_CUT: "chunk record header cut", WALK_RECORD_CUT: "chu
 KIND_SKIP, KIND_FIXED64, KIND_FIXED32, KIND_VARINT, KIND_BYTES = 0, 1, 2, 3, 4
 # decode_flat status
 DECODE_OK, DECODE_TRUNCATED, DECODE_BAD_WIRE_TYPE, DECODE_BAD_LENGTH = 0, 1, 2, 3
-DECODE_ERRORS = {DECODE_TRUNCATED: "message cut inside a field", DECODE_BAD_WIRE_TYPE: "unsupported wire type",
-                 DECODE_BAD_LENGTH: "packed field length not a multiple of its width"}
 
 
 @nb.njit(cache=True, nogil=True)

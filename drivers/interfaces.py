@@ -66,16 +66,6 @@ IMU_SAMPLE_DTYPE = np.dtype(
 )
 
 
-@dataclass(frozen=True)
-class ImuSample:
-    device_time_s: float
-    dtheta_rad: tuple[float, float, float]
-    dv_mps: tuple[float, float, float]
-    sequence: int
-    status: int
-    temperature_c: float
-
-
 @dataclass
 class ImuBlock:
     """Consecutive IMU samples as a structured array of ``IMU_SAMPLE_DTYPE``."""

@@ -41,7 +41,6 @@ ARCSEC = math.radians(1.0 / 3600.0)
 G0 = 9.80665  # standard gravity, for µg
 UG = G0 * 1e-6
 
-_AXES = ("x", "y", "z")
 _PAIRS = ("xy", "xz", "yx", "yz", "zx", "zy")
 
 GYRO_FIELDS = {
