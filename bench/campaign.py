@@ -12,6 +12,7 @@ from pathlib import Path
 
 from bench.record import RecordError, check_run_name
 from bench.units import UnitError, parse_duration_s
+from nav.calibration import ImuCalibration
 from nav.imu_spec import ImuErrors, SpecError, toml_key
 from sim_backends.imu_errors import load_imu_spec
 from sim_backends.motion import SCHEMES
@@ -76,6 +77,7 @@ class Campaign:
     devices: dict = field(default_factory=dict)
     description: str = ""
     max_heading_sigma_deg: float = DEFAULT_MAX_HEADING_SIGMA_DEG
+    calibration: ImuCalibration | None = None  # [imu] calibration: the nav loop compensates these errors
 
     def check_duration(self, duration_s: float, name: str) -> None:
         """A navigation duration (a leg's, or --duration-override for every leg): one line naming ``name``."""
@@ -90,7 +92,7 @@ class Campaign:
 
 _TOP = {"name", "description", "on_fault", "retries", "site", "imu", "alignment", "logging", "devices", "legs"}
 _SITE = {"lat_deg", "lon_deg", "height_m", "heading_deg"}
-_IMU = {"rate_hz", "spec"}
+_IMU = {"rate_hz", "spec", "calibration"}
 _ALIGN = {"duration", "max_heading_sigma_deg"}
 _LOG = {"raw_serial"}
 _LEG = {"rate_dps", "accel_dps2", "dwell_s", "duration", "scheme", "positions_deg", "imu_spec"}
@@ -155,6 +157,22 @@ def _imu(spec_text: str, name: str, base_dir: Path) -> ImuErrors:
         raise CampaignError(f"{name}: {exc}") from None
 
 
+def _calibration(imu: dict, base_dir: Path) -> ImuCalibration | None:
+    """``[imu] calibration``: a TOML in the IMU-spec form, relative to the campaign file."""
+    if "calibration" not in imu:
+        return None
+    text = imu["calibration"]
+    if not isinstance(text, str) or not text:
+        raise CampaignError("imu.calibration: expected the path of a .toml file in the IMU-spec form")
+    path = Path(text)
+    if not path.is_absolute():
+        path = base_dir / path
+    try:
+        return ImuCalibration.from_toml(path)
+    except SpecError as exc:  # its read errors already begin with "calibration: "
+        raise CampaignError(f"imu.calibration: {str(exc).removeprefix('calibration: ')}") from None
+
+
 def load_campaign(path: str | Path) -> Campaign:
     path = Path(path)
     try:
@@ -205,6 +223,7 @@ def campaign_from_dict(doc: dict, path: str = "<campaign>", text: str = "", base
         raise CampaignError("imu.spec: expected a preset name or a .toml path")
     imu_rate = _number(imu, "rate_hz", "imu", default=200.0, minimum=IMU_RATE_MIN_HZ, maximum=IMU_RATE_MAX_HZ)
     default_imu = _imu(default_spec, "imu.spec", base_dir)
+    calibration = _calibration(imu, base_dir)
 
     raw_legs = doc.get("legs")
     if not isinstance(raw_legs, list) or not raw_legs:
@@ -261,5 +280,5 @@ def campaign_from_dict(doc: dict, path: str = "<campaign>", text: str = "", base
         heading_deg=_number(site, "heading_deg", "site", default=0.0, minimum=-360.0, maximum=360.0),
         imu_rate_hz=imu_rate, alignment_s=alignment_s, max_heading_sigma_deg=max_sigma,
         legs=tuple(legs), on_fault=on_fault, retries=retries, raw_serial_log=raw_serial, devices=devices,
-        description=str(doc.get("description", "")),
+        description=str(doc.get("description", "")), calibration=calibration,
     )

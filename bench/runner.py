@@ -167,7 +167,7 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
     lat, lon = math.radians(campaign.lat_deg), math.radians(campaign.lon_deg)
     heading = math.radians(campaign.heading_deg)
     nav_cfg = NavLoopConfig(lat, lon, campaign.height_m, campaign.imu_rate_hz, align_s=campaign.alignment_s,
-                            coarse_align_s=min(60.0, campaign.alignment_s / 2))
+                            coarse_align_s=min(60.0, campaign.alignment_s / 2), calibration=campaign.calibration)
     wall0 = time.perf_counter()
     faults = None
     if hardware:

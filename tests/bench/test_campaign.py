@@ -1,4 +1,5 @@
 """Campaign files: the shipped experiment, and one clear line for every kind of bad input."""
+import math
 import subprocess
 import sys
 import textwrap
@@ -57,4 +58,51 @@ def test_bench_run_rejects_a_bad_file_before_touching_anything(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
         "bench run: error: legs[0].rate_dps: 120 °/s beyond the IMU's ±100 °/s range"]
+    assert not (tmp_path / "run").exists()
+
+
+def _campaign_with_calibration(tmp_path, value: str) -> str:
+    path = tmp_path / "c.toml"
+    path.write_text(textwrap.dedent(f"""
+        [imu]
+        calibration = {value}
+        [[legs]]
+        rate_dps = 7
+        accel_dps2 = 0.7
+        duration = "1h"
+    """))
+    return str(path)
+
+
+def test_imu_calibration_is_read_relative_to_the_campaign_file(tmp_path):
+    (tmp_path / "cal").mkdir()
+    (tmp_path / "cal" / "fog.toml").write_text("[gyro]\nbias_dph = [0.01, 0.02, 0.03]\n[accel]\nbias_ug = 50\n")
+    c = load_campaign(_campaign_with_calibration(tmp_path, '"cal/fog.toml"'))
+    assert c.calibration.errors.gyro_bias == pytest.approx([math.radians(x) / 3600 for x in (0.01, 0.02, 0.03)])
+    assert c.calibration.errors.accel_bias == pytest.approx([50e-6 * 9.80665] * 3)
+    assert load_campaign("bench/campaigns/paper-experiment.toml").calibration is None  # optional
+
+
+@pytest.mark.parametrize("value, content, reason", [
+    ('"missing.toml"', None, "cannot read {tmp}/missing.toml: No such file or directory"),
+    ("3", None, "expected the path of a .toml file in the IMU-spec form"),
+    ('"cal.toml"', "[gyro]\nbias_dh = 0.01\n", "gyro.bias_dh: unknown field"),
+    ('"cal.toml"', "[gyro\n", "{tmp}/cal.toml is not valid TOML"),
+])
+def test_a_bad_imu_calibration_is_one_line_naming_it(tmp_path, value, content, reason):
+    if content is not None:
+        (tmp_path / "cal.toml").write_text(content)
+    with pytest.raises(CampaignError) as info:
+        load_campaign(_campaign_with_calibration(tmp_path, value))
+    message = str(info.value)
+    assert message.startswith("imu.calibration: " + reason.format(tmp=tmp_path)) and "\n" not in message, message
+
+
+def test_bench_run_names_a_bad_calibration_path_in_one_line(tmp_path):
+    path = _campaign_with_calibration(tmp_path, '"nowhere/cal.toml"')
+    proc = subprocess.run([sys.executable, "-m", "bench.cli", "run", path, "-o", str(tmp_path / "run")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        f"bench run: error: imu.calibration: cannot read {tmp_path}/nowhere/cal.toml: No such file or directory"]
     assert not (tmp_path / "run").exists()

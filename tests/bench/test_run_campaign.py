@@ -110,3 +110,44 @@ def test_sigint_stops_the_leg_in_a_controlled_way(campaign, tmp_path):
     summary = json.loads((run_dir / "summary.json").read_text())
     assert [leg["status"] for leg in summary["legs"]] == ["aborted"]  # leg 2 never started
     assert summary["legs"][0]["cause"].startswith("SIGINT at ")
+
+
+# deterministic errors large enough to matter in 2 minutes (installation errors turn the table's rate into
+# tilt), and a little noise, which a calibration cannot remove
+DETERMINISTIC = textwrap.dedent("""
+    [gyro]
+    bias_dph = [0.05, -0.04, 0.03]
+    scale_factor_ppm = [100, -80, 120]
+    installation_arcsec = { xy = 20, xz = -30, yx = 15, yz = 25, zx = -10, zy = 20 }
+    [accel]
+    bias_ug = [200, -150, 100]
+    scale_factor_ppm = [50, 60, -40]
+    misalignment_arcsec = { xy = 10, xz = 20, yx = -15, yz = 10, zx = 5, zy = -10 }
+""")
+NOISE = {"[gyro]": "arw_dpsh = 0.0005", "[accel]": "vrw_ugpsqrthz = 5.0"}
+
+
+def test_a_calibration_of_the_imus_deterministic_errors_navigates_better(tmp_path):
+    from bench.campaign import load_campaign
+    from bench.runner import RunOptions, run_campaign
+
+    spec = DETERMINISTIC
+    for table, line in NOISE.items():
+        spec = spec.replace(table, f"{table}\n{line}")
+    (tmp_path / "fog.toml").write_text(spec)
+    (tmp_path / "cal").mkdir()
+    (tmp_path / "cal" / "fog.toml").write_text(DETERMINISTIC)  # what a perfect calibration measured
+    legs = {}
+    for name, line in (("raw", ""), ("calibrated", 'calibration = "cal/fog.toml"')):  # relative to the campaign
+        path = tmp_path / f"{name}.toml"
+        path.write_text(CAMPAIGN.replace('spec = "harbin-fog"', f'spec = "fog.toml"\n{line}'))
+        summary = run_campaign(load_campaign(path), RunOptions(run_dir=tmp_path / f"run-{name}", legs=(0,), seed=3,
+                                                               progress=False))
+        legs[name] = summary["legs"][0]
+    raw, calibrated = legs["raw"], legs["calibrated"]
+    assert raw["status"] == calibrated["status"] == "ok"
+    # against the truth (GPS noise would blur metres): uncompensated, the errors cost metres in 2 minutes
+    assert raw["truth"]["max_position_error_m"] > 1.0
+    assert calibrated["truth"]["max_position_error_m"] < 0.3 * raw["truth"]["max_position_error_m"]
+    # the gyro biases no longer pull the gyrocompass
+    assert abs(calibrated["alignment"]["heading_error_deg"]) < 0.3 * abs(raw["alignment"]["heading_error_deg"])
