@@ -128,7 +128,7 @@ def identity_differences(recorded: dict, wanted: dict) -> list[str]:
         a, b = recorded.get(key), wanted.get(key)
         if a != b:
             label = "campaign file" if key == "campaign_sha256" else key.replace("_", "-")
-            shown = ("changed since the run" if key == "campaign_sha256"
+            shown = ("it, or an IMU spec or calibration it names, changed since the run" if key == "campaign_sha256"
                      else f"the run used {json.dumps(a)}, now {json.dumps(b)}")
             out.append(f"{label}: {shown}")
     return out

@@ -506,9 +506,34 @@ def _number(value, width: int) -> str:
 
 
 def run_identity(campaign: Campaign, opts: "RunOptions") -> dict:
-    return {"campaign_sha256": hashlib.sha256(campaign.text.encode()).hexdigest(),
+    """What makes a run this run; the campaign's hash covers the files it names (IMU specs, calibration)."""
+    digest = hashlib.sha256(campaign.text.encode())
+    for path in _named_files(campaign):
+        digest.update(path.read_bytes())
+    return {"campaign_sha256": digest.hexdigest(),
             "mode": "virtual" if opts.virtual else "hardware", "seed": opts.seed,
             "duration_override_s": opts.duration_override_s, "faults": opts.faults}
+
+
+def _named_files(campaign: Campaign) -> list[Path]:
+    """The .toml files a campaign names ([imu] spec and calibration, each leg's imu_spec), existing ones."""
+    import tomllib
+
+    try:
+        doc = tomllib.loads(campaign.text)
+    except tomllib.TOMLDecodeError:
+        return []
+    imu = doc.get("imu", {}) if isinstance(doc.get("imu"), dict) else {}
+    names = [imu.get("spec"), imu.get("calibration")]
+    names += [leg.get("imu_spec") for leg in doc.get("legs", []) if isinstance(leg, dict)]
+    base = Path(campaign.path).parent
+    paths = []
+    for name in names:
+        if isinstance(name, str) and name.endswith(".toml"):
+            path = Path(name) if Path(name).is_absolute() else base / name
+            if path.is_file() and path not in paths:
+                paths.append(path)
+    return paths
 
 
 def run_campaign(campaign: Campaign, opts: RunOptions) -> dict:

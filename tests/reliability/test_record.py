@@ -255,3 +255,16 @@ def test_a_retried_leg_keeps_every_attempt_and_its_log(tmp_path):
     assert [Path(a["log"]).name for a in leg["attempts"]] == ["leg1.mcap"] and leg["attempts"][0]["status"] == "failed"
     for name in ("leg1.mcap", "leg1-attempt2.mcap"):  # both attempts on the record, each complete
         assert RunLogReader(tmp_path / "run" / name).scan().complete
+
+
+def test_a_resume_refuses_a_changed_imu_spec_file(tmp_path):
+    # the campaign's own text is the same, the IMU spec it names is not: another run
+    spec = tmp_path / "fog.toml"
+    spec.write_text("[gyro]\nbias_dph = 0.01\n")
+    campaign_file = tmp_path / "c.toml"
+    campaign_file.write_text(CAMPAIGN.replace('name = "record"', 'name = "record"\n[imu]\nspec = "fog.toml"'))
+    run_dir = tmp_path / "run"
+    assert bench("run", str(campaign_file), "--legs", "1", "-o", str(run_dir)).returncode == 0
+    spec.write_text("[gyro]\nbias_dph = 0.02\n")
+    proc = bench("run", str(campaign_file), "--resume", str(run_dir))
+    assert proc.returncode == 2 and "campaign file" in proc.stderr, proc.stderr
