@@ -50,12 +50,18 @@ class LegStats:
     final_truth_error_m: float = math.nan
     last_time_s: float = math.nan
     invalid: bool = False
+    end_s: float = math.inf  # the navigation's end (alignment end + duration): the stop's seconds do not count
 
     def add(self, sols: list[NavSolution]) -> None:
         if not sols:
             return
         if self.nav_start_s is None:
             self.nav_start_s = sols[0].time_s
+        self.last_time_s = sols[-1].time_s
+        if sols[0].time_s > self.end_s + 1e-9:
+            return
+        if sols[-1].time_s > self.end_s + 1e-9:
+            sols = [s for s in sols if s.time_s <= self.end_s + 1e-9]
         for s in sols:
             err = math.hypot(s.position_error_north_m, s.position_error_east_m)
             if math.isfinite(err):
@@ -63,7 +69,6 @@ class LegStats:
                 self.final_error_m = err
         last = sols[-1]
         self.invalid = self.invalid or bool(last.status & NavStatus.INVALID)
-        self.last_time_s = last.time_s
         self.solutions += len(sols)
         if self.site_lat_rad is not None:
             # truth errors at the block's last solution (errors change over minutes, not samples)
@@ -191,6 +196,7 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         truth = (lat, lon)
     stats = LegStats(site_lat_rad=truth[0], site_lon_rad=truth[1])
     bench.nav.subscribe(stats.add)
+    bench.nav.subscribe_events(lambda ev: ev.kind == "alignment" and setattr(stats, "end_s", ev.time_s + duration_s))
     log = _open_log(log_path, campaign, leg, seed)
     if hardware:
         log.write_event(0.0, bench.realtime.describe(), name="host",
