@@ -1,9 +1,9 @@
 """Device health during a leg: every outage of a device's data is an event with its start and end.
 
 Each device's data carries its time on the log's time line (IMU device time, table status time
-mapped onto it, GPS arrival time through the bench's ``log_time``). A jump in that time longer than the device's normal
-spacing is an outage from the last datum to the next; data that never comes back is an outage
-open until the leg's end. Reconnects (a driver's counter) and table faults (the driver's events)
+mapped onto it, GPS arrival time through the bench's ``log_time``). A jump in that time longer
+than the device's normal spacing is an outage from the last datum to the next; data that never
+comes back is an outage open until the leg's end. Reconnects (a driver's counter) and table faults (the driver's events)
 are events too. The monitor only listens: it changes nothing the devices or the nav loop see.
 """
 from __future__ import annotations
@@ -71,18 +71,16 @@ class DeviceHealth:
         bench.table.on_event = self._table_event
 
     def _imu(self, block) -> None:
-        t = block.device_time_s
-        self._data("imu", float(t[0]), float(t[-1]), internal=np.diff(t))
-        self._reconnects("imu", self._bench.imu.counters.reconnects, float(t[0]))
+        self._data("imu", block.device_time_s)
+        self._reconnects("imu", self._bench.imu.counters.reconnects, float(block.device_time_s[0]))
 
     def _table(self, statuses) -> None:
-        times = np.fromiter((s.time_s for s in statuses), float, len(statuses))
-        self._data("table", float(times[0]), float(times[-1]), internal=np.diff(times))
+        self._data("table", np.fromiter((s.time_s for s in statuses), float, len(statuses)))
 
     def _gps(self, fixes) -> None:
         times = [self.log_time(f.received_time_s) for f in fixes if f.quality != FixQuality.INVALID]
         if times:
-            self._data("gps", times[0], times[-1], internal=np.diff(times))
+            self._data("gps", np.asarray(times))
         if fixes:
             self._reconnects("gps", self._bench.gps.counters.reconnects, self.log_time(fixes[0].received_time_s))
 
@@ -93,13 +91,15 @@ class DeviceHealth:
                       level=level, name=f"turntable.{event.kind}", data={"faults": int(event.faults)})
 
     # ------------------------------------------------------------------ outages
-    def _data(self, device: str, first_s: float, last_s: float, internal) -> None:
+    def _data(self, device: str, times: np.ndarray) -> None:
+        """A batch of data times (ascending): each jump longer than the device's spacing is an outage."""
         track = self.tracks[device]
+        first_s, last_s = float(times[0]), float(times[-1])
         if track.last_s is not None and first_s - track.last_s > track.gap_s:
             self._outage(track, track.last_s, first_s)
-        if len(internal) and internal.max() > track.gap_s:
-            times = np.concatenate(([first_s], first_s + np.cumsum(internal)))
-            for i in np.nonzero(internal > track.gap_s)[0]:
+        steps = np.diff(times)
+        if len(steps) and steps.max() > track.gap_s:
+            for i in np.nonzero(steps > track.gap_s)[0]:
                 self._outage(track, float(times[i]), float(times[i + 1]))
         track.last_s = last_s if track.last_s is None else max(track.last_s, last_s)
 
