@@ -39,7 +39,6 @@ TABLE_RETURN_ALLOWANCE_S = 0.5
 GPS_RETURN_ALLOWANCE_S = 3.0  # the next epochs
 AT_REST_DPS = 1e-3
 WALL_FIELDS = ("wall_s", "real_time_factor", "latency_ms")  # what may differ between two identical runs
-TABLE_MESSAGES = ("TT_Command", "TT_Heartbeat", "TT_Status", "TT_State")
 
 
 # --------------------------------------------------------------------------- schedules
