@@ -227,9 +227,9 @@ def _leg_list(text: str) -> tuple[int, ...]:
 def cmd_run(args) -> int:
     from pathlib import Path
 
-    from bench.campaign import load_campaign
-    from bench.record import dumps, read_summary
-    from bench.runner import RunOptions, format_table, run_campaign
+    from bench.run.campaign import load_campaign
+    from bench.run.record import dumps, read_summary
+    from bench.run.runner import RunOptions, format_table, run_campaign
 
     if args.resume and args.output:
         raise CliError("output: give -o for a new run or --resume for an existing one, not both")
@@ -239,7 +239,7 @@ def cmd_run(args) -> int:
         read_summary(Path(args.resume))  # a run to resume: before loading anything else
     campaign = load_campaign(args.campaign)
     if args.hardware:
-        from bench.device_config import load_devices
+        from bench.rig.device_config import load_devices
         if args.faults:
             raise CliError("faults: fault injection is for the virtual bench only")
         devices = load_devices(campaign.devices, source=campaign.path)
@@ -253,7 +253,7 @@ def cmd_run(args) -> int:
     # a new run gets a directory of its own: runs/NAME-<UTC time> unless -o names one
     run_dir = Path(args.resume or args.output or f"runs/{campaign.name}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}")
     if args.faults:
-        from bench.devices import parse_faults
+        from bench.rig.faults import parse_faults
         parse_faults(args.faults)  # validate before anything runs
     opts = RunOptions(virtual=not args.hardware, legs=args.legs, duration_override_s=args.duration_override,
                       seed=args.seed, run_dir=run_dir, resume=bool(args.resume), force=args.force,
@@ -320,7 +320,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true")
     run.set_defaults(func=cmd_run)
 
-    from bench import chaos, design, devices, report, study, view
+    from bench import devices
+    from bench.review import report, view
+    from bench.studies import chaos, design, study
     chaos.add_parser(sub)
     devices.add_parser(sub)
     design.add_parser(sub)

@@ -15,8 +15,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-from bench.campaign import load_campaign  # noqa: E402
-from bench.chaos import ChaosOptions, run_chaos  # noqa: E402
+from bench.run.campaign import load_campaign  # noqa: E402
+from bench.studies.chaos import ChaosOptions, run_chaos  # noqa: E402
 
 CAMPAIGN = HERE.parent / "tests" / "reliability" / "chaos-campaign.toml"
 

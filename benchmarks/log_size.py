@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.mcap_log import RunLogWriter  # noqa: E402
+from bench.log import RunLogWriter  # noqa: E402
 from drivers.fog_imu.codec import decode_frames, encode_frames  # noqa: E402
 from drivers.interfaces import FixQuality, GpsFix, NavSolution, NavStatus, TableMode, TableStatus  # noqa: E402
 

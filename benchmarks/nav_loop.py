@@ -17,7 +17,7 @@ import statistics
 import sys
 import time
 
-from bench.hardware_bench import warm_up_kernels
+from bench.rig.hardware import warm_up_kernels
 from nav.loop import NavLoop, NavLoopConfig
 from sim_backends.imu_errors import load_imu_spec
 from sim_backends.memory_feed import MemoryFeed

@@ -46,7 +46,7 @@ sys.path.insert(0, str(REPO))
 import numpy as np  # noqa: E402
 
 from bench import realtime  # noqa: E402
-from bench.hardware_bench import HardwareBench, RealTimeClock, warm_up_kernels  # noqa: E402
+from bench.rig.hardware import HardwareBench, RealTimeClock, warm_up_kernels  # noqa: E402
 from drivers.fog_imu.driver import FogImu  # noqa: E402
 from drivers.gps_nmea.driver import NmeaGps  # noqa: E402
 from drivers.turntable_920e.driver import Turntable920E  # noqa: E402

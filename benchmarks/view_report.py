@@ -32,7 +32,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from bench.mcap_log import RunLogWriter  # noqa: E402
+from bench.log import RunLogWriter  # noqa: E402
 from drivers.interfaces import IMU_SAMPLE_DTYPE, FixQuality, GpsFix, ImuBlock, NavStatus, TableMode  # noqa: E402
 
 NMI_M = 1852.0

@@ -32,9 +32,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.mcap_log import RunLogWriter  # noqa: E402
-from bench.runner import log_bench  # noqa: E402
-from bench.virtual_bench import VirtualBench  # noqa: E402
+from bench.log import RunLogWriter  # noqa: E402
+from bench.run.runner import log_bench  # noqa: E402
+from bench.rig.virtual import VirtualBench  # noqa: E402
+from bench.run.scheme_executor import run_scheme  # noqa: E402
 from nav.loop import NavLoopConfig  # noqa: E402
 from sim_backends.imu_errors import load_imu_spec  # noqa: E402
 from sim_backends.motion import RotationScheme  # noqa: E402
@@ -117,7 +118,7 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
     kwargs = {} if tick_s is None else {"tick_s": tick_s}
     # warm-up: load/compile the numba kernels outside the timing
     warm = VirtualBench(world_cfg, nav_cfg, **kwargs)
-    warm.run_scheme(RotationScheme("eight-sequence", math.radians(rate_dps), math.radians(accel_dps2)), 30.0)
+    run_scheme(warm, RotationScheme("eight-sequence", math.radians(rate_dps), math.radians(accel_dps2)), 30.0)
     warm.close()
 
     bench = VirtualBench(world_cfg, nav_cfg, **kwargs)
@@ -134,7 +135,7 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
         log_bench(bench, writer)
     scheme = RotationScheme("eight-sequence", math.radians(rate_dps), math.radians(accel_dps2))
     t0, cpu0 = time.perf_counter(), time.process_time()
-    bench.run_scheme(scheme, duration_s)
+    bench.executor = run_scheme(bench, scheme, duration_s)
     if writer is not None:
         writer.close()  # the summary, the last chunk and the fsync are part of the leg's cost
     wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0

@@ -192,8 +192,8 @@ class TableEvent:
 
 @runtime_checkable
 class Turntable(Protocol):
-    """A single-axis turntable, as the bench uses it (``bench.scheme_executor``, ``bench.runner``,
-    ``bench.health``, both benches). SI units: rad, rad/s, rad/s².
+    """A single-axis turntable, as the bench uses it (``bench.run.scheme_executor``, ``bench.run.runner``,
+    ``bench.run.health``, both benches). SI units: rad, rad/s, rad/s².
 
     Commands return once the table acknowledged them; they raise ``LimitError`` (nothing sent),
     ``AckTimeout`` (no acknowledgement, e.g. a bus-off) or ``TableFaultError`` (the table is

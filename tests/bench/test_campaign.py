@@ -6,7 +6,7 @@ import textwrap
 
 import pytest
 
-from bench.campaign import CampaignError, campaign_from_dict, load_campaign
+from bench.run.campaign import CampaignError, campaign_from_dict, load_campaign
 
 GOOD_LEG = {"rate_dps": 7.0, "accel_dps2": 0.7, "dwell_s": 45, "duration": "72h"}
 

@@ -12,8 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from bench import hardware_bench
-from bench.hardware_bench import HardwareBench, RealTimeClock
+from bench.rig import hardware
+from bench.rig.hardware import HardwareBench, RealTimeClock
 from drivers.interfaces import IMU_SAMPLE_DTYPE, ImuBlock, TableStatus
 
 IMU_CLOCK_S, TABLE_CLOCK_S, TRANSPORT_S, RATE_HZ = -5.0, -7.0, 0.001, 1000.0
@@ -73,7 +73,7 @@ class RecordingNav:
 
 
 def test_table_times_land_on_imu_time_and_the_latency_bound_holds(monkeypatch):
-    monkeypatch.setattr(hardware_bench.time, "monotonic", lambda: Host.now)
+    monkeypatch.setattr(hardware.time, "monotonic", lambda: Host.now)
     nav = RecordingNav()
     bench = HardwareBench(FakeTable(), FakeImu(), FakeGps(), nav, RealTimeClock())
     for _ in range(1500):  # 1.5 s of 1 ms services
@@ -151,7 +151,7 @@ def _run(bench, seconds: float) -> None:
 def test_table_statuses_before_the_first_imu_block_are_delivered_on_imu_time(monkeypatch):
     # the IMU's first frame comes 0.3 s after the table's first status; those 0.3 s of statuses were
     # once dropped (neither the nav loop nor the log saw them)
-    monkeypatch.setattr(hardware_bench.time, "monotonic", lambda: Host.now)
+    monkeypatch.setattr(hardware.time, "monotonic", lambda: Host.now)
     monkeypatch.setattr(Host, "now", 100.0)
     nav, logged = RecordingNav(), []
     table = SlowStartTable()
@@ -177,13 +177,13 @@ def test_table_statuses_before_the_first_imu_block_are_delivered_on_imu_time(mon
 
 
 def test_early_table_statuses_are_bounded_and_the_dropped_ones_counted(monkeypatch, caplog):
-    monkeypatch.setattr(hardware_bench.time, "monotonic", lambda: Host.now)
+    monkeypatch.setattr(hardware.time, "monotonic", lambda: Host.now)
     monkeypatch.setattr(Host, "now", 100.0)
     nav, logged = RecordingNav(), []
     table = SlowStartTable(slow_s=0.0)
     bench = HardwareBench(table, LateImu(start_after_s=8.0), CountedGps(), nav, RealTimeClock())
     bench.on_table_statuses.append(logged.extend)
-    with caplog.at_level("WARNING", logger="bench.hardware_bench"):
+    with caplog.at_level("WARNING", logger="bench.rig.hardware"):
         _run(bench, 8.5)
     window_s = HardwareBench.EARLY_STATUS_WINDOW_S
     held = [s for s in table.sent if s.angle_rad + 100.0 < bench.imu.start_at]

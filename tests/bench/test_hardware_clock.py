@@ -12,9 +12,9 @@ import uuid
 import can
 import pytest
 
-from bench import clock as clock_module
-from bench.clock import LockstepClock
-from bench.hardware_bench import RealTimeClock
+from bench.rig import clock as clock_module
+from bench.rig.clock import LockstepClock
+from bench.rig.hardware import RealTimeClock
 from drivers.interfaces import MonotonicClock
 from drivers.turntable_920e.driver import Turntable920E
 

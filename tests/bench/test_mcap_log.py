@@ -1,4 +1,4 @@
-"""Run log (bench/mcap_log.py): round trip, crash recovery, refusal of non-MCAP files."""
+"""Run log (bench/log/): round trip, crash recovery, refusal of non-MCAP files."""
 from __future__ import annotations
 
 import json
@@ -18,8 +18,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from bench import proto
-from bench.mcap_log import (
+from bench.log import proto
+from bench.log import (
     TOPIC_EVENTS,
     TOPIC_GPS_FIX,
     TOPIC_IMU_BLOCK,
@@ -267,7 +267,7 @@ CHILD = textwrap.dedent("""
     import os, sys, time
     import numpy as np
     sys.path.insert(0, {repo!r})
-    from bench.mcap_log import RunLogWriter
+    from bench.log import RunLogWriter
     from drivers.interfaces import IMU_SAMPLE_DTYPE, ImuBlock
     progress = os.open({progress!r}, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
     log = RunLogWriter({path!r})                         # default flush interval
@@ -572,7 +572,7 @@ def test_read_chunks_counts_and_skips_messages_that_do_not_decode(tmp_path):
 
 
 def test_read_chunks_gives_gps_fixes_as_columns_equal_to_the_protobuf_fields(full_log):
-    from bench.mcap_log import LOCATION_FIX_COLUMNS
+    from bench.log import LOCATION_FIX_COLUMNS
 
     path, w = full_log
     reader = RunLogReader(path)

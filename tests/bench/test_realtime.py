@@ -1,4 +1,4 @@
-"""bench.realtime: the --hardware process settings are applied, reported, and undone."""
+"""bench.rig.realtime: the --hardware process settings are applied, reported, and undone."""
 from __future__ import annotations
 
 import gc
@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from bench import realtime
+from bench.rig import realtime
 
 
 def test_enter_then_leave_restores_scheduling_switch_interval_and_collector():

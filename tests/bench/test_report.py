@@ -1,4 +1,4 @@
-"""`bench report` (bench/report.py): Table-11 numbers, the ramp + two-sinusoid fit, truncated and foreign inputs."""
+"""`bench report` (bench/review/report.py): Table-11 numbers, the ramp + two-sinusoid fit, truncated and foreign inputs."""
 from __future__ import annotations
 
 import importlib.util
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import report
+from bench.review import report
 
 REPO = Path(__file__).resolve().parents[2]
 _spec = importlib.util.spec_from_file_location("view_report_benchmark", REPO / "benchmarks" / "view_report.py")
@@ -120,7 +120,7 @@ def test_fit_alone_on_clean_data():
 
 
 def test_nav_rows_hold_the_latest_gps_velocity_before_them_in_file_order():
-    from bench.mcap_log import LogBatch
+    from bench.log import LogBatch
 
     # Messages in file order: nav@1 (2 rows), fix@2, nav@5 (1 row), fix@7, nav@9 (3 rows).
     nav = LogBatch("/nav/solution", np.zeros(3, np.int64), np.zeros(3, np.int64), np.array([1, 5, 9]),

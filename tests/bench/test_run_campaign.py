@@ -62,7 +62,7 @@ def test_a_leg_runs_and_summarises(campaign, tmp_path):
     assert leg["counters"]["crc_errors"] == 0 and leg["counters"]["imu_gaps"] == 0
     assert leg["real_time_factor"] > 1.0 and leg["wall_s"] > 0
     # the leg's log: every stream, raw CAN included (raw serial is off in this campaign)
-    from bench.mcap_log import RunLogReader
+    from bench.log import RunLogReader
     log = RunLogReader(leg["log"])
     topics = log.topics()
     for topic in ("/imu/block", "/table/status", "/gps/fix", "/nav/solution", "/events", "/raw/can"):
@@ -128,8 +128,8 @@ NOISE = {"[gyro]": "arw_dpsh = 0.0005", "[accel]": "vrw_ugpsqrthz = 5.0"}
 
 
 def test_a_calibration_of_the_imus_deterministic_errors_navigates_better(tmp_path):
-    from bench.campaign import load_campaign
-    from bench.runner import RunOptions, run_campaign
+    from bench.run.campaign import load_campaign
+    from bench.run.runner import RunOptions, run_campaign
 
     spec = DETERMINISTIC
     for table, line in NOISE.items():

@@ -59,7 +59,7 @@ def test_a_short_leg_in_real_time_on_emulated_hardware(tmp_path):
         latency = leg["latency_ms"]
         assert latency["blocks"] > 100 and 0.0 <= latency["p50"] <= latency["p99"] <= latency["max"]
         # the leg log says which real-time settings the host granted ([devices.host] defaults)
-        from bench.mcap_log import RunLogReader
+        from bench.log import RunLogReader
 
         host = [e.message for e in RunLogReader(leg["log"]).events() if e.name == "host"]
         assert len(host) == 1 and host[0].startswith("real-time: ") and "GIL switch interval" in host[0]

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from bench import study
+from bench.studies import study
 from nav.imu_spec import imu_errors_from_dict
 
 

@@ -14,10 +14,10 @@ import can
 import numpy as np
 import pytest
 
-from bench import hardware_bench
-from bench.hardware_bench import HardwareBench
-from bench.health import DeviceHealth
-from bench.scheme_executor import SchemeExecutor, wrap_pi
+from bench.rig import hardware
+from bench.rig.hardware import HardwareBench
+from bench.run.health import DeviceHealth
+from bench.run.scheme_executor import SchemeExecutor, wrap_pi
 from drivers.interfaces import (
     IMU_SAMPLE_DTYPE,
     Clock,
@@ -275,7 +275,7 @@ def test_the_shipped_drivers_and_the_third_backend_meet_the_protocols():
 def test_the_bench_navigates_and_runs_a_scheme_on_the_third_backend(monkeypatch):
     clock = SimClock()
     # HardwareBench takes arrival times from the host clock: the simulated one here
-    monkeypatch.setattr(hardware_bench.time, "monotonic", clock.now)
+    monkeypatch.setattr(hardware.time, "monotonic", clock.now)
     table = SimTable(clock, math.radians(30.0))  # not at the reference position: homing must move it
     imu, gps = SimImu(clock, table), SimGps(clock)
     imu.open()

@@ -1,4 +1,4 @@
-"""`bench view` (bench/view.py): .rrd output, point budget with min/max envelopes, truncated and
+"""`bench view` (bench/review/view.py): .rrd output, point budget with min/max envelopes, truncated and
 foreign logs, Rerun's own MCAP loader, and the web viewer in a real (headless) browser."""
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import view
+from bench.review import view
 
 REPO = Path(__file__).resolve().parents[2]
 _spec = importlib.util.spec_from_file_location("view_report_benchmark", REPO / "benchmarks" / "view_report.py")

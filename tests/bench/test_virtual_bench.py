@@ -12,7 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from bench.virtual_bench import VirtualBench
+from bench.rig.virtual import VirtualBench
+from bench.run.scheme_executor import run_scheme
 from nav import earth, strapdown
 from nav.loop import NavLoopConfig
 from sim_backends.imu_errors import load_imu_spec
@@ -30,7 +31,7 @@ def bench_run(spec, duration_s, seed, align_s=0.0, heading_deg=0.0):
     if not align_s:  # the fast path's start: the true state, table at 0
         bench.nav.start_from(strapdown.new_state([1.0, 0.0, 0.0, 0.0], (0.0, 0.0, 0.0), LAT, LON, 0.0), 0.0)
     try:
-        bench.run_scheme(SCHEME, duration_s)
+        run_scheme(bench, SCHEME, duration_s)
         return bench.solutions, bench.nav, bench.counters()
     finally:
         bench.close()
@@ -49,7 +50,8 @@ def test_loop_through_drivers_agrees_with_the_fast_path_over_2_hours():
     assert abs(ours - theirs) <= max(0.01 * theirs, 1.0), (ours, theirs)
     assert theirs > 50.0  # a real error to agree on, not two zeros
     assert counters.imu["crc_errors"] == counters.imu["sequence_gaps"] == 0
-    assert nav.stats.samples == 7200 * 200
+    # the leg's sequence homes first: the table is at 0° already, so that is one confirmation (< 1 s)
+    assert 7200 * 200 <= nav.stats.samples <= 7201 * 200
 
 
 def test_heading_after_ten_minutes_of_alignment_on_the_virtual_bench():

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from bench.campaign import load_campaign
-from bench.chaos import ChaosOptions, check_run, draw_schedule, record_digest, run_schedule, schedule_spec
-from bench.devices import parse_faults
+from bench.run.campaign import load_campaign
+from bench.studies.chaos import ChaosOptions, check_run, draw_schedule, record_digest, run_schedule, schedule_spec
+from bench.rig.faults import parse_faults
 
 CAMPAIGN = Path(__file__).with_name("chaos-campaign.toml")
 

@@ -13,11 +13,12 @@ from pathlib import Path
 
 import pytest
 
-from bench.campaign import campaign_from_dict
-from bench.devices import parse_faults
-from bench.mcap_log import RunLogReader
-from bench.runner import RunOptions, run_campaign
-from bench.virtual_bench import VirtualBench
+from bench.run.campaign import campaign_from_dict
+from bench.rig.faults import parse_faults
+from bench.log import RunLogReader
+from bench.run.runner import RunOptions, run_campaign
+from bench.rig.virtual import VirtualBench
+from bench.run.scheme_executor import run_scheme
 from drivers.interfaces import TableFault
 from nav.loop import NavLoopConfig
 from sim_backends.imu_errors import load_imu_spec
@@ -85,7 +86,7 @@ def test_can_frame_loss_is_retried_without_duplicate_moves():
     bench = VirtualBench(WorldConfig(load_imu_spec("harbin-fog"), lat, lon, seed=3),
                          NavLoopConfig(lat, lon, align_s=0.0), faults=faults)
     try:
-        bench.run_scheme(RotationScheme("eight-sequence", math.radians(20), math.radians(5.6), 10.0), 600.0)
+        bench.executor = run_scheme(bench, RotationScheme("eight-sequence", math.radians(20), math.radians(5.6), 10.0), 600.0)
         executed_moves = [c for c in bench.world.turntable.executed if c.mode.name == "RELATIVE"]
         assert bench.executor.moves_done >= 16
         assert len(executed_moves) == bench.executor.moves_done  # each move executed once, retries or not
@@ -184,7 +185,7 @@ def test_kill_9_mid_leg_leaves_a_readable_log_and_resume_completes(tmp_path):
 def test_sigint_stops_in_a_controlled_way_and_a_second_one_forces_an_emergency_stop(tmp_path):
     import os
 
-    from bench.runner import StopRequest, run_leg
+    from bench.run.runner import StopRequest, run_leg
 
     campaign = campaign_from_dict(DOC)
     results = {}

@@ -53,8 +53,8 @@ import pytest
 from hypothesis import HealthCheck, assume, example, given, seed, settings
 from hypothesis import strategies as st
 
-from bench.campaign import CampaignError, campaign_from_dict, load_campaign
-from bench.mcap_log import NotMcapError, RunLogReader, RunLogWriter
+from bench.run.campaign import CampaignError, campaign_from_dict, load_campaign
+from bench.log import NotMcapError, RunLogReader, RunLogWriter
 from drivers.fog_imu.codec import FRAME_SIZE, HEADER, FrameDecoder, encode_frames
 from drivers.gps_nmea.driver import MAX_LINE_BYTES, NmeaGps
 from drivers.interfaces import (

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from bench.campaign import campaign_from_dict
-from bench.mcap_log import RunLogReader
-from bench.runner import RunOptions, run_campaign
+from bench.run.campaign import campaign_from_dict
+from bench.log import RunLogReader
+from bench.run.runner import RunOptions, run_campaign
 
 ALIGN_S = 120.0
 DOC = {"name": "record", "alignment": {"duration": "2m"},

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.chaos import check_run
+from bench.studies.chaos import check_run
 
 # on the emulators' clock (from their start; the leg runs from about 2.5 s to 27 s of it)
 EMULATOR_FAULTS = {"imu": {"port_outages": [[12.0, 1.0]]}, "gps": {"outages": [[14.0, 4.0]]},

@@ -6,7 +6,8 @@ import math
 
 import pytest
 
-from bench.virtual_bench import VirtualBench
+from bench.rig.virtual import VirtualBench
+from bench.run.scheme_executor import run_scheme
 from nav.loop import NavLoopConfig
 from sim_backends.imu_errors import load_imu_spec
 from sim_backends.motion import RotationScheme
@@ -24,7 +25,7 @@ def _run(duration_s: float = 150.0, **bench_kwargs):
     write = link.write
     link.write = lambda data: (raw.extend(data[: (n := write(data))]), n)[1]  # record what reached the pty
     try:
-        bench.run_scheme(RotationScheme("eight-sequence", math.radians(20), math.radians(5.6)), duration_s)
+        bench.executor = run_scheme(bench, RotationScheme("eight-sequence", math.radians(20), math.radians(5.6)), duration_s)
         bench.t_end = bench.clock.now()  # run_scheme returns with every sensor frame up to now consumed
         bench.frames_at_end = bench.imu.counters.frames
         return bench, [dataclasses.astuple(s) for s in bench.solutions], bytes(raw)

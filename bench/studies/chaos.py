@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.record import LEG_STATUSES, SUMMARY, dumps, loads_strict
+from bench.run.record import LEG_STATUSES, SUMMARY, dumps, loads_strict
 
-# Outages shorter than these are single lost frames or fixes (counted, not events): see bench.health.
+# Outages shorter than these are single lost frames or fixes (counted, not events): see bench.run.health.
 IMU_WINDOW_MIN_S = 0.1
 GPS_WINDOW_MIN_S = 3.0
 BUS_OFF_MIN_S = 0.2
@@ -120,7 +120,7 @@ class Violation:
 def check_run(run_dir: Path, schedule: dict | None = None, finished: bool = True) -> list[Violation]:
     """The record's invariants on one run directory (docs/reliability.md). ``schedule``: the
     faults injected (for the checks that compare what happened with what was done)."""
-    from bench.mcap_log import RunLogReader
+    from bench.log import RunLogReader
 
     out: list[Violation] = []
     try:
@@ -233,7 +233,7 @@ def record_digest(run_dir: Path) -> str:
     row (IMU samples, table statuses and states, GPS fixes, nav solutions, events, raw CAN) and the
     summary less its wall-clock fields. Rows, not messages: how rows are batched into messages and
     chunks follows the writer's wall-clock flushes."""
-    from bench.mcap_log import RunLogReader
+    from bench.log import RunLogReader
 
     h = hashlib.sha256()
     summary = loads_strict((run_dir / SUMMARY).read_text())
@@ -273,7 +273,7 @@ def _short_campaign(campaign, opts: ChaosOptions, legs: int = 1):
 def run_schedule(campaign, seed: int, schedule: dict, opts: ChaosOptions, work: Path,
                  determinism: bool = False) -> list[Violation]:
     """One schedule in this process on the virtual bench; the record's invariants."""
-    from bench.runner import RunOptions, run_campaign
+    from bench.run.runner import RunOptions, run_campaign
 
     short = _short_campaign(campaign, opts)
     spec = schedule_spec(schedule) or None
@@ -490,7 +490,7 @@ def _count(text: str) -> int:
 
 
 def cmd_chaos(args) -> int:
-    from bench.campaign import MIN_ALIGNMENT_S, load_campaign
+    from bench.run.campaign import MIN_ALIGNMENT_S, load_campaign
 
     campaign = load_campaign(args.campaign)
     if args.alignment is not None and args.alignment < MIN_ALIGNMENT_S:

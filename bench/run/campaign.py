@@ -10,7 +10,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bench.record import RecordError, check_run_name
+from bench.run.record import RecordError, check_run_name
 from bench.units import UnitError, parse_duration_s
 from nav.calibration import ImuCalibration
 from nav.imu_spec import ImuErrors, SpecError, toml_key
@@ -211,7 +211,7 @@ def campaign_from_dict(doc: dict, path: str = "<campaign>", text: str = "", base
     if not isinstance(devices, dict):
         raise CampaignError("devices: expected a table")
     if devices:
-        from bench.device_config import DeviceConfigError, load_devices
+        from bench.rig.device_config import DeviceConfigError, load_devices
         try:
             load_devices(devices)
         except DeviceConfigError as exc:

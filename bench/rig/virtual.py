@@ -3,8 +3,8 @@
 Everything right of the wire is the code a river trial runs: the turntable
 driver on a python-can bus, the IMU and GPS drivers on serial ports (pty
 pairs here), the navigation loop fed only through the driver interfaces.
-``VirtualBench.run_scheme`` executes a rotation scheme on the table while
-the nav loop aligns and navigates.
+The controller (``bench.run.scheme_executor``) drives the table through the
+driver while the nav loop aligns and navigates.
 """
 from __future__ import annotations
 
@@ -13,15 +13,13 @@ import time
 
 import can
 
-from bench.clock import LockstepClock
-from bench.device_bench import DeviceBench
-from bench.scheme_executor import SchemeExecutor
+from bench.rig.clock import LockstepClock
+from bench.rig.base import DeviceBench
 from drivers.fog_imu.driver import FogImu
 from drivers.gps_nmea.driver import NmeaGps
 from drivers.interfaces import NavSolution
 from drivers.turntable_920e.driver import Turntable920E
 from nav.loop import NavLoop, NavLoopConfig
-from sim_backends.motion import RotationScheme
 from sim_backends.world import VirtualWorld, WorldConfig, lockstep_can_pair
 
 
@@ -65,8 +63,8 @@ class VirtualBench(DeviceBench):
     acknowledgements included. The IMU and GPS emulators, their drivers and
     the nav loop are caught up in batches of ``sensor_batch_s`` of simulated
     time (cut at every GPS epoch, so a fix reaches the nav loop right after
-    the IMU samples up to its epoch, as in real time), and at the end of
-    ``run_scheme``. Nothing waits on the sensors, and the emulators' output
+    the IMU samples up to its epoch, as in real time), and when a caller
+    ``sync_sensors()``. Nothing waits on the sensors, and the emulators' output
     does not depend on how their steps are cut, so batching changes no byte
     on any wire; it only lets the drivers and the nav loop work on blocks
     (1 s = 200 samples) instead of 20 samples. ``sensor_batch_s=None``
@@ -119,7 +117,6 @@ class VirtualBench(DeviceBench):
         self._next_sync_s = 0.0
         self._table_backlog: list = []  # statuses polled but not yet given to the nav loop
         self.clock.on_tick.append(self.service)
-        self.wall_s = 0.0
 
     def _step_table(self, until_s: float) -> None:
         while self._table_actions and self._table_actions[0].time_s <= until_s:
@@ -181,22 +178,6 @@ class VirtualBench(DeviceBench):
                 break
             if not fixes:
                 time.sleep(DRAIN_POLL_S)
-
-    def run_scheme(self, scheme: RotationScheme, duration_s: float) -> None:
-        """Enable the table, run the scheme for duration_s of clock time, stop the table.
-
-        The table has rested at 0 since the world began, so the first dwell is timed from t = 0,
-        as in the fast path's scheme.
-        """
-        wall0 = time.perf_counter()
-        start = self.clock.now()
-        self.table.enable()
-        executor = SchemeExecutor(self.table, self.clock, scheme.moves_rad, scheme.rate_rad_s, scheme.accel_rad_s2,
-                                  scheme.dwell_s)
-        executor.run(start + duration_s, arrived_at_s=start)
-        self.sync_sensors()  # everything up to now has reached the nav loop
-        self.executor = executor
-        self.wall_s += time.perf_counter() - wall0
 
     def close(self) -> None:
         self._close_devices()

@@ -44,7 +44,7 @@ from urllib.parse import quote
 
 import numpy as np
 
-from bench.mcap_log import (
+from bench.log import (
     TOPIC_EVENTS,
     TOPIC_GPS_FIX,
     TOPIC_IMU_BLOCK,
@@ -52,9 +52,9 @@ from bench.mcap_log import (
     TOPIC_TABLE_STATUS,
     RecoveryReport,
     RunLogReader,
-    _log_event_from,
 )
-from bench.report import GPS_FIELDS, gps_velocity_fixes, held_gps_velocity
+from bench.log.convert import log_event_from
+from bench.review.report import GPS_FIELDS, gps_velocity_fixes, held_gps_velocity
 
 TIMELINE = "leg_time"  # a duration timeline: seconds since the leg's first message
 DEFAULT_MAX_POINTS = 2_000_000  # per recording, all legs and series together
@@ -141,7 +141,7 @@ class EnvelopeDecimator:
     def _reduce(index, first_t, low, high):
         """Merge runs of equal bucket index: min of mins, max of maxes (a numba kernel:
         one pass, all columns; ``low``/``high`` are (columns, n))."""
-        from bench.log_kernels import envelope
+        from bench.log.kernels import envelope
 
         if len(index) > 1 and (index[1:] < index[:-1]).any():  # out of order (rare): sort, ties stable
             order = np.argsort(index, kind="stable")
@@ -305,7 +305,7 @@ def read_leg(path: str | os.PathLike, label: str, max_points: int) -> LegView:
             elif batch.topic == TOPIC_EVENTS:
                 for message in batch.messages:
                     if len(leg.events) < MAX_EVENTS:
-                        leg.events.append(_log_event_from(message))
+                        leg.events.append(log_event_from(message))
                     else:
                         leg.events_dropped += 1
         for lat_deg, lon_deg in fix_position_deg.tolist():

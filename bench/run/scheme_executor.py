@@ -110,6 +110,13 @@ class SchemeExecutor:
                     raise
                 self._recover(exc)
 
+    def execute(self, duration_s: float, home_timeout_s: float = 600.0) -> None:
+        """The controller's one sequence, a leg's and every test's: enable the table, bring it to
+        0° (the scheme's reference position), then run the scheme for ``duration_s`` from arrival."""
+        self.table.enable()
+        if self.home(0.0, timeout_s=home_timeout_s):
+            self.run(self.clock.now() + duration_s)
+
     def run(self, end_time_s: float, arrived_at_s: float | None = None) -> None:
         """``arrived_at_s``: when the table came to rest at its start position (default: now).
 
@@ -205,3 +212,15 @@ class SchemeExecutor:
             if self.clock.now() >= deadline or self._stop_requested():
                 return False
             self.clock.sleep(self.check_interval_s)
+
+
+def run_scheme(bench, scheme, duration_s: float, **options) -> SchemeExecutor:
+    """``scheme`` (a ``sim_backends.motion.RotationScheme``) on a bench's table for ``duration_s``
+    after homing, as a leg runs it but without the record; on a virtual bench every sensor frame
+    up to the end has reached the nav loop when it returns."""
+    executor = SchemeExecutor(bench.table, bench.clock, scheme.moves_rad, scheme.rate_rad_s, scheme.accel_rad_s2,
+                              scheme.dwell_s, **options)
+    executor.execute(duration_s)
+    if hasattr(bench, "sync_sensors"):
+        bench.sync_sensors()
+    return executor

@@ -21,7 +21,7 @@ TOML, validated on load; every error is one line naming the field, e.g.
     port = "/tmp/rsins-bench/gps"
     baud = 115200
 
-    [devices.host]                   # the bench computer, for --hardware runs (see bench/realtime.py)
+    [devices.host]                   # the bench computer, for --hardware runs (see bench/rig/realtime.py)
     realtime_priority = 20           # SCHED_FIFO priority 1-99; 0 = normal scheduling
     lock_memory = true               # mlockall: no page fault waits for the disk
 

@@ -315,7 +315,7 @@ def parse_range(name: str, text, default: tuple[float, float], limits: tuple[flo
 class _Evaluator:
     """Runs of the fast path for (rate, accel, dwell) points; memoised, in order, one job per point.
 
-    The grid goes out as one batch (process pool or Dask: bench.study.execute); the sequential
+    The grid goes out as one batch (process pool or Dask: bench.studies.study.execute); the sequential
     refinement runs in this process for the local case (no pool start-up per step) or one job
     at a time on the cluster. A job is pure, so both give the same numbers bit for bit.
     """
@@ -331,7 +331,7 @@ class _Evaluator:
                 "dwell_s": float(dwell)}
 
     def run(self, params: list[tuple], phase: str) -> list[dict]:
-        from bench import study
+        from bench.studies import study
 
         todo = [p for p in dict.fromkeys(params) if p not in self._cache]
         t0 = time.perf_counter()
@@ -512,7 +512,7 @@ def run_design(imu: str, lat: float = 45.7, rates: str | None = None, method: st
             raise ValueError(f"grid: at least 2 points per optimised parameter, got {grid}")
         if grid ** len(knobs) + budget > MAX_OPT_RUNS:
             raise ValueError(f"grid: {grid}^{len(knobs)} grid runs + budget {budget} exceed {MAX_OPT_RUNS} runs")
-        from bench.study import check_scheduler
+        from bench.studies.study import check_scheduler
         scheduler = check_scheduler(scheduler)
     elif any(v is not None for v in (rate_range, accel_range, dwell_range)):
         raise ValueError("optimize: --rate-range/--accel-range/--dwell-range need --optimize")

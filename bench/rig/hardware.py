@@ -1,7 +1,7 @@
 """The bench in real time: real (or real-time emulated) devices, the same drivers and nav loop.
 
 One thread does everything, like the lockstep bench: the controller's waits
-go through ``RealTimeClock.sleep`` (``bench.clock``), which services the drivers every
+go through ``RealTimeClock.sleep`` (``bench.rig.clock``), which services the drivers every
 ``service_period_s`` (1 ms) — drain the table status, the IMU port and the GPS
 port into the nav loop — and sleeps in between. Whatever arrived since the
 last service is processed as one block, so when the loop falls behind it
@@ -19,9 +19,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from bench import realtime
-from bench.clock import RealTimeClock  # lived here: callers import it from here as before
-from bench.device_bench import BenchCounters, DeviceBench
+from bench.rig import realtime
+from bench.rig.clock import RealTimeClock  # lived here: callers import it from here as before
+from bench.rig.base import BenchCounters, DeviceBench
 from drivers.interfaces import GnssReceiver, InertialSensor, TableStatus, Turntable
 from nav.loop import NavLoop
 
@@ -202,7 +202,7 @@ def warm_up_kernels(nav_cfg) -> None:
 
 
 def open_hardware_bench(devices, nav: NavLoop, imu_rate_hz: float) -> HardwareBench:
-    """A HardwareBench on the devices of a campaign's [devices] table (bench.device_config.DeviceConfig)."""
+    """A HardwareBench on the devices of a campaign's [devices] table (bench.rig.device_config.DeviceConfig)."""
     from drivers.fog_imu.driver import FogImu
     from drivers.gps_nmea.driver import NmeaGps
     from drivers.turntable_920e.driver import Turntable920E

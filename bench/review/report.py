@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -29,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.mcap_log import (
+from bench.log import (
     TOPIC_GPS_FIX,
     TOPIC_NAV_SOLUTION,
     TOPIC_TABLE_STATUS,

@@ -86,7 +86,7 @@ def check_scheduler(value) -> str | None:
 
 
 def _imu_rate(value) -> float:
-    from bench.design import _number
+    from bench.studies.design import _number
     from sim_backends.simulation import IMU_RATE_MAX_HZ, IMU_RATE_MIN_HZ
 
     v = _number("imu-rate", value, positive=True)
@@ -288,7 +288,7 @@ def _plots(curves: dict, out_dir: Path) -> list[str]:
 
 def run_paper(out_dir="study-paper", imu_rate=DEFAULT_IMU_RATE_HZ, duration="72h", workers=DEFAULT_WORKERS,
               scheduler=None, rates=None, plots=True, progress=None) -> dict:
-    from bench.design import _duration_s, parse_rates
+    from bench.studies.design import _duration_s, parse_rates
     from sim_backends.imu_errors import load_imu_spec
 
     imu_rate = _imu_rate(imu_rate)
@@ -487,7 +487,7 @@ def draw_errors(spec, seed: int, i: int):
 def run_montecarlo(imu: str, runs, rates="21.6", duration="72h", seed=0, workers=DEFAULT_WORKERS, scheduler=None,
                    scheme=PRIMARY_SCHEME, dwell=PAPER_DWELL_S, accel=None, imu_rate=DEFAULT_IMU_RATE_HZ,
                    lat=LAT_DEG, progress=None) -> dict:
-    from bench.design import _duration_s, _number, parse_rates
+    from bench.studies.design import _duration_s, _number, parse_rates
     from sim_backends.imu_errors import load_imu_spec
     from sim_backends.simulation import check_rates
 

@@ -16,12 +16,12 @@ import socket
 import sys
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-from bench.campaign import Campaign, Leg
-from bench.health import DeviceHealth
-from bench.record import (
+from bench.run.campaign import Campaign, Leg
+from bench.run.health import DeviceHealth
+from bench.run.record import (
     RecordError,
     claim_new_run_dir,
     identity_differences,
@@ -30,7 +30,7 @@ from bench.record import (
     read_summary,
     write_summary,
 )
-from bench.scheme_executor import SchemeExecutor
+from bench.run.scheme_executor import SchemeExecutor
 from drivers.interfaces import NavSolution, NavStatus, TableMode, TurntableError
 from nav import earth
 from nav.loop import NavLoop, NavLoopConfig
@@ -176,16 +176,16 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
     wall0 = time.perf_counter()
     faults = None
     if hardware:
-        from bench.device_config import load_devices
-        from bench.hardware_bench import open_hardware_bench
+        from bench.rig.device_config import load_devices
+        from bench.rig.hardware import open_hardware_bench
 
         bench = open_hardware_bench(load_devices(campaign.devices, source=campaign.path), NavLoop(nav_cfg),
                                     campaign.imu_rate_hz)
         clock_start = bench.clock.now()
         truth = (None, None)  # the true position of a real ship is unknown: GPS is the reference
     else:
-        from bench.devices import parse_faults
-        from bench.virtual_bench import VirtualBench
+        from bench.rig.faults import parse_faults
+        from bench.rig.virtual import VirtualBench
         from sim_backends.world import WorldConfig
 
         faults = parse_faults(faults_spec, default_seed=seed) if faults_spec else None
@@ -224,10 +224,7 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
                                                               level="info" if ev.kind == "arrived" else "warning",
                                                               name=f"scheme.{ev.kind}", data=ev.data))
     try:
-        bench.table.enable()
-        # table to 0° before the leg (the scheme's reference position), through bus-offs as the scheme does
-        if executor.home(0.0, timeout_s=600.0):
-            executor.run(bench.clock.now() + total_s)
+        executor.execute(total_s)  # enable, home to 0° through bus-offs as the scheme does, run
         if stop():
             status, cause = "aborted", f"{stop.reason} at {bench.clock.now() - clock_start:.1f} s"
     except TurntableError as exc:
@@ -466,7 +463,7 @@ class _LogGuard:
 
 
 def _open_log(path: Path, campaign: Campaign, leg: Leg, seed: int):
-    from bench.mcap_log import RunLogWriter
+    from bench.log import RunLogWriter
 
     log = RunLogWriter(path, campaign_file=campaign.path if campaign.path and Path(campaign.path).exists() else None,
                        imu_spec=_spec_summary(leg), raw_serial=campaign.raw_serial_log,

@@ -1,0 +1,662 @@
+"""RunLogWriter: one leg's MCAP log, batched protobuf channels, flushed at least every second."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import socket
+import threading
+import time
+from bisect import bisect_left
+from collections import Counter
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator, Mapping
+
+import numpy as np
+from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from mcap.well_known import MessageEncoding
+from mcap.writer import CompressionType, IndexType, Writer as McapWriter
+from mcap_protobuf.schema import register_schema
+
+from bench.log import proto
+from drivers.interfaces import (
+    CanFrameRun,
+    FixQuality,
+    GpsFix,
+    ImuBlock,
+    NavSolution,
+    TableFault,
+    TableMode,
+    TableStatus,
+)
+from bench.log.schema import (
+    CAN_FLAG_ERROR,
+    CAN_FLAG_EXTENDED_ID,
+    CAN_FLAG_FD,
+    CAN_FLAG_REMOTE,
+    CAN_FLAG_TX,
+    DEFAULT_BATCH_SPAN_S,
+    DEFAULT_FLUSH_INTERVAL_S,
+    DEFAULT_MAX_BATCH_ROWS,
+    EVENT_DATA_SEPARATOR,
+    LOG_LEVELS,
+    NAV_EVENT_LEVELS,
+    PROFILE,
+    REVIEW_TOPICS,
+    TOPIC_EVENTS,
+    TOPIC_GPS_FIX,
+    TOPIC_IMU_BLOCK,
+    TOPIC_NAV_SOLUTION,
+    TOPIC_RAW_CAN,
+    TOPIC_RAW_SERIAL_PREFIX,
+    TOPIC_TABLE_STATE,
+    TOPIC_TABLE_STATUS,
+    LogTimeError,
+    seconds_to_ns,
+)
+
+GPS_TRACK_RGBA = (0.1, 0.7, 0.2, 1.0)  # green on Rerun's / Foxglove's maps
+
+
+def _software_version() -> str:
+    try:
+        return importlib_metadata.version("rsins-bench")
+    except importlib_metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _package_version(name: str) -> str:
+    try:
+        return importlib_metadata.version(name)
+    except importlib_metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _media_type_for(path: Path) -> str:
+    return {".toml": "application/toml", ".json": "application/json", ".yaml": "application/yaml",
+            ".yml": "application/yaml"}.get(path.suffix.lower(), "text/plain")
+
+
+class RunLogWriter:
+    """Writes one leg's MCAP log. Thread-safe; use as a context manager or call ``close``.
+
+    ``campaign_file``: the campaign file (attached verbatim). ``imu_spec``: a mapping
+    (attached as JSON), a path (attached verbatim) or TOML text. ``metadata``: extra
+    key/value strings for the ``rsins.run`` metadata record. ``raw_serial`` and
+    ``raw_can`` switch those forensic channels off (their write calls become no-ops).
+    ``message_indexes=False`` drops the per-chunk message indexes (smaller file).
+    ``batch_span_s`` / ``max_batch_rows``: how much log time / how many rows one
+    batched message (table status, nav, CAN) holds; pending rows are written at
+    the latest on the next flush deadline.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        campaign_file: str | os.PathLike | None = None,
+        imu_spec: Mapping | str | os.PathLike | None = None,
+        metadata: Mapping[str, str] | None = None,
+        raw_serial: bool = True,
+        raw_can: bool = True,
+        flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
+        chunk_size_bytes: int = 4 * 1024 * 1024,
+        message_indexes: bool = True,
+        batch_span_s: float = DEFAULT_BATCH_SPAN_S,
+        max_batch_rows: int = DEFAULT_MAX_BATCH_ROWS,
+        wall_clock_ns: Callable[[], int] = time.time_ns,
+    ):
+        if not 0 < flush_interval_s <= 1.0:
+            raise ValueError("flush_interval_s: must be in (0, 1] s (a crash may lose at most 1 s)")
+        if not batch_span_s > 0 or max_batch_rows < 1:
+            raise ValueError("batch_span_s and max_batch_rows: must be > 0 and >= 1")
+        self.batch_span_s = float(batch_span_s)
+        self.max_batch_rows = int(max_batch_rows)
+        self._pending: dict[tuple[str, str], _PendingBatch] = {}  # (topic, bus) -> rows not yet written
+        self._can_appenders: dict[str, tuple] = {}  # bus -> its raw CAN batch's column appends
+        self.path = Path(path)
+        self.raw_serial = raw_serial
+        self.raw_can = raw_can
+        self.flush_interval_s = flush_interval_s
+        self._wall_clock_ns = wall_clock_ns
+        self._file = open(self.path, "wb")
+        # Message indexes (~25 % of a 200 Hz log) only speed up seeking inside a chunk;
+        # our reader does not need them, other MCAP tools may.
+        index_types = IndexType.ALL if message_indexes else IndexType.ALL & ~IndexType.MESSAGE
+        self._mcap = McapWriter(self._file, chunk_size=chunk_size_bytes, compression=CompressionType.ZSTD,
+                                index_types=index_types)
+        self._lock = threading.RLock()  # the mcap Writer is not thread-safe; the flusher shares it
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._sequence: Counter[str] = Counter()
+        self._serial_offset_bytes: Counter[str] = Counter()
+        self._last_table_state: tuple | None = None
+        self._unflushed = False
+        self._review: list[tuple] = []  # review-topic messages until the next flush
+        self._closed = False
+        self._failed: OSError | None = None  # an error of the background flush, raised to the writer
+        self.flushes = 0
+        self._mcap.start(profile=PROFILE, library=f"rsins-bench/{_software_version()} (mcap-python)")
+        self._write_self_description(campaign_file, imu_spec, metadata)
+        self._mcap.flush()  # header, metadata and attachments reach the OS before any data
+        self._stop_flusher = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_periodically, name="mcap-log-flush", daemon=True)
+        self._flusher.start()
+
+    # ----------------------------------------------------------------- self-description
+    def _write_self_description(self, campaign_file, imu_spec, metadata) -> None:
+        now_ns = self._wall_clock_ns()
+        run = {
+            "software": "rsins-bench",
+            "software_version": _software_version(),
+            "host": socket.gethostname(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "started_utc": datetime.fromtimestamp(now_ns * 1e-9, timezone.utc).isoformat(),
+            "mcap_version": _package_version("mcap"),
+            "protobuf_version": _package_version("protobuf"),
+            "foxglove_schemas_protobuf_version": _package_version("foxglove-schemas-protobuf"),
+            "raw_serial": str(self.raw_serial).lower(),
+            "raw_can": str(self.raw_can).lower(),
+            "flush_interval_s": repr(self.flush_interval_s),
+            "log_time": "device/simulated time of the measurement, integer ns",
+            "publish_time": "wall time written, Unix ns",
+        }
+        if campaign_file is not None:
+            run["campaign_file"] = str(campaign_file)
+        run.update({str(k): str(v) for k, v in (metadata or {}).items()})
+        self._mcap.add_metadata("rsins.run", run)
+        if campaign_file is not None:
+            campaign_path = Path(campaign_file)
+            self._mcap.add_attachment(now_ns, 0, f"campaign/{campaign_path.name}",
+                                      _media_type_for(campaign_path), campaign_path.read_bytes())
+        if imu_spec is not None:
+            if isinstance(imu_spec, Mapping):
+                name, media, data = "imu_spec.json", "application/json", json.dumps(
+                    imu_spec, indent=2, sort_keys=True, default=_json_default).encode()
+            elif isinstance(imu_spec, os.PathLike):
+                spec_path = Path(imu_spec)
+                name, media, data = f"imu_spec/{spec_path.name}", _media_type_for(spec_path), spec_path.read_bytes()
+            else:
+                name, media, data = "imu_spec.toml", "application/toml", str(imu_spec).encode()
+            self._mcap.add_attachment(now_ns, 0, name, media, data)
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        with self._lock:
+            self._check_open()
+            self._mcap.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
+    def add_attachment(self, name: str, data: bytes | str, media_type: str = "text/plain",
+                       log_time_s: float = 0.0) -> None:
+        with self._lock:
+            self._check_open()
+            payload = data.encode() if isinstance(data, str) else bytes(data)
+            self._mcap.add_attachment(self._wall_clock_ns(), seconds_to_ns(log_time_s), name, media_type, payload)
+
+    # ----------------------------------------------------------------- plumbing
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ValueError(f"{self.path}: log writer is closed")
+        if self._failed is not None:
+            raise self._failed
+
+    def _channel_id(self, topic: str, message_class) -> int:
+        channel_id = self._channels.get(topic)
+        if channel_id is None:
+            schema_name = message_class.DESCRIPTOR.full_name
+            schema_id = self._schemas.get(schema_name)
+            if schema_id is None:
+                # The schema is a FileDescriptorSet with its dependencies: self-describing.
+                schema_id = self._schemas[schema_name] = register_schema(self._mcap, message_class)
+            channel_id = self._channels[topic] = self._mcap.register_channel(
+                topic=topic, message_encoding=MessageEncoding.Protobuf, schema_id=schema_id)
+        return channel_id
+
+    def _write(self, topic: str, message, log_time_ns: int, publish_time_ns: int) -> None:
+        # Caller holds the lock.
+        sequence = self._sequence[topic]
+        self._sequence[topic] += 1
+        self._unflushed = True
+        if topic in REVIEW_TOPICS:
+            # Held for the review chunk of the next flush (registered there too, so the
+            # channel record sits in a review chunk).
+            self._review.append((topic, type(message), message.SerializeToString(), log_time_ns,
+                                 publish_time_ns, sequence))
+            return
+        channel_id = self._channel_id(topic, type(message))
+        self._mcap.add_message(channel_id=channel_id, log_time=log_time_ns, data=message.SerializeToString(),
+                               publish_time=publish_time_ns, sequence=sequence)
+
+    def _write_review_chunk(self) -> None:
+        """End the open (bulky) chunk, then write the held review messages: they get
+        chunk(s) of their own, which ``read_chunks`` can pick from the chunk index."""
+        # Caller holds the lock.
+        if not self._review:
+            return
+        self._mcap.flush()
+        held, self._review = self._review, []
+        for topic, message_class, data, log_time_ns, publish_time_ns, sequence in held:
+            self._mcap.add_message(channel_id=self._channel_id(topic, message_class), log_time=log_time_ns,
+                                   data=data, publish_time=publish_time_ns, sequence=sequence)
+
+    def _flush_periodically(self) -> None:
+        # Fixed wall-clock deadlines, so the time a flush takes does not stretch the period.
+        next_flush_s = time.monotonic() + self.flush_interval_s
+        while not self._stop_flusher.wait(max(0.0, next_flush_s - time.monotonic())):
+            try:
+                self.flush()
+            except OSError as exc:  # e.g. disk full: the writing thread raises it at its next call
+                self._failed = exc
+                return
+            next_flush_s = max(next_flush_s + self.flush_interval_s, time.monotonic())
+
+    def flush(self) -> None:
+        """Write pending batches, finish the open chunk and hand everything to the OS (no fsync)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._write_pending(force=True)
+            if not self._unflushed:
+                return
+            self._write_review_chunk()
+            self._mcap.flush()
+            self._unflushed = False
+            self.flushes += 1
+
+    def close(self) -> None:
+        """Write the summary (indexes, statistics) and footer, fsync, close.
+
+        After a write error (disk full) the file is closed as far as it can be and the error
+        is raised once more; the reader recovers what reached the disk.
+        """
+        if self._closed:
+            return
+        self._stop_flusher.set()
+        self._flusher.join(timeout=5.0)
+        with self._lock:
+            try:
+                if self._failed is None:
+                    self._write_pending(force=True)
+                    self._write_review_chunk()
+                    self._mcap.finish()
+                    self._file.flush()
+                    os.fsync(self._file.fileno())
+            finally:
+                self._closed = True
+                try:
+                    self._file.close()
+                except OSError:
+                    pass
+
+    def __enter__(self) -> "RunLogWriter":
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+    # ----------------------------------------------------------------- channels
+    def write_imu_block(self, block: ImuBlock) -> None:
+        """One message per block; log time = device time of its first sample."""
+        samples = block.samples
+        if len(samples) == 0:
+            return
+        dtheta, dv = samples["dtheta_rad"], samples["dv_mps"]
+        # tolist(): protobuf copies Python floats/ints much faster than numpy scalars.
+        message = proto.ImuBlock(
+            device_time_s=samples["device_time_s"].tolist(),
+            dtheta_x_rad=dtheta[:, 0].tolist(), dtheta_y_rad=dtheta[:, 1].tolist(),
+            dtheta_z_rad=dtheta[:, 2].tolist(),
+            dv_x_mps=dv[:, 0].tolist(), dv_y_mps=dv[:, 1].tolist(), dv_z_mps=dv[:, 2].tolist(),
+            sequence=samples["sequence"].tolist(), status=samples["status"].tolist(),
+            temperature_c=samples["temperature_c"].tolist(),
+        )
+        log_time_ns = seconds_to_ns(float(samples["device_time_s"][0]))
+        with self._lock:
+            self._check_open()
+            self._write(TOPIC_IMU_BLOCK, message, log_time_ns, self._wall_clock_ns())
+
+    def write_table_status(self, statuses: TableStatus | Iterable[TableStatus]) -> None:
+        """Table status reports, buffered into ~1 s batches; a change of mode,
+        in-position or faults also goes to /table/state at once."""
+        if isinstance(statuses, TableStatus):
+            statuses = (statuses,)
+        statuses = list(statuses)
+        if not statuses:
+            return
+        # TableStatus is a NamedTuple: one zip makes the columns
+        time_s, angle_rad, rate_rad_s, mode, in_position, faults, ack_counter = zip(*statuses)
+        self.write_table_status_columns(
+            time_s=time_s, angle_rad=angle_rad, rate_rad_s=rate_rad_s, mode=_plain(mode, int),
+            in_position=_plain(in_position, bool), faults=_plain(faults, int), ack_counter=ack_counter)
+
+    def write_table_status_columns(self, *, time_s, angle_rad, rate_rad_s, mode=None, in_position=None,
+                                   faults=None, ack_counter=None) -> None:
+        """The same as ``write_table_status`` from equal-length columns (lists or arrays);
+        omitted columns are 0/False. For a fast producer (or a synthetic log)."""
+        columns = _columns(time_s=time_s, angle_rad=angle_rad, rate_rad_s=rate_rad_s, mode=mode,
+                           in_position=in_position, faults=faults, ack_counter=ack_counter,
+                           defaults={"mode": 0, "in_position": False, "faults": 0, "ack_counter": 0})
+        if columns is None:
+            return
+        with self._lock:
+            self._check_open()
+            publish_time_ns = self._wall_clock_ns()
+            modes, in_pos, fault_bits = columns["mode"], columns["in_position"], columns["faults"]
+            # Only rows whose state differs from the previous row are visited (a few per leg).
+            for k in _change_indices(self._last_table_state, modes, in_pos, fault_bits):
+                state = (TableMode(modes[k]), bool(in_pos[k]), TableFault(fault_bits[k]))
+                reason = "first" if self._last_table_state is None else "changed"
+                self._write_table_state(columns["time_s"][k], *state, reason, publish_time_ns)
+            self._buffer_rows(TOPIC_TABLE_STATUS, "", columns)
+
+    def write_table_state(self, time_s: float, mode: TableMode, in_position: bool, faults: TableFault,
+                          reason: str = "") -> None:
+        """An explicit state record (e.g. a command or a fault seen by the controller)."""
+        with self._lock:
+            self._check_open()
+            self._write_table_state(time_s, TableMode(mode), bool(in_position), TableFault(faults),
+                                    reason, self._wall_clock_ns())
+
+    def _write_table_state(self, time_s, mode, in_position, faults, reason, publish_time_ns) -> None:
+        self._last_table_state = (mode, in_position, faults)
+        fault_names = [flag.name for flag in TableFault if flag and flag in faults]
+        message = proto.TableState(time_s=time_s, mode=int(mode), in_position=in_position,
+                                   faults=int(faults), fault_names=fault_names, reason=reason)
+        self._write(TOPIC_TABLE_STATE, message, seconds_to_ns(time_s), publish_time_ns)
+
+    def write_gps_fixes(self, fixes: GpsFix | Iterable[GpsFix], frame_id: str = "gps") -> None:
+        """GPS fixes as foxglove.LocationFix (degrees, for maps); the exact radians and the
+        GpsFix fields LocationFix lacks go in its metadata, so a fix reads back equal."""
+        if isinstance(fixes, GpsFix):
+            fixes = (fixes,)
+        with self._lock:
+            self._check_open()
+            publish_time_ns = self._wall_clock_ns()
+            for fix in fixes:
+                log_time_ns = seconds_to_ns(fix.time_s)
+                message = LocationFix(
+                    frame_id=frame_id, latitude=math.degrees(fix.lat_rad), longitude=math.degrees(fix.lon_rad),
+                    altitude=fix.height_m)
+                message.timestamp.FromNanoseconds(log_time_ns)
+                message.velocity.x, message.velocity.y, message.velocity.z = fix.vel_enu_mps
+                # Rerun's LocationFix importer turns the colour into GeoPoints colours and
+                # rejects the recording (``rerun rrd verify``) when it is unset.
+                message.color.r, message.color.g, message.color.b, message.color.a = GPS_TRACK_RGBA
+                if math.isfinite(fix.sigma_horizontal_m):
+                    # Horizontal only (GST); the vertical variance is not known: left 0.
+                    variance_m2 = fix.sigma_horizontal_m ** 2
+                    message.position_covariance.extend([variance_m2, 0, 0, 0, variance_m2, 0, 0, 0, 0])
+                    message.position_covariance_type = LocationFix.APPROXIMATED
+                extra = {
+                    "time_s": repr(float(fix.time_s)), "lat_rad": repr(float(fix.lat_rad)),
+                    "lon_rad": repr(float(fix.lon_rad)), "quality": FixQuality(fix.quality).name,
+                    "satellites": str(fix.satellites), "hdop": repr(float(fix.hdop)),
+                    "sigma_horizontal_m": repr(float(fix.sigma_horizontal_m)),
+                    "received_time_s": repr(float(fix.received_time_s)),
+                }
+                for key, value in extra.items():
+                    message.metadata.add(key=key, value=value)
+                self._write(TOPIC_GPS_FIX, message, log_time_ns, publish_time_ns)
+
+    def write_nav_solutions(self, solutions: NavSolution | Iterable[NavSolution]) -> None:
+        """Nav solutions as the nav loop emits them (a list per IMU block), buffered into ~1 s batches."""
+        if isinstance(solutions, NavSolution):
+            solutions = (solutions,)
+        solutions = list(solutions)
+        if not solutions:
+            return
+        self.write_nav_solution_columns(
+            time_s=[s.time_s for s in solutions], lat_rad=[s.lat_rad for s in solutions],
+            lon_rad=[s.lon_rad for s in solutions], height_m=[s.height_m for s in solutions],
+            vel_east_mps=[s.vel_enu_mps[0] for s in solutions], vel_north_mps=[s.vel_enu_mps[1] for s in solutions],
+            vel_up_mps=[s.vel_enu_mps[2] for s in solutions], roll_rad=[s.roll_rad for s in solutions],
+            pitch_rad=[s.pitch_rad for s in solutions], heading_rad=[s.heading_rad for s in solutions],
+            position_error_north_m=[s.position_error_north_m for s in solutions],
+            position_error_east_m=[s.position_error_east_m for s in solutions],
+            status=[int(s.status) for s in solutions], table_angle_rad=[s.table_angle_rad for s in solutions])
+
+    def write_nav_solution_columns(self, *, time_s, lat_rad, lon_rad, height_m, vel_east_mps, vel_north_mps,
+                                   vel_up_mps, roll_rad, pitch_rad, heading_rad, position_error_north_m=None,
+                                   position_error_east_m=None, status=None, table_angle_rad=None) -> None:
+        """The same as ``write_nav_solutions`` from equal-length columns; the horizontal
+        error is computed here. Omitted errors / table angle are NaN, status 0."""
+        nan = float("nan")
+        columns = _columns(time_s=time_s, lat_rad=lat_rad, lon_rad=lon_rad, height_m=height_m,
+                           vel_east_mps=vel_east_mps, vel_north_mps=vel_north_mps, vel_up_mps=vel_up_mps,
+                           roll_rad=roll_rad, pitch_rad=pitch_rad, heading_rad=heading_rad,
+                           position_error_north_m=position_error_north_m,
+                           position_error_east_m=position_error_east_m, status=status,
+                           table_angle_rad=table_angle_rad,
+                           defaults={"position_error_north_m": nan, "position_error_east_m": nan, "status": 0,
+                                     "table_angle_rad": nan})
+        if columns is None:
+            return
+        columns["position_error_horizontal_m"] = np.hypot(columns["position_error_north_m"],
+                                                          columns["position_error_east_m"]).tolist()
+        with self._lock:
+            self._check_open()
+            self._buffer_rows(TOPIC_NAV_SOLUTION, "", columns)
+
+    def write_event(self, time_s: float, message: str, *, level: str = "info", name: str = "campaign",
+                    data: Mapping | None = None) -> None:
+        """A campaign event or operator message (foxglove.Log); ``data`` rides along as JSON."""
+        if level not in LOG_LEVELS:
+            raise ValueError(f"level: must be one of {', '.join(LOG_LEVELS)}, got {level!r}")
+        text = message
+        if data:
+            text += EVENT_DATA_SEPARATOR + json.dumps(dict(data), sort_keys=True, default=_json_default)
+        log_time_ns = seconds_to_ns(time_s)
+        record = Log(level=LOG_LEVELS[level], message=text, name=name)
+        record.timestamp.FromNanoseconds(log_time_ns)
+        with self._lock:
+            self._check_open()
+            self._write(TOPIC_EVENTS, record, log_time_ns, self._wall_clock_ns())
+
+    def write_nav_event(self, event) -> None:
+        """A ``nav.loop.NavEvent`` (usable directly as ``NavLoop.subscribe_events`` callback)."""
+        self.write_event(event.time_s, event.message, level=NAV_EVENT_LEVELS.get(event.kind, "info"),
+                         name=f"nav.{event.kind}", data=event.data)
+
+    def write_can_frame(self, frame, *, time_s: float | None = None, bus: str | None = None,
+                        tx: bool | None = None) -> None:
+        """A python-can ``Message`` (or anything with its attributes) or a ``CanFrameRun``,
+        buffered into a ~1 s batch of its bus. Log time = ``time_s`` if given (e.g.
+        simulated time) else the frame's bus time stamp."""
+        if not self.raw_can:
+            return
+        if type(frame) is CanFrameRun:
+            return self._write_can_run(frame, time_s, bus, tx)
+        flags = ((CAN_FLAG_EXTENDED_ID if getattr(frame, "is_extended_id", False) else 0)
+                 | (CAN_FLAG_REMOTE if getattr(frame, "is_remote_frame", False) else 0)
+                 | (CAN_FLAG_ERROR if getattr(frame, "is_error_frame", False) else 0)
+                 | (CAN_FLAG_FD if getattr(frame, "is_fd", False) else 0))
+        is_tx = (not getattr(frame, "is_rx", True)) if tx is None else tx
+        flags |= CAN_FLAG_TX if is_tx else 0
+        bus_time_s = float(getattr(frame, "timestamp", 0.0) or 0.0)
+        bus_name = bus if bus is not None else str(getattr(frame, "channel", "") or "")
+        # One row straight into the bus's pending batch (what write_can_frame_columns does for
+        # n rows, without building and checking six one-element columns: ~110 frames a second).
+        log_time_s = bus_time_s if time_s is None else time_s
+        if not (math.isfinite(float(log_time_s)) and log_time_s >= 0):
+            raise LogTimeError(f"log time must be finite and >= 0 s, got {float(log_time_s)!r}")
+        payload = bytes(frame.data)
+        with self._lock:
+            self._check_open()
+            bus_name = str(bus_name)
+            appenders = self._can_appenders.get(bus_name)
+            if appenders is None:
+                appenders = self._can_row_appenders(bus_name)
+            pending, times, add_time, add_bus_time, add_id, add_flags, add_length, add_data = appenders
+            add_time(log_time_s)
+            add_bus_time(bus_time_s)
+            add_id(int(frame.arbitration_id))
+            add_flags(flags)
+            add_length(len(payload))
+            add_data(payload)
+            if times[-1] >= times[0] + self.batch_span_s or len(times) >= self.max_batch_rows:
+                self._write_full_batches(pending, force=False)
+
+    def _write_can_run(self, run: CanFrameRun, time_s: float | None, bus: str | None, tx: bool | None) -> None:
+        """The frames of a run: one row each, like ``write_can_frame`` of each frame in turn."""
+        bus_time_s = float(run.timestamp or 0.0)
+        log_time_s = bus_time_s if time_s is None else time_s
+        if not (math.isfinite(float(log_time_s)) and log_time_s >= 0):
+            raise LogTimeError(f"log time must be finite and >= 0 s, got {float(log_time_s)!r}")
+        n = run.count
+        flags = CAN_FLAG_TX if tx else 0
+        with self._lock:
+            self._check_open()
+            bus_name = str(bus or "")
+            pending = (self._can_appenders.get(bus_name) or self._can_row_appenders(bus_name))[0]
+            columns = pending.columns
+            for name, values in (("time_s", [log_time_s] * n), ("bus_time_s", [bus_time_s] * n),
+                                 ("id", [int(run.arbitration_id)] * n), ("flags", [flags] * n),
+                                 ("length_bytes", [run.dlc] * n), ("data", run.payloads())):
+                columns[name].extend(values)
+            times = columns["time_s"]
+            if times[-1] >= times[0] + self.batch_span_s or len(times) >= self.max_batch_rows:
+                self._write_full_batches(pending, force=False)
+
+    def _can_row_appenders(self, bus: str) -> tuple:
+        """The pending raw CAN batch of ``bus`` and the ``append`` of each of its columns (the
+        column lists live as long as the batch: written rows are deleted from them in place)."""
+        # Caller holds the lock.
+        pending = self._pending.get((TOPIC_RAW_CAN, bus))
+        if pending is None:
+            pending = self._pending[(TOPIC_RAW_CAN, bus)] = _PendingBatch(
+                TOPIC_RAW_CAN, bus, {name: [] for name in _CAN_COLUMNS})
+        columns = pending.columns
+        appenders = (pending, columns["time_s"], *(columns[name].append for name in _CAN_COLUMNS))
+        self._can_appenders[bus] = appenders
+        return appenders
+
+    def write_can_frame_columns(self, *, time_s, id, data, bus: str = "", bus_time_s=None, flags=None) -> None:
+        """Frames of one bus from equal-length columns: ``data`` a list of payloads
+        (bytes), ``flags`` CAN_FLAG_* bits (default 0), ``bus_time_s`` default ``time_s``."""
+        if not self.raw_can:
+            return
+        payloads = [bytes(d) for d in data]
+        columns = _columns(time_s=time_s, bus_time_s=time_s if bus_time_s is None else bus_time_s, id=id,
+                           flags=flags, length_bytes=[len(d) for d in payloads], data=payloads,
+                           defaults={"flags": 0})
+        if columns is None:
+            return
+        with self._lock:
+            self._check_open()
+            self._buffer_rows(TOPIC_RAW_CAN, str(bus), columns)
+
+    def write_serial_chunk(self, port: str, data: bytes, time_s: float) -> None:
+        """Bytes as read from serial ``port`` (logical name, e.g. "imu") at clock time ``time_s``."""
+        if not self.raw_serial or not data:
+            return
+        if not port or "/" in port:
+            raise ValueError(f"port: a logical name without '/', got {port!r}")
+        with self._lock:
+            self._check_open()
+            message = proto.SerialChunk(port=port, data=bytes(data), time_s=time_s,
+                                        offset_bytes=self._serial_offset_bytes[port])
+            self._serial_offset_bytes[port] += len(data)
+            self._write(TOPIC_RAW_SERIAL_PREFIX + port, message, seconds_to_ns(time_s), self._wall_clock_ns())
+
+
+    # ----------------------------------------------------------------- batching
+    def _buffer_rows(self, topic: str, bus: str, columns: dict[str, list]) -> None:
+        # Caller holds the lock.
+        pending = self._pending.get((topic, bus))
+        if pending is None:
+            pending = self._pending[(topic, bus)] = _PendingBatch(topic, bus, {name: [] for name in columns})
+        for name, values in columns.items():
+            pending.columns[name].extend(values)
+        self._write_full_batches(pending, force=False)
+
+    def _write_pending(self, force: bool) -> None:
+        for pending in self._pending.values():
+            self._write_full_batches(pending, force)
+
+    def _write_full_batches(self, pending: "_PendingBatch", force: bool) -> None:
+        """Write the rows of ``pending`` that fill a batch (all of them when ``force``)."""
+        times = pending.columns["time_s"]
+        while times:
+            # Rows come in time order: the batch ends at the first row one span after its first.
+            end = bisect_left(times, times[0] + self.batch_span_s)
+            if end >= len(times) and len(times) < self.max_batch_rows and not force:
+                return  # the span is not full yet: keep buffering until it is or the flush deadline
+            end = max(1, min(end, len(times), self.max_batch_rows))
+            batch = {name: values[:end] for name, values in pending.columns.items()}
+            for values in pending.columns.values():
+                del values[:end]
+            log_time_ns = seconds_to_ns(batch["time_s"][0])
+            if pending.topic == TOPIC_RAW_CAN:
+                batch["data"] = b"".join(batch["data"])
+                message = proto.CanFrameBatch(bus=pending.bus, **batch)
+            elif pending.topic == TOPIC_TABLE_STATUS:
+                message = proto.TableStatusBatch(**batch)
+            else:
+                message = proto.NavSolutionBatch(**batch)
+            self._write(pending.topic, message, log_time_ns, self._wall_clock_ns())
+
+
+# the columns of a raw CAN batch, in the order write_can_frame_columns buffers them
+_CAN_COLUMNS = ("time_s", "bus_time_s", "id", "flags", "length_bytes", "data")
+
+
+@dataclass
+class _PendingBatch:
+    topic: str
+    bus: str
+    columns: dict[str, list]
+
+
+def _columns(defaults: Mapping[str, Any], **columns) -> dict[str, list] | None:
+    """Equal-length Python lists (protobuf copies lists much faster than numpy arrays);
+    None when there are no rows. Log times are checked here, before anything is buffered."""
+    n = len(columns["time_s"])
+    if n == 0:
+        return None
+    out = {}
+    for name, values in columns.items():
+        if values is None:
+            out[name] = [defaults[name]] * n
+            continue
+        values = values.tolist() if isinstance(values, np.ndarray) else list(values)
+        if len(values) != n:
+            raise ValueError(f"{name}: {len(values)} values for {n} rows")
+        out[name] = values
+    # a plain loop: batches are ~100 rows, where numpy's per-call cost is more than the work
+    if not all(0.0 <= t < math.inf for t in out["time_s"]):  # NaN fails both comparisons
+        bad = next(t for t in out["time_s"] if not 0.0 <= t < math.inf)
+        raise LogTimeError(f"log time must be finite and >= 0 s, got {float(bad)!r}")
+    return out
+
+
+def _plain(values: tuple, kind: type) -> list:
+    """``[kind(v) for v in values]`` for a column that is one value in nearly every batch (a
+    status's mode, faults): converting an enum member costs ~0.2 us, comparing it much less."""
+    first = values[0]
+    if values.count(first) == len(values):
+        return [kind(first)] * len(values)
+    return [kind(v) for v in values]
+
+
+def _change_indices(last_state, modes, in_position, faults) -> Iterator[int]:
+    """Rows whose (mode, in_position, faults) differs from the row before (or ``last_state``)."""
+    states = list(zip(modes, in_position, faults))  # ints or int enums: compared, never converted
+    previous = None if last_state is None else tuple(map(int, last_state))
+    if states[0] == previous and states.count(previous) == len(states):
+        return iter(())  # the common case: nothing changed in the batch
+    return (k for k, (state, before) in enumerate(zip(states, [previous] + states[:-1])) if state != before)
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (set, tuple)):
+        return list(value)
+    return str(value)
