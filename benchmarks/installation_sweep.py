@@ -19,7 +19,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from bench import study  # noqa: E402
+from bench.studies import jobs  # noqa: E402
 from bench.units import parse_duration_s  # noqa: E402
 from sim_backends.imu_errors import load_imu_spec  # noqa: E402
 
@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scheduler", default=None)
     args = ap.parse_args(argv)
     todo, keys = jobs(parse_duration_s(args.duration))
-    results, timing = study.execute(todo, args.workers, args.scheduler)
+    results, timing = jobs.execute(todo, args.workers, args.scheduler)
     for (spec, variant, accel, rate), r in zip(keys, results):
         print(json.dumps({"imu": spec, "variant": variant, "accel_dps2": accel, "rate_dps": rate,
                           "max_position_error_nmi": round(r["max_position_error_nmi"], 4),

@@ -20,7 +20,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from bench import study  # noqa: E402
+from bench.studies import study  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -45,7 +45,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-from bench import realtime  # noqa: E402
+from bench.rig import realtime  # noqa: E402
 from bench.rig.hardware import HardwareBench, RealTimeClock, warm_up_kernels  # noqa: E402
 from drivers.fog_imu.driver import FogImu  # noqa: E402
 from drivers.gps_nmea.driver import NmeaGps  # noqa: E402

@@ -151,7 +151,7 @@ def _timed(command: list[str]) -> dict:
 
 _PEAK_RSS = "peak_rss_kib="
 # Run a bench command's main in this child and print its own peak RSS last.
-_CHILD = ("import resource, sys; from bench import {module}; code = {module}.main(sys.argv[1:]); "
+_CHILD = ("import resource, sys; from bench.cli import main; code = main(['{verb}', *sys.argv[1:]]); "
           "print('" + _PEAK_RSS + "' + str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)); sys.exit(code)")
 
 
@@ -186,8 +186,8 @@ def main(argv=None) -> int:
     python = sys.executable
     # Each in its own process, so ru_maxrss is that command's peak alone (view first: the larger).
     # Each in its own process, so its peak memory is that command's alone.
-    view_cmd = [python, "-c", _CHILD.format(module="view"), str(log_path), "--save", str(tmp / "leg1.rrd")]
-    report_cmd = [python, "-c", _CHILD.format(module="report"), str(log_path), "-o", str(tmp / "report")]
+    view_cmd = [python, "-c", _CHILD.format(verb="view"), str(log_path), "--save", str(tmp / "leg1.rrd")]
+    report_cmd = [python, "-c", _CHILD.format(verb="report"), str(log_path), "-o", str(tmp / "report")]
     started_load = os.getloadavg()
     results["view"] = _median_run(view_cmd, args.runs)
     results["view"]["rrd_bytes"] = (tmp / "leg1.rrd").stat().st_size

@@ -15,52 +15,19 @@ from __future__ import annotations
 
 import argparse
 
-
+from bench import checks
+from bench.checks import argument
+from bench.devices.check import cmd_check
+from bench.devices.emulate import DEFAULT_IMU_SPEC, DEFAULT_LINK_DIR, DEFAULT_LINKS, EXAMPLE_CONFIG, cmd_emulate
 from bench.rig import realtime
 from bench.rig.device_config import IMU_RATE_RANGE_HZ
-from bench.units import UnitError, parse_duration_s
-from bench.devices.check import cmd_check
-from bench.devices.emulate import DEFAULT_IMU_SPEC, DEFAULT_LINKS, DEFAULT_LINK_DIR, EXAMPLE_CONFIG, cmd_emulate
-
-
-# --------------------------------------------------------------------------- argument types
-def _duration(text: str) -> float:
-    try:
-        return parse_duration_s(text)
-    except UnitError as exc:
-        raise argparse.ArgumentTypeError(f"duration: {exc}") from None
-
-
-def _gps_rate(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"gps-rate: expected a number of Hz, got {text!r}") from None
-    if not 1.0 <= value <= 10.0:
-        raise argparse.ArgumentTypeError(f"gps-rate: must be within 1-10 Hz, got {text}")
-    return value
 
 
 def _realtime_priority(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"realtime-priority: expected an integer, got {text!r}") from None
+    value = argument(checks.integer, "realtime-priority")(text)
     if not 0 <= value <= realtime.MAX_PRIORITY:
         raise argparse.ArgumentTypeError(f"realtime-priority: must be 0-{realtime.MAX_PRIORITY}, got {text}")
     return value
-
-
-def _imu_rate(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"imu-rate: expected a number of Hz, got {text!r}") from None
-    if not IMU_RATE_RANGE_HZ[0] <= value <= IMU_RATE_RANGE_HZ[1]:
-        raise argparse.ArgumentTypeError(
-            f"imu-rate: must be within {IMU_RATE_RANGE_HZ[0]:g}-{IMU_RATE_RANGE_HZ[1]:g} Hz, got {text}")
-    return value
-
 
 
 def add_parser(subparsers) -> None:
@@ -76,11 +43,11 @@ def add_parser(subparsers) -> None:
     emulate.add_argument("--gps-link", help=f"symlink to create for the GPS pty (default {DEFAULT_LINKS['gps']})")
     emulate.add_argument("--can-link", help="symlink to create for the turntable's slcan pty "
                                             f"(default {DEFAULT_LINKS['turntable']})")
-    emulate.add_argument("--imu-rate", type=_imu_rate, help="IMU output rate, Hz, 100-1000 (default 200)")
-    emulate.add_argument("--gps-rate", type=_gps_rate, default=1.0, help="GPS fix rate, Hz, 1-10 (default 1)")
+    emulate.add_argument("--imu-rate", type=argument(checks.number, "imu-rate", minimum=IMU_RATE_RANGE_HZ[0], maximum=IMU_RATE_RANGE_HZ[1], unit=" Hz"), help="IMU output rate, Hz, 100-1000 (default 200)")
+    emulate.add_argument("--gps-rate", type=argument(checks.number, "gps-rate", minimum=1.0, maximum=10.0, unit=" Hz"), default=1.0, help="GPS fix rate, Hz, 1-10 (default 1)")
     emulate.add_argument("--imu", default=DEFAULT_IMU_SPEC,
                          help=f"IMU error preset or TOML path (default {DEFAULT_IMU_SPEC})")
-    emulate.add_argument("--duration", type=_duration, help="stop after this long, e.g. 30s, 10m (default: until SIGINT)")
+    emulate.add_argument("--duration", type=argument(checks.duration_s, "duration"), help="stop after this long, e.g. 30s, 10m (default: until SIGINT)")
     emulate.add_argument("--faults", help="fault TOML file, or inline device.key=value,... "
                                           "e.g. imu.ber=1e-6,turntable.bus_off=[3,0.5]")
     emulate.add_argument("--seed", type=int, default=0, help="random seed (noise, faults)")

@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from bench.strict_json import dumps
 from bench.log import (
     TOPIC_GPS_FIX,
     TOPIC_NAV_SOLUTION,
@@ -477,11 +477,10 @@ def cmd_report(args) -> int:
     plots = write_plots(legs, fits, out_dir)
     document = {"legs": [asdict(s) for s in summaries], "plots": plots,
                 "units": {"error": "nmi (1852 m)", "ramp": "nmi/h", "time": "h"}}
-    document = _finite_or_null(document)  # strict JSON: NaN (no GPS at all) becomes null
-    (out_dir / "report.json").write_text(json.dumps(document, indent=2, allow_nan=False, default=str))
+    (out_dir / "report.json").write_text(dumps(document, indent=2, default=str))  # NaN (no GPS) -> null
     (out_dir / "report.md").write_text(markdown(summaries, plots))
     if args.json:
-        print(json.dumps(document, indent=2, default=str))
+        print(dumps(document, indent=2, default=str))
         return 0
     for leg in legs:
         if not leg.complete:
@@ -494,22 +493,5 @@ def cmd_report(args) -> int:
     return 0
 
 
-def _finite_or_null(value):
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite_or_null(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite_or_null(v) for v in value]
-    return value
-
-
-def main(argv: list[str] | None = None) -> int:
-    """`bench report ARGS…` for benchmarks and tests (the CLI's own parsing and error handling)."""
-    from bench.cli import main as bench_main
-
-    return bench_main(["report", *(sys.argv[1:] if argv is None else argv)])
-
-
 __all__ = ["LegData", "ErrorFit", "Oscillation", "LegSummary", "read_leg", "fit_error", "bin_means", "summarize",
-           "resolve_inputs", "add_parser", "cmd_report", "main"]
+           "resolve_inputs", "add_parser", "cmd_report"]

@@ -44,6 +44,7 @@ from urllib.parse import quote
 
 import numpy as np
 
+from bench.checks import check_writable
 from bench.log import (
     TOPIC_EVENTS,
     TOPIC_GPS_FIX,
@@ -655,8 +656,6 @@ def add_parser(subparsers) -> None:
 
 
 def cmd_view(args) -> int:
-    from bench.cli import check_writable
-
     # Everything that can be checked is checked before the (long) read, not after.
     if args.save and not str(args.save).endswith(".rrd"):
         raise ValueError(f"save: {args.save}: the output must be an .rrd file")
@@ -737,12 +736,5 @@ def _wait_until_serving(server: subprocess.Popen, web_port: int, log) -> None:
         time.sleep(0.1)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """`bench view ARGS…` for benchmarks and tests (the CLI's own parsing and error handling)."""
-    from bench.cli import main as bench_main
-
-    return bench_main(["view", *(sys.argv[1:] if argv is None else argv)])
-
-
 __all__ = ["EnvelopeDecimator", "TrackDecimator", "LegView", "RecordingStats", "read_leg", "build_recording",
-           "blueprint_for", "add_parser", "cmd_view", "main", "start_web_viewer", "stop_process", "web_viewer_url", "TIMELINE"]
+           "blueprint_for", "add_parser", "cmd_view", "start_web_viewer", "stop_process", "web_viewer_url", "TIMELINE"]

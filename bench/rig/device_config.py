@@ -33,13 +33,12 @@ Each device section is optional here; the command that needs a device says so.
 """
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from nav.imu_spec import toml_key
+from bench import checks
 
 IMU_RATE_RANGE_HZ = (100.0, 1000.0)
 GPS_BAUD_RATES = (9600, 19200, 38400, 57600, 115200)
@@ -102,62 +101,26 @@ class DeviceConfig:
 
 
 # --------------------------------------------------------------------------- field checks
-def _type_name(value: Any) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
-            list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
-
-
-def _table(value: Any, where: str) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        raise DeviceConfigError(f"{where}: expected a table, got {_type_name(value)}")
-    return value
-
-
-def _reject_unknown(table: Mapping[str, Any], known: tuple[str, ...], where: str) -> None:
-    for key in table:
-        if key not in known:
-            raise DeviceConfigError(f"{where}.{toml_key(key)}: unknown key (known: {', '.join(known)})")
-
-
-def _string(table: Mapping[str, Any], key: str, where: str, required: bool = False) -> str | None:
-    if key not in table:
+def _string(section: Mapping[str, Any], key: str, where: str, required: bool = False) -> str | None:
+    if key not in section:
         if required:
             raise DeviceConfigError(f"{where}.{key}: missing (required)")
         return None
-    value = table[key]
-    if not isinstance(value, str):
-        raise DeviceConfigError(f"{where}.{key}: expected a string, got {_type_name(value)}")
-    if not value:
-        raise DeviceConfigError(f"{where}.{key}: must not be empty")
-    return value
+    return checks.string(section[key], f"{where}.{key}")
 
 
-def _integer(table: Mapping[str, Any], key: str, where: str) -> int | None:
-    if key not in table:
-        return None
-    value = table[key]
-    if not isinstance(value, int) or isinstance(value, bool):  # TOML 1.0 is an integer, 1.0 is not
-        raise DeviceConfigError(f"{where}.{key}: expected an integer, got {_type_name(value)}")
-    if value <= 0:
-        raise DeviceConfigError(f"{where}.{key}: must be > 0, got {value}")
-    return value
+def _integer(section: Mapping[str, Any], key: str, where: str) -> int | None:
+    return None if key not in section else checks.integer(section[key], f"{where}.{key}", minimum=1)
 
 
-def _number(table: Mapping[str, Any], key: str, where: str) -> float | None:
-    if key not in table:
-        return None
-    value = table[key]
-    if not isinstance(value, (int, float)) or isinstance(value, bool):
-        raise DeviceConfigError(f"{where}.{key}: expected a number, got {_type_name(value)}")
-    if not math.isfinite(value) or value <= 0:
-        raise DeviceConfigError(f"{where}.{key}: must be a finite number > 0, got {value}")
-    return float(value)
+def _number(section: Mapping[str, Any], key: str, where: str) -> float | None:
+    return None if key not in section else checks.number(section[key], f"{where}.{key}", positive=True)
 
 
 # --------------------------------------------------------------------------- sections
 def _turntable(table: Mapping[str, Any], where: str) -> TurntableConfig:
     known = ("interface", "channel", "bitrate", "bus_options", "ack_timeout_s", *_LIMIT_KEYS)
-    _reject_unknown(table, known, where)
+    checks.reject_unknown(table, known, where)
     interface = _string(table, "interface", where)
     if interface is not None:
         import can  # only here: loading a config without a turntable needs no python-can
@@ -167,8 +130,8 @@ def _turntable(table: Mapping[str, Any], where: str) -> TurntableConfig:
                                     f"(one of {', '.join(sorted(can.VALID_INTERFACES))})")
     channel = table.get("channel")
     if channel is not None and (not isinstance(channel, (str, int)) or isinstance(channel, bool) or channel == ""):
-        raise DeviceConfigError(f"{where}.channel: expected a string or an integer, got {_type_name(channel)}")
-    bus_options = dict(_table(table.get("bus_options", {}), f"{where}.bus_options"))
+        raise DeviceConfigError(f"{where}.channel: expected a string or an integer, got {checks.type_name(channel)}")
+    bus_options = dict(checks.table(table.get("bus_options", {}), f"{where}.bus_options"))
     for key, value in bus_options.items():
         if key in ("interface", "channel", "bitrate"):
             raise DeviceConfigError(f"{where}.bus_options.{key}: set it as {where}.{key}")
@@ -183,7 +146,7 @@ def _turntable(table: Mapping[str, Any], where: str) -> TurntableConfig:
 
 
 def _imu(table: Mapping[str, Any], where: str) -> ImuConfig:
-    _reject_unknown(table, ("port", "baudrate", "rate_hz"), where)
+    checks.reject_unknown(table, ("port", "baudrate", "rate_hz"), where)
     rate_hz = _number(table, "rate_hz", where)
     if rate_hz is not None and not IMU_RATE_RANGE_HZ[0] <= rate_hz <= IMU_RATE_RANGE_HZ[1]:
         raise DeviceConfigError(f"{where}.rate_hz: must be within {IMU_RATE_RANGE_HZ[0]:g}-"
@@ -194,7 +157,7 @@ def _imu(table: Mapping[str, Any], where: str) -> ImuConfig:
 
 
 def _gps(table: Mapping[str, Any], where: str) -> GpsConfig:
-    _reject_unknown(table, ("port", "baud"), where)
+    checks.reject_unknown(table, ("port", "baud"), where)
     baud = _integer(table, "baud", where)
     if baud is not None and baud not in GPS_BAUD_RATES:
         raise DeviceConfigError(f"{where}.baud: must be one of {', '.join(map(str, GPS_BAUD_RATES))}, got {baud}")
@@ -202,26 +165,31 @@ def _gps(table: Mapping[str, Any], where: str) -> GpsConfig:
 
 
 def _host(table: Mapping[str, Any], where: str) -> HostConfig:
-    _reject_unknown(table, ("realtime_priority", "lock_memory"), where)
-    priority = table.get("realtime_priority", HostConfig.realtime_priority)
-    if not isinstance(priority, int) or isinstance(priority, bool):
-        raise DeviceConfigError(f"{where}.realtime_priority: expected an integer, got {_type_name(priority)}")
+    checks.reject_unknown(table, ("realtime_priority", "lock_memory"), where)
+    priority = checks.integer(table.get("realtime_priority", HostConfig.realtime_priority), f"{where}.realtime_priority")
     if not 0 <= priority <= 99:
         raise DeviceConfigError(f"{where}.realtime_priority: must be 0-99 (0 = normal scheduling), got {priority}")
-    lock_memory = table.get("lock_memory", HostConfig.lock_memory)
-    if not isinstance(lock_memory, bool):
-        raise DeviceConfigError(f"{where}.lock_memory: expected a boolean, got {_type_name(lock_memory)}")
+    lock_memory = checks.boolean(table.get("lock_memory", HostConfig.lock_memory), f"{where}.lock_memory")
     return HostConfig(priority, lock_memory)
 
 
 def load_devices(devices: Any, where: str = "devices", source: str = "") -> DeviceConfig:
     """Validate a parsed ``devices`` table (a dict from tomllib) into a ``DeviceConfig``."""
-    devices = _table(devices, where)
-    _reject_unknown(devices, ("turntable", "imu", "gps", "host"), where)
+    try:
+        return _load_devices(devices, where, source)
+    except DeviceConfigError:
+        raise
+    except ValueError as exc:  # a value check's one line (bench.checks)
+        raise DeviceConfigError(str(exc)) from None
+
+
+def _load_devices(devices: Any, where: str, source: str) -> DeviceConfig:
+    devices = checks.table(devices, where)
+    checks.reject_unknown(devices, ("turntable", "imu", "gps", "host"), where)
     sections: dict[str, Any] = {}
     for name, build in (("turntable", _turntable), ("imu", _imu), ("gps", _gps), ("host", _host)):
         if name in devices:
-            sections[name] = build(_table(devices[name], f"{where}.{name}"), f"{where}.{name}")
+            sections[name] = build(checks.table(devices[name], f"{where}.{name}"), f"{where}.{name}")
     return DeviceConfig(**sections, source=source)
 
 

@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from bench import checks
+
 
 
 
@@ -37,21 +39,18 @@ def _is_number(x: Any) -> bool:
 
 
 def _probability(key: str, value: Any) -> float:
-    if not _is_number(value) or not 0.0 <= value <= 1.0:
+    p = checks.number(value, f"faults: {key}")
+    if not 0.0 <= p <= 1.0:
         raise ValueError(f"faults: {key}: expected a probability 0..1, got {value!r}")
-    return float(value)
+    return p
 
 
 def _boolean(key: str, value: Any) -> bool:
-    if not isinstance(value, bool):
-        raise ValueError(f"faults: {key}: expected true or false, got {value!r}")
-    return value
+    return checks.boolean(value, f"faults: {key}")
 
 
 def _count(key: str, value: Any) -> int:
-    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-        raise ValueError(f"faults: {key}: expected an integer >= 0, got {value!r}")
-    return value
+    return checks.integer(value, f"faults: {key}", minimum=0)
 
 
 def _rows(key: str, value: Any, shape: str, width: int) -> list[list[Any]]:

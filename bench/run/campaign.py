@@ -10,10 +10,10 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bench.run.record import RecordError, check_run_name
-from bench.units import UnitError, parse_duration_s
+from bench import checks
+from bench.run.record import check_run_name
 from nav.calibration import ImuCalibration
-from nav.imu_spec import ImuErrors, SpecError, toml_key
+from nav.imu_spec import ImuErrors, SpecError
 from sim_backends.imu_errors import load_imu_spec
 from sim_backends.motion import SCHEMES
 from sim_backends.simulation import IMU_RATE_MAX_HZ, IMU_RATE_MIN_HZ, TABLE_RATE_MAX_DPS, TABLE_RATE_MIN_DPS
@@ -98,53 +98,25 @@ _LOG = {"raw_serial"}
 _LEG = {"rate_dps", "accel_dps2", "dwell_s", "duration", "scheme", "positions_deg", "imu_spec"}
 
 
-def _check_keys(table, allowed: set, where: str) -> None:
-    if not isinstance(table, dict):
-        raise CampaignError(f"{where}: expected a table")
-    for key in table:
-        if key not in allowed:
-            raise CampaignError(f"{where + '.' if where else ''}{toml_key(key)}: unknown field; "
-                                f"known: {', '.join(sorted(allowed))}")
+def _check_keys(section, allowed: set, where: str) -> None:
+    checks.table(section, where or "campaign")
+    checks.reject_unknown(section, allowed, where)
 
 
-def _number(table: dict, key: str, where: str, default=None, minimum=None, maximum=None, positive=False) -> float:
+def _number(section: dict, key: str, where: str, default=None, **limits) -> float:
     name = f"{where}.{key}"
-    if key not in table:
+    if key not in section:
         if default is None:
             raise CampaignError(f"{name}: missing")
         return default
-    v = table[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        unit_hint = " (the unit is in the field name)" if isinstance(v, str) else ""
-        raise CampaignError(f"{name}: expected a number, got {type(v).__name__}{unit_hint}")
-    try:
-        v = float(v)
-    except OverflowError:  # a TOML integer beyond float range
-        v = math.inf
-    if not math.isfinite(v):
-        raise CampaignError(f"{name}: must be finite")
-    if positive and v <= 0:
-        raise CampaignError(f"{name}: must be > 0, got {v:g}")
-    if minimum is not None and v < minimum:
-        raise CampaignError(f"{name}: {v:g} below {minimum:g}")
-    if maximum is not None and v > maximum:
-        raise CampaignError(f"{name}: {v:g} above {maximum:g}")
-    return v
+    return checks.number(section[key], name, **limits)
 
 
-def _duration(table: dict, key: str, where: str, default: str | None = None) -> float:
+def _duration(section: dict, key: str, where: str, default: str | None = None) -> float:
     name = f"{where}.{key}"
-    if key not in table and default is None:
+    if key not in section and default is None:
         raise CampaignError(f"{name}: missing (e.g. \"72h\")")
-    v = table.get(key, default)
-    if isinstance(v, bool):
-        raise CampaignError(f"{name}: expected a duration like \"72h\"")
-    if isinstance(v, (int, float)):
-        v = f"{v}s"
-    try:
-        return parse_duration_s(v)
-    except UnitError as exc:
-        raise CampaignError(f"{name}: {exc}") from None
+    return checks.duration_s(section.get(key, default), name)
 
 
 def _imu(spec_text: str, name: str, base_dir: Path) -> ImuErrors:
@@ -189,6 +161,15 @@ def load_campaign(path: str | Path) -> Campaign:
 
 
 def campaign_from_dict(doc: dict, path: str = "<campaign>", text: str = "", base_dir: Path = Path(".")) -> Campaign:
+    try:
+        return _campaign_from_dict(doc, path, text, base_dir)
+    except CampaignError:
+        raise
+    except ValueError as exc:  # a value check's one line (bench.checks), as a campaign error
+        raise CampaignError(str(exc)) from None
+
+
+def _campaign_from_dict(doc: dict, path: str, text: str, base_dir: Path) -> Campaign:
     _check_keys(doc, _TOP, "")
     site = doc.get("site", {})
     _check_keys(site, _SITE, "site")
@@ -201,15 +182,9 @@ def campaign_from_dict(doc: dict, path: str = "<campaign>", text: str = "", base
     on_fault = doc.get("on_fault", "abort")
     if on_fault not in ON_FAULT:
         raise CampaignError(f"on_fault: {on_fault!r}; choose one of {', '.join(ON_FAULT)}")
-    retries = doc.get("retries", 1)
-    if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
-        raise CampaignError("retries: expected an integer >= 0")
-    raw_serial = logging.get("raw_serial", False)
-    if not isinstance(raw_serial, bool):
-        raise CampaignError("logging.raw_serial: expected true or false")
-    devices = doc.get("devices", {})
-    if not isinstance(devices, dict):
-        raise CampaignError("devices: expected a table")
+    retries = checks.integer(doc.get("retries", 1), "retries", minimum=0)
+    raw_serial = checks.boolean(logging.get("raw_serial", False), "logging.raw_serial")
+    devices = checks.table(doc.get("devices", {}), "devices")
     if devices:
         from bench.rig.device_config import DeviceConfigError, load_devices
         try:
@@ -266,13 +241,8 @@ def campaign_from_dict(doc: dict, path: str = "<campaign>", text: str = "", base
                             f"{MAX_ALIGNMENT_S / 3600:g} h")
     max_sigma = _number(align, "max_heading_sigma_deg", "alignment", default=DEFAULT_MAX_HEADING_SIGMA_DEG,
                         positive=True, maximum=180.0)
-    name = doc.get("name", Path(path).stem)
-    if not isinstance(name, str):
-        raise CampaignError("name: expected a string")
-    try:
-        check_run_name(name)
-    except RecordError as exc:
-        raise CampaignError(str(exc)) from None
+    name = checks.string(doc.get("name", Path(path).stem), "name")
+    check_run_name(name)
     return Campaign(
         name=name, path=path, text=text,
         lat_deg=lat, lon_deg=_number(site, "lon_deg", "site", default=126.6, minimum=-180.0, maximum=360.0),

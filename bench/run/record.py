@@ -15,6 +15,8 @@ import os
 import re
 from pathlib import Path
 
+from bench.strict_json import dumps, loads_strict
+
 SUMMARY = "summary.json"
 SUMMARY_RESERVE_BYTES = 64 * 1024
 LEG_STATUSES = ("ok", "degraded", "failed", "aborted", "interrupted", "running")
@@ -25,31 +27,6 @@ _SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 
 class RecordError(ValueError):
     """A run directory or summary that cannot be used as asked; the message names the field."""
-
-
-# --------------------------------------------------------------------------- strict JSON
-def strict_json(value):
-    """``value`` with every non-finite float as None (JSON has no NaN or Infinity) and tuples as lists."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {str(k): strict_json(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [strict_json(v) for v in value]
-    return value
-
-
-def dumps(value, **kwargs) -> str:
-    """RFC 8259 JSON: NaN and Infinity become null (``allow_nan=False`` proves none is left)."""
-    return json.dumps(strict_json(value), allow_nan=False, **kwargs)
-
-
-def _reject_constant(name: str):
-    raise ValueError(f"{name} is not JSON")
-
-
-def loads_strict(text: str):
-    return json.loads(text, parse_constant=_reject_constant)
 
 
 # --------------------------------------------------------------------------- summary file

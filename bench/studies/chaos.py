@@ -10,7 +10,6 @@ shrunk to the fewest faults that still fail.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import json
@@ -28,7 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.run.record import LEG_STATUSES, SUMMARY, dumps, loads_strict
+from bench import checks
+from bench.checks import argument
+from bench.run.record import LEG_STATUSES, SUMMARY
+from bench.strict_json import dumps, loads_strict
 
 # Outages shorter than these are single lost frames or fixes (counted, not events): see bench.run.health.
 IMU_WINDOW_MIN_S = 0.1
@@ -462,31 +464,20 @@ def run_chaos(campaign, opts: ChaosOptions, schedules: int, seed: int, replay: i
 
 # --------------------------------------------------------------------------- CLI
 def add_parser(subparsers) -> None:
-    from bench.cli import _duration
 
     p = subparsers.add_parser("chaos", help="random fault schedules on the virtual bench, checked against the "
                                             "record's invariants")
     p.add_argument("campaign", help="campaign TOML (its first leg, shortened, is run)")
-    p.add_argument("--schedules", type=_count, default=20, help="how many schedules (default 20)")
-    p.add_argument("--seed", type=_count, default=0, help="first schedule's seed; schedule i has seed+i")
-    p.add_argument("--replay", type=_count, help="run the one schedule of this seed and keep its run (-o)")
+    p.add_argument("--schedules", type=argument(checks.integer, "schedules", minimum=0), default=20, help="how many schedules (default 20)")
+    p.add_argument("--seed", type=argument(checks.integer, "seed", minimum=0), default=0, help="first schedule's seed; schedule i has seed+i")
+    p.add_argument("--replay", type=argument(checks.integer, "replay", minimum=0), help="run the one schedule of this seed and keep its run (-o)")
     p.add_argument("--kills", action="store_true", help="also kill -9 a `bench run` of each schedule and resume it")
-    p.add_argument("--leg-duration", type=_duration, default=120.0, help="navigation time per leg (default 2m)")
-    p.add_argument("--alignment", type=_duration, help="alignment time (default: the campaign's)")
-    p.add_argument("--shrink-budget", type=_count, default=24, help="runs spent shrinking a failing schedule")
+    p.add_argument("--leg-duration", type=argument(checks.duration_s, "leg-duration"), default=120.0, help="navigation time per leg (default 2m)")
+    p.add_argument("--alignment", type=argument(checks.duration_s, "alignment"), help="alignment time (default: the campaign's)")
+    p.add_argument("--shrink-budget", type=argument(checks.integer, "shrink-budget", minimum=0), default=24, help="runs spent shrinking a failing schedule")
     p.add_argument("-o", "--output", help="keep the run directories of failing (or replayed) schedules here")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_chaos)
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return value
 
 
 def cmd_chaos(args) -> int:

@@ -17,20 +17,22 @@ Bad input raises ValueError naming the field (bench.cli prints it as one line).
 """
 from __future__ import annotations
 
-import json
 import math
 import time
 
 import numpy as np
 
-from bench.units import UnitError, parse_duration_s
+from bench import checks
+from bench.strict_json import dumps
+from bench.studies import jobs
+from bench.studies.jobs import DEFAULT_WORKERS
+
 
 PAPER_RATES_DPS = (7.2, 21.6, 45.0, 64.8)
 ANALYTIC_DEFAULT_RATES = "0.005:100:500"
 SIMULATION_DEFAULT_RATES = "7.2,21.6,45,64.8"
 SCHEMES = ("eight-sequence", "back-and-forth", "continuous")
 MAX_SIM_RATES = 64
-DEFAULT_WORKERS = 2
 OPTIMIZE_KNOBS = ("rate", "accel", "dwell")
 # bounds: the table's usable rate range here, the 920E-class table's acceleration limit
 # (sim_backends.turntable_emulator max_accel_dps2), dwell from 1 s to an hour
@@ -76,44 +78,6 @@ def parse_rates(text: str, lo_limit: float, hi_limit: float, max_n: int = 100_00
     if rates.min() < lo_limit * (1 - 1e-12) or rates.max() > hi_limit * (1 + 1e-12):
         raise ValueError(f"rates: must lie within {lo_limit:g}-{hi_limit:g} °/s, got {rates.min():g}-{rates.max():g}")
     return rates
-
-
-def _number(name: str, value, positive: bool = False) -> float:
-    if isinstance(value, bool):
-        raise ValueError(f"{name}: expected a number, got {value!r}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name}: must be finite, got {value!r}")
-    if positive and not v > 0:
-        raise ValueError(f"{name}: must be > 0, got {v:g}")
-    return v
-
-
-def _count(name: str, value) -> int:
-    """A non-negative integer from a number or its text; ValueError names the field."""
-    if isinstance(value, bool):
-        raise ValueError(f"{name}: expected a non-negative integer, got {value!r}")
-    try:
-        v = int(str(value).strip())
-    except ValueError:
-        raise ValueError(f"{name}: expected a non-negative integer, got {value!r}") from None
-    if v < 0:
-        raise ValueError(f"{name}: expected a non-negative integer, got {value!r}")
-    return v
-
-
-def _duration_s(value) -> float:
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        if not (value > 0 and math.isfinite(value)):
-            raise ValueError(f"duration: must be > 0, got {value!r}")
-        return float(value)
-    try:
-        return parse_duration_s(value)
-    except UnitError as exc:
-        raise ValueError(f"duration: {exc}") from None
 
 
 # --------------------------------------------------------------------------- analytic
@@ -208,23 +172,6 @@ def design_analytic(imu, lat_deg: float, rates_dps: np.ndarray, window_s: float,
 
 
 # --------------------------------------------------------------------------- simulation
-def _simulate_one(job: tuple) -> dict:
-    from sim_backends.motion import RotationScheme
-    from sim_backends.simulation import SimulationConfig, simulate
-
-    imu, scheme, rate_dps, accel_dps2, dwell_s, duration_s, lat_deg, imu_rate_hz = job
-    accel = math.inf if accel_dps2 is None else math.radians(accel_dps2)
-    cfg = SimulationConfig(imu=imu, scheme=RotationScheme(scheme, math.radians(rate_dps), accel, dwell_s),
-                           duration_s=duration_s, imu_rate_hz=imu_rate_hz, lat_rad=math.radians(lat_deg),
-                           output_rate_hz=min(1.0, imu_rate_hz))
-    res = simulate(cfg)
-    s = res.summary()
-    vh = np.hypot(res.velocity_error_enu_mps[:, 0], res.velocity_error_enu_mps[:, 1])
-    return {"rate_dps": rate_dps, "max_position_error_nmi": s["max_position_error_nmi"],
-            "final_position_error_nmi": s["final_position_error_nmi"],
-            "amplitude_mps": float(vh.max()), "wall_s": s["wall_s"]}
-
-
 def _parabola_min(x: np.ndarray, y: np.ndarray, i: int) -> float:
     """Vertex of the parabola through (x[i-1..i+1], y) in log-rate; the grid point if not interior/convex."""
     if i == 0 or i == len(x) - 1:
@@ -239,23 +186,21 @@ def _parabola_min(x: np.ndarray, y: np.ndarray, i: int) -> float:
 def design_simulation(imu, lat_deg: float, rates_dps: np.ndarray, scheme: str, dwell_s: float,
                       accel_dps2: float | None, duration_s: float, imu_rate_hz: float = 200.0,
                       workers: int = DEFAULT_WORKERS, progress=None) -> dict:
-    from concurrent.futures import ProcessPoolExecutor
-
     from sim_backends.motion import RotationScheme
     from sim_backends.simulation import check_rates
 
     for r in rates_dps:  # validate every configuration before starting any run
         check_rates(RotationScheme(scheme, math.radians(r), math.inf if accel_dps2 is None else math.radians(accel_dps2),
                                    dwell_s), imu, imu_rate_hz)
-    jobs = [(imu, scheme, float(r), accel_dps2, dwell_s, duration_s, lat_deg, imu_rate_hz) for r in rates_dps]
+    batch = [jobs.make_job(imu, scheme, r, accel_dps2, duration_s, imu_rate_hz, dwell_s=dwell_s, lat_deg=lat_deg)
+             for r in rates_dps]
     t0 = time.perf_counter()
-    results = []
-    with ProcessPoolExecutor(max_workers=max(1, min(workers, len(jobs)))) as pool:
-        for k, out in enumerate(pool.map(_simulate_one, jobs)):
-            results.append(out)
-            if progress is not None:
-                progress((k + 1) / len(jobs))
+    runs, _ = jobs.execute(batch, workers, progress=progress)
     wall = time.perf_counter() - t0
+    results = [{"rate_dps": float(r), "max_position_error_nmi": run["max_position_error_nmi"],
+                "final_position_error_nmi": run["final_position_error_nmi"],
+                "amplitude_mps": run["max_velocity_error_mps"], "wall_s": run["wall_s"]}
+               for r, run in zip(rates_dps, runs)]
     err = np.array([r["max_position_error_nmi"] for r in results])
     i = int(np.argmin(err))
     return {
@@ -273,7 +218,7 @@ def design_simulation(imu, lat_deg: float, rates_dps: np.ndarray, scheme: str, d
         "optimal_rate_refined_dps": _parabola_min(rates_dps, err, i),
         "optimal_max_position_error_nmi": float(err[i]),
         "curve": [{**r, "by_source": None} for r in results],
-        "timing_s": {"wall": round(wall, 3), "runs": len(jobs), "workers": workers},
+        "timing_s": {"wall": round(wall, 3), "runs": len(batch), "workers": workers},
     }
 
 
@@ -315,7 +260,7 @@ def parse_range(name: str, text, default: tuple[float, float], limits: tuple[flo
 class _Evaluator:
     """Runs of the fast path for (rate, accel, dwell) points; memoised, in order, one job per point.
 
-    The grid goes out as one batch (process pool or Dask: bench.studies.study.execute); the sequential
+    The grid goes out as one batch (process pool or Dask: bench.studies.jobs.execute); the sequential
     refinement runs in this process for the local case (no pool start-up per step) or one job
     at a time on the cluster. A job is pure, so both give the same numbers bit for bit.
     """
@@ -331,16 +276,14 @@ class _Evaluator:
                 "dwell_s": float(dwell)}
 
     def run(self, params: list[tuple], phase: str) -> list[dict]:
-        from bench.studies import study
-
         todo = [p for p in dict.fromkeys(params) if p not in self._cache]
         t0 = time.perf_counter()
         if todo:
-            jobs = [self.job(*p) for p in todo]
-            if self.scheduler or len(jobs) > 1:
-                results, _ = study.execute(jobs, self.workers, self.scheduler)
+            batch = [self.job(*p) for p in todo]
+            if self.scheduler or len(batch) > 1:
+                results, _ = jobs.execute(batch, self.workers, self.scheduler)
             else:
-                results = [study.run_job(jobs[0])]
+                results = [jobs.run_job(batch[0])]
             for p, r in zip(todo, results):
                 entry = {"phase": phase, "rate_dps": p[0], "accel_dps2": p[1], "dwell_s": p[2],
                          "max_position_error_nmi": r["max_position_error_nmi"],
@@ -486,14 +429,14 @@ def run_design(imu: str, lat: float = 45.7, rates: str | None = None, method: st
         raise ValueError(f"method: expected analytic or simulation, got {method!r}")
     if scheme not in SCHEMES:
         raise ValueError(f"scheme: expected one of {', '.join(SCHEMES)}, got {scheme!r}")
-    lat = _number("lat", lat)
+    lat = checks.number(lat, "lat", text=True)
     if not -89.0 <= lat <= 89.0:
         raise ValueError(f"lat: must be within ±89° (the model has tan L), got {lat:g}")
-    dwell = _number("dwell", dwell, positive=True)
+    dwell = checks.number(dwell, "dwell", text=True, positive=True)
     if accel is not None:
-        accel = _number("accel", accel, positive=True)
-    duration_s = _duration_s(duration)
-    imu_rate = _number("imu-rate", imu_rate, positive=True)
+        accel = checks.number(accel, "accel", text=True, positive=True)
+    duration_s = checks.duration_s(duration, "duration")
+    imu_rate = checks.number(imu_rate, "imu-rate", text=True, positive=True)
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers: expected a positive integer, got {workers!r}")
     knobs = None
@@ -507,12 +450,12 @@ def run_design(imu: str, lat: float = 45.7, rates: str | None = None, method: st
             raise ValueError("accel: the acceleration is optimised; give its bounds with --accel-range LO:HI")
         if rates is not None and "rate" in knobs:
             raise ValueError("rates: the rate is optimised; give its bounds with --rate-range LO:HI")
-        grid, budget, seed = (_count(n, v) for n, v in (("grid", grid), ("budget", budget), ("seed", seed)))
+        grid, budget, seed = (checks.integer(v, n, text=True, minimum=0) for n, v in (("grid", grid), ("budget", budget), ("seed", seed)))
         if grid < 2:
             raise ValueError(f"grid: at least 2 points per optimised parameter, got {grid}")
         if grid ** len(knobs) + budget > MAX_OPT_RUNS:
             raise ValueError(f"grid: {grid}^{len(knobs)} grid runs + budget {budget} exceed {MAX_OPT_RUNS} runs")
-        from bench.studies.study import check_scheduler
+        from bench.studies.jobs import check_scheduler
         scheduler = check_scheduler(scheduler)
     elif any(v is not None for v in (rate_range, accel_range, dwell_range)):
         raise ValueError("optimize: --rate-range/--accel-range/--dwell-range need --optimize")
@@ -589,13 +532,7 @@ def format_text(doc: dict) -> str:
 def cmd_design(args) -> int:
     if args.plot and not str(args.plot).lower().endswith(".png"):
         raise ValueError(f"plot: {args.plot!r} must end in .png")
-    progress = None
-    if args.method == "simulation":
-        import sys
-        if sys.stderr.isatty():
-            def progress(f):
-                sys.stderr.write(f"\rdesign: {int(f * 100):3d}%" + ("\n" if f >= 1 else ""))
-                sys.stderr.flush()
+    progress = jobs.terminal_progress("design") if args.method == "simulation" else None
     doc = run_design(args.imu, args.lat, args.rates, args.method, args.scheme, args.dwell, args.accel,
                      args.duration, args.imu_rate, args.workers, progress, optimize=args.optimize,
                      rate_range=args.rate_range, accel_range=args.accel_range, dwell_range=args.dwell_range,
@@ -604,7 +541,7 @@ def cmd_design(args) -> int:
     if note:
         doc["plot"] = note
     if args.json:
-        print(json.dumps(doc))
+        print(dumps(doc))
     else:
         print(format_text(doc))
         if note:

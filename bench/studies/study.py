@@ -20,14 +20,16 @@ Bad input raises ValueError with one line naming the field.
 """
 from __future__ import annotations
 
-import json
 import math
-import re
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from bench import checks
+from bench.strict_json import dumps
+from bench.studies.design import parse_rates
+from bench.studies.jobs import DEFAULT_WORKERS, check_scheduler, execute, job_scheme, make_job, terminal_progress
 
 PAPER_RATES_DPS = (7.2, 21.6, 45.0, 64.8)
 PAPER_TABLE4 = {"paper-group1": 21.6, "paper-group2": 64.8, "paper-group3": 7.2}
@@ -42,146 +44,11 @@ PAPER_DWELL_S = 45.0
 PRIMARY_SCHEME = "back-and-forth"  # the paper's Fig. 8: back and forth through four orthogonal positions
 OTHER_SCHEME = "eight-sequence"
 DEFAULT_IMU_RATE_HZ = 100.0
-DEFAULT_WORKERS = 2
 LAT_DEG = 45.7  # Harbin
 MAX_MC_RUNS = 100_000
 SCHEMES = ("back-and-forth", "eight-sequence", "continuous")
 
-_SCHEDULER_RE = re.compile(r"^tcp://(\[[0-9A-Fa-f:]+\]|[A-Za-z0-9_.-]+):(\d{1,5})$")
 
-
-# --------------------------------------------------------------------------- validation
-def _positive_int(name: str, value) -> int:
-    if isinstance(value, bool):
-        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
-    try:
-        v = int(str(value).strip())
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a positive integer, got {value!r}") from None
-    if v < 1:
-        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
-    return v
-
-
-def _seed(value) -> int:
-    if isinstance(value, bool):
-        raise ValueError(f"seed: expected a non-negative integer, got {value!r}")
-    try:
-        v = int(str(value).strip())
-    except (TypeError, ValueError):
-        raise ValueError(f"seed: expected a non-negative integer, got {value!r}") from None
-    if v < 0:
-        raise ValueError(f"seed: expected a non-negative integer, got {value!r}")
-    return v
-
-
-def check_scheduler(value) -> str | None:
-    if value is None:
-        return None
-    text = str(value).strip()
-    m = _SCHEDULER_RE.match(text)
-    if not m or not 0 < int(m.group(2)) < 65536:
-        raise ValueError(f"scheduler: expected tcp://HOST:PORT, got {value!r}")
-    return text
-
-
-def _imu_rate(value) -> float:
-    from bench.studies.design import _number
-    from sim_backends.simulation import IMU_RATE_MAX_HZ, IMU_RATE_MIN_HZ
-
-    v = _number("imu-rate", value, positive=True)
-    if not IMU_RATE_MIN_HZ <= v <= IMU_RATE_MAX_HZ:
-        raise ValueError(f"imu-rate: {v:g} Hz outside the IMU's {IMU_RATE_MIN_HZ:g}-{IMU_RATE_MAX_HZ:g} Hz")
-    return v
-
-
-# --------------------------------------------------------------------------- execution
-def _job_scheme(job: dict):
-    from sim_backends.motion import RotationScheme
-
-    accel = math.inf if job["accel_dps2"] is None else math.radians(job["accel_dps2"])
-    return RotationScheme(job["scheme"], math.radians(job["rate_dps"]), accel, job["dwell_s"])
-
-
-def run_job(job: dict) -> dict:
-    """One fast-path run (pure: the same job gives the same numbers in any process)."""
-    from sim_backends.simulation import SimulationConfig, simulate
-
-    cfg = SimulationConfig(imu=job["imu"], scheme=_job_scheme(job), duration_s=job["duration_s"],
-                           imu_rate_hz=job["imu_rate_hz"], lat_rad=math.radians(job["lat_deg"]),
-                           seed=job["seed"], output_rate_hz=1.0)
-    res = simulate(cfg)
-    err = res.position_error_m
-    vh = np.hypot(res.velocity_error_enu_mps[:, 0], res.velocity_error_enu_mps[:, 1])
-    from nav import earth
-    return {
-        "max_position_error_nmi": float(err.max() / earth.NMI_M),
-        "final_position_error_nmi": float(err[-1] / earth.NMI_M),
-        "max_velocity_error_mps": float(vh.max()),
-        "final_heading_error_deg": float(math.degrees(res.heading_error_rad[-1])),
-        "wall_s": float(res.wall_s),
-        "samples": int(res.samples),
-    }
-
-
-def execute(jobs: list[dict], workers: int = DEFAULT_WORKERS, scheduler: str | None = None,
-            progress=None) -> tuple[list[dict], dict]:
-    """Run jobs in order on a local process pool, or on a Dask cluster; (results, timing)."""
-    t0 = time.perf_counter()
-    results: list = [None] * len(jobs)
-    done = 0
-    if scheduler:
-        try:
-            from distributed import Client, as_completed
-        except ImportError:
-            raise ValueError("scheduler: dask.distributed is not installed (pip install dask distributed)") from None
-        try:
-            client = Client(scheduler, timeout=20, set_as_default=False)
-        except (OSError, TimeoutError) as exc:
-            raise ValueError(f"scheduler: cannot connect to {scheduler}: {exc}".splitlines()[0]) from None
-        try:
-            futures = client.map(run_job, jobs, pure=False)
-            index = {f.key: i for i, f in enumerate(futures)}
-            for fut in as_completed(futures, loop=client.loop):
-                results[index[fut.key]] = fut.result()
-                done += 1
-                if progress is not None:
-                    progress(done / len(jobs))
-            n_workers = len(client.scheduler_info().get("workers", {}))
-        finally:
-            client.close()
-        engine = f"dask.distributed at {scheduler}"
-    else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        n_workers = max(1, min(workers, len(jobs)))
-        with ProcessPoolExecutor(max_workers=n_workers) as pool:
-            futs = {pool.submit(run_job, j): i for i, j in enumerate(jobs)}
-            for fut in as_completed(futs):
-                results[futs[fut]] = fut.result()
-                done += 1
-                if progress is not None:
-                    progress(done / len(jobs))
-        engine = "local process pool (concurrent.futures)"
-    wall = time.perf_counter() - t0
-    cpu = sum(r["wall_s"] for r in results)
-    return results, {"wall_s": round(wall, 2), "runs": len(jobs), "workers": n_workers, "engine": engine,
-                     "run_seconds_sum": round(cpu, 2),
-                     "samples_per_s_per_run": round(sum(r["samples"] for r in results) / cpu) if cpu > 0 else None}
-
-
-def _progress(label: str):
-    if not sys.stderr.isatty():
-        return None
-    last = [-1]
-
-    def show(f: float) -> None:
-        pct = int(f * 100)
-        if pct != last[0]:
-            last[0] = pct
-            sys.stderr.write(f"\r{label}: {pct:3d}%" + ("\n" if f >= 1 else ""))
-            sys.stderr.flush()
-    return show
 
 
 def _no_z_bias(imu):
@@ -191,8 +58,13 @@ def _no_z_bias(imu):
 
 
 def _job(imu, scheme, rate, accel, duration_s, imu_rate_hz, seed=0, dwell=PAPER_DWELL_S, lat=LAT_DEG) -> dict:
-    return {"imu": imu, "scheme": scheme, "rate_dps": float(rate), "accel_dps2": accel, "dwell_s": float(dwell),
-            "duration_s": float(duration_s), "imu_rate_hz": float(imu_rate_hz), "lat_deg": float(lat), "seed": int(seed)}
+    return make_job(imu, scheme, rate, accel, duration_s, imu_rate_hz, seed, dwell, lat)
+
+
+def _imu_rate(value) -> float:
+    from sim_backends.simulation import IMU_RATE_MAX_HZ, IMU_RATE_MIN_HZ
+
+    return checks.number(value, "imu-rate", text=True, minimum=IMU_RATE_MIN_HZ, maximum=IMU_RATE_MAX_HZ, unit=" Hz")
 
 
 # --------------------------------------------------------------------------- study: paper
@@ -288,12 +160,11 @@ def _plots(curves: dict, out_dir: Path) -> list[str]:
 
 def run_paper(out_dir="study-paper", imu_rate=DEFAULT_IMU_RATE_HZ, duration="72h", workers=DEFAULT_WORKERS,
               scheduler=None, rates=None, plots=True, progress=None) -> dict:
-    from bench.studies.design import _duration_s, parse_rates
     from sim_backends.imu_errors import load_imu_spec
 
     imu_rate = _imu_rate(imu_rate)
-    duration_s = _duration_s(duration)
-    workers = _positive_int("workers", workers)
+    duration_s = checks.duration_s(duration, "duration")
+    workers = checks.integer(workers, "workers", text=True, minimum=1)
     scheduler = check_scheduler(scheduler)
     sim_rates = tuple(float(r) for r in parse_rates(rates, 0.005, 100.0, max_n=16)) if rates else PAPER_RATES_DPS
     out = Path(out_dir)
@@ -324,7 +195,7 @@ def run_paper(out_dir="study-paper", imu_rate=DEFAULT_IMU_RATE_HZ, duration="72h
                                              duration_s, check_rate)))
     from sim_backends.simulation import check_rates
     for _, j in keyed:  # validate every configuration before starting any run
-        check_rates(_job_scheme(j), j["imu"], j["imu_rate_hz"])
+        check_rates(job_scheme(j), j["imu"], j["imu_rate_hz"])
     results, timing = execute([j for _, j in keyed], workers, scheduler, progress)
     res = {k: r for (k, _), r in zip(keyed, results)}
 
@@ -392,7 +263,7 @@ def run_paper(out_dir="study-paper", imu_rate=DEFAULT_IMU_RATE_HZ, duration="72h
     out.mkdir(parents=True, exist_ok=True)
     doc["plots"] = _plots(curves, out) if plots else ["plots: disabled"]
     doc["timing_s"]["total"] = round(time.perf_counter() - t_start, 2)
-    (out / "study.json").write_text(json.dumps({**doc, "curves": curves}, indent=1))
+    (out / "study.json").write_text(dumps({**doc, "curves": curves}, indent=1))
     (out / "study.md").write_text(paper_markdown(doc))
     doc["files"] = [str(out / "study.md"), str(out / "study.json")] + [str(out / p) for p in doc["plots"]
                                                                         if p.endswith(".png")]
@@ -487,31 +358,30 @@ def draw_errors(spec, seed: int, i: int):
 def run_montecarlo(imu: str, runs, rates="21.6", duration="72h", seed=0, workers=DEFAULT_WORKERS, scheduler=None,
                    scheme=PRIMARY_SCHEME, dwell=PAPER_DWELL_S, accel=None, imu_rate=DEFAULT_IMU_RATE_HZ,
                    lat=LAT_DEG, progress=None) -> dict:
-    from bench.studies.design import _duration_s, _number, parse_rates
     from sim_backends.imu_errors import load_imu_spec
     from sim_backends.simulation import check_rates
 
-    runs = _positive_int("runs", runs)
+    runs = checks.integer(runs, "runs", text=True, minimum=1)
     if runs > MAX_MC_RUNS:
         raise ValueError(f"runs: at most {MAX_MC_RUNS}, got {runs}")
-    seed = _seed(seed)
-    workers = _positive_int("workers", workers)
+    seed = checks.integer(seed, "seed", text=True, minimum=0)
+    workers = checks.integer(workers, "workers", text=True, minimum=1)
     scheduler = check_scheduler(scheduler)
     if scheme not in SCHEMES:
         raise ValueError(f"scheme: expected one of {', '.join(SCHEMES)}, got {scheme!r}")
-    dwell = _number("dwell", dwell, positive=True)
-    accel = None if accel is None else _number("accel", accel, positive=True)
-    lat = _number("lat", lat)
+    dwell = checks.number(dwell, "dwell", text=True, positive=True)
+    accel = None if accel is None else checks.number(accel, "accel", text=True, positive=True)
+    lat = checks.number(lat, "lat", text=True)
     if not -89.0 <= lat <= 89.0:
         raise ValueError(f"lat: must be within ±89°, got {lat:g}")
     imu_rate = _imu_rate(imu_rate)
-    duration_s = _duration_s(duration)
+    duration_s = checks.duration_s(duration, "duration")
     spec = load_imu_spec(imu)
     rate_list = [float(r) for r in parse_rates(rates, 0.005, min(200.0, math.degrees(spec.gyro_range)), max_n=64)]
     draws = [draw_errors(spec, seed, i) for i in range(runs)]
     jobs = [_job(d, scheme, r, accel, duration_s, imu_rate, s, dwell, lat) for r in rate_list for d, s in draws]
     for j in jobs[::runs]:
-        check_rates(_job_scheme(j), j["imu"], j["imu_rate_hz"])
+        check_rates(job_scheme(j), j["imu"], j["imu_rate_hz"])
     results, timing = execute(jobs, workers, scheduler, progress)
     envelope, per_run = [], []
     for k, r in enumerate(rate_list):
@@ -551,9 +421,9 @@ def montecarlo_text(doc: dict) -> str:
 # --------------------------------------------------------------------------- commands
 def cmd_paper(args) -> int:
     doc = run_paper(args.output, args.imu_rate, args.duration, args.workers, args.scheduler, args.rates,
-                    progress=_progress("study paper"))
+                    progress=terminal_progress("study paper"))
     if args.json:
-        print(json.dumps(doc))
+        print(dumps(doc))
     else:
         print((Path(args.output) / "study.md").read_text())
         print("wrote " + ", ".join(doc["files"]))
@@ -562,15 +432,15 @@ def cmd_paper(args) -> int:
 
 def cmd_montecarlo(args) -> int:
     doc = run_montecarlo(args.imu, args.runs, args.rates, args.duration, args.seed, args.workers, args.scheduler,
-                         args.scheme, args.dwell, args.accel, args.imu_rate, args.lat, progress=_progress("study montecarlo"))
+                         args.scheme, args.dwell, args.accel, args.imu_rate, args.lat, progress=terminal_progress("study montecarlo"))
     if args.output:
         out = Path(args.output)
         if out.exists() and not out.is_dir():
             raise ValueError(f"output: {args.output} exists and is not a directory")
         out.mkdir(parents=True, exist_ok=True)
-        (out / "montecarlo.json").write_text(json.dumps(doc, indent=1))
+        (out / "montecarlo.json").write_text(dumps(doc, indent=1))
         (out / "montecarlo.md").write_text("```\n" + montecarlo_text(doc) + "\n```\n")
-    print(json.dumps(doc) if args.json else montecarlo_text(doc))
+    print(dumps(doc) if args.json else montecarlo_text(doc))
     return 0
 
 

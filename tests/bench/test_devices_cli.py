@@ -284,7 +284,7 @@ BAD_CONFIGS = [
     ('[devices]\nimu = 3\n', "devices.imu: expected a table"),
     ('[devices.host]\nrealtime_priority = 120\n', "devices.host.realtime_priority: must be 0-99"),
     ('[devices.host]\nrealtime_priority = "high"\n', "devices.host.realtime_priority: expected an integer"),
-    ('[devices.host]\nlock_memory = 1\n', "devices.host.lock_memory: expected a boolean"),
+    ('[devices.host]\nlock_memory = 1\n', "devices.host.lock_memory: expected true or false"),
     ('[devices.host]\nnice = -5\n', "devices.host.nice: unknown key"),
     ('[devices.imu\n', "config:"),
     ('[campaign]\nname = "x"\n', "config:"),

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bench.cli import main as bench_main
 from bench.review import report
 
 REPO = Path(__file__).resolve().parents[2]
@@ -35,7 +36,7 @@ def leg72(tmp_path_factory):
 def test_fit_recovers_ramp_periods_and_amplitudes(leg72, tmp_path):
     path, truth = leg72
     out = tmp_path / "out"
-    assert report.main([str(path), "-o", str(out)]) == 0
+    assert bench_main(["report", str(path), "-o", str(out)]) == 0
     leg = json.loads((out / "report.json").read_text())["legs"][0]
     fit = leg["fit"]
     # Tolerances: 2 % on the ramp and amplitudes, 0.5 % on the periods (noise 20 m, 72 h of 1-min means).
@@ -65,7 +66,7 @@ def test_fit_recovers_ramp_periods_and_amplitudes(leg72, tmp_path):
 def test_short_leg_is_scaled_and_says_the_24h_term_is_not_resolved(tmp_path, capsys):
     path = tmp_path / "leg2.mcap"
     write_leg(path, 6, earth_amplitude_nmi=0.0)
-    assert report.main([str(path), "-o", str(tmp_path / "out")]) == 0
+    assert bench_main(["report", str(path), "-o", str(tmp_path / "out")]) == 0
     printed = capsys.readouterr().out
     assert "not resolved" in printed and "shorter than one 24 h period" in printed
     leg = json.loads((tmp_path / "out" / "report.json").read_text())["legs"][0]
@@ -80,7 +81,7 @@ def test_run_dir_with_two_legs_and_json_output(tmp_path, capsys):
     run.mkdir()
     write_leg(run / "leg1.mcap", 3)
     write_leg(run / "leg2.mcap", 3, ramp_nmi_per_h=1.0, seed=2)
-    assert report.main([str(run), "--json"]) == 0
+    assert bench_main(["report", str(run), "--json"]) == 0
     document = json.loads(capsys.readouterr().out)
     assert [leg["label"] for leg in document["legs"]] == ["leg1", "leg2"]
     assert (run / "report" / "report.md").exists()
@@ -91,7 +92,7 @@ def test_truncated_log_is_reported_up_to_the_cut(leg72, tmp_path, capsys):
     cut = tmp_path / "crashed.mcap"
     data = path.read_bytes()
     cut.write_bytes(data[: len(data) * 6 // 10])
-    assert report.main([str(cut), "-o", str(tmp_path / "out")]) == 0
+    assert bench_main(["report", str(cut), "-o", str(tmp_path / "out")]) == 0
     printed = capsys.readouterr().out
     assert "truncated" in printed and "recovered" in printed
     leg = json.loads((tmp_path / "out" / "report.json").read_text())["legs"][0]
@@ -101,10 +102,10 @@ def test_truncated_log_is_reported_up_to_the_cut(leg72, tmp_path, capsys):
 def test_a_file_that_is_not_mcap_is_refused_in_one_line(tmp_path, capsys):
     bogus = tmp_path / "notes.mcap"
     bogus.write_text("not a log\n")
-    assert report.main([str(bogus)]) == 2
+    assert bench_main(["report", str(bogus)]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "not an MCAP file" in err and "Traceback" not in err
-    assert report.main([str(tmp_path / "missing.mcap")]) == 2
+    assert bench_main(["report", str(tmp_path / "missing.mcap")]) == 2
     assert "no such file" in capsys.readouterr().err
 
 

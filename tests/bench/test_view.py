@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bench.cli import main as bench_main
 from bench.review import view
 
 REPO = Path(__file__).resolve().parents[2]
@@ -59,7 +60,7 @@ def test_save_writes_a_valid_rrd_within_the_point_budget_and_keeps_the_spike(leg
 
 def test_cli_save_prints_what_it_did(leg, tmp_path, capsys):
     rrd = tmp_path / "out.rrd"
-    assert view.main([str(leg), str(leg), "--save", str(rrd), "--max-points", "40000"]) == 0
+    assert bench_main(["view", str(leg), str(leg), "--save", str(rrd), "--max-points", "40000"]) == 0
     out = capsys.readouterr().out
     assert "complete" in out and "2 leg(s)" in out and str(rrd) in out
     assert rrd.stat().st_size > 0
@@ -87,7 +88,7 @@ def test_truncated_log_is_recovered_and_says_how_much(leg, tmp_path, capsys):
     cut = tmp_path / "crashed.mcap"
     data = leg.read_bytes()
     cut.write_bytes(data[: len(data) // 2])
-    assert view.main([str(cut), "--save", str(tmp_path / "cut.rrd")]) == 0
+    assert bench_main(["view", str(cut), "--save", str(tmp_path / "cut.rrd")]) == 0
     out = capsys.readouterr().out
     assert "TRUNCATED" in out and "recovered" in out and "%" in out
     assert rerun_cli("rrd", "verify", str(tmp_path / "cut.rrd")).returncode == 0
@@ -96,19 +97,19 @@ def test_truncated_log_is_recovered_and_says_how_much(leg, tmp_path, capsys):
 def test_bad_inputs_give_one_line(tmp_path, capsys):
     bogus = tmp_path / "notes.mcap"
     bogus.write_text("hello\n")
-    assert view.main([str(bogus), "--save", str(tmp_path / "x.rrd")]) == 2
+    assert bench_main(["view", str(bogus), "--save", str(tmp_path / "x.rrd")]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "not an MCAP file" in err
-    assert view.main([str(tmp_path / "missing.mcap"), "--save", str(tmp_path / "x.rrd")]) == 2
+    assert bench_main(["view", str(tmp_path / "missing.mcap"), "--save", str(tmp_path / "x.rrd")]) == 2
     assert "no such file" in capsys.readouterr().err
-    assert view.main([str(bogus), "--save", str(tmp_path / "x.png")]) == 2
+    assert bench_main(["view", str(bogus), "--save", str(tmp_path / "x.png")]) == 2
     assert ".rrd" in capsys.readouterr().err
 
 
 def test_without_display_it_says_so(leg, monkeypatch, capsys):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    assert view.main([str(leg)]) == 1
+    assert bench_main(["view", str(leg)]) == 1
     assert capsys.readouterr().out.strip().count("\n") == 0
 
 

@@ -970,7 +970,7 @@ def test_code_scanner_finds_what_it_looks_for(tmp_path):
 
 
 def test_configuration_is_read_with_tomllib_only():
-    loaders = [REPO / "bench" / "campaign.py", REPO / "bench" / "device_config.py", REPO / "sim_backends" / "imu_errors.py"]
+    loaders = [REPO / "bench" / "run" / "campaign.py", REPO / "bench" / "rig" / "device_config.py", REPO / "sim_backends" / "imu_errors.py"]
     for path in loaders:
         text = path.read_text()
         assert "tomllib.loads" in text, path
@@ -978,7 +978,7 @@ def test_configuration_is_read_with_tomllib_only():
     doc = copy.deepcopy(BASE_CAMPAIGN)
     doc["name"] = "__import__('os').system('touch /tmp/rsins-pwned')"
     doc["legs"][0]["rate_dps"] = "__import__('os').getpid()"
-    with pytest.raises(CampaignError, match=r"^legs\[0\]\.rate_dps: expected a number, got str"):
+    with pytest.raises(CampaignError, match=r"^legs\[0\]\.rate_dps: expected a number, got a string"):
         campaign_from_dict(doc)
     assert not Path("/tmp/rsins-pwned").exists()
 
@@ -1022,7 +1022,7 @@ def test_an_unknown_key_is_named_as_toml_writes_it(key, path):
     doc[key] = 1
     with pytest.raises(CampaignError) as exc:
         campaign_from_dict(doc)
-    assert str(exc.value).startswith(f"{path}: unknown field"), str(exc.value)
+    assert str(exc.value).startswith(f"{path}: unknown key"), str(exc.value)
     assert FIELD_PATH.match(str(exc.value))
     with pytest.raises(SpecError) as exc:
         imu_errors_from_dict({"gyro": {key: 1.0}})
