@@ -48,7 +48,7 @@ import numba as nb
 import numpy as np
 
 from drivers.interfaces import CanFrameRun, TableFault, TableMode
-from drivers.turntable_920e.driver import (
+from drivers.turntable_920e.codec import (
     REJECT_REASONS,
     STATUS_TIMESTAMP_MODULUS_S,
     fast_codec,

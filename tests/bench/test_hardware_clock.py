@@ -20,7 +20,7 @@ from drivers.turntable_920e.driver import Turntable920E
 
 
 def _heartbeat_id() -> int:
-    from drivers.turntable_920e.driver import load_dbc
+    from drivers.turntable_920e.codec import load_dbc
 
     return load_dbc().get_message_by_name("TT_Heartbeat").frame_id
 

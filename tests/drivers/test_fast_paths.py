@@ -22,7 +22,7 @@ from pynmeagps import GET, NMEAMessage
 
 from drivers.fog_imu import codec
 from drivers.interfaces import CanFrameRun
-from drivers.turntable_920e.driver import fast_codec, load_dbc
+from drivers.turntable_920e.codec import fast_codec, load_dbc
 from sim_backends import gps_emulator as ge
 from sim_backends.world import lockstep_can_pair
 
@@ -222,7 +222,7 @@ def test_turntable_driver_decodes_a_run_as_its_frames_one_by_one():
 def _table_frames(force_per_frame_path: bool) -> list[tuple]:
     """Every frame a table emulator sends through a few moves, stepped in uneven steps."""
     from drivers.interfaces import TableMode
-    from drivers.turntable_920e.driver import fast_codec
+    from drivers.turntable_920e.codec import fast_codec
     from sim_backends.turntable_emulator import TurntableEmulator
 
     controller, table_bus = lockstep_can_pair()

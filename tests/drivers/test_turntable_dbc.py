@@ -11,7 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.interfaces import TableMode
-from drivers.turntable_920e.driver import DBC_PATH, REJECT_REASONS, Turntable920E, load_dbc
+from drivers.turntable_920e.codec import DBC_PATH, REJECT_REASONS, load_dbc
+from drivers.turntable_920e.driver import Turntable920E
 
 
 def _signal(message: str, signal: str):

@@ -463,7 +463,7 @@ def test_slcan_adapter_answers_lawicel_commands():
 def test_a_garbled_slcan_line_is_counted_and_the_next_frame_still_arrives():
     """A serial overrun can cut an slcan line; python-can's slcan parser then raises on the
     mangled text. The driver counts it and keeps draining (bad input is counted, not fatal)."""
-    from drivers.turntable_920e.driver import load_dbc
+    from drivers.turntable_920e.codec import load_dbc
 
     link = open_pty()
     driver = Turntable920E(interface="slcan", channel=link.slave_path, bitrate=1_000_000, sleep_after_open=0)

@@ -68,7 +68,8 @@ from drivers.interfaces import (
     TableMode,
     TableStatus,
 )
-from drivers.turntable_920e.driver import Turntable920E, load_dbc
+from drivers.turntable_920e.codec import load_dbc
+from drivers.turntable_920e.driver import Turntable920E
 from nav.imu_spec import SpecError, imu_errors_from_dict
 from sim_backends.imu_errors import load_imu_spec
 from sim_backends.turntable_emulator import TurntableEmulator
