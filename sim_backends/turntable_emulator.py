@@ -134,12 +134,11 @@ def warm_up_status_kernel() -> None:
 def _status_layout(codec) -> tuple[np.ndarray, np.ndarray] | None:
     """``_status_frames``' layout of TT_Status: three linear signals (angle, rate, time stamp) in
     one little-endian word of at most 8 bytes, else None (the Python loop sends)."""
-    if not codec.fast or codec.length > 8 or codec.signal_names != ("Angle_deg", "Rate_dps", "TimeStamp_ms"):
+    signals = codec.linear_layout()
+    if signals is None or codec.length > 8 or codec.signal_names != ("Angle_deg", "Rate_dps", "TimeStamp_ms"):
         return None
-    if any(kind != 1 for _, _, _, _, _, kind, _, _, _ in codec._enc):
-        return None
-    layout = np.array([(start, mask, lo, hi) for _, start, mask, lo, hi, _, _, _, _ in codec._enc], np.int64)
-    conversion = np.array([(scale, offset) for _, _, _, _, _, _, scale, offset, _ in codec._enc], np.float64)
+    layout = np.array([(start, mask, lo, hi) for start, mask, lo, hi, _, _ in signals], np.int64)
+    conversion = np.array([(scale, offset) for _, _, _, _, scale, offset in signals], np.float64)
     return layout, conversion
 
 

@@ -37,6 +37,11 @@ class FastMessageCodec:
     length) is handed to cantools too, so errors are cantools' errors.
     Byte-identical with ``message.encode(..., scaling=True, strict=False)`` and
     ``message.decode(..., decode_choices=False)`` (tests compare over random values).
+
+    One packing per message: ``encode`` and ``decode`` (signals by name) go through
+    ``encode_values`` and ``decode_values`` (signals in ``signal_names`` order). A message
+    of three linear signals (TT_Status, 100 frames a second) gets those two written out
+    for three signals; every other message takes the loops.
     """
 
     def __init__(self, message: cantools.database.can.Message):
@@ -44,8 +49,10 @@ class FastMessageCodec:
         self.name = message.name
         self.frame_id = message.frame_id
         self.length = message.length
-        fast = not (message.is_container or message.is_multiplexed())
-        layout = []
+        # the signals in the order encode_values takes and decode_values returns them
+        self.signal_names: tuple[str, ...] = tuple(sig.name for sig in message.signals)
+        fast = not (message.is_container or message.is_multiplexed()) and message.length <= 8
+        enc, dec = [], []
         for sig in message.signals:
             if sig.byte_order != "little_endian" or sig.conversion.is_float or sig.multiplexer_ids:
                 fast = False
@@ -56,26 +63,34 @@ class FastMessageCodec:
             if isinstance(conv, NamedSignalConversion):  # choices are not decoded here: its numeric conversion
                 conv = conv._conversion
             kind = 1 if type(conv) is LinearConversion else 2 if type(conv) is IdentityConversion else 0
-            layout.append((sig.name, sig.start, mask, 1 << (sig.length - 1) if sig.is_signed else 0, 1 << sig.length,
-                           lo, hi, kind, conv.scale, conv.offset, sig.conversion.numeric_scaled_to_raw,
-                           sig.conversion.raw_to_scaled))
-        self.fast = fast and message.length <= 8
-        self._enc = tuple((name, start, mask, lo, hi, kind, scale, offset, to_raw)
-                          for name, start, mask, _, _, lo, hi, kind, scale, offset, to_raw, _ in layout)
-        self._dec = tuple((name, start, mask, sign, span, kind, scale, offset, to_scaled)
-                          for name, start, mask, sign, span, _, _, kind, scale, offset, _, to_scaled in layout)
-        if self.fast and len(self._enc) == 3 and all(e[5] == 1 for e in self._enc):
+            sign = 1 << (sig.length - 1) if sig.is_signed else 0
+            enc.append((sig.start, mask, lo, hi, kind, conv.scale, conv.offset, sig.conversion.numeric_scaled_to_raw))
+            dec.append((sig.start, mask, sign, 1 << sig.length, kind, conv.scale, conv.offset,
+                        sig.conversion.raw_to_scaled))
+        self.fast = fast
+        self._enc, self._dec = (tuple(enc), tuple(dec)) if fast else ((), ())
+        if fast and len(enc) == 3 and all(e[4] == 1 for e in enc):
             self.encode_values, self.decode_values = self._unrolled_three_linear()
 
+    def linear_layout(self) -> tuple[tuple[int, int, int, int, float, float], ...] | None:
+        """Each signal's (start bit, mask, raw minimum, raw maximum, scale, offset) in
+        ``signal_names`` order, packed as ``(round((value - offset) / scale) & mask) << start``
+        into one little-endian word of ``length`` bytes; None unless every signal is a linear
+        one packed that way. For a batch encoder elsewhere (the table emulator's compiled
+        status loop) that must write the bytes this codec writes."""
+        if not self.fast or any(kind != 1 for _, _, _, _, kind, _, _, _ in self._enc):
+            return None
+        return tuple((start, mask, lo, hi, scale, offset) for start, mask, lo, hi, _, scale, offset, _ in self._enc)
+
     def _unrolled_three_linear(self):
-        """``encode_values``/``decode_values`` written out for a message of three linear signals
-        (TT_Status, 100 a simulated second): the loops' expressions without the loop, zip and
-        per-signal unpacking, on the conversions' own constants. Anything odd takes the loops."""
-        (_, st0, m0, lo0, hi0, _, s0, o0, _), (_, st1, m1, lo1, hi1, _, s1, o1, _), \
-            (_, st2, m2, lo2, hi2, _, s2, o2, _) = self._enc
-        (_, _, _, sg0, sp0, _, _, _, _), (_, _, _, sg1, sp1, _, _, _, _), (_, _, _, sg2, sp2, _, _, _, _) = self._dec
+        """``encode_values``/``decode_values`` written out for a message of three linear signals:
+        the loops' expressions without the loop, zip and per-signal unpacking, on the conversions'
+        own constants. Anything odd takes the loops (and from them cantools)."""
+        (st0, m0, lo0, hi0, s0, o0), (st1, m1, lo1, hi1, s1, o1), (st2, m2, lo2, hi2, s2, o2) = self.linear_layout()
+        (_, _, sg0, sp0, *_), (_, _, sg1, sp1, *_), (_, _, sg2, sp2, *_) = self._dec
         length, number = self.length, (int, float)
-        encode_general, decode_general = self._encode_values_loop, self._decode_values_loop
+        encode_general = functools.partial(FastMessageCodec.encode_values, self)
+        decode_general = functools.partial(FastMessageCodec.decode_values, self)
 
         def encode_values(values) -> bytes:
             try:
@@ -103,70 +118,49 @@ class FastMessageCodec:
 
         return encode_values, decode_values
 
-    def encode(self, signals: Mapping[str, Any]) -> bytes:
-        """As ``message.encode(signals, scaling=True, strict=False)``."""
-        if not self.fast:
-            return self.message.encode(signals, scaling=True, strict=False)
-        acc = 0
-        try:
-            for name, start, mask, lo, hi, kind, scale, offset, to_raw in self._enc:
-                value = signals[name]
-                if not isinstance(value, (int, float)):
-                    raise TypeError
-                # cantools' own arithmetic, inlined for its two common conversions
-                if kind == 1:  # LinearConversion (integer raw)
-                    raw = round((value - offset) / scale)
-                elif kind == 2:  # IdentityConversion (integer raw)
-                    raw = round(value)
-                else:
-                    raw = to_raw(value)
-                if not lo <= raw <= hi:
-                    raise OverflowError
-                acc |= (raw & mask) << start
-        except (TypeError, OverflowError, KeyError, ValueError):
-            return self.message.encode(signals, scaling=True, strict=False)  # cantools decides (or raises)
-        return acc.to_bytes(self.length, "little")
-
-    @property
-    def signal_names(self) -> tuple[str, ...]:
-        """The signals in the order ``encode_values`` takes and ``decode_values`` returns them."""
-        return tuple(sig.name for sig in self.message.signals)
-
     def encode_values(self, values) -> bytes:
         """As ``encode`` from values in ``signal_names`` order: no dict per frame on a hot path."""
-        return self._encode_values_loop(values)
+        if self.fast and len(values) == len(self._enc):
+            acc = 0
+            try:
+                for (start, mask, lo, hi, kind, scale, offset, to_raw), value in zip(self._enc, values):
+                    if not isinstance(value, (int, float)):
+                        break
+                    # cantools' own arithmetic, inlined for its two common conversions
+                    if kind == 1:  # LinearConversion (integer raw)
+                        raw = round((value - offset) / scale)
+                    elif kind == 2:  # IdentityConversion (integer raw)
+                        raw = round(value)
+                    else:
+                        raw = to_raw(value)
+                    if not lo <= raw <= hi:
+                        break
+                    acc |= (raw & mask) << start
+                else:
+                    return acc.to_bytes(self.length, "little")
+            except (TypeError, ValueError, OverflowError):  # NaN, inf: cantools decides
+                pass
+        return self.message.encode(dict(zip(self.signal_names, values)), scaling=True, strict=False)
+
+    def encode(self, signals: Mapping[str, Any]) -> bytes:
+        """As ``message.encode(signals, scaling=True, strict=False)``."""
+        if self.fast:
+            try:
+                values = tuple([signals[name] for name in self.signal_names])
+            except KeyError:
+                pass  # cantools decides (or raises)
+            else:
+                return self.encode_values(values)
+        return self.message.encode(signals, scaling=True, strict=False)
 
     def decode_values(self, data: bytes) -> tuple:
         """As ``decode`` as a tuple in ``signal_names`` order."""
-        return self._decode_values_loop(data)
-
-    def _encode_values_loop(self, values) -> bytes:
-        if self.fast:
-            acc = 0
-            for (_, start, mask, lo, hi, kind, scale, offset, to_raw), value in zip(self._enc, values):
-                if not isinstance(value, (int, float)):
-                    break
-                if kind == 1:
-                    raw = round((value - offset) / scale)
-                elif kind == 2:
-                    raw = round(value)
-                else:
-                    break
-                if not lo <= raw <= hi:
-                    break
-                acc |= (raw & mask) << start
-            else:
-                if len(values) == len(self._enc):
-                    return acc.to_bytes(self.length, "little")
-        return self.encode(dict(zip(self.signal_names, values)))  # the general path decides (or raises)
-
-    def _decode_values_loop(self, data: bytes) -> tuple:
         if not self.fast or len(data) != self.length:
-            decoded = self.decode(data)
+            decoded = self.message.decode(data, decode_choices=False)
             return tuple(decoded[name] for name in self.signal_names)
         acc = int.from_bytes(data, "little")
         out = []
-        for _, start, mask, sign, span, kind, scale, offset, to_scaled in self._dec:
+        for start, mask, sign, span, kind, scale, offset, to_scaled in self._dec:
             raw = (acc >> start) & mask
             if raw & sign:
                 raw -= span
@@ -182,19 +176,7 @@ class FastMessageCodec:
         """As ``message.decode(data, decode_choices=False)`` (scaled values)."""
         if not self.fast or len(data) != self.length:
             return self.message.decode(data, decode_choices=False)
-        acc = int.from_bytes(data, "little")
-        out = {}
-        for name, start, mask, sign, span, kind, scale, offset, to_scaled in self._dec:
-            raw = (acc >> start) & mask
-            if raw & sign:
-                raw -= span
-            if kind == 1:
-                out[name] = raw * scale + offset
-            elif kind == 2:
-                out[name] = raw
-            else:
-                out[name] = to_scaled(raw, False)
-        return out
+        return dict(zip(self.signal_names, self.decode_values(data)))
 
 
 @functools.lru_cache(maxsize=None)
