@@ -48,12 +48,7 @@ import numba as nb
 import numpy as np
 
 from drivers.interfaces import CanFrameRun, TableFault, TableMode
-from drivers.turntable_920e.codec import (
-    REJECT_REASONS,
-    STATUS_TIMESTAMP_MODULUS_S,
-    fast_codec,
-    load_dbc,
-)
+from drivers.turntable_920e.codec import REJECT_REASONS, fast_codec, load_dbc
 
 _DEG = math.pi / 180.0
 _ARCSEC = _DEG / 3600.0
@@ -72,15 +67,18 @@ _RUN_COMPLETE, _RUN_BUFFER_FULL, _RUN_UNENCODABLE = 0, 1, 2
 
 @nb.njit(cache=True)
 def _status_frames(k, period, until_s, stop_before_s, now, seg_t, seg, res, glitch_until, glitch_offset, modulus,
-                   layout, conversion, out):
+                   wire, layout, conversion, out):
     """TT_Status payloads of a run into ``out`` (n, length) uint8, for ``_send_status_run``.
 
     ``_send_status`` and its encode, expression for expression (numba's ``round`` and float ``%``
-    are Python's: half to even, sign of the divisor), so the bytes are the same; a test compares
-    them with the per-frame path. ``layout`` rows (start bit, mask, lo, hi) and ``conversion``
-    rows (scale, offset) are the DBC's three linear signals (angle, rate, time stamp). Stops at
-    the run's end, when ``out`` is full, or before a value the signal cannot hold (NaN, out of
-    range: the Python path decides). Returns (frames, k, now, why stopped).
+    are Python's: half to even, sign of the divisor), so the bytes are the same; tests compare
+    them with the per-frame path and with cantools. Every number of the wire comes from the
+    codec (``_status_layout``, ``_status_wire``): ``layout`` rows (start bit, mask, lo, hi) and
+    ``conversion`` rows (scale, offset) of the DBC's three linear signals (angle, rate, time
+    stamp), ``wire`` = (angle maximum, rate minimum, rate maximum, time-stamp ticks per second,
+    time-stamp scale) and ``modulus`` (time-stamp ticks before it wraps). Stops at the run's
+    end, when ``out`` is full, or before a value the signal cannot hold (NaN, out of range: the
+    Python path decides). Returns (frames, k, now, why stopped).
     """
     n = 0
     values = np.empty(3)
@@ -104,11 +102,11 @@ def _status_frames(k, period, until_s, stop_before_s, now, seg_t, seg, res, glit
             return n, k, now, _RUN_UNENCODABLE
         q = round(angle_deg / res)
         angle_deg = (q * res) % 360.0
-        if angle_deg > 359.9999:
+        if angle_deg > wire[0]:
             angle_deg = 0.0
         values[0] = angle_deg
-        values[1] = max(-838.8608, min(838.8607, rate / _DEG))
-        values[2] = (round(t_now * 1e4) % modulus) * 0.1
+        values[1] = max(wire[1], min(wire[2], rate / _DEG))
+        values[2] = (round(t_now * wire[3]) % modulus) * wire[4]
         bits = np.int64(0)
         for j in range(3):
             raw = round((values[j] - conversion[j, 1]) / conversion[j, 0])
@@ -127,7 +125,7 @@ def warm_up_status_kernel() -> None:
     takes from a fraction of a second (cache) to seconds (compile): a real-time emulator must not
     spend that while a host waits for its frames and heartbeat acknowledgements, so a server calls
     this before it publishes a link. Argument types are those ``_send_status_run`` passes."""
-    _status_frames(0, 0.01, -1.0, 0.0, 0.0, np.zeros(1), np.zeros((1, 4)), 0.001, -math.inf, 0.0, 1,
+    _status_frames(0, 0.01, -1.0, 0.0, 0.0, np.zeros(1), np.zeros((1, 4)), 0.001, -math.inf, 0.0, 1, np.ones(5),
                    np.zeros((3, 4), np.int64), np.ones((3, 2)), np.zeros((1, 8), np.uint8))
 
 
@@ -140,6 +138,16 @@ def _status_layout(codec) -> tuple[np.ndarray, np.ndarray] | None:
     layout = np.array([(start, mask, lo, hi) for start, mask, lo, hi, _, _ in signals], np.int64)
     conversion = np.array([(scale, offset) for _, _, _, _, scale, offset in signals], np.float64)
     return layout, conversion
+
+
+def _status_wire(codec) -> tuple[np.ndarray, int]:
+    """What the DBC's TT_Status can carry, for ``_send_status`` and ``_status_frames``:
+    (angle maximum (deg: an angle quantised above it is reported as 0), rate minimum and
+    maximum (deg/s: the reported rate saturates there), time-stamp ticks per second and
+    scale (ms per tick)) as float64, and the time stamp's modulus in ticks (it wraps there)."""
+    angle, rate, stamp = (codec.message.get_signal_by_name(name) for name in ("Angle_deg", "Rate_dps", "TimeStamp_ms"))
+    wire = np.array([angle.maximum, rate.minimum, rate.maximum, 1000.0 / stamp.scale, stamp.scale], np.float64)
+    return wire, 2**stamp.length
 
 
 @dataclass
@@ -210,8 +218,11 @@ class TurntableEmulator:
         # frames go through the DBC-derived fast codecs (byte-identical with cantools' encode/decode)
         self._codecs = {m.name: fast_codec(m.name) for m in (self._msg_command, self._msg_heartbeat, self._msg_status,
                                                             self._msg_state)}
-        self._ts_modulus_ticks = round(STATUS_TIMESTAMP_MODULUS_S * 1e4)
         status_codec = self._codecs["TT_Status"]
+        # the wire's numbers (angle range, rate range, time-stamp resolution and wrap), all from the DBC
+        self._status_wire, self._ts_modulus_ticks = _status_wire(status_codec)
+        (self._angle_max_deg, self._rate_min_dps, self._rate_max_dps, self._ts_ticks_per_s,
+         self._ts_scale_ms) = (float(x) for x in self._status_wire)
         self._state_positional = self._codecs["TT_State"].signal_names == _STATE_SIGNALS
         # status runs come from the compiled loop (same bytes as the per-frame path)
         self._status_kernel = _status_layout(status_codec)
@@ -617,8 +628,8 @@ class TurntableEmulator:
 
     # ----------------------------------------------------------------- transmit
     def _timestamp_ms(self) -> float:
-        ticks = round(self._t * 1e4) % self._ts_modulus_ticks
-        return ticks * 0.1
+        ticks = round(self._t * self._ts_ticks_per_s) % self._ts_modulus_ticks
+        return ticks * self._ts_scale_ms
 
     def _send_status(self) -> None:
         # angle_rate() inlined (this runs 100 times a second of simulated time)
@@ -633,9 +644,9 @@ class TurntableEmulator:
             angle_deg += self._encoder_offset_deg
         q = round(angle_deg / self.encoder_resolution_deg)  # encoder quantisation
         angle_deg = (q * self.encoder_resolution_deg) % 360.0
-        if angle_deg > 359.9999:  # rounding at the wrap
+        if angle_deg > self._angle_max_deg:  # rounding at the wrap
             angle_deg = 0.0
-        rate_dps = max(-838.8608, min(838.8607, rate / _DEG))
+        rate_dps = max(self._rate_min_dps, min(self._rate_max_dps, rate / _DEG))
         self._transmit(
             self._msg_status,
             {"Angle_deg": angle_deg, "Rate_dps": rate_dps, "TimeStamp_ms": self._timestamp_ms()},
@@ -681,7 +692,8 @@ class TurntableEmulator:
             n, self._k_status, self._t, stopped = _status_frames(
                 int(self._k_status), float(period), float(until_s), float(stop_before_s), float(self._t), seg_t, seg,
                 float(self.encoder_resolution_deg), float(self._encoder_glitch_until_s),
-                float(self._encoder_offset_deg), int(self._ts_modulus_ticks), layout, conversion, buffer)
+                float(self._encoder_offset_deg), int(self._ts_modulus_ticks), self._status_wire, layout, conversion,
+                buffer)
             if n:
                 chunks.append(buffer[:n].tobytes())  # n payloads end to end
             if stopped == _RUN_COMPLETE:

@@ -260,6 +260,57 @@ def test_table_status_runs_send_the_frames_of_the_per_frame_path():
     assert fast == reference
 
 
+def test_table_status_frames_are_the_bytes_cantools_encodes_from_the_dbc():
+    """The reference is the DBC (drivers/turntable_920e/turntable_920e.dbc) through cantools: the
+    emulator's compiled status loop (its batch encoder, layout from the codec) and the fast codec
+    write exactly cantools' TT_Status bytes, over random truth angles and rates: negative, beyond
+    a turn, at the 360° wrap, at and beyond the rate signal's limits; time stamps across their
+    wrap. The decoded frame is the truth, to the signals' resolution."""
+    from sim_backends import turntable_emulator as te
+
+    msg = load_dbc().get_message_by_name("TT_Status")
+    angle_sig, rate_sig, stamp_sig = (msg.get_signal_by_name(n) for n in ("Angle_deg", "Rate_dps", "TimeStamp_ms"))
+    codec = fast_codec("TT_Status")
+    layout, conversion = te._status_layout(codec)
+    wire, modulus = te._status_wire(codec)
+    deg = math.pi / 180.0
+    rnd = random.Random(14)
+    n, k0, period = 6000, 2600, 0.01  # t from 26 s to 86 s: the time stamp wraps at 26.2144 s, 52.4288 s, 78.6432 s
+    res = angle_sig.scale  # an encoder as fine as the wire
+    angles_deg = [rnd.choice([rnd.uniform(-1000.0, 1000.0), rnd.uniform(0.0, 360.0), rnd.uniform(-2 * res, 2 * res),
+                              360.0 * rnd.randint(-3, 3) + rnd.uniform(-2 * res, 2 * res), 0.0, -0.0,
+                              angle_sig.maximum, 360.0 - res / 2, -res / 2]) for _ in range(n)]
+    rates_dps = [rnd.choice([rnd.uniform(-900.0, 900.0), rnd.uniform(-1.0, 1.0), rate_sig.minimum, rate_sig.maximum,
+                             rate_sig.minimum - rate_sig.scale, rate_sig.maximum + rate_sig.scale, -1e4, 1e4, 0.0,
+                             -200.0, -0.00005]) for _ in range(n)]
+    t = (k0 + np.arange(n)) * period
+    # one motion piece per frame, starting at the frame's time: the frame reports exactly its angle and rate
+    seg = np.column_stack([t, np.array(angles_deg) * deg, np.array(rates_dps) * deg, np.zeros(n)])
+    out = np.zeros((n, codec.length), np.uint8)
+    frames, _, _, stopped = te._status_frames(k0, period, float(t[-1]), math.inf, 0.0, t.copy(), seg, res, -math.inf,
+                                              0.0, modulus, wire, layout, conversion, out)
+    assert (frames, stopped) == (n, te._RUN_COMPLETE)
+    for i in range(n):
+        # the frame's content: angle quantised and wrapped into the signal's range, rate saturated at the
+        # signal's limits, time stamp in its ticks modulo its wrap
+        angle_rad, rate_rad_s = seg[i, 1], seg[i, 2]
+        angle = (round(angle_rad / deg / res) * res) % 360.0
+        angle = 0.0 if angle > angle_sig.maximum else angle
+        rate = max(rate_sig.minimum, min(rate_sig.maximum, rate_rad_s / deg))
+        stamp = (round(t[i] * (1000.0 / stamp_sig.scale)) % 2**stamp_sig.length) * stamp_sig.scale
+        signals = {"Angle_deg": angle, "Rate_dps": rate, "TimeStamp_ms": stamp}
+        expected = msg.encode(signals, scaling=True, strict=True)
+        assert bytes(out[i]) == expected, (i, signals)
+        assert codec.encode(signals) == expected and codec.encode_values((angle, rate, stamp)) == expected
+        decoded = msg.decode(expected, decode_choices=False)
+        assert abs(math.remainder(decoded["Angle_deg"] - angles_deg[i], 360.0)) <= res / 2 + 1e-9
+        assert decoded["Rate_dps"] == pytest.approx(min(max(rates_dps[i], rate_sig.minimum), rate_sig.maximum),
+                                                    abs=rate_sig.scale / 2 + 1e-9)
+        assert abs(math.remainder(decoded["TimeStamp_ms"] - t[i] * 1000.0, 2**stamp_sig.length * stamp_sig.scale)) \
+            <= stamp_sig.scale / 2 + 1e-6
+    assert len({bytes(row[5:8]) for row in out}) > 1000 and min(rates_dps) < rate_sig.minimum  # the cases were there
+
+
 def test_the_status_loop_warm_up_compiles_what_the_emulator_then_calls():
     """Servers warm the compiled status loop before they publish a link: compiling it (or loading
     it from numba's cache) in the middle of the heartbeat exchange tripped the table's watchdog.
