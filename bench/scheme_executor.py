@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from drivers.interfaces import AckTimeout, Clock, TableFault, TableFaultError, Turntable, TurntableError
+from sim_backends.motion import move_duration_s
 
 ARRIVAL_TOLERANCE_RAD = math.radians(3.0 / 3600.0)
 CONFIRMATION_WINDOW_S = 0.25  # TT_State period (0.1 s) with margin
@@ -66,12 +67,6 @@ class SchemeExecutor:
         self.events.append(ev)
         if self.on_event:
             self.on_event(ev)
-
-    def _move_time_s(self, delta: float) -> float:
-        d = abs(delta)
-        if d >= self.rate**2 / self.accel:
-            return d / self.rate + self.rate / self.accel
-        return 2.0 * math.sqrt(d / self.accel)
 
     def _sleep_until(self, t_end: float) -> None:
         while self.clock.now() < t_end - 1e-9 and not self._stop_requested():
@@ -158,7 +153,7 @@ class SchemeExecutor:
         # the table starts the move when the command arrives, before its acknowledgement comes back
         t_cmd = self.clock.now()
         self.table.move_relative(delta, self.rate, self.accel)
-        expected = self._move_time_s(delta)
+        expected = move_duration_s(delta, self.rate, self.accel)  # the trapezoid the table runs (as emulated)
         planned_arrival = t_cmd + expected
         self._sleep_until(min(end_time_s, planned_arrival))
         arrived = self._wait_arrival(target, min(end_time_s, t_cmd + 2.0 * expected + 5.0))

@@ -33,34 +33,50 @@ _MOVES_DEG = {
 T, ANGLE, RATE, ACCEL = range(4)
 
 
-def move_pieces(t0: float, angle0: float, delta: float, rate: float, accel: float) -> list[tuple]:
-    """Trapezoidal move of ``delta`` rad starting at rest; returns pieces and ends at rest."""
+def move_pieces(t0: float, angle0: float, delta: float, rate: float, accel: float, *,
+                rest_piece: bool = False) -> list[tuple]:
+    """Rest-to-rest move of ``delta`` rad (signed) from ``angle0`` at ``t0``: the one trapezoid.
+
+    A trapezoidal rate profile at speed ``rate`` and acceleration ``accel`` (a triangle when the
+    move is too short to reach ``rate``; ``accel`` = inf: an instantaneous rate step). The
+    schemes, the ship's turns and the turntable emulator all plan their moves here. Returns the
+    pieces from ``t0``; with ``rest_piece`` they end with the piece at rest at the exact end point
+    ``angle0 + delta`` (a zero move is that piece alone), without it they end with the last
+    moving piece and the caller's next piece (a dwell at ``t0 + move_duration_s(...)``) follows.
+    """
+    distance = abs(delta)
     sign = 1.0 if delta >= 0 else -1.0
-    dist = abs(delta)
-    if dist == 0.0:
-        return []
+    if distance == 0.0:
+        return [(t0, angle0, 0.0, 0.0)] if rest_piece else []
     if math.isinf(accel):
-        return [(t0, angle0, sign * rate, 0.0)]
-    t_acc = rate / accel
-    if dist >= rate * t_acc:
-        peak = rate
-        t_cruise = (dist - rate * t_acc) / rate
+        pieces = [(t0, angle0, sign * rate, 0.0)]
+        t = t0 + distance / rate
     else:
-        peak = math.sqrt(dist * accel)
-        t_acc = peak / accel
-        t_cruise = 0.0
-    pieces = [(t0, angle0, 0.0, sign * accel)]
-    a1 = angle0 + sign * 0.5 * accel * t_acc * t_acc
-    t1 = t0 + t_acc
-    if t_cruise > 0.0:
-        pieces.append((t1, a1, sign * peak, 0.0))
-        a1 += sign * peak * t_cruise
-        t1 += t_cruise
-    pieces.append((t1, a1, sign * peak, -sign * accel))
+        if distance >= rate * rate / accel:
+            t_acc = rate / accel
+            t_cruise = (distance - rate * rate / accel) / rate
+            peak = rate
+        else:
+            t_acc = math.sqrt(distance / accel)
+            t_cruise = 0.0
+            peak = accel * t_acc
+        d_acc = 0.5 * accel * t_acc * t_acc
+        pieces = [(t0, angle0, 0.0, sign * accel)]
+        t = t0 + t_acc
+        if t_cruise > 0:
+            pieces.append((t, angle0 + sign * d_acc, sign * peak, 0.0))
+            t += t_cruise
+        pieces.append((t, angle0 + sign * (distance - d_acc), sign * peak, -sign * accel))
+        t += t_acc
+    if rest_piece:
+        pieces.append((t, angle0 + delta, 0.0, 0.0))  # exact end point
     return pieces
 
 
 def move_duration_s(delta: float, rate: float, accel: float) -> float:
+    """How long ``move_pieces``' move of ``delta`` rad lasts, in closed form (its pieces end at
+    ``t0`` plus this, to rounding): |delta|/rate + rate/accel, or 2 sqrt(|delta|/accel) for a
+    triangle."""
     dist = abs(delta)
     if math.isinf(accel):
         return dist / rate

@@ -49,6 +49,7 @@ import numpy as np
 
 from drivers.interfaces import CanFrameRun, TableFault, TableMode
 from drivers.turntable_920e.codec import REJECT_REASONS, fast_codec, load_dbc
+from sim_backends.motion import move_pieces
 
 _DEG = math.pi / 180.0
 _ARCSEC = _DEG / 3600.0
@@ -529,7 +530,7 @@ class TurntableEmulator:
             else:
                 delta = angle_now + position - angle_rest
             delta += self._draw(self.position_accuracy)
-            pieces += self._move_pieces(t, angle_rest, delta, abs(rate), accel)
+            pieces += move_pieces(t, angle_rest, delta, abs(rate), accel, rest_piece=True)
             self._arrival_s = pieces[-1][0]
             self._replace_future(pieces)
 
@@ -560,31 +561,6 @@ class TurntableEmulator:
         a = -math.copysign(accel, w)
         angle_rest = angle + w * duration + 0.5 * a * duration * duration
         return [(self._t, angle, w, a)], self._t + duration, angle_rest
-
-    @staticmethod
-    def _move_pieces(t0: float, angle0: float, delta: float, v: float, a: float) -> list:
-        """Rest-to-rest trapezoid (or triangle) of ``delta`` rad; ends with a rest piece."""
-        distance = abs(delta)
-        s = 1.0 if delta >= 0 else -1.0
-        if distance == 0.0:
-            return [(t0, angle0, 0.0, 0.0)]
-        if distance >= v * v / a:
-            t_acc = v / a
-            t_cruise = (distance - v * v / a) / v
-            peak = v
-        else:
-            t_acc = math.sqrt(distance / a)
-            t_cruise = 0.0
-            peak = a * t_acc
-        d_acc = 0.5 * a * t_acc * t_acc
-        pieces = [(t0, angle0, 0.0, s * a)]
-        t = t0 + t_acc
-        if t_cruise > 0:
-            pieces.append((t, angle0 + s * d_acc, s * peak, 0.0))
-            t += t_cruise
-        pieces.append((t, angle0 + s * (distance - d_acc), s * peak, -s * a))
-        pieces.append((t + t_acc, angle0 + delta, 0.0, 0.0))  # exact end point
-        return pieces
 
     def _replace_future(self, pieces: list) -> None:
         """Replace the plan from now on by ``pieces`` (the first starts now)."""

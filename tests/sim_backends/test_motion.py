@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from sim_backends.motion import RotationScheme, angle_rate_at, move_duration_s
+from sim_backends.motion import RotationScheme, angle_rate_at, move_duration_s, move_pieces
 
 DEG = math.pi / 180
 
@@ -48,6 +48,29 @@ def test_triangular_profile_when_the_move_is_short():
     _, rate = angle_rate_at(pieces, t)
     peak = math.sqrt(90 * 0.1) * DEG  # sqrt(d a), below the 20°/s demand
     assert peak * (1 - 1e-3) < np.max(np.abs(rate)) <= peak * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("delta_deg, rate_dps, accel_dps2", [
+    (90.0, 20.0, 5.6), (-180.0, 10.0, 0.7), (90.0, 20.0, 0.1), (-0.3, 20.0, 5.6), (1e-9, 1.0, 1.0), (270.0, 7.0, math.inf),
+])
+def test_the_trapezoid_ends_at_rest_on_its_target_when_its_duration_says(delta_deg, rate_dps, accel_dps2):
+    """One rest-to-rest move for the schemes, the ship's turns and the table emulator: its pieces join
+    up (angle and rate continuous but for an instantaneous rate step), it ends at rest exactly on the
+    target, when move_duration_s says, and without the rest piece it is the same move."""
+    t0, angle0, delta = 12.5, 0.4, delta_deg * DEG
+    rate, accel = rate_dps * DEG, accel_dps2 * DEG
+    pieces = move_pieces(t0, angle0, delta, rate, accel, rest_piece=True)
+    assert pieces[:-1] == move_pieces(t0, angle0, delta, rate, accel)
+    assert pieces[-1][1:] == (angle0 + delta, 0.0, 0.0)
+    assert pieces[-1][0] - t0 == pytest.approx(move_duration_s(delta, rate, accel), rel=1e-12)
+    for (ta, a, w, acc), (tb, b, wb, _) in zip(pieces, pieces[1:]):
+        tau = tb - ta
+        assert a + w * tau + 0.5 * acc * tau * tau == pytest.approx(b, abs=1e-12)
+        if not math.isinf(accel):
+            assert w + acc * tau == pytest.approx(wb, abs=1e-12)
+    assert max(abs(p[2]) for p in pieces) <= rate
+    assert move_pieces(t0, angle0, 0.0, rate, accel) == []
+    assert move_pieces(t0, angle0, 0.0, rate, accel, rest_piece=True) == [(t0, angle0, 0.0, 0.0)]
 
 
 def test_angle_and_rate_are_continuous_and_limited():
