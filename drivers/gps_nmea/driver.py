@@ -8,8 +8,9 @@ What the driver does with the byte stream
 ------------------------------------------
 * Splits it into lines, keeping a partial line until the rest arrives.
 * Skips anything before the last ``$`` of a line (junk glued to a sentence).
-* Parses each sentence with ``pynmeagps.NMEAReader.parse`` with checksum
-  validation. A wrong checksum counts in ``counters.bad_checksums``; anything
+* Parses each sentence as ``pynmeagps.NMEAReader.parse`` with checksum
+  validation does (``drivers.gps_nmea.codec.parse_sentence``, the field table the
+  emulator serialises with). A wrong checksum counts in ``counters.bad_checksums``; anything
   else that is not an NMEA sentence counts in ``counters.unparsed``. Neither
   ever raises.
 * Groups the sentences of one epoch (they share the UTC time tag; VTG has no
@@ -56,23 +57,19 @@ after ``reconnect_attempts`` consecutive failures :class:`GpsLinkError` is raise
 from __future__ import annotations
 
 import math
-import re
 from collections import deque
 from dataclasses import dataclass, field
 from datetime import date, datetime, time as dtime, timedelta, timezone
-from types import SimpleNamespace
 from typing import Iterable
 
 import serial
-from pynmeagps import GET, VALCKSUM, NMEAMessage, NMEAReader
 from pynmeagps.exceptions import NMEAMessageError, NMEAParseError, NMEAStreamError, NMEATypeError
 
+from drivers.gps_nmea.codec import KMPH_MPS, KNOT_MPS, SENTENCE_TYPES, parse_sentence
 from drivers.interfaces import Clock, FixQuality, GpsCounters, GpsFix, MonotonicClock
 
 BAUD_RATES = (9600, 19200, 38400, 57600, 115200)
-EPOCH_SENTENCE_TYPES = frozenset({"GGA", "RMC", "VTG", "ZDA", "GST"})
-KNOT_MPS = 1852.0 / 3600.0
-KMPH_MPS = 1000.0 / 3600.0
+EPOCH_SENTENCE_TYPES = frozenset(SENTENCE_TYPES)
 SECONDS_PER_DAY = 86400.0
 
 MAX_LINE_BYTES = 1024  # NMEA allows 82; generous for proprietary receivers, bounded against junk
@@ -109,88 +106,6 @@ def _quality(code: object) -> FixQuality:
         return FixQuality(code)
     except ValueError:  # 7 manual input, 8 simulation, or vendor codes: not a measurement
         return FixQuality.INVALID
-
-
-# --------------------------------------------------------------------------- parsing
-# pynmeagps builds a full NMEAMessage per sentence (~60 us, five a second). For the
-# well-formed epoch sentences a receiver sends, ``parse_sentence`` applies the same
-# payload definition and the same field conversions (``NMEAMessage.str2val``; time
-# and date without strptime) into a plain namespace; anything else goes to
-# ``NMEAReader.parse``, so every odd case is pynmeagps' own decision.
-_WELL_FORMED = re.compile(rb"\$([A-OQ-Z][A-Z])(GGA|RMC|VTG|GST|ZDA),([ -#%-)+-~]*)\*([0-9A-Fa-f]{2})")
-_TIME_FIELD = re.compile(r"\d{6}\.\d{2}")
-_DATE_FIELD = re.compile(r"\d{6}")
-
-
-def _flat_definitions() -> dict:
-    try:
-        from pynmeagps import nmeatypes_core as nmt
-        from pynmeagps.nmeatypes_get import NMEA_PAYLOADS_GET
-    except ImportError:  # pragma: no cover - another pynmeagps layout: NMEAReader does it all
-        return {}
-    simple = {nmt.CH, nmt.ST, nmt.LAD, nmt.LND, nmt.QS, nmt.HX, nmt.DE, nmt.IN, nmt.LA, nmt.LN, nmt.TM, nmt.DT}
-    out = {}
-    for msg_id in EPOCH_SENTENCE_TYPES:
-        pdict = NMEA_PAYLOADS_GET.get(msg_id)
-        if (isinstance(pdict, dict) and msg_id in nmt.NMEA_MSGIDS
-                and all(isinstance(adef, str) and adef in simple and not name.endswith(nmt.GROUP)
-                        for name, adef in pdict.items())):
-            kinds = {nmt.TM: "time", nmt.DT: "date", nmt.LAD: "lat", nmt.LND: "lon"}
-            out[msg_id] = tuple((name, adef, kinds.get(adef, "")) for name, adef in pdict.items())
-    return out
-
-
-_DEFINITIONS = _flat_definitions()
-
-
-class ParsedSentence(SimpleNamespace):
-    """A sentence's fields under pynmeagps' attribute names (``msgID``, ``talker``, ``lat`` ...)."""
-
-
-def _time_field(text: str):
-    hh, mm, ss = int(text[0:2]), int(text[2:4]), int(text[4:6])
-    if hh > 23 or mm > 59 or ss > 59:
-        return NMEAMessage.str2val(text, "TM")
-    return dtime(hh, mm, ss, int(text[7:9]) * 10000)  # strptime's %f of two digits: hundredths
-
-
-def _date_field(text: str):
-    day, month, year = int(text[0:2]), int(text[2:4]), int(text[4:6])
-    if not (1 <= day <= 31 and 1 <= month <= 12):
-        return NMEAMessage.str2val(text, "DT")
-    try:
-        return date(year + (2000 if year < 69 else 1900), month, day)  # strptime's %y pivot
-    except ValueError:
-        return ""  # pynmeagps' value for an impossible date
-
-
-def parse_sentence(line: bytes):
-    """``NMEAReader.parse(line, msgmode=GET, validate=VALCKSUM)``, faster for well-formed epoch sentences."""
-    match = _WELL_FORMED.fullmatch(line)
-    definition = _DEFINITIONS.get(match.group(2).decode()) if match else None
-    if definition is not None:
-        content = line[1 : match.start(4) - 1]
-        checksum = 0
-        for byte in content:
-            checksum ^= byte
-        fields = match.group(3).decode().split(",")
-        if f"{checksum:02X}" == match.group(4).decode().upper() and len(fields) == len(definition):
-            try:
-                values = {}
-                for (name, adef, kind), text in zip(definition, fields):
-                    if kind == "time" and _TIME_FIELD.fullmatch(text):
-                        values[name] = _time_field(text)
-                    elif kind == "date" and _DATE_FIELD.fullmatch(text):
-                        values[name] = _date_field(text)
-                    else:
-                        values[name] = NMEAMessage.str2val(text, adef)
-                    if kind in ("lat", "lon") and isinstance(values.get(kind), (int, float)):
-                        # pynmeagps signs lat/lon by the N/S, E/W field that follows them
-                        values[kind] = -abs(values[kind]) if text == ("S" if kind == "lat" else "W") else abs(values[kind])
-                return ParsedSentence(talker=match.group(1).decode(), msgID=match.group(2).decode(), **values)
-            except (TypeError, ValueError, OverflowError):
-                pass  # pynmeagps decides below
-    return NMEAReader.parse(line, msgmode=GET, validate=VALCKSUM)
 
 
 @dataclass

@@ -21,6 +21,7 @@ import pytest
 from pynmeagps import GET, NMEAMessage
 
 from drivers.fog_imu import codec
+from drivers.gps_nmea import codec as nmea_codec
 from drivers.interfaces import CanFrameRun
 from drivers.turntable_920e.driver import fast_codec, load_dbc
 from sim_backends import gps_emulator as ge
@@ -119,10 +120,10 @@ def test_nmea_serializer_matches_pynmeagps():
         )
         for msg_id in ge.SENTENCE_TYPES:
             for talker in ge.TALKERS:
-                pdict = ge._PAYLOADS[msg_id]
-                assert pdict is not None
-                f = {k: v for k, v in fields.items() if k in pdict and (k == "time" or rnd.random() < 0.9)}
-                assert ge.serialize_sentence(talker, msg_id, **f) == NMEAMessage(talker, msg_id, GET, **f).serialize()
+                names = {name for name, _, _ in nmea_codec.FIELDS[msg_id]}
+                f = {k: v for k, v in fields.items() if k in names and (k == "time" or rnd.random() < 0.9)}
+                expected = NMEAMessage(talker, msg_id, GET, **f).serialize()
+                assert nmea_codec.serialize_sentence(talker, msg_id, **f) == expected
 
 
 def test_lockstep_can_bus_delivers_in_order_and_honours_filters():
@@ -412,7 +413,7 @@ def _outcome(parse, line: bytes):
 def test_nmea_fast_parse_matches_pynmeagps(seed):
     from pynmeagps import NMEAReader, VALCKSUM
 
-    from drivers.gps_nmea.driver import ParsedSentence, parse_sentence
+    from drivers.gps_nmea.codec import ParsedSentence, parse_sentence
 
     lines = _nmea_lines(seed)
     fast_hits = 0

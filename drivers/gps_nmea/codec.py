@@ -1,0 +1,160 @@
+"""NMEA 0183 codec of the epoch sentences (GGA, RMC, VTG, ZDA, GST): one field table, two walks.
+
+pynmeagps is the reference for the sentences (its GET payload definitions, its field
+conversions ``NMEAMessage.str2val`` / ``val2str`` / ``nomval``). Building a full
+``NMEAMessage`` costs ~0.1 ms a sentence, which a virtual bench pays five times per
+simulated second on each side of the wire, so this module takes pynmeagps' payload
+definitions of the five sentences once into :data:`FIELDS` and walks that one table
+both ways:
+
+* :func:`serialize_sentence` (the emulator): ``NMEAMessage(talker, msg_id, GET, **fields).serialize()``,
+  byte for byte;
+* :func:`parse_sentence` (the driver): ``NMEAReader.parse(line, msgmode=GET, validate=VALCKSUM)``,
+  the same values under the same attribute names.
+
+Anything the table does not cover (another sentence, a talker pynmeagps does not know,
+a sentence that is not well formed, a field that does not convert) goes to pynmeagps
+itself, so every odd case is pynmeagps' own decision. Tests compare both walks with
+pynmeagps over random and damaged sentences (tests/drivers/test_fast_paths.py,
+tests/drivers/test_gps_nmea.py).
+"""
+from __future__ import annotations
+
+import re
+from datetime import date, time as dtime
+from types import SimpleNamespace
+
+from pynmeagps import GET, VALCKSUM, NMEAMessage, NMEAReader
+
+SENTENCE_TYPES = ("RMC", "VTG", "GGA", "GST", "ZDA")  # the epoch sentences, in u-blox order within an epoch
+# the wire's speed units: RMC/VTG knots (an international nautical mile, 1852 m, an hour; the same
+# mile as nav.earth.NMI_M, which a driver may not import) and VTG km/h
+KNOT_MPS = 1852.0 / 3600.0
+KMPH_MPS = 1000.0 / 3600.0
+
+# field kinds that need more than str2val/val2str: the time and date of the fast parse, and
+# the hemisphere fields (N/S, E/W) that carry the sign of lat/lon
+_KIND_TIME, _KIND_DATE, _KIND_LAT, _KIND_LON = "time", "date", "lat", "lon"
+
+
+def _field_table() -> tuple[dict[str, tuple[tuple[str, str, str], ...]], frozenset[str]]:
+    """pynmeagps' GET payload definitions of the epoch sentences as ``(name, type, kind)`` rows.
+
+    Only flat definitions (no repeating groups) of field types this module handles are taken;
+    a sentence missing here is left to pynmeagps. Also returns the talkers pynmeagps knows.
+    """
+    try:
+        from pynmeagps import nmeatypes_core as nmt
+        from pynmeagps.nmeatypes_get import NMEA_PAYLOADS_GET
+    except ImportError:  # pragma: no cover - another pynmeagps layout: pynmeagps does it all
+        return {}, frozenset()
+    simple = {nmt.CH, nmt.ST, nmt.LAD, nmt.LND, nmt.QS, nmt.HX, nmt.DE, nmt.IN, nmt.LA, nmt.LN, nmt.TM, nmt.DT}
+    kinds = {nmt.TM: _KIND_TIME, nmt.DT: _KIND_DATE, nmt.LAD: _KIND_LAT, nmt.LND: _KIND_LON}
+    table = {}
+    for msg_id in SENTENCE_TYPES:
+        pdict = NMEA_PAYLOADS_GET.get(msg_id)
+        if (isinstance(pdict, dict) and msg_id in nmt.NMEA_MSGIDS
+                and all(isinstance(adef, str) and adef in simple and not name.endswith(nmt.GROUP)
+                        for name, adef in pdict.items())):
+            table[msg_id] = tuple((name, adef, kinds.get(adef, "")) for name, adef in pdict.items())
+    return table, frozenset(nmt.NMEA_TALKERS)
+
+
+FIELDS, _KNOWN_TALKERS = _field_table()
+
+
+def _checksum(body: bytes) -> int:
+    """NMEA's XOR of the bytes between ``$`` and ``*``."""
+    checksum = 0
+    for byte in body:
+        checksum ^= byte
+    return checksum
+
+
+# ----------------------------------------------------------------------------- serialise
+def serialize_sentence(talker: str, msg_id: str, **fields) -> bytes:
+    """``NMEAMessage(talker, msg_id, GET, **fields).serialize()``, without building the message object.
+
+    The same field formatting (``val2str``, its nominal values for absent fields, N/S and
+    E/W from the sign of lat/lon) and checksum, in one pass over :data:`FIELDS`.
+    """
+    table = FIELDS.get(msg_id)
+    if table is None or talker not in _SERIALIZE_TALKERS:
+        return NMEAMessage(talker, msg_id, GET, **fields).serialize()
+    val2str, nomval = NMEAMessage.val2str, NMEAMessage.nomval
+    payload = []
+    seen: dict = {}
+    for name, adef, kind in table:
+        if kind == _KIND_LON and "lon" in seen:
+            lon = seen["lon"]
+            val = ("W" if lon < 0 else "E") if isinstance(lon, (int, float)) else "E"
+        elif kind == _KIND_LAT and "lat" in seen:
+            lat = seen["lat"]
+            val = ("S" if lat < 0 else "N") if isinstance(lat, (int, float)) else "N"
+        else:
+            val = fields[name] if name in fields else nomval(adef, GET)
+        seen[name] = val
+        payload.append(val2str(val, adef, False))
+    body = (talker + msg_id + "," + ",".join(payload) if payload else talker + msg_id).encode("utf-8")
+    return b"$" + body + b"*%02X\r\n" % _checksum(body)
+
+
+# ----------------------------------------------------------------------------- parse
+# the sentences the fast parse takes: a talker (not P: proprietary), an epoch sentence, printable
+# fields without the reserved $ * ! \ ^ ~ ... (as NMEAReader accepts them), a hex checksum
+_WELL_FORMED = re.compile(rb"\$([A-OQ-Z][A-Z])(GGA|RMC|VTG|GST|ZDA),([ -#%-)+-~]*)\*([0-9A-Fa-f]{2})")
+_TIME_FIELD = re.compile(r"\d{6}\.\d{2}")
+_DATE_FIELD = re.compile(r"\d{6}")
+# the talkers serialize_sentence writes itself: those pynmeagps knows that the fast parse reads back
+_SERIALIZE_TALKERS = frozenset(t for t in _KNOWN_TALKERS if len(t) == 2 and re.fullmatch(r"[A-OQ-Z][A-Z]", t))
+
+
+class ParsedSentence(SimpleNamespace):
+    """A sentence's fields under pynmeagps' attribute names (``msgID``, ``talker``, ``lat`` ...)."""
+
+
+def _time_field(text: str):
+    hh, mm, ss = int(text[0:2]), int(text[2:4]), int(text[4:6])
+    if hh > 23 or mm > 59 or ss > 59:
+        return NMEAMessage.str2val(text, "TM")
+    return dtime(hh, mm, ss, int(text[7:9]) * 10000)  # strptime's %f of two digits: hundredths
+
+
+def _date_field(text: str):
+    day, month, year = int(text[0:2]), int(text[2:4]), int(text[4:6])
+    if not (1 <= day <= 31 and 1 <= month <= 12):
+        return NMEAMessage.str2val(text, "DT")
+    try:
+        return date(year + (2000 if year < 69 else 1900), month, day)  # strptime's %y pivot
+    except ValueError:
+        return ""  # pynmeagps' value for an impossible date
+
+
+def parse_sentence(line: bytes):
+    """``NMEAReader.parse(line, msgmode=GET, validate=VALCKSUM)``, faster for well-formed epoch sentences.
+
+    Raises what ``NMEAReader.parse`` raises (``NMEAParseError`` for a wrong checksum ...).
+    """
+    match = _WELL_FORMED.fullmatch(line)
+    table = FIELDS.get(match.group(2).decode()) if match else None
+    if table is not None:
+        fields = match.group(3).decode().split(",")
+        if (f"{_checksum(line[1 : match.start(4) - 1]):02X}" == match.group(4).decode().upper()
+                and len(fields) == len(table)):
+            try:
+                values = {}
+                for (name, adef, kind), text in zip(table, fields):
+                    if kind == _KIND_TIME and _TIME_FIELD.fullmatch(text):
+                        values[name] = _time_field(text)
+                    elif kind == _KIND_DATE and _DATE_FIELD.fullmatch(text):
+                        values[name] = _date_field(text)
+                    else:
+                        values[name] = NMEAMessage.str2val(text, adef)
+                    if kind in (_KIND_LAT, _KIND_LON) and isinstance(values.get(kind), (int, float)):
+                        # pynmeagps signs lat/lon by the N/S, E/W field that follows them
+                        south_or_west = text == ("S" if kind == _KIND_LAT else "W")
+                        values[kind] = -abs(values[kind]) if south_or_west else abs(values[kind])
+                return ParsedSentence(talker=match.group(1).decode(), msgID=match.group(2).decode(), **values)
+            except (TypeError, ValueError, OverflowError):
+                pass  # pynmeagps decides below
+    return NMEAReader.parse(line, msgmode=GET, validate=VALCKSUM)
