@@ -82,18 +82,42 @@ def schuler_period_s(lat_rad: float = 0.0, height_m: float = 0.0) -> float:
     return 2.0 * math.pi * math.sqrt(math.sqrt(r_m * r_n) / gravity(lat_rad, height_m))
 
 
-def position_error_ne_m(lat_rad, lon_rad, lat_ref_rad, lon_ref_rad, height_m=0.0):
-    """North and east position error (m) of (lat, lon) against a reference.
+@nb.njit(cache=True, fastmath=False, inline="always")
+def position_error_ne(lat_rad, lon_rad, lat_ref_rad, lon_ref_rad, height_m):
+    """North and east position error (m) of (lat, lon) against a reference: the scalar kernel.
 
-    Small-difference form on the local radii of the reference; exact to far
-    below a millimetre for errors of tens of kilometres.
+    Small-difference form on the local radii of the reference (meridian R_M and transverse
+    R_N at the reference latitude, plus the height); exact to far below a millimetre for
+    errors of tens of kilometres. The longitude difference is wrapped to [-pi, pi).
     """
-    lat_ref = np.asarray(lat_ref_rad, dtype=float)
-    s2 = np.sin(lat_ref) ** 2
-    w2 = 1.0 - E2 * s2
-    r_m = A * (1.0 - E2) / (w2 * np.sqrt(w2))
-    r_n = A / np.sqrt(w2)
-    north = (np.asarray(lat_rad) - lat_ref) * (r_m + height_m)
-    dlon = (np.asarray(lon_rad) - lon_ref_rad + math.pi) % (2.0 * math.pi) - math.pi
-    east = dlon * (r_n + height_m) * np.cos(lat_ref)
+    s = math.sin(lat_ref_rad)
+    w2 = 1.0 - E2 * (s * s)
+    r_m = A * (1.0 - E2) / (w2 * math.sqrt(w2))
+    r_n = A / math.sqrt(w2)
+    north = (lat_rad - lat_ref_rad) * (r_m + height_m)
+    dlon = (lon_rad - lon_ref_rad + math.pi) % (2.0 * math.pi) - math.pi
+    east = dlon * (r_n + height_m) * math.cos(lat_ref_rad)
     return north, east
+
+
+@nb.njit(cache=True, fastmath=False)
+def _position_error_rows(lat, lon, lat_ref, lon_ref, height, north, east):
+    for i in range(lat.shape[0]):
+        north[i], east[i] = position_error_ne(lat[i], lon[i], lat_ref[i], lon_ref[i], height[i])
+
+
+def position_error_ne_m(lat_rad, lon_rad, lat_ref_rad, lon_ref_rad, height_m=0.0):
+    """North and east position error (m) of (lat, lon) against a reference, for scalars or arrays.
+
+    ``position_error_ne`` element by element over the broadcast arguments (the nav loop calls the
+    kernel itself from its compiled solution loop). Scalars in, floats out.
+    """
+    args = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (lat_rad, lon_rad, lat_ref_rad, lon_ref_rad,
+                                                                      height_m)))
+    shape = args[0].shape
+    if not shape:
+        return position_error_ne(*(float(a) for a in args))
+    flat = [np.ascontiguousarray(a).reshape(-1) for a in args]
+    north, east = np.empty(flat[0].size), np.empty(flat[0].size)
+    _position_error_rows(*flat, north, east)
+    return north.reshape(shape), east.reshape(shape)

@@ -32,6 +32,7 @@ from drivers.interfaces import GpsFix, ImuBlock, NavSolution, NavStatus, TableSt
 from nav import earth, strapdown
 from nav.alignment import Aligner, AlignmentResult, FineAlignmentConfig
 from nav.calibration import ImuCalibration
+from nav.rotation import body_euler_wxyz
 
 
 @dataclass(frozen=True)
@@ -443,51 +444,17 @@ def _solution_rows(t, angle, out, rows, phase0, out_every, ref, rows_out):
         lat, lon = out[r, strapdown.OUT_LAT], out[r, strapdown.OUT_LON]
         rows_out[r, _SOL_T], rows_out[r, _SOL_LAT], rows_out[r, _SOL_LON] = ts, lat, lon
         rows_out[r, _SOL_VE], rows_out[r, _SOL_VN] = out[r, strapdown.OUT_VE], out[r, strapdown.OUT_VN]
-        roll, pitch, heading = _body_euler(out[r, strapdown.OUT_QW], out[r, strapdown.OUT_QX],
-                                           out[r, strapdown.OUT_QY], out[r, strapdown.OUT_QZ], th)
-        rows_out[r, _SOL_ROLL], rows_out[r, _SOL_PITCH], rows_out[r, _SOL_HEADING] = roll, pitch, heading
+        roll, pitch, heading = body_euler_wxyz(out[r, strapdown.OUT_QW], out[r, strapdown.OUT_QX],
+                                               out[r, strapdown.OUT_QY], out[r, strapdown.OUT_QZ], th)
+        rows_out[r, _SOL_ROLL], rows_out[r, _SOL_PITCH], rows_out[r, _SOL_HEADING] = roll, pitch, heading % two_pi
         rows_out[r, _SOL_TABLE_ANGLE] = th % two_pi
         age = ts - ref[_REF_T] if ref[_REF_HAS] != 0.0 else math.inf
         if abs(age) <= ref[_REF_MAX_AGE]:
             # the fix moved on by its velocity to the solution time
             ref_lat = ref[_REF_LAT] + ref[_REF_VN] * age / ref[_REF_RM]
             ref_lon = ref[_REF_LON] + ref[_REF_VE] * age / ref[_REF_RN_COS]
-            # nav.earth.position_error_ne_m: small-difference form on the radii of the reference
-            sl = math.sin(ref_lat)
-            w2 = 1.0 - earth.E2 * (sl * sl)
-            rows_out[r, _SOL_ERR_N] = (lat - ref_lat) * (earth.A * (1.0 - earth.E2) / (w2 * math.sqrt(w2)))
-            dlon = (lon - ref_lon + math.pi) % two_pi - math.pi
-            rows_out[r, _SOL_ERR_E] = dlon * (earth.A / math.sqrt(w2)) * math.cos(ref_lat)
+            rows_out[r, _SOL_ERR_N], rows_out[r, _SOL_ERR_E] = earth.position_error_ne(lat, lon, ref_lat, ref_lon, 0.0)
             rows_out[r, _SOL_GPS_OK] = 1.0
         else:
             rows_out[r, _SOL_ERR_N] = rows_out[r, _SOL_ERR_E] = math.nan
             rows_out[r, _SOL_GPS_OK] = 0.0
-
-
-@nb.njit(cache=True, fastmath=False, inline="always")
-def _body_euler(w, x, y, z, table_angle):
-    """nav.rotation.body_euler from a quaternion: C_b_n = C_s_n Rz(theta)^T -> roll, pitch, heading."""
-    c, s = math.cos(table_angle), math.sin(table_angle)
-    # columns 0 and 1 of C_s_n, and row 2; C_b_n = C_s_n Rz(-theta) mixes columns 0 and 1 only
-    c00, c10, c20 = w * w + x * x - y * y - z * z, 2 * (x * y + w * z), 2 * (x * z - w * y)
-    c01, c11, c21 = 2 * (x * y - w * z), w * w - x * x + y * y - z * z, 2 * (y * z + w * x)
-    c22 = w * w - x * x - y * y + z * z
-    b01, b11, b21 = s * c00 + c * c01, s * c10 + c * c11, s * c20 + c * c21
-    b20 = c * c20 - s * c21
-    pitch = math.asin(min(max(b21, -1.0), 1.0))
-    roll = math.atan2(-b20, c22)
-    heading = math.atan2(b01, b11) % (2.0 * math.pi)
-    return roll, pitch, heading
-
-
-@nb.njit(cache=True, fastmath=False)
-def _body_euler_rows_kernel(q, table_angle, out):
-    for i in range(q.shape[0]):
-        out[0, i], out[1, i], out[2, i] = _body_euler(q[i, 0], q[i, 1], q[i, 2], q[i, 3], table_angle[i])
-
-
-def _body_euler_rows(q: np.ndarray, table_angle: np.ndarray):
-    """Roll, pitch, heading arrays of rows of quaternions (s->n) and table angles."""
-    out = np.empty((3, len(table_angle)))
-    _body_euler_rows_kernel(np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(table_angle, dtype=float), out)
-    return out[0], out[1], out[2]

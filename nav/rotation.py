@@ -100,8 +100,49 @@ def euler_from_body_to_nav(C_b_n: np.ndarray) -> tuple[float, float, float]:
     return roll, pitch, heading
 
 
-def body_euler(q_s_n, table_angle_rad: float) -> tuple[float, float, float]:
-    """Ship (b) roll, pitch, heading from the IMU attitude and the table angle: C_b_n = C_s_n C_b_s(theta)."""
+@nb.njit(cache=True, fastmath=False, inline="always")
+def body_euler_wxyz(w, x, y, z, table_angle_rad):
+    """Ship (b) roll, pitch, heading from the IMU attitude q_s_n = (w, x, y, z) and the table angle.
+
+    C_b_n = C_s_n C_b_s(theta) = C_s_n Rz(theta)^T, then the angles of ``euler_from_body_to_nav``;
+    only the five elements of C_b_n the angles need are formed. The heading is atan2's, in
+    (-pi, pi]: ``body_euler`` wraps it to [0, 2 pi); a heading *difference* is more precise unwrapped.
+    The one implementation of the ship attitude: the nav loop's solutions, the fast path's ship
+    heading and the alignment's report all come through here (a numba scalar kernel, inlined
+    into the compiled loops that call it).
+    """
     c, s = math.cos(table_angle_rad), math.sin(table_angle_rad)
-    C_b_s = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # Rz(theta)^T
-    return euler_from_body_to_nav(quat_to_dcm(np.asarray(q_s_n, dtype=float)) @ C_b_s)
+    # columns 0 and 1 of C_s_n, and row 2; C_b_n = C_s_n Rz(-theta) mixes columns 0 and 1 only
+    c00, c10, c20 = w * w + x * x - y * y - z * z, 2 * (x * y + w * z), 2 * (x * z - w * y)
+    c01, c11, c21 = 2 * (x * y - w * z), w * w - x * x + y * y - z * z, 2 * (y * z + w * x)
+    c22 = w * w - x * x - y * y + z * z
+    b01, b11, b21 = s * c00 + c * c01, s * c10 + c * c11, s * c20 + c * c21
+    b20 = c * c20 - s * c21
+    pitch = math.asin(min(max(b21, -1.0), 1.0))
+    roll = math.atan2(-b20, c22)
+    heading = math.atan2(b01, b11)
+    return roll, pitch, heading
+
+
+@nb.njit(cache=True, fastmath=False)
+def _body_euler_rows_kernel(q, table_angle, out):
+    for i in range(q.shape[0]):
+        out[0, i], out[1, i], out[2, i] = body_euler_wxyz(q[i, 0], q[i, 1], q[i, 2], q[i, 3], table_angle[i])
+
+
+def body_euler_rows(q_s_n: np.ndarray, table_angle_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``body_euler_wxyz`` over rows of quaternions (s->n) and table angles: roll, pitch, heading arrays.
+
+    The heading is left in (-pi, pi], as ``body_euler_wxyz`` gives it.
+    """
+    angle = np.ascontiguousarray(table_angle_rad, dtype=float)
+    out = np.empty((3, len(angle)))
+    _body_euler_rows_kernel(np.ascontiguousarray(q_s_n, dtype=float).reshape(-1, 4), angle, out)
+    return out[0], out[1], out[2]
+
+
+def body_euler(q_s_n, table_angle_rad: float) -> tuple[float, float, float]:
+    """Ship (b) roll, pitch, heading in [0, 2 pi) from the IMU attitude and the table angle: C_b_n = C_s_n C_b_s(theta)."""
+    w, x, y, z = (float(v) for v in q_s_n)
+    roll, pitch, heading = body_euler_wxyz(w, x, y, z, float(table_angle_rad))
+    return roll, pitch, heading % (2.0 * math.pi)

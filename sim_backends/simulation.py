@@ -25,7 +25,7 @@ import numpy as np
 from nav import earth, strapdown
 from nav.alignment import AlignmentResult, Aligner
 from nav.imu_spec import ImuErrors
-from nav.rotation import dcm_to_quat
+from nav.rotation import body_euler_rows, dcm_to_quat
 from sim_backends.imu_errors import ImuErrorModel
 from sim_backends.imu_truth import StationaryBase
 from sim_backends.motion import RotationScheme, angle_rate_at
@@ -254,15 +254,6 @@ def reported_table_angle(cfg: SimulationConfig, t_s: np.ndarray) -> np.ndarray:
     return angle + imu.table_angle_offset + imu.table_angle_cyclic * np.sin(angle)
 
 
-def _heading_from_table(q: np.ndarray, table_angle: np.ndarray) -> np.ndarray:
-    """Ship heading of C_b_n = C_s_n Rz(theta)^T (as nav.rotation.body_euler), vectorised."""
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    c, s = np.cos(table_angle), np.sin(table_angle)
-    c00, c10 = w * w + x * x - y * y - z * z, 2 * (x * y + w * z)
-    c01, c11 = 2 * (x * y - w * z), w * w - x * x + y * y - z * z
-    return np.arctan2(s * c00 + c * c01, s * c10 + c * c11)
-
-
 def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
     """Run the fast path. ``progress(fraction)`` is called after each block if given."""
     wall0 = time.perf_counter()
@@ -369,6 +360,7 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
         reported = reported_table_angle(cfg, t)
     else:
         reported = angle
-    ship_heading_err = np.remainder(_heading_from_table(q, reported) - heading_true + math.pi, 2 * math.pi) - math.pi
+    ship_heading = body_euler_rows(q, reported)[2]  # in (-pi, pi]: the difference below keeps every digit
+    ship_heading_err = np.remainder(ship_heading - heading_true + math.pi, 2 * math.pi) - math.pi
     return SimulationResult(t, north, east, vel, att, angle, lat_true, lon_true, n_total,
                             time.perf_counter() - wall0, cfg, alignment, reported, ship_heading_err)

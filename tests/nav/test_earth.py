@@ -1,6 +1,7 @@
 """WGS-84 constants and formulas against published values (NIMA TR8350.2, 3rd ed.)."""
 import math
 
+import numpy as np
 import pytest
 
 from nav import earth
@@ -52,3 +53,36 @@ def test_position_error_of_a_known_offset():
     north, east = earth.position_error_ne_m(lat0 + 100.0 / r_m, lon0 - 50.0 / (r_n * math.cos(lat0)), lat0, lon0)
     assert north == pytest.approx(100.0, abs=1e-9)
     assert east == pytest.approx(-50.0, abs=1e-9)
+
+
+def _position_error_numpy(lat, lon, lat_ref, lon_ref, height_m=0.0):
+    """The numpy form nav.earth had before the scalar kernel (and nav.loop inlined): the reference."""
+    lat_ref = np.asarray(lat_ref, dtype=float)
+    w2 = 1.0 - earth.E2 * np.sin(lat_ref) ** 2
+    r_m = earth.A * (1.0 - earth.E2) / (w2 * np.sqrt(w2))
+    r_n = earth.A / np.sqrt(w2)
+    north = (np.asarray(lat) - lat_ref) * (r_m + height_m)
+    dlon = (np.asarray(lon) - lon_ref + math.pi) % (2.0 * math.pi) - math.pi
+    return north, dlon * (r_n + height_m) * np.cos(lat_ref)
+
+
+def test_position_error_one_kernel_for_scalars_arrays_and_the_nav_loop():
+    rng = np.random.default_rng(3)
+    n = 2000
+    lat_ref = rng.uniform(-1.5, 1.5, n)
+    lon_ref = rng.uniform(-math.pi, math.pi, n)
+    lat = lat_ref + rng.normal(0, 1e-3, n)
+    lon = lon_ref + rng.normal(0, 1e-3, n) + rng.choice([0.0, 2 * math.pi, -2 * math.pi], n)  # across the wrap
+    for h in (0.0, 150.0, rng.uniform(-100, 3000, n)):
+        north, east = earth.position_error_ne_m(lat, lon, lat_ref, lon_ref, h)
+        ref_n, ref_e = _position_error_numpy(lat, lon, lat_ref, lon_ref, h)
+        # the same arithmetic in the same order: equal to 1e-12 relative (bit for bit where numpy's
+        # sin/cos are libm's, as on the development machine)
+        assert north == pytest.approx(ref_n, rel=1e-12, abs=0.0)
+        assert east == pytest.approx(ref_e, rel=1e-12, abs=0.0)
+    # scalars give floats, broadcasting works, and the kernel itself gives the same numbers
+    n0, e0 = earth.position_error_ne_m(float(lat[0]), float(lon[0]), float(lat_ref[0]), float(lon_ref[0]))
+    assert isinstance(n0, float) and isinstance(e0, float)
+    assert (n0, e0) == earth.position_error_ne(lat[0], lon[0], lat_ref[0], lon_ref[0], 0.0)
+    north, east = earth.position_error_ne_m(lat[:5], lon[:5], lat_ref[0], lon_ref[0])
+    assert north.shape == east.shape == (5,)

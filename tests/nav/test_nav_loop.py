@@ -149,8 +149,7 @@ def test_calibration_removes_the_calibrated_errors(tmp_path):
 
 
 def test_vectorised_body_attitude_matches_the_matrix_product():
-    from nav.loop import _body_euler_rows
-    from nav.rotation import body_to_nav_dcm, dcm_to_quat, euler_from_body_to_nav
+    from nav.rotation import body_euler_rows, body_to_nav_dcm, dcm_to_quat, euler_from_body_to_nav
 
     rng = np.random.default_rng(4)
     for _ in range(20):
@@ -158,7 +157,8 @@ def test_vectorised_body_attitude_matches_the_matrix_product():
         C_b_n = body_to_nav_dcm(roll, pitch, heading)
         c, s = math.cos(theta), math.sin(theta)
         C_s_n = C_b_n @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])  # C_s_n = C_b_n C_s_b(theta)
-        r, p, h = _body_euler_rows(dcm_to_quat(C_s_n)[None, :], np.array([theta]))
+        r, p, h = body_euler_rows(dcm_to_quat(C_s_n)[None, :], np.array([theta]))
+        h = h % (2 * math.pi)  # the rows keep atan2's (-pi, pi]
         assert (r[0], p[0], h[0]) == pytest.approx(euler_from_body_to_nav(C_b_n), abs=1e-12)
         assert (r[0], p[0], h[0]) == pytest.approx((roll, pitch, heading % (2 * math.pi)), abs=1e-12)
 
