@@ -21,6 +21,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from bench import study  # noqa: E402
 from bench.units import parse_duration_s  # noqa: E402
+from nav.paper import HARBIN_LAT_DEG  # noqa: E402
 from sim_backends.imu_errors import load_imu_spec  # noqa: E402
 
 RATES_DPS = (7.2, 21.6, 45.0, 64.8)
@@ -39,7 +40,7 @@ def jobs(duration_s: float) -> tuple[list[dict], list[tuple]]:
             for accel in ((None,) if name.startswith("asym") else (None, 5.6)):
                 for rate in RATES_DPS:
                     out.append({"imu": imu, "scheme": "eight-sequence", "rate_dps": rate, "accel_dps2": accel,
-                                "dwell_s": 45.0, "duration_s": duration_s, "imu_rate_hz": 100.0, "lat_deg": 45.7,
+                                "dwell_s": 45.0, "duration_s": duration_s, "imu_rate_hz": 100.0, "lat_deg": HARBIN_LAT_DEG,
                                 "seed": 0})
                     keys.append((spec_name, name, accel, rate))
     return out, keys

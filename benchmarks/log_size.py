@@ -26,13 +26,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.mcap_log import RunLogWriter  # noqa: E402
 from drivers.fog_imu.codec import decode_frames, encode_frames  # noqa: E402
 from drivers.interfaces import FixQuality, GpsFix, NavSolution, NavStatus, TableMode, TableStatus  # noqa: E402
+from nav import earth  # noqa: E402
+from nav.paper import HARBIN_LON_DEG  # noqa: E402
 
 IMU_RATE_HZ = 200
 TABLE_RATE_HZ = 100
 NAV_RATE_HZ = 10
 FLUSH_EVERY_S = 0.5  # the writer's default wall-clock flush interval
-EARTH_RATE_RAD_S = 7.292115e-5
-LAT_RAD = math.radians(45.0)
+EARTH_RATE_RAD_S = earth.OMEGA_IE
+LAT_RAD = math.radians(45.0)  # synthetic data: near, not at, the Harbin site
+LON_RAD = math.radians(HARBIN_LON_DEG)
 
 
 class _CanFrame:  # the python-can Message attributes the writer reads
@@ -77,7 +80,7 @@ def write_leg(path: Path, duration_s: int, raw_serial: bool, seed: int = 1) -> d
             log.write_table_status(statuses)
 
             t_gps_s = float(second)
-            fix = GpsFix(t_gps_s, LAT_RAD + rng.normal(0, 1e-7), math.radians(126.6) + rng.normal(0, 1e-7),
+            fix = GpsFix(t_gps_s, LAT_RAD + rng.normal(0, 1e-7), LON_RAD + rng.normal(0, 1e-7),
                          30.0 + rng.normal(0, 1.0), (0.0, 0.0, 0.0), FixQuality.GPS, 9, 0.9, 1.2, t_gps_s + 0.05)
             log.write_gps_fixes(fix)
             nmea = (b"$GPGGA,123519,4500.000,N,12636.000,E,1,09,0.9,30.0,M,-5.0,M,,*47\r\n"
@@ -85,7 +88,7 @@ def write_leg(path: Path, duration_s: int, raw_serial: bool, seed: int = 1) -> d
                     b"$GPGST,123519,1.2,1.1,1.0,0.0,1.2,1.2,2.0*5B\r\n")
             log.write_serial_chunk("gps", nmea, t_gps_s + 0.05)
 
-            solutions = [NavSolution(second + k / NAV_RATE_HZ, LAT_RAD + 1e-7 * second, math.radians(126.6),
+            solutions = [NavSolution(second + k / NAV_RATE_HZ, LAT_RAD + 1e-7 * second, LON_RAD,
                                      30.0 - 1e-3 * second, tuple(rng.normal(0, 0.1, 3)), 1e-5, -2e-5,
                                      rng.normal(0.3, 1e-4), rng.normal(0, 10), rng.normal(0, 10),
                                      NavStatus.NAVIGATING, (table_rate_rad_s * second) % (2 * math.pi))

@@ -51,8 +51,9 @@ from drivers.fog_imu.driver import FogImu  # noqa: E402
 from drivers.gps_nmea.driver import NmeaGps  # noqa: E402
 from drivers.turntable_920e.driver import Turntable920E  # noqa: E402
 from nav.loop import NavLoop, NavLoopConfig  # noqa: E402
+from nav.paper import HARBIN_LAT_DEG, HARBIN_LON_DEG  # noqa: E402
 
-LAT_DEG, LON_DEG = 45.7, 126.6  # the emulator's default site (WorldConfig)
+LAT_DEG, LON_DEG = HARBIN_LAT_DEG, HARBIN_LON_DEG  # the emulator's default site (WorldConfig)
 TABLE_STATUS_HZ = 100.0
 GOALS = {"frames_lost": 0, "rss_growth_mb": 20.0, "cpu_percent": 50.0, "latency_p99_ms": 5.0}
 

@@ -34,13 +34,12 @@ sys.path.insert(0, str(REPO))
 
 from bench.mcap_log import RunLogWriter  # noqa: E402
 from drivers.interfaces import IMU_SAMPLE_DTYPE, FixQuality, GpsFix, ImuBlock, NavStatus, TableMode  # noqa: E402
+from nav.earth import NMI_M, OMEGA_IE as EARTH_RATE_RAD_S, SCHULER_PERIOD_S  # noqa: E402
+from nav.paper import HARBIN_LON_DEG  # noqa: E402
 
-NMI_M = 1852.0
-SCHULER_PERIOD_S = 84.4 * 60
 EARTH_PERIOD_S = 86164.1  # sidereal day
-EARTH_RATE_RAD_S = 7.292115e-5
-LAT_RAD = math.radians(45.0)
-LON_RAD = math.radians(126.6)
+LAT_RAD = math.radians(45.0)  # synthetic leg: near, not at, the Harbin site
+LON_RAD = math.radians(HARBIN_LON_DEG)
 GOALS = {"view_s": 60.0, "report_s": 30.0, "memory_bytes": 2e9}
 
 

@@ -36,6 +36,7 @@ from bench.mcap_log import RunLogWriter  # noqa: E402
 from bench.runner import log_bench  # noqa: E402
 from bench.virtual_bench import VirtualBench  # noqa: E402
 from nav.loop import NavLoopConfig  # noqa: E402
+from nav.paper import HARBIN_LAT_DEG, HARBIN_LON_DEG  # noqa: E402
 from sim_backends.imu_errors import load_imu_spec  # noqa: E402
 from sim_backends.motion import RotationScheme  # noqa: E402
 from sim_backends.world import WorldConfig  # noqa: E402
@@ -110,7 +111,7 @@ def _heading_error_deg(measured_rad: float, true_rad: float) -> float:
 
 def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s: float | None,
         breakdown: bool, cpu_breakdown: bool = False, imu_rate_hz: float = 200.0, log: bool = True) -> dict:
-    lat, lon = math.radians(45.7), math.radians(126.6)
+    lat, lon = math.radians(HARBIN_LAT_DEG), math.radians(HARBIN_LON_DEG)
     world_cfg = WorldConfig(load_imu_spec("harbin-fog"), lat_rad=lat, lon_rad=lon, imu_rate_hz=imu_rate_hz,
                             table_status_rate_hz=100.0, gps_rate_hz=1.0, seed=seed)
     nav_cfg = NavLoopConfig(lat, lon, imu_rate_hz=imu_rate_hz, align_s=600.0)

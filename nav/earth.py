@@ -27,7 +27,10 @@ GAMMA_P = 9.8321849378  # at the poles, m/s^2
 SOMIGLIANA_K = (B * GAMMA_P) / (A * GAMMA_E) - 1.0
 M_RATIO = OMEGA_IE**2 * A**2 * B / GM  # "m" of the free-air height correction
 
-NMI_M = 1852.0  # one nautical mile
+NMI_M = 1852.0  # one (international) nautical mile, m
+# The Schuler period as the paper quotes it (Section 5.2: "84.4 min"), for fitting and plotting;
+# schuler_period_s() gives it at a latitude and height (84.4-84.6 min).
+SCHULER_PERIOD_S = 84.4 * 60.0
 
 
 @nb.njit(cache=True, fastmath=False)

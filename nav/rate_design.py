@@ -77,10 +77,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from nav import earth
+from nav.paper import PAPER_RATES_DPS
 
 RATE_MIN_DPS = 0.005
 RATE_MAX_DPS = 100.0
-PAPER_RATES_DPS = (7.2, 21.6, 45.0, 64.8)
 DEFAULT_WINDOW_S = 72 * 3600.0
 GRID_STEP_S = 60.0
 MIN_ABS_LAT_RAD = math.radians(0.05)

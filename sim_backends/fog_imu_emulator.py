@@ -47,6 +47,7 @@ import numpy as np
 
 from drivers.fog_imu.codec import FRAME_SIZE, STATUS_ALL_VALID, encode_frames
 from drivers.interfaces import Clock, MonotonicClock
+from nav import earth
 
 RATE_RANGE_HZ = (100.0, 1000.0)
 DEFAULT_RATE_HZ = 200.0
@@ -497,10 +498,8 @@ def constant_source(
 
 def earth_rate_gravity_source(rate_hz: float, latitude_rad: float = math.radians(30.0)) -> Source:
     """Static level IMU (x east, y north, z up): Earth rate and gravity reaction, per sample."""
-    earth_rate_rad_s = 7.2921151467e-5
-    gravity_mps2 = 9.7803253359 * (1 + 0.00193185265241 * math.sin(latitude_rad) ** 2) / math.sqrt(
-        1 - 0.00669437999013 * math.sin(latitude_rad) ** 2
-    )
+    earth_rate_rad_s = earth.OMEGA_IE
+    gravity_mps2 = earth.gravity(latitude_rad, 0.0)
     dt = 1.0 / rate_hz
     return constant_source(
         (0.0, earth_rate_rad_s * math.cos(latitude_rad) * dt, earth_rate_rad_s * math.sin(latitude_rad) * dt),

@@ -44,6 +44,7 @@ import numpy as np
 from drivers.gps_nmea.codec import KNOT_MPS, SENTENCE_TYPES, serialize_sentence
 from drivers.interfaces import FixQuality
 from nav import earth
+from nav.paper import HARBIN_HEIGHT_M, HARBIN_LAT_DEG, HARBIN_LON_DEG
 
 # truth(t_s) -> (lat_rad, lon_rad, height_m (ellipsoidal), (v_east, v_north, v_up) m/s)
 Truth = Callable[[float], tuple[float, float, float, Sequence[float]]]
@@ -52,7 +53,8 @@ TALKERS = ("GP", "GN")
 RATE_RANGE_HZ = (1.0, 10.0)
 
 
-def stationary_truth(lat_deg: float = 45.7, lon_deg: float = 126.6, height_m: float = 150.0) -> Truth:
+def stationary_truth(lat_deg: float = HARBIN_LAT_DEG, lon_deg: float = HARBIN_LON_DEG,
+                     height_m: float = HARBIN_HEIGHT_M) -> Truth:
     """A truth callable for a receiver at rest (default: the Harbin site)."""
     lat, lon = math.radians(lat_deg), math.radians(lon_deg)
 

@@ -25,14 +25,13 @@ import numpy as np
 from nav import earth, strapdown
 from nav.alignment import AlignmentResult, Aligner
 from nav.imu_spec import ImuErrors
+from nav.paper import HARBIN_HEIGHT_M, HARBIN_LAT_DEG, HARBIN_LON_DEG
 from nav.rotation import body_euler_rows, dcm_to_quat
 from sim_backends.imu_errors import ImuErrorModel
 from sim_backends.imu_truth import StationaryBase
 from sim_backends.motion import RotationScheme, angle_rate_at
 from sim_backends.trajectory import ShipTrajectory, ship_increments
 
-HARBIN_LAT_DEG = 45.7  # Songhua river trial site (paper Section 5)
-HARBIN_LON_DEG = 126.6
 
 TABLE_RATE_MIN_DPS = 0.005  # 920E speed range, paper Table 10
 TABLE_RATE_MAX_DPS = 200.0
@@ -47,7 +46,7 @@ class SimulationConfig:
     imu_rate_hz: float = 200.0
     lat_rad: float = math.radians(HARBIN_LAT_DEG)
     lon_rad: float = math.radians(HARBIN_LON_DEG)
-    height_m: float = 0.0
+    height_m: float = HARBIN_HEIGHT_M
     heading_rad: float = 0.0
     seed: int = 0
     output_rate_hz: float = 1.0

@@ -25,6 +25,7 @@ import numpy as np
 
 from drivers.interfaces import CanFrameRun
 from nav.imu_spec import ImuErrors
+from nav.paper import HARBIN_HEIGHT_M, HARBIN_LAT_DEG, HARBIN_LON_DEG
 from sim_backends.fog_imu_emulator import FogImuEmulator, ImuFaults
 from sim_backends.gps_emulator import GpsEmulator, GpsFaults
 from sim_backends.imu_errors import ImuErrorModel
@@ -135,9 +136,9 @@ def lockstep_can_pair(channel: str = "lockstep") -> tuple[LockstepCanBus, Lockst
 @dataclass(frozen=True)
 class WorldConfig:
     imu: ImuErrors
-    lat_rad: float = math.radians(45.7)
-    lon_rad: float = math.radians(126.6)
-    height_m: float = 0.0
+    lat_rad: float = math.radians(HARBIN_LAT_DEG)
+    lon_rad: float = math.radians(HARBIN_LON_DEG)
+    height_m: float = HARBIN_HEIGHT_M
     heading_rad: float = 0.0
     imu_rate_hz: float = 200.0
     table_status_rate_hz: float = 100.0
