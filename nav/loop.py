@@ -60,6 +60,28 @@ class NavLoopConfig:
             raise ValueError("max_gap_s: must be > 0")
 
 
+def new_aligner(cfg: NavLoopConfig) -> Aligner | None:
+    """The alignment navigation starts with (None when ``cfg.align_s`` is 0: start from a given state).
+
+    The one entry point: ``NavLoop`` and the fast path (``sim_backends.simulation.simulate``)
+    both align through it, with the same coarse time and fine-alignment filter settings.
+    """
+    if not cfg.align_s > 0:
+        return None
+    return Aligner(cfg.lat_rad, cfg.lon_rad, cfg.height_m, 1.0 / cfg.imu_rate_hz, cfg.align_s, cfg.coarse_align_s,
+                   cfg.fine_alignment)
+
+
+def compensate(cfg: NavLoopConfig, dtheta: np.ndarray, dv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The increments navigated (and aligned on): the IMU's, less the calibrated errors of ``cfg.calibration``.
+
+    Unchanged (the same arrays) without a calibration. Shared by ``NavLoop`` and the fast path.
+    """
+    if cfg.calibration is None:
+        return dtheta, dv
+    return cfg.calibration.compensate(dtheta, dv, 1.0 / cfg.imu_rate_hz)
+
+
 @dataclass
 class NavEvent:
     time_s: float
@@ -222,8 +244,7 @@ class NavLoop:
         self.cfg = cfg
         self.dt = 1.0 / cfg.imu_rate_hz
         self.out_every = max(1, int(round(cfg.imu_rate_hz / cfg.output_rate_hz)))
-        self.aligner = Aligner(cfg.lat_rad, cfg.lon_rad, cfg.height_m, self.dt, cfg.align_s, cfg.coarse_align_s,
-                               cfg.fine_alignment) if cfg.align_s > 0 else None
+        self.aligner = new_aligner(cfg)
         self.state: np.ndarray | None = None
         self.alignment: AlignmentResult | None = None
         self.stats = NavStats()
@@ -291,8 +312,7 @@ class NavLoop:
             return []
         wall0 = time.perf_counter()
         t, dtheta, dv = self._bridge_gaps(block)
-        if self.cfg.calibration is not None:
-            dtheta, dv = self.cfg.calibration.compensate(dtheta, dv, self.dt)
+        dtheta, dv = compensate(self.cfg, dtheta, dv)
         angle, n_extra, n_stale = self._table.angles_at(t)  # at each sample's end, like the state
         self.stats.table_extrapolated_samples += n_extra
         if n_stale and not self.stats.table_stale_samples:

@@ -13,6 +13,14 @@ do not touch the sensor-frame navigation at all — they only change the table
 angle reported beside it, so they appear in the ship heading derived as
 C_b_n = C_s_n Rz(theta_reported)^T (``ship_heading_error_rad``):
 delta psi = (theta_reported - theta) - phi_U, i.e. -omega_r dt for a lag dt.
+
+The same navigation computer as ``nav.loop.NavLoop``, without the streaming around it: the
+alignment (``align_s`` > 0) comes from ``nav.loop.new_aligner`` and the calibration
+(``calibration``) is applied by ``nav.loop.compensate``, on a ``NavLoopConfig`` built from
+this configuration (``nav_config``), and the strapdown is ``nav.strapdown.strapdown_block``.
+NavLoop's stream handling is left out on purpose: synthetic increments have no gaps to
+bridge (every sample is there, on its nominal time), and the table angle is the truth's, not
+interpolated from status messages (the table-status errors appear only in the reported angle).
 """
 from __future__ import annotations
 
@@ -23,8 +31,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nav import earth, strapdown
-from nav.alignment import AlignmentResult, Aligner
+from nav.alignment import AlignmentResult
+from nav.calibration import ImuCalibration
 from nav.imu_spec import ImuErrors
+from nav.loop import NavLoopConfig, compensate, new_aligner
 from nav.paper import HARBIN_HEIGHT_M, HARBIN_LAT_DEG, HARBIN_LON_DEG
 from nav.rotation import body_euler_rows, dcm_to_quat
 from sim_backends.imu_errors import ImuErrorModel
@@ -53,6 +63,7 @@ class SimulationConfig:
     block_samples: int = 1 << 16
     ship: ShipTrajectory | None = None  # a moving base; None: at rest at lat/lon/heading
     align_s: float = 0.0  # > 0: coarse + fine alignment (nav.alignment) before free inertial
+    calibration: ImuCalibration | None = None  # compensated as the nav loop does (nav.loop.compensate)
 
     def __post_init__(self):
         for name, value in (("duration", self.duration_s), ("imu-rate", self.imu_rate_hz), ("lat", self.lat_rad),
@@ -77,6 +88,16 @@ class SimulationConfig:
             raise ValueError("align: alignment time must be longer than the 60 s coarse phase")
         if self.ship is not None and self.imu.has_lever_arm:
             raise ValueError("mounting.lever_arm_m: the size effect is modelled on a stationary base only")
+
+
+def nav_config(cfg: SimulationConfig) -> NavLoopConfig:
+    """The navigation computer's configuration for this run: what NavLoop would be given."""
+    if cfg.ship is None:
+        lat, lon, h = cfg.lat_rad, cfg.lon_rad, cfg.height_m
+    else:
+        lat, lon, h = cfg.ship.lat_rad, cfg.ship.lon_rad, cfg.ship.height_m
+    return NavLoopConfig(lat, lon, h, imu_rate_hz=cfg.imu_rate_hz, align_s=cfg.align_s,
+                         output_rate_hz=cfg.output_rate_hz, calibration=cfg.calibration)
 
 
 def samples_per_row(imu_rate_hz: float, output_rate_hz: float) -> int:
@@ -262,6 +283,7 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
     n_align = int(round(cfg.align_s * cfg.imu_rate_hz))
     n_end = n_align + n_total
     errors = None if cfg.imu.is_ideal else ImuErrorModel(cfg.imu, dt, cfg.seed)
+    nav = nav_config(cfg)
     ship = cfg.ship
     if ship is None:
         base = StationaryBase(cfg.lat_rad, cfg.lon_rad, cfg.height_m, cfg.heading_rad, lever_arm_m=cfg.imu.lever_arm)
@@ -302,11 +324,12 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
                 n_truth += r
             if errors is not None:
                 errors.apply(dtheta, dv)
+            dtheta, dv = compensate(nav, dtheta, dv)
             yield k0, n, segments, dtheta, dv
 
     alignment = None
-    if n_align:
-        aligner = Aligner(lat0, lon0, h0, dt, duration_s=cfg.align_s)
+    aligner = new_aligner(nav)
+    if aligner is not None:
         for k0, n, segments, dtheta, dv in blocks(0, n_align):
             angle, _ = angle_rate_at(segments, (k0 + 1 + np.arange(n)) * dt)
             aligner.feed(dtheta, dv, angle)

@@ -227,3 +227,35 @@ def test_block_size_does_not_change_the_solution(align_s):
         else:
             # the s-frame navigation does not use the table angle at all: bit for bit
             assert not np.any(pos) and not np.any(vel)
+
+
+def test_fast_path_and_loop_share_the_calibration_and_the_alignment(tmp_path):
+    """simulate() runs NavLoop's own steps (nav.loop.compensate, nav.loop.new_aligner): the two agree."""
+    from nav.loop import compensate, new_aligner
+    from sim_backends.simulation import nav_config
+
+    spec = tmp_path / "imu.toml"
+    spec.write_text("[gyro]\nbias_dph = 0.05\nscale_factor_ppm = 50\n[accel]\nbias_ug = 300\n")
+    cal = ImuCalibration.from_toml(spec)
+    cfg = dataclasses.replace(sim_cfg(hours=0.25), imu=load_imu_spec(spec), output_rate_hz=1.0, calibration=cal)
+    loop = NavLoop(nav_config(cfg))
+    assert loop.cfg.calibration is cal and loop.aligner is None and new_aligner(nav_config(cfg)) is None
+    feed = MemoryFeed(cfg, block_s=0.37)  # the first solution after the first fix
+    loop.start_from(feed.true_state(), 0.0)
+    sols = run_loop(feed, loop)
+    fast = simulate(cfg)
+    raw = simulate(dataclasses.replace(cfg, calibration=None))
+    north = np.array([s.position_error_north_m for s in sols])
+    assert len(sols) == len(fast.t_s)
+    assert np.max(np.abs(north - fast.position_error_north_m)) < 1e-6
+    assert raw.position_error_m.max() > 20.0  # a quarter of an hour uncompensated
+    assert fast.position_error_m.max() < 1e-3 * raw.position_error_m.max()
+    # without a calibration the increments go through untouched (the same arrays)
+    th, dv = np.ones((3, 3)), np.zeros((3, 3))
+    th2, dv2 = compensate(nav_config(raw.config), th, dv)
+    assert th2 is th and dv2 is dv
+
+    aligned = dataclasses.replace(cfg, align_s=300.0, duration_s=60.0)
+    aligner = new_aligner(nav_config(aligned))
+    assert (aligner.n_total, aligner.n_coarse) == (300 * 200, 60 * 200)
+    assert simulate(aligned).alignment is not None
