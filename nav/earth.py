@@ -27,7 +27,10 @@ GAMMA_P = 9.8321849378  # at the poles, m/s^2
 SOMIGLIANA_K = (B * GAMMA_P) / (A * GAMMA_E) - 1.0
 M_RATIO = OMEGA_IE**2 * A**2 * B / GM  # "m" of the free-air height correction
 
-NMI_M = 1852.0  # one nautical mile
+NMI_M = 1852.0  # one (international) nautical mile, m
+# The Schuler period as the paper quotes it (Section 5.2: "84.4 min"), for fitting and plotting;
+# schuler_period_s() gives it at a latitude and height (84.4-84.6 min).
+SCHULER_PERIOD_S = 84.4 * 60.0
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -82,18 +85,42 @@ def schuler_period_s(lat_rad: float = 0.0, height_m: float = 0.0) -> float:
     return 2.0 * math.pi * math.sqrt(math.sqrt(r_m * r_n) / gravity(lat_rad, height_m))
 
 
-def position_error_ne_m(lat_rad, lon_rad, lat_ref_rad, lon_ref_rad, height_m=0.0):
-    """North and east position error (m) of (lat, lon) against a reference.
+@nb.njit(cache=True, fastmath=False, inline="always")
+def position_error_ne(lat_rad, lon_rad, lat_ref_rad, lon_ref_rad, height_m):
+    """North and east position error (m) of (lat, lon) against a reference: the scalar kernel.
 
-    Small-difference form on the local radii of the reference; exact to far
-    below a millimetre for errors of tens of kilometres.
+    Small-difference form on the local radii of the reference (meridian R_M and transverse
+    R_N at the reference latitude, plus the height); exact to far below a millimetre for
+    errors of tens of kilometres. The longitude difference is wrapped to [-pi, pi).
     """
-    lat_ref = np.asarray(lat_ref_rad, dtype=float)
-    s2 = np.sin(lat_ref) ** 2
-    w2 = 1.0 - E2 * s2
-    r_m = A * (1.0 - E2) / (w2 * np.sqrt(w2))
-    r_n = A / np.sqrt(w2)
-    north = (np.asarray(lat_rad) - lat_ref) * (r_m + height_m)
-    dlon = (np.asarray(lon_rad) - lon_ref_rad + math.pi) % (2.0 * math.pi) - math.pi
-    east = dlon * (r_n + height_m) * np.cos(lat_ref)
+    s = math.sin(lat_ref_rad)
+    w2 = 1.0 - E2 * (s * s)
+    r_m = A * (1.0 - E2) / (w2 * math.sqrt(w2))
+    r_n = A / math.sqrt(w2)
+    north = (lat_rad - lat_ref_rad) * (r_m + height_m)
+    dlon = (lon_rad - lon_ref_rad + math.pi) % (2.0 * math.pi) - math.pi
+    east = dlon * (r_n + height_m) * math.cos(lat_ref_rad)
     return north, east
+
+
+@nb.njit(cache=True, fastmath=False)
+def _position_error_rows(lat, lon, lat_ref, lon_ref, height, north, east):
+    for i in range(lat.shape[0]):
+        north[i], east[i] = position_error_ne(lat[i], lon[i], lat_ref[i], lon_ref[i], height[i])
+
+
+def position_error_ne_m(lat_rad, lon_rad, lat_ref_rad, lon_ref_rad, height_m=0.0):
+    """North and east position error (m) of (lat, lon) against a reference, for scalars or arrays.
+
+    ``position_error_ne`` element by element over the broadcast arguments (the nav loop calls the
+    kernel itself from its compiled solution loop). Scalars in, floats out.
+    """
+    args = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (lat_rad, lon_rad, lat_ref_rad, lon_ref_rad,
+                                                                      height_m)))
+    shape = args[0].shape
+    if not shape:
+        return position_error_ne(*(float(a) for a in args))
+    flat = [np.ascontiguousarray(a).reshape(-1) for a in args]
+    north, east = np.empty(flat[0].size), np.empty(flat[0].size)
+    _position_error_rows(*flat, north, east)
+    return north.reshape(shape), east.reshape(shape)
