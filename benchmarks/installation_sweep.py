@@ -22,7 +22,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from bench.studies import jobs  # noqa: E402
 from bench.units import parse_duration_s  # noqa: E402
 from nav.paper import HARBIN_LAT_DEG  # noqa: E402
-from sim_backends.imu_errors import load_imu_spec  # noqa: E402
+from nav.imu_spec import load_imu_spec
 
 RATES_DPS = (7.2, 21.6, 45.0, 64.8)
 

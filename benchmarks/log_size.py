@@ -25,7 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.log import RunLogWriter  # noqa: E402
 from drivers.fog_imu.codec import decode_frames, encode_frames  # noqa: E402
-from drivers.interfaces import FixQuality, GpsFix, NavSolution, NavStatus, TableMode, TableStatus  # noqa: E402
+from drivers.interfaces import FixQuality, GpsFix, TableMode, TableStatus
+from nav.solution import NavSolution, NavStatus
 from nav import earth  # noqa: E402
 from nav.paper import HARBIN_LON_DEG  # noqa: E402
 

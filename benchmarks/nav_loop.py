@@ -19,10 +19,10 @@ import time
 
 from bench.rig.hardware import warm_up_kernels
 from nav.loop import NavLoop, NavLoopConfig
-from sim_backends.imu_errors import load_imu_spec
+from nav.imu_spec import load_imu_spec
 from sim_backends.memory_feed import MemoryFeed
 from sim_backends.motion import RotationScheme
-from sim_backends.simulation import SimulationConfig
+from sim_backends.fast_path import SimulationConfig
 
 
 def _one_pass(cfg, blocks, align_s: float) -> dict:

@@ -33,7 +33,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from bench.log import RunLogWriter  # noqa: E402
-from drivers.interfaces import IMU_SAMPLE_DTYPE, FixQuality, GpsFix, ImuBlock, NavStatus, TableMode  # noqa: E402
+from drivers.interfaces import IMU_SAMPLE_DTYPE, FixQuality, GpsFix, ImuBlock, TableMode
+from nav.solution import NavStatus
 from nav.earth import NMI_M, OMEGA_IE as EARTH_RATE_RAD_S, SCHULER_PERIOD_S  # noqa: E402
 from nav.paper import HARBIN_LON_DEG  # noqa: E402
 

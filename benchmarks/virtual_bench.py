@@ -38,7 +38,7 @@ from bench.rig.virtual import VirtualBench  # noqa: E402
 from bench.run.scheme_executor import run_scheme  # noqa: E402
 from nav.loop import NavLoopConfig  # noqa: E402
 from nav.paper import HARBIN_LAT_DEG, HARBIN_LON_DEG  # noqa: E402
-from sim_backends.imu_errors import load_imu_spec  # noqa: E402
+from nav.imu_spec import load_imu_spec
 from sim_backends.motion import RotationScheme  # noqa: E402
 from sim_backends.world import WorldConfig  # noqa: E402
 

@@ -32,7 +32,10 @@ from __future__ import annotations
 import json
 import math
 import re
+import tomllib
 from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
 
 import numpy as np
 
@@ -199,7 +202,7 @@ def imu_errors_from_dict(doc: dict, name: str = "custom") -> ImuErrors:
         raise SpecError("spec: expected a table")
     for key in doc:
         if key not in TOP_FIELDS:
-            raise SpecError(f"{toml_key(key)}: unknown field; expected [gyro], [accel], [mounting] and [table] tables")
+            raise SpecError(f"{toml_key(key)}: unknown key; expected [gyro], [accel], [mounting] and [table] tables")
     out: dict = {"name": str(doc.get("name", name)), "description": str(doc.get("description", ""))}
     for section, allowed in (("gyro", GYRO_FIELDS), ("accel", ACCEL_FIELDS), ("mounting", MOUNTING_FIELDS),
                              ("table", TABLE_FIELDS)):
@@ -210,7 +213,7 @@ def imu_errors_from_dict(doc: dict, name: str = "custom") -> ImuErrors:
             if key not in allowed:
                 hint = _UNIT_HINTS.get(key)
                 why = f"; did you mean {hint}?" if hint else f"; known fields: {', '.join(sorted(allowed))}"
-                raise SpecError(f"{section}.{toml_key(key)}: unknown field{why}")
+                raise SpecError(f"{section}.{toml_key(key)}: unknown key{why}")
     g = doc.get("gyro", {})
     a = doc.get("accel", {})
     if "bias_dph" in g:
@@ -266,3 +269,35 @@ def imu_errors_from_dict(doc: dict, name: str = "custom") -> ImuErrors:
             raise SpecError(f"table.time_offset_ms: must be within ±1000 ms, got {dt_ms:g}")
         out["table_time_offset"] = dt_ms * 1e-3
     return ImuErrors(**out)
+
+
+# --------------------------------------------------------------------------- presets and files
+PRESETS = ("ideal", "paper-group1", "paper-group2", "paper-group3", "harbin-fog")
+
+
+def load_imu_spec(spec: str | Path) -> ImuErrors:
+    """A preset name or a TOML path -> ImuErrors. Raises SpecError naming the field."""
+    spec = str(spec)
+    if spec in PRESETS:
+        text = resources.files("nav.imu_presets").joinpath(f"{spec}.toml").read_text()
+        name = spec
+    else:
+        path = Path(spec)
+        if "\x00" in spec:
+            raise SpecError(f"imu: {spec!r} is not a file name (NUL byte)")
+        if not path.suffix == ".toml" and not path.exists():
+            raise SpecError(f"imu: unknown preset {spec!r}; presets are {', '.join(PRESETS)}, or give a .toml path")
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise SpecError(f"imu: cannot read {spec}: {exc.strerror}") from None
+        except UnicodeDecodeError as exc:
+            raise SpecError(f"imu: {spec} is not UTF-8 text (byte {exc.start})") from None
+        except ValueError as exc:  # e.g. a NUL in the path
+            raise SpecError(f"imu: cannot read {spec!r}: {exc}") from None
+        name = path.stem
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"imu: {spec} is not valid TOML: {exc}") from None
+    return imu_errors_from_dict(doc, name=name)

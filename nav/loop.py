@@ -28,7 +28,8 @@ from typing import Callable
 import numba as nb
 import numpy as np
 
-from drivers.interfaces import GpsFix, ImuBlock, NavSolution, NavStatus, TableStatus
+from drivers.interfaces import GpsFix, ImuBlock, TableStatus
+from nav.solution import NavSolution, NavStatus
 from nav import earth, strapdown
 from nav.alignment import Aligner, AlignmentResult, FineAlignmentConfig
 from nav.calibration import ImuCalibration
@@ -63,7 +64,7 @@ class NavLoopConfig:
 def new_aligner(cfg: NavLoopConfig) -> Aligner | None:
     """The alignment navigation starts with (None when ``cfg.align_s`` is 0: start from a given state).
 
-    The one entry point: ``NavLoop`` and the fast path (``sim_backends.simulation.simulate``)
+    The one entry point: ``NavLoop`` and the fast path (``sim_backends.fast_path.simulate``)
     both align through it, with the same coarse time and fine-alignment filter settings.
     """
     if not cfg.align_s > 0:

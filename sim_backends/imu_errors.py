@@ -20,45 +20,11 @@ whatever block sizes the caller uses (the fast path and the emulator agree).
 from __future__ import annotations
 
 import math
-import tomllib
-from importlib import resources
-from pathlib import Path
 
 import numba as nb
 import numpy as np
 
-from nav.imu_spec import ImuErrors, SpecError, imu_errors_from_dict
-
-PRESETS = ("ideal", "paper-group1", "paper-group2", "paper-group3", "harbin-fog")
-
-
-def load_imu_spec(spec: str | Path) -> ImuErrors:
-    """A preset name or a TOML path -> ImuErrors. Raises SpecError naming the field."""
-    spec = str(spec)
-    if spec in PRESETS:
-        text = resources.files("sim_backends.imu_presets").joinpath(f"{spec}.toml").read_text()
-        name = spec
-    else:
-        path = Path(spec)
-        if "\x00" in spec:
-            raise SpecError(f"imu: {spec!r} is not a file name (NUL byte)")
-        if not path.suffix == ".toml" and not path.exists():
-            raise SpecError(f"imu: unknown preset {spec!r}; presets are {', '.join(PRESETS)}, or give a .toml path")
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise SpecError(f"imu: cannot read {spec}: {exc.strerror}") from None
-        except UnicodeDecodeError as exc:
-            raise SpecError(f"imu: {spec} is not UTF-8 text (byte {exc.start})") from None
-        except ValueError as exc:  # e.g. a NUL in the path
-            raise SpecError(f"imu: cannot read {spec!r}: {exc}") from None
-        name = path.stem
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(f"imu: {spec} is not valid TOML: {exc}") from None
-    return imu_errors_from_dict(doc, name=name)
-
+from nav.imu_spec import ImuErrors
 
 @nb.njit(cache=True)
 def _apply(x, dt, scale, D, bias, gm, gm_phi, resid, quantum, noise, drive):
@@ -160,4 +126,4 @@ class ImuErrorModel:
                self.a_resid, s.accel_quantization, a_white, a_drive)
 
 
-__all__ = ["ImuErrorModel", "load_imu_spec", "PRESETS", "SpecError"]
+__all__ = ["ImuErrorModel"]

@@ -3,7 +3,7 @@
 Yields what the three drivers would deliver — IMU blocks, table statuses,
 GPS fixes — from the same truth and error model as the fast path, so the
 navigation loop can be tested and benchmarked on its own and compared with
-``sim_backends.simulation`` sample for sample.
+``sim_backends.fast_path`` sample for sample.
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from nav.rotation import dcm_to_quat
 from sim_backends.imu_errors import ImuErrorModel
 from sim_backends.imu_truth import StationaryBase
 from sim_backends.motion import angle_rate_at
-from sim_backends.simulation import SimulationConfig
+from sim_backends.fast_path import SimulationConfig
 
 
 @dataclass

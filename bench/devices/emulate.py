@@ -161,7 +161,7 @@ def cmd_emulate(args) -> int:
         imu_rate_hz = (config.imu.rate_hz if config and config.imu and config.imu.rate_hz else DEFAULT_IMU_RATE_HZ)
     links = _link_paths(args, config)
 
-    from sim_backends.imu_errors import load_imu_spec
+    from nav.imu_spec import load_imu_spec
     from sim_backends.pty_link import open_pty
     from sim_backends.slcan_server import SlcanPtyBus
     from sim_backends.turntable_emulator import warm_up_status_kernel

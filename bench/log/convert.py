@@ -12,12 +12,11 @@ from drivers.interfaces import (
     FixQuality,
     GpsFix,
     ImuBlock,
-    NavSolution,
-    NavStatus,
     TableFault,
     TableMode,
     TableStatus,
 )
+from nav.solution import NavSolution, NavStatus
 from bench.log.schema import (
     EVENT_DATA_SEPARATOR,
     LEVEL_NAMES,

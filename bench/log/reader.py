@@ -16,7 +16,8 @@ from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap_protobuf.decoder import DecoderFactory
 
-from drivers.interfaces import GpsFix, ImuBlock, NavSolution, TableStatus
+from drivers.interfaces import GpsFix, ImuBlock, TableStatus
+from nav.solution import NavSolution
 from bench.log.columns import (
     LOCATION_FIX_COLUMNS,
     decode_columns,

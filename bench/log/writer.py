@@ -24,16 +24,8 @@ from mcap.writer import CompressionType, IndexType, Writer as McapWriter
 from mcap_protobuf.schema import register_schema
 
 from bench.log import proto
-from drivers.interfaces import (
-    CanFrameRun,
-    FixQuality,
-    GpsFix,
-    ImuBlock,
-    NavSolution,
-    TableFault,
-    TableMode,
-    TableStatus,
-)
+from drivers.interfaces import CanFrameRun, FixQuality, GpsFix, ImuBlock, TableFault, TableMode, TableStatus
+from nav.solution import NavSolution
 from bench.log.schema import (
     CAN_FLAG_ERROR,
     CAN_FLAG_EXTENDED_ID,

@@ -27,18 +27,17 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.strict_json import dumps
 from bench.log import (
     TOPIC_GPS_FIX,
     TOPIC_NAV_SOLUTION,
     TOPIC_TABLE_STATUS,
     RunLogReader,
 )
+from bench.strict_json import dumps
+from nav.earth import NMI_M, SCHULER_PERIOD_S
 
-NMI_M = 1852.0
 HOUR_S = 3600.0
 REFERENCE_DURATION_S = 72 * HOUR_S  # the paper's legs
-SCHULER_PERIOD_S = 84.4 * 60
 EARTH_PERIOD_S = 24 * HOUR_S
 SCHULER_BOUNDS_S = (60 * 60.0, 110 * 60.0)
 EARTH_BOUNDS_S = (16 * HOUR_S, 32 * HOUR_S)

@@ -56,13 +56,12 @@ from bench.log import (
 )
 from bench.log.convert import log_event_from
 from bench.review.report import GPS_FIELDS, gps_velocity_fixes, held_gps_velocity
+from nav.earth import NMI_M, SCHULER_PERIOD_S
 
 TIMELINE = "leg_time"  # a duration timeline: seconds since the leg's first message
 DEFAULT_MAX_POINTS = 2_000_000  # per recording, all legs and series together
 MAX_TRACK_POINTS = 20_000  # per map track (GPS, INS); stride-decimated
 MAX_EVENTS = 50_000
-NMI_M = 1852.0
-SCHULER_PERIOD_S = 84.4 * 60
 EARTH_PERIOD_S = 24 * 3600.0
 RAD_S_TO_DEG_H = math.degrees(1.0) * 3600.0
 DEFAULT_WEB_PORT = 9090

@@ -111,7 +111,7 @@ _TABLE_KEYS = ("tx_drop_probability", "rx_drop_probability", "bus_off", "interlo
 
 
 def _table_message(key: str, name: Any) -> str:
-    from drivers.turntable_920e.driver import load_dbc
+    from drivers.turntable_920e.codec import load_dbc
 
     names = [m.name for m in load_dbc().messages]
     if name not in names:

@@ -185,10 +185,10 @@ def warm_up_kernels(nav_cfg) -> None:
     Compiling takes seconds of a full core; done on the first frames under SCHED_FIFO it
     would starve the host, and the first frames would wait for it.
     """
-    from sim_backends.imu_errors import load_imu_spec
+    from nav.imu_spec import load_imu_spec
     from sim_backends.memory_feed import MemoryFeed
     from sim_backends.motion import RotationScheme
-    from sim_backends.simulation import SimulationConfig
+    from sim_backends.fast_path import SimulationConfig
 
     sim = SimulationConfig(load_imu_spec("ideal"), RotationScheme("eight-sequence", math.radians(10.0)),
                            duration_s=4.0, imu_rate_hz=nav_cfg.imu_rate_hz, lat_rad=nav_cfg.lat_rad,

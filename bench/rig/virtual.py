@@ -17,7 +17,7 @@ from bench.rig.clock import LockstepClock
 from bench.rig.base import DeviceBench
 from drivers.fog_imu.driver import FogImu
 from drivers.gps_nmea.driver import NmeaGps
-from drivers.interfaces import NavSolution
+from nav.solution import NavSolution
 from drivers.turntable_920e.driver import Turntable920E
 from nav.loop import NavLoop, NavLoopConfig
 from sim_backends.world import VirtualWorld, WorldConfig, lockstep_can_pair

@@ -14,9 +14,10 @@ from bench import checks
 from bench.run.record import check_run_name
 from nav.calibration import ImuCalibration
 from nav.imu_spec import ImuErrors, SpecError
-from sim_backends.imu_errors import load_imu_spec
+from nav.paper import HARBIN_HEIGHT_M, HARBIN_LAT_DEG, HARBIN_LON_DEG
+from nav.imu_spec import load_imu_spec
 from sim_backends.motion import SCHEMES
-from sim_backends.simulation import IMU_RATE_MAX_HZ, IMU_RATE_MIN_HZ, TABLE_RATE_MAX_DPS, TABLE_RATE_MIN_DPS
+from sim_backends.fast_path import IMU_RATE_MAX_HZ, IMU_RATE_MIN_HZ, TABLE_RATE_MAX_DPS, TABLE_RATE_MIN_DPS
 
 TABLE_MAX_ACCEL_DPS2 = 100.0  # the driver's acceleration limit (drivers/turntable_920e TurntableLimits)
 TABLE_MIN_ACCEL_DPS2 = 0.1
@@ -192,7 +193,7 @@ def _campaign_from_dict(doc: dict, path: str, text: str, base_dir: Path) -> Camp
         except DeviceConfigError as exc:
             raise CampaignError(str(exc)) from None
 
-    lat = _number(site, "lat_deg", "site", default=45.7, minimum=-89.9, maximum=89.9)
+    lat = _number(site, "lat_deg", "site", default=HARBIN_LAT_DEG, minimum=-89.9, maximum=89.9)
     default_spec = imu.get("spec", "harbin-fog")
     if not isinstance(default_spec, str):
         raise CampaignError("imu.spec: expected a preset name or a .toml path")
@@ -245,8 +246,8 @@ def _campaign_from_dict(doc: dict, path: str, text: str, base_dir: Path) -> Camp
     check_run_name(name)
     return Campaign(
         name=name, path=path, text=text,
-        lat_deg=lat, lon_deg=_number(site, "lon_deg", "site", default=126.6, minimum=-180.0, maximum=360.0),
-        height_m=_number(site, "height_m", "site", default=0.0, minimum=-500.0, maximum=10000.0),
+        lat_deg=lat, lon_deg=_number(site, "lon_deg", "site", default=HARBIN_LON_DEG, minimum=-180.0, maximum=360.0),
+        height_m=_number(site, "height_m", "site", default=HARBIN_HEIGHT_M, minimum=-500.0, maximum=10000.0),
         heading_deg=_number(site, "heading_deg", "site", default=0.0, minimum=-360.0, maximum=360.0),
         imu_rate_hz=imu_rate, alignment_s=alignment_s, max_heading_sigma_deg=max_sigma,
         legs=tuple(legs), on_fault=on_fault, retries=retries, raw_serial_log=raw_serial, devices=devices,

@@ -31,7 +31,8 @@ from bench.run.record import (
     write_summary,
 )
 from bench.run.scheme_executor import SchemeExecutor
-from drivers.interfaces import NavSolution, NavStatus, TableMode, TurntableError
+from drivers.interfaces import TableMode, TurntableError
+from nav.solution import NavSolution, NavStatus
 from nav import earth
 from nav.loop import NavLoop, NavLoopConfig
 from sim_backends.motion import RotationScheme

@@ -3,7 +3,7 @@
 * ``--method analytic`` (default): the paper's Section 3 method, nav.rate_design — the
   velocity-error amplitude of the linear 6-state model versus the rate, minimised by
   a coarse log grid and bounded Brent over 0.005-100 °/s.
-* ``--method simulation``: the fast-path nonlinear simulation (sim_backends.simulation)
+* ``--method simulation``: the fast-path nonlinear simulation (sim_backends.fast_path)
   over the rate grid for the given scheme, dwell and acceleration, in a process pool;
   the rate with the smallest maximum horizontal position error wins (refined by a
   parabola in log-rate through the best grid point and its neighbours).
@@ -26,9 +26,9 @@ from bench import checks
 from bench.strict_json import dumps
 from bench.studies import jobs
 from bench.studies.jobs import DEFAULT_WORKERS
+from nav.paper import HARBIN_LAT_DEG, PAPER_RATES_DPS
 
 
-PAPER_RATES_DPS = (7.2, 21.6, 45.0, 64.8)
 ANALYTIC_DEFAULT_RATES = "0.005:100:500"
 SIMULATION_DEFAULT_RATES = "7.2,21.6,45,64.8"
 SCHEMES = ("eight-sequence", "back-and-forth", "continuous")
@@ -187,7 +187,7 @@ def design_simulation(imu, lat_deg: float, rates_dps: np.ndarray, scheme: str, d
                       accel_dps2: float | None, duration_s: float, imu_rate_hz: float = 200.0,
                       workers: int = DEFAULT_WORKERS, progress=None) -> dict:
     from sim_backends.motion import RotationScheme
-    from sim_backends.simulation import check_rates
+    from sim_backends.fast_path import check_rates
 
     for r in rates_dps:  # validate every configuration before starting any run
         check_rates(RotationScheme(scheme, math.radians(r), math.inf if accel_dps2 is None else math.radians(accel_dps2),
@@ -304,7 +304,7 @@ def design_joint(imu, lat_deg: float, scheme: str, optimize: tuple[str, ...], ra
     from scipy.optimize import minimize
 
     from sim_backends.motion import RotationScheme
-    from sim_backends.simulation import check_rates
+    from sim_backends.fast_path import check_rates
 
     dims = list(optimize)
     lo = np.log([ranges[k][0] for k in dims])
@@ -417,13 +417,13 @@ def _plot(doc: dict, path: str) -> str:
     return f"plot: {path}"
 
 
-def run_design(imu: str, lat: float = 45.7, rates: str | None = None, method: str = "analytic",
+def run_design(imu: str, lat: float = HARBIN_LAT_DEG, rates: str | None = None, method: str = "analytic",
                scheme: str = "eight-sequence", dwell: float = 45.0, accel: float | None = None,
                duration="72h", imu_rate: float = 200.0, workers: int = DEFAULT_WORKERS, progress=None,
                optimize=None, rate_range=None, accel_range=None, dwell_range=None, grid=DEFAULT_GRID,
                budget=DEFAULT_BUDGET, seed=0, scheduler=None) -> dict:
     """Validate the inputs (ValueError naming the field) and run the chosen method."""
-    from sim_backends.imu_errors import load_imu_spec
+    from nav.imu_spec import load_imu_spec
 
     if method not in ("analytic", "simulation"):
         raise ValueError(f"method: expected analytic or simulation, got {method!r}")
@@ -552,7 +552,7 @@ def cmd_design(args) -> int:
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("design", help="optimal rotation rate for an IMU spec (analytic or simulation)")
     p.add_argument("--imu", required=True, help="preset (paper-group1..3, harbin-fog) or TOML path")
-    p.add_argument("--lat", default="45.7", help="latitude, ° (default 45.7, Harbin)")
+    p.add_argument("--lat", default=str(HARBIN_LAT_DEG), help=f"latitude, ° (default {HARBIN_LAT_DEG:g}, Harbin)")
     p.add_argument("--rates", help="LO:HI:N log-spaced, or a list; default 0.005:100:500 (analytic), "
                                    "7.2,21.6,45,64.8 (simulation)")
     p.add_argument("--method", default="analytic", help="analytic (default) or simulation")

@@ -10,13 +10,15 @@ import time
 
 import numpy as np
 
+from nav.paper import HARBIN_LAT_DEG
+
 DEFAULT_WORKERS = 2
 
 _SCHEDULER_RE = re.compile(r"^tcp://(\[[0-9A-Fa-f:]+\]|[A-Za-z0-9_.-]+):(\d{1,5})$")
 
 
 def make_job(imu, scheme: str, rate_dps, accel_dps2, duration_s, imu_rate_hz, seed=0, dwell_s=45.0,
-             lat_deg=45.7) -> dict:
+             lat_deg=HARBIN_LAT_DEG) -> dict:
     return {"imu": imu, "scheme": scheme, "rate_dps": float(rate_dps), "accel_dps2": accel_dps2,
             "dwell_s": float(dwell_s), "duration_s": float(duration_s), "imu_rate_hz": float(imu_rate_hz),
             "lat_deg": float(lat_deg), "seed": int(seed)}
@@ -41,7 +43,7 @@ def job_scheme(job: dict):
 
 def run_job(job: dict) -> dict:
     """One fast-path run (pure: the same job gives the same numbers in any process)."""
-    from sim_backends.simulation import SimulationConfig, simulate
+    from sim_backends.fast_path import SimulationConfig, simulate
 
     cfg = SimulationConfig(imu=job["imu"], scheme=job_scheme(job), duration_s=job["duration_s"],
                            imu_rate_hz=job["imu_rate_hz"], lat_rad=math.radians(job["lat_deg"]),

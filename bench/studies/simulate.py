@@ -13,6 +13,7 @@ from bench import checks
 from bench.checks import argument, check_writable
 from bench.strict_json import dumps
 from bench.studies.jobs import terminal_progress
+from nav.paper import HARBIN_LAT_DEG, HARBIN_LON_DEG
 
 
 class _Unparsed:
@@ -40,9 +41,9 @@ DEFAULT_DWELL_S = 45.0
 
 
 def cmd_simulate(args) -> int:
-    from sim_backends.imu_errors import load_imu_spec
+    from nav.imu_spec import load_imu_spec
     from sim_backends.motion import RotationScheme
-    from sim_backends.simulation import SimulationConfig, simulate
+    from sim_backends.fast_path import SimulationConfig, simulate
 
     for flag, dest in _SIMULATE_NUMBERS.items():
         value = getattr(args, dest)
@@ -130,9 +131,10 @@ def add_parser(subparsers) -> None:
     sim.add_argument("--dwell", type=_lenient(argument(checks.number, "dwell")),
                      help=f"dwell per position, s (default {DEFAULT_DWELL_S:g}); eight-sequence and back-and-forth "
                           "only")
-    sim.add_argument("--lat", type=_lenient(argument(checks.number, "lat")), default=45.7,
-                     help="latitude, °, strictly between -90 and 90 (default 45.7, Harbin)")
-    sim.add_argument("--lon", type=_lenient(argument(checks.number, "lon")), default=126.6, help="longitude, ° (default 126.6)")
+    sim.add_argument("--lat", type=_lenient(argument(checks.number, "lat")), default=HARBIN_LAT_DEG,
+                     help=f"latitude, °, strictly between -90 and 90 (default {HARBIN_LAT_DEG:g}, Harbin)")
+    sim.add_argument("--lon", type=_lenient(argument(checks.number, "lon")), default=HARBIN_LON_DEG,
+                     help=f"longitude, ° (default {HARBIN_LON_DEG:g})")
     sim.add_argument("--heading", type=_lenient(argument(checks.number, "heading")), default=0.0, help="ship heading, ° (default 0)")
     sim.add_argument("--imu-rate", type=_lenient(argument(checks.number, "imu-rate")), default=200.0,
                      help="IMU sample rate, Hz, within the IMU's sample-rate range (default 200)")

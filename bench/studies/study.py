@@ -30,8 +30,8 @@ from bench import checks
 from bench.strict_json import dumps
 from bench.studies.design import parse_rates
 from bench.studies.jobs import DEFAULT_WORKERS, check_scheduler, execute, job_scheme, make_job, terminal_progress
+from nav.paper import HARBIN_LAT_DEG, HARBIN_LON_DEG, PAPER_RATES_DPS
 
-PAPER_RATES_DPS = (7.2, 21.6, 45.0, 64.8)
 PAPER_TABLE4 = {"paper-group1": 21.6, "paper-group2": 64.8, "paper-group3": 7.2}
 PAPER_SIM_TABLES = {  # table number, IMU, nmi/72 h at PAPER_RATES_DPS
     5: ("paper-group1", (1.2, 0.6, 1.5, 1.3)),
@@ -44,7 +44,7 @@ PAPER_DWELL_S = 45.0
 PRIMARY_SCHEME = "back-and-forth"  # the paper's Fig. 8: back and forth through four orthogonal positions
 OTHER_SCHEME = "eight-sequence"
 DEFAULT_IMU_RATE_HZ = 100.0
-LAT_DEG = 45.7  # Harbin
+LAT_DEG = HARBIN_LAT_DEG
 MAX_MC_RUNS = 100_000
 SCHEMES = ("back-and-forth", "eight-sequence", "continuous")
 
@@ -62,7 +62,7 @@ def _job(imu, scheme, rate, accel, duration_s, imu_rate_hz, seed=0, dwell=PAPER_
 
 
 def _imu_rate(value) -> float:
-    from sim_backends.simulation import IMU_RATE_MAX_HZ, IMU_RATE_MIN_HZ
+    from sim_backends.fast_path import IMU_RATE_MAX_HZ, IMU_RATE_MIN_HZ
 
     return checks.number(value, "imu-rate", text=True, minimum=IMU_RATE_MIN_HZ, maximum=IMU_RATE_MAX_HZ, unit=" Hz")
 
@@ -71,7 +71,7 @@ def _imu_rate(value) -> float:
 def _analytic(window_s: float) -> tuple[list[dict], dict]:
     """Table 4 + the curves for the Figs. 3-7 equivalents (groups 1-3 and harbin-fog)."""
     from nav import rate_design as rd
-    from sim_backends.imu_errors import load_imu_spec
+    from nav.imu_spec import load_imu_spec
 
     lat = math.radians(LAT_DEG)
     grid = np.geomspace(rd.RATE_MIN_DPS, rd.RATE_MAX_DPS, 500)
@@ -130,7 +130,7 @@ def _plots(curves: dict, out_dir: Path) -> list[str]:
                 ax.axvline(c["optimal_rate_dps"], color=line.get_color(), ls=":", lw=0.9)
         ax.set_xlabel("rotation rate ω_r, °/s")
         ax.set_ylabel("velocity-error amplitude (peak |δV_h|, 72 h), m/s")
-        ax.set_title(f"amplitude vs rate — {title}; continuous rotation, 45.7° N")
+        ax.set_title(f"amplitude vs rate — {title}; continuous rotation, {LAT_DEG:g}° N")
         ax.grid(True, which="both", lw=0.3)
         ax.legend(fontsize=7)
         fig.tight_layout()
@@ -160,7 +160,7 @@ def _plots(curves: dict, out_dir: Path) -> list[str]:
 
 def run_paper(out_dir="study-paper", imu_rate=DEFAULT_IMU_RATE_HZ, duration="72h", workers=DEFAULT_WORKERS,
               scheduler=None, rates=None, plots=True, progress=None) -> dict:
-    from sim_backends.imu_errors import load_imu_spec
+    from nav.imu_spec import load_imu_spec
 
     imu_rate = _imu_rate(imu_rate)
     duration_s = checks.duration_s(duration, "duration")
@@ -193,7 +193,7 @@ def run_paper(out_dir="study-paper", imu_rate=DEFAULT_IMU_RATE_HZ, duration="72h
     check_case = ("paper-group1", PRIMARY_SCHEME, 21.6 if 21.6 in sim_rates else sim_rates[0])
     keyed.append((("imu_rate_check",), _job(load_imu_spec(check_case[0]), check_case[1], check_case[2], None,
                                              duration_s, check_rate)))
-    from sim_backends.simulation import check_rates
+    from sim_backends.fast_path import check_rates
     for _, j in keyed:  # validate every configuration before starting any run
         check_rates(job_scheme(j), j["imu"], j["imu_rate_hz"])
     results, timing = execute([j for _, j in keyed], workers, scheduler, progress)
@@ -246,9 +246,9 @@ def run_paper(out_dir="study-paper", imu_rate=DEFAULT_IMU_RATE_HZ, duration="72h
             "tables_5_7_accel": "instantaneous rate steps",
             "table_11_accel_dps2": [a for _, a, _ in PAPER_TABLE11],
             "seed": 0, "initial_state": "true (perfect alignment), free inertial, vertical channel held",
-            "base": "stationary at 45.7° N, 126.6° E, heading 0",
+            "base": f"stationary at {HARBIN_LAT_DEG:g}° N, {HARBIN_LON_DEG:g}° E, heading 0",
             "units": "paper scale factor 1e-6 (°/h)^-1 read as 1 ppm; installation 1e-9 °/h read as 1e-9 rad; "
-                     "accel bias m/s² -> µg with g0 = 9.80665 (sim_backends/imu_presets, docs/physics.md)",
+                     "accel bias m/s² -> µg with g0 = 9.80665 (nav/imu_presets, docs/physics.md)",
             "analytic_model": "nav.rate_design: 6-state linear model with Coriolis, continuous rotation, "
                               "peak |dV_h| over 72 h, 500-point log grid 0.005-100 °/s + bounded Brent",
             "error_metric": "maximum horizontal position error over the run, nmi (1852 m)",
@@ -358,8 +358,8 @@ def draw_errors(spec, seed: int, i: int):
 def run_montecarlo(imu: str, runs, rates="21.6", duration="72h", seed=0, workers=DEFAULT_WORKERS, scheduler=None,
                    scheme=PRIMARY_SCHEME, dwell=PAPER_DWELL_S, accel=None, imu_rate=DEFAULT_IMU_RATE_HZ,
                    lat=LAT_DEG, progress=None) -> dict:
-    from sim_backends.imu_errors import load_imu_spec
-    from sim_backends.simulation import check_rates
+    from nav.imu_spec import load_imu_spec
+    from sim_backends.fast_path import check_rates
 
     runs = checks.integer(runs, "runs", text=True, minimum=1)
     if runs > MAX_MC_RUNS:
@@ -471,7 +471,7 @@ def add_parser(subparsers) -> None:
     mc.add_argument("--dwell", default=str(PAPER_DWELL_S), help="dwell per position, s (default 45)")
     mc.add_argument("--accel", default=None, help="table acceleration, °/s² (default instantaneous)")
     mc.add_argument("--imu-rate", default=str(DEFAULT_IMU_RATE_HZ), help="IMU sample rate, Hz (default 100)")
-    mc.add_argument("--lat", default=str(LAT_DEG), help="latitude, ° (default 45.7)")
+    mc.add_argument("--lat", default=str(LAT_DEG), help=f"latitude, ° (default {LAT_DEG:g})")
     mc.add_argument("--json", action="store_true", help="print one JSON object")
     mc.add_argument("-o", "--output", default=None, metavar="DIR", help="also write montecarlo.json/.md here")
     for flag, kw in common.values():

@@ -86,7 +86,7 @@ def test_imu_calibration_is_read_relative_to_the_campaign_file(tmp_path):
 @pytest.mark.parametrize("value, content, reason", [
     ('"missing.toml"', None, "cannot read {tmp}/missing.toml: No such file or directory"),
     ("3", None, "expected the path of a .toml file in the IMU-spec form"),
-    ('"cal.toml"', "[gyro]\nbias_dh = 0.01\n", "gyro.bias_dh: unknown field"),
+    ('"cal.toml"', "[gyro]\nbias_dh = 0.01\n", "gyro.bias_dh: unknown key"),
     ('"cal.toml"', "[gyro\n", "{tmp}/cal.toml is not valid TOML"),
 ])
 def test_a_bad_imu_calibration_is_one_line_naming_it(tmp_path, value, content, reason):

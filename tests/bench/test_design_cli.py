@@ -116,7 +116,7 @@ def test_joint_optimisation_short_is_bounded_deterministic_and_reports_every_poi
         best["rate_dps"], best["accel_dps2"], best["dwell_s"])
     # the optimum really is the run with those settings: rerun it alone through bench simulate's fast path
     from bench.studies import jobs
-    from sim_backends.imu_errors import load_imu_spec
+    from nav.imu_spec import load_imu_spec
     alone = jobs.run_job({"imu": load_imu_spec("paper-group1"), "scheme": "eight-sequence", "rate_dps": best["rate_dps"],
                            "accel_dps2": best["accel_dps2"], "dwell_s": best["dwell_s"], "duration_s": 1200.0,
                            "imu_rate_hz": 100.0, "lat_deg": 45.7, "seed": 0})

@@ -38,12 +38,11 @@ from drivers.interfaces import (
     FixQuality,
     GpsFix,
     ImuBlock,
-    NavSolution,
-    NavStatus,
     TableFault,
     TableMode,
     TableStatus,
 )
+from nav.solution import NavSolution, NavStatus
 from nav.loop import NavEvent
 
 REPO = Path(__file__).resolve().parents[2]

@@ -220,9 +220,9 @@ def test_json_of_a_normal_run_is_strict():
 
 def test_final_row_on_a_moving_ship_is_the_last_sample_too():
     """The ship truth is decimated by its own kernel: its last row must land on the same last sample."""
-    from sim_backends.imu_errors import load_imu_spec
+    from nav.imu_spec import load_imu_spec
     from sim_backends.motion import RotationScheme
-    from sim_backends.simulation import SimulationConfig, simulate
+    from sim_backends.fast_path import SimulationConfig, simulate
     from sim_backends.trajectory import Leg, ShipTrajectory
 
     ship = ShipTrajectory(legs=(Leg(30, 5, 1800),), lat_rad=math.radians(45.7), lon_rad=math.radians(126.6))

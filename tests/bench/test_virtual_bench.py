@@ -16,9 +16,9 @@ from bench.rig.virtual import VirtualBench
 from bench.run.scheme_executor import run_scheme
 from nav import earth, strapdown
 from nav.loop import NavLoopConfig
-from sim_backends.imu_errors import load_imu_spec
+from nav.imu_spec import load_imu_spec
 from sim_backends.motion import RotationScheme
-from sim_backends.simulation import SimulationConfig, simulate
+from sim_backends.fast_path import SimulationConfig, simulate
 from sim_backends.world import WorldConfig
 
 LAT, LON = math.radians(45.7), math.radians(126.6)

@@ -16,9 +16,9 @@ import pytest
 from nav import earth
 from nav.alignment import coarse_alignment
 from nav.rotation import body_to_nav_dcm, euler_from_body_to_nav
-from sim_backends.imu_errors import load_imu_spec
+from nav.imu_spec import load_imu_spec
 from sim_backends.motion import RotationScheme
-from sim_backends.simulation import SimulationConfig, simulate
+from sim_backends.fast_path import SimulationConfig, simulate
 
 LAT = math.radians(45.7)
 

@@ -22,7 +22,7 @@ import pytest
 from nav import earth
 from nav.imu_spec import imu_errors_from_dict
 from sim_backends.motion import RotationScheme
-from sim_backends.simulation import SimulationConfig, simulate
+from sim_backends.fast_path import SimulationConfig, simulate
 
 DPH = math.radians(1) / 3600
 UG = 9.80665e-6

@@ -6,7 +6,7 @@ import sys
 import pytest
 
 from nav.imu_spec import SpecError, imu_errors_from_dict
-from sim_backends.imu_errors import PRESETS, load_imu_spec
+from nav.imu_spec import PRESETS, load_imu_spec
 
 
 def test_scalar_means_every_axis_and_units_convert_to_si():
@@ -65,5 +65,5 @@ def test_cli_reports_one_line_without_traceback(tmp_path):
                            "--duration", "60s"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert proc.stderr.strip().count("\n") == 0
-    assert "gyro.bias_dps: unknown field; did you mean bias_dph" in proc.stderr
+    assert "gyro.bias_dps: unknown key; did you mean bias_dph" in proc.stderr
     assert "Traceback" not in proc.stderr

@@ -5,14 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from drivers.interfaces import ImuBlock, NavStatus
+from drivers.interfaces import ImuBlock
+from nav.solution import NavStatus
 from nav import earth
 from nav.calibration import ImuCalibration
 from nav.loop import NavLoop, NavLoopConfig
-from sim_backends.imu_errors import load_imu_spec
+from nav.imu_spec import load_imu_spec
 from sim_backends.memory_feed import MemoryFeed
 from sim_backends.motion import RotationScheme
-from sim_backends.simulation import SimulationConfig, simulate
+from sim_backends.fast_path import SimulationConfig, simulate
 
 DEG = math.pi / 180
 LAT, LON = 45.7 * DEG, 126.6 * DEG
@@ -232,7 +233,7 @@ def test_block_size_does_not_change_the_solution(align_s):
 def test_fast_path_and_loop_share_the_calibration_and_the_alignment(tmp_path):
     """simulate() runs NavLoop's own steps (nav.loop.compensate, nav.loop.new_aligner): the two agree."""
     from nav.loop import compensate, new_aligner
-    from sim_backends.simulation import nav_config
+    from sim_backends.fast_path import nav_config
 
     spec = tmp_path / "imu.toml"
     spec.write_text("[gyro]\nbias_dph = 0.05\nscale_factor_ppm = 50\n[accel]\nbias_ug = 300\n")

@@ -9,7 +9,7 @@ import pytest
 
 from nav import rate_design as rd
 from nav.imu_spec import ARCSEC, DEG_PER_H
-from sim_backends.imu_errors import load_imu_spec
+from nav.imu_spec import load_imu_spec
 
 LAT = math.radians(45.7)
 G1 = load_imu_spec("paper-group1")

@@ -8,9 +8,9 @@ import math
 
 import numpy as np
 
-from sim_backends.imu_errors import load_imu_spec
+from nav.imu_spec import load_imu_spec
 from sim_backends.motion import RotationScheme
-from sim_backends.simulation import SimulationConfig, simulate
+from sim_backends.fast_path import SimulationConfig, simulate
 
 
 def test_ideal_imu_72h_rotating_at_64_8_dps_stays_below_one_metre():

@@ -21,7 +21,7 @@ from bench.rig.virtual import VirtualBench
 from bench.run.scheme_executor import run_scheme
 from drivers.interfaces import TableFault
 from nav.loop import NavLoopConfig
-from sim_backends.imu_errors import load_imu_spec
+from nav.imu_spec import load_imu_spec
 from sim_backends.motion import RotationScheme
 from sim_backends.world import WorldConfig
 

@@ -62,16 +62,15 @@ from drivers.interfaces import (
     FixQuality,
     GpsFix,
     ImuBlock,
-    NavSolution,
-    NavStatus,
     TableFault,
     TableMode,
     TableStatus,
 )
+from nav.solution import NavSolution, NavStatus
 from drivers.turntable_920e.codec import load_dbc
 from drivers.turntable_920e.driver import Turntable920E
 from nav.imu_spec import SpecError, imu_errors_from_dict
-from sim_backends.imu_errors import load_imu_spec
+from nav.imu_spec import load_imu_spec
 from sim_backends.turntable_emulator import TurntableEmulator
 
 REPO = Path(__file__).resolve().parents[2]
@@ -971,7 +970,7 @@ def test_code_scanner_finds_what_it_looks_for(tmp_path):
 
 
 def test_configuration_is_read_with_tomllib_only():
-    loaders = [REPO / "bench" / "run" / "campaign.py", REPO / "bench" / "rig" / "device_config.py", REPO / "sim_backends" / "imu_errors.py"]
+    loaders = [REPO / "bench" / "run" / "campaign.py", REPO / "bench" / "rig" / "device_config.py", REPO / "nav" / "imu_spec.py"]
     for path in loaders:
         text = path.read_text()
         assert "tomllib.loads" in text, path
@@ -1027,7 +1026,7 @@ def test_an_unknown_key_is_named_as_toml_writes_it(key, path):
     assert FIELD_PATH.match(str(exc.value))
     with pytest.raises(SpecError) as exc:
         imu_errors_from_dict({"gyro": {key: 1.0}})
-    assert str(exc.value).startswith(f"gyro.{path}: unknown field"), str(exc.value)
+    assert str(exc.value).startswith(f"gyro.{path}: unknown key"), str(exc.value)
 
 
 def test_campaign_huge_integer_is_a_campaign_error():

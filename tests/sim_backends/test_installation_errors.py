@@ -14,7 +14,7 @@ from nav import earth
 from nav.imu_spec import SpecError, imu_errors_from_dict
 from sim_backends.imu_truth import StationaryBase
 from sim_backends.motion import RotationScheme, angle_rate_at
-from sim_backends.simulation import SimulationConfig, simulate
+from sim_backends.fast_path import SimulationConfig, simulate
 
 DEG = math.pi / 180
 ARCSEC = DEG / 3600

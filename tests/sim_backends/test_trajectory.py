@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from nav import earth
-from sim_backends.imu_errors import load_imu_spec
+from nav.imu_spec import load_imu_spec
 from sim_backends.motion import RotationScheme, angle_rate_at
-from sim_backends.simulation import SimulationConfig, simulate
+from sim_backends.fast_path import SimulationConfig, simulate
 from sim_backends.trajectory import Leg, ShipTrajectory, Waves
 
 LAT, LON = math.radians(45.7), math.radians(126.6)
