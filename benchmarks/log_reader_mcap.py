@@ -48,7 +48,7 @@ from bench.log.columns import decode_columns, wire_layout  # noqa: E402
 from bench.log.schema import TOPIC_EVENTS, TOPIC_GPS_FIX, TOPIC_NAV_SOLUTION, TOPIC_TABLE_STATE  # noqa: E402
 
 REVIEW = [TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX, TOPIC_EVENTS, TOPIC_TABLE_STATE]
-# The columns bench report asks for (bench/review/report.py read_leg; GPS as LocationFix columns).
+# The columns bench report asks for (bench/review/report.py read_leg_errors; GPS as LocationFix columns).
 REPORT_FIELDS = {TOPIC_NAV_SOLUTION: ["time_s", "position_error_horizontal_m", "vel_east_mps", "vel_north_mps"],
                  TOPIC_GPS_FIX: ["velocity_x", "velocity_y", "quality_invalid", "latitude", "longitude"]}
 CUTS = [("30 %", 0.30), ("70 %", 0.70), ("end - 100 B", None)]

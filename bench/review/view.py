@@ -55,7 +55,7 @@ from bench.log import (
     RunLogReader,
 )
 from bench.log.convert import log_event_from
-from bench.review.report import GPS_FIELDS, gps_velocity_fixes, held_gps_velocity
+from bench.review.gps_reference import GPS_FIELDS, gps_velocity_fixes, held_gps_velocity
 from nav.earth import NMI_M, SCHULER_PERIOD_S
 
 TIMELINE = "leg_time"  # a duration timeline: seconds since the leg's first message
@@ -254,7 +254,7 @@ class LegView:
         return 0.0 if self.start_s is None else self.end_s - self.start_s
 
 
-def read_leg(path: str | os.PathLike, label: str, max_points: int) -> LegView:
+def read_leg_view(path: str | os.PathLike, label: str, max_points: int) -> LegView:
     """One streaming pass over a leg log into decimated series (at most ``max_points``
     points over all series: two, min and max, per bucket)."""
     reader = RunLogReader(path)  # NotMcapError (a ValueError, one line) for a foreign file
@@ -465,7 +465,7 @@ def build_recording(paths: list[str | os.PathLike], rrd_path: str | os.PathLike,
     legs = []
     for path, label in zip(paths, _leg_labels(paths)):
         started = time.perf_counter()
-        leg = read_leg(path, label, per_leg)
+        leg = read_leg_view(path, label, per_leg)
         legs.append(leg)
         report = leg.report
         state = ("complete" if report.complete else
@@ -735,5 +735,5 @@ def _wait_until_serving(server: subprocess.Popen, web_port: int, log) -> None:
         time.sleep(0.1)
 
 
-__all__ = ["EnvelopeDecimator", "TrackDecimator", "LegView", "RecordingStats", "read_leg", "build_recording",
+__all__ = ["EnvelopeDecimator", "TrackDecimator", "LegView", "RecordingStats", "read_leg_view", "build_recording",
            "blueprint_for", "add_parser", "cmd_view", "start_web_viewer", "stop_process", "web_viewer_url", "TIMELINE"]

@@ -27,6 +27,24 @@ class DeviceBench:
         self.on_table_statuses: list = []
         self.on_gps_fixes: list = []
 
+    # the one fan-out of both benches: the nav loop first, then whoever listens (the logger)
+    def _deliver_table(self, statuses: list) -> None:
+        self.nav.on_table(statuses)
+        for callback in self.on_table_statuses:
+            callback(statuses)
+
+    def _deliver_imu(self, block) -> None:
+        self.nav.on_imu(block)  # an empty block too: the nav loop keeps its own time
+        if len(block):
+            for callback in self.on_imu_block:
+                callback(block)
+
+    def _deliver_gps(self, fixes: list) -> None:
+        self.nav.on_gps(fixes)
+        if fixes:
+            for callback in self.on_gps_fixes:
+                callback(fixes)
+
     def log_time(self, clock_s: float) -> float:
         """A time on the bench's clock as a time on the log's time line (the IMU's device time);
         the lockstep world has one time for all."""

@@ -150,20 +150,14 @@ class HardwareBench(DeviceBench):
                                  self.early_statuses_dropped, self.EARLY_STATUS_WINDOW_S)
             shift = self._table_offset.offset_s - self._imu_offset.offset_s
             statuses = [s._replace(time_s=s.time_s + shift) for s in statuses]
-            self.nav.on_table(statuses)
-            for callback in self.on_table_statuses:
-                callback(statuses)
+            self._deliver_table(statuses)
         if len(block):
             self.nav.on_imu(block)
             self.latency.add(time.monotonic() - self._previous_read, len(block))
             for callback in self.on_imu_block:
                 callback(block)
         self._previous_read = read_start
-        fixes = self.gps.read_fixes()
-        self.nav.on_gps(fixes)
-        if fixes:
-            for callback in self.on_gps_fixes:
-                callback(fixes)
+        self._deliver_gps(self.gps.read_fixes())
 
     def log_time(self, clock_s: float) -> float:
         """A host time on the log's time line (the IMU's device time), through the IMU's offset to

@@ -152,16 +152,11 @@ class VirtualBench(DeviceBench):
     def _drain_sensors(self) -> None:
         """Everything the drivers have into the nav loop: table statuses, IMU blocks, then GPS fixes."""
         if self._table_backlog:
-            self.nav.on_table(self._table_backlog)
-            for callback in self.on_table_statuses:
-                callback(self._table_backlog)
+            self._deliver_table(self._table_backlog)
             self._table_backlog = []
         for _ in range(MAX_DRAIN_POLLS):
             block = self.imu.read_block()
-            self.nav.on_imu(block)
-            if len(block):
-                for callback in self.on_imu_block:
-                    callback(block)
+            self._deliver_imu(block)
             if self.world.imu.outbox_bytes:  # the emulator's outbox may exceed what the pty holds at once
                 self.world.imu.flush()
             elif len(block) == 0:
@@ -170,10 +165,7 @@ class VirtualBench(DeviceBench):
                 time.sleep(DRAIN_POLL_S)
         for _ in range(MAX_DRAIN_POLLS):
             fixes = self.gps.read_fixes()
-            self.nav.on_gps(fixes)
-            if fixes:
-                for callback in self.on_gps_fixes:
-                    callback(fixes)
+            self._deliver_gps(fixes)
             if not self._gps_line.behind():
                 break
             if not fixes:

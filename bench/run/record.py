@@ -9,10 +9,12 @@ or fault schedule unless forced.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 from bench.strict_json import dumps, loads_strict
@@ -27,6 +29,51 @@ _SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 
 class RecordError(ValueError):
     """A run directory or summary that cannot be used as asked; the message names the field."""
+
+
+# --------------------------------------------------------------------------- one leg's record
+@dataclass(frozen=True)
+class LegRecord:
+    """One attempt of one leg, as summary.json lists it (in this order). SI, and the unit in the
+    name where it is not; None where a leg has no such value (never navigated, no truth)."""
+
+    leg: int  # 1-based
+    rate_dps: float
+    accel_dps2: float
+    dwell_s: float
+    scheme: str
+    imu_spec: str
+    seed: int
+    faults: str | None  # the fault spec as given (virtual bench)
+    duration_s: float  # of navigation, after the alignment
+    nav_start_s: float | None  # the alignment's end, on the IMU's time line
+    navigated_s: float  # from the alignment's end to the leg's end; the stop's seconds do not count
+    lost_s: float  # IMU data lost in outages longer than the nav loop bridges, within the navigation window
+    max_position_error_nmi: float | None  # against GPS
+    final_position_error_nmi: float
+    max_position_error_m: float | None
+    truth: dict | None  # the same against the true position (virtual bench)
+    alignment: dict  # heading, its sigma and (virtual) its error, degrees
+    solution_invalid: bool
+    table_final_mode: str | None
+    table_final_rate_dps: float | None
+    nav_events: dict[str, int]
+    scheme_events: dict[str, int]
+    counters: dict[str, int]  # every fault, gap, retry and reconnect (docs/reliability.md)
+    wall_s: float
+    simulated_s: float  # clock time of the leg (wall time on hardware)
+    real_time_factor: float | None
+    latency_ms: dict | None  # hardware: frame arrival -> nav state updated
+    status: str  # one of LEG_STATUSES
+    cause: str
+    log: str
+
+    def __post_init__(self):
+        if self.status not in LEG_STATUSES:
+            raise ValueError(f"status: {self.status!r} is not one of {', '.join(LEG_STATUSES)}")
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
 
 
 # --------------------------------------------------------------------------- summary file

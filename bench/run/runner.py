@@ -25,6 +25,7 @@ from bench.run.record import (
     RecordError,
     claim_new_run_dir,
     identity_differences,
+    LegRecord,
     judge_leg,
     new_log_path,
     read_summary,
@@ -171,30 +172,13 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
             progress_stream=sys.stderr) -> dict:
     """One leg on the virtual bench (lockstep) or, with ``hardware``, on the campaign's devices in real time."""
     lat, lon = math.radians(campaign.lat_deg), math.radians(campaign.lon_deg)
-    heading = math.radians(campaign.heading_deg)
     nav_cfg = NavLoopConfig(lat, lon, campaign.height_m, campaign.imu_rate_hz, align_s=campaign.alignment_s,
                             coarse_align_s=min(60.0, campaign.alignment_s / 2), calibration=campaign.calibration)
     wall0 = time.perf_counter()
-    faults = None
-    if hardware:
-        from bench.rig.device_config import load_devices
-        from bench.rig.hardware import open_hardware_bench
-
-        bench = open_hardware_bench(load_devices(campaign.devices, source=campaign.path), NavLoop(nav_cfg),
-                                    campaign.imu_rate_hz)
-        clock_start = bench.clock.now()
-        truth = (None, None)  # the true position of a real ship is unknown: GPS is the reference
-    else:
-        from bench.rig.faults import parse_faults
-        from bench.rig.virtual import VirtualBench
-        from sim_backends.world import WorldConfig
-
-        faults = parse_faults(faults_spec, default_seed=seed) if faults_spec else None
-        world_cfg = WorldConfig(leg.imu, lat, lon, campaign.height_m, heading, campaign.imu_rate_hz, seed=seed,
-                                imu_faults=faults.imu if faults else None, gps_faults=faults.gps if faults else None)
-        bench = VirtualBench(world_cfg, nav_cfg, tick_s=tick_s, keep_solutions=False, faults=faults)
-        clock_start = 0.0
-        truth = (lat, lon)
+    bench, faults = _open_bench(campaign, leg, nav_cfg, seed, tick_s, faults_spec, hardware)
+    clock_start = bench.clock.now()
+    # the virtual site is the truth; the true position of a real ship is unknown: GPS is the reference
+    truth = (None, None) if hardware else (lat, lon)
     stats = LegStats(site_lat_rad=truth[0], site_lon_rad=truth[1])
     bench.nav.subscribe(stats.add)
     bench.nav.subscribe_events(lambda ev: ev.kind == "alignment" and setattr(stats, "end_s", ev.time_s + duration_s))
@@ -298,51 +282,67 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
             pass
     if guard.error is not None and status in ("ok", "degraded"):
         status, cause = "failed", f"log: {guard.error.strerror or guard.error}"
+    return LegRecord(
+        leg=leg.index + 1, rate_dps=leg.rate_dps, accel_dps2=leg.accel_dps2, dwell_s=leg.dwell_s, scheme=leg.scheme,
+        imu_spec=leg.imu.name, seed=seed, faults=faults_spec, duration_s=duration_s,
+        nav_start_s=None if nav_window is None else nav_window[0],
+        navigated_s=round(nav_s, 6), lost_s=round(lost_s, 6),
+        max_position_error_nmi=stats.max_error_m / earth.NMI_M if stats.solutions else None,
+        final_position_error_nmi=stats.final_error_m / earth.NMI_M,
+        max_position_error_m=stats.max_error_m if stats.solutions else None,
+        truth=None if truth[0] is None else {
+            "max_position_error_m": stats.max_truth_error_m if stats.solutions else None,
+            "final_position_error_m": stats.final_truth_error_m},
+        alignment=align, solution_invalid=stats.invalid,
+        table_final_mode=final_status.mode.name if final_status else None,
+        table_final_rate_dps=math.degrees(final_status.rate_rad_s) if final_status else None,
+        nav_events=_kinds(nav_events),
+        scheme_events={"moves": executor.moves_done, "recoveries": executor.recoveries, **_kinds(executor.events)},
+        counters=_counters(counters, health),
+        wall_s=round(wall, 2), simulated_s=sim_s, real_time_factor=round(sim_s / wall, 1) if wall > 0 else None,
+        latency_ms=bench.latency.percentiles_ms() if hardware else None,
+        status=status, cause=cause, log=str(log_path),
+    ).as_dict()
+
+
+def _open_bench(campaign: Campaign, leg: Leg, nav_cfg: NavLoopConfig, seed: int, tick_s: float,
+                faults_spec: str | None, hardware: bool):
+    """(the bench, the faults it injects): the campaign's devices in real time, or the virtual world."""
+    if hardware:
+        from bench.rig.device_config import load_devices
+        from bench.rig.hardware import open_hardware_bench
+
+        devices = load_devices(campaign.devices, source=campaign.path)
+        return open_hardware_bench(devices, NavLoop(nav_cfg), campaign.imu_rate_hz), None
+    from bench.rig.faults import parse_faults
+    from bench.rig.virtual import VirtualBench
+    from sim_backends.world import WorldConfig
+
+    faults = parse_faults(faults_spec, default_seed=seed) if faults_spec else None
+    world_cfg = WorldConfig(leg.imu, nav_cfg.lat_rad, nav_cfg.lon_rad, campaign.height_m,
+                            math.radians(campaign.heading_deg), campaign.imu_rate_hz, seed=seed,
+                            imu_faults=faults.imu if faults else None, gps_faults=faults.gps if faults else None)
+    return VirtualBench(world_cfg, nav_cfg, tick_s=tick_s, keep_solutions=False, faults=faults), faults
+
+
+def _kinds(events) -> dict[str, int]:
+    """How many events of each kind, in kind order."""
+    kinds = [e.kind for e in events]
+    return {kind: kinds.count(kind) for kind in sorted(set(kinds))}
+
+
+def _counters(counters, health: DeviceHealth) -> dict:
+    """The leg's fault, gap, retry and reconnect counters: the drivers' and the health monitor's."""
     return {
-        "leg": leg.index + 1,
-        "rate_dps": leg.rate_dps,
-        "accel_dps2": leg.accel_dps2,
-        "dwell_s": leg.dwell_s,
-        "scheme": leg.scheme,
-        "imu_spec": leg.imu.name,
-        "seed": seed,
-        "faults": faults_spec,
-        "duration_s": duration_s,
-        "nav_start_s": None if nav_window is None else nav_window[0],  # the alignment's end, IMU time line
-        "navigated_s": round(nav_s, 6),
-        "lost_s": round(lost_s, 6),
-        "max_position_error_nmi": stats.max_error_m / earth.NMI_M if stats.solutions else None,
-        "final_position_error_nmi": stats.final_error_m / earth.NMI_M,
-        "max_position_error_m": stats.max_error_m if stats.solutions else None,
-        "truth": None if truth[0] is None else {"max_position_error_m": stats.max_truth_error_m if stats.solutions else None,
-                                                "final_position_error_m": stats.final_truth_error_m},
-        "alignment": align,
-        "solution_invalid": stats.invalid,
-        "table_final_mode": final_status.mode.name if final_status else None,
-        "table_final_rate_dps": math.degrees(final_status.rate_rad_s) if final_status else None,
-        "nav_events": {kind: sum(e.kind == kind for e in nav_events) for kind in sorted({e.kind for e in nav_events})},
-        "scheme_events": {"moves": executor.moves_done, "recoveries": executor.recoveries,
-                          **{kind: sum(e.kind == kind for e in executor.events)
-                             for kind in sorted({e.kind for e in executor.events})}},
-        "counters": {
-            "crc_errors": counters.imu.get("crc_errors", 0),
-            "imu_gaps": counters.imu.get("sequence_gaps", 0),
-            "imu_missing_frames": counters.imu.get("missing_frames", 0),
-            "resyncs": counters.imu.get("resyncs", 0),
-            "gps_bad_sentences": counters.gps.get("bad_checksums", 0) + counters.gps.get("unparsed", 0),
-            "table_faults": health.table_events.get("fault_raised", 0),
-            "ack_retries": counters.table.get("retries", 0),
-            "ack_timeouts": counters.table.get("ack_timeouts", 0),
-            **health.counters(),
-        },
-        "wall_s": round(wall, 2),
-        "simulated_s": sim_s,  # clock time of the leg (wall time on hardware)
-        "real_time_factor": round(sim_s / wall, 1) if wall > 0 else None,
-        # hardware: frame arrival -> nav state updated, and the largest block the nav loop caught up with
-        "latency_ms": bench.latency.percentiles_ms() if hardware else None,
-        "status": status,
-        "cause": cause,
-        "log": str(log_path),
+        "crc_errors": counters.imu.get("crc_errors", 0),
+        "imu_gaps": counters.imu.get("sequence_gaps", 0),
+        "imu_missing_frames": counters.imu.get("missing_frames", 0),
+        "resyncs": counters.imu.get("resyncs", 0),
+        "gps_bad_sentences": counters.gps.get("bad_checksums", 0) + counters.gps.get("unparsed", 0),
+        "table_faults": health.table_events.get("fault_raised", 0),
+        "ack_retries": counters.table.get("retries", 0),
+        "ack_timeouts": counters.table.get("ack_timeouts", 0),
+        **health.counters(),
     }
 
 

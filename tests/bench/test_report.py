@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bench.cli import main as bench_main
-from bench.review import report
+from bench.review import gps_reference, report
 
 REPO = Path(__file__).resolve().parents[2]
 _spec = importlib.util.spec_from_file_location("view_report_benchmark", REPO / "benchmarks" / "view_report.py")
@@ -127,8 +127,8 @@ def test_nav_rows_hold_the_latest_gps_velocity_before_them_in_file_order():
     nav = LogBatch("/nav/solution", np.zeros(3, np.int64), np.zeros(3, np.int64), np.array([1, 5, 9]),
                    rows=np.array([2, 1, 3]))
     fix_order, fix_velocity = np.array([2, 7]), np.array([[1.0, -1.0], [2.0, -2.0]])
-    east, north = report.held_gps_velocity(nav, fix_order, fix_velocity, held_en_mps=np.array([0.5, -0.5]))
+    east, north = gps_reference.held_gps_velocity(nav, fix_order, fix_velocity, held_en_mps=np.array([0.5, -0.5]))
     assert east.tolist() == [0.5, 0.5, 1.0, 2.0, 2.0, 2.0]
     assert north.tolist() == [-0.5, -0.5, -1.0, -2.0, -2.0, -2.0]
-    east, _ = report.held_gps_velocity(nav, np.empty(0, np.int64), np.empty((0, 2)), np.array([3.0, 0.0]))
+    east, _ = gps_reference.held_gps_velocity(nav, np.empty(0, np.int64), np.empty((0, 2)), np.array([3.0, 0.0]))
     assert east.tolist() == [3.0] * 6  # no fix in this chunk: the one held from before

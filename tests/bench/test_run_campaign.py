@@ -51,6 +51,11 @@ def test_a_leg_runs_and_summarises(campaign, tmp_path):
     assert "rate °/s | accel °/s² | duration | max pos. error (nmi) | final pos. error (nmi) | status" in proc.stdout
     summary = json.loads((run_dir / "summary.json").read_text())
     (leg,) = summary["legs"]
+    # the entry is a LegRecord (every field, in its order), plus the run's list of earlier attempts
+    from dataclasses import fields
+
+    from bench.run.record import LegRecord
+    assert [k for k in leg if k != "attempts"] == [f.name for f in fields(LegRecord)]
     assert leg["status"] == "ok" and leg["rate_dps"] == 20.0 and leg["accel_dps2"] == 5.6
     assert leg["duration_s"] == 120.0
     assert leg["navigated_s"] == pytest.approx(120.0, abs=0.5)
