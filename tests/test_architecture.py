@@ -1,4 +1,5 @@
-"""The layering of DESIGN.md as contracts: bench -> sim_backends -> nav -> drivers, never upward.
+"""The layering of DESIGN.md as contracts: bench -> sim_backends -> nav -> drivers, never upward;
+inside bench, cli -> studies | review | devices -> run -> rig | log -> checks, strict_json, units.
 
 The contracts live in pyproject.toml ``[tool.importlinter]``; import-linter checks them on the
 import graph of this tree (lazy imports inside functions included). A second test copies the
@@ -17,7 +18,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("bench", "sim_backends", "nav", "drivers")
-CONTRACTS = ("layers", "drivers-independent", "interfaces-at-the-bottom", "nav-only-interfaces")
+CONTRACTS = ("layers", "drivers-independent", "interfaces-at-the-bottom", "nav-only-interfaces", "bench-wings")
 
 
 def lint(tree: Path) -> subprocess.CompletedProcess:
@@ -45,6 +46,7 @@ LAYERS = "bench above sim_backends above nav above drivers"
 INDEPENDENT = "the three device drivers do not import each other"
 BOTTOM = "drivers.interfaces imports no driver (it is what they share)"
 NAV = "nav uses the drivers' shared data types, never a driver"
+WINGS = "bench's wings: the CLI root over the verbs' wings over run over rig and log over the shared checks"
 
 
 @pytest.mark.parametrize("module, line, broken", [
@@ -56,6 +58,10 @@ NAV = "nav uses the drivers' shared data types, never a driver"
     # every driver and nav import interfaces, so through it each would reach the IMU driver
     ("drivers/interfaces.py", "from drivers.fog_imu import codec", {BOTTOM, INDEPENDENT, NAV}),
     ("nav/loop.py", "from drivers.turntable_920e import driver", {NAV}),
+    # inside bench: the log reaching for the runner, the rig for the CLI, one verb's wing for another's
+    ("bench/log/writer.py", "from bench.run import record", {WINGS}),
+    ("bench/rig/virtual.py", "def _upward():\n    from bench.cli import main", {WINGS}),
+    ("bench/review/report.py", "from bench.studies import jobs", {WINGS}),
 ])
 def test_a_forbidden_import_breaks_its_contract(tmp_path, module, line, broken):
     for package in PACKAGES:

@@ -265,6 +265,111 @@ class _ChunkDecoder:
             return LogBatch(topic, log_time, publish_time, order, messages=messages)
         return decode_flat_batch(topic, plan[1], data, starts, ends, log_time, publish_time, order)
 
+class _ChunkPipeline:
+    """``read_chunks``' machinery. Chunks are taken in groups of ~1 MB compressed, unpacked and
+    CRC-checked on two threads (zstd and crc32 release the GIL), walked and decoded on a third, and
+    handed out in file order, at most ``readahead`` groups behind the reading. Each pending entry
+    is (items, future | None); items are the (offset, end, is_chunk) of the top-level records it
+    covers, so a failure can be placed at the byte where readable data ends."""
+
+    def __init__(self, decoder: "_ChunkDecoder", report: RecoveryReport, by_index: bool, readahead: int):
+        self.decoder, self.report, self.by_index, self.readahead = decoder, report, by_index, readahead
+        self.by_topic: Counter[str] = Counter()
+        self.unpack_pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="mcap-unpack")
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-decode")
+        self.pending: deque = deque()
+        self._new_group()
+
+    def _new_group(self) -> None:
+        self.group: list = []  # records not submitted yet
+        self.group_bodies: list[bytes] = []
+        self.group_bytes = 0
+
+    def add_chunk(self, offset: int, end: int, body: bytes) -> None:
+        self.group.append((offset, end, True))
+        self.group_bodies.append(body)
+        self.group_bytes += len(body)
+        if self.group_bytes >= GROUP_BYTES:
+            self.submit_group()
+
+    def add_other(self, offset: int, end: int) -> None:
+        self.group.append((offset, end, False))
+
+    def add_top_level(self, offset: int, end: int, record) -> None:
+        self.submit_group()  # after the chunks before it, in order
+        self.pending.append(([(offset, end, False)], self.pool.submit(self.decoder.top_level, record)))
+
+    def submit_group(self) -> None:
+        if self.group:
+            future = (self.pool.submit(self.decoder.chunk, self.unpack_pool.submit(self.decoder.unpack_group,
+                                                                                   self.group_bodies))
+                      if self.group_bodies else None)
+            self.pending.append((self.group, future))
+        self._new_group()
+
+    def drain(self, limit: int | None = None):
+        """Yield the decoded batches beyond ``limit`` pending entries (default: the readahead);
+        returns True when reading stopped at a bad record."""
+        limit = self.readahead if limit is None else limit
+        while len(self.pending) > limit:
+            result = self._resolve(self.pending.popleft())
+            if result.batches:
+                yield result.batches
+            if isinstance(result, Stop):
+                return True
+        return False
+
+    def finish(self):
+        """Submit what is left and yield everything; True when reading stopped at a bad record."""
+        self.submit_group()
+        return (yield from self.drain(0))
+
+    def _resolve(self, entry) -> "_ChunkResult | Stop":
+        items, future = entry
+        result, good, error = _NO_MESSAGES, None, None
+        if future is not None:
+            try:
+                result = future.result()
+                if not isinstance(result, _ChunkResult):  # a group of chunks: how many unpacked, why not more
+                    result, good, error = result
+            except Exception as exc:
+                error, good = exc, 0
+        report = self.report
+        if error is not None:
+            chunks_seen, stop_at = 0, len(items)
+            for k, (_, _, is_chunk) in enumerate(items):
+                if is_chunk:
+                    if chunks_seen == good:
+                        stop_at = k
+                        break
+                    chunks_seen += 1
+            offset = items[stop_at][0] if stop_at < len(items) else items[-1][1]
+            report.stop_reason = (f"{error} at byte {offset}" if isinstance(error, Truncated) else
+                                  f"corrupt record at byte {offset} ({type(error).__name__})")
+            items = items[:stop_at]
+            if self.by_index:
+                # Read by the index: what precedes the bad chunk in the file is whole (the
+                # summary vouches for it), as a scan would have found it.
+                report.readable_bytes, items = offset, []
+        if items:
+            report.readable_bytes = items[-1][1]
+        if result.messages:
+            report.messages += result.messages
+            report.malformed_messages += result.malformed
+            self.by_topic.update(result.by_topic)
+            if report.first_log_time_ns is None or result.first_log_time_ns < report.first_log_time_ns:
+                report.first_log_time_ns = result.first_log_time_ns
+            if report.last_log_time_ns is None or result.last_log_time_ns > report.last_log_time_ns:
+                report.last_log_time_ns = result.last_log_time_ns
+        return result if error is None else Stop(result.batches)
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        self.unpack_pool.shutdown(wait=True, cancel_futures=True)
+        self.pool.shutdown(wait=True)
+        self.report.messages_by_topic = dict(self.by_topic)
+
+
 class RunLogReader:
     """Streaming reader of a run log, tolerant of a truncated (crashed) file.
 
@@ -575,136 +680,64 @@ class RunLogReader:
         report = self._new_report()
         decoder = _ChunkDecoder(topics, fields)
         indexed = self._indexed_chunks(decoder.wanted) if use_index else None
-        by_topic: Counter[str] = Counter()
-        unpack_pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="mcap-unpack")
-        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-decode")
-        # In file order: (items, future | None); items: the (offset, end, is_chunk) of the
-        # top-level records the entry covers (a group of chunks and the indexes between).
-        pending: deque = deque()
-        group: list = []  # records not submitted yet
-        group_bodies: list[bytes] = []
-        group_bytes = 0
-
-        def resolve(entry) -> _ChunkResult | None:
-            items, future = entry
-            result, good, error = _NO_MESSAGES, None, None
-            if future is not None:
-                try:
-                    result = future.result()
-                    if not isinstance(result, _ChunkResult):  # a group of chunks: how many unpacked, why not more
-                        result, good, error = result
-                except Exception as exc:
-                    error, good = exc, 0
-            if error is not None:
-                chunks_seen, stop_at = 0, len(items)
-                for k, (_, _, is_chunk) in enumerate(items):
-                    if is_chunk:
-                        if chunks_seen == good:
-                            stop_at = k
-                            break
-                        chunks_seen += 1
-                offset = items[stop_at][0] if stop_at < len(items) else items[-1][1]
-                report.stop_reason = (f"{error} at byte {offset}" if isinstance(error, Truncated) else
-                                      f"corrupt record at byte {offset} ({type(error).__name__})")
-                items = items[:stop_at]
-                if indexed is not None:
-                    # Read by the index: what precedes the bad chunk in the file is whole (the
-                    # summary vouches for it), as a scan would have found it.
-                    report.readable_bytes, items = offset, []
-            if items:
-                report.readable_bytes = items[-1][1]
-            if result.messages:
-                report.messages += result.messages
-                report.malformed_messages += result.malformed
-                by_topic.update(result.by_topic)
-                if report.first_log_time_ns is None or result.first_log_time_ns < report.first_log_time_ns:
-                    report.first_log_time_ns = result.first_log_time_ns
-                if report.last_log_time_ns is None or result.last_log_time_ns > report.last_log_time_ns:
-                    report.last_log_time_ns = result.last_log_time_ns
-            return result if error is None else Stop(result.batches)
-
-        def submit_group() -> None:
-            nonlocal group, group_bodies, group_bytes
-            if group:
-                future = (pool.submit(decoder.chunk, unpack_pool.submit(decoder.unpack_group, group_bodies))
-                          if group_bodies else None)
-                pending.append((group, future))
-            group, group_bodies, group_bytes = [], [], 0
-
-        def drain(limit: int):
-            while len(pending) > limit:
-                result = resolve(pending.popleft())
-                if result.batches:
-                    yield result.batches
-                if isinstance(result, Stop):
-                    return True
-            return False
-
+        pipeline = _ChunkPipeline(decoder, report, by_index=indexed is not None, readahead=readahead)
         try:
-            with open(self.path, "rb", buffering=1024 * 1024) as f:
-                if indexed is not None:
-                    for record in indexed.records:  # the summary's schemas and channels
-                        decoder._register(record)
-                    for offset, length, span, span_start in spans(self.path, indexed.offsets, indexed.lengths):
-                        at = offset - span_start
-                        if len(span) < at + length or struct.unpack_from("<BQ", span, at) != (Opcode.CHUNK,
-                                                                                              length - 9):
-                            submit_group()
-                            if (yield from drain(0)):
-                                return
-                            report.stop_reason = f"the chunk index points at no chunk at byte {offset}"
-                            return
-                        body = span[at + 9:at + length]
-                        group.append((offset, offset + length, True))
-                        group_bodies.append(body)
-                        group_bytes += len(body)
-                        if group_bytes >= GROUP_BYTES:
-                            submit_group()
-                        if (yield from drain(readahead)):
-                            return
-                    submit_group()
-                    if (yield from drain(0)):
-                        return
-                    report.readable_bytes, report.complete = report.file_bytes, True
-                    report.chunks_skipped = indexed.skipped
-                    stats = indexed.statistics
-                    if stats is not None and stats.message_count:  # the whole file's, not just the chunks read
-                        topic_of = {r.id: r.topic for r in indexed.records if isinstance(r, mcap_records.Channel)}
-                        by_topic.clear()
-                        for channel_id, count in stats.channel_message_counts.items():
-                            by_topic[topic_of.get(channel_id, str(channel_id))] += count
-                        report.messages = stats.message_count
-                        report.first_log_time_ns = stats.message_start_time
-                        report.last_log_time_ns = stats.message_end_time
-                    return
-                for kind, offset, end, value in self._top_level(f, report, open_chunks=True):
-                    if kind == "stop":
-                        submit_group()
-                        if (yield from drain(0)):
-                            return
-                        report.stop_reason, complete = value
-                        if complete:
-                            report.readable_bytes, report.complete = report.file_bytes, True
-                        return
-                    if kind == "chunk":
-                        group.append((offset, end, True))
-                        group_bodies.append(value)
-                        group_bytes += len(value)
-                        if group_bytes >= GROUP_BYTES:
-                            submit_group()
-                    elif isinstance(value, (mcap_records.Schema, mcap_records.Channel, mcap_records.Message)):
-                        submit_group()  # after the chunks before it, in order
-                        pending.append(([(offset, end, False)], pool.submit(decoder.top_level, value)))
-                    else:
-                        group.append((offset, end, False))
-                    if (yield from drain(readahead)):
-                        return
+            if indexed is not None:
+                yield from self._read_by_index(pipeline, indexed)
+            else:
+                yield from self._read_by_scan(pipeline)
         finally:
-            pool.shutdown(wait=False, cancel_futures=True)
-            unpack_pool.shutdown(wait=True, cancel_futures=True)
-            pool.shutdown(wait=True)
-            report.messages_by_topic = dict(by_topic)
+            pipeline.close()
             self.report = report
+
+    def _read_by_index(self, pipeline: "_ChunkPipeline", indexed: IndexedChunks) -> Iterator[list[LogBatch]]:
+        """The chunks the index names, in file order; the report's counts from the file's statistics."""
+        report = pipeline.report
+        for record in indexed.records:  # the summary's schemas and channels
+            pipeline.decoder._register(record)
+        for offset, length, span, span_start in spans(self.path, indexed.offsets, indexed.lengths):
+            at = offset - span_start
+            if len(span) < at + length or struct.unpack_from("<BQ", span, at) != (Opcode.CHUNK, length - 9):
+                if not (yield from pipeline.finish()):
+                    report.stop_reason = f"the chunk index points at no chunk at byte {offset}"
+                return
+            pipeline.add_chunk(offset, offset + length, span[at + 9:at + length])
+            if (yield from pipeline.drain()):
+                return
+        if (yield from pipeline.finish()):
+            return
+        report.readable_bytes, report.complete = report.file_bytes, True
+        report.chunks_skipped = indexed.skipped
+        stats = indexed.statistics
+        if stats is not None and stats.message_count:  # the whole file's, not just the chunks read
+            topic_of = {r.id: r.topic for r in indexed.records if isinstance(r, mcap_records.Channel)}
+            pipeline.by_topic.clear()
+            for channel_id, count in stats.channel_message_counts.items():
+                pipeline.by_topic[topic_of.get(channel_id, str(channel_id))] += count
+            report.messages = stats.message_count
+            report.first_log_time_ns = stats.message_start_time
+            report.last_log_time_ns = stats.message_end_time
+
+    def _read_by_scan(self, pipeline: "_ChunkPipeline") -> Iterator[list[LogBatch]]:
+        """Every top-level record from the start, to the first incomplete or corrupt one."""
+        report = pipeline.report
+        with open(self.path, "rb", buffering=1024 * 1024) as f:
+            for kind, offset, end, value in self._top_level(f, report, open_chunks=True):
+                if kind == "stop":
+                    if (yield from pipeline.finish()):
+                        return
+                    report.stop_reason, complete = value
+                    if complete:
+                        report.readable_bytes, report.complete = report.file_bytes, True
+                    return
+                if kind == "chunk":
+                    pipeline.add_chunk(offset, end, value)
+                elif isinstance(value, (mcap_records.Schema, mcap_records.Channel, mcap_records.Message)):
+                    pipeline.add_top_level(offset, end, value)
+                else:
+                    pipeline.add_other(offset, end)
+                if (yield from pipeline.drain()):
+                    return
 
     def imu_blocks(self) -> Iterator[ImuBlock]:
         return (v.value for v in self.values([TOPIC_IMU_BLOCK]))
