@@ -11,13 +11,12 @@ Noise terms of a spec are ignored here; they cannot be compensated.
 """
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from nav.imu_spec import ImuErrors, SpecError, imu_errors_from_dict
+from nav.imu_spec import ImuErrors, imu_errors_from_dict, read_toml
 
 
 @dataclass(frozen=True)
@@ -26,17 +25,7 @@ class ImuCalibration:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> "ImuCalibration":
-        # every bad file is one SpecError line: a campaign file's [imu] calibration comes through here
-        try:
-            doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise SpecError(f"calibration: cannot read {path}: {exc.strerror}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise SpecError(f"calibration: {path} is not valid TOML: {exc}") from None
-        except UnicodeDecodeError as exc:
-            raise SpecError(f"calibration: {path} is not UTF-8 text (byte {exc.start})") from None
-        except ValueError as exc:  # e.g. a NUL in the path
-            raise SpecError(f"calibration: cannot read {str(path)!r}: {exc}") from None
+        _, doc = read_toml(path, "calibration")  # a campaign's [imu] calibration comes through here
         return cls(imu_errors_from_dict(doc, name=Path(path).stem))
 
     def compensate(self, dtheta: np.ndarray, dv: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:

@@ -272,6 +272,23 @@ def imu_errors_from_dict(doc: dict, name: str = "custom") -> ImuErrors:
 
 
 # --------------------------------------------------------------------------- presets and files
+def read_toml(path: str | Path, where: str) -> tuple[str, dict]:
+    """(text, document) of a TOML file; any reason it cannot be had is one SpecError line that
+    begins with ``where`` (the IMU spec, a calibration, a campaign and a device file all read so)."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise SpecError(f"{where}: cannot read {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise SpecError(f"{where}: {path} is not UTF-8 text (byte {exc.start})") from None
+    except ValueError as exc:  # e.g. a NUL in the path
+        raise SpecError(f"{where}: cannot read {str(path)!r}: {exc}") from None
+    try:
+        return text, tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"{where}: {path} is not valid TOML: {exc}") from None
+
+
 PRESETS = ("ideal", "paper-group1", "paper-group2", "paper-group3", "harbin-fog")
 
 
@@ -287,17 +304,6 @@ def load_imu_spec(spec: str | Path) -> ImuErrors:
             raise SpecError(f"imu: {spec!r} is not a file name (NUL byte)")
         if not path.suffix == ".toml" and not path.exists():
             raise SpecError(f"imu: unknown preset {spec!r}; presets are {', '.join(PRESETS)}, or give a .toml path")
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise SpecError(f"imu: cannot read {spec}: {exc.strerror}") from None
-        except UnicodeDecodeError as exc:
-            raise SpecError(f"imu: {spec} is not UTF-8 text (byte {exc.start})") from None
-        except ValueError as exc:  # e.g. a NUL in the path
-            raise SpecError(f"imu: cannot read {spec!r}: {exc}") from None
-        name = path.stem
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(f"imu: {spec} is not valid TOML: {exc}") from None
-    return imu_errors_from_dict(doc, name=name)
+        _, doc = read_toml(path, "imu")
+        return imu_errors_from_dict(doc, name=path.stem)
+    return imu_errors_from_dict(tomllib.loads(text), name=name)

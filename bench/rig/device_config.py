@@ -33,12 +33,12 @@ Each device section is optional here; the command that needs a device says so.
 """
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 from bench import checks
+from nav.imu_spec import SpecError, read_toml
 
 IMU_RATE_RANGE_HZ = (100.0, 1000.0)
 GPS_BAUD_RATES = (9600, 19200, 38400, 57600, 115200)
@@ -197,15 +197,9 @@ def load_device_config_file(path: str | Path) -> DeviceConfig:
     """Read a TOML file and validate its ``[devices]`` table."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise DeviceConfigError(f"config: cannot read {path}: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise DeviceConfigError(f"config: {path} is not UTF-8 text") from None
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise DeviceConfigError(f"config: {path} is not valid TOML: {exc}") from None
+        _, doc = read_toml(path, "config")
+    except SpecError as exc:
+        raise DeviceConfigError(str(exc)) from None
     if "devices" not in doc:
         raise DeviceConfigError(f"config: {path} has no [devices] table")
     return load_devices(doc["devices"], source=str(path))

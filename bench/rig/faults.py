@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from bench import checks
+from nav.imu_spec import read_toml
 
 
 
@@ -248,12 +249,7 @@ def parse_faults(spec: str | None, default_seed: int = 0) -> EmulatorFaults:
         return EmulatorFaults()
     path = Path(spec)
     if spec.endswith(".toml") or path.is_file():
-        try:
-            doc = tomllib.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise ValueError(f"faults: cannot read {spec}: {exc.strerror or exc}") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ValueError(f"faults: {spec} is not valid TOML: {exc}") from None
+        _, doc = read_toml(path, "faults")
         return build_faults(doc, default_seed)
     doc: dict[str, dict[str, Any]] = {}
     for item in _split_top_level(spec):

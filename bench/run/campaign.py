@@ -6,14 +6,13 @@ device is touched. Example: ``bench/campaigns/paper-experiment.toml``.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from bench import checks
 from bench.run.record import check_run_name
 from nav.calibration import ImuCalibration
-from nav.imu_spec import ImuErrors, SpecError
+from nav.imu_spec import ImuErrors, SpecError, read_toml
 from nav.paper import HARBIN_HEIGHT_M, HARBIN_LAT_DEG, HARBIN_LON_DEG
 from nav.imu_spec import load_imu_spec
 from sim_backends.motion import SCHEMES
@@ -149,15 +148,9 @@ def _calibration(imu: dict, base_dir: Path) -> ImuCalibration | None:
 def load_campaign(path: str | Path) -> Campaign:
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise CampaignError(f"campaign: cannot read {path}: {exc.strerror}") from None
-    except UnicodeDecodeError as exc:
-        raise CampaignError(f"campaign: {path} is not UTF-8 text (byte {exc.start})") from None
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise CampaignError(f"campaign: {path} is not valid TOML: {exc}") from None
+        text, doc = read_toml(path, "campaign")
+    except SpecError as exc:
+        raise CampaignError(str(exc)) from None
     return campaign_from_dict(doc, str(path), text, path.parent)
 
 

@@ -970,10 +970,10 @@ def test_code_scanner_finds_what_it_looks_for(tmp_path):
 
 
 def test_configuration_is_read_with_tomllib_only():
-    loaders = [REPO / "bench" / "run" / "campaign.py", REPO / "bench" / "rig" / "device_config.py", REPO / "nav" / "imu_spec.py"]
-    for path in loaders:
-        text = path.read_text()
-        assert "tomllib.loads" in text, path
+    # every TOML file (IMU spec, calibration, campaign, devices, faults) is read by nav.imu_spec.read_toml
+    assert "tomllib.loads(text)" in (REPO / "nav" / "imu_spec.py").read_text()
+    for loader in ("bench/run/campaign.py", "bench/rig/device_config.py", "bench/rig/faults.py", "nav/calibration.py"):
+        assert "read_toml(path, " in (REPO / loader).read_text(), loader
     # a TOML document cannot hold code: a campaign with a Python expression is just a string or an error
     doc = copy.deepcopy(BASE_CAMPAIGN)
     doc["name"] = "__import__('os').system('touch /tmp/rsins-pwned')"
