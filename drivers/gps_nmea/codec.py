@@ -1,10 +1,11 @@
-"""NMEA 0183 codec of the epoch sentences (GGA, RMC, VTG, ZDA, GST): one field table, two walks.
+"""NMEA 0183 codec of the epoch sentences (GGA, RMC, VTG, ZDA, GST) and the heading sentences
+(HDT, THS, PASHR): one field table, two walks.
 
 pynmeagps is the reference for the sentences (its GET payload definitions, its field
 conversions ``NMEAMessage.str2val`` / ``val2str`` / ``nomval``). Building a full
 ``NMEAMessage`` costs ~0.1 ms a sentence, which a virtual bench pays five times per
 simulated second on each side of the wire, so this module takes pynmeagps' payload
-definitions of the five sentences once into :data:`FIELDS` and walks that one table
+definitions of the sentences once into :data:`FIELDS` and walks that one table
 both ways:
 
 * :func:`serialize_sentence` (the emulator): ``NMEAMessage(talker, msg_id, GET, **fields).serialize()``,
@@ -17,6 +18,22 @@ a sentence that is not well formed, a field that does not convert) goes to pynme
 itself, so every odd case is pynmeagps' own decision. Tests compare both walks with
 pynmeagps over random and damaged sentences (tests/drivers/test_fast_paths.py,
 tests/drivers/test_gps_nmea.py).
+
+The heading sentences of a dual-antenna receiver, under pynmeagps' names:
+
+* ``HDT`` (heading, true): ``headingT`` (degrees), ``headingTu`` ('T'); empty heading = none.
+* ``THS`` (true heading and status): ``headt`` (degrees), ``mi`` (mode: A autonomous,
+  E estimated, M manual, S simulator, V invalid).
+* ``PASHR`` (Ashtech/Trimble/NovAtel proprietary, no message id in the payload: pynmeagps'
+  ``NMEA_PAYLOADS_GET_PROP["ASHR"]``, talker ``P``, msgID ``ASHR``): ``utctime``, ``trueHdg``
+  (degrees), ``trueHdgInd`` ('T'), ``roll``, ``pitch`` (degrees, sign always written),
+  ``reserved`` (heave in m on NovAtel, unsupported on Trimble), ``rollAcc``, ``pitchAcc``,
+  ``hdgAcc`` (1-sigma degrees), ``gnssQual`` (GGA's quality codes, 0 no fix), ``imuAlign``
+  (0 GPS only, 1 coarse levelling, 2 degraded, 3 aligned, 4 full navigation). pynmeagps
+  parses it but cannot build it from keywords (its PASHR key needs a payload), so the table
+  walk here is the only serialiser; the tests hold it to the published layout
+  (``$PASHR,hhmmss.sss,hhh.hh,T,rrr.rr,ppp.pp,xxx.xx,a.aaa,b.bbb,c.ccc,d,e*hh``) and to
+  pynmeagps' and pynmea2's parse of it.
 """
 from __future__ import annotations
 
@@ -27,6 +44,11 @@ from types import SimpleNamespace
 from pynmeagps import GET, VALCKSUM, NMEAMessage, NMEAReader
 
 SENTENCE_TYPES = ("RMC", "VTG", "GGA", "GST", "ZDA")  # the epoch sentences, in u-blox order within an epoch
+# the heading sentences as they are named on the wire (after the talker; PASHR is its whole address)
+HEADING_SENTENCE_TYPES = ("HDT", "THS", "PASHR")
+# wire name -> (talker or None for any, pynmeagps msgID): how each is serialised and parsed
+HEADING_MSG_IDS = {"HDT": (None, "HDT"), "THS": (None, "THS"), "PASHR": ("P", "ASHR")}
+PROPRIETARY = frozenset({"ASHR"})  # msgIDs of talker P in the table (no message id in their payload)
 # the wire's speed units: RMC/VTG knots (an international nautical mile, 1852 m, an hour; the same
 # mile as nav.earth.NMI_M, which a driver may not import) and VTG km/h
 KNOT_MPS = 1852.0 / 3600.0
@@ -38,7 +60,7 @@ _KIND_TIME, _KIND_DATE, _KIND_LAT, _KIND_LON = "time", "date", "lat", "lon"
 
 
 def _field_table() -> tuple[dict[str, tuple[tuple[str, str, str], ...]], frozenset[str]]:
-    """pynmeagps' GET payload definitions of the epoch sentences as ``(name, type, kind)`` rows.
+    """pynmeagps' GET payload definitions of the epoch and heading sentences as ``(name, type, kind)`` rows.
 
     Only flat definitions (no repeating groups) of field types this module handles are taken;
     a sentence missing here is left to pynmeagps. Also returns the talkers pynmeagps knows.
@@ -46,14 +68,17 @@ def _field_table() -> tuple[dict[str, tuple[tuple[str, str, str], ...]], frozens
     try:
         from pynmeagps import nmeatypes_core as nmt
         from pynmeagps.nmeatypes_get import NMEA_PAYLOADS_GET
+        from pynmeagps.nmeatypes_get_prop import NMEA_PAYLOADS_GET_PROP
     except ImportError:  # pragma: no cover - another pynmeagps layout: pynmeagps does it all
         return {}, frozenset()
     simple = {nmt.CH, nmt.ST, nmt.LAD, nmt.LND, nmt.QS, nmt.HX, nmt.DE, nmt.IN, nmt.LA, nmt.LN, nmt.TM, nmt.DT}
     kinds = {nmt.TM: _KIND_TIME, nmt.DT: _KIND_DATE, nmt.LAD: _KIND_LAT, nmt.LND: _KIND_LON}
     table = {}
-    for msg_id in SENTENCE_TYPES:
-        pdict = NMEA_PAYLOADS_GET.get(msg_id)
-        if (isinstance(pdict, dict) and msg_id in nmt.NMEA_MSGIDS
+    for msg_id in (*SENTENCE_TYPES, "HDT", "THS", *PROPRIETARY):
+        payloads, known = ((NMEA_PAYLOADS_GET_PROP, nmt.NMEA_MSGIDS_PROP) if msg_id in PROPRIETARY
+                           else (NMEA_PAYLOADS_GET, nmt.NMEA_MSGIDS))
+        pdict = payloads.get(msg_id)
+        if (isinstance(pdict, dict) and msg_id in known
                 and all(isinstance(adef, str) and adef in simple and not name.endswith(nmt.GROUP)
                         for name, adef in pdict.items())):
             table[msg_id] = tuple((name, adef, kinds.get(adef, "")) for name, adef in pdict.items())
@@ -79,7 +104,7 @@ def serialize_sentence(talker: str, msg_id: str, **fields) -> bytes:
     E/W from the sign of lat/lon) and checksum, in one pass over :data:`FIELDS`.
     """
     table = FIELDS.get(msg_id)
-    if table is None or talker not in _SERIALIZE_TALKERS:
+    if table is None or not (talker == "P" if msg_id in PROPRIETARY else talker in _SERIALIZE_TALKERS):
         return NMEAMessage(talker, msg_id, GET, **fields).serialize()
     val2str, nomval = NMEAMessage.val2str, NMEAMessage.nomval
     payload = []
@@ -100,10 +125,12 @@ def serialize_sentence(talker: str, msg_id: str, **fields) -> bytes:
 
 
 # ----------------------------------------------------------------------------- parse
-# the sentences the fast parse takes: a talker (not P: proprietary), an epoch sentence, printable
-# fields without the reserved $ * ! \ ^ ~ ... (as NMEAReader accepts them), a hex checksum
-_WELL_FORMED = re.compile(rb"\$([A-OQ-Z][A-Z])(GGA|RMC|VTG|GST|ZDA),([ -#%-)+-~]*)\*([0-9A-Fa-f]{2})")
-_TIME_FIELD = re.compile(r"\d{6}\.\d{2}")
+# the sentences the fast parse takes: a talker (not P: proprietary), a sentence of the table, printable
+# fields without the reserved $ * ! \ ^ ~ ... (as NMEAReader accepts them), a hex checksum; or PASHR
+# whose first field starts with two digits (a time: how pynmeagps tells it from PASHR,ATT ...)
+_WELL_FORMED = re.compile(rb"\$(?:([A-OQ-Z][A-Z])(GGA|RMC|VTG|GST|ZDA|HDT|THS)|(P)(ASHR)(?=,\d\d)),"
+                          rb"([ -#%-)+-~]*)\*([0-9A-Fa-f]{2})")
+_TIME_FIELD = re.compile(r"\d{6}\.\d{1,6}")
 _DATE_FIELD = re.compile(r"\d{6}")
 # the talkers serialize_sentence writes itself: those pynmeagps knows that the fast parse reads back
 _SERIALIZE_TALKERS = frozenset(t for t in _KNOWN_TALKERS if len(t) == 2 and re.fullmatch(r"[A-OQ-Z][A-Z]", t))
@@ -117,7 +144,7 @@ def _time_field(text: str):
     hh, mm, ss = int(text[0:2]), int(text[2:4]), int(text[4:6])
     if hh > 23 or mm > 59 or ss > 59:
         return NMEAMessage.str2val(text, "TM")
-    return dtime(hh, mm, ss, int(text[7:9]) * 10000)  # strptime's %f of two digits: hundredths
+    return dtime(hh, mm, ss, int(text[7:].ljust(6, "0")))  # strptime's %f: 1 to 6 digits of a second
 
 
 def _date_field(text: str):
@@ -136,10 +163,11 @@ def parse_sentence(line: bytes):
     Raises what ``NMEAReader.parse`` raises (``NMEAParseError`` for a wrong checksum ...).
     """
     match = _WELL_FORMED.fullmatch(line)
-    table = FIELDS.get(match.group(2).decode()) if match else None
+    talker, msg_id = (match.group(1) or match.group(3), match.group(2) or match.group(4)) if match else (b"", b"")
+    table = FIELDS.get(msg_id.decode()) if match else None
     if table is not None:
-        fields = match.group(3).decode().split(",")
-        if (f"{_checksum(line[1 : match.start(4) - 1]):02X}" == match.group(4).decode().upper()
+        fields = match.group(5).decode().split(",")
+        if (f"{_checksum(line[1 : match.start(6) - 1]):02X}" == match.group(6).decode().upper()
                 and len(fields) == len(table)):
             try:
                 values = {}
@@ -154,7 +182,7 @@ def parse_sentence(line: bytes):
                         # pynmeagps signs lat/lon by the N/S, E/W field that follows them
                         south_or_west = text == ("S" if kind == _KIND_LAT else "W")
                         values[kind] = -abs(values[kind]) if south_or_west else abs(values[kind])
-                return ParsedSentence(talker=match.group(1).decode(), msgID=match.group(2).decode(), **values)
+                return ParsedSentence(talker=talker.decode(), msgID=msg_id.decode(), **values)
             except (TypeError, ValueError, OverflowError):
                 pass  # pynmeagps decides below
     return NMEAReader.parse(line, msgmode=GET, validate=VALCKSUM)
