@@ -292,6 +292,13 @@ class GpsFix:
     hdop: float = 0.0
     sigma_horizontal_m: float = float("nan")  # per-axis sigma from GST, sqrt((s_lat^2 + s_lon^2) / 2)
     received_time_s: float = float("nan")  # host/clock time it arrived
+    # Dual-antenna GNSS heading (HDT, THS, PASHR of the same epoch). None: the epoch carried no
+    # such value (no heading sentence, or its field empty), so a fix without heading compares
+    # equal to one built without these fields.
+    heading_rad: float | None = None  # true heading of the antenna baseline (= the ship's), clockwise from north, [0, 2π)
+    heading_roll_rad: float | None = None  # PASHR roll (right-handed about forward, starboard down positive)
+    heading_pitch_rad: float | None = None  # PASHR pitch (bow up positive)
+    heading_valid: bool = False  # the receiver marked the heading valid (THS mode A/E, PASHR with a fix, HDT non-empty)
 
     @property
     def valid(self) -> bool:

@@ -1,4 +1,4 @@
-"""NMEA 0183 GNSS receiver driver (GGA, RMC, VTG, ZDA, GST) over any pyserial port or URL.
+"""NMEA 0183 GNSS receiver driver (GGA, RMC, VTG, ZDA, GST; HDT, THS, PASHR) over any pyserial port or URL.
 
 ``NmeaGps("/dev/ttyUSB0")``, ``NmeaGps("/dev/pts/7")``, ``NmeaGps("socket://127.0.0.1:5000")``
 and ``NmeaGps("loop://")`` all work the same way: the port is opened with
@@ -18,14 +18,24 @@ What the driver does with the byte stream
   GGA gives position, quality, satellites, HDOP and altitude; VTG (else RMC)
   gives speed over ground and course; ZDA (else RMC) gives the date; GST gives
   the position sigmas. An epoch without GGA carries no position and yields no fix.
+* A dual-antenna receiver's heading sentences join the epoch as the others do: HDT and
+  THS have no time tag (they join the epoch being assembled, like VTG), PASHR has its
+  own (it must match). They give ``heading_rad``, ``heading_valid`` and, from PASHR,
+  ``heading_roll_rad`` / ``heading_pitch_rad`` (see below). A heading in an epoch without
+  GGA (a heading at a higher rate than the position, or the epoch's GGA lost) is not
+  carried over to a later fix, whose time it does not share: it counts in
+  ``headings_without_fix`` and is dropped. A corrupt heading sentence counts in
+  ``counters.bad_checksums`` / ``counters.unparsed`` as any other and is skipped; one that
+  parses but holds nonsense (a heading outside 0..360, a non-number) gives no heading.
 
 An epoch is complete, and its fix returned, when (first of)
   1. every sentence type seen in the last few epochs has arrived (or the
-     types given as ``epoch_sentences``), so a fix is out with its last sentence;
+     types given as ``epoch_sentences``, which may name HDT, THS, PASHR), so a fix
+     is out with its last sentence;
   2. a sentence with another time tag, or a second sentence of a type already
      in the epoch, arrives (a sentence of the epoch was lost);
-     (a VTG arriving right after a lost sentence while an epoch is incomplete
-     could belong to either epoch and is ignored);
+     (a VTG, HDT or THS arriving right after a lost sentence while an epoch is
+     incomplete could belong to either epoch and is ignored);
   3. nothing more arrived for ``epoch_timeout_s`` (the stream stopped).
 
 Units and conventions of the returned fixes
@@ -44,6 +54,15 @@ Units and conventions of the returned fixes
 * ``received_time_s``: the driver clock's time when the GGA sentence was read.
 * ``quality``: GGA quality; 3 (PPS) is reported as GPS, 7 (manual) and 8
   (simulation) and anything without a position as INVALID.
+* ``heading_rad``: true heading in [0, 2π) from THS, else PASHR, else HDT (the first of
+  them the receiver marked valid, else the first with a number); None when the epoch
+  had no heading number. ``heading_valid``: THS mode A (autonomous) or E (estimated,
+  as GGA's dead reckoning counts as a fix); PASHR with GNSS quality > 0 or an IMU
+  alignment status > 0 (an inertial solution carries the heading through an outage);
+  HDT with a heading (it has no status: receivers leave it empty when they have none).
+  M (manual), S (simulator) and V (invalid) THS headings are reported with
+  ``heading_valid`` False. ``heading_roll_rad`` / ``heading_pitch_rad``: PASHR's roll and
+  pitch, None without PASHR or with the fields empty.
 * Invalid fixes (receiver without fix) are returned too, so consumers see the
   outage; ``counters.fixes`` counts all fixes returned, ``counters.invalid_fixes``
   those among them that are not valid. Epochs with no UTC time at all are not
@@ -65,11 +84,16 @@ from typing import Iterable
 import serial
 from pynmeagps.exceptions import NMEAMessageError, NMEAParseError, NMEAStreamError, NMEATypeError
 
-from drivers.gps_nmea.codec import KMPH_MPS, KNOT_MPS, SENTENCE_TYPES, parse_sentence
+from drivers.gps_nmea.codec import HEADING_SENTENCE_TYPES, KMPH_MPS, KNOT_MPS, SENTENCE_TYPES, parse_sentence
 from drivers.interfaces import Clock, FixQuality, GpsCounters, GpsFix, MonotonicClock
 
 BAUD_RATES = (9600, 19200, 38400, 57600, 115200)
 EPOCH_SENTENCE_TYPES = frozenset(SENTENCE_TYPES)
+# heading sentences by pynmeagps msgID (PASHR is talker P, msgID ASHR); they join an epoch
+HEADING_MSG_IDS = frozenset({"HDT", "THS", "ASHR"})
+_ACCEPTED_MSG_IDS = EPOCH_SENTENCE_TYPES | HEADING_MSG_IDS
+_UNTIMED = frozenset({"VTG", "HDT", "THS"})  # sentences without a UTC time tag
+THS_VALID_MODES = frozenset({"A", "E"})  # autonomous, estimated; not M manual, S simulator, V invalid
 SECONDS_PER_DAY = 86400.0
 
 MAX_LINE_BYTES = 1024  # NMEA allows 82; generous for proprietary receivers, bounded against junk
@@ -122,6 +146,9 @@ class _Epoch:
     vtg: object | None = None
     zda: object | None = None
     gst: object | None = None
+    hdt: object | None = None
+    ths: object | None = None
+    ashr: object | None = None
 
 
 class NmeaGps:
@@ -142,11 +169,14 @@ class NmeaGps:
             raise ValueError(f"baud must be one of {BAUD_RATES} (9600-115200), got {baud!r}")
         if epoch_sentences is not None:
             epoch_sentences = frozenset(epoch_sentences)
-            if not epoch_sentences or not epoch_sentences <= EPOCH_SENTENCE_TYPES:
+            allowed = EPOCH_SENTENCE_TYPES | frozenset(HEADING_SENTENCE_TYPES)
+            if not epoch_sentences or not epoch_sentences <= allowed:
                 raise ValueError(
-                    f"epoch_sentences must be a non-empty subset of {sorted(EPOCH_SENTENCE_TYPES)}, "
+                    f"epoch_sentences must be a non-empty subset of {sorted(allowed)}, "
                     f"got {sorted(epoch_sentences)}"
                 )
+            # the wire's PASHR is pynmeagps' msgID ASHR (talker P)
+            epoch_sentences = frozenset("ASHR" if t == "PASHR" else t for t in epoch_sentences)
         if not epoch_timeout_s > 0:
             raise ValueError(f"epoch_timeout_s must be > 0, got {epoch_timeout_s}")
         if reconnect_attempts is not None and reconnect_attempts < 0:
@@ -168,6 +198,8 @@ class NmeaGps:
         self.last_fix: GpsFix | None = None
         self.last_valid_fix: GpsFix | None = None
         self.last_utc: datetime | None = None
+        # heading sentences whose epoch had no GGA (so no fix to carry them); not in GpsCounters
+        self.headings_without_fix = 0
 
         self._serial: serial.SerialBase | None = None
         self._opened = False  # open() called and close() not
@@ -337,16 +369,18 @@ class NmeaGps:
 
     def _accept(self, message: object, now: float, fixes: list[GpsFix]) -> None:
         kind = getattr(message, "msgID", "")
-        if kind not in EPOCH_SENTENCE_TYPES:
-            return  # GSV, GSA, proprietary ...: counted, not needed
-        time_tag = getattr(message, "time", None)
+        if kind not in _ACCEPTED_MSG_IDS:
+            return  # GSV, GSA, other proprietary ...: counted, not needed
+        if kind == "ASHR" and getattr(message, "talker", "") != "P":
+            return  # not PASHR
+        time_tag = getattr(message, "utctime" if kind == "ASHR" else "time", None)
         if not isinstance(time_tag, dtime):
             time_tag = None  # VTG, or an empty time field
         epoch = self._pending
-        if kind == "VTG" and epoch is not None and self._sentence_lost:
-            # VTG has no time tag. Right after a lost sentence it may open the next epoch
-            # (whose first timed sentence was lost) or continue this one: we cannot tell,
-            # so it is not used; the epoch falls back to RMC speed and course.
+        if kind in _UNTIMED and epoch is not None and self._sentence_lost:
+            # VTG (HDT, THS) has no time tag. Right after a lost sentence it may open the next
+            # epoch (whose first timed sentence was lost) or continue this one: we cannot tell,
+            # so it is not used; the epoch falls back to RMC speed and course (another heading).
             return
         if epoch is not None and (
             kind in epoch.types
@@ -374,7 +408,9 @@ class NmeaGps:
             return
         self._type_history.append(frozenset(epoch.types))
         if epoch.gga is None:
-            return  # no position in this epoch; its sentences are already counted
+            # no position in this epoch; its sentences are already counted
+            self.headings_without_fix += sum(s is not None for s in (epoch.hdt, epoch.ths, epoch.ashr))
+            return
         fix = self._build_fix(epoch)
         if fix is None:
             self.counters.invalid_fixes += 1
@@ -436,6 +472,7 @@ class NmeaGps:
         if math.isnan(geoid_separation_m):
             geoid_separation_m = 0.0
         satellites = getattr(gga, "numSV", 0)
+        heading_rad, heading_valid, roll_rad, pitch_rad = self._heading(epoch)
 
         return GpsFix(
             time_s=time_s,
@@ -448,7 +485,35 @@ class NmeaGps:
             hdop=_number(getattr(gga, "HDOP", "")),
             sigma_horizontal_m=self._sigma_horizontal_m(epoch),
             received_time_s=epoch.gga_clock_s,
+            heading_rad=heading_rad,
+            heading_roll_rad=roll_rad,
+            heading_pitch_rad=pitch_rad,
+            heading_valid=heading_valid,
         )
+
+    @staticmethod
+    def _heading(epoch: _Epoch) -> tuple[float | None, bool, float | None, float | None]:
+        """(heading_rad, heading_valid, roll_rad, pitch_rad) from the epoch's THS, PASHR, HDT."""
+        candidates = []  # (heading_deg, valid) in order of preference
+        if epoch.ths is not None:
+            candidates.append((_number(getattr(epoch.ths, "headt", "")), getattr(epoch.ths, "mi", "") in THS_VALID_MODES))
+        roll_rad = pitch_rad = None
+        if epoch.ashr is not None:
+            ashr = epoch.ashr
+            quality, alignment = getattr(ashr, "gnssQual", ""), getattr(ashr, "imuAlign", "")
+            aided = (isinstance(quality, int) and quality > 0) or (isinstance(alignment, int) and alignment > 0)
+            candidates.append((_number(getattr(ashr, "trueHdg", "")), aided))
+            roll_deg, pitch_deg = _number(getattr(ashr, "roll", "")), _number(getattr(ashr, "pitch", ""))
+            roll_rad = math.radians(roll_deg) if -180.0 <= roll_deg <= 180.0 else None
+            pitch_rad = math.radians(pitch_deg) if -90.0 <= pitch_deg <= 90.0 else None
+        if epoch.hdt is not None:
+            candidates.append((_number(getattr(epoch.hdt, "headingT", "")), True))
+        # a number on the compass (360.0 is north written from above); NaN, inf and the rest are no heading
+        numbers = [(deg, valid) for deg, valid in candidates if 0.0 <= deg <= 360.0]
+        if not numbers:
+            return None, False, roll_rad, pitch_rad
+        heading_deg, valid = next((c for c in numbers if c[1]), numbers[0])
+        return math.radians(heading_deg) % (2.0 * math.pi), valid, roll_rad, pitch_rad
 
     @staticmethod
     def _velocity_enu(epoch: _Epoch) -> tuple[float, float, float]:
