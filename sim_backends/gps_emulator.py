@@ -1,6 +1,7 @@
-"""GPS receiver emulator: NMEA 0183 (GGA, RMC, VTG, ZDA, GST) from a truth trajectory.
+"""GPS receiver emulator: NMEA 0183 (GGA, RMC, VTG, ZDA, GST; HDT, THS, PASHR) from a truth trajectory.
 
-The emulator plays a single-antenna GNSS receiver. Each epoch it evaluates the
+The emulator plays a GNSS receiver, single-antenna, or dual-antenna with
+``heading_sentences``. Each epoch it evaluates the
 truth callable, adds receiver error and writes that epoch's sentences to a sink
 (anything with ``.write(bytes)``: a :class:`sim_backends.pty_link.PtyLink`, a
 pyserial port, a socket wrapper, or a ``bytearray`` collector).
@@ -17,6 +18,13 @@ Error model (all seeded, deterministic):
   carries only horizontal speed and course).
 * Satellite count: a slow random walk around the configured count; HDOP
   follows from it.
+* Heading (dual antenna, when ``heading_sentences`` is set and the truth has a
+  heading, see :class:`GnssTruth`): white noise of ``sigma_heading_deg`` on the
+  heading (0.05 deg: a baseline of about 2 m) and ``sigma_attitude_deg`` on PASHR's
+  roll and pitch, drawn from a stream of its own, so switching heading on changes no
+  other noise realisation, and its sentences' faults from another, so it changes no
+  other sentence's faults either. In an outage the heading sentences go out invalid:
+  HDT empty, THS mode V, PASHR with empty angles and GNSS quality 0.
 
 Heights: GGA carries altitude above mean sea level and the geoid separation,
 so the emulator writes ``alt = h_ellipsoid - geoid_separation_m`` and
@@ -38,16 +46,33 @@ import threading
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta, timezone
-from typing import Callable, Protocol, Sequence
+from typing import Callable, NamedTuple, Protocol, Sequence
 
 import numpy as np
-from drivers.gps_nmea.codec import KNOT_MPS, SENTENCE_TYPES, serialize_sentence
+from drivers.gps_nmea.codec import HEADING_SENTENCE_TYPES, KNOT_MPS, SENTENCE_TYPES, serialize_sentence
 from drivers.interfaces import FixQuality
 from nav import earth
 from nav.paper import HARBIN_HEIGHT_M, HARBIN_LAT_DEG, HARBIN_LON_DEG
 
-# truth(t_s) -> (lat_rad, lon_rad, height_m (ellipsoidal), (v_east, v_north, v_up) m/s)
-Truth = Callable[[float], tuple[float, float, float, Sequence[float]]]
+class GnssTruth(NamedTuple):
+    """What the antenna(s) truly did at one instant; a truth callable returns this or its first four fields.
+
+    ``heading_rad``: the true heading of the antenna baseline (= the ship's), clockwise from
+    north; ``roll_rad`` / ``pitch_rad``: the ship's roll and pitch as PASHR reports them.
+    None: not known (a single-antenna truth): no heading sentence goes out.
+    """
+
+    lat_rad: float
+    lon_rad: float
+    height_m: float  # ellipsoidal
+    vel_enu_mps: Sequence[float]  # (v_east, v_north, v_up)
+    heading_rad: float | None = None
+    roll_rad: float | None = None
+    pitch_rad: float | None = None
+
+
+# truth(t_s) -> GnssTruth, or the 4-tuple (lat_rad, lon_rad, height_m (ellipsoidal), (v_east, v_north, v_up) m/s)
+Truth = Callable[[float], "GnssTruth | tuple[float, float, float, Sequence[float]]"]
 
 TALKERS = ("GP", "GN")
 RATE_RANGE_HZ = (1.0, 10.0)
@@ -141,6 +166,11 @@ class GpsEpoch:
     hdop: float
     in_outage: bool
     sentences: tuple[bytes, ...] = field(default=(), repr=False)
+    # dual antenna (None without heading sentences or a truth heading): truth and reported, radians
+    truth_heading_rad: float | None = None
+    heading_rad: float | None = None  # reported, wrapped to [0, 2π)
+    roll_rad: float | None = None  # reported PASHR roll / pitch (None without a truth roll / pitch)
+    pitch_rad: float | None = None
 
 
 class GpsEmulator:
@@ -169,6 +199,9 @@ class GpsEmulator:
         geoid_separation_m: float = 0.0,
         faults: GpsFaults | None = None,
         on_epoch: Callable[[GpsEpoch], None] | None = None,
+        heading_sentences: Sequence[str] = (),
+        sigma_heading_deg: float = 0.05,
+        sigma_attitude_deg: float = 0.1,
     ) -> None:
         if not (RATE_RANGE_HZ[0] <= rate_hz <= RATE_RANGE_HZ[1]):
             raise ValueError(f"rate_hz must be in {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g} Hz, got {rate_hz}")
@@ -177,10 +210,15 @@ class GpsEmulator:
         unknown = [s for s in sentences if s not in SENTENCE_TYPES]
         if unknown or not sentences:
             raise ValueError(f"sentences must be a non-empty subset of {SENTENCE_TYPES}, got {tuple(sentences)}")
+        if isinstance(heading_sentences, str) or any(s not in HEADING_SENTENCE_TYPES for s in heading_sentences):
+            raise ValueError(f"heading_sentences must be a subset of {HEADING_SENTENCE_TYPES}, "
+                             f"got {heading_sentences!r}")
         for name, value in (
             ("sigma_horizontal_m", sigma_horizontal_m),
             ("sigma_vertical_m", sigma_vertical_m),
             ("sigma_velocity_mps", sigma_velocity_mps),
+            ("sigma_heading_deg", sigma_heading_deg),
+            ("sigma_attitude_deg", sigma_attitude_deg),
         ):
             if not value >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
@@ -199,6 +237,9 @@ class GpsEmulator:
         self.talker = talker
         # keep the receiver's order whatever order the caller listed them in
         self.sentence_types = tuple(s for s in SENTENCE_TYPES if s in sentences)
+        self.heading_sentence_types = tuple(s for s in HEADING_SENTENCE_TYPES if s in heading_sentences)
+        self.sigma_heading_deg = float(sigma_heading_deg)
+        self.sigma_attitude_deg = float(sigma_attitude_deg)
         self.sigma_horizontal_m = float(sigma_horizontal_m)
         self.sigma_vertical_m = float(sigma_vertical_m)
         self.correlation_time_s = float(correlation_time_s)
@@ -214,11 +255,14 @@ class GpsEmulator:
         self.counters = GpsEmulatorCounters()
         self.last_epoch: GpsEpoch | None = None
 
-        # Separate streams so that switching faults on does not change the noise realisation.
-        noise_seq, sat_seq, fault_seq = np.random.SeedSequence(seed).spawn(3)
+        # Separate streams so that switching faults (heading) on does not change the noise realisation.
+        # (A SeedSequence's k-th child does not depend on how many are spawned.)
+        noise_seq, sat_seq, fault_seq, heading_seq, heading_fault_seq = np.random.SeedSequence(seed).spawn(5)
         self._noise_rng = np.random.default_rng(noise_seq)
         self._sat_rng = np.random.default_rng(sat_seq)
         self._fault_rng = np.random.default_rng(fault_seq)
+        self._heading_rng = np.random.default_rng(heading_seq)
+        self._heading_fault_rng = np.random.default_rng(heading_fault_seq)
 
         self._dt_s = 1.0 / self.rate_hz
         self._phi = math.exp(-self._dt_s / self.correlation_time_s)
@@ -277,7 +321,9 @@ class GpsEmulator:
     def _emit_epoch(self, t_s: float) -> None:
         if self._next_index > 0:
             self._advance_models()
-        lat, lon, h, vel = self.truth(t_s)
+        truth = self.truth(t_s)
+        truth = truth if isinstance(truth, GnssTruth) else GnssTruth(*truth)
+        lat, lon, h, vel = truth.lat_rad, truth.lon_rad, truth.height_m, truth.vel_enu_mps
         noise_e, noise_n, noise_u = (float(x) for x in self._noise_enu_m)
         radius_m, radius_n = earth.radii(lat)
         lat_rep = lat + noise_n / (radius_m + h)
@@ -292,6 +338,7 @@ class GpsEmulator:
         satellites = min(self._satellites, 3) if in_outage else self._satellites
         hdop = round(0.3 + 6.0 / self._satellites, 2)  # about 0.9 with 10 satellites
         utc = self.utc_at(t_s)
+        heading = self._heading(truth)
 
         written: list[bytes] = []
         if not (in_outage and self.faults.outage_silent):
@@ -300,6 +347,10 @@ class GpsEmulator:
             for sentence_type in self.sentence_types:
                 raw = self._build(sentence_type, fix)
                 written.append(self._write_sentence(raw, out))
+            if heading is not None:
+                for sentence_type in self.heading_sentence_types:
+                    raw = self._build_heading(sentence_type, fix, *heading)
+                    written.append(self._write_sentence(raw, out, self._heading_fault_rng))
             self.sink.write(b"".join(out))
 
         self.counters.epochs += 1
@@ -320,14 +371,36 @@ class GpsEmulator:
             hdop=hdop,
             in_outage=in_outage,
             sentences=tuple(written),
+            truth_heading_rad=truth.heading_rad if heading is not None else None,
+            heading_rad=heading[0] if heading is not None else None,
+            roll_rad=heading[1] if heading is not None else None,
+            pitch_rad=heading[2] if heading is not None else None,
         )
         self.last_epoch = epoch
         if self.on_epoch is not None:
             self.on_epoch(epoch)
 
-    def _write_sentence(self, raw: bytes, out: list[bytes]) -> bytes:
-        """Append ``raw`` (after any injected garbage or checksum fault) to ``out``; return the sentence sent."""
-        faults, rng = self.faults, self._fault_rng
+    def _heading(self, truth: GnssTruth) -> tuple[float, float | None, float | None] | None:
+        """The reported (heading [0, 2π), roll, pitch) in radians, or None when no heading goes out.
+
+        Three normals a configured epoch, whatever the truth holds, so the realisation of one
+        epoch does not depend on what the others had."""
+        if not self.heading_sentence_types:
+            return None
+        w = self._heading_rng.standard_normal(3)
+        if truth.heading_rad is None:
+            return None
+        heading = (float(truth.heading_rad) + math.radians(self.sigma_heading_deg) * float(w[0])) % (2.0 * math.pi)
+        sigma_att = math.radians(self.sigma_attitude_deg)
+        roll = None if truth.roll_rad is None else float(truth.roll_rad) + sigma_att * float(w[1])
+        pitch = None if truth.pitch_rad is None else float(truth.pitch_rad) + sigma_att * float(w[2])
+        return heading, roll, pitch
+
+    def _write_sentence(self, raw: bytes, out: list[bytes], rng: np.random.Generator | None = None) -> bytes:
+        """Append ``raw`` (after any injected garbage or checksum fault) to ``out``; return the sentence sent.
+
+        ``rng``: the fault stream (the position sentences' by default)."""
+        faults, rng = self.faults, (self._fault_rng if rng is None else rng)
         if faults.garbage_probability and rng.random() < faults.garbage_probability:
             burst = rng.integers(0, 256, size=int(rng.integers(1, faults.garbage_max_bytes + 1)), dtype=np.uint8)
             out.append(burst.tobytes())
@@ -417,6 +490,36 @@ class GpsEmulator:
                 ltzn="00",
             )
         return serialize_sentence(self.talker, sentence_type, **kwargs)
+
+    def _build_heading(self, sentence_type: str, fix: "_EpochFix", heading_rad: float,
+                       roll_rad: float | None, pitch_rad: float | None) -> bytes:
+        """One heading sentence; invalid in an outage (no fix: no carrier-phase baseline either)."""
+        valid = fix.quality != FixQuality.INVALID
+        # 0.001 deg: below the noise; "%.3f" of 359.9996 would write 360.000, which is north
+        heading_deg = math.degrees(heading_rad) % 360.0
+        heading_str = f"{heading_deg:.3f}" if round(heading_deg, 3) < 360.0 else "0.000"
+        if sentence_type == "HDT":
+            return serialize_sentence(self.talker, "HDT", headingT=heading_str if valid else "", headingTu="T")
+        if sentence_type == "THS":
+            return serialize_sentence(self.talker, "THS", headt=heading_str if valid else "", mi="A" if valid else "V")
+        # PASHR, the published layout: hhmmss.sss,hhh.hh,T,rrr.rr,ppp.pp,xxx.xx,a.aaa,b.bbb,c.ccc,d,e
+        pashr_heading = f"{heading_deg:.2f}" if round(heading_deg, 2) < 360.0 else "0.00"
+        roll_ok, pitch_ok = valid and roll_rad is not None, valid and pitch_rad is not None
+        sh, sa = self.sigma_heading_deg, self.sigma_attitude_deg
+        return serialize_sentence(
+            "P", "ASHR",
+            utctime=f"{fix.utc:%H%M%S}.{fix.utc.microsecond // 1000:03d}",
+            trueHdg=pashr_heading if valid else "",
+            trueHdgInd="T",
+            roll=f"{math.degrees(roll_rad):+.2f}" if roll_ok else "",  # the sign always written
+            pitch=f"{math.degrees(pitch_rad):+.2f}" if pitch_ok else "",
+            reserved="",  # heave (NovAtel) / not supported (Trimble): a receiver without an IMU has none
+            rollAcc=f"{sa:.3f}" if roll_ok else "",
+            pitchAcc=f"{sa:.3f}" if pitch_ok else "",
+            hdgAcc=f"{sh:.3f}" if valid else "",
+            gnssQual=int(fix.quality),  # GGA's codes: 0 in an outage
+            imuAlign=0,  # GPS only
+        )
 
 
 @dataclass(frozen=True)
