@@ -54,10 +54,50 @@ def flat_plan(layout: dict) -> FlatPlan | None:
 
 # foxglove.LocationFix (nested: velocity, metadata) as columns, one value per message: the
 # GPS fixes of a 72 h log are 259 k messages, too many to decode as protobuf objects.
+# The heading columns come from the metadata RunLogWriter writes for a dual-antenna fix: the
+# angles NaN and heading_valid False where a fix has none (an older log, a single antenna).
+HEADING_COLUMNS = ("heading_rad", "heading_roll_rad", "heading_pitch_rad", "heading_valid")
 LOCATION_FIX_COLUMNS = ("latitude", "longitude", "altitude", "velocity_x", "velocity_y", "velocity_z",
-                        "quality_invalid")
+                        "quality_invalid", *HEADING_COLUMNS)
 _QUALITY_KEY = np.frombuffer(b"quality", np.uint8)
 _INVALID_QUALITY = np.frombuffer(FixQuality.INVALID.name.encode(), np.uint8)
+_VALUE_WIDTH = 32  # bytes of a metadata number: repr() of a float is at most 24
+_NO_KEYS = (np.zeros((0, 1), np.uint8), np.zeros(0, np.int64))
+
+
+def _metadata_keys(names: Iterable[str]) -> tuple[np.ndarray, np.ndarray]:
+    """The metadata keys (padded rows, lengths) ``kernels.location_fixes`` looks up."""
+    keys = [name.encode() for name in names]
+    if not keys:
+        return _NO_KEYS
+    rows = np.zeros((len(keys), max(map(len, keys))), np.uint8)
+    for j, key in enumerate(keys):
+        rows[j, :len(key)] = np.frombuffer(key, np.uint8)
+    return rows, np.array([len(key) for key in keys], np.int64)
+
+
+def _metadata_strings(data: np.ndarray, at: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """The values found (``at`` >= 0) as fixed-width byte strings, b"" where absent or too long."""
+    found = (at >= 0) & (length <= _VALUE_WIDTH)
+    offsets = np.where(found, at, 0)[:, None] + np.arange(_VALUE_WIDTH)[None, :]
+    inside = found[:, None] & (np.arange(_VALUE_WIDTH)[None, :] < length[:, None])
+    gathered = np.where(inside, data[np.minimum(offsets, max(len(data) - 1, 0))] if len(data) else 0, 0)
+    return np.ascontiguousarray(gathered, np.uint8).view(f"S{_VALUE_WIDTH}").ravel()
+
+
+def _metadata_floats(strings: np.ndarray) -> np.ndarray:
+    """Byte strings -> float64, NaN for b"" and for anything that is not a number (a corrupt log)."""
+    strings = np.where(strings == b"", b"nan", strings)
+    try:
+        return strings.astype(np.float64)
+    except ValueError:
+        out = np.full(len(strings), np.nan)
+        for i, text in enumerate(strings):
+            try:
+                out[i] = float(text)
+            except ValueError:
+                pass
+        return out
 
 
 def location_fix_numbers(schema) -> np.ndarray | None:
@@ -85,13 +125,21 @@ def location_fix_numbers(schema) -> np.ndarray | None:
 def decode_location_fixes(topic, numbers, names, data, starts, ends, log_time, publish_time, order) -> LogBatch:
     from bench.log import kernels as k
 
-    status, values, invalid = k.location_fixes(data, starts, ends, numbers, _QUALITY_KEY, _INVALID_QUALITY)
+    wanted_keys = [name for name in HEADING_COLUMNS if name in names]  # their metadata keys are their names
+    keys = _metadata_keys(wanted_keys)
+    status, values, invalid, at, length = k.location_fixes(data, starts, ends, numbers, _QUALITY_KEY,
+                                                           _INVALID_QUALITY, *keys)
     if status != k.DECODE_OK:  # leave out only the messages that do not decode (a corrupt log)
         good = [m for m in range(len(starts)) if k.location_fixes(
-            data, starts[m:m + 1], ends[m:m + 1], numbers, _QUALITY_KEY, _INVALID_QUALITY)[0] == k.DECODE_OK]
+            data, starts[m:m + 1], ends[m:m + 1], numbers, _QUALITY_KEY, _INVALID_QUALITY, *_NO_KEYS)[0]
+            == k.DECODE_OK]
         starts, ends, log_time, publish_time, order = (a[good] for a in (starts, ends, log_time, publish_time, order))
-        status, values, invalid = k.location_fixes(data, starts, ends, numbers, _QUALITY_KEY, _INVALID_QUALITY)
+        status, values, invalid, at, length = k.location_fixes(data, starts, ends, numbers, _QUALITY_KEY,
+                                                               _INVALID_QUALITY, *keys)
     columns = dict(zip(LOCATION_FIX_COLUMNS, [*values, invalid]))
+    for j, name in enumerate(wanted_keys):
+        strings = _metadata_strings(data, at[j], length[j])
+        columns[name] = strings == b"True" if name == "heading_valid" else _metadata_floats(strings)
     return LogBatch(topic, log_time, publish_time, order, np.ones(len(starts), np.int64),
                     {name: columns[name] for name in names}, scalars=frozenset(names))
 

@@ -65,7 +65,16 @@ def _gps_fix_from(m) -> GpsFix:
         hdop=float(extra.get("hdop", 0.0)),
         sigma_horizontal_m=float(extra.get("sigma_horizontal_m", "nan")),
         received_time_s=float(extra.get("received_time_s", "nan")),
+        heading_rad=_optional_float(extra.get("heading_rad")),
+        heading_roll_rad=_optional_float(extra.get("heading_roll_rad")),
+        heading_pitch_rad=_optional_float(extra.get("heading_pitch_rad")),
+        heading_valid=extra.get("heading_valid") == "True",
     )
+
+
+def _optional_float(text: str | None) -> float | None:
+    """A metadata number, None when the key is absent (the writer leaves out an absent heading)."""
+    return None if text is None else float(text)
 
 
 def _nav_solutions_from(m) -> list[NavSolution]:

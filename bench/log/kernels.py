@@ -297,32 +297,38 @@ def _equals(data, offset, length, text):
 
 
 @nb.njit(cache=True, nogil=True)
-def location_fixes(data, starts, ends, numbers, quality_key, invalid_value):
+def location_fixes(data, starts, ends, numbers, quality_key, invalid_value, value_keys, value_key_lengths):
     """foxglove.LocationFix messages -> (status, latitude, longitude, altitude, velocity
-    x, y, z, invalid), one per message, 0 where absent (as protobuf). ``numbers``: the
-    field numbers of latitude, longitude, altitude, velocity, metadata, and of the
-    Vector3's x, y, z and the KeyValuePair's key, value. ``invalid``: a metadata entry
-    ``quality_key`` = ``invalid_value`` (how RunLogWriter marks an invalid fix)."""
+    x, y, z, invalid, values_at, values_length), one per message, 0 where absent (as protobuf).
+    ``numbers``: the field numbers of latitude, longitude, altitude, velocity, metadata, and
+    of the Vector3's x, y, z and the KeyValuePair's key, value. ``invalid``: a metadata entry
+    ``quality_key`` = ``invalid_value`` (how RunLogWriter marks an invalid fix).
+    ``value_keys`` (rows, padded) / ``value_key_lengths``: metadata keys whose values to find;
+    ``values_at[j, m]`` / ``values_length[j, m]``: where the value of key j of message m is in
+    ``data`` (the first entry of that key; -1 when there is none)."""
     n = starts.shape[0]
+    n_keys = value_key_lengths.shape[0]
     values = np.zeros((6, n), np.float64)
     invalid = np.zeros(n, np.bool_)
+    values_at = np.full((n_keys, n), -1, np.int64)
+    values_length = np.zeros((n_keys, n), np.int64)
     for m in range(n):
         offset, limit = starts[m], ends[m]
         quality_seen = False
         while offset < limit:
             key, offset = _varint(data, offset, limit)
             if offset < 0:
-                return DECODE_TRUNCATED, values, invalid
+                return DECODE_TRUNCATED, values, invalid, values_at, values_length
             number = np.int64(key >> np.uint64(3))
             wire = np.int64(key & np.uint64(7))
             if wire == 0:
                 _, offset = _varint(data, offset, limit)
                 if offset < 0:
-                    return DECODE_TRUNCATED, values, invalid
+                    return DECODE_TRUNCATED, values, invalid, values_at, values_length
             elif wire == 1 or wire == 5:
                 width = 8 if wire == 1 else 4
                 if width > limit - offset:
-                    return DECODE_TRUNCATED, values, invalid
+                    return DECODE_TRUNCATED, values, invalid, values_at, values_length
                 if wire == 1:
                     for c in range(3):
                         if number == numbers[c]:
@@ -331,7 +337,7 @@ def location_fixes(data, starts, ends, numbers, quality_key, invalid_value):
             elif wire == 2:
                 length, offset = _varint(data, offset, limit)
                 if offset < 0 or length > np.uint64(limit - offset):
-                    return DECODE_TRUNCATED, values, invalid
+                    return DECODE_TRUNCATED, values, invalid, values_at, values_length
                 stop = offset + np.int64(length)
                 if number == numbers[3] or number == numbers[4]:  # velocity / a metadata entry
                     p = offset
@@ -339,17 +345,17 @@ def location_fixes(data, starts, ends, numbers, quality_key, invalid_value):
                     while p < stop:
                         inner, p = _varint(data, p, stop)
                         if p < 0:
-                            return DECODE_TRUNCATED, values, invalid
+                            return DECODE_TRUNCATED, values, invalid, values_at, values_length
                         inner_number = np.int64(inner >> np.uint64(3))
                         inner_wire = np.int64(inner & np.uint64(7))
                         if inner_wire == 0:
                             _, p = _varint(data, p, stop)
                             if p < 0:
-                                return DECODE_TRUNCATED, values, invalid
+                                return DECODE_TRUNCATED, values, invalid, values_at, values_length
                         elif inner_wire == 1 or inner_wire == 5:
                             width = 8 if inner_wire == 1 else 4
                             if width > stop - p:
-                                return DECODE_TRUNCATED, values, invalid
+                                return DECODE_TRUNCATED, values, invalid, values_at, values_length
                             if inner_wire == 1 and number == numbers[3]:
                                 for c in range(3):
                                     if inner_number == numbers[5 + c]:
@@ -358,19 +364,25 @@ def location_fixes(data, starts, ends, numbers, quality_key, invalid_value):
                         elif inner_wire == 2:
                             inner_length, p = _varint(data, p, stop)
                             if p < 0 or inner_length > np.uint64(stop - p):
-                                return DECODE_TRUNCATED, values, invalid
+                                return DECODE_TRUNCATED, values, invalid, values_at, values_length
                             if inner_number == numbers[8]:
                                 key_at, key_length = p, np.int64(inner_length)
                             elif inner_number == numbers[9]:
                                 value_at, value_length = p, np.int64(inner_length)
                             p += np.int64(inner_length)
                         else:
-                            return DECODE_BAD_WIRE_TYPE, values, invalid
+                            return DECODE_BAD_WIRE_TYPE, values, invalid, values_at, values_length
                     if number == numbers[4] and not quality_seen and key_at >= 0 and _equals(
                             data, key_at, key_length, quality_key):
                         quality_seen = True  # the first quality entry decides
                         invalid[m] = value_at >= 0 and _equals(data, value_at, value_length, invalid_value)
+                    elif number == numbers[4] and key_at >= 0 and value_at >= 0:
+                        for j in range(n_keys):
+                            if values_at[j, m] < 0 and _equals(data, key_at, key_length,
+                                                               value_keys[j, :value_key_lengths[j]]):
+                                values_at[j, m], values_length[j, m] = value_at, value_length
+                                break
                 offset = stop
             else:
-                return DECODE_BAD_WIRE_TYPE, values, invalid
-    return DECODE_OK, values, invalid
+                return DECODE_BAD_WIRE_TYPE, values, invalid, values_at, values_length
+    return DECODE_OK, values, invalid, values_at, values_length

@@ -391,6 +391,14 @@ class RunLogWriter:
                     "sigma_horizontal_m": repr(float(fix.sigma_horizontal_m)),
                     "received_time_s": repr(float(fix.received_time_s)),
                 }
+                if fix.heading_valid or any(v is not None for v in (
+                        fix.heading_rad, fix.heading_roll_rad, fix.heading_pitch_rad)):
+                    # only with a heading, so a log without one stays byte for byte what it was;
+                    # absent (None) angles are left out, as the reader takes an absent key for None
+                    for key in ("heading_rad", "heading_roll_rad", "heading_pitch_rad"):
+                        if getattr(fix, key) is not None:
+                            extra[key] = repr(float(getattr(fix, key)))
+                    extra["heading_valid"] = str(bool(fix.heading_valid))
                 for key, value in extra.items():
                     message.metadata.add(key=key, value=value)
                 self._write(TOPIC_GPS_FIX, message, log_time_ns, publish_time_ns)
