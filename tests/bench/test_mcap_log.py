@@ -587,6 +587,61 @@ def test_read_chunks_gives_gps_fixes_as_columns_equal_to_the_protobuf_fields(ful
     assert [bool(c["quality_invalid"]) for c in fixes] == [False, True]
 
 
+def _heading_fixes() -> list[GpsFix]:
+    """Dual-antenna fixes (issue 15): every heading field, some absent, one flagged invalid, one without."""
+    return [GpsFix(1.0, 0.79, 2.2, 10.0, (0.5, 1.0, 0.0), FixQuality.RTK_FIXED, 12, 0.7, 0.02, 1.01,
+                   heading_rad=math.radians(359.987654321), heading_roll_rad=math.radians(-2.5),
+                   heading_pitch_rad=1e-17, heading_valid=True),
+            GpsFix(2.0, 0.79, 2.2, 10.0, quality=FixQuality.GPS, heading_rad=0.0, heading_valid=True),  # HDT/THS
+            GpsFix(3.0, 0.79, 2.2, 10.0, quality=FixQuality.GPS, heading_rad=1.5, heading_valid=False),  # THS V
+            GpsFix(4.0, 0.79, 2.2, 10.0, quality=FixQuality.INVALID),  # outage: no heading at all
+            GpsFix(5.0, 0.79, 2.2, 10.0, quality=FixQuality.GPS, heading_roll_rad=0.01)]  # PASHR, empty heading
+
+
+def test_gps_headings_round_trip_through_the_log_and_its_columns(tmp_path):
+    fixes = _heading_fixes()
+    with RunLogWriter(tmp_path / "heading.mcap") as log:
+        log.write_gps_fixes(fixes)
+    reader = RunLogReader(tmp_path / "heading.mcap")
+    got = list(reader.gps_fixes())
+    assert len(got) == len(fixes)
+    for back, sent in zip(got, fixes):
+        assert_dataclass_equal(back, sent)
+    heading = lambda f: (f.heading_rad, f.heading_roll_rad, f.heading_pitch_rad, f.heading_valid)  # noqa: E731
+    assert heading(got[3]) == (None, None, None, False)  # no heading: None, not NaN, as the driver gives it
+    assert heading(got[4]) == (None, 0.01, None, False)
+
+    columns = [c for _, _, c in _per_message(reader, [TOPIC_GPS_FIX], {TOPIC_GPS_FIX: [
+        "latitude", "quality_invalid", "heading_rad", "heading_roll_rad", "heading_pitch_rad", "heading_valid"]})]
+    nan = float("nan")
+    expected = [(f.heading_rad if f.heading_rad is not None else nan,
+                 f.heading_roll_rad if f.heading_roll_rad is not None else nan,
+                 f.heading_pitch_rad if f.heading_pitch_rad is not None else nan, f.heading_valid) for f in fixes]
+    for c, (heading, roll, pitch, valid), fix in zip(columns, expected, fixes, strict=True):
+        assert same_float(float(c["heading_rad"]), heading) and same_float(float(c["heading_roll_rad"]), roll)
+        assert same_float(float(c["heading_pitch_rad"]), pitch) and bool(c["heading_valid"]) == valid
+        assert bool(c["quality_invalid"]) == (fix.quality == FixQuality.INVALID)
+        assert c["latitude"] == math.degrees(0.79)
+
+
+def test_a_fix_without_heading_writes_no_heading_metadata(tmp_path):
+    """So logs of single-antenna runs keep the bytes they had before the heading fields."""
+    with RunLogWriter(tmp_path / "plain.mcap") as log:
+        log.write_gps_fixes(_heading_fixes()[3:5])
+    keys = [[kv.key for kv in m.message.metadata] for m in RunLogReader(tmp_path / "plain.mcap").messages(
+        [TOPIC_GPS_FIX])]
+    assert not any(k.startswith("heading") for k in keys[0])
+    assert "heading_roll_rad" in keys[1] and "heading_rad" not in keys[1] and "heading_valid" in keys[1]
+
+
+def test_heading_columns_of_an_older_log_are_nan_and_false(full_log):
+    path, w = full_log
+    columns = [c for _, _, c in _per_message(RunLogReader(path), [TOPIC_GPS_FIX], {TOPIC_GPS_FIX: [
+        "heading_rad", "heading_valid"]})]
+    assert len(columns) == len(w["fixes"])
+    assert all(math.isnan(c["heading_rad"]) and not c["heading_valid"] for c in columns)
+
+
 def test_read_chunks_survives_flipped_bytes_anywhere(tmp_path):
     """Corrupt bytes (in chunk headers, records, payloads, the summary): the pass ends or
     skips, counted, and never raises."""
@@ -599,11 +654,11 @@ def test_read_chunks_survives_flipped_bytes_anywhere(tmp_path):
                 time_s=k + np.arange(10) / 10, lat_rad=np.full(10, 0.7), lon_rad=np.full(10, 2.2),
                 height_m=np.zeros(10), vel_east_mps=np.zeros(10), vel_north_mps=np.zeros(10),
                 vel_up_mps=np.zeros(10), roll_rad=np.zeros(10), pitch_rad=np.zeros(10), heading_rad=np.zeros(10))
-            log.write_gps_fixes(GpsFix(float(k), 0.7, 2.2, 0.0))
+            log.write_gps_fixes(GpsFix(float(k), 0.7, 2.2, 0.0, heading_rad=0.1 * k, heading_valid=k % 2 == 0))
     data = path.read_bytes()
     bad = tmp_path / "bad.mcap"
     topics = [TOPIC_IMU_BLOCK, TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX]
-    fields = {TOPIC_GPS_FIX: ["velocity_x", "quality_invalid"]}
+    fields = {TOPIC_GPS_FIX: ["velocity_x", "quality_invalid", "heading_rad", "heading_valid"]}
     for trial in range(40):
         corrupt = bytearray(data)
         for at in random.Random(trial).sample(range(len(data)), 1 + trial % 3):

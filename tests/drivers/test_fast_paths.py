@@ -419,9 +419,10 @@ def _nmea_lines(seed: int) -> list[bytes]:
     lines: list[bytes] = []
     for lat, lon in ((45.7, 126.6), (-33.9, -70.6), (0.0, 0.0)):
         sink = BytesCollector()
-        truth = (lambda t, lat=lat, lon=lon: (np.radians(lat), np.radians(lon), 150.0, (3.0, -1.0, 0.0)))
+        truth = (lambda t, lat=lat, lon=lon: ge.GnssTruth(np.radians(lat), np.radians(lon), 150.0, (3.0, -1.0, 0.0),
+                                                         (0.3 * t) % (2 * np.pi), -0.02, 0.01 * np.sin(t)))
         emulator = GpsEmulator(truth, sink, rate_hz=5.0, seed=seed, faults=GpsFaults(outages=((2.0, 2.0),)),
-                               talker=rnd.choice(ge.TALKERS))
+                               talker=rnd.choice(ge.TALKERS), heading_sentences=ge.HEADING_SENTENCE_TYPES)
         emulator.step(8.0)
         lines += [line.strip() for line in bytes(sink.buffer).split(b"\n") if line.strip()]
     mutated = []

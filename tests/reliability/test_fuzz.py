@@ -286,7 +286,10 @@ _field = st.one_of(_num, st.text(st.characters(min_codepoint=32, max_codepoint=1
 @st.composite
 def _sentence_body(draw):
     talker = draw(st.sampled_from(["GP", "GN", "GL", "GA", "P", "XX"]))
-    kind = draw(st.sampled_from(["GGA", "RMC", "VTG", "ZDA", "GST", "GSV", "GSA", "TXT", "ABC"]))
+    kind = draw(st.sampled_from(["GGA", "RMC", "VTG", "ZDA", "GST", "GSV", "GSA", "TXT", "ABC", "HDT", "THS",
+                                 "ASHR"]))
+    if kind == "ASHR":
+        talker = draw(st.sampled_from(["P", "P", "P", "GP"]))  # PASHR, mostly
     t = draw(_hhmmss)
     if kind == "GGA":
         fields = [t, draw(_num), draw(st.sampled_from(["N", "S", ""])), draw(_num), draw(st.sampled_from(["E", "W", ""])),
@@ -299,6 +302,17 @@ def _sentence_body(draw):
     elif kind == "ZDA":
         fields = [t, draw(st.integers(0, 40).map(lambda d: f"{d:02d}")), draw(st.integers(0, 14).map(lambda m: f"{m:02d}")),
                   draw(st.integers(1, 9999).map(lambda y: f"{y:04d}")), "00", "00"]
+    elif kind == "HDT":
+        fields = [draw(_num), draw(st.sampled_from(["T", "", "M"]))]
+    elif kind == "THS":
+        fields = [draw(_num), draw(st.sampled_from(["A", "E", "M", "S", "V", "", "x"]))]
+    elif kind == "ASHR":  # the published layout: time, heading, T, roll, pitch, heave, 3 accuracies, 2 flags
+        fields = [draw(st.one_of(_hhmmss, _hhmmss.map(lambda x: x + "0"))), draw(_num), "T", draw(_num), draw(_num),
+                  draw(_num), draw(_num), draw(_num), draw(_num),
+                  draw(st.sampled_from(["0", "1", "2", "4", "", "x", "-1"])),
+                  draw(st.sampled_from(["0", "1", "3", "", "y"]))]
+        if draw(st.booleans()):  # short or long
+            fields = fields[:draw(st.integers(0, len(fields)))] + draw(st.lists(_field, max_size=3))
     else:
         fields = draw(st.lists(_field, max_size=20))
         if kind in ("VTG", "GST"):
@@ -359,6 +373,11 @@ def test_nmea_reader_never_raises_and_counts_every_line(lines, cuts):
         assert fix.valid == (fix.quality != FixQuality.INVALID)
         if fix.valid:
             assert math.isfinite(fix.lat_rad) and math.isfinite(fix.lon_rad)
+        # a heading is on the compass or absent; roll and pitch finite or absent
+        assert fix.heading_rad is None or 0.0 <= fix.heading_rad < 2 * math.pi
+        assert fix.heading_roll_rad is None or math.isfinite(fix.heading_roll_rad)
+        assert fix.heading_pitch_rad is None or math.isfinite(fix.heading_pitch_rad)
+        assert isinstance(fix.heading_valid, bool) and (not fix.heading_valid or fix.heading_rad is not None)
 
 
 @fuzz_settings(200)
