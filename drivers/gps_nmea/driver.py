@@ -371,8 +371,8 @@ class NmeaGps:
         kind = getattr(message, "msgID", "")
         if kind not in _ACCEPTED_MSG_IDS:
             return  # GSV, GSA, other proprietary ...: counted, not needed
-        if kind == "ASHR" and getattr(message, "talker", "") != "P":
-            return  # not PASHR
+        if kind == "ASHR" and (getattr(message, "talker", "") != "P" or hasattr(message, "msgId")):
+            return  # not the roll-and-pitch PASHR (PASHR,HPR / ,ATT ... carry a message id first)
         time_tag = getattr(message, "utctime" if kind == "ASHR" else "time", None)
         if not isinstance(time_tag, dtime):
             time_tag = None  # VTG, or an empty time field
