@@ -31,7 +31,7 @@ import numpy as np
 from drivers.interfaces import GpsFix, ImuBlock, TableStatus
 from nav.solution import NavSolution, NavStatus
 from nav import earth, strapdown
-from nav.alignment import Aligner, AlignmentResult, FineAlignmentConfig
+from nav.alignment import ALIGN_METHODS, Aligner, AlignmentResult, FineAlignmentConfig, GnssAligner
 from nav.calibration import ImuCalibration
 from nav.rotation import body_euler_wxyz
 
@@ -51,6 +51,8 @@ class NavLoopConfig:
     gps_max_age_s: float = 2.0
     calibration: ImuCalibration | None = None
     fine_alignment: FineAlignmentConfig = field(default_factory=FineAlignmentConfig)
+    align_method: str = "zero-velocity"  # "zero-velocity" (moored, still deck) | "gnss-velocity" (ship: sway, under way)
+    antenna_lever_arm_m: tuple = (0.0, 0.0, 0.0)  # GNSS antenna from the IMU, ship frame b (right-forward-up)
 
     def __post_init__(self):
         if not 100.0 <= self.imu_rate_hz <= 1000.0:
@@ -59,9 +61,13 @@ class NavLoopConfig:
             raise ValueError("output_rate_hz: must be > 0 and at most the IMU rate")
         if not self.max_gap_s > 0:
             raise ValueError("max_gap_s: must be > 0")
+        if self.align_method not in ALIGN_METHODS:
+            raise ValueError(f"align_method: {self.align_method!r} is not one of {', '.join(ALIGN_METHODS)}")
+        if len(self.antenna_lever_arm_m) != 3 or not all(math.isfinite(x) for x in self.antenna_lever_arm_m):
+            raise ValueError("antenna_lever_arm_m: three finite numbers (right, forward, up), m")
 
 
-def new_aligner(cfg: NavLoopConfig) -> Aligner | None:
+def new_aligner(cfg: NavLoopConfig) -> Aligner | GnssAligner | None:
     """The alignment navigation starts with (None when ``cfg.align_s`` is 0: start from a given state).
 
     The one entry point: ``NavLoop`` and the fast path (``sim_backends.fast_path.simulate``)
@@ -69,6 +75,9 @@ def new_aligner(cfg: NavLoopConfig) -> Aligner | None:
     """
     if not cfg.align_s > 0:
         return None
+    if cfg.align_method == "gnss-velocity":
+        return GnssAligner(cfg.lat_rad, cfg.lon_rad, cfg.height_m, 1.0 / cfg.imu_rate_hz, cfg.align_s,
+                           cfg.coarse_align_s, cfg.fine_alignment, cfg.antenna_lever_arm_m)
     return Aligner(cfg.lat_rad, cfg.lon_rad, cfg.height_m, 1.0 / cfg.imu_rate_hz, cfg.align_s, cfg.coarse_align_s,
                    cfg.fine_alignment)
 
@@ -306,6 +315,8 @@ class NavLoop:
                 self._gps_offset_s = offset if self._gps_offset_s is None else min(self._gps_offset_s, offset)
                 self._gps_offset_samples += 1
             self._gps = fix
+            if (self.state is None and isinstance(self.aligner, GnssAligner) and self._gps_offset_s is not None):
+                self.aligner.add_fix(fix.time_s + self._gps_offset_s, fix.vel_enu_mps, fix.lat_rad, fix.lon_rad)
 
     def on_imu(self, block: ImuBlock) -> list[NavSolution]:
         """Process one block; returns (and publishes) the solutions due in it."""
@@ -323,11 +334,15 @@ class NavLoop:
         solutions: list[NavSolution] = []
         start = 0
         if self.state is None and self.aligner is not None:
-            start = self.aligner.feed(dtheta, dv, angle)
+            start = self.aligner.feed(dtheta, dv, angle, t)
             if self.aligner.done:
                 self.state, self.alignment = self.aligner.state, self.aligner.result
                 self.nav_start_time_s = float(t[start - 1])
-                self._event(self.nav_start_time_s, "alignment", "alignment complete", **self.alignment.as_dict())
+                a = self.alignment
+                message = "alignment complete" if a.ok else (
+                    f"alignment {a.status} ({a.method}, {a.gnss_fixes} GNSS fixes): heading sigma "
+                    f"{math.degrees(a.heading_sigma_rad):.3g}°, navigating on it")
+                self._event(self.nav_start_time_s, "alignment", message, **a.as_dict())
         if self.state is not None and start < len(t):
             flags = NavStatus.NONE
             if n_extra:
