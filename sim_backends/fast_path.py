@@ -31,12 +31,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nav import earth, strapdown
-from nav.alignment import AlignmentResult
+from nav.alignment import ALIGN_METHODS, AlignmentResult
 from nav.calibration import ImuCalibration
 from nav.imu_spec import ImuErrors
 from nav.loop import NavLoopConfig, compensate, new_aligner
 from nav.paper import HARBIN_HEIGHT_M, HARBIN_LAT_DEG, HARBIN_LON_DEG
-from nav.rotation import body_euler_rows, dcm_to_quat
+from nav.rotation import body_euler_rows, dcm_to_quat, quat_to_dcm
 from sim_backends.imu_errors import ImuErrorModel
 from sim_backends.imu_truth import StationaryBase
 from sim_backends.motion import RotationScheme, angle_rate_at
@@ -46,6 +46,10 @@ from sim_backends.trajectory import ShipTrajectory, ship_increments
 TABLE_RATE_MIN_DPS = 0.005  # 920E speed range, paper Table 10
 TABLE_RATE_MAX_DPS = 200.0
 IMU_RATE_MIN_HZ, IMU_RATE_MAX_HZ = 100.0, 1000.0
+# the synthetic GNSS of a gnss-velocity alignment: 1 Hz, white velocity noise per axis (E, N, U)
+GNSS_RATE_HZ = 1.0
+GNSS_VELOCITY_SIGMA_ENU_MPS = (0.05, 0.05, 0.1)
+_GNSS_NOISE_STREAM = 0x6E55  # its own stream of the run's seed: the IMU noise does not change with it
 
 
 @dataclass(frozen=True)
@@ -64,6 +68,8 @@ class SimulationConfig:
     ship: ShipTrajectory | None = None  # a moving base; None: at rest at lat/lon/heading
     align_s: float = 0.0  # > 0: coarse + fine alignment (nav.alignment) before free inertial
     calibration: ImuCalibration | None = None  # compensated as the nav loop does (nav.loop.compensate)
+    align_method: str = "zero-velocity"  # or "gnss-velocity": fed synthetic GNSS velocity from the truth
+    antenna_lever_arm_m: tuple = (0.0, 0.0, 0.0)  # GNSS antenna from the IMU, ship frame b (gnss-velocity)
 
     def __post_init__(self):
         for name, value in (("duration", self.duration_s), ("imu-rate", self.imu_rate_hz), ("lat", self.lat_rad),
@@ -82,8 +88,12 @@ class SimulationConfig:
                              f"got {self.output_rate_hz:g}")
         samples_per_row(self.imu_rate_hz, self.output_rate_hz)  # raises when it does not divide
         check_duration(self.duration_s, self.imu_rate_hz, self.output_rate_hz)
-        if self.align_s and self.ship is not None:
-            raise ValueError("align: the zero-velocity alignment needs a moored (stationary) base")
+        if self.align_method not in ALIGN_METHODS:
+            raise ValueError(f"align-method: {self.align_method!r} is not one of {', '.join(ALIGN_METHODS)}")
+        if (self.align_s and self.align_method == "zero-velocity" and self.ship is not None
+                and any(leg.speed_mps > 0 for leg in self.ship.legs)):
+            raise ValueError("align: the zero-velocity alignment needs a moored base; under way use "
+                             "align-method gnss-velocity")
         if self.align_s and not self.align_s > 60.0:
             raise ValueError("align: alignment time must be longer than the 60 s coarse phase")
         if self.ship is not None and self.imu.has_lever_arm:
@@ -97,7 +107,8 @@ def nav_config(cfg: SimulationConfig) -> NavLoopConfig:
     else:
         lat, lon, h = cfg.ship.lat_rad, cfg.ship.lon_rad, cfg.ship.height_m
     return NavLoopConfig(lat, lon, h, imu_rate_hz=cfg.imu_rate_hz, align_s=cfg.align_s,
-                         output_rate_hz=cfg.output_rate_hz, calibration=cfg.calibration)
+                         output_rate_hz=cfg.output_rate_hz, calibration=cfg.calibration,
+                         align_method=cfg.align_method, antenna_lever_arm_m=tuple(cfg.antenna_lever_arm_m))
 
 
 def samples_per_row(imu_rate_hz: float, output_rate_hz: float) -> int:
@@ -161,6 +172,7 @@ class SimulationResult:
     alignment: AlignmentResult | None = None
     reported_table_angle_rad: np.ndarray | None = None  # what the table status says (encoder error, lag)
     ship_heading_error_rad: np.ndarray | None = None  # ship heading from C_s_n and the reported angle, minus truth
+    alignment_true_heading_rad: float | None = None  # the ship's true heading at the end of the alignment
 
     @property
     def position_error_m(self) -> np.ndarray:
@@ -198,7 +210,9 @@ class SimulationResult:
             "samples_per_s": round(self.samples / self.wall_s) if self.wall_s > 0 else None,
             "alignment": None if self.alignment is None else {
                 **self.alignment.as_dict(),
-                "heading_error_deg": (math.degrees(self.alignment.heading_rad - cfg.heading_rad) + 180.0) % 360.0 - 180.0,
+                "heading_error_deg": (math.degrees(self.alignment.heading_rad - (
+                    cfg.heading_rad if self.alignment_true_heading_rad is None else self.alignment_true_heading_rad))
+                    + 180.0) % 360.0 - 180.0,
             },
         }
 
@@ -299,6 +313,7 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
         truth_rows = np.empty((n_total // out_every + 2, 9))  # + the last sample's row
         truth_block = np.empty((cfg.block_samples // out_every + 3, 9))
     truth_phase, n_truth = 0, 0
+    gnss = _GnssFeed(cfg, dt, h0) if cfg.align_s and cfg.align_method == "gnss-velocity" else None
 
     def blocks(start: int, stop: int):
         """Truth + sensor errors for samples start..stop-1, block by block."""
@@ -308,6 +323,16 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
             segments = cfg.scheme.segments(k0 * dt, (k0 + n) * dt)
             if ship is None:
                 dtheta, dv = base.increments(segments, k0, dt, n)
+                if gnss is not None and k0 < n_align:
+                    gnss.stationary(k0, n, lat0, lon0, _true_attitude(0.0, 0.0, heading0, np.zeros(1))[0])
+            elif k0 < n_align:
+                # alignment: truth rows at the GNSS epochs feed the synthetic receiver (not the error series)
+                dtheta, dv = np.empty((n, 3)), np.empty((n, 3))
+                every, phase0 = gnss_every(cfg), gnss_phase[0]
+                r, gnss_phase[0] = ship_increments(heading_p, speed_p, segments, waves, h0, k0, dt, pos, dtheta, dv,
+                                                   every, phase0, gnss_block)
+                if gnss is not None:
+                    gnss.ship(gnss_block[:r], dtheta[every - phase0 - 1 :: every][:r], segments, waves)
             else:
                 dtheta, dv = np.empty((n, 3)), np.empty((n, 3))
                 # the run's very last sample goes on its own with a row forced, as in the nav loop below
@@ -329,11 +354,21 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
 
     alignment = None
     aligner = new_aligner(nav)
+    gnss_phase = [0]
+    gnss_block = np.empty((cfg.block_samples // max(gnss_every(cfg), 1) + 3, 9))
+    true_heading_end = None
     if aligner is not None:
         for k0, n, segments, dtheta, dv in blocks(0, n_align):
-            angle, _ = angle_rate_at(segments, (k0 + 1 + np.arange(n)) * dt)
-            aligner.feed(dtheta, dv, angle)
+            t_blk = (k0 + 1 + np.arange(n)) * dt
+            angle, _ = angle_rate_at(segments, t_blk)
+            if gnss is not None:
+                for fix in gnss.take():
+                    aligner.add_fix(*fix)
+                aligner.feed(dtheta, dv, angle, t_blk)
+            else:
+                aligner.feed(dtheta, dv, angle)
         state, alignment = aligner.state, aligner.result
+        true_heading_end = heading0 if ship is None else _heading_at(heading_p, n_align * dt)
     else:
         # the true initial state: table at 0 (s = b), level ship (waves start at zero phase)
         C_b_n0 = _true_attitude(0.0, 0.0, heading0, np.zeros(1))[0]
@@ -385,4 +420,74 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
     ship_heading = body_euler_rows(q, reported)[2]  # in (-pi, pi]: the difference below keeps every digit
     ship_heading_err = np.remainder(ship_heading - heading_true + math.pi, 2 * math.pi) - math.pi
     return SimulationResult(t, north, east, vel, att, angle, lat_true, lon_true, n_total,
-                            time.perf_counter() - wall0, cfg, alignment, reported, ship_heading_err)
+                            time.perf_counter() - wall0, cfg, alignment, reported, ship_heading_err, true_heading_end)
+
+
+def gnss_every(cfg: SimulationConfig) -> int:
+    """IMU samples per synthetic GNSS epoch (1 Hz; the nearest whole number of samples)."""
+    return max(1, int(round(cfg.imu_rate_hz / GNSS_RATE_HZ)))
+
+
+def _heading_at(heading_p: np.ndarray, t: float) -> float:
+    """The ship's true heading at time t from its heading pieces [t, psi, psi', psi'']."""
+    j = max(int(np.searchsorted(heading_p[:, 0], t, side="right")) - 1, 0)
+    tau = t - heading_p[j, 0]
+    return float(heading_p[j, 1] + heading_p[j, 2] * tau + 0.5 * heading_p[j, 3] * tau * tau)
+
+
+class _GnssFeed:
+    """Synthetic GNSS fixes during a gnss-velocity alignment, from the truth at the 1 Hz epochs.
+
+    Antenna velocity v^n + C_s^n (omega_nb^s x l^s) (omega_nb = omega_ib - omega_ie, the transport rate
+    left out: < 1e-6 rad/s), plus white noise GNSS_VELOCITY_SIGMA_ENU_MPS from the run's seed in its own
+    stream; antenna position IMU position + C_s^n l^s, no noise (the aligner only follows it).
+    Fix times are on the IMU clock (the fast path has one clock).
+    """
+
+    def __init__(self, cfg: SimulationConfig, dt: float, h0: float):
+        self.cfg, self.dt, self.h0 = cfg, dt, h0
+        self.every = gnss_every(cfg)
+        self.lever_b = np.asarray(cfg.antenna_lever_arm_m, dtype=float)
+        self.sigma = np.asarray(GNSS_VELOCITY_SIGMA_ENU_MPS)
+        self.rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([cfg.seed, _GNSS_NOISE_STREAM])))
+        self.pending: list[tuple] = []
+
+    def take(self) -> list[tuple]:
+        out, self.pending = self.pending, []
+        return out
+
+    def _fix(self, t: float, lat: float, lon: float, v_n: np.ndarray, C_s_n: np.ndarray, w_nb_s: np.ndarray,
+             theta: float) -> None:
+        c, s = math.cos(theta), math.sin(theta)
+        lb = self.lever_b
+        l_s = np.array([c * lb[0] + s * lb[1], -s * lb[0] + c * lb[1], lb[2]])
+        v_ant = v_n + C_s_n @ np.cross(w_nb_s, l_s) + self.sigma * self.rng.standard_normal(3)
+        l_n = C_s_n @ l_s
+        r_m, r_n = earth.radii(lat)
+        lat_a = lat + l_n[1] / (r_m + self.h0)
+        lon_a = lon + l_n[0] / ((r_n + self.h0) * math.cos(lat))
+        self.pending.append((t, tuple(float(x) for x in v_ant), lat_a, lon_a))
+
+    def stationary(self, k0: int, n: int, lat: float, lon: float, C_b_n: np.ndarray) -> None:
+        ends = np.arange(k0 + 1, k0 + n + 1)
+        t_fix = ends[ends % self.every == 0] * self.dt
+        if not len(t_fix):
+            return
+        theta, _ = angle_rate_at(self.cfg.scheme.segments(k0 * self.dt, (k0 + n) * self.dt), t_fix)
+        C_s_n = C_b_n @ _true_attitude(0.0, 0.0, 0.0, theta)
+        for t, th, C in zip(t_fix, theta, C_s_n):  # moored: no rotation of the ship, so no lever-arm velocity
+            self._fix(float(t), lat, lon, np.zeros(3), C, np.zeros(3), float(th))
+
+    def ship(self, rows: np.ndarray, dtheta_truth: np.ndarray, segments: np.ndarray, waves: np.ndarray) -> None:
+        """``rows``: truth rows [t, lat, lon, v_E, v_N, psi, pitch, roll, theta] at the epochs; ``dtheta_truth``:
+        the error-free increment of the sample ending at each."""
+        if not len(rows):
+            return
+        _, rate = angle_rate_at(segments, rows[:, 0])
+        C = _true_attitude(rows[:, 7], rows[:, 6], rows[:, 5], rows[:, 8])
+        for i, row in enumerate(rows):
+            t, lat = row[0], row[1]
+            w_ie_s = C[i].T @ earth.earth_rate_n(lat)
+            w_nb_s = dtheta_truth[i] / self.dt - np.array([0.0, 0.0, rate[i]]) - w_ie_s
+            v_up = waves[4] * waves[5] * math.cos(waves[5] * t)
+            self._fix(t, lat, row[2], np.array([row[3], row[4], v_up]), C[i], w_nb_s, row[8])
