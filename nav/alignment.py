@@ -380,8 +380,8 @@ class Aligner:
 # specific force integrated in s0, V^s0(t) = int C_s^s0 f^s, must equal the same integral in n0 (n frozen at the
 # start), built from the GNSS velocity:
 #     V^n0(t) = [C_n^n0 v^n]_ta^t + int_ta^t C_n^n0 (omega_ie^n x v^n - g^n) dtau,   C_n^n0 = exp((t - t0)[omega_in^n x])
-# so C_s0^n0 is the rotation that best maps the V^s0 onto the V^n0 at the fix times (Wahba's problem, solved by
-# SVD, Markley 1988). The rocking of a moored ship and the ship's own motion are in both sides, so neither needs
+# so C_s0^n0 is the rotation that best maps the V^s0 onto the V^n0 at the fix times, both taken about their
+# centroids so that a constant error (the first fix's noise) drops out (Wahba's problem, SVD, Markley 1988). The rocking of a moored ship and the ship's own motion are in both sides, so neither needs
 # to average out; heading comes from the rotation of gravity in inertial space (the Earth rate), i.e.
 # gyrocompassing that tolerates motion. The antenna's lever-arm velocity is moved to the IMU side in s0:
 # C_b^n (omega_nb^b x l^b) = C_s^n (omega_ib^s x l^s) + O(omega_in |l|), l^s = Rz(-theta) l^b.
@@ -650,7 +650,12 @@ class GnssAligner:
             V_n0 = cv[1:] - cv[0] + np.cumsum(steps, axis=0)
             V_s = np.column_stack([np.interp(tf, t_s, v_s0[:, i]) for i in range(3)])
             V_s0 = V_s[1:] - V_s[0]
-            C_s0_n0 = _wahba(V_n0, V_s0)
+            # both sides relative to their centroids: the first fix's velocity noise is common to every
+            # V^n0 and would bias the heading (its horizontal signal is only g Omega cos L t^2 / 2, 0.9 m/s
+            # after 60 s), the centred fit (Kabsch) leaves it out and averages the per-fix noise
+            A = np.vstack([np.zeros(3), V_n0])
+            B = np.vstack([np.zeros(3), V_s0])
+            C_s0_n0 = _wahba(A - A.mean(axis=0), B - B.mean(axis=0))
             C_n0_n = _rotvec_dcm(w_in * (t_hi - self._t0)).T
             C_s_n = C_n0_n @ C_s0_n0 @ C_s_s0
             self._coarse_ok = True
@@ -681,12 +686,22 @@ class GnssAligner:
         cfg = self.cfg
         P = self.kf.P
         tilt = cfg.gnss_initial_tilt_sigma_rad
-        heading = cfg.gnss_initial_heading_sigma_rad if self._coarse_ok else HEADING_SIGMA_UNKNOWN_RAD
+        heading = max(cfg.gnss_initial_heading_sigma_rad, self._coarse_heading_sigma()) if self._coarse_ok \
+            else HEADING_SIGMA_UNKNOWN_RAD
         for i, s in enumerate((tilt, tilt, heading, cfg.gnss_initial_velocity_sigma_mps,
                                cfg.gnss_initial_velocity_sigma_mps)):
             P[i, i] = s * s
         self.kf.velocity_var = cfg.gnss_velocity_sigma_mps ** 2
         self.fixes_used = len(fixes)
+
+    def _coarse_heading_sigma(self) -> float:
+        """What the GNSS noise leaves of the coarse heading: its signal is the horizontal, quadratic part of
+        V^n0, g Omega cos L T^2 / 2 at the window's end T; a least-squares quadratic over N fixes of white
+        noise sigma_v has an end-point amplitude sigma of sigma_v sqrt(180 / N)."""
+        f = self._coarse_fixes
+        T = f[-1].time_s - f[0].time_s
+        signal = earth.gravity(self.lat, self.h) * earth.OMEGA_IE * math.cos(self.lat) * T * T / 2.0
+        return min(self.cfg.gnss_velocity_sigma_mps * math.sqrt(180.0 / len(f)) / signal, HEADING_SIGMA_UNKNOWN_RAD)
 
     # ---------------------------------------------------------------- fine
     def _lever_velocity_n(self, C_s_n: np.ndarray, w_ib_s: np.ndarray, angle: float) -> np.ndarray:

@@ -9,10 +9,13 @@ issue's 0.05° holds with room for the GNSS noise. The roll does not hurt veloci
 coarse phase of the zero-velocity method: over 60 s the mean roll rate (roll(T) - roll(0)) / T is up
 to 0.17 rad / 60 s = 3e-3 rad/s, forty times the Earth rate, so its gyrocompass heading is garbage.
 
-Under way, a turn gives a horizontal specific force a = V psi' (4.1 m/s x 1 °/s = 0.07 m/s²); then
-dv' = f^n x phi puts a phi_U directly into the velocity error at a phi_U per second, so heading is
-observed to ~ sigma_v / (a T) within a minute of turning (Groves 2013 §14.2.3: heading observability
-under velocity matching needs horizontal acceleration), far inside the issue's 0.1°.
+Under way on a straight course the same holds (the velocity is known, the specific force is still
+vertical): heading is observable through the Earth rate only, and for this FOG that is enough in
+10 minutes. A turn adds a horizontal specific force a = V psi' (4.1 m/s x 1 °/s = 0.07 m/s²); then
+dv' = f^n x phi puts phi_U directly into the velocity error at a phi_U per second (Groves 2013 §14.2.3:
+heading observability under velocity matching grows with horizontal acceleration), which over the 95 s
+turn is worth ~ sigma_v sqrt(12 / N) / (a T) ~ 0.1°: it speeds the convergence (tested below) rather
+than setting the 10-minute figure.
 """
 import dataclasses
 import math
@@ -78,6 +81,15 @@ def test_ship_under_way_with_a_turn_aligns_within_0_1_degrees(seed):
     assert r.position_error_m[0] < 20.0  # the position followed the fixes
 
 
+def test_a_turn_makes_heading_observable_sooner():
+    """Alignment ending 5 s after the turn (240-335 s): the turn's horizontal specific force has
+    shrunk the heading sigma well below what the Earth rate alone gives by then."""
+    straight = (Leg(heading_deg=30.0, speed_mps=8 * KNOT, duration_s=3600.0),)
+    turn = simulate(dataclasses.replace(ship_cfg(UNDER_WAY, 1, roll_deg=3.0), align_s=340.0)).alignment
+    no_turn = simulate(dataclasses.replace(ship_cfg(straight, 1, roll_deg=3.0), align_s=340.0)).alignment
+    assert turn.heading_sigma_rad < 0.75 * no_turn.heading_sigma_rad
+
+
 def test_zero_velocity_alignment_on_the_rolling_deck_is_much_worse():
     """The same moored rolling, pitching ship: the zero-velocity method's rate-averaging coarse heading is
     off by degrees (its 60 s ends at 9.2 pitch periods: a mean pitch rate of 1° x 0.99 / 60 s, four times
@@ -125,6 +137,9 @@ def test_nav_loop_aligns_on_gps_fixes():
     assert abs((math.degrees(a.heading_rad) - 30.0 + 180.0) % 360.0 - 180.0) < 0.05
     assert sols and sols[0].time_s == pytest.approx(600.1, abs=1e-6)
     assert any(e.kind == "alignment" and e.message == "alignment complete" for e in loop.events)
+    # the fast path's own receiver (noisy, 1 Hz) on the same still bench
+    fast = simulate(dataclasses.replace(cfg, align_method="gnss-velocity"))
+    assert fast.alignment.status == "aligned" and abs(heading_error_deg(fast)) < 0.05
 
 
 def test_alignment_without_fixes_fails_clearly_and_navigation_goes_on():
