@@ -90,6 +90,8 @@ class SimulationConfig:
         check_duration(self.duration_s, self.imu_rate_hz, self.output_rate_hz)
         if self.align_method not in ALIGN_METHODS:
             raise ValueError(f"align-method: {self.align_method!r} is not one of {', '.join(ALIGN_METHODS)}")
+        if len(self.antenna_lever_arm_m) != 3 or not all(math.isfinite(x) for x in self.antenna_lever_arm_m):
+            raise ValueError("antenna-lever-arm: three finite numbers (right, forward, up), m")
         if (self.align_s and self.align_method == "zero-velocity" and self.ship is not None
                 and any(leg.speed_mps > 0 for leg in self.ship.legs)):
             raise ValueError("align: the zero-velocity alignment needs a moored base; under way use "

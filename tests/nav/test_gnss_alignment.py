@@ -107,6 +107,8 @@ def test_zero_velocity_alignment_under_way_is_refused_and_gnss_velocity_accepted
         ship_cfg(UNDER_WAY, 1, method="gps")
     with pytest.raises(ValueError, match="align_method"):
         NavLoopConfig(LAT, LON, align_method="doppler")
+    with pytest.raises(ValueError, match="antenna-lever-arm"):
+        ship_cfg(UNDER_WAY, 1, lever=(0.0, math.nan, 1.0))
     ship_cfg(UNDER_WAY, 1)  # accepted
 
 
