@@ -7,7 +7,8 @@ paper's simulations it starts from the true initial state (perfect
 alignment) and navigates free-inertially.
 
 Installation terms of the spec (nav.imu_spec [mounting], [table]): the lever
-arm is part of the truth the accelerometers sense (sim_backends.imu_truth);
+arm is part of the truth the accelerometers sense (sim_backends.imu_truth at rest,
+sim_backends.trajectory on a ship; the truth position is that of the table axis);
 the table-status errors (encoder offset and cyclic error, status time lag)
 do not touch the sensor-frame navigation at all — they only change the table
 angle reported beside it, so they appear in the ship heading derived as
@@ -40,7 +41,8 @@ from nav.rotation import body_euler_rows, dcm_to_quat
 from sim_backends.imu_errors import ImuErrorModel
 from sim_backends.imu_truth import StationaryBase
 from sim_backends.motion import RotationScheme, angle_rate_at
-from sim_backends.trajectory import ShipTrajectory, ship_increments
+from sim_backends.trajectory import (TR_HEADING, TR_LAT, TR_LON, TR_PITCH, TR_ROLL, TR_THETA, TR_VE, TR_VN,
+                                     TRUTH_COLUMNS, ShipTrajectory, ship_increments)
 
 
 TABLE_RATE_MIN_DPS = 0.005  # 920E speed range, paper Table 10
@@ -86,8 +88,6 @@ class SimulationConfig:
             raise ValueError("align: the zero-velocity alignment needs a moored (stationary) base")
         if self.align_s and not self.align_s > 60.0:
             raise ValueError("align: alignment time must be longer than the 60 s coarse phase")
-        if self.ship is not None and self.imu.has_lever_arm:
-            raise ValueError("mounting.lever_arm_m: the size effect is modelled on a stationary base only")
 
 
 def nav_config(cfg: SimulationConfig) -> NavLoopConfig:
@@ -290,14 +290,15 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
         lat0, lon0, h0 = cfg.lat_rad, cfg.lon_rad, cfg.height_m
         heading0, v0 = cfg.heading_rad, (0.0, 0.0, 0.0)
     else:
-        heading_p, speed_p = ship.profiles()
+        heading_p, speed_p = ship.profiles(until_s=cfg.duration_s)
         waves = ship.wave_params()
+        lever_arm = np.asarray(cfg.imu.lever_arm, dtype=float)  # the truth position stays the table axis's
         lat0, lon0, h0 = ship.lat_rad, ship.lon_rad, ship.height_m
         heading0 = heading_p[0, 1]
         v0 = (speed_p[0, 1] * math.sin(heading0), speed_p[0, 1] * math.cos(heading0), 0.0)
         pos = np.array([lat0, lon0])
-        truth_rows = np.empty((n_total // out_every + 2, 9))  # + the last sample's row
-        truth_block = np.empty((cfg.block_samples // out_every + 3, 9))
+        truth_rows = np.empty((n_total // out_every + 2, len(TRUTH_COLUMNS)))  # + the last sample's row
+        truth_block = np.empty((cfg.block_samples // out_every + 3, len(TRUTH_COLUMNS)))
     truth_phase, n_truth = 0, 0
 
     def blocks(start: int, stop: int):
@@ -315,10 +316,11 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
                 r = 0
                 if m:
                     r, truth_phase = ship_increments(heading_p, speed_p, segments, waves, h0, k0, dt, pos,
-                                                     dtheta[:m], dv[:m], out_every, truth_phase, truth_block)
+                                                     dtheta[:m], dv[:m], out_every, truth_phase, truth_block,
+                                                     lever_arm)
                 if m < n:
                     r1, _ = ship_increments(heading_p, speed_p, segments, waves, h0, k0 + m, dt, pos, dtheta[m:],
-                                            dv[m:], 1, 0, truth_block[r:])
+                                            dv[m:], 1, 0, truth_block[r:], lever_arm)
                     r += r1
                 truth_rows[n_truth : n_truth + r] = truth_block[:r]
                 n_truth += r
@@ -368,10 +370,11 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
         heading_true = np.full(rows, heading0)
     else:
         tr = truth_rows[:n_truth]
-        angle = np.mod(tr[:, 8], 2 * math.pi)
-        lat_true, lon_true, vel_true = tr[:, 1], tr[:, 2], tr[:, 3:5]
-        C_true = _true_attitude(tr[:, 7], tr[:, 6], tr[:, 5], tr[:, 8])
-        heading_true = tr[:, 5]
+        angle = np.mod(tr[:, TR_THETA], 2 * math.pi)
+        lat_true, lon_true = tr[:, TR_LAT], tr[:, TR_LON]
+        vel_true = tr[:, TR_VE : TR_VN + 1]
+        heading_true = tr[:, TR_HEADING]  # the hull's (yaw wave included), not the course
+        C_true = _true_attitude(tr[:, TR_ROLL], tr[:, TR_PITCH], heading_true, tr[:, TR_THETA])
     north, east = earth.position_error_ne_m(out[:, strapdown.OUT_LAT], out[:, strapdown.OUT_LON],
                                             lat_true, lon_true, h0)
     att = _attitude_error(out[:, strapdown.OUT_QW : strapdown.OUT_QZ + 1], C_true)
