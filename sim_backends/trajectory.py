@@ -236,8 +236,9 @@ def route(waypoints_rad, speed_mps: float, turn_rate_dps: float, height_m: float
     truth (which integrates the same profile) passes within 1e-5 V/omega of it (measured 4e-5 m
     at 8 kn, 1 deg/s, 236 m turn radius, over 4 h; tests/sim_backends/test_trajectory.py): the
     planner integrates each turn on the pieces ``profiles`` builds, Gauss-Legendre on 1 s steps,
-    and each straight in closed form. The ship cuts no corners: it swings out by up to 2 V/omega
-    beside the next line and steers back onto the waypoint.
+    and each straight in closed form. The ship cuts no corners: a turn of D ends up to
+    (V/omega)(1 - cos D) <= 2 V/omega off the line between the waypoints, and the leg heads from
+    there straight for the next one.
     ``speed_mps`` = 0 leaves the ship moored at waypoint 0. Consecutive waypoints must be farther
     apart than the turn needs (about 2 V/omega), or the planning raises.
     """
