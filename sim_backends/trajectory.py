@@ -239,8 +239,9 @@ def route(waypoints_rad, speed_mps: float, turn_rate_dps: float, height_m: float
     and each straight in closed form. The ship cuts no corners: a turn of D ends up to
     (V/omega)(1 - cos D) <= 2 V/omega off the line between the waypoints, and the leg heads from
     there straight for the next one.
-    ``speed_mps`` = 0 leaves the ship moored at waypoint 0. Consecutive waypoints must be farther
-    apart than the turn needs (about 2 V/omega), or the planning raises.
+    ``speed_mps`` = 0 leaves the ship moored at waypoint 0. Waypoints a few turn radii apart make
+    the ship loop onto them (found by a bracketing search, seconds for 72 h instead of
+    milliseconds); where no course after the turn reaches the next waypoint the planning raises.
     """
     wps = [tuple(float(x) for x in wp) for wp in waypoints_rad]
     if len(wps) < 2:
@@ -266,7 +267,9 @@ def route(waypoints_rad, speed_mps: float, turn_rate_dps: float, height_m: float
                           turn_rate_dps=turn_rate_dps, yaw_accel_dps2=yaw_accel_dps2,
                           speed_accel_mps2=speed_accel_mps2, waves=waves,
                           route=RoutePlan(tuple(wps), float(speed_mps), float(moored_s)))
-    ship.planned_legs()  # plan one cycle now, so impossible geometry is an error here
+    # plan now, so impossible geometry is an error here: two cycles, as the second arrives at
+    # waypoint 0 from waypoint 1's side (not from the mooring) and every later one repeats it
+    _plan_route(ship, None, cycles=2)
     return ship
 
 
@@ -338,7 +341,7 @@ def _dead_reckon(lat, lon, h, heading, speed, t0, t1):
     return lat + float(np.sum(d_n / r_m)), lon + float(np.sum(d_e / (r_n * np.cos(lat_mid))))
 
 
-def _plan_route(ship: ShipTrajectory, until_s: float | None) -> tuple[Leg, ...]:
+def _plan_route(ship: ShipTrajectory, until_s: float | None, cycles: int = 1) -> tuple[Leg, ...]:
     """Legs toward each waypoint in turn (see ``route``), planned from where the plan says the ship is.
 
     The turn and speed ramp are dead-reckoned on the very pieces ``profiles`` will build from
@@ -365,33 +368,71 @@ def _plan_route(ship: ShipTrajectory, until_s: float | None) -> tuple[Leg, ...]:
         t, v = plan.moored_s, 0.0
     lat, lon = wps[0]
     k = 0
+    # from the second cycle on the legs start from (nearly) the states met before: plan each once.
+    # Keyed on the start course to 1e-10 rad: a reused turn differs by that angle, 2e-8 m at 236 m radius.
+    memo = {}
     while True:
         target = cycle[k % len(cycle)]
         tgt = wps[target]
+        now = Leg(math.degrees(chi), v, 1.0)  # stands for the leg being ended (not emitted)
+        key = (target, lat, lon, round(chi, 10), v)
+
+        def settle(d, split):
+            """Turn by d (signed, rad) toward the target: the new legs, and where the turn leaves the ship."""
+            if split:
+                t_half = move_duration_s(0.5 * d, rate, accel) + 1.0
+                new = [Leg(math.degrees(chi + 0.5 * d), v_ship, t_half), Leg(math.degrees(chi + d), v_ship, 1.0)]
+            else:
+                t_half = 0.0
+                new = [Leg(math.degrees(chi + d), v_ship, 1.0)]
+            heading, speed = _leg_profiles([now, *new], *rates)
+            t_settle = max(float(heading[-1, 0]), float(speed[-1, 0]), 1.0)
+            lat_s, lon_s = _dead_reckon(lat, lon, h, heading, speed, 1.0, t_settle)
+            bearing, dist = rhumb(lat_s, lon_s, *tgt, h)
+            miss = (bearing - (chi + d) + math.pi) % (2 * math.pi) - math.pi
+            return miss, new, t_half, t_settle, dist
+
+        # fixed-point iteration on the bearing: fast, and enough when the next waypoint is far
         bearing, _ = rhumb(lat, lon, *tgt, h)
         d0 = (bearing - chi + math.pi) % (2 * math.pi) - math.pi
         split = abs(d0) > 0.9 * math.pi
         sign = 1.0 if d0 >= 0 else -1.0
-        now = Leg(math.degrees(chi), v, 1.0)  # stands for the leg being ended (not emitted)
-        for _ in range(60):
-            if split:
-                d = sign * ((sign * (bearing - chi)) % (2 * math.pi))
-                t_half = move_duration_s(0.5 * d, rate, accel) + 1.0
-                new = [Leg(math.degrees(chi + 0.5 * d), v_ship, t_half), Leg(math.degrees(bearing), v_ship, 1.0)]
-            else:
-                t_half = 0.0
-                new = [Leg(math.degrees(bearing), v_ship, 1.0)]
-            heading, speed = _leg_profiles([now, *new], *rates)
-            t_settle = max(float(heading[-1, 0]), float(speed[-1, 0]), 1.0)
-            lat_s, lon_s = _dead_reckon(lat, lon, h, heading, speed, 1.0, t_settle)
-            new_bearing, dist = rhumb(lat_s, lon_s, *tgt, h)
-            step = (new_bearing - bearing + math.pi) % (2 * math.pi) - math.pi
-            bearing = new_bearing
-            if abs(step) < 1e-13:
+        found = memo.get(key)
+        for _ in range(0 if found else 60):
+            d = sign * ((sign * (bearing - chi)) % (2 * math.pi)) if split else \
+                (bearing - chi + math.pi) % (2 * math.pi) - math.pi
+            miss, new, t_half, t_settle, dist = settle(d, split)
+            bearing = chi + d + miss
+            if abs(miss) < 1e-13:
+                found = (new, t_half, t_settle, dist)
                 break
-        else:
+        if found is None:
+            # near waypoints (a few turn radii): the iteration can cycle; bracket the turn angle
+            # instead (either way round, the smallest turn first) and solve with Brent's method
+            from scipy.optimize import brentq
+
+            def f(d):
+                return settle(d, abs(d) > 0.9 * math.pi)[0]
+
+            for sgn in (sign, -sign):
+                grid = sgn * np.linspace(0.0, 1.999 * math.pi, 37)  # 10° steps
+                vals = [f(x) for x in grid]
+                for x0, x1, f0, f1 in zip(grid[:-1], grid[1:], vals[:-1], vals[1:]):
+                    if f0 * f1 <= 0 and abs(f0 - f1) < math.pi:  # a crossing, not the wrap at ±pi
+                        root = brentq(f, x0, x1, xtol=1e-15, rtol=1e-15)
+                        miss, new, t_half, t_settle, dist = settle(root, abs(root) > 0.9 * math.pi)
+                        if abs(miss) < 1e-9:  # not the small step where a turn gets split
+                            found = (new, t_half, t_settle, dist)
+                            break
+                if found is not None:
+                    break
+        if found is None:
             raise ValueError(f"waypoints_rad[{target}]: too close to waypoint {cycle[k % len(cycle) - 1]} "
-                             f"for the turn (turn radius V/omega = {radius:.0f} m): the plan does not converge")
+                             f"for the turn (turn radius V/omega = {radius:.0f} m): no course reaches it")
+        memo[key] = found
+        new, t_half, t_settle, dist = found
+        new = list(new)
+        bearing = math.radians(new[-1].heading_deg) % (2 * math.pi)
         last = t_settle - 1.0 - t_half + dist / v_ship
         new[-1] = Leg(new[-1].heading_deg, v_ship, last)
         legs += new
@@ -399,7 +440,7 @@ def _plan_route(ship: ShipTrajectory, until_s: float | None) -> tuple[Leg, ...]:
         lat, lon = tgt
         chi, v = bearing, v_ship
         k += 1
-        if (k >= len(cycle)) if until_s is None else (t >= until_s):
+        if (k >= cycles * len(cycle)) if until_s is None else (t >= until_s):
             break
     return tuple(legs)
 

@@ -286,6 +286,23 @@ def test_route_sails_the_waypoints_in_order_and_back_again():
     print(f"route: worst waypoint pass {worst:.3g} m (turn radius {radius:.0f} m), {len(order)} passes")
 
 
+def test_route_shuttle_between_near_waypoints_reverses_and_still_passes_them():
+    """Two waypoints 2.5 turn radii apart: each end is a reversal (split in two halves) and then a loop
+    onto the next waypoint, which the bearing iteration cannot find (it cycles) and the bracketing
+    search does. Every pass stays within 1e-5 V/omega."""
+    v, turn = 8 * KN, 1.0
+    radius = v / math.radians(turn)
+    wps = [(LAT, LON), (LAT + 2.5 * radius / earth.radii(LAT)[0], LON)]
+    rows = truth_rows(route(wps, v, turn), 2 * 3600.0, 100.0, 10.0)
+    for wp in wps:
+        d, t = _closest_approach(rows, wp)
+        near = (d < radius / 4) & (t > 60.0)  # (not the departure from waypoint 0 at t = 0)
+        runs = np.split(np.arange(len(d)), np.flatnonzero(np.diff(near.astype(int))) + 1)
+        closest = [d[i].min() for i in runs[:-1] if near[i[0]]]  # (the last may be cut by the end)
+        assert len(closest) >= 10
+        assert max(closest) < 1e-5 * radius, max(closest)
+
+
 def test_route_errors_name_the_field():
     ok = dict(waypoints_rad=WPS, speed_mps=4.0, turn_rate_dps=1.0)
     for kwargs, field in (({"waypoints_rad": WPS[:1]}, r"waypoints_rad: at least two"),
