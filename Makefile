@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test benchmark soak soak-ci chaos fuzz-long clean
+.PHONY: demo test test-long benchmark soak soak-ci chaos fuzz-long clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+# the real-time runs of a minute or more that `make test` leaves out (kill -9 in hardware mode, the soak)
+test-long: $(STAMP)
+	$(PY) -m pytest -q -m long_realtime
 
 # every benchmark -> benchmarks/RESULTS.md (reuses a 30-minute soak result when there is one)
 benchmark: $(STAMP)

@@ -312,6 +312,7 @@ class GpsCounters:
     unparsed: int = 0  # junk that is not an NMEA sentence
     fixes: int = 0  # every fix returned, valid or not
     invalid_fixes: int = 0  # of those, fixes with quality 0 (outage)
+    headings_without_fix: int = 0  # heading sentences of an epoch with no position: dropped
     reconnects: int = 0
 
 

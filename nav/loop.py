@@ -33,7 +33,7 @@ from nav.solution import NavSolution, NavStatus
 from nav import earth, strapdown
 from nav.alignment import ALIGN_METHODS, Aligner, AlignmentResult, FineAlignmentConfig, GnssAligner
 from nav.calibration import ImuCalibration
-from nav.rotation import body_euler_wxyz
+from nav.rotation import body_euler_wxyz, body_to_nav_vector
 
 
 @dataclass(frozen=True)
@@ -274,6 +274,9 @@ class NavLoop:
         self._out = np.empty((64, strapdown.OUT_COLUMNS))
         self._rows = np.empty((64, _SOL_COLUMNS))
         self._no_reference = np.zeros(9)
+        self._recent_headings: tuple[list, list] = ([], [])  # (times, headings) of the last two blocks' solutions
+        self._heading_error: float | None = None  # of the latest GNSS heading, for the next solution
+        self._lever = np.array(cfg.antenna_lever_arm_m, dtype=float)
         self._status_cache: dict = {}
         self.nav_start_time_s: float | None = None
 
@@ -315,8 +318,25 @@ class NavLoop:
                 self._gps_offset_s = offset if self._gps_offset_s is None else min(self._gps_offset_s, offset)
                 self._gps_offset_samples += 1
             self._gps = fix
+            if fix.heading_valid and fix.heading_rad is not None and self._gps_offset_s is not None:
+                self._compare_heading(fix.time_s + self._gps_offset_s, fix.heading_rad)
             if (self.state is None and isinstance(self.aligner, GnssAligner) and self._gps_offset_s is not None):
                 self.aligner.add_fix(fix.time_s + self._gps_offset_s, fix.vel_enu_mps, fix.lat_rad, fix.lon_rad)
+
+    def _compare_heading(self, t_fix: float, gnss_heading: float) -> None:
+        """INS ship heading (sensor attitude and table angle) at the fix's epoch minus the GNSS heading,
+        in (-pi, pi]: the next solution carries it. The fix arrives after the IMU samples up to its
+        epoch, so the solutions around it are the recent ones; a heading is interpolated to the epoch,
+        never moved on by its age as a position is (a ship turning at 1 °/s would show 1° a second)."""
+        times, headings = self._recent_headings
+        if len(times) < 2 or not times[0] <= t_fix <= times[-1]:
+            return
+        k = int(np.searchsorted(times, t_fix))
+        k = min(max(k, 1), len(times) - 1)
+        h0, h1 = headings[k - 1], headings[k]
+        step = math.remainder(h1 - h0, 2.0 * math.pi)  # headings are in [0, 2 pi): across north, the short way
+        fraction = (t_fix - times[k - 1]) / (times[k] - times[k - 1]) if times[k] > times[k - 1] else 0.0
+        self._heading_error = math.remainder(h0 + fraction * step - gnss_heading, 2.0 * math.pi)
 
     def on_imu(self, block: ImuBlock) -> list[NavSolution]:
         """Process one block; returns (and publishes) the solutions due in it."""
@@ -421,8 +441,12 @@ class NavLoop:
         if rows == 0:
             return []
         # (a separate call, not from inside a kernel: numba's cache would not see edits to the strapdown)
-        _solution_rows(t, angle, self._out, rows, phase0, self.out_every, ref, self._rows)
+        _solution_rows(t, angle, self._out, rows, phase0, self.out_every, ref, self._lever, self._rows)
         cols = self._rows[:rows].T.tolist()
+        times, headings = self._recent_headings
+        self._recent_headings = (times[-rows:] + cols[_SOL_T], headings[-rows:] + cols[_SOL_HEADING])
+        if self._heading_error is not None:
+            cols[_SOL_HEADING_ERR][0], self._heading_error = self._heading_error, None
         ok_last = cols[_SOL_GPS_OK][-1] != 0.0
         if not ok_last and not self._gps_missing:
             self._gps_missing = True
@@ -433,8 +457,8 @@ class NavLoop:
         with_gps, without_gps = self._statuses(table_flags)
         flags = [with_gps if ok else without_gps for ok in cols[_SOL_GPS_OK]]
         h = float(self.state[strapdown.H_REF])
-        return [NavSolution(t_, la, lo, h, (ve, vn, 0.0), ro, pi, he, en, ee, fl, an)
-                for t_, la, lo, ve, vn, ro, pi, he, en, ee, an, fl in zip(*cols[:_SOL_GPS_OK], flags)]
+        return [NavSolution(t_, la, lo, h, (ve, vn, 0.0), ro, pi, he, en, ee, fl, an, hd if hd == hd else None)
+                for t_, la, lo, ve, vn, ro, pi, he, en, ee, an, hd, fl in zip(*cols[:_SOL_GPS_OK], flags)]
 
     def _statuses(self, table_flags: NavStatus) -> tuple[NavStatus, NavStatus]:
         """Status of a solution with and without the GPS reference (cached: enum arithmetic is slow)."""
@@ -450,8 +474,8 @@ class NavLoop:
 
 # columns of _solution_rows: one row per solution
 _SOL_T, _SOL_LAT, _SOL_LON, _SOL_VE, _SOL_VN, _SOL_ROLL, _SOL_PITCH, _SOL_HEADING, _SOL_ERR_N, _SOL_ERR_E, \
-    _SOL_TABLE_ANGLE, _SOL_GPS_OK = range(12)
-_SOL_COLUMNS = 12
+    _SOL_TABLE_ANGLE, _SOL_HEADING_ERR, _SOL_GPS_OK = range(13)
+_SOL_COLUMNS = 13
 # the GPS reference of _solution_rows: [has fix, fix time on IMU time, lat, lon, v_E, v_N, R_M, R_N cos(lat), max age]
 _REF_HAS, _REF_T, _REF_LAT, _REF_LON, _REF_VE, _REF_VN, _REF_RM, _REF_RN_COS, _REF_MAX_AGE = range(9)
 
@@ -469,9 +493,11 @@ def _has_gap(t, prev_t, dt):
 
 
 @nb.njit(cache=True, fastmath=False)
-def _solution_rows(t, angle, out, rows, phase0, out_every, ref, rows_out):
+def _solution_rows(t, angle, out, rows, phase0, out_every, ref, lever, rows_out):
     """One solution row per strapdown output row: time, position, velocity, ship attitude, error against
-    the GPS reference, table angle. ``phase0``: the strapdown's output phase before the block."""
+    the GPS reference (at the antenna: the INS position moved by C_b_n ``lever``, the antenna's lever arm
+    in the ship frame), table angle, and NaN for the ship-heading error (NavLoop's, per GNSS heading).
+    ``phase0``: the strapdown's output phase before the block."""
     two_pi = 2.0 * math.pi
     for r in range(rows):
         # the kernel counts samples; map its rows back to the samples (and device times) they belong to
@@ -489,8 +515,11 @@ def _solution_rows(t, angle, out, rows, phase0, out_every, ref, rows_out):
             # the fix moved on by its velocity to the solution time
             ref_lat = ref[_REF_LAT] + ref[_REF_VN] * age / ref[_REF_RM]
             ref_lon = ref[_REF_LON] + ref[_REF_VE] * age / ref[_REF_RN_COS]
-            rows_out[r, _SOL_ERR_N], rows_out[r, _SOL_ERR_E] = earth.position_error_ne(lat, lon, ref_lat, ref_lon, 0.0)
+            arm_e, arm_n, _ = body_to_nav_vector(roll, pitch, heading, lever[0], lever[1], lever[2])
+            rows_out[r, _SOL_ERR_N], rows_out[r, _SOL_ERR_E] = earth.position_error_ne(
+                lat + arm_n / ref[_REF_RM], lon + arm_e / ref[_REF_RN_COS], ref_lat, ref_lon, 0.0)
             rows_out[r, _SOL_GPS_OK] = 1.0
         else:
             rows_out[r, _SOL_ERR_N] = rows_out[r, _SOL_ERR_E] = math.nan
             rows_out[r, _SOL_GPS_OK] = 0.0
+        rows_out[r, _SOL_HEADING_ERR] = math.nan  # set by NavLoop when a GNSS heading arrives

@@ -92,6 +92,17 @@ def body_to_nav_dcm(roll_rad: float, pitch_rad: float, heading_rad: float) -> np
     return dcm_z(-heading_rad) @ rx @ ry
 
 
+@nb.njit(cache=True, fastmath=False, inline="always")
+def body_to_nav_vector(roll, pitch, heading, x, y, z):
+    """C_b_n (x, y, z) as (east, north, up), without the matrix: ``body_to_nav_dcm`` applied to a vector."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    ch, sh = math.cos(heading), math.sin(heading)
+    a0, a2 = cr * x + sr * z, -sr * x + cr * z  # Ry(roll)
+    b1, b2 = cp * y - sp * a2, sp * y + cp * a2  # Rx(pitch)
+    return ch * a0 + sh * b1, -sh * a0 + ch * b1, b2  # Rz(-heading)
+
+
 def euler_from_body_to_nav(C_b_n: np.ndarray) -> tuple[float, float, float]:
     """(roll, pitch, heading) of C_b_n, inverse of ``body_to_nav_dcm``."""
     pitch = math.asin(max(-1.0, min(1.0, C_b_n[2, 1])))

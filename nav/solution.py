@@ -32,6 +32,9 @@ class NavSolution:
     position_error_east_m: float = float("nan")
     status: NavStatus = NavStatus.NONE
     table_angle_rad: float = float("nan")  # the table angle used for the ship attitude
+    # heading_rad minus a dual-antenna GNSS heading, (-pi, pi], on the first solution after each such fix;
+    # None otherwise (not NaN: solutions without one compare equal)
+    ship_heading_error_rad: float | None = None
 
     @property
     def position_error_horizontal_m(self) -> float:

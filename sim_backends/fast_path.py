@@ -37,12 +37,12 @@ from nav.calibration import ImuCalibration
 from nav.imu_spec import ImuErrors
 from nav.loop import NavLoopConfig, compensate, new_aligner
 from nav.paper import HARBIN_HEIGHT_M, HARBIN_LAT_DEG, HARBIN_LON_DEG
-from nav.rotation import body_euler_rows, dcm_to_quat, quat_to_dcm
+from nav.rotation import body_euler_rows, dcm_to_quat
 from sim_backends.imu_errors import ImuErrorModel
 from sim_backends.imu_truth import StationaryBase
 from sim_backends.motion import RotationScheme, angle_rate_at
-from sim_backends.trajectory import (TR_HEADING, TR_LAT, TR_LON, TR_PITCH, TR_ROLL, TR_THETA, TR_VE, TR_VN,
-                                     TRUTH_COLUMNS, ShipTrajectory, ship_increments)
+from sim_backends.trajectory import (TR_HEADING, TR_LAT, TR_LON, TR_PITCH, TR_ROLL, TR_T, TR_THETA, TR_VE, TR_VN,
+                                     TR_VU, TR_WX, TR_WY, TR_WZ, TRUTH_COLUMNS, ShipTrajectory, ship_increments)
 
 
 TABLE_RATE_MIN_DPS = 0.005  # 920E speed range, paper Table 10
@@ -333,9 +333,9 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
                 dtheta, dv = np.empty((n, 3)), np.empty((n, 3))
                 every, phase0 = gnss_every(cfg), gnss_phase[0]
                 r, gnss_phase[0] = ship_increments(heading_p, speed_p, segments, waves, h0, k0, dt, pos, dtheta, dv,
-                                                   every, phase0, gnss_block)
+                                                   every, phase0, gnss_block, lever_arm)
                 if gnss is not None:
-                    gnss.ship(gnss_block[:r], dtheta[every - phase0 - 1 :: every][:r], segments, waves)
+                    gnss.ship(gnss_block[:r])
             else:
                 dtheta, dv = np.empty((n, 3)), np.empty((n, 3))
                 # the run's very last sample goes on its own with a row forced, as in the nav loop below
@@ -359,7 +359,7 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
     alignment = None
     aligner = new_aligner(nav)
     gnss_phase = [0]
-    gnss_block = np.empty((cfg.block_samples // max(gnss_every(cfg), 1) + 3, 9))
+    gnss_block = np.empty((cfg.block_samples // max(gnss_every(cfg), 1) + 3, len(TRUTH_COLUMNS)))
     true_heading_end = None
     if aligner is not None:
         for k0, n, segments, dtheta, dv in blocks(0, n_align):
@@ -483,16 +483,15 @@ class _GnssFeed:
         for t, th, C in zip(t_fix, theta, C_s_n):  # moored: no rotation of the ship, so no lever-arm velocity
             self._fix(float(t), lat, lon, np.zeros(3), C, np.zeros(3), float(th))
 
-    def ship(self, rows: np.ndarray, dtheta_truth: np.ndarray, segments: np.ndarray, waves: np.ndarray) -> None:
-        """``rows``: truth rows [t, lat, lon, v_E, v_N, psi, pitch, roll, theta] at the epochs; ``dtheta_truth``:
-        the error-free increment of the sample ending at each."""
+    def ship(self, rows: np.ndarray) -> None:
+        """``rows``: truth rows (``TRUTH_COLUMNS``) at the epochs: the hull's rate omega_nb^b is in them."""
         if not len(rows):
             return
-        _, rate = angle_rate_at(segments, rows[:, 0])
-        C = _true_attitude(rows[:, 7], rows[:, 6], rows[:, 5], rows[:, 8])
+        C = _true_attitude(rows[:, TR_ROLL], rows[:, TR_PITCH], rows[:, TR_HEADING], rows[:, TR_THETA])
         for i, row in enumerate(rows):
-            t, lat = row[0], row[1]
-            w_ie_s = C[i].T @ earth.earth_rate_n(lat)
-            w_nb_s = dtheta_truth[i] / self.dt - np.array([0.0, 0.0, rate[i]]) - w_ie_s
-            v_up = waves[4] * waves[5] * math.cos(waves[5] * t)
-            self._fix(t, lat, row[2], np.array([row[3], row[4], v_up]), C[i], w_nb_s, row[8])
+            theta = row[TR_THETA]
+            c, s = math.cos(theta), math.sin(theta)
+            wx, wy, wz = row[TR_WX], row[TR_WY], row[TR_WZ]
+            w_nb_s = np.array([c * wx + s * wy, -s * wx + c * wy, wz])  # b -> s: Rz(theta)^T
+            self._fix(float(row[TR_T]), row[TR_LAT], row[TR_LON], np.array([row[TR_VE], row[TR_VN], row[TR_VU]]),
+                      C[i], w_nb_s, theta)

@@ -6,6 +6,12 @@ error model, framed onto its serial line), then the GPS emulator (fixes of the
 truth position, NMEA on its serial line). Drivers on the other ends of the
 links read what was written; nothing else connects them.
 
+On a ship (``WorldConfig.ship``) the IMU's increments are the ship's motion and the table's
+on its deck (the table angle is relative to the ship, as on a real deck), and the GPS reports
+its antenna: the ship's reference point moved by C_b_n ``antenna_lever_arm_m`` (ship frame,
+right-forward-up), with the velocity C_b_n (omega_nb^b x l) that lever adds, and the ship's
+heading, roll and pitch for a dual-antenna receiver's sentences.
+
 Transports: the table on a python-can ``virtual`` bus (one process) or as an
 slcan adapter on a pty (another process); the IMU and GPS on pty pairs whose
 slave paths the drivers open like ``/dev/ttyUSB0``.
@@ -24,13 +30,32 @@ import can
 import numpy as np
 
 from drivers.interfaces import CanFrameRun
+from nav import earth
 from nav.imu_spec import ImuErrors
 from nav.paper import HARBIN_HEIGHT_M, HARBIN_LAT_DEG, HARBIN_LON_DEG
+from nav.rotation import body_to_nav_vector
 from sim_backends.fog_imu_emulator import FogImuEmulator, ImuFaults
-from sim_backends.gps_emulator import GpsEmulator, GpsFaults
+from sim_backends.gps_emulator import GnssTruth, GpsEmulator, GpsFaults
 from sim_backends.imu_errors import ImuErrorModel
 from sim_backends.imu_truth import StationaryBase
 from sim_backends.pty_link import open_pty
+from sim_backends.trajectory import (
+    TR_H,
+    TR_HEADING,
+    TR_LAT,
+    TR_LON,
+    TR_PITCH,
+    TR_ROLL,
+    TR_T,
+    TR_VE,
+    TR_VN,
+    TR_VU,
+    TR_WX,
+    TR_WZ,
+    TRUTH_COLUMNS,
+    ShipTrajectory,
+    ship_increments,
+)
 from sim_backends.turntable_emulator import TurntableEmulator
 
 _channels = itertools.count()
@@ -150,6 +175,17 @@ class WorldConfig:
     imu_faults: ImuFaults | None = None
     gps_faults: GpsFaults | None = None
     turntable_options: dict = field(default_factory=dict)
+    ship: ShipTrajectory | None = None  # None: a base at rest at lat/lon/height/heading
+    ship_until_s: float | None = None  # how long a route must be planned for (the run's length)
+    antenna_lever_arm_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # GNSS antenna from the table axis, b frame
+    gps_heading_sentences: tuple[str, ...] = ()  # a dual-antenna receiver's HDT / THS / PASHR
+
+    def __post_init__(self):
+        if self.ship is not None:
+            per_epoch = self.imu_rate_hz / self.gps_rate_hz
+            if abs(per_epoch - round(per_epoch)) > 1e-9:
+                raise ValueError(f"gps_rate_hz: on a ship the GPS rate must divide the IMU rate "
+                                 f"({self.imu_rate_hz:g} Hz / {self.gps_rate_hz:g} Hz)")
 
 
 class VirtualWorld:
@@ -173,9 +209,13 @@ class VirtualWorld:
                                   sink_factory=lambda: open_pty(self._imu_link_path),
                                   on_port_change=self._imu_port_changed)
         self.gps = GpsEmulator(self._gps_truth, self.gps_link, rate_hz=cfg.gps_rate_hz, seed=cfg.seed,
-                               faults=cfg.gps_faults)
+                               faults=cfg.gps_faults, heading_sentences=cfg.gps_heading_sentences)
         self._samples = 0
         self.time_s = 0.0
+        self._ship = None if cfg.ship is None else _ShipTruth(cfg.ship, cfg.ship_until_s, self.dt,
+                                                              round(cfg.imu_rate_hz / cfg.gps_rate_hz),
+                                                              cfg.imu.lever_arm)
+        self._antenna = np.array(cfg.antenna_lever_arm_m, dtype=float)
 
     def _imu_port_changed(self, sink) -> None:
         if sink is not None:
@@ -195,14 +235,43 @@ class VirtualWorld:
         # the IMU's frame times (k dt) and the table's stepped time may differ by rounding: clamp
         t1 = min((k0 + n) * self.dt, max(self.turntable.time_s, (k0 + n) * self.dt - 1e-6))
         segments = self.turntable.motion_segments(k0 * self.dt, t1)
-        dtheta, dv = self.base.increments(segments, k0, self.dt, n)
+        if self._ship is None:
+            dtheta, dv = self.base.increments(segments, k0, self.dt, n)
+        else:
+            dtheta, dv = self._ship.increments(segments, k0, n)
         if self.errors is not None:
             self.errors.apply(dtheta, dv)
         self._samples += n
         return dtheta, dv
 
     def _gps_truth(self, t_s: float):
-        return self.cfg.lat_rad, self.cfg.lon_rad, self.cfg.height_m, (0.0, 0.0, 0.0)
+        if self._ship is None:
+            return GnssTruth(self.cfg.lat_rad, self.cfg.lon_rad, self.cfg.height_m, (0.0, 0.0, 0.0),
+                             self.cfg.heading_rad % (2.0 * math.pi), 0.0, 0.0)
+        row = self._ship.row_at(t_s)
+        roll, pitch, heading = row[TR_ROLL], row[TR_PITCH], row[TR_HEADING]
+        lever = self._antenna
+        east, north, up = body_to_nav_vector(roll, pitch, heading, lever[0], lever[1], lever[2])
+        w = row[TR_WX:TR_WZ + 1]
+        lever_velocity = np.cross(w, lever)  # omega_nb^b x l, in b
+        ve, vn, vu = body_to_nav_vector(roll, pitch, heading, *lever_velocity)
+        r_m, r_n = earth.radii(row[TR_LAT])
+        h = row[TR_H]
+        return GnssTruth(row[TR_LAT] + north / (r_m + h), row[TR_LON] + east / ((r_n + h) * math.cos(row[TR_LAT])),
+                         h + up, (row[TR_VE] + ve, row[TR_VN] + vn, row[TR_VU] + vu),
+                         heading % (2.0 * math.pi), roll, pitch)
+
+    def truth_position(self, t_s: float) -> tuple[float, float]:
+        """The true (lat, lon) of the ship's reference point at ``t_s`` (at most the world's time)."""
+        if self._ship is None:
+            return self.cfg.lat_rad, self.cfg.lon_rad
+        return self._ship.position_at(t_s)
+
+    def truth_heading(self, t_s: float) -> float:
+        """The ship's true heading at ``t_s``, clockwise from north, [0, 2 pi)."""
+        if self._ship is None:
+            return self.cfg.heading_rad % (2.0 * math.pi)
+        return self._ship.row_at(self._ship.latest_row_time(t_s))[TR_HEADING] % (2.0 * math.pi)
 
     def step(self, until_s: float) -> None:
         """Advance the whole world to ``until_s``: table, then IMU, then GPS."""
@@ -250,3 +319,61 @@ class VirtualWorld:
             shutil.rmtree(self._link_dir, ignore_errors=True)
         if self._own_bus:
             self.table_bus.shutdown()
+
+
+class _ShipTruth:
+    """The ship's truth as the world steps it: increments from ``ship_increments`` (the ship's and
+    the table's motion, the IMU's lever arm), and a truth row at every GPS epoch, kept for the GPS
+    emulator (which asks right after the IMU has been stepped to the same time) and the leg's truth
+    errors."""
+
+    KEEP_ROWS = 4096  # about an hour at 1 Hz: the GPS asks for the newest; the leg's stats for the last few
+
+    def __init__(self, ship: ShipTrajectory, until_s: float | None, dt: float, per_epoch: int, lever_arm):
+        self.heading, self.speed = ship.profiles(until_s=until_s)
+        self.waves = ship.wave_params()
+        self.h0, self.dt, self.per_epoch = ship.height_m, dt, per_epoch
+        self.pos = np.array([ship.lat_rad, ship.lon_rad])
+        self.lever = np.array(lever_arm, dtype=float)
+        self.phase = 0
+        self.rows: deque = deque(maxlen=self.KEEP_ROWS)
+        self.rows.append(self._row_at_start(ship))  # t = 0: the GPS's first epoch comes before any sample
+
+    def _row_at_start(self, ship: ShipTrajectory) -> np.ndarray:
+        row = np.zeros(len(TRUTH_COLUMNS))
+        row[TR_LAT], row[TR_LON], row[TR_H] = ship.lat_rad, ship.lon_rad, ship.height_m
+        heading0 = float(self.heading[0, 1])
+        speed0 = float(self.speed[0, 1])
+        row[TR_VE], row[TR_VN] = speed0 * math.sin(heading0), speed0 * math.cos(heading0)
+        row[TR_HEADING] = heading0  # the waves start at zero phase: level, on course
+        return row
+
+    def increments(self, segments: np.ndarray, k0: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+        dtheta, dv = np.empty((n, 3)), np.empty((n, 3))
+        out = np.empty((n // self.per_epoch + 1, len(TRUTH_COLUMNS)))
+        rows, self.phase = ship_increments(self.heading, self.speed, segments, self.waves, self.h0, k0, self.dt,
+                                           self.pos, dtheta, dv, self.per_epoch, self.phase, out, self.lever)
+        self.rows.extend(out[:rows])
+        return dtheta, dv
+
+    def latest_row_time(self, t_s: float) -> float:
+        for row in reversed(self.rows):
+            if row[TR_T] <= t_s + 1e-9:
+                return float(row[TR_T])
+        return float(self.rows[0][TR_T])
+
+    def row_at(self, t_s: float) -> np.ndarray:
+        """The truth row of the epoch at ``t_s`` (the newest rows are searched first)."""
+        for row in reversed(self.rows):
+            if abs(row[TR_T] - t_s) <= 1e-6:
+                return row
+        raise LookupError(f"no ship truth at {t_s:.6f} s (rows {self.rows[0][TR_T]:.3f}-{self.rows[-1][TR_T]:.3f} s)")
+
+    def position_at(self, t_s: float) -> tuple[float, float]:
+        """(lat, lon) at ``t_s``: the latest epoch's row moved on by its velocity (< 1 epoch)."""
+        row = self.row_at(self.latest_row_time(t_s))
+        age = t_s - row[TR_T]
+        r_m, r_n = earth.radii(row[TR_LAT])
+        h = row[TR_H]
+        return (row[TR_LAT] + row[TR_VN] * age / (r_m + h),
+                row[TR_LON] + row[TR_VE] * age / ((r_n + h) * math.cos(row[TR_LAT])))

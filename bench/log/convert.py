@@ -78,13 +78,15 @@ def _optional_float(text: str | None) -> float | None:
 
 
 def _nav_solutions_from(m) -> list[NavSolution]:
+    heading_error = m.ship_heading_error_rad or [math.nan] * len(m.time_s)  # a batch without a GNSS heading
     return [NavSolution(time_s=t, lat_rad=lat, lon_rad=lon, height_m=h, vel_enu_mps=(ve, vn, vu), roll_rad=roll,
                         pitch_rad=pitch, heading_rad=heading, position_error_north_m=en, position_error_east_m=ee,
-                        status=NavStatus(status), table_angle_rad=table)
-            for t, lat, lon, h, ve, vn, vu, roll, pitch, heading, en, ee, status, table in zip(
+                        status=NavStatus(status), table_angle_rad=table,
+                        ship_heading_error_rad=he if he == he else None)
+            for t, lat, lon, h, ve, vn, vu, roll, pitch, heading, en, ee, status, table, he in zip(
                 m.time_s, m.lat_rad, m.lon_rad, m.height_m, m.vel_east_mps, m.vel_north_mps, m.vel_up_mps,
                 m.roll_rad, m.pitch_rad, m.heading_rad, m.position_error_north_m, m.position_error_east_m,
-                m.status, m.table_angle_rad, strict=True)]
+                m.status, m.table_angle_rad, heading_error, strict=True)]
 
 
 def log_event_from(m) -> LogEvent:

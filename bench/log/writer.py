@@ -418,22 +418,25 @@ class RunLogWriter:
             pitch_rad=[s.pitch_rad for s in solutions], heading_rad=[s.heading_rad for s in solutions],
             position_error_north_m=[s.position_error_north_m for s in solutions],
             position_error_east_m=[s.position_error_east_m for s in solutions],
-            status=[int(s.status) for s in solutions], table_angle_rad=[s.table_angle_rad for s in solutions])
+            status=[int(s.status) for s in solutions], table_angle_rad=[s.table_angle_rad for s in solutions],
+            ship_heading_error_rad=[math.nan if s.ship_heading_error_rad is None else s.ship_heading_error_rad
+                                    for s in solutions])
 
     def write_nav_solution_columns(self, *, time_s, lat_rad, lon_rad, height_m, vel_east_mps, vel_north_mps,
                                    vel_up_mps, roll_rad, pitch_rad, heading_rad, position_error_north_m=None,
-                                   position_error_east_m=None, status=None, table_angle_rad=None) -> None:
+                                   position_error_east_m=None, status=None, table_angle_rad=None,
+                                   ship_heading_error_rad=None) -> None:
         """The same as ``write_nav_solutions`` from equal-length columns; the horizontal
-        error is computed here. Omitted errors / table angle are NaN, status 0."""
+        error is computed here. Omitted errors, table angle and ship-heading error are NaN, status 0."""
         nan = float("nan")
         columns = _columns(time_s=time_s, lat_rad=lat_rad, lon_rad=lon_rad, height_m=height_m,
                            vel_east_mps=vel_east_mps, vel_north_mps=vel_north_mps, vel_up_mps=vel_up_mps,
                            roll_rad=roll_rad, pitch_rad=pitch_rad, heading_rad=heading_rad,
                            position_error_north_m=position_error_north_m,
                            position_error_east_m=position_error_east_m, status=status,
-                           table_angle_rad=table_angle_rad,
+                           table_angle_rad=table_angle_rad, ship_heading_error_rad=ship_heading_error_rad,
                            defaults={"position_error_north_m": nan, "position_error_east_m": nan, "status": 0,
-                                     "table_angle_rad": nan})
+                                     "table_angle_rad": nan, "ship_heading_error_rad": nan})
         if columns is None:
             return
         columns["position_error_horizontal_m"] = np.hypot(columns["position_error_north_m"],

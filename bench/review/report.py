@@ -56,6 +56,7 @@ class LegData:
     position_error_m: np.ndarray  # horizontal, INS minus GPS
     velocity_error_east_mps: np.ndarray
     velocity_error_north_mps: np.ndarray
+    ship_heading_error_rad: np.ndarray  # INS minus a dual-antenna GNSS heading, one per GNSS epoch (may be empty)
     rate_dps: float | None
     accel_dps2: float | None
     rate_source: str
@@ -84,10 +85,11 @@ def read_leg_errors(path: Path, label: str, run_summary: dict | None = None) -> 
         rate_source = "summary.json"
     need_table = rate_dps is None
     topics = [TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX] + ([TOPIC_TABLE_STATUS] if need_table else [])
-    times, errors, vel_e, vel_n = [], [], [], []
+    times, errors, vel_e, vel_n, heading_errors = [], [], [], [], []
     held_en_mps = np.zeros(2)  # 0 before the first fix
     table_rate_parts, table_time_parts = [], []
-    fields = {TOPIC_NAV_SOLUTION: ["time_s", "position_error_horizontal_m", "vel_east_mps", "vel_north_mps"],
+    fields = {TOPIC_NAV_SOLUTION: ["time_s", "position_error_horizontal_m", "vel_east_mps", "vel_north_mps",
+                                   "ship_heading_error_rad"],
               TOPIC_TABLE_STATUS: ["time_s", "rate_rad_s"], TOPIC_GPS_FIX: GPS_FIELDS}
     for batches in reader.read_chunks(topics, fields):
         fix_order, fix_velocity, _ = gps_velocity_fixes(b for b in batches if b.topic == TOPIC_GPS_FIX)
@@ -98,6 +100,9 @@ def read_leg_errors(path: Path, label: str, run_summary: dict | None = None) -> 
                 errors.append(batch["position_error_horizontal_m"])
                 vel_e.append(batch["vel_east_mps"] - gps_east)
                 vel_n.append(batch["vel_north_mps"] - gps_north)
+                heading = batch["ship_heading_error_rad"]
+                if len(heading) == len(batch["time_s"]):  # an older log has no such column
+                    heading_errors.append(heading[np.isfinite(heading)])
             elif batch.topic == TOPIC_TABLE_STATUS:
                 # 10 Hz is plenty for rate and acceleration: every 10th row of each message.
                 row_in_message = np.arange(int(batch.rows.sum())) - np.repeat(batch.row_start, batch.rows)
@@ -116,6 +121,7 @@ def read_leg_errors(path: Path, label: str, run_summary: dict | None = None) -> 
                    position_error_m=np.concatenate(errors) if errors else np.empty(0),
                    velocity_error_east_mps=np.concatenate(vel_e) if vel_e else np.empty(0),
                    velocity_error_north_mps=np.concatenate(vel_n) if vel_n else np.empty(0),
+                   ship_heading_error_rad=np.concatenate(heading_errors) if heading_errors else np.empty(0),
                    rate_dps=rate_dps, accel_dps2=accel_dps2, rate_source=rate_source, recovery=state,
                    complete=report.complete, readable_fraction=report.readable_bytes / max(1, report.file_bytes))
 
@@ -246,6 +252,7 @@ class LegSummary:
     fit: dict | None
     recovery: str
     complete: bool
+    ship_heading_error: dict | None = None  # rms / max abs (°) against a dual-antenna GNSS heading
 
 
 def summarize(leg: LegData) -> tuple[LegSummary, ErrorFit | None]:
@@ -271,8 +278,12 @@ def summarize(leg: LegData) -> tuple[LegSummary, ErrorFit | None]:
                     "earth": None if fit.earth is None else {
                         "period_h": fit.earth.period_h, "amplitude_nmi": fit.earth.amplitude_nmi,
                         "phase_rad": fit.earth.phase_rad}}
+    heading = np.degrees(leg.ship_heading_error_rad)
+    heading_dict = None if not len(heading) else {
+        "rms_deg": float(np.sqrt(np.mean(heading ** 2))), "max_abs_deg": float(np.max(np.abs(heading))),
+        "epochs": int(len(heading))}
     return LegSummary(leg.label, str(leg.path), leg.rate_dps, leg.accel_dps2, leg.rate_source, duration_s / HOUR_S,
-                      max_nmi, final_nmi, scaled, fit_dict, leg.recovery, leg.complete), fit
+                      max_nmi, final_nmi, scaled, fit_dict, leg.recovery, leg.complete, heading_dict), fit
 
 
 # =========================================================================== outputs
@@ -284,20 +295,22 @@ def table_text(summaries: list[LegSummary]) -> list[str]:
     """Table 11 layout, Markdown (also readable as plain text)."""
     rows = ["| leg | rate (°/s) | accel. (°/s²) | duration (h) | max error (nmi) | final error (nmi) | "
             "max / final scaled to 72 h (nmi/72 h) | ramp (nmi/h) | Schuler period (min) / ampl. (nmi) | "
-            "Earth period (h) / ampl. (nmi) |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+            "Earth period (h) / ampl. (nmi) | ship heading vs GNSS, rms / max (°) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summaries:
         scaled = (f"{_fmt(s.scaled_to_72h['max_error_nmi_per_72h'])} / "
                   f"{_fmt(s.scaled_to_72h['final_error_nmi_per_72h'])} (scaled)" if s.scaled_to_72h else "(72 h leg)")
         fit = s.fit or {}
         schuler = fit.get("schuler")
         earth = fit.get("earth")
+        heading = s.ship_heading_error
         rows.append(
             f"| {s.label}{'' if s.complete else ' (truncated)'} | {_fmt(s.rate_dps, 'g')} | {_fmt(s.accel_dps2, 'g')} "
             f"| {s.duration_h:.2f} | {_fmt(s.max_error_nmi)} | {_fmt(s.final_error_nmi)} | {scaled} "
             f"| {_fmt(fit.get('ramp_nmi_per_h'))} "
             f"| {_fmt(schuler['period_min'], '.1f') + ' / ' + _fmt(schuler['amplitude_nmi']) if schuler else 'not fitted'} "
-            f"| {_fmt(earth['period_h'], '.2f') + ' / ' + _fmt(earth['amplitude_nmi']) if earth else 'not resolved'} |")
+            f"| {_fmt(earth['period_h'], '.2f') + ' / ' + _fmt(earth['amplitude_nmi']) if earth else 'not resolved'} "
+            f"| {_fmt(heading['rms_deg']) + ' / ' + _fmt(heading['max_abs_deg']) if heading else 'no GNSS heading'} |")
     return rows
 
 

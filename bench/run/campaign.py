@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bench import checks
+from bench.rig.ship import ShipSpec, ship_from_table
 from bench.run.record import check_run_name
 from nav.calibration import ImuCalibration
 from nav.imu_spec import ImuErrors, SpecError, read_toml
@@ -46,13 +47,10 @@ class Leg:
 
     def first_turn_s(self) -> float:
         """The first dwell and the first move: a leg shorter than this never turns the table."""
-        from sim_backends.motion import RotationScheme
+        from sim_backends.motion import RotationScheme, move_duration_s
 
         scheme = RotationScheme(self.scheme, math.radians(self.rate_dps), math.radians(self.accel_dps2), self.dwell_s)
-        delta = abs(scheme.moves_rad[0])
-        rate, accel = scheme.rate_rad_s, scheme.accel_rad_s2
-        move_s = delta / rate + rate / accel if delta >= rate**2 / accel else 2.0 * math.sqrt(delta / accel)
-        return self.dwell_s + move_s
+        return self.dwell_s + move_duration_s(scheme.moves_rad[0], scheme.rate_rad_s, scheme.accel_rad_s2)
 
     @property
     def label(self) -> str:
@@ -78,6 +76,15 @@ class Campaign:
     description: str = ""
     max_heading_sigma_deg: float = DEFAULT_MAX_HEADING_SIGMA_DEG
     calibration: ImuCalibration | None = None  # [imu] calibration: the nav loop compensates these errors
+    ship: ShipSpec | None = None  # [ship]: the virtual bench sails (None: a base at rest at the site)
+    antenna_lever_arm_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [gps], ship frame (right, forward, up)
+    gps_heading_sentences: tuple[str, ...] = ()  # [gps] heading_sentences: a dual-antenna receiver's
+    align_method: str = "zero-velocity"  # [alignment] method
+
+    def start_deg(self) -> tuple[float, float]:
+        """Where the legs begin: a route's first waypoint, a track's first fix, else the site."""
+        start = None if self.ship is None else self.ship.start_deg()
+        return start if start is not None else (self.lat_deg, self.lon_deg)
 
     def check_duration(self, duration_s: float, name: str) -> None:
         """A navigation duration (a leg's, or --duration-override for every leg): one line naming ``name``."""
@@ -90,10 +97,15 @@ class Campaign:
                                     f"and move ({leg.first_turn_s():.1f} s): the table would never turn")
 
 
-_TOP = {"name", "description", "on_fault", "retries", "site", "imu", "alignment", "logging", "devices", "legs"}
+_TOP = {"name", "description", "on_fault", "retries", "site", "imu", "alignment", "logging", "devices", "legs", "ship",
+        "gps"}
+_GPS = {"antenna_lever_arm_m", "heading_sentences"}
+GPS_HEADING_SENTENCES = ("HDT", "THS", "PASHR")
+ALIGN_METHODS = ("zero-velocity", "gnss-velocity")
+MAX_LEVER_ARM_M = 200.0  # a ship's length
 _SITE = {"lat_deg", "lon_deg", "height_m", "heading_deg"}
 _IMU = {"rate_hz", "spec", "calibration"}
-_ALIGN = {"duration", "max_heading_sigma_deg"}
+_ALIGN = {"duration", "max_heading_sigma_deg", "method"}
 _LOG = {"raw_serial"}
 _LEG = {"rate_dps", "accel_dps2", "dwell_s", "duration", "scheme", "positions_deg", "imu_spec"}
 
@@ -173,6 +185,12 @@ def _campaign_from_dict(doc: dict, path: str, text: str, base_dir: Path) -> Camp
     _check_keys(align, _ALIGN, "alignment")
     logging = doc.get("logging", {})
     _check_keys(logging, _LOG, "logging")
+    gps = doc.get("gps", {})
+    _check_keys(gps, _GPS, "gps")
+    ship = ship_from_table(doc["ship"], "ship", base_dir) if "ship" in doc else None
+    lever_arm = _lever_arm(gps.get("antenna_lever_arm_m", [0.0, 0.0, 0.0]), "gps.antenna_lever_arm_m")
+    heading_sentences = _heading_sentences(gps.get("heading_sentences", []), "gps.heading_sentences")
+    align_method = _align_method(align.get("method"), ship)
     on_fault = doc.get("on_fault", "abort")
     if on_fault not in ON_FAULT:
         raise CampaignError(f"on_fault: {on_fault!r}; choose one of {', '.join(ON_FAULT)}")
@@ -245,4 +263,36 @@ def _campaign_from_dict(doc: dict, path: str, text: str, base_dir: Path) -> Camp
         imu_rate_hz=imu_rate, alignment_s=alignment_s, max_heading_sigma_deg=max_sigma,
         legs=tuple(legs), on_fault=on_fault, retries=retries, raw_serial_log=raw_serial, devices=devices,
         description=str(doc.get("description", "")), calibration=calibration,
+        ship=ship, antenna_lever_arm_m=lever_arm, gps_heading_sentences=heading_sentences, align_method=align_method,
     )
+
+
+def _lever_arm(value, where: str) -> tuple[float, float, float]:
+    if not isinstance(value, list) or len(value) != 3:
+        raise CampaignError(f"{where}: expected [x, y, z] in metres (ship frame: right, forward, up)")
+    arm = tuple(checks.number(v, f"{where}[{i}]", minimum=-MAX_LEVER_ARM_M, maximum=MAX_LEVER_ARM_M, unit=" m")
+                for i, v in enumerate(value))
+    return arm
+
+
+def _heading_sentences(value, where: str) -> tuple[str, ...]:
+    if not isinstance(value, list):
+        raise CampaignError(f"{where}: expected a list, e.g. [\"HDT\"] (of {', '.join(GPS_HEADING_SENTENCES)})")
+    for i, name in enumerate(value):
+        if name not in GPS_HEADING_SENTENCES:
+            raise CampaignError(f"{where}[{i}]: {name!r}; one of {', '.join(GPS_HEADING_SENTENCES)}")
+    if len(set(value)) != len(value):
+        raise CampaignError(f"{where}: a sentence is listed twice")
+    return tuple(value)
+
+
+def _align_method(value, ship: ShipSpec | None) -> str:
+    """The campaign's choice, or the one its base needs: a ship's deck sways, so GNSS velocity."""
+    if value is None:
+        return "gnss-velocity" if ship is not None else "zero-velocity"
+    if value not in ALIGN_METHODS:
+        raise CampaignError(f"alignment.method: {value!r}; one of {', '.join(ALIGN_METHODS)}")
+    if value == "zero-velocity" and ship is not None and ship.moving:
+        raise CampaignError(f"alignment.method: zero-velocity cannot align a ship under way (ship.mode = "
+                            f"{ship.mode!r}); use gnss-velocity")
+    return value

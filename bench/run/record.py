@@ -53,6 +53,7 @@ class LegRecord:
     final_position_error_nmi: float
     max_position_error_m: float | None
     truth: dict | None  # the same against the true position (virtual bench)
+    ship_heading_error: dict | None  # INS ship heading minus a dual-antenna GNSS heading (max_abs/final/rms, °)
     alignment: dict  # heading, its sigma and (virtual) its error, degrees
     solution_invalid: bool
     table_final_mode: str | None

@@ -17,6 +17,7 @@ import sys
 import time
 import traceback
 from dataclasses import dataclass
+from typing import Callable
 from pathlib import Path
 
 from bench.run.campaign import Campaign, Leg
@@ -42,8 +43,7 @@ from sim_backends.motion import RotationScheme
 class LegStats:
     """Streaming summary of a leg's solutions (nothing per sample is kept)."""
 
-    site_lat_rad: float | None = None  # truth (virtual bench only)
-    site_lon_rad: float | None = None
+    truth_at: "Callable[[float], tuple[float, float]] | None" = None  # (lat, lon) at a time: virtual bench only
     nav_start_s: float | None = None
     solutions: int = 0
     max_error_m: float = 0.0
@@ -53,6 +53,20 @@ class LegStats:
     last_time_s: float = math.nan
     invalid: bool = False
     end_s: float = math.inf  # the navigation's end (alignment end + duration): the stop's seconds do not count
+    # INS ship heading minus a dual-antenna GNSS heading, where the receiver gives one
+    heading_errors: int = 0
+    max_heading_error_rad: float = 0.0
+    final_heading_error_rad: float = math.nan
+    heading_error_sum_sq: float = 0.0
+
+    def heading_summary(self) -> dict | None:
+        """The ship-heading error against the GNSS heading, degrees; None without a heading receiver."""
+        if not self.heading_errors:
+            return None
+        return {"max_abs_deg": math.degrees(self.max_heading_error_rad),
+                "final_deg": math.degrees(self.final_heading_error_rad),
+                "rms_deg": math.degrees(math.sqrt(self.heading_error_sum_sq / self.heading_errors)),
+                "solutions": self.heading_errors}
 
     def add(self, sols: list[NavSolution]) -> None:
         if not sols:
@@ -69,12 +83,18 @@ class LegStats:
             if math.isfinite(err):
                 self.max_error_m = max(self.max_error_m, err)
                 self.final_error_m = err
+            heading_err = s.ship_heading_error_rad
+            if heading_err is not None:  # this solution carries a GNSS heading's comparison
+                self.heading_errors += 1
+                self.max_heading_error_rad = max(self.max_heading_error_rad, abs(heading_err))
+                self.final_heading_error_rad = heading_err
+                self.heading_error_sum_sq += heading_err * heading_err
         last = sols[-1]
         self.invalid = self.invalid or bool(last.status & NavStatus.INVALID)
         self.solutions += len(sols)
-        if self.site_lat_rad is not None:
+        if self.truth_at is not None:
             # truth errors at the block's last solution (errors change over minutes, not samples)
-            n, e = earth.position_error_ne_m(last.lat_rad, last.lon_rad, self.site_lat_rad, self.site_lon_rad)
+            n, e = earth.position_error_ne_m(last.lat_rad, last.lon_rad, *self.truth_at(last.time_s))
             err = float(math.hypot(n, e))
             self.max_truth_error_m = max(self.max_truth_error_m, err)
             self.final_truth_error_m = err
@@ -171,15 +191,17 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
             stop: StopRequest, tick_s: float, faults_spec: str | None = None, hardware: bool = False,
             progress_stream=sys.stderr) -> dict:
     """One leg on the virtual bench (lockstep) or, with ``hardware``, on the campaign's devices in real time."""
-    lat, lon = math.radians(campaign.lat_deg), math.radians(campaign.lon_deg)
+    lat, lon = (math.radians(x) for x in campaign.start_deg())  # a route or a track starts where it starts
     nav_cfg = NavLoopConfig(lat, lon, campaign.height_m, campaign.imu_rate_hz, align_s=campaign.alignment_s,
-                            coarse_align_s=min(60.0, campaign.alignment_s / 2), calibration=campaign.calibration)
+                            coarse_align_s=min(60.0, campaign.alignment_s / 2), calibration=campaign.calibration,
+                            align_method=campaign.align_method, antenna_lever_arm_m=campaign.antenna_lever_arm_m)
     wall0 = time.perf_counter()
-    bench, faults = _open_bench(campaign, leg, nav_cfg, seed, tick_s, faults_spec, hardware)
+    bench, faults = _open_bench(campaign, leg, nav_cfg, seed, tick_s, faults_spec, hardware,
+                                until_s=campaign.alignment_s + duration_s + 3600.0)  # the stop's margin
     clock_start = bench.clock.now()
-    # the virtual site is the truth; the true position of a real ship is unknown: GPS is the reference
-    truth = (None, None) if hardware else (lat, lon)
-    stats = LegStats(site_lat_rad=truth[0], site_lon_rad=truth[1])
+    # the virtual world knows the truth; the true position of a real ship is unknown: GPS is the reference
+    truth = None if hardware else bench.world.truth_position
+    stats = LegStats(truth_at=truth)
     bench.nav.subscribe(stats.add)
     bench.nav.subscribe_events(lambda ev: ev.kind == "alignment" and setattr(stats, "end_s", ev.time_s + duration_s))
     log = _open_log(log_path, campaign, leg, seed)
@@ -255,9 +277,13 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
     wall = time.perf_counter() - wall0
     align = {}
     if alignment is not None:
-        align = {"heading_deg": math.degrees(alignment.heading_rad),
+        # against the truth at the alignment's end (virtual), or the site's stated heading (hardware)
+        true_heading_deg = (campaign.heading_deg if hardware or nav_start is None else
+                            math.degrees(bench.world.truth_heading(nav_start)))
+        align = {"method": alignment.method, "status": alignment.status,
+                 "heading_deg": math.degrees(alignment.heading_rad),
                  "heading_sigma_deg": math.degrees(alignment.heading_sigma_rad),
-                 "heading_error_deg": (math.degrees(alignment.heading_rad) - campaign.heading_deg + 180.0) % 360.0 - 180.0}
+                 "heading_error_deg": (math.degrees(alignment.heading_rad) - true_heading_deg + 180.0) % 360.0 - 180.0}
     # navigated: from the end of alignment to the leg's end (the stop's seconds do not count)
     nav_s = 0.0
     if stats.solutions and nav_window is not None:
@@ -290,9 +316,10 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
         max_position_error_nmi=stats.max_error_m / earth.NMI_M if stats.solutions else None,
         final_position_error_nmi=stats.final_error_m / earth.NMI_M,
         max_position_error_m=stats.max_error_m if stats.solutions else None,
-        truth=None if truth[0] is None else {
+        truth=None if truth is None else {
             "max_position_error_m": stats.max_truth_error_m if stats.solutions else None,
             "final_position_error_m": stats.final_truth_error_m},
+        ship_heading_error=stats.heading_summary(),
         alignment=align, solution_invalid=stats.invalid,
         table_final_mode=final_status.mode.name if final_status else None,
         table_final_rate_dps=math.degrees(final_status.rate_rad_s) if final_status else None,
@@ -306,7 +333,7 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
 
 
 def _open_bench(campaign: Campaign, leg: Leg, nav_cfg: NavLoopConfig, seed: int, tick_s: float,
-                faults_spec: str | None, hardware: bool):
+                faults_spec: str | None, hardware: bool, until_s: float):
     """(the bench, the faults it injects): the campaign's devices in real time, or the virtual world."""
     if hardware:
         from bench.rig.device_config import load_devices
@@ -319,9 +346,14 @@ def _open_bench(campaign: Campaign, leg: Leg, nav_cfg: NavLoopConfig, seed: int,
     from sim_backends.world import WorldConfig
 
     faults = parse_faults(faults_spec, default_seed=seed) if faults_spec else None
-    world_cfg = WorldConfig(leg.imu, nav_cfg.lat_rad, nav_cfg.lon_rad, campaign.height_m,
-                            math.radians(campaign.heading_deg), campaign.imu_rate_hz, seed=seed,
-                            imu_faults=faults.imu if faults else None, gps_faults=faults.gps if faults else None)
+    heading = math.radians(campaign.heading_deg)
+    ship = None if campaign.ship is None else campaign.ship.trajectory(
+        nav_cfg.lat_rad, nav_cfg.lon_rad, campaign.height_m, heading, moored_s=campaign.alignment_s)
+    world_cfg = WorldConfig(leg.imu, nav_cfg.lat_rad, nav_cfg.lon_rad, campaign.height_m, heading,
+                            campaign.imu_rate_hz, seed=seed,
+                            imu_faults=faults.imu if faults else None, gps_faults=faults.gps if faults else None,
+                            ship=ship, ship_until_s=until_s, antenna_lever_arm_m=campaign.antenna_lever_arm_m,
+                            gps_heading_sentences=campaign.gps_heading_sentences)
     return VirtualBench(world_cfg, nav_cfg, tick_s=tick_s, keep_solutions=False, faults=faults), faults
 
 
@@ -339,6 +371,7 @@ def _counters(counters, health: DeviceHealth) -> dict:
         "imu_missing_frames": counters.imu.get("missing_frames", 0),
         "resyncs": counters.imu.get("resyncs", 0),
         "gps_bad_sentences": counters.gps.get("bad_checksums", 0) + counters.gps.get("unparsed", 0),
+        "gps_headings_without_fix": counters.gps.get("headings_without_fix", 0),
         "table_faults": health.table_events.get("fault_raised", 0),
         "ack_retries": counters.table.get("retries", 0),
         "ack_timeouts": counters.table.get("ack_timeouts", 0),

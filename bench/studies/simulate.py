@@ -74,10 +74,18 @@ def cmd_simulate(args) -> int:
     if not -90.0 < args.lat < 90.0:  # the navigation divides by cos(lat)
         raise ValueError(f"lat: must be strictly between -90 and 90°, got {args.lat:g}")
     # Range, rate-divides and minimum-duration rules live in SimulationConfig (one implementation).
+    ship = None
+    if args.ship:
+        from bench.rig.ship import load_ship_file
+
+        spec = load_ship_file(args.ship)
+        ship = spec.trajectory(math.radians(args.lat), math.radians(args.lon), 0.0, math.radians(args.heading),
+                               moored_s=args.align_time if args.align else 0.0)
     cfg = SimulationConfig(imu=imu, scheme=scheme, duration_s=args.duration, imu_rate_hz=args.imu_rate,
                            lat_rad=math.radians(args.lat), lon_rad=math.radians(args.lon),
                            heading_rad=math.radians(args.heading), seed=args.seed,
-                           output_rate_hz=args.output_rate, align_s=args.align_time if args.align else 0.0)
+                           output_rate_hz=args.output_rate, align_s=args.align_time if args.align else 0.0,
+                           ship=ship, align_method=args.align_method or ("gnss-velocity" if ship else "zero-velocity"))
     if args.output:
         if not re.search(r"\.(npz|csv)$", args.output):
             raise ValueError(f"output: {args.output!r} must end in .npz or .csv")
@@ -145,7 +153,13 @@ def add_parser(subparsers) -> None:
                      choices=["eight-sequence", "back-and-forth", "continuous", "none"])
     sim.add_argument("--align", action="store_true",
                      help="coarse + fine (zero-velocity Kalman) alignment while rotating, then free inertial")
+    sim.add_argument("--align-method", choices=["zero-velocity", "gnss-velocity"],
+                     help="fine alignment: zero-velocity (a base at rest) or gnss-velocity (velocity matching against "
+                          "synthetic GNSS velocity; the default with --ship)")
     sim.add_argument("--align-time", type=_lenient(argument(checks.duration_s, "duration")), default=600.0, help="alignment time (default 10m)")
+    sim.add_argument("--ship", metavar="FILE",
+                     help="a TOML with a [ship] table (moored, route or track; as in a campaign): the base sails. "
+                          "A moored ship lies at --lat/--lon/--heading; a route or a track starts where it starts")
     sim.add_argument("--json", action="store_true", help="print one JSON object (strict: NaN/inf as null)")
     sim.add_argument("-o", "--output", help="decimated time series, .npz or .csv (its directory must be writable)")
     sim.set_defaults(func=cmd_simulate)

@@ -24,7 +24,7 @@ What the driver does with the byte stream
   ``heading_roll_rad`` / ``heading_pitch_rad`` (see below). A heading in an epoch without
   GGA (a heading at a higher rate than the position, or the epoch's GGA lost) is not
   carried over to a later fix, whose time it does not share: it counts in
-  ``headings_without_fix`` and is dropped. A corrupt heading sentence counts in
+  ``counters.headings_without_fix`` and is dropped. A corrupt heading sentence counts in
   ``counters.bad_checksums`` / ``counters.unparsed`` as any other and is skipped; one that
   parses but holds nonsense (a heading outside 0..360, a non-number) gives no heading.
 
@@ -199,7 +199,6 @@ class NmeaGps:
         self.last_valid_fix: GpsFix | None = None
         self.last_utc: datetime | None = None
         # heading sentences whose epoch had no GGA (so no fix to carry them); not in GpsCounters
-        self.headings_without_fix = 0
 
         self._serial: serial.SerialBase | None = None
         self._opened = False  # open() called and close() not
@@ -409,7 +408,7 @@ class NmeaGps:
         self._type_history.append(frozenset(epoch.types))
         if epoch.gga is None:
             # no position in this epoch; its sentences are already counted
-            self.headings_without_fix += sum(s is not None for s in (epoch.hdt, epoch.ths, epoch.ashr))
+            self.counters.headings_without_fix += sum(s is not None for s in (epoch.hdt, epoch.ths, epoch.ashr))
             return
         fix = self._build_fix(epoch)
         if fix is None:

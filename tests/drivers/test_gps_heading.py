@@ -162,7 +162,7 @@ def test_driver_joins_the_heading_to_its_epochs_fix(sentences):
             assert fix.heading_pitch_rad == pytest.approx(epoch.pitch_rad, abs=math.radians(0.005) + 1e-12)
         else:
             assert fix.heading_roll_rad is None and fix.heading_pitch_rad is None
-    assert sum(e.in_outage for e in epochs) == 15 and gps.headings_without_fix == 0
+    assert sum(e.in_outage for e in epochs) == 15 and gps.counters.headings_without_fix == 0
 
 
 def test_a_fix_without_heading_equals_one_built_without_the_fields():
@@ -244,7 +244,7 @@ def test_a_pashr_of_another_time_is_another_epoch_and_headings_without_gga_are_c
     gps.close()
     assert [round(math.degrees(f.heading_rad), 6) if f.heading_rad is not None else None for f in fixes] == [
         21.0, None]
-    assert gps.headings_without_fix == 1 + 2  # 115959.90 (PASHR), 120000.10 (PASHR + HDT)
+    assert gps.counters.headings_without_fix == 1 + 2  # 115959.90 (PASHR), 120000.10 (PASHR + HDT)
 
 
 @pytest.mark.parametrize("line", [

@@ -106,6 +106,7 @@ def test_faults_in_real_time_keep_the_invariants(emulators, tmp_path):
     assert leg["status"] in ("ok", "degraded") and leg["table_final_mode"] in ("STOP", "ESTOP")
 
 
+@pytest.mark.long_realtime
 def test_kill_9_of_bench_run_hardware_then_resume(emulators, tmp_path):
     campaign = emulators.campaign(tmp_path / "hw.toml")
     run_dir = tmp_path / "run"
@@ -137,6 +138,7 @@ def test_kill_9_of_bench_run_hardware_then_resume(emulators, tmp_path):
     assert check_run(run_dir, {}) == []
 
 
+@pytest.mark.long_realtime
 def test_kill_9_of_the_emulators_ends_the_leg_with_a_cause(emulators, tmp_path):
     campaign = emulators.campaign(tmp_path / "hw.toml", duration="60s")
     run_dir = tmp_path / "run"

@@ -43,6 +43,7 @@ def _ptys_available() -> bool:
 pytestmark = pytest.mark.skipif(not _ptys_available(), reason="no ptys on this machine")
 
 
+@pytest.mark.long_realtime
 def test_short_real_time_soak_loses_nothing():
     cmd = [sys.executable, str(SOAK), "--seconds", f"{SECONDS:g}", "--warmup-s", "8", "--json",
            "--max-latency-p99-ms", "100", "--max-cpu-percent", "90", "--max-rss-growth-mb", "20"]
