@@ -191,7 +191,8 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
             stop: StopRequest, tick_s: float, faults_spec: str | None = None, hardware: bool = False,
             progress_stream=sys.stderr) -> dict:
     """One leg on the virtual bench (lockstep) or, with ``hardware``, on the campaign's devices in real time."""
-    lat, lon = (math.radians(x) for x in campaign.start_deg())  # a route or a track starts where it starts
+    # the virtual ship starts where its route or track starts; a real one where [site] says
+    lat, lon = (math.radians(x) for x in (campaign.start_deg() if not hardware else (campaign.lat_deg, campaign.lon_deg)))
     nav_cfg = NavLoopConfig(lat, lon, campaign.height_m, campaign.imu_rate_hz, align_s=campaign.alignment_s,
                             coarse_align_s=min(60.0, campaign.alignment_s / 2), calibration=campaign.calibration,
                             align_method=campaign.align_method, antenna_lever_arm_m=campaign.antenna_lever_arm_m)

@@ -107,3 +107,18 @@ def test_a_ship_file_for_bench_simulate(tmp_path):
     (tmp_path / "bad.toml").write_text('[ship]\nmode = "moored"\n[site]\nlat_deg = 3\n')
     with pytest.raises(ValueError, match=r"^site: unknown key"):
         load_ship_file(tmp_path / "bad.toml")
+
+
+def test_the_shipped_ship_campaign_loads_and_plans_its_72_h_route():
+    import math
+    from pathlib import Path
+
+    from bench.run.campaign import load_campaign
+
+    campaign = load_campaign(Path(__file__).parents[2] / "bench" / "campaigns" / "paper-experiment-ship.toml")
+    assert campaign.ship.mode == "route" and campaign.align_method == "gnss-velocity"
+    assert campaign.start_deg() == campaign.ship.waypoints_deg[0]
+    ship = campaign.ship.trajectory(*(math.radians(x) for x in campaign.start_deg()), 0.0, 0.0,
+                                    moored_s=campaign.alignment_s)
+    course, speed = ship.profiles(until_s=campaign.alignment_s + 72 * 3600.0)
+    assert len(course) > 100 and speed[0, 1] == 0.0  # many turns; moored at the start
