@@ -290,8 +290,11 @@ def reported_table_angle(cfg: SimulationConfig, t_s: np.ndarray) -> np.ndarray:
     return angle + imu.table_angle_offset + imu.table_angle_cyclic * np.sin(angle)
 
 
-def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
-    """Run the fast path. ``progress(fraction)`` is called after each block if given."""
+def simulate(cfg: SimulationConfig, progress=None, on_samples=None) -> SimulationResult:
+    """Run the fast path. ``progress(fraction)`` is called after each block if given;
+    ``on_samples(k0, segments, true_dtheta, true_dv, dtheta, dv)`` with every block of samples from
+    the start (alignment included): the error-free increments and the IMU's output (its errors
+    applied, before the nav computer's calibration), for exporting them."""
     wall0 = time.perf_counter()
     dt = 1.0 / cfg.imu_rate_hz
     n_total = int(round(cfg.duration_s * cfg.imu_rate_hz))
@@ -351,8 +354,11 @@ def simulate(cfg: SimulationConfig, progress=None) -> SimulationResult:
                     r += r1
                 truth_rows[n_truth : n_truth + r] = truth_block[:r]
                 n_truth += r
+            true = (dtheta.copy(), dv.copy()) if on_samples is not None else None
             if errors is not None:
                 errors.apply(dtheta, dv)
+            if on_samples is not None:
+                on_samples(k0, segments, *true, dtheta, dv)
             dtheta, dv = compensate(nav, dtheta, dv)
             yield k0, n, segments, dtheta, dv
 

@@ -9,6 +9,8 @@ import argparse
 import math
 import re
 
+import numpy as np
+
 from bench import checks
 from bench.checks import argument, check_writable
 from bench.strict_json import dumps
@@ -90,7 +92,12 @@ def cmd_simulate(args) -> int:
         if not re.search(r"\.(npz|csv)$", args.output):
             raise ValueError(f"output: {args.output!r} must end in .npz or .csv")
         check_writable(args.output, "output")
-    result = simulate(cfg, progress=terminal_progress("simulate"))
+    export = None
+    if args.export_imu:
+        export = _open_export(args.export_imu, cfg, imu.name, args.lat, args.lon)
+    result = simulate(cfg, progress=terminal_progress("simulate"), on_samples=export and export.on_samples)
+    if export is not None:
+        export.close(result)
     # The inputs as typed (not round-tripped through radians: 6 stays 6, not 6.000000000000001);
     # None where the scheme has no such quantity.
     inputs = {
@@ -122,6 +129,39 @@ def cmd_simulate(args) -> int:
                   f"(error {a['heading_error_deg']:+.4f}°) after {a['duration_s']:g} s")
         print(f"  {summary['samples']:,} samples in {summary['wall_s']:.1f} s ({summary['samples_per_s']:,} samples/s)")
     return 0
+
+
+class _Export:
+    """``--export-imu``: the fast path's samples streamed to the file as they are made."""
+
+    def __init__(self, writer, dt: float, align_s: float):
+        self.writer, self.dt, self.align_s = writer, dt, align_s
+
+    def on_samples(self, k0, segments, true_dtheta, true_dv, dtheta, dv) -> None:
+        from sim_backends.motion import angle_rate_at
+
+        t = (k0 + 1 + np.arange(len(dtheta))) * self.dt
+        angle, _ = angle_rate_at(segments, t)
+        self.writer.add(t, angle, true_dtheta, true_dv, dtheta, dv)
+
+    def close(self, result) -> None:
+        trajectory = np.column_stack([result.t_s + self.align_s, result.truth_lat_rad, result.truth_lon_rad,
+                                      result.table_angle_rad])
+        try:
+            self.writer.close(trajectory)
+        except OSError as exc:
+            raise ValueError(f"export-imu: cannot write {self.writer.path}: {exc.strerror or exc}") from None
+
+
+def _open_export(path: str, cfg, imu_name: str, lat_deg: float, lon_deg: float) -> _Export:
+    from bench.studies.export import ImuExport, header_text
+
+    if not re.search(r"\.(npz|csv)$", path):
+        raise ValueError(f"export-imu: {path!r} must end in .npz or .csv")
+    check_writable(path, "export-imu")
+    n_samples = int(round(cfg.align_s * cfg.imu_rate_hz)) + int(round(cfg.duration_s * cfg.imu_rate_hz))
+    header = header_text(imu_name, cfg.imu_rate_hz, lat_deg, lon_deg, cfg.align_s)
+    return _Export(ImuExport(path, n_samples, header), 1.0 / cfg.imu_rate_hz, cfg.align_s)
 
 
 def add_parser(subparsers) -> None:
@@ -160,6 +200,9 @@ def add_parser(subparsers) -> None:
     sim.add_argument("--ship", metavar="FILE",
                      help="a TOML with a [ship] table (moored, route or track; as in a campaign): the base sails. "
                           "A moored ship lies at --lat/--lon/--heading; a route or a track starts where it starts")
+    sim.add_argument("--export-imu", metavar="FILE",
+                     help="the IMU increments (true and with errors), table angle and truth trajectory, .npz or "
+                          ".csv, frame and units in a header (bench/studies/export.py), for another INS package")
     sim.add_argument("--json", action="store_true", help="print one JSON object (strict: NaN/inf as null)")
     sim.add_argument("-o", "--output", help="decimated time series, .npz or .csv (its directory must be writable)")
     sim.set_defaults(func=cmd_simulate)
