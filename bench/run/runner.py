@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import signal
 import socket
 import sys
 import time
 import traceback
+from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 from pathlib import Path
@@ -145,42 +147,203 @@ class StopRequest:
 
 
 class Progress:
-    """A live line on a terminal; a plain line every 10 % otherwise."""
+    """The operator's status line: leg, phase, simulated / wall time, real-time factor, ETA, table, counters.
 
-    def __init__(self, label: str, total_s: float, stream=sys.stderr):
+    On a terminal one line redrawn in place at most 5 times a wall second; otherwise (piped, a log
+    file) a plain line every 10 % of the leg, never a carriage return. ``tick`` runs on every clock
+    tick (14 a simulated second; every millisecond on hardware): when no line is due it reads the
+    wall clock and compares two numbers, nothing else. ``status`` (the table and the counters) is
+    called only when a line is drawn. The ETA comes from the rate measured over the last
+    ``ETA_WINDOW_S`` of wall time, and shows "—" until it means something (5 s of wall time or 2 %
+    of the leg, and a window of 1 s at least), so a slow first second never makes a wild guess.
+
+    Phases: homing (until ``homed``: the table's first arrival at 0°, where the scheme's time
+    starts), alignment (until ``aligned``), navigation, stop (from ``stopping``: the controlled stop).
+    The leg ends ``total_s`` after the homing; before it, at least ``total_s`` from now."""
+
+    TTY_PERIOD_S = 0.2  # at most 5 redraws a second
+    SAMPLE_PERIOD_S = 0.2  # the rate's samples, piped or not
+    ETA_WINDOW_S = 30.0
+    ETA_AFTER_WALL_S = 5.0
+    ETA_AFTER_FRACTION = 0.02
+    ETA_MIN_SPAN_S = 1.0
+
+    def __init__(self, label: str, total_s: float, stream=sys.stderr, wall: Callable[[], float] = time.perf_counter,
+                 status: "Callable[[], str] | None" = None):
         self.label, self.total_s, self.stream = label, total_s, stream
-        self.tty = stream is not None and stream.isatty()
-        self.wall0 = time.perf_counter()
-        self._last_wall = 0.0
+        self.tty = stream is not None and bool(getattr(stream, "isatty", lambda: False)())
+        self._wall_clock = wall
+        self._status = status
+        self.wall0 = wall()
+        self.homed_s: float | None = None
+        self.is_aligned = False
+        self.is_stopping = False
+        self.closed = stream is None
+        self._samples: deque[tuple[float, float]] = deque()  # (wall, sim), the last ETA_WINDOW_S
+        self._next_sample_wall = -math.inf if not self.closed else math.inf
+        self._next_draw_wall = -math.inf
+        self._next_line_sim = -math.inf if not (self.closed or self.tty) else math.inf  # piped: the next 10 %
         self._last_decile = -1
+        self._drawn = 0  # the length of the line on the terminal (to blank what a shorter one leaves)
+        self._sim_s = 0.0
+        self.width = self._terminal_width() if self.tty else 0
 
-    def due(self, sim_s: float) -> bool:
-        """Whether ``update`` would write now (so a caller can skip building its arguments)."""
-        frac = min(1.0, sim_s / self.total_s) if self.total_s else 1.0
-        if self.tty:
-            return time.perf_counter() - self.wall0 - self._last_wall >= 0.2 or frac >= 1.0
-        return self.stream is not None and int(frac * 10) != self._last_decile
+    def _terminal_width(self) -> int:
+        try:
+            return os.get_terminal_size(self.stream.fileno()).columns
+        except (AttributeError, OSError, ValueError):
+            return 0  # unknown: no truncation
 
-    def update(self, sim_s: float, table: str, error_m: float) -> None:
-        wall = time.perf_counter() - self.wall0
-        frac = min(1.0, sim_s / self.total_s) if self.total_s else 1.0
-        rtf = sim_s / wall if wall > 0 else 0.0
-        eta = (self.total_s - sim_s) / rtf if rtf > 0 else math.inf
-        line = (f"{self.label}: {frac * 100:5.1f}%  sim {sim_s / 3600:6.2f} h  wall {wall:6.1f} s  "
-                f"ETA {eta:5.0f} s  x{rtf:5.0f}  table {table}  error {error_m:8.1f} m")
-        if self.tty:
-            if wall - self._last_wall >= 0.2 or frac >= 1.0:
-                self.stream.write("\r" + line)
-                self.stream.flush()
-                self._last_wall = wall
-        elif int(frac * 10) != self._last_decile:
-            self._last_decile = int(frac * 10)
-            self.stream.write(line + "\n")
-            self.stream.flush()
+    # -- the hot path ---------------------------------------------------------------------------
+    def tick(self, sim_s: float) -> None:
+        """Called on every clock tick with the leg's clock time; O(1), cheap unless a line is due."""
+        wall = self._wall_clock()
+        if wall >= self._next_sample_wall:
+            self._sample(wall, sim_s)
+        if sim_s >= self._next_line_sim:
+            self._line(wall, sim_s)
 
-    def done(self) -> None:
+    # -- what the runner tells it ---------------------------------------------------------------
+    def homed(self, sim_s: float) -> None:
+        if self.homed_s is None:
+            self.homed_s = sim_s
+            self._plan_next_line()
+
+    def aligned(self) -> None:
+        self.is_aligned = True
+
+    def stopping(self) -> None:
+        self.is_stopping = True
+
+    def done(self, sim_s: float | None = None) -> None:
+        """The last state, then the line ends: whatever is printed next starts on a line of its own.
+        After it ``tick`` draws nothing."""
+        if self.closed:
+            return
+        wall = self._wall_clock()
+        if sim_s is not None:
+            self._sim_s = sim_s
         if self.tty:
+            self._redraw(wall, self._sim_s)
             self.stream.write("\n")
+            self.stream.flush()
+        elif self._last_decile < 10:  # a leg cut short: where it ended
+            self.stream.write(self.text(wall, self._sim_s) + "\n")
+            self.stream.flush()
+        self.closed = True
+        self._next_sample_wall = self._next_line_sim = math.inf
+
+    # -- what it shows --------------------------------------------------------------------------
+    @property
+    def phase(self) -> str:
+        if self.is_stopping:
+            return "stop"
+        if self.homed_s is None:
+            return "homing"
+        return "navigation" if self.is_aligned else "alignment"
+
+    def end_s(self, sim_s: float) -> float:
+        """The leg's planned end on its clock: ``total_s`` from the homing (at least from now before it)."""
+        return (sim_s if self.homed_s is None else self.homed_s) + self.total_s
+
+    def fraction(self, sim_s: float) -> float:
+        end = self.end_s(sim_s)
+        return min(1.0, max(0.0, sim_s / end)) if end > 0 else 1.0
+
+    def eta_s(self, wall: float, sim_s: float) -> float | None:
+        """Wall seconds to the leg's end at the rate of the last ``ETA_WINDOW_S``; None while not meaningful."""
+        if self.is_stopping:
+            return 0.0
+        if not self._samples:
+            return None
+        elapsed = wall - self.wall0
+        if elapsed < self.ETA_AFTER_WALL_S and self.fraction(sim_s) < self.ETA_AFTER_FRACTION:
+            return None
+        w0, s0 = self._samples[0]
+        if wall - w0 < self.ETA_MIN_SPAN_S or sim_s <= s0:
+            return None
+        rate = (sim_s - s0) / (wall - w0)
+        return max(0.0, self.end_s(sim_s) - sim_s) / rate
+
+    def text(self, wall: float, sim_s: float) -> str:
+        elapsed = wall - self.wall0
+        rtf = sim_s / elapsed if elapsed > 0 else 0.0
+        eta = self.eta_s(wall, sim_s)
+        line = (f"{self.label}: {self.phase:<10} {self.fraction(sim_s) * 100:5.1f}%  "
+                f"sim {_hms(sim_s)} / wall {_hms(elapsed)}  x{rtf:.0f}  ETA {'—' if eta is None else _hms(eta)}")
+        if self._status is not None:
+            line += "  " + self._status()
+        return line
+
+    # -- drawing ----------------------------------------------------------------------------------
+    def _sample(self, wall: float, sim_s: float) -> None:
+        self._sim_s = sim_s
+        samples = self._samples
+        samples.append((wall, sim_s))
+        while wall - samples[0][0] > self.ETA_WINDOW_S:
+            samples.popleft()
+        self._next_sample_wall = wall + self.SAMPLE_PERIOD_S
+        if self.tty and wall >= self._next_draw_wall:
+            self._redraw(wall, sim_s)
+
+    def _redraw(self, wall: float, sim_s: float) -> None:
+        line = self.text(wall, sim_s)
+        if self.width:
+            line = line[:self.width - 1]  # a wrapped line cannot be redrawn in place
+        self.stream.write("\r" + line.ljust(self._drawn))
+        self.stream.flush()
+        self._drawn = len(line)
+        self._next_draw_wall = wall + self.TTY_PERIOD_S
+
+    def _line(self, wall: float, sim_s: float) -> None:
+        self._sim_s = sim_s
+        decile = int(self.fraction(sim_s) * 10)
+        if decile != self._last_decile:
+            self._last_decile = decile
+            self.stream.write(self.text(wall, sim_s) + "\n")
+            self.stream.flush()
+        self._plan_next_line()
+
+    def _plan_next_line(self) -> None:
+        if self.tty or self.closed:
+            return
+        # the clock time of the next 10 %, so a tick between two of them only compares
+        k = self._last_decile + 1
+        if k > 10:
+            self._next_line_sim = math.inf
+        elif self.homed_s is None:  # the fraction is sim / (sim + total): the next tenth's clock time
+            self._next_line_sim = k * self.total_s / (10 - k) if k < 10 else math.inf
+        else:
+            self._next_line_sim = k / 10 * self.end_s(0.0)
+
+
+def _hms(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "—"
+    s = int(round(seconds))
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+class _LegExecutor(SchemeExecutor):
+    """The leg's scheme executor; ``on_homed`` hears of the homing's arrival at 0° (the status line's phase)."""
+
+    on_homed: "Callable[[float], None] | None" = None
+
+    def home(self, angle_rad: float = 0.0, timeout_s: float = 600.0) -> bool:
+        arrived = super().home(angle_rad, timeout_s)
+        if arrived and self.on_homed is not None:
+            self.on_homed(self.clock.now())
+        return arrived
+
+
+def _status_text(bench, health: DeviceHealth, stats: LegStats) -> str:
+    """The status line's table and counters: read from the drivers only when the line is drawn."""
+    imu, gps, table = bench.imu.counters, bench.gps.counters, bench.table.counters
+    gps_bad = getattr(gps, "bad_checksums", 0) + getattr(gps, "unparsed", 0)
+    error = f"  error {stats.final_error_m:.1f} m" if stats.solutions and math.isfinite(stats.final_error_m) else ""
+    return (f"table {_table_text(bench.table.status())}  imu gaps {getattr(imu, 'sequence_gaps', 0)} "
+            f"crc {getattr(imu, 'crc_errors', 0)}  gps bad {gps_bad}  "
+            f"table faults {health.table_events.get('fault_raised', 0)} retries {getattr(table, 'retries', 0)}{error}")
 
 
 def _leg_scheme(leg: Leg) -> RotationScheme:
@@ -219,14 +382,16 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
             lambda action: log.write_event(action.time_s, f"fault injected: {action.description}", level="warning",
                                            name="faults.injected")))
     total_s = campaign.alignment_s + duration_s
-    progress = Progress(leg.label, total_s, progress_stream)
-    # every tick (14 a simulated second): the line is built only when it will be written
-    bench.clock.on_tick.append(lambda now: progress.due(now - clock_start) and progress.update(
-        now - clock_start, _table_text(bench.table.status()), stats.final_error_m if stats.solutions else math.nan))
+    progress = Progress(leg.label, total_s, progress_stream, status=lambda: _status_text(bench, health, stats))
+    bench.nav.subscribe_events(lambda ev: ev.kind == "alignment" and progress.aligned())
+    # every tick (14 a simulated second; every millisecond on hardware): O(1) unless a line is due
+    on_tick = lambda now: progress.tick(now - clock_start)  # noqa: E731
+    bench.clock.on_tick.append(on_tick)
     status, cause = "ok", ""
     scheme = _leg_scheme(leg)
-    executor = SchemeExecutor(bench.table, bench.clock, scheme.moves_rad, scheme.rate_rad_s, scheme.accel_rad_s2,
-                              scheme.dwell_s, should_stop=stop)
+    executor = _LegExecutor(bench.table, bench.clock, scheme.moves_rad, scheme.rate_rad_s, scheme.accel_rad_s2,
+                            scheme.dwell_s, should_stop=stop)
+    executor.on_homed = lambda now: progress.homed(now - clock_start)
     executor.on_event = guard.wrap(lambda ev: log.write_event(bench.log_time(ev.time_s), f"scheme {ev.kind}: {ev.message}",
                                                               level="info" if ev.kind == "arrived" else "warning",
                                                               name=f"scheme.{ev.kind}", data=ev.data))
@@ -241,25 +406,30 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
     except Exception as exc:  # noqa: BLE001 - a device library's surprise or a bug: the record still tells it
         status, cause = "failed", _unexpected(exc, bench, log, guard)
     finally:
-        progress.done()
-        # the table comes to rest whatever ended the leg; a second SIGINT meanwhile is an emergency stop
+        progress.stopping()
         try:
-            stop_problem = _bring_to_rest(bench, stop, pace_wall=not hardware and stop(),
-                                          on_event=guard.wrap(lambda t, m: log.write_event(
-                                              bench.log_time(t), m, level="warning", name="stop")))
-        except Exception as exc:  # noqa: BLE001
-            stop_problem = "stop: " + _unexpected(exc, bench, log, guard)
-        if stop_problem and status == "ok":
-            status, cause = "failed", f"turntable: {stop_problem}"
-        elif stop_problem:
-            cause += f"; {stop_problem}"
-        if stop.emergency:
-            cause += f"; {stop.reason} again: emergency stop"
-        try:
-            _deliver_everything(bench)  # the final statuses and samples reach the nav loop and the log
-        except Exception as exc:  # noqa: BLE001
-            problem = "final read: " + _unexpected(exc, bench, log, guard)
-            status, cause = ("failed", problem) if status == "ok" else (status, f"{cause}; {problem}")
+            # the table comes to rest whatever ended the leg; a second SIGINT meanwhile is an emergency stop
+            try:
+                stop_problem = _bring_to_rest(bench, stop, pace_wall=not hardware and stop(),
+                                              on_event=guard.wrap(lambda t, m: log.write_event(
+                                                  bench.log_time(t), m, level="warning", name="stop")))
+            except Exception as exc:  # noqa: BLE001
+                stop_problem = "stop: " + _unexpected(exc, bench, log, guard)
+            if stop_problem and status == "ok":
+                status, cause = "failed", f"turntable: {stop_problem}"
+            elif stop_problem:
+                cause += f"; {stop_problem}"
+            if stop.emergency:
+                cause += f"; {stop.reason} again: emergency stop"
+            try:
+                _deliver_everything(bench)  # the final statuses and samples reach the nav loop and the log
+            except Exception as exc:  # noqa: BLE001
+                problem = "final read: " + _unexpected(exc, bench, log, guard)
+                status, cause = ("failed", problem) if status == "ok" else (status, f"{cause}; {problem}")
+        finally:
+            # the line ends here, whatever happened: the next leg's line or the summary table starts on its own
+            bench.clock.on_tick.remove(on_tick)
+            progress.done(bench.clock.now() - clock_start)
         sim_s = bench.clock.now() - clock_start
         nav_start = bench.nav.nav_start_time_s  # on the IMU's time line, as every datum the health monitor sees
         nav_window = None if nav_start is None else (nav_start, nav_start + duration_s)
