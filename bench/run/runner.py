@@ -701,8 +701,9 @@ def format_table(legs: list[dict]) -> str:
                      f"{_number(leg.get('max_position_error_nmi'), 20)} | "
                      f"{_number(leg.get('final_position_error_nmi'), 22)} | {leg['status']}")
     for leg in legs:
-        if leg["status"] != "ok" and leg.get("cause"):
-            lines.append(f"leg {leg['leg']} {leg['status']}: {leg['cause']}")
+        if leg["status"] != "ok":  # one line each, whatever the cause holds
+            cause = " ".join(str(leg.get("cause") or "no cause recorded").split())
+            lines.append(f"leg {leg['leg']} {leg['status']}: {cause}")
     return "\n".join(lines)
 
 
