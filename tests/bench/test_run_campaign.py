@@ -49,6 +49,10 @@ def test_a_leg_runs_and_summarises(campaign, tmp_path):
     proc = bench("run", str(campaign), "--virtual", "--legs", "1", "-o", str(run_dir), "--seed", "3")
     assert proc.returncode == 0, proc.stderr
     assert "rate °/s | accel °/s² | duration | max pos. error (nmi) | final pos. error (nmi) | status" in proc.stdout
+    # piped (issue 16): a plain status line every 10 %, no carriage-return redraws
+    assert "\r" not in proc.stderr
+    progress = [line for line in proc.stderr.splitlines() if line.startswith("leg 1 (20 °/s): ")]
+    assert len(progress) == 11 and "100.0%" in progress[-1] and " ETA " in progress[0]
     summary = json.loads((run_dir / "summary.json").read_text())
     (leg,) = summary["legs"]
     # the entry is a LegRecord (every field, in its order), plus the run's list of earlier attempts
