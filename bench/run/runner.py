@@ -272,7 +272,10 @@ class Progress:
         line = (f"{self.label}: {self.phase:<10} {self.fraction(sim_s) * 100:5.1f}%  "
                 f"sim {_hms(sim_s)} / wall {_hms(elapsed)}  x{rtf:.0f}  ETA {'—' if eta is None else _hms(eta)}")
         if self._status is not None:
-            line += "  " + self._status()
+            try:
+                line += "  " + self._status()
+            except Exception as exc:  # noqa: BLE001 - a display never ends a leg
+                line += f"  (status: {type(exc).__name__})"
         return line
 
     # -- drawing ----------------------------------------------------------------------------------

@@ -108,6 +108,12 @@ def test_a_shorter_line_blanks_what_the_longer_one_left():
     assert len(second) >= len(first) and second.rstrip().endswith("y")
 
 
+def test_a_status_that_raises_is_shown_not_raised():
+    progress = Progress("leg 1", 100.0, io.StringIO(), wall=FakeWall(), status=lambda: 1 / 0)
+    progress.tick(0.1)
+    assert "(status: ZeroDivisionError)" in progress.stream.getvalue()
+
+
 def test_piped_a_plain_line_every_10_percent_and_no_carriage_return():
     wall = FakeWall()
     stream = io.StringIO()
