@@ -35,7 +35,7 @@ from bench.log import (
 )
 from bench.review.gps_reference import GPS_FIELDS, gps_velocity_fixes, held_gps_velocity
 from bench.strict_json import dumps
-from nav.earth import NMI_M, SCHULER_PERIOD_S
+from nav.earth import NMI_M, OMEGA_IE, SCHULER_PERIOD_S, schuler_period_s
 
 HOUR_S = 3600.0
 REFERENCE_DURATION_S = 72 * HOUR_S  # the paper's legs
@@ -63,6 +63,13 @@ class LegData:
     recovery: str
     complete: bool
     readable_fraction: float
+    # Per component, one per nav solution (NaN in a log without the column).
+    position_error_north_m: np.ndarray = field(default_factory=lambda: np.empty(0))
+    position_error_east_m: np.ndarray = field(default_factory=lambda: np.empty(0))
+    heading_rad: np.ndarray = field(default_factory=lambda: np.empty(0))
+    table_angle_rad: np.ndarray = field(default_factory=lambda: np.empty(0))
+    latitude_rad: float = 0.0
+    latitude_source: str = "unknown (equator assumed)"
 
 
 def _float_or_none(text) -> float | None:
@@ -86,10 +93,13 @@ def read_leg_errors(path: Path, label: str, run_summary: dict | None = None) -> 
     need_table = rate_dps is None
     topics = [TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX] + ([TOPIC_TABLE_STATUS] if need_table else [])
     times, errors, vel_e, vel_n, heading_errors = [], [], [], [], []
+    component_columns = ("position_error_north_m", "position_error_east_m", "heading_rad", "table_angle_rad")
+    components = {name: [] for name in component_columns}
+    latitude_rad, latitude_source = _latitude_from_metadata(run)
     held_en_mps = np.zeros(2)  # 0 before the first fix
     table_rate_parts, table_time_parts = [], []
     fields = {TOPIC_NAV_SOLUTION: ["time_s", "position_error_horizontal_m", "vel_east_mps", "vel_north_mps",
-                                   "ship_heading_error_rad"],
+                                   "ship_heading_error_rad", *component_columns, "lat_rad"],
               TOPIC_TABLE_STATUS: ["time_s", "rate_rad_s"], TOPIC_GPS_FIX: GPS_FIELDS}
     for batches in reader.read_chunks(topics, fields):
         fix_order, fix_velocity, _ = gps_velocity_fixes(b for b in batches if b.topic == TOPIC_GPS_FIX)
@@ -103,6 +113,15 @@ def read_leg_errors(path: Path, label: str, run_summary: dict | None = None) -> 
                 heading = batch["ship_heading_error_rad"]
                 if len(heading) == len(batch["time_s"]):  # an older log has no such column
                     heading_errors.append(heading[np.isfinite(heading)])
+                for name in component_columns:
+                    column = batch[name]
+                    components[name].append(column if len(column) == len(batch["time_s"])
+                                            else np.full(len(batch["time_s"]), np.nan))
+                if latitude_rad is None:
+                    lat = batch["lat_rad"]
+                    lat = lat[np.isfinite(lat)] if len(lat) else lat
+                    if len(lat):
+                        latitude_rad, latitude_source = float(lat[0]), "first nav solution"
             elif batch.topic == TOPIC_TABLE_STATUS:
                 # 10 Hz is plenty for rate and acceleration: every 10th row of each message.
                 row_in_message = np.arange(int(batch.rows.sum())) - np.repeat(batch.row_start, batch.rows)
@@ -123,7 +142,19 @@ def read_leg_errors(path: Path, label: str, run_summary: dict | None = None) -> 
                    velocity_error_north_mps=np.concatenate(vel_n) if vel_n else np.empty(0),
                    ship_heading_error_rad=np.concatenate(heading_errors) if heading_errors else np.empty(0),
                    rate_dps=rate_dps, accel_dps2=accel_dps2, rate_source=rate_source, recovery=state,
-                   complete=report.complete, readable_fraction=report.readable_bytes / max(1, report.file_bytes))
+                   complete=report.complete, readable_fraction=report.readable_bytes / max(1, report.file_bytes),
+                   **{name: np.concatenate(parts) if parts else np.empty(0) for name, parts in components.items()},
+                   latitude_rad=0.0 if latitude_rad is None else latitude_rad,
+                   latitude_source="unknown (equator assumed)" if latitude_rad is None else latitude_source)
+
+
+def _latitude_from_metadata(run: dict) -> tuple[float | None, str]:
+    for key, scale in (("lat_rad", 1.0), ("latitude_rad", 1.0), ("lat_deg", math.pi / 180),
+                       ("latitude_deg", math.pi / 180)):
+        value = _float_or_none(run.get(key))
+        if value is not None:
+            return value * scale, f"log metadata ({key})"
+    return None, ""
 
 
 def _rate_from_table(time_parts, rate_parts) -> tuple[float | None, float | None, str]:
@@ -237,6 +268,272 @@ def fit_error(time_s: np.ndarray, error_nmi: np.ndarray) -> ErrorFit | None:
                     float(np.sqrt(np.mean(residual ** 2))), notes)
 
 
+# =========================================================================== component fit
+# The model of docs/physics.md ("The report's fit"), per horizontal component, linear in its
+# coefficients with every period fixed at theory (Titterton & Weston 2nd ed. §12.3, Schuler
+# oscillation and its Foucault modulation):
+#
+#     δx(t) = c0 + c1·t
+#           + cos(ω_F t)·[a_s sin ω_s t + b_s cos ω_s t]     Schuler (the envelope at navigation start)
+#           + sin(ω_F t)·[a_f sin ω_s t + b_f cos ω_s t]     Schuler turned in by the Foucault rotation
+#           + a_e sin Ω t + b_e cos Ω t                      24 h (sidereal)
+#
+# ω_s = 2π/P_s, P_s = 2π√(R/g) at the leg's latitude (nav.earth.schuler_period_s); ω_F = Ω sin L;
+# Ω = nav.earth.OMEGA_IE. The two envelope products span the split lines ω_s ± ω_F.
+COMPONENT_MIN_SCHULER_PERIODS = 1.0  # periods are fixed: one period separates sin/cos from offset and ramp
+FOUCAULT_MIN_FRACTION = 1.0 / 12  # ω_F T ≥ 30°: the turned-in part reaches half the Schuler amplitude
+COMPONENT_MIN_EARTH_PERIODS = 1.0
+SIDEREAL_DAY_S = 2 * math.pi / OMEGA_IE
+SIGMA_NOTE = ("1σ from the least-squares covariance, residuals modelled as AR(1) (lag-1 autocorrelation ρ "
+              "of the residual 1-min means, taken as 0 when negative; ρ = 0 is the white-residual covariance). "
+              "Unmodelled signal in the residuals makes them approximate.")
+
+
+@dataclass
+class FitPlan:
+    """Which terms a leg can resolve, and their fixed periods."""
+    duration_s: float
+    latitude_rad: float
+    schuler_period_s: float
+    foucault_period_s: float | None  # None at the equator
+    schuler: bool
+    foucault: bool
+    earth: bool
+    reasons: dict = field(default_factory=dict)  # term -> why it is not fitted
+
+    @classmethod
+    def for_leg(cls, duration_s: float, latitude_rad: float) -> "FitPlan":
+        schuler_s = schuler_period_s(latitude_rad)
+        sin_l = math.sin(latitude_rad)
+        foucault_s = 2 * math.pi / (OMEGA_IE * abs(sin_l)) if abs(sin_l) > 1e-6 else None
+        schuler = duration_s >= COMPONENT_MIN_SCHULER_PERIODS * schuler_s
+        foucault = schuler and foucault_s is not None and duration_s >= FOUCAULT_MIN_FRACTION * foucault_s
+        earth = duration_s >= COMPONENT_MIN_EARTH_PERIODS * SIDEREAL_DAY_S
+        reasons = {}
+        if not schuler:
+            reasons["schuler"] = (f"not fitted: leg of {duration_s / 60:.0f} min is shorter than one Schuler period "
+                                  f"({schuler_s / 60:.1f} min)")
+        if not foucault:
+            reasons["schuler_foucault"] = (
+                "not fitted: " + ("no Schuler term" if not schuler else "at the equator there is no Foucault rotation"
+                                  if foucault_s is None else
+                                  f"leg of {duration_s / HOUR_S:.1f} h is shorter than 1/12 of the Foucault period "
+                                  f"({foucault_s / HOUR_S:.1f} h)"))
+        if not earth:
+            reasons["earth"] = (f"not fitted: leg of {duration_s / HOUR_S:.1f} h is shorter than one 24 h period "
+                                "(absorbed in the ramp)")
+        return cls(duration_s, latitude_rad, schuler_s, foucault_s, schuler, foucault, earth, reasons)
+
+    def omegas(self, omega_s: float | None = None) -> tuple[float, float, float]:
+        w_s = 2 * math.pi / self.schuler_period_s if omega_s is None else omega_s
+        w_f = 0.0 if self.foucault_period_s is None else math.copysign(2 * math.pi / self.foucault_period_s,
+                                                                         self.latitude_rad)
+        return w_s, w_f, OMEGA_IE
+
+    def design(self, time_s: np.ndarray, omega_s: float | None = None) -> tuple[np.ndarray, list[str]]:
+        """Columns (in nmi per unit coefficient) and their names; time from navigation start."""
+        w_s, w_f, w_e = self.omegas(omega_s)
+        columns, names = [np.ones_like(time_s), time_s / HOUR_S], ["offset", "ramp"]
+        if self.schuler:
+            s, c = np.sin(w_s * time_s), np.cos(w_s * time_s)
+            env_c = np.cos(w_f * time_s) if self.foucault else np.ones_like(time_s)
+            columns += [env_c * s, env_c * c]
+            names += ["schuler_sin", "schuler_cos"]
+            if self.foucault:
+                env_s = np.sin(w_f * time_s)
+                columns += [env_s * s, env_s * c]
+                names += ["schuler_foucault_sin", "schuler_foucault_cos"]
+        if self.earth:
+            columns += [np.sin(w_e * time_s), np.cos(w_e * time_s)]
+            names += ["earth_sin", "earth_cos"]
+        return np.column_stack(columns), names
+
+    def d_design_d_omega_s(self, time_s: np.ndarray, omega_s: float) -> np.ndarray:
+        """∂(columns)/∂ω_s (zero for offset, ramp, 24 h)."""
+        design, names = self.design(time_s, omega_s)
+        out = np.zeros_like(design)
+        c, s = np.cos(omega_s * time_s), np.sin(omega_s * time_s)
+        w_f = self.omegas()[1]
+        for k, name in enumerate(names):
+            if not name.startswith("schuler"):
+                continue
+            env = (np.sin(w_f * time_s) if "foucault" in name else
+                   np.cos(w_f * time_s) if self.foucault else np.ones_like(time_s))
+            out[:, k] = env * time_s * (c if name.endswith("_sin") else -s)
+        return out
+
+
+def _ar1_rho(residual: np.ndarray) -> float:
+    if len(residual) < 3:
+        return 0.0
+    r = residual - residual.mean()
+    denominator = float(r @ r)
+    return 0.0 if denominator == 0 else float(np.clip((r[1:] @ r[:-1]) / denominator, 0.0, 0.999))
+
+
+def _ols_covariance(design: np.ndarray, residual: np.ndarray, rho: float) -> np.ndarray:
+    """σ_e² (XᵀX)⁻¹ Xᵀ R X (XᵀX)⁻¹ with R_ij = ρ^|i−j| (AR(1)); ρ = 0: σ_e² (XᵀX)⁻¹.
+    R X = (1 − ρ²) T⁻¹ X with T the tridiagonal of R⁻¹, solved banded (O(n p))."""
+    from scipy.linalg import solve_banded
+
+    n, p = design.shape
+    dof = max(1, n - p)
+    sigma2 = float(residual @ residual) / dof
+    xtx_inv = np.linalg.pinv(design.T @ design)
+    if rho <= 0:
+        return sigma2 * xtx_inv
+    bands = np.zeros((3, n))
+    bands[0, 1:] = -rho
+    bands[1, :] = 1 + rho * rho
+    bands[1, 0] = bands[1, -1] = 1.0
+    bands[2, :-1] = -rho
+    r_x = (1 - rho * rho) * solve_banded((1, 1), bands, design)
+    return sigma2 * xtx_inv @ (design.T @ r_x) @ xtx_inv
+
+
+@dataclass
+class FitTerm:
+    name: str
+    fitted: bool
+    period_s: float | None = None
+    amplitude_nmi: float | None = None
+    amplitude_sigma_nmi: float | None = None
+    phase_rad: float | None = None  # A sin(ω t + φ), t from navigation start
+    phase_sigma_rad: float | None = None
+    reason: str = ""
+
+    def to_dict(self) -> dict:
+        if not self.fitted:
+            return {"fitted": False, "reason": self.reason}
+        out = {"fitted": True, "period_min": self.period_s / 60, "period_h": self.period_s / HOUR_S,
+               "amplitude_nmi": self.amplitude_nmi, "amplitude_sigma_nmi": self.amplitude_sigma_nmi,
+               "phase_rad": self.phase_rad, "phase_sigma_rad": self.phase_sigma_rad}
+        if self.reason:
+            out["note"] = self.reason
+        return out
+
+    def legend(self, label: str) -> str:
+        if not self.fitted:
+            return f"{label}: not fitted"
+        return (f"{label}: {self.amplitude_nmi:.3f} ± {self.amplitude_sigma_nmi:.3f} nmi, "
+                f"φ {self.phase_rad:+.2f} ± {self.phase_sigma_rad:.2f} rad")
+
+
+def _sinusoid(name, period_s, a, b, cov2) -> FitTerm:
+    """a sin + b cos = A sin(x + φ); σ by first-order propagation of the 2×2 covariance."""
+    amplitude = math.hypot(a, b)
+    phase = math.atan2(b, a)
+    if amplitude > 0:
+        j_a = np.array([a, b]) / amplitude
+        j_p = np.array([-b, a]) / amplitude ** 2
+        sigma_a, sigma_p = math.sqrt(max(0.0, j_a @ cov2 @ j_a)), math.sqrt(max(0.0, j_p @ cov2 @ j_p))
+    else:
+        sigma_a, sigma_p = math.sqrt(max(0.0, float(np.trace(cov2)) / 2)), math.pi
+    return FitTerm(name, True, float(period_s), float(amplitude), float(sigma_a), float(phase), float(sigma_p))
+
+
+@dataclass
+class ComponentFit:
+    component: str  # "north" / "east"
+    plan: FitPlan
+    coefficients: np.ndarray
+    covariance: np.ndarray
+    names: list[str]
+    terms: dict  # schuler, schuler_foucault, earth -> FitTerm
+    rms_residual_nmi: float
+    rho: float
+    points: int
+    period_check: dict | None  # the Schuler period fitted freely, as a check against theory
+
+    def coefficient(self, name: str) -> tuple[float, float]:
+        k = self.names.index(name)
+        return float(self.coefficients[k]), float(math.sqrt(max(0.0, self.covariance[k, k])))
+
+    def model_nmi(self, time_s: np.ndarray) -> np.ndarray:
+        return self.plan.design(time_s)[0] @ self.coefficients
+
+    def to_dict(self) -> dict:
+        offset, offset_sigma = self.coefficient("offset")
+        ramp, ramp_sigma = self.coefficient("ramp")
+        return {"offset_nmi": offset, "offset_sigma_nmi": offset_sigma,
+                "ramp_nmi_per_h": ramp, "ramp_sigma_nmi_per_h": ramp_sigma,
+                **{name: term.to_dict() for name, term in self.terms.items()},
+                "schuler_period_check": self.period_check,
+                "rms_residual_nmi": self.rms_residual_nmi, "residual_lag1_autocorrelation": self.rho,
+                "points": self.points}
+
+
+def fit_component(time_s: np.ndarray, error_nmi: np.ndarray, plan: FitPlan, component: str = "") -> ComponentFit | None:
+    """Linear least squares on the fixed-period design (1-min means in); σ per SIGMA_NOTE.
+    Where the Schuler term is fitted, its period is also fitted freely once (ω_F and Ω held)
+    as a check against theory, with its σ from the full Jacobian."""
+    keep = np.isfinite(time_s) & np.isfinite(error_nmi)
+    time_s, error_nmi = time_s[keep], error_nmi[keep]
+    design, names = plan.design(time_s)
+    if len(time_s) < design.shape[1] + 4:
+        return None
+    coefficients, *_ = np.linalg.lstsq(design, error_nmi, rcond=None)
+    residual = error_nmi - design @ coefficients
+    rho = _ar1_rho(residual)
+    covariance = _ols_covariance(design, residual, rho)
+    index = {name: k for k, name in enumerate(names)}
+    terms = {}
+    for term, period_s in (("schuler", plan.schuler_period_s), ("schuler_foucault", plan.schuler_period_s),
+                           ("earth", SIDEREAL_DAY_S)):
+        if term + "_sin" not in index:
+            terms[term] = FitTerm(term, False, reason=plan.reasons.get(term, "not fitted"))
+            continue
+        k = index[term + "_sin"]
+        terms[term] = _sinusoid(term, period_s, coefficients[k], coefficients[k + 1], covariance[k:k + 2, k:k + 2])
+    if plan.foucault:
+        terms["schuler"].reason = "amplitude and phase of the envelope at navigation start (× cos Ω sin L t)"
+        terms["schuler_foucault"].reason = "the part turned in by the Foucault rotation (× sin Ω sin L t)"
+    check = _schuler_period_check(time_s, error_nmi, plan) if plan.schuler else None
+    return ComponentFit(component, plan, coefficients, covariance, names, terms,
+                        float(np.sqrt(np.mean(residual ** 2))), rho, int(len(time_s)), check)
+
+
+def _schuler_period_check(time_s, error_nmi, plan: FitPlan) -> dict | None:
+    from scipy.optimize import minimize_scalar
+
+    w0 = 2 * math.pi / plan.schuler_period_s
+
+    def cost(w):
+        design = plan.design(time_s, w)[0]
+        coefficients, *_ = np.linalg.lstsq(design, error_nmi, rcond=None)
+        return float(np.sum((error_nmi - design @ coefficients) ** 2))
+
+    grid = w0 * np.linspace(0.8, 1.25, 181)  # 60–105 min class; the surface has side minima
+    best = grid[int(np.argmin([cost(w) for w in grid]))]
+    step = grid[1] - grid[0]
+    w = float(minimize_scalar(cost, bounds=(best - step, best + step), method="bounded",
+                              options={"xatol": 1e-12 * w0}).x)
+    design = plan.design(time_s, w)[0]
+    coefficients, *_ = np.linalg.lstsq(design, error_nmi, rcond=None)
+    residual = error_nmi - design @ coefficients
+    jacobian = np.column_stack([design, plan.d_design_d_omega_s(time_s, w) @ coefficients])
+    sigma_w = math.sqrt(max(0.0, _ols_covariance(jacobian, residual, _ar1_rho(residual))[-1, -1]))
+    period_s = 2 * math.pi / w
+    on_bound = not (grid[0] + step < w < grid[-1] - step)
+    return {"period_min": period_s / 60, "sigma_min": period_s * sigma_w / w / 60,
+            "theory_min": plan.schuler_period_s / 60,
+            "note": ("fitted freely (Foucault and 24 h periods held) as a check of the data against theory"
+                     + ("; on the search bound: not resolved" if on_bound else ""))}
+
+
+def fit_components(leg, bin_s: float) -> tuple[FitPlan, dict]:
+    """North and east fits of a leg (None per component without data)."""
+    duration_s = float(leg.time_s[-1]) if len(leg.time_s) else 0.0
+    plan = FitPlan.for_leg(duration_s, leg.latitude_rad)
+    fits = {}
+    for name, values in (("north", leg.position_error_north_m), ("east", leg.position_error_east_m)):
+        if len(values) != len(leg.time_s) or not np.isfinite(values).any():
+            fits[name] = None
+            continue
+        fits[name] = fit_component(*bin_means(leg.time_s, values / NMI_M, bin_s), plan, name)
+    return plan, fits
+
+
 # =========================================================================== summary
 @dataclass
 class LegSummary:
@@ -253,9 +550,23 @@ class LegSummary:
     recovery: str
     complete: bool
     ship_heading_error: dict | None = None  # rms / max abs (°) against a dual-antenna GNSS heading
+    component_fit: dict | None = None  # north / east fits, periods fixed at theory (docs/physics.md)
 
 
-def summarize(leg: LegData) -> tuple[LegSummary, ErrorFit | None]:
+def component_fit_dict(plan: FitPlan, fits: dict) -> dict:
+    return {"model": "offset + ramp + Schuler·(cos, sin)(Ω sin L t) + 24 h, per component, periods fixed "
+                     "(docs/physics.md, The report's fit)",
+            "time_origin": "navigation start (first nav solution)",
+            "latitude_deg": math.degrees(plan.latitude_rad),
+            "periods": {"schuler_min": plan.schuler_period_s / 60,
+                        "foucault_h": None if plan.foucault_period_s is None else plan.foucault_period_s / HOUR_S,
+                        "earth_h": SIDEREAL_DAY_S / HOUR_S},
+            "fitted": {"schuler": plan.schuler, "schuler_foucault": plan.foucault, "earth": plan.earth},
+            "not_fitted": dict(plan.reasons), "sigma": SIGMA_NOTE,
+            **{name: None if fit is None else fit.to_dict() for name, fit in fits.items()}}
+
+
+def summarize(leg: LegData) -> tuple[LegSummary, ErrorFit | None, dict]:
     t, e_nmi = leg.time_s, leg.position_error_m / NMI_M
     finite = np.isfinite(e_nmi)
     duration_s = float(t[-1]) if len(t) else 0.0
@@ -282,8 +593,12 @@ def summarize(leg: LegData) -> tuple[LegSummary, ErrorFit | None]:
     heading_dict = None if not len(heading) else {
         "rms_deg": float(np.sqrt(np.mean(heading ** 2))), "max_abs_deg": float(np.max(np.abs(heading))),
         "epochs": int(len(heading))}
+    plan, components = fit_components(leg, bin_s)
+    component_dict = component_fit_dict(plan, components)
+    component_dict["latitude_source"] = leg.latitude_source
     return LegSummary(leg.label, str(leg.path), leg.rate_dps, leg.accel_dps2, leg.rate_source, duration_s / HOUR_S,
-                      max_nmi, final_nmi, scaled, fit_dict, leg.recovery, leg.complete, heading_dict), fit
+                      max_nmi, final_nmi, scaled, fit_dict, leg.recovery, leg.complete, heading_dict,
+                      component_dict), fit, components
 
 
 # =========================================================================== outputs
@@ -314,31 +629,81 @@ def table_text(summaries: list[LegSummary]) -> list[str]:
     return rows
 
 
-def write_plots(legs: list[LegData], fits: list[ErrorFit | None], out_dir: Path) -> list[str]:
+TIME_AXIS_LABEL = "time since navigation start (h)"
+NOT_SCALED = "(leg shorter than 72 h: not scaled)"
+TERM_LABELS = {"schuler": "Schuler", "schuler_foucault": "Schuler × sin(Ω sin L t) (Foucault)", "earth": "24 h"}
+
+
+def fit_legend_labels(fit: "ComponentFit | None", plan: FitPlan | None = None) -> list[str]:
+    """Legend lines for a component's fit: each term with its 1σ, or 'not fitted'."""
+    if fit is None:
+        return ["fit: not fitted (no data)"]
+    offset, offset_sigma = fit.coefficient("offset")
+    ramp, ramp_sigma = fit.coefficient("ramp")
+    lines = [f"fit: offset {offset:.3f} ± {offset_sigma:.3f} nmi, ramp {ramp:.4f} ± {ramp_sigma:.4f} nmi/h"]
+    lines += [term.legend(TERM_LABELS[name]) + ("" if term.fitted else f" ({term.reason.removeprefix('not fitted: ')})")
+              for name, term in fit.terms.items()]
+    if fit.period_check:
+        c = fit.period_check
+        lines.append(f"Schuler period fitted freely: {c['period_min']:.2f} ± {c['sigma_min']:.2f} min "
+                     f"(theory {c['theory_min']:.2f})")
+    return lines
+
+
+def overlay_label(leg: LegData) -> str:
+    duration_s = float(leg.time_s[-1]) if len(leg.time_s) else 0.0
+    if duration_s < 0.99 * REFERENCE_DURATION_S:
+        return f"{leg.label}, {duration_s / HOUR_S:.2f} h {NOT_SCALED}"
+    return f"{leg.label}, {duration_s / HOUR_S:.1f} h"
+
+
+def write_plots(legs: list[LegData], fits: list[ErrorFit | None], out_dir: Path,
+                components: list[dict] | None = None) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")  # files only, no display
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     written = []
     plot_step = [max(1, len(leg.time_s) // 20000) for leg in legs]  # ≤ 20k points a line: small PNGs, fast
-    for leg, fit, step in zip(legs, fits, plot_step):
-        fig, ax = plt.subplots(figsize=(10, 4.5))
-        t_h = leg.time_s[::step] / HOUR_S
-        ax.plot(t_h, leg.position_error_m[::step] / NMI_M, lw=0.7, label="horizontal position error")
-        if fit is not None:
-            ax.plot(t_h, fit.model_nmi(leg.time_s[::step]), lw=1.2, ls="--", label="fit: ramp + Schuler + Earth")
-        ax.set(xlabel="time since leg start (h)", ylabel="error (nmi)", title=f"{leg.label}: position error")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="upper left")
+    components = components or [{} for _ in legs]
+    for leg, step, component in zip(legs, plot_step, components):
+        fig, axes = plt.subplots(4, 1, figsize=(11, 11), sharex=True, height_ratios=[3, 3, 1.3, 1.3])
+        t_s = leg.time_s[::step]
+        t_h = t_s / HOUR_S
+        for ax, name, values in ((axes[0], "north", leg.position_error_north_m),
+                                 (axes[1], "east", leg.position_error_east_m)):
+            fit = component.get(name)
+            if len(values) == len(leg.time_s):
+                ax.plot(t_h, values[::step] / NMI_M, lw=0.6, label=f"{name} position error (INS − GPS)")
+            if fit is not None:
+                ax.plot(t_h, fit.model_nmi(t_s), lw=1.2, ls="--", label="fit (periods fixed at theory)")
+            handles, labels = ax.get_legend_handles_labels()
+            extra = fit_legend_labels(fit)
+            handles += [Line2D([], [], ls="none")] * len(extra)
+            ax.legend(handles, labels + extra, loc="upper left", fontsize=7, framealpha=0.8)
+            ax.set(ylabel=f"{name} error (nmi)")
+            ax.grid(alpha=0.3)
+        axes[0].set_title(f"{leg.label}: position error by component, with the fit")
+        if len(leg.table_angle_rad) == len(leg.time_s):
+            axes[2].plot(t_h, np.degrees(leg.table_angle_rad[::step]) % 360, lw=0.6, color="tab:green")
+        axes[2].set(ylabel="table angle (°)")
+        if len(leg.heading_rad) == len(leg.time_s):
+            axes[3].plot(t_h, np.degrees(leg.heading_rad[::step]) % 360, lw=0.6, color="tab:purple")
+        axes[3].set(ylabel="heading (°)", xlabel=TIME_AXIS_LABEL)
+        for ax in axes[2:]:
+            ax.grid(alpha=0.3)
         name = f"position_error_{leg.label}.png"
-        fig.savefig(out_dir / name, dpi=110, bbox_inches="tight")
+        fig.savefig(out_dir / name, dpi=100, bbox_inches="tight")
         plt.close(fig)
         written.append(name)
     fig, ax = plt.subplots(figsize=(10, 4.5))
     for leg, step in zip(legs, plot_step):
-        ax.plot(leg.time_s[::step] / HOUR_S, leg.position_error_m[::step] / NMI_M, lw=0.7, label=leg.label)
-    ax.set(xlabel="time since leg start (h)", ylabel="horizontal position error (nmi)", title="all legs")
+        ax.plot(leg.time_s[::step] / HOUR_S, leg.position_error_m[::step] / NMI_M, lw=0.7, label=overlay_label(leg))
+    short = any(overlay_label(leg).endswith(NOT_SCALED) for leg in legs)
+    ax.set(xlabel=TIME_AXIS_LABEL, ylabel="horizontal position error (nmi)",
+           title="all legs" + (f", as measured {NOT_SCALED}" if short else ""))
     ax.grid(alpha=0.3)
     ax.legend(loc="upper left")
     fig.savefig(out_dir / "position_error_all_legs.png", dpi=110, bbox_inches="tight")
@@ -349,7 +714,7 @@ def write_plots(legs: list[LegData], fits: list[ErrorFit | None], out_dir: Path)
         axes[0].plot(leg.time_s[::step] / HOUR_S, leg.velocity_error_east_mps[::step], lw=0.6, label=leg.label)
         axes[1].plot(leg.time_s[::step] / HOUR_S, leg.velocity_error_north_mps[::step], lw=0.6, label=leg.label)
     axes[0].set(ylabel="east (m/s)", title="velocity error (INS − GPS)")
-    axes[1].set(ylabel="north (m/s)", xlabel="time since leg start (h)")
+    axes[1].set(ylabel="north (m/s)", xlabel=TIME_AXIS_LABEL)
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper left")
@@ -376,6 +741,38 @@ def markdown(summaries: list[LegSummary], plots: list[str]) -> str:
             + f"; rms residual {fit['rms_residual_nmi']:.4f} nmi"))
         for note in (fit or {}).get("notes", []):
             lines.append(f"  - {note}")
+    lines += ["", "## Fit per component: north and east, periods fixed at theory", "",
+              "Model of docs/physics.md (The report's fit): offset + ramp + Schuler (× cos Ω sin L t) "
+              "+ Schuler × sin Ω sin L t (Foucault) + 24 h, time from navigation start, A sin(ωt + φ). "
+              + SIGMA_NOTE, ""]
+    for s in summaries:
+        component = s.component_fit
+        if component is None:
+            continue
+        periods = component["periods"]
+        lines.append(f"- **{s.label}** (latitude {component['latitude_deg']:.3f}° from {component['latitude_source']}; "
+                     f"Schuler {periods['schuler_min']:.2f} min, Foucault "
+                     + ("—" if periods["foucault_h"] is None else f"{periods['foucault_h']:.2f} h")
+                     + f", 24 h term {periods['earth_h']:.3f} h)")
+        for name in ("north", "east"):
+            fit = component.get(name)
+            if fit is None:
+                lines.append(f"  - {name}: no data")
+                continue
+            parts = [f"offset {fit['offset_nmi']:.3f} ± {fit['offset_sigma_nmi']:.3f} nmi",
+                     f"ramp {fit['ramp_nmi_per_h']:.4f} ± {fit['ramp_sigma_nmi_per_h']:.4f} nmi/h"]
+            for term, label in TERM_LABELS.items():
+                t = fit[term]
+                parts.append(f"{label} not fitted" if not t["fitted"] else
+                             f"{label} {t['amplitude_nmi']:.3f} ± {t['amplitude_sigma_nmi']:.3f} nmi, "
+                             f"φ {t['phase_rad']:+.3f} ± {t['phase_sigma_rad']:.3f} rad")
+            check = fit["schuler_period_check"]
+            if check:
+                parts.append(f"Schuler period fitted freely {check['period_min']:.2f} ± {check['sigma_min']:.2f} min")
+            parts.append(f"rms residual {fit['rms_residual_nmi']:.4f} nmi, ρ {fit['residual_lag1_autocorrelation']:.2f}")
+            lines.append(f"  - {name}: " + "; ".join(parts))
+        for term, reason in component["not_fitted"].items():
+            lines.append(f"  - {TERM_LABELS[term]}: {reason}")
     lines += ["", "## Plots", ""] + [f"![{name}]({name})" for name in plots]
     return "\n".join(lines) + "\n"
 
@@ -436,9 +833,9 @@ def cmd_report(args) -> int:
         labels.append(path.stem if seen[path.stem] == 1 else f"{path.stem}_{seen[path.stem]}")
     legs = [read_leg_errors(path, label, summary) for (path, summary), label in zip(inputs, labels)]
     results = [summarize(leg) for leg in legs]
-    summaries, fits = [r[0] for r in results], [r[1] for r in results]
+    summaries, fits, components = [r[0] for r in results], [r[1] for r in results], [r[2] for r in results]
     out_dir.mkdir(parents=True, exist_ok=True)
-    plots = write_plots(legs, fits, out_dir)
+    plots = write_plots(legs, fits, out_dir, components)
     document = {"legs": [asdict(s) for s in summaries], "plots": plots,
                 "units": {"error": "nmi (1852 m)", "ramp": "nmi/h", "time": "h"}}
     (out_dir / "report.json").write_text(dumps(document, indent=2, default=str))  # NaN (no GPS) -> null
