@@ -132,3 +132,118 @@ def test_nav_rows_hold_the_latest_gps_velocity_before_them_in_file_order():
     assert north.tolist() == [-0.5, -0.5, -1.0, -2.0, -2.0, -2.0]
     east, _ = gps_reference.held_gps_velocity(nav, np.empty(0, np.int64), np.empty((0, 2)), np.array([3.0, 0.0]))
     assert east.tolist() == [3.0] * 6  # no fix in this chunk: the one held from before
+
+
+# --------------------------------------------------------------------------- per-component fit (#16)
+COMPONENT_LAT_RAD = math.radians(45.7)  # the Harbin site's latitude: Foucault period 33.4 h
+
+
+def schuler_foucault_truth(t_s, lat_rad=COMPONENT_LAT_RAD, amplitude_nmi=0.5, phase_rad=0.7):
+    """North/east error (nmi) of a Schuler oscillation whose plane turns with the Foucault rate
+    (Titterton & Weston 2nd ed. §12.3; docs/physics.md, The report's fit): the oscillation starts
+    along north and turns clockwise (north to east) at Ω sin L, as a Foucault pendulum does,
+    on top of a ramp and an offset per component."""
+    from nav.earth import OMEGA_IE, schuler_period_s
+
+    w_s, w_f = 2 * np.pi / schuler_period_s(lat_rad), OMEGA_IE * math.sin(lat_rad)
+    oscillation = amplitude_nmi * np.sin(w_s * t_s + phase_rad)
+    north = 0.2 + 0.3 * t_s / 3600 + oscillation * np.cos(w_f * t_s)
+    east = -0.1 - 0.15 * t_s / 3600 + oscillation * np.sin(w_f * t_s)
+    return north, east
+
+
+def write_component_leg(path, hours: float, *, noise_m: float = 20.0, seed: int = 3, lat_rad=COMPONENT_LAT_RAD):
+    """A leg log with only nav solutions (1 Hz): north/east errors from ``schuler_foucault_truth``
+    plus white noise; the table turning at 21.6 °/s, heading 30°."""
+    from bench.log import RunLogWriter
+    from nav.solution import NavStatus
+
+    rng = np.random.default_rng(seed)
+    log = RunLogWriter(path, raw_serial=False, raw_can=False,
+                       metadata={"leg": "1", "rate_dps": "21.6", "accel_dps2": "10.0", "synthetic": "true"})
+    seconds = int(round(hours * 3600))
+    for start in range(0, seconds, 600):
+        t = np.arange(start, min(seconds, start + 600), dtype=float)
+        n = len(t)
+        north_nmi, east_nmi = schuler_foucault_truth(t, lat_rad)
+        north_m = north_nmi * 1852 + rng.normal(0, noise_m, n)
+        east_m = east_nmi * 1852 + rng.normal(0, noise_m, n)
+        log.write_nav_solution_columns(
+            time_s=t, lat_rad=lat_rad + north_m / 6.37e6, lon_rad=np.full(n, 2.2), height_m=np.full(n, 30.0),
+            vel_east_mps=np.zeros(n), vel_north_mps=np.zeros(n), vel_up_mps=np.zeros(n), roll_rad=np.zeros(n),
+            pitch_rad=np.zeros(n), heading_rad=np.full(n, math.radians(30.0)), position_error_north_m=north_m,
+            position_error_east_m=east_m, status=[int(NavStatus.NAVIGATING)] * n,
+            table_angle_rad=(math.radians(21.6) * t) % (2 * math.pi))
+    log.close()
+
+
+def test_component_fit_recovers_schuler_with_its_foucault_split_on_a_4h_leg(tmp_path):
+    path = tmp_path / "leg4h.mcap"
+    write_component_leg(path, 4.0)
+    out = tmp_path / "out"
+    assert bench_main(["report", str(path), "-o", str(out)]) == 0
+    leg = json.loads((out / "report.json").read_text())["legs"][0]
+    component = leg["component_fit"]
+    assert component["latitude_deg"] == pytest.approx(45.7, abs=0.02)  # the first nav solution's (error included)
+    assert component["latitude_source"] == "first nav solution"
+    assert component["fitted"] == {"schuler": True, "schuler_foucault": True, "earth": False}
+    assert component["periods"]["foucault_h"] == pytest.approx(33.4, abs=0.1)
+    assert "24 h" in component["not_fitted"]["earth"]
+    north, east = component["north"], component["east"]
+
+    def within(value, truth, sigma, k=3.5):  # 3.5σ: a 1-in-2000 miss for a correct σ
+        assert sigma > 0 and abs(value - truth) <= k * sigma, (value, truth, sigma)
+
+    # North: the oscillation starts there, A = 0.5 nmi, φ = 0.7 rad on the cos(Ω sin L t) envelope.
+    within(north["schuler"]["amplitude_nmi"], 0.5, north["schuler"]["amplitude_sigma_nmi"])
+    within(north["schuler"]["phase_rad"], 0.7, north["schuler"]["phase_sigma_rad"])
+    within(north["schuler_foucault"]["amplitude_nmi"], 0.0, north["schuler_foucault"]["amplitude_sigma_nmi"], k=4)
+    within(north["ramp_nmi_per_h"], 0.3, north["ramp_sigma_nmi_per_h"])
+    # East: the Foucault rotation turns it in (the sin envelope), same amplitude and phase.
+    within(east["schuler_foucault"]["amplitude_nmi"], 0.5, east["schuler_foucault"]["amplitude_sigma_nmi"])
+    within(east["schuler_foucault"]["phase_rad"], 0.7, east["schuler_foucault"]["phase_sigma_rad"])
+    within(east["schuler"]["amplitude_nmi"], 0.0, east["schuler"]["amplitude_sigma_nmi"], k=4)
+    within(east["ramp_nmi_per_h"], -0.15, east["ramp_sigma_nmi_per_h"])
+    # The σ are informative: 20 m of white noise at 1 Hz over 4 h.
+    assert north["schuler"]["amplitude_sigma_nmi"] < 0.01
+    # The Schuler period fitted freely agrees with theory within its σ (and the σ is small).
+    for fit in (north, east):
+        check = fit["schuler_period_check"]
+        assert check["theory_min"] == pytest.approx(84.45, abs=0.02)
+        within(check["period_min"], check["theory_min"], check["sigma_min"])
+        assert check["sigma_min"] < 0.5
+    # The old fit on the magnitude (noise-free here) misses it: its Schuler period or amplitude lies
+    # far outside the tolerances above.
+    t = np.arange(0, 4 * 3600, 7.2)
+    old = report.fit_error(t, np.hypot(*schuler_foucault_truth(t)))
+    assert old.schuler is None or (
+        abs(old.schuler.period_min - 84.45) > 10 * north["schuler_period_check"]["sigma_min"]
+        or abs(old.schuler.amplitude_nmi - 0.5) > 10 * north["schuler"]["amplitude_sigma_nmi"])
+    md = (out / "report.md").read_text()
+    assert "Fit per component" in md and "24 h not fitted" in md
+
+
+def test_short_leg_says_not_fitted_in_the_fit_and_the_legend(tmp_path):
+    path = tmp_path / "leg30min.mcap"
+    write_component_leg(path, 0.5)
+    out = tmp_path / "out"
+    assert bench_main(["report", str(path), "-o", str(out)]) == 0
+    leg = json.loads((out / "report.json").read_text())["legs"][0]
+    component = leg["component_fit"]
+    assert component["fitted"] == {"schuler": False, "schuler_foucault": False, "earth": False}
+    for name in ("north", "east"):
+        for term in ("schuler", "schuler_foucault", "earth"):
+            assert component[name][term]["fitted"] is False
+            assert component[name][term]["reason"].startswith("not fitted")
+        assert component[name]["schuler_period_check"] is None
+    assert "one Schuler period" in component["not_fitted"]["schuler"]
+    # The legend lines the plot draws, and the overlay's label for a leg shorter than 72 h.
+    reading = report.read_leg_errors(path, "leg30min")
+    _, _, fits = report.summarize(reading)
+    labels = report.fit_legend_labels(fits["north"])
+    assert sum("not fitted" in line for line in labels) == 3
+    assert any(line.startswith("Schuler: not fitted") for line in labels)
+    assert report.overlay_label(reading).endswith("(leg shorter than 72 h: not scaled)")
+    assert report.TIME_AXIS_LABEL == "time since navigation start (h)"
+    assert leg["scaled_to_72h"]["label"].startswith("scaled linearly to 72 h")
+    assert (out / "position_error_leg30min.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
