@@ -2,18 +2,29 @@
 
 Per leg: table rate and acceleration, duration, max and final horizontal
 position error in nmi (and, for a leg shorter than 72 h, both scaled linearly to
-nmi per 72 h, labelled so), and what the error is made of: a least-squares fit of
+nmi per 72 h, labelled so), and what the error is made of.
 
-    error(t) = offset + ramp·t + A_s·sin(2π t/P_s + φ_s) + A_e·sin(2π t/P_e + φ_e)
+The fit that explains it is made per component (``component_fit``: north and
+east separately), linear least squares with every period fixed at theory, the
+model of docs/physics.md ("The report's fit"; Titterton & Weston §12.3):
 
-with both periods fitted, not assumed (starting from the Schuler period 84.4 min
-and the Earth period 24 h). A leg shorter than one 24 h period cannot separate
-the Earth term from the ramp: it is then left out and the report says so (and
-likewise the Schuler term below 1.5 Schuler periods).
+    δx(t) = c0 + c1 t + cos(Ω sin L t)·S(t) + sin(Ω sin L t)·S'(t) + E(t)
 
-Writes report.json, report.md and PNG plots (position error per leg with the
-fit, all legs overlaid, velocity error) into ``-o DIR``. Each log is streamed
-once (nav solutions, GPS fixes for the velocity error, table status only when the
+S, S' sinusoids at the Schuler period 2π√(R/g) (nav.earth.schuler_period_s), E
+at the sidereal day; the Foucault envelope only where the leg spans ≥ 1/12 of the
+Foucault period 2π/(Ω sin L), the Schuler term only from one Schuler period, the
+24 h term only from one day. Each term with its 1σ (AR(1) residual model, see
+SIGMA_NOTE); terms left out say "not fitted" and why. The Schuler period is also
+fitted freely once per component, as a check of the data against theory.
+
+The older fit of the horizontal magnitude (``fit``: ramp + two sinusoids with
+free periods) stays for the Table-11 columns, labelled "magnitude fit"; it mixes
+the components and is descriptive only.
+
+Writes report.json, report.md and PNG plots (north and east error per leg with
+the fit, table angle and heading below them; all legs overlaid; velocity error)
+into ``-o DIR``; time axes run from navigation start (the first nav solution).
+Each log is streamed once (nav solutions, GPS fixes for the velocity error, table status only when the
 log's metadata lacks the leg's rate), never loaded whole; a truncated log is
 reported up to its last readable chunk and marked so.
 """
@@ -415,8 +426,16 @@ class FitTerm:
     def legend(self, label: str) -> str:
         if not self.fitted:
             return f"{label}: not fitted"
-        return (f"{label}: {self.amplitude_nmi:.3f} ± {self.amplitude_sigma_nmi:.3f} nmi, "
-                f"φ {self.phase_rad:+.2f} ± {self.phase_sigma_rad:.2f} rad")
+        return (f"{label}: {plus_minus(self.amplitude_nmi, self.amplitude_sigma_nmi)} nmi, "
+                f"φ {plus_minus(self.phase_rad, self.phase_sigma_rad)} rad")
+
+
+def plus_minus(value: float, sigma: float) -> str:
+    """``value ± sigma`` with the σ to two significant digits and the value to the same place."""
+    if sigma is None or not math.isfinite(sigma) or sigma <= 0:
+        return f"{value:.4g} ± {sigma}"
+    digits = int(min(8, max(0, 1 - math.floor(math.log10(sigma)))))
+    return f"{value:.{digits}f} ± {sigma:.{digits}f}"
 
 
 def _sinusoid(name, period_s, a, b, cov2) -> FitTerm:
@@ -609,8 +628,8 @@ def _fmt(value, spec=".3f", none="—") -> str:
 def table_text(summaries: list[LegSummary]) -> list[str]:
     """Table 11 layout, Markdown (also readable as plain text)."""
     rows = ["| leg | rate (°/s) | accel. (°/s²) | duration (h) | max error (nmi) | final error (nmi) | "
-            "max / final scaled to 72 h (nmi/72 h) | ramp (nmi/h) | Schuler period (min) / ampl. (nmi) | "
-            "Earth period (h) / ampl. (nmi) | ship heading vs GNSS, rms / max (°) |",
+            "max / final scaled to 72 h (nmi/72 h) | ramp (nmi/h) | magnitude fit: Schuler period (min) / ampl. (nmi) | "
+            "magnitude fit: Earth period (h) / ampl. (nmi) | ship heading vs GNSS, rms / max (°) |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summaries:
         scaled = (f"{_fmt(s.scaled_to_72h['max_error_nmi_per_72h'])} / "
@@ -640,12 +659,12 @@ def fit_legend_labels(fit: "ComponentFit | None", plan: FitPlan | None = None) -
         return ["fit: not fitted (no data)"]
     offset, offset_sigma = fit.coefficient("offset")
     ramp, ramp_sigma = fit.coefficient("ramp")
-    lines = [f"fit: offset {offset:.3f} ± {offset_sigma:.3f} nmi, ramp {ramp:.4f} ± {ramp_sigma:.4f} nmi/h"]
+    lines = [f"fit: offset {plus_minus(offset, offset_sigma)} nmi, ramp {plus_minus(ramp, ramp_sigma)} nmi/h"]
     lines += [term.legend(TERM_LABELS[name]) + ("" if term.fitted else f" ({term.reason.removeprefix('not fitted: ')})")
               for name, term in fit.terms.items()]
     if fit.period_check:
         c = fit.period_check
-        lines.append(f"Schuler period fitted freely: {c['period_min']:.2f} ± {c['sigma_min']:.2f} min "
+        lines.append(f"Schuler period fitted freely: {plus_minus(c['period_min'], c['sigma_min'])} min "
                      f"(theory {c['theory_min']:.2f})")
     return lines
 
@@ -669,7 +688,7 @@ def write_plots(legs: list[LegData], fits: list[ErrorFit | None], out_dir: Path,
     plot_step = [max(1, len(leg.time_s) // 20000) for leg in legs]  # ≤ 20k points a line: small PNGs, fast
     components = components or [{} for _ in legs]
     for leg, step, component in zip(legs, plot_step, components):
-        fig, axes = plt.subplots(4, 1, figsize=(11, 11), sharex=True, height_ratios=[3, 3, 1.3, 1.3])
+        fig, axes = plt.subplots(4, 1, figsize=(15, 11), sharex=True, height_ratios=[3, 3, 1.3, 1.3])
         t_s = leg.time_s[::step]
         t_h = t_s / HOUR_S
         for ax, name, values in ((axes[0], "north", leg.position_error_north_m),
@@ -682,7 +701,8 @@ def write_plots(legs: list[LegData], fits: list[ErrorFit | None], out_dir: Path,
             handles, labels = ax.get_legend_handles_labels()
             extra = fit_legend_labels(fit)
             handles += [Line2D([], [], ls="none")] * len(extra)
-            ax.legend(handles, labels + extra, loc="upper left", fontsize=7, framealpha=0.8)
+            ax.legend(handles, labels + extra, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7,
+                      borderaxespad=0)
             ax.set(ylabel=f"{name} error (nmi)")
             ax.grid(alpha=0.3)
         axes[0].set_title(f"{leg.label}: position error by component, with the fit")
@@ -724,11 +744,47 @@ def write_plots(legs: list[LegData], fits: list[ErrorFit | None], out_dir: Path,
     return written
 
 
+def component_lines(s: LegSummary) -> list[str]:
+    """Markdown lines of a leg's per-component fit (the CLI prints them too)."""
+    lines = []
+    component = s.component_fit
+    if component is None:
+        return lines
+    periods = component["periods"]
+    lines.append(f"- **{s.label}** (latitude {component['latitude_deg']:.3f}° from {component['latitude_source']}; "
+                 f"Schuler {periods['schuler_min']:.2f} min, Foucault "
+                 + ("—" if periods["foucault_h"] is None else f"{periods['foucault_h']:.2f} h")
+                 + f", 24 h term {periods['earth_h']:.3f} h)")
+    for name in ("north", "east"):
+        fit = component.get(name)
+        if fit is None:
+            lines.append(f"  - {name}: no data")
+            continue
+        parts = [f"offset {plus_minus(fit['offset_nmi'], fit['offset_sigma_nmi'])} nmi",
+                 f"ramp {plus_minus(fit['ramp_nmi_per_h'], fit['ramp_sigma_nmi_per_h'])} nmi/h"]
+        for term, label in TERM_LABELS.items():
+            t = fit[term]
+            parts.append(f"{label} not fitted" if not t["fitted"] else
+                         f"{label} {plus_minus(t['amplitude_nmi'], t['amplitude_sigma_nmi'])} nmi, "
+                         f"φ {plus_minus(t['phase_rad'], t['phase_sigma_rad'])} rad")
+        check = fit["schuler_period_check"]
+        if check:
+            parts.append(f"Schuler period fitted freely {plus_minus(check['period_min'], check['sigma_min'])} min")
+        parts.append(f"rms residual {fit['rms_residual_nmi']:.4f} nmi, ρ {fit['residual_lag1_autocorrelation']:.2f}")
+        lines.append(f"  - {name}: " + "; ".join(parts))
+    for term, reason in component["not_fitted"].items():
+        lines.append(f"  - {TERM_LABELS[term]}: {reason}")
+    return lines
+
+
 def markdown(summaries: list[LegSummary], plots: list[str]) -> str:
     lines = ["# RSINS bench report", "", "Horizontal position error per leg (Table 11 layout). "
              "Scaled values are linear extrapolations to 72 h and are labelled so.", ""]
     lines += table_text(summaries)
-    lines += ["", "## Fit: offset + ramp + Schuler + Earth sinusoids (periods fitted)", ""]
+    lines += ["", "## Fit of the horizontal magnitude: offset + ramp + Schuler + Earth sinusoids (periods free)", "",
+              "Descriptive only: the magnitude mixes north and east, whose Schuler oscillations the Foucault rotation "
+              "turns into each other, so its period and phase are not the Schuler term's; the fit per component "
+              "below is the one to read.", ""]
     for s in summaries:
         fit = s.fit
         lines.append(f"- **{s.label}** ({s.log}; {s.recovery}; rate from {s.rate_source}): " + (
@@ -746,33 +802,7 @@ def markdown(summaries: list[LegSummary], plots: list[str]) -> str:
               "+ Schuler × sin Ω sin L t (Foucault) + 24 h, time from navigation start, A sin(ωt + φ). "
               + SIGMA_NOTE, ""]
     for s in summaries:
-        component = s.component_fit
-        if component is None:
-            continue
-        periods = component["periods"]
-        lines.append(f"- **{s.label}** (latitude {component['latitude_deg']:.3f}° from {component['latitude_source']}; "
-                     f"Schuler {periods['schuler_min']:.2f} min, Foucault "
-                     + ("—" if periods["foucault_h"] is None else f"{periods['foucault_h']:.2f} h")
-                     + f", 24 h term {periods['earth_h']:.3f} h)")
-        for name in ("north", "east"):
-            fit = component.get(name)
-            if fit is None:
-                lines.append(f"  - {name}: no data")
-                continue
-            parts = [f"offset {fit['offset_nmi']:.3f} ± {fit['offset_sigma_nmi']:.3f} nmi",
-                     f"ramp {fit['ramp_nmi_per_h']:.4f} ± {fit['ramp_sigma_nmi_per_h']:.4f} nmi/h"]
-            for term, label in TERM_LABELS.items():
-                t = fit[term]
-                parts.append(f"{label} not fitted" if not t["fitted"] else
-                             f"{label} {t['amplitude_nmi']:.3f} ± {t['amplitude_sigma_nmi']:.3f} nmi, "
-                             f"φ {t['phase_rad']:+.3f} ± {t['phase_sigma_rad']:.3f} rad")
-            check = fit["schuler_period_check"]
-            if check:
-                parts.append(f"Schuler period fitted freely {check['period_min']:.2f} ± {check['sigma_min']:.2f} min")
-            parts.append(f"rms residual {fit['rms_residual_nmi']:.4f} nmi, ρ {fit['residual_lag1_autocorrelation']:.2f}")
-            lines.append(f"  - {name}: " + "; ".join(parts))
-        for term, reason in component["not_fitted"].items():
-            lines.append(f"  - {TERM_LABELS[term]}: {reason}")
+        lines += component_lines(s)
     lines += ["", "## Plots", ""] + [f"![{name}]({name})" for name in plots]
     return "\n".join(lines) + "\n"
 
@@ -850,9 +880,12 @@ def cmd_report(args) -> int:
     for s in summaries:
         for note in (s.fit or {}).get("notes", []):
             print(f"{s.label}: {note}")
+    for s in summaries:
+        print("\n".join(line.replace("**", "") for line in component_lines(s)))
     print(f"wrote {out_dir / 'report.md'}, report.json and {len(plots)} plots in {time.perf_counter() - started:.1f} s")
     return 0
 
 
-__all__ = ["LegData", "ErrorFit", "Oscillation", "LegSummary", "read_leg_errors", "fit_error", "bin_means", "summarize",
+__all__ = ["LegData", "ErrorFit", "Oscillation", "LegSummary", "FitPlan", "FitTerm", "ComponentFit", "fit_component",
+           "fit_components", "fit_legend_labels", "overlay_label", "read_leg_errors", "fit_error", "bin_means", "summarize",
            "resolve_inputs", "add_parser", "cmd_report"]
