@@ -295,6 +295,7 @@ COMPONENT_MIN_SCHULER_PERIODS = 1.0  # periods are fixed: one period separates s
 FOUCAULT_MIN_FRACTION = 1.0 / 12  # ω_F T ≥ 30°: the turned-in part reaches half the Schuler amplitude
 COMPONENT_MIN_EARTH_PERIODS = 1.0
 SIDEREAL_DAY_S = 2 * math.pi / OMEGA_IE
+RHO_WARN = 0.5  # lag-1 autocorrelation of the residuals above which the fit says the model misses structure
 SIGMA_NOTE = ("1σ from the least-squares covariance, residuals modelled as AR(1) (lag-1 autocorrelation ρ "
               "of the residual 1-min means, taken as 0 when negative; ρ = 0 is the white-residual covariance). "
               "Unmodelled signal in the residuals makes them approximate.")
@@ -463,6 +464,7 @@ class ComponentFit:
     rho: float
     points: int
     period_check: dict | None  # the Schuler period fitted freely, as a check against theory
+    notes: list[str] = field(default_factory=list)
 
     def coefficient(self, name: str) -> tuple[float, float]:
         k = self.names.index(name)
@@ -479,7 +481,7 @@ class ComponentFit:
                 **{name: term.to_dict() for name, term in self.terms.items()},
                 "schuler_period_check": self.period_check,
                 "rms_residual_nmi": self.rms_residual_nmi, "residual_lag1_autocorrelation": self.rho,
-                "points": self.points}
+                "points": self.points, "notes": list(self.notes)}
 
 
 def fit_component(time_s: np.ndarray, error_nmi: np.ndarray, plan: FitPlan, component: str = "") -> ComponentFit | None:
@@ -507,9 +509,19 @@ def fit_component(time_s: np.ndarray, error_nmi: np.ndarray, plan: FitPlan, comp
     if plan.foucault:
         terms["schuler"].reason = "amplitude and phase of the envelope at navigation start (× cos Ω sin L t)"
         terms["schuler_foucault"].reason = "the part turned in by the Foucault rotation (× sin Ω sin L t)"
-    check = _schuler_period_check(time_s, error_nmi, plan) if plan.schuler else None
+    flat = bool(np.all(error_nmi == error_nmi[0]))  # e.g. a synthetic log with one component zero
+    check = _schuler_period_check(time_s, error_nmi, plan) if plan.schuler and not flat else None
+    notes = []
+    if rho > RHO_WARN:
+        notes.append(f"residuals strongly correlated (ρ = {rho:.3f}): the model misses structure in the data; "
+                     "the σ are approximate")
+    if check and abs(check["period_min"] - check["theory_min"]) > 5 * max(check["sigma_min"], 1e-9):
+        notes.append(f"the freely fitted Schuler period {check['period_min']:.2f} min disagrees with theory "
+                     f"({check['theory_min']:.2f} min) by more than 5σ: a term is missing from the model, or the "
+                     "error is not that of a free inertial solution (a Schuler line without its Foucault split "
+                     "over a day or more, for one)")
     return ComponentFit(component, plan, coefficients, covariance, names, terms,
-                        float(np.sqrt(np.mean(residual ** 2))), rho, int(len(time_s)), check)
+                        float(np.sqrt(np.mean(residual ** 2))), rho, int(len(time_s)), check, notes)
 
 
 def _schuler_period_check(time_s, error_nmi, plan: FitPlan) -> dict | None:
@@ -772,6 +784,7 @@ def component_lines(s: LegSummary) -> list[str]:
             parts.append(f"Schuler period fitted freely {plus_minus(check['period_min'], check['sigma_min'])} min")
         parts.append(f"rms residual {fit['rms_residual_nmi']:.4f} nmi, ρ {fit['residual_lag1_autocorrelation']:.2f}")
         lines.append(f"  - {name}: " + "; ".join(parts))
+        lines += [f"    - {note}" for note in fit.get("notes", [])]
     for term, reason in component["not_fitted"].items():
         lines.append(f"  - {TERM_LABELS[term]}: {reason}")
     return lines

@@ -56,6 +56,12 @@ def test_fit_recovers_ramp_periods_and_amplitudes(leg72, tmp_path):
              + truth["earth_amplitude_nmi"] * np.sin(2 * np.pi * t / truth["earth_period_s"]))
     assert leg["max_error_nmi"] == pytest.approx(model.max(), abs=0.05)
     assert leg["final_error_nmi"] == pytest.approx(model[-1], abs=0.05)
+    # Per component (periods fixed at theory): the 24 h term is recovered within its σ. This synthetic
+    # leg's Schuler line has no Foucault split (unphysical over 72 h), which the fit says.
+    north = leg["component_fit"]["north"]
+    assert leg["component_fit"]["fitted"] == {"schuler": True, "schuler_foucault": True, "earth": True}
+    assert abs(north["earth"]["amplitude_nmi"] - truth["earth_amplitude_nmi"]) < 3.5 * north["earth"]["amplitude_sigma_nmi"]
+    assert any("disagrees with theory" in note for note in north["notes"])
     # Markdown beside the JSON, and the plots.
     md = (out / "report.md").read_text()
     assert "| leg1 |" in md and "Earth" in md
@@ -204,6 +210,7 @@ def test_component_fit_recovers_schuler_with_its_foucault_split_on_a_4h_leg(tmp_
     within(east["schuler_foucault"]["phase_rad"], 0.7, east["schuler_foucault"]["phase_sigma_rad"])
     within(east["schuler"]["amplitude_nmi"], 0.0, east["schuler"]["amplitude_sigma_nmi"], k=4)
     within(east["ramp_nmi_per_h"], -0.15, east["ramp_sigma_nmi_per_h"])
+    assert north["notes"] == [] and east["notes"] == []  # residuals white, period agrees with theory
     # The σ are informative: 20 m of white noise at 1 Hz over 4 h.
     assert north["schuler"]["amplitude_sigma_nmi"] < 0.01
     # The Schuler period fitted freely agrees with theory within its σ (and the σ is small).
