@@ -640,7 +640,8 @@ def _fmt(value, spec=".3f", none="—") -> str:
 def table_text(summaries: list[LegSummary]) -> list[str]:
     """Table 11 layout, Markdown (also readable as plain text)."""
     rows = ["| leg | rate (°/s) | accel. (°/s²) | duration (h) | max error (nmi) | final error (nmi) | "
-            "max / final scaled to 72 h (nmi/72 h) | ramp (nmi/h) | magnitude fit: Schuler period (min) / ampl. (nmi) | "
+            "max / final scaled to 72 h (nmi/72 h) | ramp (nmi/h) | "
+            "magnitude fit: Schuler period (min) / ampl. (nmi) | "
             "magnitude fit: Earth period (h) / ampl. (nmi) | ship heading vs GNSS, rms / max (°) |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summaries:
@@ -900,5 +901,6 @@ def cmd_report(args) -> int:
 
 
 __all__ = ["LegData", "ErrorFit", "Oscillation", "LegSummary", "FitPlan", "FitTerm", "ComponentFit", "fit_component",
-           "fit_components", "fit_legend_labels", "overlay_label", "read_leg_errors", "fit_error", "bin_means", "summarize",
+           "fit_components", "fit_legend_labels", "overlay_label", "read_leg_errors", "fit_error", "bin_means",
+           "summarize",
            "resolve_inputs", "add_parser", "cmd_report"]

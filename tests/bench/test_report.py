@@ -60,7 +60,8 @@ def test_fit_recovers_ramp_periods_and_amplitudes(leg72, tmp_path):
     # leg's Schuler line has no Foucault split (unphysical over 72 h), which the fit says.
     north = leg["component_fit"]["north"]
     assert leg["component_fit"]["fitted"] == {"schuler": True, "schuler_foucault": True, "earth": True}
-    assert abs(north["earth"]["amplitude_nmi"] - truth["earth_amplitude_nmi"]) < 3.5 * north["earth"]["amplitude_sigma_nmi"]
+    earth = north["earth"]
+    assert abs(earth["amplitude_nmi"] - truth["earth_amplitude_nmi"]) < 3.5 * earth["amplitude_sigma_nmi"]
     assert any("disagrees with theory" in note for note in north["notes"])
     # Markdown beside the JSON, and the plots.
     md = (out / "report.md").read_text()
