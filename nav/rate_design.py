@@ -50,8 +50,11 @@ sqrt(dV_E^2 + dV_N^2), zero initial error, rotation starting at theta = 0):
   amplitude of the rotation-frequency term of the forced response).
 * ``rotation``: the cycle peak of the w_r and 2 w_r components together.
 
-The design objective is the ``peak`` of the total (all sources superposed,
-with their signs, the linear model's eq. 38), minimised over 0.005-100 °/s.
+Two design objectives, each minimised over the modulating regime (rate >= 2 w_s,
+0.142 °/s at 45.7°; MODULATION_MARGIN): the ``peak`` of the total (all sources
+superposed with their signs, the linear model's eq. 38: the paper's) and the
+root-sum-square of each term's own peak (sign-independent). A lower minimum below
+the regime is reported, flagged, by ``sub_schuler_minimum`` (``design_rates``).
 
 Beyond the paper (docs/rate_design.md, "Installation and rate-dependent sources"):
 
@@ -448,6 +451,7 @@ class Curve:
     by_source: dict[str, np.ndarray]  # group -> peak, m/s
     omega_r_total: np.ndarray
     by_term: dict[str, np.ndarray] | None = None
+    rss: np.ndarray | None = None  # sqrt(sum over terms of peak_i^2), m/s: sign-independent objective
 
 
 def combine(modes: dict[str, Modes], values: dict[str, float], names) -> Modes | None:
@@ -462,8 +466,13 @@ def combine(modes: dict[str, Modes], values: dict[str, float], names) -> Modes |
 
 
 def amplitude_curve(imu, rates_dps, lat_rad: float, window_s: float = DEFAULT_WINDOW_S,
-                    terms: bool = False, coriolis: bool = True, exclude: tuple[str, ...] = ()) -> Curve:
-    """Peak velocity-error amplitude per source group and total over the rate grid (vectorised)."""
+                    terms: bool = False, coriolis: bool = True, exclude: tuple[str, ...] = (),
+                    rss: bool = False) -> Curve:
+    """Peak velocity-error amplitude per source group and total over the rate grid (vectorised).
+
+    ``rss`` (implied by ``terms``): also the root-sum-square over the error terms of each term's own
+    peak, sqrt(sum_i peak_i^2). peak_i = |v_i| x the unit term's peak, so it does not depend on any sign.
+    """
     rates_dps = np.atleast_1d(np.asarray(rates_dps, dtype=float))
     modes = term_modes(np.radians(rates_dps), lat_rad, coriolis)
     values = {k: v for k, v in term_values(imu).items() if k not in exclude}
@@ -471,8 +480,8 @@ def amplitude_curve(imu, rates_dps, lat_rad: float, window_s: float = DEFAULT_WI
     groups = {g: t for g, t in GROUPS.items()
               if g not in OPTIONAL_GROUPS or any(values.get(n, 0.0) for n in t)}
     names = list(groups.items()) + [("total", TERMS)]
-    if terms:
-        names += [(n, (n,)) for n in TERMS]
+    if terms or rss:
+        names += [(n, (n,)) for n in TERMS if terms or values.get(n, 0.0)]
     combos = {k: combine(modes, values, v) for k, v in names}
     live = [k for k, m in combos.items() if m is not None]
     pk = dict(zip(live, peaks([combos[k] for k in live], window_s))) if live else {}
@@ -481,7 +490,37 @@ def amplitude_curve(imu, rates_dps, lat_rad: float, window_s: float = DEFAULT_WI
     total = get("total")
     omega_r = zeros.copy() if combos["total"] is None else combos["total"].omega_r_amplitude()
     by_term = {n: get(n) for n in TERMS} if terms else None
-    return Curve(rates_dps, total, by_source, omega_r, by_term)
+    rss_v = np.sqrt(sum(get(n) ** 2 for n in TERMS)) if (terms or rss) else None
+    return Curve(rates_dps, total, by_source, omega_r, by_term, rss_v)
+
+
+# The modulating regime. A bias fixed in the rotating s frame is, in n, a vector turning at w_r. The
+# Schuler loop (dV'' + w_s^2 dV = g eps for a gyro, = grad' for an accelerometer) answers a rotating
+# input with, relative to the same bias unmodulated (w_r = 0), rho = w_r / w_s:
+#     gyro forced part and Schuler-mode excitation  1 / |rho^2 - 1|,
+#     accelerometer forced part  rho / |rho^2 - 1|,  Schuler-mode excitation  1 / |rho^2 - 1|.
+# Below w_s (rho < 1) one turn is longer than a Schuler period (84 min): the loop follows the slowly
+# turning bias and nothing is averaged; near rho = 1 it resonates; the rotation attenuates the error
+# (all factors < 1) only for rho > (1 + sqrt 5)/2 = 1.62. At rho = 2 the factors are 1/3, 2/3, 1/3 and
+# two turns fit in a Schuler period: the margin used here. (The Foucault split moves the Schuler pair
+# to w_s +- W sinL, 4 % at 45.7°: at 2 w_s the factors are still <= 0.7.)
+MODULATION_MARGIN = 2.0
+OBJECTIVES = ("signed", "rss")
+OBJECTIVE_DEFINITIONS = {
+    "signed": "peak |dV_h| of all error terms superposed with their spec signs (the paper's eq. 38)",
+    "rss": "root-sum-square over the error terms of each term's own peak |dV_h|, sqrt(sum_i a_i^2): "
+           "independent of the signs",
+}
+
+
+def schuler_rate_dps(lat_rad: float) -> float:
+    """The Schuler frequency w_s = sqrt(g/R) (model's g, R at the latitude) as a table rate, °/s."""
+    return math.degrees(EarthParams.at(lat_rad).omega_s)
+
+
+def modulating_bound_dps(lat_rad: float, margin: float = MODULATION_MARGIN) -> float:
+    """Lowest rate counted as modulation: margin x the Schuler frequency (see MODULATION_MARGIN)."""
+    return margin * schuler_rate_dps(lat_rad)
 
 
 @dataclass
@@ -490,34 +529,199 @@ class Optimum:
     amplitude_mps: float
     bracket_dps: tuple[float, float]
     evaluations: int
+    objective: str = "signed"
+    search_lo_dps: float | None = None  # lower end actually searched (the modulating bound, or the grid's)
+    at_search_bound: bool = False
+
+
+def _objective(curve: Curve, objective: str) -> np.ndarray:
+    if objective == "signed":
+        return curve.total
+    if objective == "rss":
+        if curve.rss is None:
+            raise ValueError("objective: the curve has no rss (amplitude_curve(rss=True))")
+        return curve.rss
+    raise ValueError(f"objective: expected one of {', '.join(OBJECTIVES)}, got {objective!r}")
+
+
+def _minimise(f, r: np.ndarray, a: np.ndarray, lo_cap: float, hi_cap: float) -> tuple[float, float, tuple, int]:
+    """Grid argmin over r (all within [lo_cap, hi_cap]), then bounded Brent in log-rate between its neighbours
+    (the caps where the argmin is at an end of r)."""
+    from scipy.optimize import minimize_scalar
+
+    i = int(np.argmin(a))
+    lo = r[i - 1] if i > 0 else lo_cap
+    hi = r[i + 1] if i + 1 < len(r) else hi_cap
+    if not lo < hi:
+        return float(r[i]), float(a[i]), (float(lo), float(hi)), 0
+    count = [0]
+
+    def g(x):
+        count[0] += 1
+        return f(math.exp(x))
+
+    res = minimize_scalar(g, bounds=(math.log(lo), math.log(hi)), method="bounded", options={"xatol": 1e-6})
+    best = (math.exp(res.x), float(res.fun)) if res.fun <= a[i] else (float(r[i]), float(a[i]))
+    if lo == lo_cap and lo_cap < r[i]:  # the bound itself, exactly (Brent never evaluates the end points)
+        v = f(lo_cap)
+        count[0] += 1
+        if v < best[1]:
+            best = (float(lo_cap), float(v))
+    return best[0], best[1], (float(lo), float(hi)), count[0]
 
 
 def optimal_rate(imu, lat_rad: float, window_s: float = DEFAULT_WINDOW_S, lo_dps: float = RATE_MIN_DPS,
                  hi_dps: float = RATE_MAX_DPS, n_grid: int = 500, curve: Curve | None = None,
-                 coriolis: bool = True, exclude: tuple[str, ...] = ()) -> Optimum:
-    """Coarse log grid, then bounded Brent (scipy minimize_scalar) in log-rate between the grid neighbours."""
-    from scipy.optimize import minimize_scalar
+                 coriolis: bool = True, exclude: tuple[str, ...] = (), objective: str = "signed",
+                 regime: str = "modulating") -> Optimum:
+    """Coarse log grid, then bounded Brent (scipy minimize_scalar) in log-rate between the grid neighbours.
 
+    ``regime="modulating"`` (default) searches only rates >= modulating_bound_dps(lat) (2 w_s, 0.142 °/s at
+    45.7°); ``"full"`` the whole [lo, hi] (the old behaviour; see sub_schuler_minimum). ``objective`` is
+    "signed" (the paper's total) or "rss" (OBJECTIVE_DEFINITIONS).
+    """
+    if regime not in ("modulating", "full"):
+        raise ValueError(f"regime: expected modulating or full, got {regime!r}")
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective: expected one of {', '.join(OBJECTIVES)}, got {objective!r}")
+    want_rss = objective == "rss"
     if curve is None:
         curve = amplitude_curve(imu, np.geomspace(lo_dps, hi_dps, n_grid), lat_rad, window_s, coriolis=coriolis,
-                                exclude=exclude)
-    r, a = curve.rates_dps, curve.total
-    i = int(np.argmin(a))
-    lo = r[max(i - 1, 0)]
-    hi = r[min(i + 1, len(r) - 1)]
-    if lo == hi:
-        return Optimum(float(r[i]), float(a[i]), (float(lo), float(hi)), 0)
-    count = [0]
+                                exclude=exclude, rss=want_rss)
+    elif want_rss and curve.rss is None:
+        curve = amplitude_curve(imu, curve.rates_dps, lat_rad, window_s, coriolis=coriolis, exclude=exclude, rss=True)
+    r, a = curve.rates_dps, _objective(curve, objective)
+    lo_cap, hi_cap = float(r.min()), float(r.max())
+    if regime == "modulating":
+        lo_cap = max(lo_cap, modulating_bound_dps(lat_rad))
+        keep = r >= lo_cap
+        if not np.any(keep):
+            raise ValueError(f"rates: none reaches the modulating regime (>= {lo_cap:.4g} °/s = "
+                             f"{MODULATION_MARGIN:g} x the Schuler frequency at this latitude); the highest is {hi_cap:g}")
+        r, a = r[keep], a[keep]
 
-    def f(x):
-        count[0] += 1
-        return float(amplitude_curve(imu, [math.exp(x)], lat_rad, window_s, coriolis=coriolis,
-                                     exclude=exclude).total[0])
+    def f(rate):
+        c = amplitude_curve(imu, [rate], lat_rad, window_s, coriolis=coriolis, exclude=exclude, rss=want_rss)
+        return float(_objective(c, objective)[0])
 
-    res = minimize_scalar(f, bounds=(math.log(lo), math.log(hi)), method="bounded",
-                          options={"xatol": 1e-6})
-    best_rate, best_amp = (math.exp(res.x), float(res.fun)) if res.fun <= a[i] else (float(r[i]), float(a[i]))
-    return Optimum(best_rate, best_amp, (float(lo), float(hi)), count[0])
+    rate, amp, bracket, n = _minimise(f, r, a, lo_cap, hi_cap)
+    at_bound = rate <= lo_cap * (1 + 1e-6) or rate >= hi_cap * (1 - 1e-6)
+    return Optimum(rate, amp, bracket, n, objective, lo_cap, bool(at_bound))
+
+
+@dataclass
+class SubSchulerMinimum:
+    """A minimum of an objective below the modulating bound that is lower than the modulating optimum."""
+
+    objective: str
+    rate_dps: float
+    amplitude_mps: float
+    below_schuler_frequency: bool  # below w_s itself, not only below the 2 w_s margin
+    turn_period_h: float
+    modulating_optimum_mps: float
+    signed_mps: float  # both objectives at this rate
+    rss_mps: float
+    # Monte Carlo over the term signs (sign_monte_carlo): the signed objective here and at the modulating optimum
+    sign_samples: int
+    signed_mean_random_signs_mps: float
+    signed_mean_random_signs_at_optimum_mps: float
+    spec_signs_quantile: float  # fraction of random sign patterns whose signed peak here is <= the spec's
+    lower_than_optimum_fraction: float  # fraction of sign patterns for which this rate beats the modulating optimum
+    reason: str
+
+
+SIGN_SAMPLES = 256
+
+
+def sign_monte_carlo(imu, rates_dps, lat_rad: float, window_s: float = DEFAULT_WINDOW_S, n: int = SIGN_SAMPLES,
+                     seed: int = 0, coriolis: bool = True, exclude: tuple[str, ...] = ()) -> np.ndarray:
+    """Signed objective (peak of the total) with the sign of every non-zero error term drawn at random
+    (+-1, equally likely, independent; seeded): (n, len(rates)). The spec's magnitudes, its signs forgotten."""
+    rates_dps = np.atleast_1d(np.asarray(rates_dps, dtype=float))
+    modes = term_modes(np.radians(rates_dps), lat_rad, coriolis)
+    values = {k: v for k, v in term_values(imu).items() if k not in exclude and v}
+    if not values:
+        return np.zeros((n, len(rates_dps)))
+    signs = np.random.default_rng(seed).choice([-1.0, 1.0], size=(n, len(values)))
+    combos = [combine(modes, {k: v * sg for (k, v), sg in zip(values.items(), row)}, TERMS) for row in signs]
+    return np.array(peaks(combos, window_s))
+
+
+def sub_schuler_minimum(imu, lat_rad: float, curve: Curve, optimum: Optimum, window_s: float = DEFAULT_WINDOW_S,
+                        coriolis: bool = True, exclude: tuple[str, ...] = ()) -> SubSchulerMinimum | None:
+    """The lowest point of ``optimum.objective`` over the curve's rates below the modulating bound, refined,
+    if it is lower than the modulating optimum; else None."""
+    objective = optimum.objective
+    bound = modulating_bound_dps(lat_rad)
+    if curve.rss is None:
+        curve = amplitude_curve(imu, curve.rates_dps, lat_rad, window_s, coriolis=coriolis, exclude=exclude, rss=True)
+    below = curve.rates_dps < bound
+    if not np.any(below):
+        return None
+    r = curve.rates_dps[below]
+    a = _objective(curve, objective)[below]
+    if a.min() >= optimum.amplitude_mps:
+        return None
+
+    def f(rate):
+        c = amplitude_curve(imu, [rate], lat_rad, window_s, coriolis=coriolis, exclude=exclude, rss=True)
+        return float(_objective(c, objective)[0])
+
+    rate, amp, _, _ = _minimise(f, r, a, float(r.min()), min(bound, float(curve.rates_dps.max())))
+    if amp >= optimum.amplitude_mps:
+        return None
+    there = amplitude_curve(imu, [rate], lat_rad, window_s, coriolis=coriolis, exclude=exclude, rss=True)
+    mc = sign_monte_carlo(imu, [rate, optimum.rate_dps], lat_rad, window_s, coriolis=coriolis, exclude=exclude)
+    quant = float(np.mean(mc[:, 0] <= float(there.total[0]) * (1 + 1e-12)))
+    beats = float(np.mean(mc[:, 0] < mc[:, 1]))
+    ws = schuler_rate_dps(lat_rad)
+    turn_h = 360.0 / rate / 3600.0
+    schuler_min = 360.0 / ws / 60.0
+    signed, rss = float(there.total[0]), float(there.rss[0])
+    rho = rate / ws
+    if rho < 1.0:
+        why = (f"below the modulating regime ({rate:.3g} °/s < {bound:.3g} °/s = {MODULATION_MARGIN:g} w_s): one turn "
+               f"takes {turn_h:.3g} h, longer than the {schuler_min:.3g} min Schuler period, so the rotation does not "
+               "average the errors within a Schuler period (the loop follows the slowly turning errors)")
+    else:
+        why = (f"below the modulating regime ({rate:.3g} °/s < {bound:.3g} °/s = {MODULATION_MARGIN:g} w_s): at "
+               f"w_r/w_s = {rho:.3g} the Schuler loop answers a rotating bias with 1/(rho^2 - 1) = "
+               f"{1.0 / abs(rho * rho - 1.0):.3g} times its unmodulated response (attenuation needs rho > 1.62)")
+    if objective == "signed":
+        why += (f"; the dip is a coincidence of the spec's signs: error terms cancel as given (signed {signed:.3g} m/s "
+                f"vs RSS {rss:.3g} m/s there); with random term signs ({len(mc)} patterns) the signed peak there "
+                f"averages {mc[:, 0].mean():.3g} m/s against {mc[:, 1].mean():.3g} m/s at the modulating optimum, "
+                f"the spec's signs are the lowest {100 * quant:.0f} %, and only {100 * beats:.0f} % of patterns put "
+                "this rate below the optimum")
+    return SubSchulerMinimum(objective, rate, amp, bool(rate < ws), turn_h, optimum.amplitude_mps, signed, rss,
+                             len(mc), float(mc[:, 0].mean()), float(mc[:, 1].mean()), quant, beats, why)
+
+
+@dataclass
+class RateDesign:
+    """Both objectives' optima in the modulating regime and any lower minimum below it."""
+
+    schuler_rate_dps: float
+    modulating_bound_dps: float
+    optima: dict[str, Optimum]  # objective -> optimum in the modulating regime
+    sub_schuler: dict[str, SubSchulerMinimum | None]
+    curve: Curve
+
+
+def design_rates(imu, lat_rad: float, rates_dps=None, window_s: float = DEFAULT_WINDOW_S, curve: Curve | None = None,
+                 coriolis: bool = True, exclude: tuple[str, ...] = ()) -> RateDesign:
+    """The signed (paper) and RSS optima over the modulating regime of the rate grid, each with its flagged
+    sub-Schuler minimum (or None)."""
+    if curve is None or curve.rss is None:
+        grid = curve.rates_dps if curve is not None else (
+            np.geomspace(RATE_MIN_DPS, RATE_MAX_DPS, 500) if rates_dps is None else np.asarray(rates_dps, float))
+        curve = amplitude_curve(imu, grid, lat_rad, window_s, coriolis=coriolis, exclude=exclude, rss=True)
+    optima, sub = {}, {}
+    for obj in OBJECTIVES:
+        optima[obj] = optimal_rate(imu, lat_rad, window_s, curve=curve, coriolis=coriolis, exclude=exclude,
+                                   objective=obj)
+        sub[obj] = sub_schuler_minimum(imu, lat_rad, curve, optima[obj], window_s, coriolis, exclude)
+    return RateDesign(schuler_rate_dps(lat_rad), modulating_bound_dps(lat_rad), optima, sub, curve)
 
 
 # --------------------------------------------------------------------------- independent time-domain solution
@@ -596,4 +800,6 @@ __all__ = [
     "EarthParams", "Modes", "peaks", "Curve", "Optimum", "amplitude_curve", "optimal_rate", "term_modes",
     "term_values", "simulate_linear", "sensor_inputs", "system_matrix", "symbolic_model",
     "velocity_transfer_functions", "natural_poles", "reversing_asym_drift", "OPTIONAL_GROUPS",
+    "MODULATION_MARGIN", "OBJECTIVES", "OBJECTIVE_DEFINITIONS", "schuler_rate_dps", "modulating_bound_dps",
+    "SubSchulerMinimum", "sub_schuler_minimum", "sign_monte_carlo", "SIGN_SAMPLES", "RateDesign", "design_rates",
 ]
