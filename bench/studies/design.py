@@ -121,6 +121,20 @@ def installation_effects(imu, rates_dps, scheme: str, dwell_s: float, accel_dps2
     return out
 
 
+def _sub_schuler_doc(m) -> dict | None:
+    if m is None:
+        return None
+    return {"rate_dps": m.rate_dps, "amplitude_mps": m.amplitude_mps, "objective": m.objective,
+            "below_schuler_frequency": m.below_schuler_frequency, "turn_period_h": m.turn_period_h,
+            "modulating_optimum_mps": m.modulating_optimum_mps, "signed_mps": m.signed_mps, "rss_mps": m.rss_mps,
+            "sign_monte_carlo": {"samples": m.sign_samples,
+                                 "signed_mean_mps": m.signed_mean_random_signs_mps,
+                                 "signed_mean_at_modulating_optimum_mps": m.signed_mean_random_signs_at_optimum_mps,
+                                 "spec_signs_quantile": m.spec_signs_quantile,
+                                 "lower_than_optimum_fraction": m.lower_than_optimum_fraction},
+            "reason": m.reason}
+
+
 def design_analytic(imu, lat_deg: float, rates_dps: np.ndarray, window_s: float, scheme: str = "eight-sequence",
                     dwell_s: float = 45.0, accel_dps2: float | None = None) -> dict:
     from nav import rate_design as rd
@@ -130,22 +144,38 @@ def design_analytic(imu, lat_deg: float, rates_dps: np.ndarray, window_s: float,
     rd._lambdified(True)  # the symbolic derivation, once per process
     t_derive = time.perf_counter() - t0
     t1 = time.perf_counter()
-    curve = rd.amplitude_curve(imu, rates_dps, lat, window_s)
+    curve = rd.amplitude_curve(imu, rates_dps, lat, window_s, rss=True)
     t_curve = time.perf_counter() - t1
     lo, hi = float(rates_dps.min()), float(rates_dps.max())
-    opt = rd.optimal_rate(imu, lat, window_s, lo, hi, curve=curve)
-    report_rates = [opt.rate_dps, *PAPER_RATES_DPS]
+    t2 = time.perf_counter()
+    design = rd.design_rates(imu, lat, window_s=window_s, curve=curve)
+    t_search = time.perf_counter() - t2
+    opt, opt_rss = design.optima["signed"], design.optima["rss"]
+    report_rates = [opt.rate_dps, *PAPER_RATES_DPS, opt_rss.rate_dps]
     detail = rd.amplitude_curve(imu, report_rates, lat, window_s, terms=True)
     points = []
     for i, r in enumerate(report_rates):
         points.append({
             "rate_dps": float(r),
             "amplitude_mps": float(detail.total[i]),
+            "rss_mps": float(detail.rss[i]),
             "omega_r_component_mps": float(detail.omega_r_total[i]),
             "by_source": {k: float(v[i]) for k, v in detail.by_source.items()},
             "by_term": {k: float(v[i]) for k, v in detail.by_term.items() if np.any(v)},
         })
     at_bound = opt.rate_dps <= lo * (1 + 1e-6) or opt.rate_dps >= hi * (1 - 1e-6)
+    objectives = {}
+    for name, o, pt in (("signed", opt, points[0]), ("rss", opt_rss, points[-1])):
+        objectives[name] = {
+            "definition": rd.OBJECTIVE_DEFINITIONS[name],
+            "optimal_rate_dps": o.rate_dps,
+            "optimal_value_mps": o.amplitude_mps,
+            "signed_mps": pt["amplitude_mps"], "rss_mps": pt["rss_mps"],
+            "at_modulating_bound": bool(o.at_search_bound and o.rate_dps <= o.search_lo_dps * (1 + 1e-6)),
+            "at_grid_bound": bool(o.rate_dps <= lo * (1 + 1e-6) or o.rate_dps >= hi * (1 - 1e-6)),
+            "minimiser_evaluations": o.evaluations,
+            "sub_schuler_minimum": _sub_schuler_doc(design.sub_schuler[name]),
+        }
     return {
         "method": "analytic",
         "imu": imu.name,
@@ -154,20 +184,32 @@ def design_analytic(imu, lat_deg: float, rates_dps: np.ndarray, window_s: float,
         "model": "paper eq. 11 6-state linear model with Coriolis, constant rotation at w_r about up "
                  "(continuous; reversing schemes cancel the K_z w_r term, see docs/rate_design.md)",
         "amplitude_definition": rd.AMPLITUDE_DEFINITION,
+        "schuler_rate_dps": design.schuler_rate_dps,
+        "modulating_margin": rd.MODULATION_MARGIN,
+        "modulating_bound_dps": design.modulating_bound_dps,
+        "regime": f"optima searched over rates >= {rd.MODULATION_MARGIN:g} x the Schuler frequency "
+                  f"({design.modulating_bound_dps:.4g} °/s) within the grid; a lower minimum below is flagged",
         "optimal_rate_dps": opt.rate_dps,
         "optimal_amplitude_mps": opt.amplitude_mps,
         "optimum_at_grid_bound": bool(at_bound),
+        "optimum_at_modulating_bound": objectives["signed"]["at_modulating_bound"],
+        "optimal_rate_rss_dps": opt_rss.rate_dps,
+        "optimal_rss_mps": opt_rss.amplitude_mps,
+        "sub_schuler_minimum": objectives["signed"]["sub_schuler_minimum"],
+        "objectives": objectives,
         "optimum": points[0],
-        "paper_rates": points[1:],
+        "optimum_rss": points[-1],
+        "paper_rates": points[1:-1],
         "curve": [
-            {"rate_dps": float(r), "amplitude_mps": float(curve.total[i]),
+            {"rate_dps": float(r), "amplitude_mps": float(curve.total[i]), "rss_mps": float(curve.rss[i]),
              "omega_r_component_mps": float(curve.omega_r_total[i]),
              "by_source": {k: float(v[i]) for k, v in curve.by_source.items()}}
             for i, r in enumerate(curve.rates_dps)
         ],
-        "timing_s": {"derivation": round(t_derive, 3), "curve": round(t_curve, 3), "rates": len(rates_dps),
+        "timing_s": {"derivation": round(t_derive, 3), "curve": round(t_curve, 3), "search": round(t_search, 3),
+                     "rates": len(rates_dps),
                      "minimiser_evaluations": opt.evaluations},
-        "installation_effects": installation_effects(imu, report_rates, scheme, dwell_s, accel_dps2),
+        "installation_effects": installation_effects(imu, report_rates[:-1], scheme, dwell_s, accel_dps2),
     }
 
 
@@ -403,6 +445,8 @@ def _plot(doc: dict, path: str) -> str:
         ax.loglog(rates, [p["amplitude_mps"] for p in doc["curve"]], "k-", lw=2, label="total")
         for name in doc["curve"][0]["by_source"]:
             ax.loglog(rates, [max(p["by_source"][name], 1e-12) for p in doc["curve"]], label=name)
+        ax.loglog(rates, [p["rss_mps"] for p in doc["curve"]], "k:", lw=2, label="RSS over terms")
+        ax.axvspan(min(rates), doc["modulating_bound_dps"], color="0.9", label="below 2 w_s (not modulating)")
         ax.set_ylabel("velocity-error amplitude, m/s")
     else:
         ax.semilogx(rates, [p["max_position_error_nmi"] for p in doc["curve"]], "ko-")
@@ -494,9 +538,24 @@ def format_text(doc: dict) -> str:
         h = doc["window_s"] / 3600.0
         lines.append(f"{doc['imu']} at {doc['lat_deg']:g}° — analytic (linear 6-state model, constant rotation, "
                      f"peak |dV_h| over {h:g} h)")
-        flag = "  (at the edge of the rate grid)" if doc["optimum_at_grid_bound"] else ""
-        lines.append(f"  optimal rate      {doc['optimal_rate_dps']:.4g} °/s{flag}")
+        lines.append(f"  Schuler frequency {doc['schuler_rate_dps']:.4g} °/s; modulating regime >= "
+                     f"{doc['modulating_bound_dps']:.4g} °/s ({doc['modulating_margin']:g} w_s)")
+        lines.append(f"  {'objective':<9} {'optimal °/s':>11} {'value m/s':>10} {'signed m/s':>11} {'rss m/s':>8}")
+        for name, o in doc["objectives"].items():
+            flag = ""
+            if o["at_modulating_bound"]:
+                flag = "  (at the modulating bound)"
+            elif o["at_grid_bound"]:
+                flag = "  (at the edge of the rate grid)"
+            lines.append(f"  {name:<9} {o['optimal_rate_dps']:11.4g} {o['optimal_value_mps']:10.4g} "
+                         f"{o['signed_mps']:11.4g} {o['rss_mps']:8.4g}{flag}")
+        lines.append(f"  optimal rate      {doc['optimal_rate_dps']:.4g} °/s (signed, the paper's objective)")
         lines.append(f"  amplitude there   {doc['optimal_amplitude_mps']:.4g} m/s")
+        for name, o in doc["objectives"].items():
+            m = o["sub_schuler_minimum"]
+            if m:
+                lines.append(f"  FLAG sub-Schuler minimum ({name}): {m['rate_dps']:.4g} °/s, {m['amplitude_mps']:.4g} m/s "
+                             f"< {m['modulating_optimum_mps']:.4g} m/s — not modulation: {m['reason']}")
         sources = list(doc["optimum"]["by_source"])
         head = f"  {'rate °/s':>9} {'total m/s':>10} {'w_r comp':>9} " + " ".join(f"{s:>17}" for s in sources)
         lines.append(head)
