@@ -495,15 +495,17 @@ def amplitude_curve(imu, rates_dps, lat_rad: float, window_s: float = DEFAULT_WI
 
 
 # The modulating regime. A bias fixed in the rotating s frame is, in n, a vector turning at w_r. The
-# Schuler loop (dV'' + w_s^2 dV = g eps for a gyro, = grad' for an accelerometer) answers a rotating
-# input with, relative to the same bias unmodulated (w_r = 0), rho = w_r / w_s:
-#     gyro forced part and Schuler-mode excitation  1 / |rho^2 - 1|,
-#     accelerometer forced part  rho / |rho^2 - 1|,  Schuler-mode excitation  1 / |rho^2 - 1|.
-# Below w_s (rho < 1) one turn is longer than a Schuler period (84 min): the loop follows the slowly
-# turning bias and nothing is averaged; near rho = 1 it resonates; the rotation attenuates the error
-# (all factors < 1) only for rho > (1 + sqrt 5)/2 = 1.62. At rho = 2 the factors are 1/3, 2/3, 1/3 and
-# two turns fit in a Schuler period: the margin used here. (The Foucault split moves the Schuler pair
-# to w_s +- W sinL, 4 % at 45.7°: at 2 w_s the factors are still <= 0.7.)
+# Schuler loop (dV'' + w_s^2 dV = g eps for a gyro, = grad' for an accelerometer, from rest) answers it,
+# rho = w_r / w_s, with a forced part and an excited Schuler mode that can add in phase:
+#     gyro:   gR eps/(w_r^2 - w_s^2) each  -> peak <= 2 R eps / (rho^2 - 1), unmodulated 2 R eps
+#     accel:  grad w_r/(w_r^2 - w_s^2) + grad w_s/(w_r^2 - w_s^2)  -> peak <= grad / (w_r - w_s), unmodulated grad / w_s
+# so relative to the same bias not rotating: 1/(rho^2 - 1) and 1/(rho - 1). Below w_s one turn is longer
+# than a Schuler period (84 min) and the loop follows the turning bias: nothing is averaged; near rho = 1 it
+# resonates; rotation stops amplifying the gyro response at rho = sqrt 2 and the accelerometer's at rho = 2
+# (gyro then 1/3). Margin: rho >= 2, two turns per Schuler period. The full model (Foucault split
+# w_s +- W sinL, the 24 h mode, E-N coupling) gives 0.30 (gyro y) and 1.17 (accel x) of the 0.005 °/s peak at
+# 2 w_s and 1.0 at 2.2 w_s (tests/nav/test_rate_design.py): the bound is where modulation starts, not a
+# guaranteed gain.
 MODULATION_MARGIN = 2.0
 OBJECTIVES = ("signed", "rss")
 OBJECTIVE_DEFINITIONS = {
