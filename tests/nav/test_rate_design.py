@@ -228,3 +228,92 @@ def test_reversing_asym_drift_times_the_cycle_is_ka_times_the_angle_turned(name,
     fast = rd.reversing_asym_drift(k_a, math.radians(1e4), math.inf, 45.0, RotationScheme(name).moves_rad)[0]
     n = len(RotationScheme(name).moves_rad)
     assert fast == pytest.approx(k_a * turned / (n * 45.0), rel=1e-3)
+
+
+# --------------------------------------------------------------------------- modulating regime, RSS objective (issue 17)
+G2 = load_imu_spec("paper-group2")
+G3 = load_imu_spec("paper-group3")
+
+
+def test_modulating_bound_is_twice_the_schuler_frequency_and_where_modulation_starts():
+    p = rd.EarthParams.at(LAT)
+    ws = math.degrees(math.sqrt(p.g / p.R))
+    assert rd.schuler_rate_dps(LAT) == pytest.approx(ws, rel=1e-12) == pytest.approx(0.0710, abs=2e-4)
+    assert rd.modulating_bound_dps(LAT) == pytest.approx(2 * ws, rel=1e-12)
+    # a single horizontal bias, relative to (nearly) no rotation: amplified just above w_s, cut by 2 w_s for
+    # the gyro (Schuler-loop bound 1/(rho^2-1) = 1/3), about even for the accelerometer (bound 1/(rho-1) = 1),
+    # attenuated for both beyond
+    r = np.array([0.005, 1.2 * ws, 2 * ws, 3 * ws])
+    m = rd.term_modes(np.radians(r), LAT)
+    gy = m["gyro_bias_y"].peak() / m["gyro_bias_y"].peak()[0]
+    ax = m["accel_bias_x"].peak() / m["accel_bias_x"].peak()[0]
+    assert gy[1] > 1 and ax[1] > 1
+    assert gy[2] < 0.4 and 0.9 < ax[2] < 1.3
+    assert gy[3] < 0.2 and ax[3] < 0.8
+
+
+def test_group3_optimum_is_in_the_modulating_regime_and_the_sub_schuler_dip_is_flagged():
+    d = rd.design_rates(G3, LAT)
+    bound = rd.modulating_bound_dps(LAT)
+    opt = d.optima["signed"]
+    # the issue's independent check found 0.236 °/s searching from 0.1 °/s; ours searches from 2 w_s = 0.142
+    assert bound < opt.rate_dps < 0.3 and not opt.at_search_bound
+    full = rd.optimal_rate(G3, LAT, curve=d.curve, regime="full")
+    assert full.rate_dps < rd.schuler_rate_dps(LAT) / 10  # the old 0.0058 °/s answer
+    sub = d.sub_schuler["signed"]
+    assert sub is not None and sub.below_schuler_frequency
+    assert sub.rate_dps == pytest.approx(full.rate_dps, rel=1e-3)
+    assert sub.amplitude_mps < opt.amplitude_mps
+    assert sub.turn_period_h > 10
+    # the dip is a sign coincidence: random term signs put it well above the optimum on average
+    assert sub.signed_mps < sub.rss_mps
+    assert sub.spec_signs_quantile < 0.2 and sub.lower_than_optimum_fraction < 0.5
+    assert sub.signed_mean_random_signs_mps > sub.signed_mean_random_signs_at_optimum_mps
+    assert "sign" in sub.reason and "Schuler" in sub.reason
+    # RSS: its own interior optimum in the regime, no lower minimum below it
+    o_rss = d.optima["rss"]
+    assert bound < o_rss.rate_dps < 1.0 and not o_rss.at_search_bound
+    assert d.sub_schuler["rss"] is None
+    assert o_rss.amplitude_mps <= d.curve.rss[d.curve.rates_dps >= bound].min() + 1e-12
+
+
+def test_rss_optimum_does_not_change_when_a_bias_sign_flips():
+    grid = np.geomspace(rd.RATE_MIN_DPS, rd.RATE_MAX_DPS, 120)
+    flipped = G3.replace(accel_bias=G3.accel_bias * np.array([-1.0, 1.0, 1.0]),
+                         gyro_bias=G3.gyro_bias * np.array([1.0, -1.0, 1.0]))
+    a = rd.design_rates(G3, LAT, rates_dps=grid)
+    b = rd.design_rates(flipped, LAT, rates_dps=grid)
+    # the flip matters to the signed objective (else this test could not fail) ...
+    assert np.max(np.abs(a.curve.total - b.curve.total) / a.curve.total) > 0.05
+    # ... and not at all to the RSS
+    assert np.allclose(a.curve.rss, b.curve.rss, rtol=1e-12, atol=0)
+    assert b.optima["rss"].rate_dps == pytest.approx(a.optima["rss"].rate_dps, rel=1e-9)
+    assert b.optima["rss"].amplitude_mps == pytest.approx(a.optima["rss"].amplitude_mps, rel=1e-9)
+
+
+@pytest.mark.parametrize("imu, signed, rss", [(G1, 1.16, 1.19), (G2, 5.55, 5.92)])
+def test_group1_and_2_optima_are_unchanged_by_the_regime_and_close_to_the_rss_ones(imu, signed, rss):
+    d = rd.design_rates(imu, LAT)
+    full = rd.optimal_rate(imu, LAT, curve=d.curve, regime="full")
+    assert d.optima["signed"].rate_dps == pytest.approx(full.rate_dps, rel=1e-9)  # already modulating
+    assert d.optima["signed"].rate_dps == pytest.approx(signed, rel=0.02)
+    assert d.optima["rss"].rate_dps == pytest.approx(rss, rel=0.02)
+    assert d.sub_schuler["signed"] is None and d.sub_schuler["rss"] is None
+
+
+def test_harbin_fog_signed_optimum_sits_on_the_bound_and_its_dip_above_w_s_is_flagged():
+    d = rd.design_rates(load_imu_spec("harbin-fog"), LAT)
+    bound = rd.modulating_bound_dps(LAT)
+    assert d.optima["signed"].rate_dps == pytest.approx(bound, rel=1e-6) and d.optima["signed"].at_search_bound
+    sub = d.sub_schuler["signed"]
+    assert sub is not None and not sub.below_schuler_frequency and rd.schuler_rate_dps(LAT) < sub.rate_dps < bound
+    assert bound < d.optima["rss"].rate_dps < 0.5 and not d.optima["rss"].at_search_bound
+
+
+def test_regime_and_objective_are_validated():
+    with pytest.raises(ValueError, match="^rates:"):
+        rd.optimal_rate(G1, LAT, lo_dps=0.005, hi_dps=0.1, n_grid=10)
+    with pytest.raises(ValueError, match="^objective:"):
+        rd.optimal_rate(G1, LAT, n_grid=10, objective="mean")
+    with pytest.raises(ValueError, match="^regime:"):
+        rd.optimal_rate(G1, LAT, n_grid=10, regime="slow")
