@@ -171,3 +171,31 @@ def test_analytic_reports_the_installation_terms(capsys, tmp_path):
     assert e["asym_sf_heading_drift_dph"] == pytest.approx(math.degrees(drift) * 3600)
     plain = json.loads(run(["--imu", "paper-group1", "--rates", "1:100:5", "--json"], capsys))
     assert plain["installation_effects"] is None
+
+
+def test_analytic_reports_both_objectives_the_bound_and_the_sub_schuler_flag(capsys):
+    doc = json.loads(run(["--imu", "paper-group3", "--rates", "0.005:100:80", "--json"], capsys))
+    assert doc["modulating_bound_dps"] == pytest.approx(2 * doc["schuler_rate_dps"])
+    assert doc["modulating_margin"] == 2.0
+    assert set(doc["objectives"]) == {"signed", "rss"}
+    signed, rss = doc["objectives"]["signed"], doc["objectives"]["rss"]
+    assert doc["optimal_rate_dps"] == signed["optimal_rate_dps"] >= doc["modulating_bound_dps"]
+    assert doc["optimal_rate_rss_dps"] == rss["optimal_rate_dps"] >= doc["modulating_bound_dps"]
+    assert doc["optimum_rss"]["rate_dps"] == rss["optimal_rate_dps"]
+    assert doc["optimum_rss"]["rss_mps"] == pytest.approx(doc["optimal_rss_mps"], rel=1e-9)
+    sub = doc["sub_schuler_minimum"]
+    assert sub == signed["sub_schuler_minimum"] and sub["rate_dps"] < doc["schuler_rate_dps"]
+    assert sub["amplitude_mps"] < doc["optimal_amplitude_mps"] and sub["reason"]
+    assert set(sub["sign_monte_carlo"]) >= {"samples", "spec_signs_quantile", "lower_than_optimum_fraction"}
+    assert rss["sub_schuler_minimum"] is None
+    assert all("rss_mps" in e for e in doc["curve"])
+    assert [p["rate_dps"] for p in doc["paper_rates"]] == [7.2, 21.6, 45.0, 64.8]
+    text = run(["--imu", "paper-group3", "--rates", "0.005:100:80"], capsys)
+    assert "modulating regime" in text and "FLAG sub-Schuler minimum (signed)" in text
+    assert "rss" in text and "signed" in text
+
+
+def test_analytic_grid_below_the_modulating_regime_names_rates(capsys):
+    args = parser().parse_args(["design", "--imu", "paper-group1", "--rates", "0.005:0.1:10"])
+    with pytest.raises(ValueError, match="^rates:"):
+        args.func(args)
