@@ -446,7 +446,8 @@ def _plot(doc: dict, path: str) -> str:
         for name in doc["curve"][0]["by_source"]:
             ax.loglog(rates, [max(p["by_source"][name], 1e-12) for p in doc["curve"]], label=name)
         ax.loglog(rates, [p["rss_mps"] for p in doc["curve"]], "k:", lw=2, label="RSS over terms")
-        ax.axvspan(min(rates), doc["modulating_bound_dps"], color="0.9", label="below 2 w_s (not modulating)")
+        if min(rates) < doc["modulating_bound_dps"]:
+            ax.axvspan(min(rates), doc["modulating_bound_dps"], color="0.9", label="below 2 w_s (not modulating)")
         ax.set_ylabel("velocity-error amplitude, m/s")
     else:
         ax.semilogx(rates, [p["max_position_error_nmi"] for p in doc["curve"]], "ko-")
