@@ -49,7 +49,9 @@ from bench.log.schema import TOPIC_EVENTS, TOPIC_GPS_FIX, TOPIC_NAV_SOLUTION, TO
 
 REVIEW = [TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX, TOPIC_EVENTS, TOPIC_TABLE_STATE]
 # The columns bench report asks for (bench/review/report.py read_leg_errors; GPS as LocationFix columns).
-REPORT_FIELDS = {TOPIC_NAV_SOLUTION: ["time_s", "position_error_horizontal_m", "vel_east_mps", "vel_north_mps"],
+REPORT_FIELDS = {TOPIC_NAV_SOLUTION: ["time_s", "position_error_horizontal_m", "position_error_north_m",
+                                     "position_error_east_m", "vel_east_mps", "vel_north_mps", "heading_rad",
+                                     "table_angle_rad", "lat_rad", "ship_heading_error_rad"],
                  TOPIC_GPS_FIX: ["velocity_x", "velocity_y", "quality_invalid", "latitude", "longitude"]}
 CUTS = [("30 %", 0.30), ("70 %", 0.70), ("end - 100 B", None)]
 
