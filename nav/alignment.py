@@ -191,41 +191,9 @@ def _kf_propagate(x, P, state, f_n, interval_s, arw_var, vrw_var):
 
 @nb.njit(cache=True, fastmath=False)
 def _kf_update_zero_velocity(x, P, state, velocity_var):
-    """Zero-velocity update (H picks dv_E, dv_N), Joseph form, then closed-loop feedback of phi and dv."""
-    n = x.shape[0]
-    z0 = state[strapdown.V0] - x[3]
-    z1 = state[strapdown.V0 + 1] - x[4]
-    # S = H P H^T + R, 2 x 2, and its inverse
-    s00, s01 = P[3, 3] + velocity_var, P[3, 4]
-    s10, s11 = P[4, 3], P[4, 4] + velocity_var
-    det = s00 * s11 - s01 * s10
-    i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
-    K = np.empty((n, 2))  # P H^T S^-1
-    for i in range(n):
-        K[i, 0] = P[i, 3] * i00 + P[i, 4] * i10
-        K[i, 1] = P[i, 3] * i01 + P[i, 4] * i11
-    for i in range(n):
-        x[i] += K[i, 0] * z0 + K[i, 1] * z1
-    # P <- (I - K H) P (I - K H)^T + K R K^T ; (I - K H) differs from I in columns 3 and 4 only
-    A = np.empty((n, n))  # (I - K H) P
-    for i in range(n):
-        for j in range(n):
-            A[i, j] = P[i, j] - K[i, 0] * P[3, j] - K[i, 1] * P[4, j]
-    for i in range(n):
-        for j in range(n):
-            P[i, j] = (A[i, j] - A[i, 3] * K[j, 0] - A[i, 4] * K[j, 1]
-                       + velocity_var * (K[i, 0] * K[j, 0] + K[i, 1] * K[j, 1]))
-    # feedback: true = (I + [phi x]) nav -> rotate the nav attitude by +phi in n; subtract dv; reset both
-    bw, bx, by, bz = rotvec_quat(x[0], x[1], x[2])
-    qw, qx, qy, qz = state[strapdown.Q0], state[strapdown.Q0 + 1], state[strapdown.Q0 + 2], state[strapdown.Q0 + 3]
-    state[strapdown.Q0] = bw * qw - bx * qx - by * qy - bz * qz
-    state[strapdown.Q0 + 1] = bw * qx + bx * qw + by * qz - bz * qy
-    state[strapdown.Q0 + 2] = bw * qy - bx * qz + by * qw + bz * qx
-    state[strapdown.Q0 + 3] = bw * qz + bx * qy - by * qx + bz * qw
-    state[strapdown.V0] -= x[3]
-    state[strapdown.V0 + 1] -= x[4]
-    for i in range(5):
-        x[i] = 0.0
+    """Zero-velocity update: the velocity-matching update with the INS's own velocity as the residual
+    (the base is at rest), then the closed-loop feedback of phi and dv."""
+    _kf_update_velocity(x, P, state, state[strapdown.V0], state[strapdown.V0 + 1], velocity_var)
 
 
 @nb.njit(cache=True, fastmath=False)
