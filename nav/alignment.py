@@ -201,17 +201,7 @@ def _kf_interval(x, P, state, q_start, dv, interval_s, arw_var, vrw_var, velocit
     """The KF work of one interval after its strapdown: propagate with the mean specific force in n
     (resolved with the attitude ``q_start`` at the interval's start), zero-velocity update, and the
     position held (moored)."""
-    fx, fy, fz = 0.0, 0.0, 0.0
-    for k in range(dv.shape[0]):
-        fx += dv[k, 0]
-        fy += dv[k, 1]
-        fz += dv[k, 2]
-    fx, fy, fz = fx / interval_s, fy / interval_s, fz / interval_s
-    C = quat_to_dcm(q_start)
-    f_n = np.empty(3)
-    for i in range(3):
-        f_n[i] = C[i, 0] * fx + C[i, 1] * fy + C[i, 2] * fz
-    _kf_propagate(x, P, state, f_n, interval_s, arw_var, vrw_var)
+    _kf_propagate_interval(x, P, state, q_start, dv, interval_s, arw_var, vrw_var)
     _kf_update_zero_velocity(x, P, state, velocity_var)
     state[strapdown.LAT], state[strapdown.LON] = lat, lon
 
@@ -418,7 +408,8 @@ def _inertial_block(q, vel, prev, dtheta, dv, angle, prev_angle, dt, lever_b, ou
 
 @nb.njit(cache=True, fastmath=False)
 def _kf_propagate_interval(x, P, state, q_start, dv, interval_s, arw_var, vrw_var):
-    """_kf_interval's propagation without its update or its held position (the ship may move)."""
+    """The propagation of an interval: the mean specific force resolved in n with the attitude at the
+    interval's start. (_kf_interval adds the zero-velocity update and the held position.)"""
     fx, fy, fz = 0.0, 0.0, 0.0
     for k in range(dv.shape[0]):
         fx += dv[k, 0]
