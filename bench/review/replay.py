@@ -1,0 +1,247 @@
+"""`bench replay LOG.mcap -o OUT`: the nav loop run again on what a leg logged (issue #16).
+
+The decoded IMU blocks, table statuses and GPS fixes of the log are fed to a new ``NavLoop``
+in the order the live bench delivered them (``DeviceBench._deliver_*``: per sensor drain,
+table statuses, then the IMU blocks, then the GPS fixes), so with nothing changed the
+replayed solution is the logged one, bit for bit. The ordering rule, from the log's time line:
+
+* a GPS fix's ``received_time_s`` is the driver clock at the drain that read it (the lockstep
+  world's time): it is delivered after the last IMU block whose last sample is at or before it;
+* table statuses are delivered before the first IMU block that ends at or after their time.
+
+OUT is a directory: ``replay.mcap`` (solutions, nav events, the replay settings in its
+metadata) and ``summary.json``.
+"""
+from __future__ import annotations
+
+import math
+import time
+import tomllib
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from bench import strict_json
+from bench.log import TOPIC_IMU_BLOCK, TOPIC_TABLE_STATUS, NotMcapError, RunLogReader, RunLogWriter
+from drivers.interfaces import IMU_SAMPLE_DTYPE, ImuBlock
+from nav import earth
+from nav.alignment import ALIGN_METHODS
+from nav.loop import NavLoop, NavLoopConfig
+
+_TOL_S = 1e-9
+
+
+def add_parser(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "replay", help="run the nav loop again on a leg's log (IMU blocks, table statuses, GPS fixes)",
+        description="Replays a leg log through the nav loop, optionally with another calibration, alignment "
+                    "duration or method; writes OUT/replay.mcap and OUT/summary.json.")
+    parser.add_argument("log", metavar="LOG.mcap")
+    parser.add_argument("--calibration", metavar="FILE", help="IMU calibration TOML (IMU-spec form)")
+    parser.add_argument("--alignment-duration", type=float, metavar="S", help="alignment duration, s")
+    parser.add_argument("--align-method", choices=ALIGN_METHODS)
+    parser.add_argument("-o", "--output", required=True, metavar="OUT", help="output directory (new or empty)")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.set_defaults(func=cmd_replay)
+
+
+# ------------------------------------------------------------------ configuration
+def leg_config(reader: RunLogReader) -> tuple[NavLoopConfig, dict]:
+    """The leg's nav configuration as the runner built it (``run_leg``), from the campaign the log carries."""
+    from bench.run.campaign import campaign_from_dict
+
+    meta = reader.metadata().get("rsins.run", {})
+    texts = [a for a in reader.attachments() if a.name.startswith("campaign/")]
+    if not texts:
+        raise ValueError("campaign: the log carries no campaign text (attachment campaign/*.toml): "
+                         "latitude, longitude, IMU rate and alignment are unknown")
+    data = texts[0].data
+    text = data if isinstance(data, str) else data.decode()
+    source = meta.get("campaign_file", "")
+    base_dir = Path(source).parent if source else Path(".")
+    try:
+        campaign = campaign_from_dict(tomllib.loads(text), source or texts[0].name, text, base_dir)
+    except (tomllib.TOMLDecodeError, ValueError) as exc:
+        raise ValueError(f"campaign: the attached campaign does not load: {exc}") from None
+    hardware = any(ev.name == "host" for ev in reader.events())  # run_leg writes it on hardware only
+    lat, lon = (math.radians(x) for x in (campaign.start_deg() if not hardware else (campaign.lat_deg,
+                                                                                      campaign.lon_deg)))
+    cfg = NavLoopConfig(lat, lon, campaign.height_m, campaign.imu_rate_hz, align_s=campaign.alignment_s,
+                        coarse_align_s=min(60.0, campaign.alignment_s / 2), calibration=campaign.calibration,
+                        align_method=campaign.align_method, antenna_lever_arm_m=campaign.antenna_lever_arm_m)
+    return cfg, {"campaign": campaign.name, "leg": meta.get("leg"), "hardware": hardware,
+                 "campaign_file": source}
+
+
+def replay_config(cfg: NavLoopConfig, calibration: str | None = None, alignment_s: float | None = None,
+                  align_method: str | None = None) -> NavLoopConfig:
+    changes = {}
+    if calibration is not None:
+        from bench.run.campaign import CampaignError, _calibration
+
+        path = Path(calibration)
+        if not path.is_file():
+            raise ValueError(f"--calibration: no such file: {calibration}")
+        try:
+            changes["calibration"] = _calibration({"calibration": path.name}, path.parent)
+        except CampaignError as exc:
+            raise ValueError(f"--calibration: {str(exc).removeprefix('imu.calibration: ')}") from None
+    if alignment_s is not None:
+        if not (math.isfinite(alignment_s) and alignment_s > 0):
+            raise ValueError(f"--alignment-duration: must be > 0 s, got {alignment_s:g}")
+        changes["align_s"] = alignment_s
+        changes["coarse_align_s"] = min(60.0, alignment_s / 2)
+    if align_method is not None:
+        changes["align_method"] = align_method
+    return replace(cfg, **changes) if changes else cfg
+
+
+def settings_of(cfg: NavLoopConfig) -> dict:
+    cal = cfg.calibration
+    return {"lat_rad": cfg.lat_rad, "lon_rad": cfg.lon_rad, "height_m": cfg.height_m, "imu_rate_hz": cfg.imu_rate_hz,
+            "align_s": cfg.align_s, "coarse_align_s": cfg.coarse_align_s, "align_method": cfg.align_method,
+            "antenna_lever_arm_m": list(cfg.antenna_lever_arm_m),
+            "calibration": None if cal is None else repr(cal)}
+
+
+# ------------------------------------------------------------------ the streams
+def read_streams(reader: RunLogReader):
+    """(IMU columns: time, dtheta (n,3), dv (n,3), block starts; table (time, angle, rate); GPS fixes)."""
+    imu = {k: [] for k in ("device_time_s", "dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad",
+                           "dv_x_mps", "dv_y_mps", "dv_z_mps", "sequence", "status", "temperature_c")}
+    rows, table = [], {k: [] for k in ("time_s", "angle_rad", "rate_rad_s")}
+    for batches in reader.read_chunks([TOPIC_IMU_BLOCK, TOPIC_TABLE_STATUS]):
+        for b in batches:
+            if b.topic == TOPIC_IMU_BLOCK:
+                rows.append(np.asarray(b.rows))
+                for k in imu:
+                    imu[k].append(b.columns[k])
+            else:
+                for k in table:
+                    table[k].append(b.columns[k])
+    cat = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in {**imu, **table}.items()}
+    samples = np.zeros(len(cat["device_time_s"]), IMU_SAMPLE_DTYPE)
+    samples["device_time_s"] = cat["device_time_s"]
+    for axis, s in enumerate("xyz"):
+        samples["dtheta_rad"][:, axis] = cat[f"dtheta_{s}_rad"]
+        samples["dv_mps"][:, axis] = cat[f"dv_{s}_mps"]
+    for k in ("sequence", "status", "temperature_c"):
+        samples[k] = cat[k]
+    counts = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+    bounds = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    statuses = np.stack([cat["time_s"], cat["angle_rad"], cat["rate_rad_s"]]) if len(cat["time_s"]) else \
+        np.zeros((3, 0))
+    order = np.argsort(statuses[0], kind="stable")  # batches of a topic come in time order; sort anyway
+    fixes = list(reader.gps_fixes())
+    return samples, bounds, statuses[:, order], fixes
+
+
+def replay(samples, bounds, statuses, fixes, cfg: NavLoopConfig, on_solutions=None, on_event=None) -> NavLoop:
+    """Feed a new NavLoop as the live bench did; returns it (its events, stats, alignment)."""
+    nav = NavLoop(cfg)
+    if on_solutions is not None:
+        nav.subscribe(on_solutions)
+    if on_event is not None:
+        nav.subscribe_events(on_event)
+    n_blocks = len(bounds) - 1
+    block_end_t = samples["device_time_s"][bounds[1:] - 1] if n_blocks else np.zeros(0)
+    # statuses up to each block's end go before it (searchsorted side=right: time <= end)
+    status_upto = np.searchsorted(statuses[0], block_end_t + _TOL_S, side="right")
+    # each fix after the last block ending at or before its arrival (received_time_s)
+    arrival = np.array([f.received_time_s if math.isfinite(f.received_time_s) else f.time_s for f in fixes])
+    fix_after = np.searchsorted(block_end_t, arrival + _TOL_S, side="right") - 1  # -1: before any block
+    fix_order = np.argsort(fix_after, kind="stable")
+    fi, nf = 0, len(fixes)
+    while fi < nf and fix_after[fix_order[fi]] < 0:
+        fi += 1
+    nav.on_gps([fixes[i] for i in fix_order[:fi]]) if fi else None
+    sent = 0
+    t_col, a_col, r_col = statuses[0].tolist(), statuses[1].tolist(), statuses[2].tolist()
+    for k in range(n_blocks):
+        upto = int(status_upto[k])
+        if upto > sent:
+            nav.on_table(list(zip(t_col[sent:upto], a_col[sent:upto], r_col[sent:upto])))
+            sent = upto
+        nav.on_imu(ImuBlock(samples[bounds[k]:bounds[k + 1]]))
+        if fi < nf and fix_after[fix_order[fi]] == k:
+            j = fi
+            while j < nf and fix_after[fix_order[j]] == k:
+                j += 1
+            nav.on_gps([fixes[i] for i in fix_order[fi:j]])
+            fi = j
+    if fi < nf:
+        nav.on_gps([fixes[i] for i in fix_order[fi:]])
+    return nav
+
+
+# ------------------------------------------------------------------ the verb
+def _check_output(out: Path) -> None:
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ValueError(f"-o/--output: {out} exists and is not an empty directory")
+
+
+def cmd_replay(args) -> int:
+    src = Path(args.log)
+    if not src.is_file():
+        raise ValueError(f"log: no such file: {src}")
+    out = Path(args.output)
+    _check_output(out)
+    try:
+        reader = RunLogReader(src)
+        leg_cfg, leg = leg_config(reader)
+    except NotMcapError as exc:
+        raise ValueError(f"log: {src} is not an MCAP run log ({exc})") from None
+    cfg = replay_config(leg_cfg, args.calibration, args.alignment_duration, args.align_method)
+    settings = settings_of(cfg)
+    wall0 = time.perf_counter()
+    samples, bounds, statuses, fixes = read_streams(reader)
+    read_s = time.perf_counter() - wall0
+    out.mkdir(parents=True, exist_ok=True)
+    log = RunLogWriter(out / "replay.mcap", raw_serial=False, raw_can=False,
+                       metadata={"replay_of": str(src.resolve()), "replay_settings": strict_json.dumps(settings),
+                                 "campaign": str(leg.get("campaign")), "leg": str(leg.get("leg"))})
+    err = {"max": 0.0, "final": math.nan, "first": None, "last": math.nan, "n": 0}
+
+    def track(sols):
+        log.write_nav_solutions(sols)
+        if err["first"] is None:
+            err["first"] = sols[0].time_s
+        err["last"] = sols[-1].time_s
+        err["n"] += len(sols)
+        e = np.hypot([s.position_error_north_m for s in sols], [s.position_error_east_m for s in sols])
+        e = e[np.isfinite(e)]
+        if len(e):
+            err["max"], err["final"] = max(err["max"], float(e.max())), float(e[-1])
+
+    try:
+        nav = replay(samples, bounds, statuses, fixes, cfg, on_solutions=track, on_event=log.write_nav_event)
+        wall = time.perf_counter() - wall0
+        log.write_event(err["last"] if math.isfinite(err["last"]) else 0.0,
+                        f"replay of {src.name}: {len(samples)} samples", name="replay")
+    finally:
+        log.close()
+    nav_start = nav.nav_start_time_s
+    summary = {
+        "source_log": str(src), "output": str(out / "replay.mcap"), "settings": settings,
+        "leg": leg, "samples": int(len(samples)), "blocks": int(len(bounds) - 1),
+        "table_statuses": int(statuses.shape[1]), "gps_fixes": len(fixes),
+        "solutions": err["n"], "nav_start_s": nav_start,
+        "navigated_s": 0.0 if nav_start is None or not err["n"] else max(0.0, err["last"] - nav_start),
+        "max_position_error_nmi": err["max"] / earth.NMI_M if err["n"] else None,
+        "final_position_error_nmi": err["final"] / earth.NMI_M,
+        "max_position_error_m": err["max"] if err["n"] else None, "final_position_error_m": err["final"],
+        "alignment": None if nav.alignment is None else nav.alignment.as_dict(),
+        "nav_events": {k: sum(1 for e in nav.events if e.kind == k) for k in {e.kind for e in nav.events}},
+        "wall_s": round(wall, 3), "read_s": round(read_s, 3),
+        "samples_per_s": len(samples) / wall if wall > 0 else None,
+    }
+    (out / "summary.json").write_text(strict_json.dumps(summary, indent=2) + "\n")
+    if getattr(args, "json", False):
+        print(strict_json.dumps(summary, indent=2))
+    else:
+        print(f"replay of {src}: {summary['samples']} samples in {wall:.2f} s "
+              f"({summary['samples_per_s'] or 0:,.0f} samples/s); max position error "
+              f"{err['max'] / earth.NMI_M:.3f} nmi, final {err['final'] / earth.NMI_M:.3f} nmi; "
+              f"navigated {summary['navigated_s']:.1f} s -> {out}")
+    return 0
