@@ -1,0 +1,106 @@
+"""`bench replay`: a leg's log through the nav loop again; with nothing changed, the logged solution bit for bit."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench.log import TOPIC_NAV_SOLUTION, RunLogReader
+
+ROOT = Path(__file__).resolve().parents[2]
+
+CAMPAIGN = textwrap.dedent("""
+    name = "tiny"
+    [site]
+    lat_deg = 45.7
+    lon_deg = 126.6
+    heading_deg = 20.0
+    [imu]
+    rate_hz = 200
+    spec = "harbin-fog"
+    [alignment]
+    duration = "1m"
+    [[legs]]
+    rate_dps = 20.0
+    accel_dps2 = 5.6
+    dwell_s = 10
+    duration = "2m"
+""")
+
+
+def bench(*args, timeout=300):
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    return subprocess.run([sys.executable, "-m", "bench.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, env=env, cwd=ROOT)
+
+
+@pytest.fixture(scope="module")
+def leg_log(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("leg")
+    (tmp / "tiny.toml").write_text(CAMPAIGN)
+    proc = bench("run", str(tmp / "tiny.toml"), "-o", str(tmp / "run"))
+    assert proc.returncode in (0, 1), proc.stderr  # a 1-min alignment may be "degraded": the log is what counts
+    return tmp / "run" / "leg1.mcap"
+
+
+def solution_columns(path) -> dict:
+    out = {}
+    for c in RunLogReader(path).columns([TOPIC_NAV_SOLUTION]):
+        for k, v in c.columns.items():
+            if isinstance(v, np.ndarray):
+                out.setdefault(k, []).append(v)
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def test_replay_unchanged_is_bit_identical(leg_log, tmp_path):
+    out = tmp_path / "out"
+    proc = bench("replay", str(leg_log), "-o", str(out), "--json")
+    assert proc.returncode == 0, proc.stderr
+    logged, replayed = solution_columns(leg_log), solution_columns(out / "replay.mcap")
+    assert len(logged["time_s"]) > 1000
+    assert logged.keys() == replayed.keys()
+    for name in logged:
+        assert np.array_equal(logged[name], replayed[name], equal_nan=True), name
+    summary = json.loads((out / "summary.json").read_text())
+    leg = json.loads((leg_log.parent / "summary.json").read_text())["legs"][0]
+    assert summary["max_position_error_nmi"] == pytest.approx(leg["max_position_error_nmi"], rel=1e-12)
+    assert summary["navigated_s"] >= 119.9
+    assert summary["settings"]["align_s"] == 60.0
+    assert summary["source_log"] == str(leg_log)
+    meta = RunLogReader(out / "replay.mcap").metadata()["rsins.run"]
+    assert json.loads(meta["replay_settings"])["align_method"] == "zero-velocity"
+    print(f"\nreplay: {summary['samples']} samples, {summary['samples_per_s']:,.0f} samples/s "
+          f"(wall {summary['wall_s']} s, read {summary['read_s']} s)")
+
+
+def test_replay_with_other_alignment(leg_log, tmp_path):
+    out = tmp_path / "out"
+    proc = bench("replay", str(leg_log), "--alignment-duration", "30", "-o", str(out))
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["settings"]["align_s"] == 30.0
+    assert summary["navigated_s"] > 140.0  # 30 s more navigation than the leg's
+    assert solution_columns(out / "replay.mcap")["time_s"][0] < solution_columns(leg_log)["time_s"][0]
+
+
+@pytest.mark.parametrize("case", ["missing", "not_mcap", "calibration", "output"])
+def test_bad_input_is_one_line_exit_2(leg_log, tmp_path, case):
+    log, out, extra = str(leg_log), tmp_path / "out", []
+    if case == "missing":
+        log = str(tmp_path / "nope.mcap")
+    elif case == "not_mcap":
+        (tmp_path / "x.mcap").write_text("hello")
+        log = str(tmp_path / "x.mcap")
+    elif case == "calibration":
+        extra = ["--calibration", str(tmp_path / "nope.toml")]
+    else:
+        out.mkdir()
+        (out / "keep").write_text("x")
+    proc = bench("replay", log, *extra, "-o", str(out))
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "error" in proc.stderr
