@@ -70,8 +70,27 @@ def leg_config(reader: RunLogReader) -> tuple[NavLoopConfig, dict]:
     cfg = NavLoopConfig(lat, lon, campaign.height_m, campaign.imu_rate_hz, align_s=campaign.alignment_s,
                         coarse_align_s=min(60.0, campaign.alignment_s / 2), calibration=campaign.calibration,
                         align_method=campaign.align_method, antenna_lever_arm_m=campaign.antenna_lever_arm_m)
+    duration_s = _leg_duration(reader.path, campaign, meta.get("leg"))
     return cfg, {"campaign": campaign.name, "leg": meta.get("leg"), "hardware": hardware,
-                 "campaign_file": source}
+                 "campaign_file": source, "duration_s": duration_s}
+
+
+def _leg_duration(path, campaign, leg: str | None) -> float | None:
+    """The leg's navigation time: the run's summary.json beside the log (it knows a --duration override),
+    else the campaign's leg; None when neither says (then every solution counts)."""
+    summary = Path(path).parent / "summary.json"
+    try:
+        import json
+
+        for rec in json.loads(summary.read_text()).get("legs", []):
+            if Path(str(rec.get("log", ""))).name == Path(path).name and rec.get("duration_s") is not None:
+                return float(rec["duration_s"])
+    except (OSError, ValueError, AttributeError, TypeError):
+        pass
+    try:
+        return float(campaign.legs[int(leg) - 1].duration_s)
+    except (TypeError, ValueError, IndexError, AttributeError):
+        return None
 
 
 def replay_config(cfg: NavLoopConfig, calibration: str | None = None, alignment_s: float | None = None,
@@ -201,22 +220,29 @@ def cmd_replay(args) -> int:
     log = RunLogWriter(out / "replay.mcap", raw_serial=False, raw_can=False,
                        metadata={"replay_of": str(src.resolve()), "replay_settings": strict_json.dumps(settings),
                                  "campaign": str(leg.get("campaign")), "leg": str(leg.get("leg"))})
-    err = {"max": 0.0, "final": math.nan, "first": None, "last": math.nan, "n": 0}
+    err = {"max": 0.0, "final": math.nan, "last": math.nan, "n": 0, "end": math.inf}
+    duration_s = leg.get("duration_s")
+
+    def on_event(ev):
+        log.write_nav_event(ev)
+        if ev.kind == "alignment" and duration_s is not None:  # as LegStats: the stop's seconds do not count
+            err["end"] = ev.time_s + duration_s
 
     def track(sols):
         log.write_nav_solutions(sols)
-        if err["first"] is None:
-            err["first"] = sols[0].time_s
         err["last"] = sols[-1].time_s
         err["n"] += len(sols)
+        sols = [s for s in sols if s.time_s <= err["end"] + 1e-9]
         e = np.hypot([s.position_error_north_m for s in sols], [s.position_error_east_m for s in sols])
         e = e[np.isfinite(e)]
         if len(e):
             err["max"], err["final"] = max(err["max"], float(e.max())), float(e[-1])
 
     try:
-        nav = replay(samples, bounds, statuses, fixes, cfg, on_solutions=track, on_event=log.write_nav_event)
+        nav0 = time.perf_counter()
+        nav = replay(samples, bounds, statuses, fixes, cfg, on_solutions=track, on_event=on_event)
         wall = time.perf_counter() - wall0
+        nav_s = time.perf_counter() - nav0
         log.write_event(err["last"] if math.isfinite(err["last"]) else 0.0,
                         f"replay of {src.name}: {len(samples)} samples", name="replay")
     finally:
@@ -227,14 +253,17 @@ def cmd_replay(args) -> int:
         "leg": leg, "samples": int(len(samples)), "blocks": int(len(bounds) - 1),
         "table_statuses": int(statuses.shape[1]), "gps_fixes": len(fixes),
         "solutions": err["n"], "nav_start_s": nav_start,
-        "navigated_s": 0.0 if nav_start is None or not err["n"] else max(0.0, err["last"] - nav_start),
+        "duration_s": duration_s,
+        "navigated_s": 0.0 if nav_start is None or not err["n"] else
+        round(max(0.0, min(err["last"], err["end"]) - nav_start), 6),
         "max_position_error_nmi": err["max"] / earth.NMI_M if err["n"] else None,
         "final_position_error_nmi": err["final"] / earth.NMI_M,
         "max_position_error_m": err["max"] if err["n"] else None, "final_position_error_m": err["final"],
         "alignment": None if nav.alignment is None else nav.alignment.as_dict(),
         "nav_events": {k: sum(1 for e in nav.events if e.kind == k) for k in {e.kind for e in nav.events}},
-        "wall_s": round(wall, 3), "read_s": round(read_s, 3),
-        "samples_per_s": len(samples) / wall if wall > 0 else None,
+        "wall_s": round(wall, 3), "read_s": round(read_s, 3), "nav_s": round(nav_s, 3),
+        "samples_per_s": len(samples) / wall if wall > 0 else None,  # read + nav, with the kernels' first load
+        "nav_samples_per_s": len(samples) / nav_s if nav_s > 0 else None,
     }
     (out / "summary.json").write_text(strict_json.dumps(summary, indent=2) + "\n")
     if getattr(args, "json", False):

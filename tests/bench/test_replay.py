@@ -68,13 +68,15 @@ def test_replay_unchanged_is_bit_identical(leg_log, tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     leg = json.loads((leg_log.parent / "summary.json").read_text())["legs"][0]
     assert summary["max_position_error_nmi"] == pytest.approx(leg["max_position_error_nmi"], rel=1e-12)
-    assert summary["navigated_s"] >= 119.9
+    assert summary["navigated_s"] == pytest.approx(leg["navigated_s"], abs=1e-6)
+    assert summary["final_position_error_nmi"] == pytest.approx(leg["final_position_error_nmi"], rel=1e-12)
     assert summary["settings"]["align_s"] == 60.0
     assert summary["source_log"] == str(leg_log)
     meta = RunLogReader(out / "replay.mcap").metadata()["rsins.run"]
     assert json.loads(meta["replay_settings"])["align_method"] == "zero-velocity"
     print(f"\nreplay: {summary['samples']} samples, {summary['samples_per_s']:,.0f} samples/s "
-          f"(wall {summary['wall_s']} s, read {summary['read_s']} s)")
+          f"(wall {summary['wall_s']} s, read {summary['read_s']} s; nav alone "
+          f"{summary['nav_samples_per_s']:,.0f} samples/s)")
 
 
 def test_replay_with_other_alignment(leg_log, tmp_path):
@@ -83,7 +85,7 @@ def test_replay_with_other_alignment(leg_log, tmp_path):
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["settings"]["align_s"] == 30.0
-    assert summary["navigated_s"] > 140.0  # 30 s more navigation than the leg's
+    assert summary["navigated_s"] == pytest.approx(120.0, abs=0.1)  # the leg's duration, from 30 s on
     assert solution_columns(out / "replay.mcap")["time_s"][0] < solution_columns(leg_log)["time_s"][0]
 
 
