@@ -57,8 +57,12 @@ def flat_plan(layout: dict) -> FlatPlan | None:
 # The heading columns come from the metadata RunLogWriter writes for a dual-antenna fix: the
 # angles NaN and heading_valid False where a fix has none (an older log, a single antenna).
 HEADING_COLUMNS = ("heading_rad", "heading_roll_rad", "heading_pitch_rad", "heading_valid")
+# The exact numbers RunLogWriter keeps in a fix's metadata (radians, the GPS and arrival times, ...), NaN
+# where a fix lacks one: what ``bench replay`` needs to rebuild each GpsFix bit for bit.
+FIX_METADATA_COLUMNS = ("time_s", "lat_rad", "lon_rad", "received_time_s", "hdop", "sigma_horizontal_m",
+                        "satellites")
 LOCATION_FIX_COLUMNS = ("latitude", "longitude", "altitude", "velocity_x", "velocity_y", "velocity_z",
-                        "quality_invalid", *HEADING_COLUMNS)
+                        "quality_invalid", *HEADING_COLUMNS, *FIX_METADATA_COLUMNS)
 _QUALITY_KEY = np.frombuffer(b"quality", np.uint8)
 _INVALID_QUALITY = np.frombuffer(FixQuality.INVALID.name.encode(), np.uint8)
 _VALUE_WIDTH = 32  # bytes of a metadata number: repr() of a float is at most 24
@@ -125,7 +129,7 @@ def location_fix_numbers(schema) -> np.ndarray | None:
 def decode_location_fixes(topic, numbers, names, data, starts, ends, log_time, publish_time, order) -> LogBatch:
     from bench.log import kernels as k
 
-    wanted_keys = [name for name in HEADING_COLUMNS if name in names]  # their metadata keys are their names
+    wanted_keys = [name for name in (*HEADING_COLUMNS, *FIX_METADATA_COLUMNS) if name in names]  # keys = names
     keys = _metadata_keys(wanted_keys)
     status, values, invalid, at, length = k.location_fixes(data, starts, ends, numbers, _QUALITY_KEY,
                                                            _INVALID_QUALITY, *keys)

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from bench import strict_json
-from bench.log import TOPIC_IMU_BLOCK, TOPIC_TABLE_STATUS, NotMcapError, RunLogReader, RunLogWriter
-from drivers.interfaces import IMU_SAMPLE_DTYPE, ImuBlock
+from bench.log import TOPIC_GPS_FIX, TOPIC_IMU_BLOCK, TOPIC_TABLE_STATUS, NotMcapError, RunLogReader, RunLogWriter
+from drivers.interfaces import IMU_SAMPLE_DTYPE, FixQuality, GpsFix, ImuBlock
 from nav import earth
 from nav.alignment import ALIGN_METHODS
 from nav.loop import NavLoop, NavLoopConfig
@@ -130,9 +130,17 @@ def read_streams(reader: RunLogReader):
     imu = {k: [] for k in ("device_time_s", "dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad",
                            "dv_x_mps", "dv_y_mps", "dv_z_mps", "sequence", "status", "temperature_c")}
     rows, table = [], {k: [] for k in ("time_s", "angle_rad", "rate_rad_s")}
-    for batches in reader.read_chunks([TOPIC_IMU_BLOCK, TOPIC_TABLE_STATUS]):
+    gps = {k: [] for k in _GPS_FIELDS}
+    for batches in reader.read_chunks([TOPIC_IMU_BLOCK, TOPIC_TABLE_STATUS, TOPIC_GPS_FIX],
+                                      fields={TOPIC_GPS_FIX: _GPS_FIELDS}):
         for b in batches:
-            if b.topic == TOPIC_IMU_BLOCK:
+            if b.topic == TOPIC_GPS_FIX:
+                if not all(k in b.columns for k in _GPS_FIELDS):
+                    gps = None
+                elif gps is not None:
+                    for k in _GPS_FIELDS:
+                        gps[k].append(np.asarray(b.columns[k]))
+            elif b.topic == TOPIC_IMU_BLOCK:
                 rows.append(np.asarray(b.rows))
                 for k in imu:
                     imu[k].append(b.columns[k])
@@ -152,8 +160,38 @@ def read_streams(reader: RunLogReader):
     statuses = np.stack([cat["time_s"], cat["angle_rad"], cat["rate_rad_s"]]) if len(cat["time_s"]) else \
         np.zeros((3, 0))
     order = np.argsort(statuses[0], kind="stable")  # batches of a topic come in time order; sort anyway
-    fixes = list(reader.gps_fixes())
+    fixes = _fixes_from_columns(gps)
+    if fixes is None:  # a log without the exact numbers in the fixes' metadata: decode them one by one
+        fixes = list(reader.gps_fixes())
     return samples, bounds, statuses[:, order], fixes
+
+
+_GPS_FIELDS = ("altitude", "velocity_x", "velocity_y", "velocity_z", "quality_invalid", "heading_rad",
+               "heading_roll_rad", "heading_pitch_rad", "heading_valid", "time_s", "lat_rad", "lon_rad",
+               "received_time_s", "hdop", "sigma_horizontal_m", "satellites")
+
+
+def _fixes_from_columns(gps: dict | None) -> list[GpsFix] | None:
+    """GpsFix per row, the numbers as RunLogWriter wrote them (repr: exact); None where the log lacks them.
+
+    ``quality`` only keeps valid/invalid (all the nav loop looks at): GPS or INVALID."""
+    if gps is None:
+        return None
+    col = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in gps.items()}
+    if np.isnan(col["time_s"]).any() or np.isnan(col["lat_rad"]).any() or np.isnan(col["lon_rad"]).any():
+        return None
+    opt = lambda x: None if x != x else x  # noqa: E731 - NaN: the fix has no such angle
+    sats = np.nan_to_num(col["satellites"]).astype(int).tolist()
+    return [GpsFix(time_s=t, lat_rad=la, lon_rad=lo, height_m=h, vel_enu_mps=(ve, vn, vu),
+                   quality=FixQuality.INVALID if bad else FixQuality.GPS, satellites=n, hdop=hd,
+                   sigma_horizontal_m=sg, received_time_s=rt, heading_rad=opt(hr), heading_roll_rad=opt(rr),
+                   heading_pitch_rad=opt(pr), heading_valid=bool(hv))
+            for t, la, lo, h, ve, vn, vu, bad, n, hd, sg, rt, hr, rr, pr, hv in zip(
+                col["time_s"].tolist(), col["lat_rad"].tolist(), col["lon_rad"].tolist(), col["altitude"].tolist(),
+                col["velocity_x"].tolist(), col["velocity_y"].tolist(), col["velocity_z"].tolist(),
+                col["quality_invalid"].tolist(), sats, col["hdop"].tolist(), col["sigma_horizontal_m"].tolist(),
+                col["received_time_s"].tolist(), col["heading_rad"].tolist(), col["heading_roll_rad"].tolist(),
+                col["heading_pitch_rad"].tolist(), col["heading_valid"].tolist())]
 
 
 def replay(samples, bounds, statuses, fixes, cfg: NavLoopConfig, on_solutions=None, on_event=None) -> NavLoop:
