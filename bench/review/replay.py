@@ -251,6 +251,10 @@ def cmd_replay(args) -> int:
         raise ValueError(f"log: {src} is not an MCAP run log ({exc})") from None
     cfg = replay_config(leg_cfg, args.calibration, args.alignment_duration, args.align_method)
     settings = settings_of(cfg)
+    settings["calibration_file"] = str(Path(args.calibration).resolve()) if args.calibration else None
+    settings["changed"] = [name for name, value in (("calibration", args.calibration),
+                                                    ("alignment_duration", args.alignment_duration),
+                                                    ("align_method", args.align_method)) if value is not None]
     wall0 = time.perf_counter()
     samples, bounds, statuses, fixes = read_streams(reader)
     read_s = time.perf_counter() - wall0

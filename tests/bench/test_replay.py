@@ -106,3 +106,21 @@ def test_bad_input_is_one_line_exit_2(leg_log, tmp_path, case):
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert "error" in proc.stderr
+
+
+def test_replay_with_a_calibration(leg_log, tmp_path):
+    cal = tmp_path / "cal.toml"
+    cal.write_text(textwrap.dedent("""
+        [gyro]
+        bias_dph = [0.05, -0.04, 0.03]
+        [accel]
+        bias_ug = [200, -150, 100]
+    """))
+    out = tmp_path / "out"
+    proc = bench("replay", str(leg_log), "--calibration", str(cal), "-o", str(out))
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["settings"]["calibration"] is not None
+    logged, replayed = solution_columns(leg_log), solution_columns(out / "replay.mcap")
+    assert len(logged["lat_rad"]) == len(replayed["lat_rad"])
+    assert not np.array_equal(logged["lat_rad"], replayed["lat_rad"])  # the compensation reached the navigation
