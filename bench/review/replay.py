@@ -19,6 +19,7 @@ import time
 import tomllib
 from dataclasses import replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -130,6 +131,7 @@ def read_streams(reader: RunLogReader):
     imu = {k: [] for k in ("device_time_s", "dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad",
                            "dv_x_mps", "dv_y_mps", "dv_z_mps", "sequence", "status", "temperature_c")}
     rows, table = [], {k: [] for k in ("time_s", "angle_rad", "rate_rad_s")}
+    imu_pub, gps_pub = [], []
     gps = {k: [] for k in _GPS_FIELDS}
     for batches in reader.read_chunks([TOPIC_IMU_BLOCK, TOPIC_TABLE_STATUS, TOPIC_GPS_FIX],
                                       fields={TOPIC_GPS_FIX: _GPS_FIELDS}):
@@ -137,11 +139,13 @@ def read_streams(reader: RunLogReader):
             if b.topic == TOPIC_GPS_FIX:
                 if not all(k in b.columns for k in _GPS_FIELDS):
                     gps = None
-                elif gps is not None:
+                gps_pub.append(np.asarray(b.publish_time_ns))
+                if gps is not None:
                     for k in _GPS_FIELDS:
                         gps[k].append(np.asarray(b.columns[k]))
             elif b.topic == TOPIC_IMU_BLOCK:
                 rows.append(np.asarray(b.rows))
+                imu_pub.append(np.asarray(b.publish_time_ns))
                 for k in imu:
                     imu[k].append(b.columns[k])
             else:
@@ -163,7 +167,9 @@ def read_streams(reader: RunLogReader):
     fixes = _fixes_from_columns(gps)
     if fixes is None:  # a log without the exact numbers in the fixes' metadata: decode them one by one
         fixes = list(reader.gps_fixes())
-    return samples, bounds, statuses[:, order], fixes
+    cat_pub = lambda parts: np.concatenate(parts) if parts else np.zeros(0, np.int64)  # noqa: E731
+    published = (cat_pub(imu_pub), cat_pub(gps_pub))  # wall ns each was written: the order of delivery
+    return Streams(samples, bounds, statuses[:, order], fixes, published)
 
 
 _GPS_FIELDS = ("altitude", "velocity_x", "velocity_y", "velocity_z", "quality_invalid", "heading_rad",
@@ -194,8 +200,23 @@ def _fixes_from_columns(gps: dict | None) -> list[GpsFix] | None:
                 col["heading_pitch_rad"].tolist(), col["heading_valid"].tolist())]
 
 
-def replay(samples, bounds, statuses, fixes, cfg: NavLoopConfig, on_solutions=None, on_event=None) -> NavLoop:
-    """Feed a new NavLoop as the live bench did; returns it (its events, stats, alignment)."""
+class Streams(NamedTuple):
+    samples: np.ndarray  # IMU_SAMPLE_DTYPE, every logged sample
+    bounds: np.ndarray  # block k is samples[bounds[k]:bounds[k + 1]]
+    statuses: np.ndarray  # rows time, angle, rate; by time
+    fixes: list  # GpsFix, as logged
+    published: tuple  # (IMU block publish times, GPS fix publish times), wall ns
+
+
+def replay(streams: Streams, cfg: NavLoopConfig, on_solutions=None, on_event=None,
+           gps_order: str = "arrival") -> NavLoop:
+    """Feed a new NavLoop as the live bench did; returns it (its events, stats, alignment).
+
+    ``gps_order``: "arrival" puts a fix after the last block ending at or before its ``received_time_s``
+    (the virtual bench: the driver's clock is the lockstep world's, the IMU time line); "publish" after
+    the last block written before it (the log's publish times: wall time of each write, which the bench
+    makes right after the nav loop took the data — the hardware bench, whose driver clock is the host's)."""
+    samples, bounds, statuses, fixes, (imu_pub, gps_pub) = streams
     nav = NavLoop(cfg)
     if on_solutions is not None:
         nav.subscribe(on_solutions)
@@ -206,8 +227,11 @@ def replay(samples, bounds, statuses, fixes, cfg: NavLoopConfig, on_solutions=No
     # statuses up to each block's end go before it (searchsorted side=right: time <= end)
     status_upto = np.searchsorted(statuses[0], block_end_t + _TOL_S, side="right")
     # each fix after the last block ending at or before its arrival (received_time_s)
-    arrival = np.array([f.received_time_s if math.isfinite(f.received_time_s) else f.time_s for f in fixes])
-    fix_after = np.searchsorted(block_end_t, arrival + _TOL_S, side="right") - 1  # -1: before any block
+    if gps_order == "publish" and len(gps_pub) == len(fixes) and len(imu_pub) == n_blocks:
+        fix_after = np.searchsorted(imu_pub, gps_pub, side="right") - 1
+    else:
+        arrival = np.array([f.received_time_s if math.isfinite(f.received_time_s) else f.time_s for f in fixes])
+        fix_after = np.searchsorted(block_end_t, arrival + _TOL_S, side="right") - 1  # -1: before any block
     fix_order = np.argsort(fix_after, kind="stable")
     fi, nf = 0, len(fixes)
     while fi < nf and fix_after[fix_order[fi]] < 0:
@@ -256,7 +280,8 @@ def cmd_replay(args) -> int:
                                                     ("alignment_duration", args.alignment_duration),
                                                     ("align_method", args.align_method)) if value is not None]
     wall0 = time.perf_counter()
-    samples, bounds, statuses, fixes = read_streams(reader)
+    streams = read_streams(reader)
+    samples, bounds, statuses, fixes = streams[:4]
     read_s = time.perf_counter() - wall0
     out.mkdir(parents=True, exist_ok=True)
     log = RunLogWriter(out / "replay.mcap", raw_serial=False, raw_can=False,
@@ -282,7 +307,8 @@ def cmd_replay(args) -> int:
 
     try:
         nav0 = time.perf_counter()
-        nav = replay(samples, bounds, statuses, fixes, cfg, on_solutions=track, on_event=on_event)
+        nav = replay(streams, cfg, on_solutions=track, on_event=on_event,
+                     gps_order="publish" if leg["hardware"] else "arrival")
         wall = time.perf_counter() - wall0
         nav_s = time.perf_counter() - nav0
         log.write_event(err["last"] if math.isfinite(err["last"]) else 0.0,

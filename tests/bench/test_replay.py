@@ -124,3 +124,21 @@ def test_replay_with_a_calibration(leg_log, tmp_path):
     logged, replayed = solution_columns(leg_log), solution_columns(out / "replay.mcap")
     assert len(logged["lat_rad"]) == len(replayed["lat_rad"])
     assert not np.array_equal(logged["lat_rad"], replayed["lat_rad"])  # the compensation reached the navigation
+
+
+def test_the_publish_time_order_of_gps_fixes_gives_the_same_solution(leg_log):
+    """The rule a hardware log needs (the GPS driver's clock is the host's): the log's write order."""
+    from bench.review import replay
+
+    reader = RunLogReader(leg_log)
+    cfg, _ = replay.leg_config(reader)
+    streams = replay.read_streams(reader)
+    got = {}
+    for rule in ("arrival", "publish"):
+        sols = []
+        replay.replay(streams, cfg, on_solutions=sols.extend, gps_order=rule)
+        got[rule] = np.array([[s.lat_rad, s.lon_rad, s.position_error_north_m, s.position_error_east_m]
+                              for s in sols])
+    assert np.array_equal(got["arrival"], got["publish"], equal_nan=True)
+    logged = solution_columns(leg_log)
+    assert np.array_equal(got["publish"][:, 0], logged["lat_rad"])
