@@ -295,20 +295,33 @@ def cmd_replay(args) -> int:
         if ev.kind == "alignment" and duration_s is not None:  # as LegStats: the stop's seconds do not count
             err["end"] = ev.time_s + duration_s
 
-    def track(sols):
-        log.write_nav_solutions(sols)
-        err["last"] = sols[-1].time_s
-        err["n"] += len(sols)
-        sols = [s for s in sols if s.time_s <= err["end"] + 1e-9]
-        e = np.hypot([s.position_error_north_m for s in sols], [s.position_error_east_m for s in sols])
-        e = e[np.isfinite(e)]
+    pending: list = []
+
+    def flush():
+        # solutions written a few thousand at a time (the writer batches them by log time anyway):
+        # one call per IMU block cost as much as the navigation
+        if not pending:
+            return
+        log.write_nav_solutions(pending)
+        t = np.array([s.time_s for s in pending])
+        e = np.hypot([s.position_error_north_m for s in pending], [s.position_error_east_m for s in pending])
+        e = e[np.isfinite(e) & (t <= err["end"] + 1e-9)]
         if len(e):
             err["max"], err["final"] = max(err["max"], float(e.max())), float(e[-1])
+        err["last"] = float(t[-1])
+        err["n"] += len(pending)
+        pending.clear()
+
+    def track(sols):
+        pending.extend(sols)
+        if len(pending) >= 4096:
+            flush()
 
     try:
         nav0 = time.perf_counter()
         nav = replay(streams, cfg, on_solutions=track, on_event=on_event,
                      gps_order="publish" if leg["hardware"] else "arrival")
+        flush()
         wall = time.perf_counter() - wall0
         nav_s = time.perf_counter() - nav0
         log.write_event(err["last"] if math.isfinite(err["last"]) else 0.0,
