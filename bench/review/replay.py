@@ -11,6 +11,15 @@ replayed solution is the logged one, bit for bit. The ordering rule, from the lo
 
 OUT is a directory: ``replay.mcap`` (solutions, nav events, the replay settings in its
 metadata) and ``summary.json``.
+
+Verified bit for bit on virtual legs (tests/bench/test_replay.py). Limits:
+* A hardware log: the GPS driver's clock is the host's, so fixes go in the log's write order
+  (publish times) instead; the table statuses there were delivered per service with the latest
+  time shift, and the rule above is not verified against a hardware leg.
+* A fix's quality is rebuilt as GPS or INVALID (all the nav loop looks at); the solution is exact.
+* The leg's duration (for the error window) comes from the run's summary.json beside the log,
+  else from the campaign: a ``--duration`` override is only known through the former.
+* The first read and navigation load the numba kernels from their cache (~0.5-1 s, once).
 """
 from __future__ import annotations
 
@@ -163,13 +172,12 @@ def read_streams(reader: RunLogReader):
     bounds = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     statuses = np.stack([cat["time_s"], cat["angle_rad"], cat["rate_rad_s"]]) if len(cat["time_s"]) else \
         np.zeros((3, 0))
-    order = np.argsort(statuses[0], kind="stable")  # batches of a topic come in time order; sort anyway
     fixes = _fixes_from_columns(gps)
     if fixes is None:  # a log without the exact numbers in the fixes' metadata: decode them one by one
         fixes = list(reader.gps_fixes())
     cat_pub = lambda parts: np.concatenate(parts) if parts else np.zeros(0, np.int64)  # noqa: E731
     published = (cat_pub(imu_pub), cat_pub(gps_pub))  # wall ns each was written: the order of delivery
-    return Streams(samples, bounds, statuses[:, order], fixes, published)
+    return Streams(samples, bounds, statuses, fixes, published)
 
 
 _GPS_FIELDS = ("altitude", "velocity_x", "velocity_y", "velocity_z", "quality_invalid", "heading_rad",
@@ -203,7 +211,7 @@ def _fixes_from_columns(gps: dict | None) -> list[GpsFix] | None:
 class Streams(NamedTuple):
     samples: np.ndarray  # IMU_SAMPLE_DTYPE, every logged sample
     bounds: np.ndarray  # block k is samples[bounds[k]:bounds[k + 1]]
-    statuses: np.ndarray  # rows time, angle, rate; by time
+    statuses: np.ndarray  # rows time, angle, rate; in the order delivered (and logged)
     fixes: list  # GpsFix, as logged
     published: tuple  # (IMU block publish times, GPS fix publish times), wall ns
 
@@ -225,7 +233,10 @@ def replay(streams: Streams, cfg: NavLoopConfig, on_solutions=None, on_event=Non
     n_blocks = len(bounds) - 1
     block_end_t = samples["device_time_s"][bounds[1:] - 1] if n_blocks else np.zeros(0)
     # statuses up to each block's end go before it (searchsorted side=right: time <= end)
-    status_upto = np.searchsorted(statuses[0], block_end_t + _TOL_S, side="right")
+    # in the logged order, which is the delivery order: the nav loop drops a status not newer than the last
+    # one, so a late or repeated one must come where it came live (hence the running maximum, not a sort)
+    status_upto = np.searchsorted(np.maximum.accumulate(statuses[0]) if statuses.shape[1] else statuses[0],
+                                  block_end_t + _TOL_S, side="right")
     # each fix after the last block ending at or before its arrival (received_time_s)
     if gps_order == "publish" and len(gps_pub) == len(fixes) and len(imu_pub) == n_blocks:
         fix_after = np.searchsorted(imu_pub, gps_pub, side="right") - 1
