@@ -5,9 +5,9 @@ in the order the live bench delivered them (``DeviceBench._deliver_*``: per sens
 table statuses, then the IMU blocks, then the GPS fixes), so with nothing changed the
 replayed solution is the logged one, bit for bit. The ordering rule, from the log's time line:
 
-* the blocks of one sensor drain (the virtual bench syncs on a 1 s grid and at GPS epochs) get,
-  before the first of them, every table status up to the drain's last sample (one batch: the nav
-  loop unwraps the table angle per batch, so the batches must be the live ones);
+* before an IMU block, every table status up to one IMU sample period past its last sample (a drain
+  at ``now`` has the statuses up to ``now``, the IMU samples up to one period behind it; one batch:
+  the nav loop unwraps the table angle per batch, so the batches must be the live ones);
 * a GPS fix's ``received_time_s`` is the driver clock at the drain that read it (the lockstep
   world's time): it is delivered after the last IMU block whose last sample is at or before it;
 
@@ -17,7 +17,7 @@ metadata) and ``summary.json``.
 Verified bit for bit on virtual legs (tests/bench/test_replay.py). Limits:
 * A hardware log: the GPS driver's clock is the host's, so fixes go in the log's write order
   (publish times) instead; the table statuses there were delivered per service with the latest
-  time shift, and the rule above is not verified against a hardware leg.
+  time shift, and the table rule above is not verified against a hardware leg.
 * A fix's quality is rebuilt as GPS or INVALID (all the nav loop looks at); the solution is exact.
 * The leg's duration (for the error window) comes from the run's summary.json beside the log,
   else from the campaign: a ``--duration`` override is only known through the former.
@@ -219,15 +219,13 @@ class Streams(NamedTuple):
 
 
 def replay(streams: Streams, cfg: NavLoopConfig, on_solutions=None, on_event=None,
-           gps_order: str = "arrival", sync_grid_s: float | None = 1.0) -> NavLoop:
+           gps_order: str = "arrival") -> NavLoop:
     """Feed a new NavLoop as the live bench did; returns it (its events, stats, alignment).
 
     ``gps_order``: "arrival" puts a fix after the last block ending at or before its ``received_time_s``
     (the virtual bench: the driver's clock is the lockstep world's, the IMU time line); "publish" after
     the last block written before it (the log's publish times: wall time of each write, which the bench
-    makes right after the nav loop took the data — the hardware bench, whose driver clock is the host's).
-    ``sync_grid_s``: the virtual bench's sensor batch (``VirtualBench.sensor_batch_s``, 1 s as the runner
-    runs it); None: every block its own drain (the hardware bench reads one block per service)."""
+    makes right after the nav loop took the data — the hardware bench, whose driver clock is the host's)."""
     samples, bounds, statuses, fixes, (imu_pub, gps_pub) = streams
     nav = NavLoop(cfg)
     if on_solutions is not None:
@@ -239,21 +237,13 @@ def replay(streams: Streams, cfg: NavLoopConfig, on_solutions=None, on_event=Non
     # statuses up to each block's end go before it (searchsorted side=right: time <= end)
     # in the logged order, which is the delivery order: the nav loop drops a status not newer than the last
     # one, so a late or repeated one must come where it came live (hence the running maximum, not a sort)
-    # the virtual bench drains the sensors at its sync times (a 1 s grid, GPS epochs): the blocks of one
-    # drain (several after a CRC error or a partial read) get the statuses of the drain before the first;
-    # the nav loop unwraps the angles per batch, so the batches must be the live ones for equal bits
-    drain_end_t = block_end_t.copy()
-    if sync_grid_s and n_blocks:
-        cuts = np.ceil(block_end_t / sync_grid_s - 1e-9)  # the sync each block's last sample belongs to
-        arrivals = np.array([f.received_time_s for f in fixes if math.isfinite(f.received_time_s)])
-        cut_t = np.unique(np.concatenate([cuts * sync_grid_s, arrivals]))
-        drain = np.searchsorted(cut_t, block_end_t - _TOL_S, side="left")  # first cut at or after the end
-        last_of = np.searchsorted(drain, drain, side="right") - 1  # the last block of each block's drain
-        drain_end_t = block_end_t[last_of]
-        first_of_drain = np.r_[True, drain[1:] != drain[:-1]]
-        drain_end_t = np.where(first_of_drain, drain_end_t, -np.inf)  # later blocks of a drain: nothing new
+    # the virtual bench's drain at time ``now`` delivers the statuses up to ``now`` and the IMU samples the
+    # port has by then: up to one sample period behind (a frame leaves after its sample's end). So a block
+    # gets the statuses up to one sample period past its last sample (the nav loop unwraps the angle per
+    # batch and interpolates where it has a later status: the batches must be the live ones for equal bits)
+    lead_s = 1.0 / cfg.imu_rate_hz
     running = np.maximum.accumulate(statuses[0]) if statuses.shape[1] else statuses[0]
-    status_upto = np.maximum.accumulate(np.searchsorted(running, drain_end_t + _TOL_S, side="right"))
+    status_upto = np.maximum.accumulate(np.searchsorted(running, block_end_t + lead_s + _TOL_S, side="right"))
     # each fix after the last block ending at or before its arrival (received_time_s)
     if gps_order == "publish" and len(gps_pub) == len(fixes) and len(imu_pub) == n_blocks:
         fix_after = np.searchsorted(imu_pub, gps_pub, side="right") - 1
@@ -348,8 +338,7 @@ def cmd_replay(args) -> int:
     try:
         nav0 = time.perf_counter()
         nav = replay(streams, cfg, on_solutions=track, on_event=on_event,
-                     gps_order="publish" if leg["hardware"] else "arrival",
-                     sync_grid_s=None if leg["hardware"] else 1.0)
+                     gps_order="publish" if leg["hardware"] else "arrival")
         flush()
         wall = time.perf_counter() - wall0
         nav_s = time.perf_counter() - nav0

@@ -145,17 +145,13 @@ def test_the_publish_time_order_of_gps_fixes_gives_the_same_solution(leg_log):
 
 
 FAULTS = "imu.ber=1e-6,imu.stalls=[[90,0.5]],gps.outages=[[100,20]],turntable.rx_drop_probability=0.05"
-EXACT = ("time_s", "lat_rad", "lon_rad", "height_m", "vel_east_mps", "vel_north_mps", "vel_up_mps",
-         "position_error_north_m", "position_error_east_m", "position_error_horizontal_m", "status")
 
 
-def test_replay_of_a_faulted_leg(tmp_path):
-    """IMU bit errors and a stall, a GPS outage, dropped table statuses. The navigation (position, velocity,
-    errors, status) replays bit for bit; the table angle (and the ship attitude made with it) only to
-    ~2e-15 rad, in the GPS outage's window only (105.1-120.0 s here; 150 of 1211 solutions). Not yet
-    explained; most likely some statuses reached the nav loop on the other side of an IMU block than live
-    (the angle interpolated instead of extrapolated at a constant rate: the same number but for rounding),
-    a delivery the log's time stamps do not pin down. Known gap (issue #16); the bound is what is tested."""
+def test_replay_of_a_faulted_leg_is_bit_identical(tmp_path):
+    """IMU bit errors (split reads) and a stall, a GPS outage, dropped table statuses. The table rule
+    needs its one-sample lead here: with statuses only up to each block's last sample, 150 solutions in
+    the outage's window differed by ~2e-15 rad in table angle and heading (extrapolated, not
+    interpolated, at a constant rate)."""
     (tmp_path / "tiny.toml").write_text(CAMPAIGN)
     proc = bench("run", str(tmp_path / "tiny.toml"), "-o", str(tmp_path / "run"), "--faults", FAULTS)
     assert proc.returncode in (0, 1), proc.stderr
@@ -164,10 +160,7 @@ def test_replay_of_a_faulted_leg(tmp_path):
     proc = bench("replay", str(log), "-o", str(out))
     assert proc.returncode == 0, proc.stderr
     logged, replayed = solution_columns(log), solution_columns(out / "replay.mcap")
-    for name in EXACT:
+    assert logged.keys() == replayed.keys()
+    for name in logged:
         assert np.array_equal(logged[name], replayed[name], equal_nan=True), name
-    for name in ("table_angle_rad", "heading_rad", "roll_rad", "pitch_rad"):
-        diff = np.abs(logged[name] - replayed[name])
-        diff = np.minimum(diff, 2 * np.pi - diff)  # an angle at 0 / 2 pi
-        assert np.nanmax(diff) < 1e-14, name
     assert json.loads((out / "summary.json").read_text())["nav_events"]["imu_gap"] >= 1
