@@ -9,12 +9,12 @@ replayed solution is the logged one, bit for bit. The ordering rule, from the lo
   at ``now`` has the statuses up to ``now``, the IMU samples up to one period behind it; one batch:
   the nav loop unwraps the table angle per batch, so the batches must be the live ones);
 * a GPS fix's ``received_time_s`` is the driver clock at the drain that read it (the lockstep
-  world's time): it is delivered after the last IMU block whose last sample is at or before it;
+  world's time): it is delivered after the last IMU block whose last sample is at or before it.
 
 OUT is a directory: ``replay.mcap`` (solutions, nav events, the replay settings in its
 metadata) and ``summary.json``.
 
-Verified bit for bit on virtual legs (tests/bench/test_replay.py). Limits:
+Verified bit for bit on virtual legs, a faulted one included (tests/bench/test_replay.py). Limits:
 * A hardware log: the GPS driver's clock is the host's, so fixes go in the log's write order
   (publish times) instead; the table statuses there were delivered per service with the latest
   time shift, and the table rule above is not verified against a hardware leg.
