@@ -1,0 +1,166 @@
+"""`bench replay`: a leg's log through the nav loop again; with nothing changed, the logged solution bit for bit."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench.log import TOPIC_NAV_SOLUTION, RunLogReader
+
+ROOT = Path(__file__).resolve().parents[2]
+
+CAMPAIGN = textwrap.dedent("""
+    name = "tiny"
+    [site]
+    lat_deg = 45.7
+    lon_deg = 126.6
+    heading_deg = 20.0
+    [imu]
+    rate_hz = 200
+    spec = "harbin-fog"
+    [alignment]
+    duration = "1m"
+    [[legs]]
+    rate_dps = 20.0
+    accel_dps2 = 5.6
+    dwell_s = 10
+    duration = "2m"
+""")
+
+
+def bench(*args, timeout=300):
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    return subprocess.run([sys.executable, "-m", "bench.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, env=env, cwd=ROOT)
+
+
+@pytest.fixture(scope="module")
+def leg_log(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("leg")
+    (tmp / "tiny.toml").write_text(CAMPAIGN)
+    proc = bench("run", str(tmp / "tiny.toml"), "-o", str(tmp / "run"))
+    assert proc.returncode in (0, 1), proc.stderr  # a 1-min alignment may be "degraded": the log is what counts
+    return tmp / "run" / "leg1.mcap"
+
+
+def solution_columns(path) -> dict:
+    out = {}
+    for c in RunLogReader(path).columns([TOPIC_NAV_SOLUTION]):
+        for k, v in c.columns.items():
+            if isinstance(v, np.ndarray):
+                out.setdefault(k, []).append(v)
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def test_replay_unchanged_is_bit_identical(leg_log, tmp_path):
+    out = tmp_path / "out"
+    proc = bench("replay", str(leg_log), "-o", str(out), "--json")
+    assert proc.returncode == 0, proc.stderr
+    logged, replayed = solution_columns(leg_log), solution_columns(out / "replay.mcap")
+    assert len(logged["time_s"]) > 1000
+    assert logged.keys() == replayed.keys()
+    for name in logged:
+        assert np.array_equal(logged[name], replayed[name], equal_nan=True), name
+    summary = json.loads((out / "summary.json").read_text())
+    leg = json.loads((leg_log.parent / "summary.json").read_text())["legs"][0]
+    assert summary["max_position_error_nmi"] == pytest.approx(leg["max_position_error_nmi"], rel=1e-12)
+    assert summary["navigated_s"] == pytest.approx(leg["navigated_s"], abs=1e-6)
+    assert summary["final_position_error_nmi"] == pytest.approx(leg["final_position_error_nmi"], rel=1e-12)
+    assert summary["settings"]["align_s"] == 60.0
+    assert summary["source_log"] == str(leg_log)
+    meta = RunLogReader(out / "replay.mcap").metadata()["rsins.run"]
+    assert json.loads(meta["replay_settings"])["align_method"] == "zero-velocity"
+    print(f"\nreplay: {summary['samples']} samples, {summary['samples_per_s']:,.0f} samples/s "
+          f"(wall {summary['wall_s']} s, read {summary['read_s']} s; nav alone "
+          f"{summary['nav_samples_per_s']:,.0f} samples/s)")
+
+
+def test_replay_with_other_alignment(leg_log, tmp_path):
+    out = tmp_path / "out"
+    proc = bench("replay", str(leg_log), "--alignment-duration", "30", "-o", str(out))
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["settings"]["align_s"] == 30.0
+    assert summary["navigated_s"] == pytest.approx(120.0, abs=0.1)  # the leg's duration, from 30 s on
+    assert solution_columns(out / "replay.mcap")["time_s"][0] < solution_columns(leg_log)["time_s"][0]
+
+
+@pytest.mark.parametrize("case", ["missing", "not_mcap", "calibration", "output"])
+def test_bad_input_is_one_line_exit_2(leg_log, tmp_path, case):
+    log, out, extra = str(leg_log), tmp_path / "out", []
+    if case == "missing":
+        log = str(tmp_path / "nope.mcap")
+    elif case == "not_mcap":
+        (tmp_path / "x.mcap").write_text("hello")
+        log = str(tmp_path / "x.mcap")
+    elif case == "calibration":
+        extra = ["--calibration", str(tmp_path / "nope.toml")]
+    else:
+        out.mkdir()
+        (out / "keep").write_text("x")
+    proc = bench("replay", log, *extra, "-o", str(out))
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "error" in proc.stderr
+
+
+def test_replay_with_a_calibration(leg_log, tmp_path):
+    cal = tmp_path / "cal.toml"
+    cal.write_text(textwrap.dedent("""
+        [gyro]
+        bias_dph = [0.05, -0.04, 0.03]
+        [accel]
+        bias_ug = [200, -150, 100]
+    """))
+    out = tmp_path / "out"
+    proc = bench("replay", str(leg_log), "--calibration", str(cal), "-o", str(out))
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["settings"]["calibration"] is not None
+    logged, replayed = solution_columns(leg_log), solution_columns(out / "replay.mcap")
+    assert len(logged["lat_rad"]) == len(replayed["lat_rad"])
+    assert not np.array_equal(logged["lat_rad"], replayed["lat_rad"])  # the compensation reached the navigation
+
+
+def test_the_publish_time_order_of_gps_fixes_gives_the_same_solution(leg_log):
+    """The rule a hardware log needs (the GPS driver's clock is the host's): the log's write order."""
+    from bench.review import replay
+
+    reader = RunLogReader(leg_log)
+    cfg, _ = replay.leg_config(reader)
+    streams = replay.read_streams(reader)
+    got = {}
+    for rule in ("arrival", "publish"):
+        sols = []
+        replay.replay(streams, cfg, on_solutions=sols.extend, gps_order=rule)
+        got[rule] = np.array([[s.lat_rad, s.lon_rad, s.position_error_north_m, s.position_error_east_m]
+                              for s in sols])
+    assert np.array_equal(got["arrival"], got["publish"], equal_nan=True)
+    logged = solution_columns(leg_log)
+    assert np.array_equal(got["publish"][:, 0], logged["lat_rad"])
+
+
+FAULTS = "imu.ber=1e-6,imu.stalls=[[90,0.5]],gps.outages=[[100,20]],turntable.rx_drop_probability=0.05"
+
+
+def test_replay_of_a_faulted_leg_is_bit_identical(tmp_path):
+    """IMU bit errors (split reads) and a stall, a GPS outage, dropped table statuses. The table rule
+    needs its one-sample lead here: with statuses only up to each block's last sample, 150 solutions in
+    the outage's window differed by ~2e-15 rad in table angle and heading (extrapolated, not
+    interpolated, at a constant rate)."""
+    (tmp_path / "tiny.toml").write_text(CAMPAIGN)
+    proc = bench("run", str(tmp_path / "tiny.toml"), "-o", str(tmp_path / "run"), "--faults", FAULTS)
+    assert proc.returncode in (0, 1), proc.stderr
+    log = tmp_path / "run" / "leg1.mcap"
+    out = tmp_path / "out"
+    proc = bench("replay", str(log), "-o", str(out))
+    assert proc.returncode == 0, proc.stderr
+    logged, replayed = solution_columns(log), solution_columns(out / "replay.mcap")
+    assert logged.keys() == replayed.keys()
+    for name in logged:
+        assert np.array_equal(logged[name], replayed[name], equal_nan=True), name
+    assert json.loads((out / "summary.json").read_text())["nav_events"]["imu_gap"] >= 1
