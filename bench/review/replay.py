@@ -109,13 +109,13 @@ def replay_config(cfg: NavLoopConfig, calibration: str | None = None, alignment_
                   align_method: str | None = None) -> NavLoopConfig:
     changes = {}
     if calibration is not None:
-        from bench.run.campaign import CampaignError, _calibration
+        from bench.run.campaign import CampaignError, calibration_from_table
 
         path = Path(calibration)
         if not path.is_file():
             raise ValueError(f"--calibration: no such file: {calibration}")
         try:
-            changes["calibration"] = _calibration({"calibration": path.name}, path.parent)
+            changes["calibration"] = calibration_from_table({"calibration": path.name}, path.parent)
         except CampaignError as exc:
             raise ValueError(f"--calibration: {str(exc).removeprefix('imu.calibration: ')}") from None
     if alignment_s is not None:

@@ -141,7 +141,7 @@ def _imu(spec_text: str, name: str, base_dir: Path) -> ImuErrors:
         raise CampaignError(f"{name}: {exc}") from None
 
 
-def _calibration(imu: dict, base_dir: Path) -> ImuCalibration | None:
+def calibration_from_table(imu: dict, base_dir: Path) -> ImuCalibration | None:
     """``[imu] calibration``: a TOML in the IMU-spec form, relative to the campaign file."""
     if "calibration" not in imu:
         return None
@@ -210,7 +210,7 @@ def _campaign_from_dict(doc: dict, path: str, text: str, base_dir: Path) -> Camp
         raise CampaignError("imu.spec: expected a preset name or a .toml path")
     imu_rate = _number(imu, "rate_hz", "imu", default=200.0, minimum=IMU_RATE_MIN_HZ, maximum=IMU_RATE_MAX_HZ)
     default_imu = _imu(default_spec, "imu.spec", base_dir)
-    calibration = _calibration(imu, base_dir)
+    calibration = calibration_from_table(imu, base_dir)
 
     raw_legs = doc.get("legs")
     if not isinstance(raw_legs, list) or not raw_legs:
