@@ -271,7 +271,7 @@ class VirtualWorld:
         """The ship's true heading at ``t_s``, clockwise from north, [0, 2 pi)."""
         if self._ship is None:
             return self.cfg.heading_rad % (2.0 * math.pi)
-        return self._ship.row_at(self._ship.latest_row_time(t_s))[TR_HEADING] % (2.0 * math.pi)
+        return self._ship.latest_row(t_s)[TR_HEADING] % (2.0 * math.pi)
 
     def step(self, until_s: float) -> None:
         """Advance the whole world to ``until_s``: table, then IMU, then GPS."""
@@ -356,11 +356,12 @@ class _ShipTruth:
         self.rows.extend(out[:rows])
         return dtheta, dv
 
-    def latest_row_time(self, t_s: float) -> float:
+    def latest_row(self, t_s: float) -> np.ndarray:
+        """The newest truth row at or before ``t_s`` (the oldest kept, if all are later)."""
         for row in reversed(self.rows):
             if row[TR_T] <= t_s + 1e-9:
-                return float(row[TR_T])
-        return float(self.rows[0][TR_T])
+                return row
+        return self.rows[0]
 
     def row_at(self, t_s: float) -> np.ndarray:
         """The truth row of the epoch at ``t_s`` (the newest rows are searched first)."""
@@ -371,7 +372,7 @@ class _ShipTruth:
 
     def position_at(self, t_s: float) -> tuple[float, float]:
         """(lat, lon) at ``t_s``: the latest epoch's row moved on by its velocity (< 1 epoch)."""
-        row = self.row_at(self.latest_row_time(t_s))
+        row = self.latest_row(t_s)
         age = t_s - row[TR_T]
         r_m, r_n = earth.radii(row[TR_LAT])
         h = row[TR_H]
