@@ -211,17 +211,22 @@ class RunLogWriter:
 
     def _write(self, topic: str, message, log_time_ns: int, publish_time_ns: int) -> None:
         # Caller holds the lock.
+        self._write_serialized(topic, type(message), message.SerializeToString(), log_time_ns, publish_time_ns)
+
+    def _write_serialized(self, topic: str, message_class, data: bytes, log_time_ns: int,
+                          publish_time_ns: int) -> None:
+        """``_write`` of a message already serialized (``data``: a ``message_class`` message's bytes)."""
+        # Caller holds the lock.
         sequence = self._sequence[topic]
         self._sequence[topic] += 1
         self._unflushed = True
         if topic in REVIEW_TOPICS:
             # Held for the review chunk of the next flush (registered there too, so the
             # channel record sits in a review chunk).
-            self._review.append((topic, type(message), message.SerializeToString(), log_time_ns,
-                                 publish_time_ns, sequence))
+            self._review.append((topic, message_class, data, log_time_ns, publish_time_ns, sequence))
             return
-        channel_id = self._channel_id(topic, type(message))
-        self._mcap.add_message(channel_id=channel_id, log_time=log_time_ns, data=message.SerializeToString(),
+        channel_id = self._channel_id(topic, message_class)
+        self._mcap.add_message(channel_id=channel_id, log_time=log_time_ns, data=data,
                                publish_time=publish_time_ns, sequence=sequence)
 
     def _write_review_chunk(self) -> None:
@@ -297,20 +302,11 @@ class RunLogWriter:
         samples = block.samples
         if len(samples) == 0:
             return
-        dtheta, dv = samples["dtheta_rad"], samples["dv_mps"]
-        # tolist(): protobuf copies Python floats/ints much faster than numpy scalars.
-        message = proto.ImuBlock(
-            device_time_s=samples["device_time_s"].tolist(),
-            dtheta_x_rad=dtheta[:, 0].tolist(), dtheta_y_rad=dtheta[:, 1].tolist(),
-            dtheta_z_rad=dtheta[:, 2].tolist(),
-            dv_x_mps=dv[:, 0].tolist(), dv_y_mps=dv[:, 1].tolist(), dv_z_mps=dv[:, 2].tolist(),
-            sequence=samples["sequence"].tolist(), status=samples["status"].tolist(),
-            temperature_c=samples["temperature_c"].tolist(),
-        )
+        data = imu_block_message_bytes(samples)
         log_time_ns = seconds_to_ns(float(samples["device_time_s"][0]))
         with self._lock:
             self._check_open()
-            self._write(TOPIC_IMU_BLOCK, message, log_time_ns, self._wall_clock_ns())
+            self._write_serialized(TOPIC_IMU_BLOCK, proto.ImuBlock, data, log_time_ns, self._wall_clock_ns())
 
     def write_table_status(self, statuses: TableStatus | Iterable[TableStatus]) -> None:
         """Table status reports, buffered into ~1 s batches; a change of mode,
@@ -602,6 +598,45 @@ class RunLogWriter:
             else:
                 message = proto.NavSolutionBatch(**batch)
             self._write(pending.topic, message, log_time_ns, self._wall_clock_ns())
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while value > 0x7F:
+        out.append((value & 0x7F) | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def _packed(field_number: int, payload: bytes) -> bytes:
+    """A packed repeated field: key (wire type 2), length, the values' bytes."""
+    return _varint(field_number << 3 | 2) + _varint(len(payload)) + payload
+
+
+def _packed_varints(field_number: int, values: np.ndarray) -> bytes:
+    raw = values.tobytes()
+    if values.itemsize == 1 and raw.isascii():  # all < 0x80 (sequence 0..127, status bits): one byte each, the value itself
+        return _packed(field_number, raw)
+    return _packed(field_number, b"".join(_varint(v) for v in values.tolist()))
+
+
+def imu_block_message_bytes(samples: np.ndarray) -> bytes:
+    """The serialized ``proto.ImuBlock`` of a non-empty ``IMU_SAMPLE_DTYPE`` array: the bytes
+    ``SerializeToString`` gives (fields in number order, each packed), without building the
+    message (filling its ten repeated fields from lists cost ~0.1 ms a 200-sample block)."""
+    n = len(samples)
+    doubles = np.empty((7, n), dtype="<f8")  # fields 1-7: time, dtheta x y z, dv x y z
+    doubles[0] = samples["device_time_s"]
+    doubles[1:4] = samples["dtheta_rad"].T
+    doubles[4:7] = samples["dv_mps"].T
+    raw, size = doubles.tobytes(), 8 * n
+    length = _varint(size)
+    parts = [_varint(number << 3 | 2) + length + raw[(number - 1) * size:number * size] for number in range(1, 8)]
+    parts.append(_packed_varints(8, samples["sequence"]))
+    parts.append(_packed_varints(9, samples["status"]))
+    parts.append(_packed(10, samples["temperature_c"].astype("<f4", copy=False).tobytes()))
+    return b"".join(parts)
 
 
 # the columns of a raw CAN batch, in the order write_can_frame_columns buffers them

@@ -53,6 +53,13 @@ class _LineAccount:
             return False
         return self.driver.connected and self.read < link.bytes_written - self.base
 
+    def settled(self) -> bool:
+        """The driver, still on the same open line, has read every byte the line accepted: its next
+        read would find nothing (``behind`` without the resets)."""
+        link = self.link_of()
+        return (link is self.link and self.driver.counters.reconnects == self.reconnects and self.driver.connected
+                and self.read == link.bytes_written - self.base)
+
 
 class VirtualBench(DeviceBench):
     """Emulators, drivers and the nav loop on one lockstep clock.
@@ -193,6 +200,8 @@ class VirtualBench(DeviceBench):
             self._deliver_imu(block)
             if self.world.imu.outbox_bytes:  # the emulator's outbox may exceed what the pty holds at once
                 self.world.imu.flush()
+            elif len(block) and self.world.imu.port_open and self._imu_line.settled():
+                break  # all read on a steady line: the read after it would be empty (it cost a call a batch)
             elif len(block) == 0:
                 if not self._imu_line.behind():
                     break

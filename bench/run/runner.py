@@ -664,7 +664,8 @@ def log_bench(bench, log, clock_start: float = 0.0, raw_serial: bool = False) ->
     Raw traffic is stamped with the leg's clock (simulated time; on hardware, host time since
     ``clock_start``). Returns the guard that holds the first write error."""
     guard = _LogGuard()
-    bench.nav.subscribe(guard.wrap(log.write_nav_solutions))
+    # as columns: the same rows as write_nav_solutions makes of the NavSolution objects, without reading them back
+    bench.nav.subscribe_columns(guard.wrap(lambda columns: log.write_nav_solution_columns(**columns)))
     bench.nav.subscribe_events(guard.wrap(log.write_nav_event))
     bench.on_imu_block.append(guard.wrap(log.write_imu_block))
     bench.on_table_statuses.append(guard.wrap(log.write_table_status))
