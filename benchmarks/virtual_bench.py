@@ -53,6 +53,9 @@ from sim_backends.motion import RotationScheme  # noqa: E402
 from sim_backends.world import WorldConfig  # noqa: E402
 
 
+IMU_BATCH_S = 3.0  # as `bench run` sets it (bench.run.runner._open_bench)
+
+
 class _Timers:
     """Exclusive time (wall, or CPU with ``clock=time.process_time``) per label (nested timed calls are subtracted from their parent)."""
 
@@ -123,7 +126,7 @@ def _heading_error_deg(measured_rad: float, true_rad: float) -> float:
 
 def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s: float | None,
         breakdown: bool, cpu_breakdown: bool = False, imu_rate_hz: float = 200.0, log: bool = True,
-        step: str | None = None) -> dict:
+        step: str | None = None, imu_batch_s: float | None = IMU_BATCH_S) -> dict:
     lat, lon = math.radians(HARBIN_LAT_DEG), math.radians(HARBIN_LON_DEG)
     world_cfg = WorldConfig(load_imu_spec("harbin-fog"), lat_rad=lat, lon_rad=lon, imu_rate_hz=imu_rate_hz,
                             table_status_rate_hz=100.0, gps_rate_hz=1.0, seed=seed)
@@ -131,6 +134,7 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
     kwargs = {} if tick_s is None else {"tick_s": tick_s}
     if step is not None:
         kwargs["step"] = step
+    kwargs["imu_batch_s"] = imu_batch_s
     # warm-up: load/compile the numba kernels outside the timing
     warm = VirtualBench(world_cfg, nav_cfg, **kwargs)
     run_scheme(warm, RotationScheme("eight-sequence", math.radians(rate_dps), math.radians(accel_dps2)), 30.0)
@@ -270,6 +274,8 @@ def main() -> int:
     ap.add_argument("--no-log", action="store_true", help="without the leg's MCAP log (emulators, drivers, nav only)")
     ap.add_argument("--step", choices=("event", "tick"), default=None,
                     help="the lockstep clock's stepping (default: VirtualBench's, event; tick: the reference)")
+    ap.add_argument("--imu-batch-s", type=float, default=IMU_BATCH_S,
+                    help=f"VirtualBench's imu_batch_s (default {IMU_BATCH_S:g}, as bench run; 0: off, the IMU every sensor batch)")
     ap.add_argument("--paired", metavar="BASE_TREE", type=Path, default=None,
                     help="marginal cost against another checkout, each leg a fresh process of each tree")
     ap.add_argument("--pairs", type=int, default=1, help="with --paired: runs of each leg length per tree")
@@ -298,7 +304,7 @@ def main() -> int:
         print(f"marginal CPU this/base {result['marginal_cpu_this_over_base']}; same solutions: {result['same_solutions']}")
         return 0
     r = run(opts.duration_s, opts.rate_dps, opts.accel_dps2, opts.seed, opts.tick_s, not opts.no_breakdown,
-            opts.cpu_breakdown, opts.imu_rate, not opts.no_log, opts.step)
+            opts.cpu_breakdown, opts.imu_rate, not opts.no_log, opts.step, opts.imu_batch_s or None)
     if opts.json:
         print(json.dumps(r, indent=2))
         return 0

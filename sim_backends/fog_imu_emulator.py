@@ -195,6 +195,10 @@ class FogImuEmulator:
         """Last frame index whose sample time is <= time_s."""
         return math.floor((time_s - self.start_time_s) * self.rate_hz + 1e-6)
 
+    def sample_index_until(self, time_s: float) -> int:
+        """The last frame index (1-based) whose sample time is <= ``time_s``: what ``step(time_s)`` emits up to."""
+        return self._index_until(time_s)
+
     def sample_time_s(self, frame_index) -> np.ndarray | float:
         return self.start_time_s + np.asarray(frame_index) / self.rate_hz
 

@@ -379,6 +379,14 @@ class VirtualWorld:
         if until_s > self.turntable.time_s:
             self.turntable.step(until_s)
 
+    def step_imu(self, until_s: float) -> None:
+        """Advance only the IMU emulator to ``until_s`` (the table first if it is behind); the GPS and
+        ``time_s`` stay where they are. ``step_sensors`` later steps the GPS up to the IMU: the IMU's
+        frames, its truth and error model do not depend on how its steps are cut (nor on the GPS's)."""
+        if until_s > self.turntable.time_s:
+            self.turntable.step(until_s)
+        self.imu.step(until_s)
+
     def step_sensors(self, until_s: float) -> None:
         """Advance the IMU, then the GPS emulator, to ``until_s`` (the table first if it is behind)."""
         if until_s <= self.time_s:

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Callable
+from contextlib import contextmanager
+from typing import Callable, Iterator
 
 
 class RealTimeClock:
@@ -69,6 +70,18 @@ class LockstepClock:
 
     def now(self) -> float:
         return self._t
+
+    @contextmanager
+    def as_of(self, t: float) -> Iterator[None]:
+        """``now()`` reads ``t`` (an earlier step's time) inside: work a step left for later (the
+        virtual bench's deferred IMU reads) is done as it would have been at that step, so whatever
+        it stamps with the clock (a GPS fix's arrival) is stamped as then. Nothing sleeps inside."""
+        saved = self._t
+        self._t = t
+        try:
+            yield
+        finally:
+            self._t = saved
 
     @property
     def steps(self) -> int:

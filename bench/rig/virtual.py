@@ -12,10 +12,12 @@ import math
 import time
 
 import can
+import numpy as np
 
 from bench.rig.clock import STEP_MODES, LockstepClock
 from bench.rig.base import DeviceBench
 from drivers.fog_imu.driver import FogImu
+from drivers.interfaces import ImuBlock
 from drivers.gps_nmea.driver import NmeaGps
 from nav.solution import NavSolution
 from drivers.turntable_920e.driver import Turntable920E
@@ -96,15 +98,32 @@ class VirtualBench(DeviceBench):
     comes before anyone reads it. "tick": every step of the ``tick_s`` grid, the
     heartbeat polled (the reference the tests compare event stepping with). On
     python-can's ``virtual`` bus (no lockstep periodic send) it is always "tick".
+
+    ``imu_batch_s`` (event stepping only; None: off): the IMU's emulator and driver work in
+    batches of up to this much simulated time, and everything else exactly as with 1 s
+    batches. A sensor batch that falls due is then deferred: its table statuses are put
+    aside and nothing is stepped; when ``imu_batch_s`` of them have gathered (or something
+    forces it) the IMU is stepped once, read once, and the deferred batches are replayed in
+    order, each as at its own step (``LockstepClock.as_of``): the GPS stepped to each epoch
+    and read, and the nav loop and the log given the same table statuses, the same IMU
+    sub-blocks (the samples up to each cut: the frames the emulator would have written by
+    then) and the same fixes as before, in the same order. What forces the replay: a caller's
+    ``sync_sensors()``, a clock step someone else asked for (a progress line, a table fault's
+    window: they may look), an IMU port outage's edge in the batch, the driver disconnected.
+    Never deferred, because their bytes depend on how the IMU's steps are cut: byte-error and
+    dropped-byte faults (drawn per write), and a listener on the IMU's raw bytes (the raw
+    serial log stamps each read).
     """
 
     FAULT_WINDOW_S = 30.0  # tick stepping after a table fault: the driver and executor react as before
 
     def __init__(self, world_cfg: WorldConfig, nav_cfg: NavLoopConfig, tick_s: float = 0.1,
                  sensor_batch_s: float | None = 1.0, can_transport: str = "lockstep", keep_solutions: bool = True,
-                 faults=None, step: str = "event"):
+                 faults=None, step: str = "event", imu_batch_s: float | None = None):
         if sensor_batch_s is not None and not sensor_batch_s > 0:
             raise ValueError("sensor_batch_s: must be > 0 (or None)")
+        if imu_batch_s is not None and not (imu_batch_s > 0 and math.isfinite(imu_batch_s)):
+            raise ValueError("imu_batch_s: must be > 0 and finite (or None)")
         if step not in STEP_MODES:
             raise ValueError(f"step: must be one of {', '.join(STEP_MODES)}, not {step!r}")
         if can_transport != "lockstep":
@@ -149,6 +168,10 @@ class VirtualBench(DeviceBench):
         self.sensor_batch_s = sensor_batch_s
         self._next_sync_s = 0.0
         self._table_backlog: list = []  # statuses polled but not yet given to the nav loop
+        imu_faults = world_cfg.imu_faults
+        self.imu_batch_s = None if (imu_batch_s is None or step != "event" or sensor_batch_s is None or (
+            imu_faults is not None and (imu_faults.ber > 0 or imu_faults.drop_byte_probability > 0))) else imu_batch_s
+        self._deferred: list[tuple[float, list]] = []  # sensor batches due but not yet done: (time, statuses)
         self.clock.on_tick.append(self.service)
 
     def _step_table(self, until_s: float) -> None:
@@ -176,11 +199,77 @@ class VirtualBench(DeviceBench):
         # while the IMU port is gone the driver is read every tick, as a real-time loop reads it every
         # millisecond, so it reconnects within its own backoff and not at the next batch
         if self.sensor_batch_s is None or now >= self._next_sync_s - 1e-9 or not self.imu.connected:
+            if self._may_defer(now):
+                self._deferred.append((now, self._table_backlog))
+                self._table_backlog = []
+                self._next_sync_s = (math.floor(now / self.sensor_batch_s + 1e-9) + 1) * self.sensor_batch_s
+                if now - self.world.time_s < self.imu_batch_s - 1e-9:
+                    return
             self.sync_sensors(now)
+
+    def _may_defer(self, now: float) -> bool:
+        """May the sensor batch due at ``now`` wait for the IMU's longer batch (``imu_batch_s``)?"""
+        if self.imu_batch_s is None or not self.imu.connected or len(self.imu.on_bytes) > 1:
+            return False  # (the one listener on the raw bytes is the line account)
+        if self.world.imu.next_port_cut_s(self.world.time_s) <= now + 1e-9:
+            return False  # an outage's edge: the driver must see it as it happens
+        # a step someone else asked for (a progress line, a table fault or its window) may look at the nav loop
+        return not any(wants(now) for wants in self.clock.step_at if wants != self._takes_step) and not (
+            now < self._fault_window_until_s or (self._table_actions and self._table_actions[0].time_s <= now))
+
+    def _replay_deferred(self) -> None:
+        """The deferred sensor batches, in order, each as at its own step: the IMU stepped and read
+        once, then per batch and GPS epoch what ``sync_sensors`` would have delivered then."""
+        deferred, self._deferred = self._deferred, []
+        if not deferred:
+            return
+        world, emulator = self.world, self.world.imu
+        world.step_imu(deferred[-1][0])
+        samples = self._read_imu_all()
+        times = samples["device_time_s"]
+        start = 0
+        backlog: list = []  # statuses of a batch that had nothing to step carry on to the next, as before
+        for k, (until, statuses) in enumerate(deferred):
+            backlog = backlog + statuses if backlog else statuses
+            with self.clock.as_of(until):
+                while world.time_s < until:
+                    t_cut = world.next_sensor_cut_s
+                    t = t_cut if world.time_s < t_cut < until else until
+                    world.step_sensors(t)  # the IMU is there already: the GPS only
+                    if backlog:
+                        self._deliver_table(backlog)
+                        backlog = []
+                    last = k == len(deferred) - 1 and t >= until
+                    # the frames written by t: sample times up to it (half a period of margin)
+                    end = len(times) if last else int(np.searchsorted(
+                        times, float(emulator.sample_time_s(emulator.sample_index_until(t) + 0.5)), side="right"))
+                    self._deliver_imu(ImuBlock(samples[start:end]))
+                    start = end
+                    self._drain_gps()
+        if backlog:  # before what was polled since the last deferred batch
+            self._table_backlog = backlog + self._table_backlog
+
+    def _read_imu_all(self) -> np.ndarray:
+        """Everything the IMU's line holds, decoded (the emulator's outbox may exceed what the pty takes)."""
+        parts = []
+        for _ in range(MAX_DRAIN_POLLS):
+            block = self.imu.read_block()
+            if len(block):
+                parts.append(block.samples)
+            if self.world.imu.outbox_bytes:
+                self.world.imu.flush()
+            elif not self._imu_line.behind():
+                break
+            elif len(block) == 0:
+                time.sleep(DRAIN_POLL_S)
+        if not parts:
+            return ImuBlock.empty().samples
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     def sync_sensors(self, until_s: float | None = None) -> None:
         """Step the IMU and GPS emulators to ``until_s`` (default: now) and feed everything to the nav loop."""
         until = self.clock.now() if until_s is None else until_s
+        self._replay_deferred()
         world = self.world
         while world.time_s < until:
             t_cut = world.next_sensor_cut_s
@@ -206,6 +295,9 @@ class VirtualBench(DeviceBench):
                 if not self._imu_line.behind():
                     break
                 time.sleep(DRAIN_POLL_S)
+        self._drain_gps()
+
+    def _drain_gps(self) -> None:
         for _ in range(MAX_DRAIN_POLLS):
             fixes = self.gps.read_fixes()
             self._deliver_gps(fixes)

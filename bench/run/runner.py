@@ -555,7 +555,10 @@ def _open_bench(campaign: Campaign, leg: Leg, nav_cfg: NavLoopConfig, seed: int,
                             imu_faults=faults.imu if faults else None, gps_faults=faults.gps if faults else None,
                             ship=ship, ship_until_s=until_s, antenna_lever_arm_m=campaign.antenna_lever_arm_m,
                             gps_heading_sentences=campaign.gps_heading_sentences)
-    return VirtualBench(world_cfg, nav_cfg, tick_s=tick_s, keep_solutions=False, faults=faults), faults
+    # the IMU stepped and read in 3 s batches, delivered as 1 s ones (VirtualBench's imu_batch_s; 3 s = 24 kB
+    # at 200 Hz, two of what a pty takes at once: longer batches only cost more rounds through it)
+    bench = VirtualBench(world_cfg, nav_cfg, tick_s=tick_s, keep_solutions=False, faults=faults, imu_batch_s=3.0)
+    return bench, faults
 
 
 def _kinds(events) -> dict[str, int]:
