@@ -68,6 +68,20 @@ def _make_crc_table() -> np.ndarray:
 _CRC_TABLE = _make_crc_table()
 
 
+def _make_crc_tables4(table: np.ndarray) -> np.ndarray:
+    """Slicing-by-4 tables: row k is the CRC step of a byte followed by k zero bytes, so four bytes
+    take one step of four lookups instead of four dependent steps."""
+    tables = np.zeros((4, 256), np.int64)
+    tables[0] = table
+    for k in range(1, 4):
+        prev = tables[k - 1]
+        tables[k] = ((prev << 8) & 0xFFFFFFFF) ^ tables[0][prev >> 24]
+    return tables
+
+
+_CRC_TABLES4 = _make_crc_tables4(_CRC_TABLE)
+
+
 def _crc_update_rows_numpy(crc: np.ndarray, columns: np.ndarray) -> np.ndarray:
     """Advance per-row CRC states over the columns of a (rows, k) uint8 array (numpy, column-wise)."""
     table = _CRC_TABLE
@@ -135,8 +149,18 @@ def _frame_crcs(rows: np.ndarray) -> np.ndarray:
 try:  # the decoder's clean path in two compiled passes (the numpy code below stays the reference)
     import numba
 
+    @numba.njit(cache=True, nogil=True, inline="always")
+    def _frame_crc(buf, p, tables, crc_after_header):  # pragma: no cover - compiled
+        """CRC of the frame at buf[p]: from the state after the header over bytes 4..35, four at a time."""
+        c = np.int64(crc_after_header)
+        for j in range(p + 4, p + 36, 4):
+            c ^= (np.int64(buf[j]) << 24) | (np.int64(buf[j + 1]) << 16) | (np.int64(buf[j + 2]) << 8) \
+                | np.int64(buf[j + 3])
+            c = tables[3, c >> 24] ^ tables[2, (c >> 16) & 0xFF] ^ tables[1, (c >> 8) & 0xFF] ^ tables[0, c & 0xFF]
+        return c
+
     @numba.njit(cache=True, nogil=True)
-    def _count_good_kernel(buf, pos, k, table, crc_after_header):  # pragma: no cover - compiled
+    def _count_good_kernel(buf, pos, k, tables, crc_after_header):  # pragma: no cover - compiled
         """Frames starting at buf[pos] that pass _valid_rows' checks, up to the first that fails."""
         for i in range(k):
             p = pos + i * 40
@@ -144,9 +168,7 @@ try:  # the decoder's clean path in two compiled passes (the numpy code below st
                 return i
             if (buf[p + 28] & 0x88) != 0 or buf[p + 29] >= 128:
                 return i
-            c = np.int64(crc_after_header)
-            for j in range(4, 36):
-                c = ((c << 8) & 0xFFFFFFFF) ^ table[((c >> 24) ^ buf[p + j]) & 0xFF]
+            c = _frame_crc(buf, p, tables, crc_after_header)
             stored = (np.int64(buf[p + 36]) << 24) | (np.int64(buf[p + 37]) << 16) | (np.int64(buf[p + 38]) << 8) \
                 | np.int64(buf[p + 39])
             if c != stored:
@@ -245,7 +267,7 @@ try:  # the decoder's clean path in two compiled passes (the numpy code below st
                 np.int64(sequence[k - 1]), time_us[k - 1], period_us, gaps, missing, invalid)
 
     @numba.njit(cache=True, nogil=True)
-    def _encode_kernel(dtheta, dv, sequence, time_us, status, temperature_c, table, crc_after_header):  # pragma: no cover
+    def _encode_kernel(dtheta, dv, sequence, time_us, status, temperature_c, tables, crc_after_header):  # pragma: no cover
         """Frames of n samples in one pass: what encode_frames' structured array holds, bytes and CRC.
         Returns (bytes, True), or (anything, False) for a temperature with no int16 (NaN)."""
         n = dtheta.shape[0]
@@ -275,9 +297,7 @@ try:  # the decoder's clean path in two compiled passes (the numpy code below st
             t = time_us[i] % (np.int64(1) << 32)
             out[p + 32], out[p + 33], out[p + 34], out[p + 35] = (t >> 24) & 0xFF, (t >> 16) & 0xFF, (t >> 8) & 0xFF, \
                 t & 0xFF
-            c = np.int64(crc_after_header)
-            for j in range(4, 36):
-                c = ((c << 8) & 0xFFFFFFFF) ^ table[((c >> 24) ^ out[p + j]) & 0xFF]
+            c = _frame_crc(out, p, tables, crc_after_header)
             out[p + 36], out[p + 37], out[p + 38], out[p + 39] = (c >> 24) & 0xFF, (c >> 16) & 0xFF, (c >> 8) & 0xFF, \
                 c & 0xFF
         return out, True
@@ -315,7 +335,7 @@ def encode_frames(
         out, ok = _encode_kernel(_kernel_array(dtheta, np.float64), _kernel_array(dv, np.float64),
                                  _kernel_array(sequence, np.int64, n), _kernel_array(device_time_us, np.int64, n),
                                  _kernel_array(status, np.int64, n), _kernel_array(temperature_c, np.float64, n),
-                                 _CRC_TABLE_I64, _CRC_AFTER_HEADER_I64)
+                                 _CRC_TABLES4, _CRC_AFTER_HEADER_I64)
         if ok:  # else a NaN temperature: the numpy path below decides
             return out.tobytes()
     return _encode_frames_numpy(dtheta, dv, n, sequence, device_time_us, status, temperature_c)
@@ -471,7 +491,7 @@ class FrameDecoder:
             k = min((n - pos) // FRAME_SIZE, self._block_frames)
             rows = buf[pos : pos + k * FRAME_SIZE].reshape(k, FRAME_SIZE)
             if _HAVE_KERNELS:
-                n_good = int(_count_good_kernel(buf, pos, k, _CRC_TABLE_I64, _CRC_AFTER_HEADER_I64))
+                n_good = int(_count_good_kernel(buf, pos, k, _CRC_TABLES4, _CRC_AFTER_HEADER_I64))
             else:
                 ok = _valid_rows(rows)
                 n_good = k if ok.all() else int(np.argmin(ok))
