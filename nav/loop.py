@@ -20,6 +20,7 @@ Robustness rules (issue 4):
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -491,8 +492,9 @@ class NavLoop:
             if not self._subscribers:
                 return [], columns
         flags = [with_gps if ok else without_gps for ok in cols[_SOL_GPS_OK]]
-        return [NavSolution(t_, la, lo, h, (ve, vn, 0.0), ro, pi, he, en, ee, fl, an, hd if hd == hd else None)
-                for t_, la, lo, ve, vn, ro, pi, he, en, ee, an, hd, fl in zip(*cols[:_SOL_GPS_OK], flags)], columns
+        return _solutions([(t_, la, lo, h, (ve, vn, 0.0), ro, pi, he, en, ee, fl, an, hd if hd == hd else None)
+                           for t_, la, lo, ve, vn, ro, pi, he, en, ee, an, hd, fl in zip(*cols[:_SOL_GPS_OK], flags)]), \
+            columns
 
     def _statuses(self, table_flags: NavStatus) -> tuple[NavStatus, NavStatus]:
         """Status of a solution with and without the GPS reference (cached: enum arithmetic is slow)."""
@@ -504,6 +506,25 @@ class NavLoop:
                 status |= NavStatus.INVALID
             pair = self._status_cache[key] = (status, status | NavStatus.GPS_MISSING)
         return pair
+
+
+_SOLUTION_FIELDS = tuple(f.name for f in dataclasses.fields(NavSolution))
+# what NavSolution's (frozen dataclass) __init__ does is to put its fields in the instance's __dict__, one
+# object.__setattr__ each: half the cost of a block's solutions. Only while that is all it does.
+_PLAIN_SOLUTION = not hasattr(NavSolution, "__post_init__") and "__slots__" not in vars(NavSolution) and all(
+    f.init for f in dataclasses.fields(NavSolution))
+
+
+def _solutions(rows: list[tuple]) -> list[NavSolution]:
+    """``[NavSolution(*row) for row in rows]``, the rows' values in field order."""
+    if not _PLAIN_SOLUTION:
+        return [NavSolution(*row) for row in rows]
+    new, names, out = object.__new__, _SOLUTION_FIELDS, []
+    for row in rows:
+        solution = new(NavSolution)
+        solution.__dict__.update(zip(names, row))
+        out.append(solution)
+    return out
 
 
 # subscribe_columns' names: RunLogWriter.write_nav_solution_columns' keywords
