@@ -91,7 +91,8 @@ class _Timers:
 def _instrument_log(log: RunLogWriter, timers: _Timers) -> None:
     """The log's write calls (before ``log_bench`` subscribes them); the flusher thread's CPU apart."""
     for name, label in (("write_can_frame", "log: raw CAN"), ("write_imu_block", "log: IMU blocks"),
-                        ("write_table_status", "log: table status"), ("write_nav_solution_columns", "log: nav solutions"),
+                        ("write_table_status", "log: table status"),
+                        ("write_nav_solution_columns", "log: nav solutions"),
                         ("write_gps_fixes", "log: GPS fixes"), ("_write", "log: serialize + MCAP records"),
                         ("_write_serialized", "log: serialize + MCAP records")):
         setattr(log, name, timers.wrap(label, getattr(log, name)))

@@ -246,6 +246,9 @@ class VirtualBench(DeviceBench):
                     self._deliver_imu(ImuBlock(samples[start:end]))
                     start = end
                     self._drain_gps()
+        if start < len(times):  # (never seen: the last batch always has a cut) nothing is left behind
+            with self.clock.as_of(deferred[-1][0]):
+                self._deliver_imu(ImuBlock(samples[start:]))
         if backlog:  # before what was polled since the last deferred batch
             self._table_backlog = backlog + self._table_backlog
 
