@@ -276,7 +276,8 @@ def main() -> int:
     ap.add_argument("--step", choices=("event", "tick"), default=None,
                     help="the lockstep clock's stepping (default: VirtualBench's, event; tick: the reference)")
     ap.add_argument("--imu-batch-s", type=float, default=IMU_BATCH_S,
-                    help=f"VirtualBench's imu_batch_s (default {IMU_BATCH_S:g}, as bench run; 0: off, the IMU every sensor batch)")
+                    help=f"VirtualBench's imu_batch_s (default {IMU_BATCH_S:g}, as bench run; 0: off, the IMU "
+                         "stepped and read every sensor batch)")
     ap.add_argument("--paired", metavar="BASE_TREE", type=Path, default=None,
                     help="marginal cost against another checkout, each leg a fresh process of each tree")
     ap.add_argument("--pairs", type=int, default=1, help="with --paired: runs of each leg length per tree")

@@ -492,9 +492,9 @@ class NavLoop:
             if not self._subscribers:
                 return [], columns
         flags = [with_gps if ok else without_gps for ok in cols[_SOL_GPS_OK]]
-        return _solutions([(t_, la, lo, h, (ve, vn, 0.0), ro, pi, he, en, ee, fl, an, hd if hd == hd else None)
-                           for t_, la, lo, ve, vn, ro, pi, he, en, ee, an, hd, fl in zip(*cols[:_SOL_GPS_OK], flags)]), \
-            columns
+        values = [(t_, la, lo, h, (ve, vn, 0.0), ro, pi, he, en, ee, fl, an, hd if hd == hd else None)
+                 for t_, la, lo, ve, vn, ro, pi, he, en, ee, an, hd, fl in zip(*cols[:_SOL_GPS_OK], flags)]
+        return _solutions(values), columns
 
     def _statuses(self, table_flags: NavStatus) -> tuple[NavStatus, NavStatus]:
         """Status of a solution with and without the GPS reference (cached: enum arithmetic is slow)."""

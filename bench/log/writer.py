@@ -616,7 +616,7 @@ def _packed(field_number: int, payload: bytes) -> bytes:
 
 def _packed_varints(field_number: int, values: np.ndarray) -> bytes:
     raw = values.tobytes()
-    if values.itemsize == 1 and raw.isascii():  # all < 0x80 (sequence 0..127, status bits): one byte each, the value itself
+    if values.itemsize == 1 and raw.isascii():  # all < 0x80 (sequence 0..127, status bits): a byte each, the value
         return _packed(field_number, raw)
     return _packed(field_number, b"".join(_varint(v) for v in values.tolist()))
 

@@ -267,7 +267,7 @@ try:  # the decoder's clean path in two compiled passes (the numpy code below st
                 np.int64(sequence[k - 1]), time_us[k - 1], period_us, gaps, missing, invalid)
 
     @numba.njit(cache=True, nogil=True)
-    def _encode_kernel(dtheta, dv, sequence, time_us, status, temperature_c, tables, crc_after_header):  # pragma: no cover
+    def _encode_kernel(dtheta, dv, sequence, time_us, status, temperature_c, table, crc_after_header):  # pragma: no cover
         """Frames of n samples in one pass: what encode_frames' structured array holds, bytes and CRC.
         Returns (bytes, True), or (anything, False) for a temperature with no int16 (NaN)."""
         n = dtheta.shape[0]
@@ -297,7 +297,7 @@ try:  # the decoder's clean path in two compiled passes (the numpy code below st
             t = time_us[i] % (np.int64(1) << 32)
             out[p + 32], out[p + 33], out[p + 34], out[p + 35] = (t >> 24) & 0xFF, (t >> 16) & 0xFF, (t >> 8) & 0xFF, \
                 t & 0xFF
-            c = _frame_crc(out, p, tables, crc_after_header)
+            c = _frame_crc(out, p, table, crc_after_header)  # table: the slicing-by-4 tables
             out[p + 36], out[p + 37], out[p + 38], out[p + 39] = (c >> 24) & 0xFF, (c >> 16) & 0xFF, (c >> 8) & 0xFF, \
                 c & 0xFF
         return out, True

@@ -92,8 +92,8 @@ def _log(path) -> dict:
     """What a reader of the log gets: IMU blocks and GPS fixes message by message (log time, bytes);
     events (log time, text); nav solutions' and table statuses' rows as columns (a batch's end is
     the flusher's, on the wall clock); raw CAN rows per frame id and direction, heartbeats apart."""
-    out = {"messages": collections.defaultdict(list), "rows": collections.defaultdict(lambda: collections.defaultdict(list)),
-           "can": collections.Counter()}
+    out = {"messages": collections.defaultdict(list), "can": collections.Counter(),
+           "rows": collections.defaultdict(lambda: collections.defaultdict(list))}
     for m in RunLogReader(path).messages():
         msg = m.message
         if m.topic in ("/imu/block", "/gps/fix"):

@@ -1,6 +1,6 @@
 """The log's IMU block is serialized straight from the sample array (bench.log.writer.imu_block_message_bytes):
 its bytes must be what protobuf's own serializer makes of the message built field by field, and decode to
-the samples (placed here, beside the IMU path's other tests; the writer's own tests are tests/bench/test_mcap_log.py)."""
+the samples (here, beside the IMU path's other tests; the writer's own are in tests/bench/test_mcap_log.py)."""
 from __future__ import annotations
 
 import numpy as np
