@@ -287,9 +287,22 @@ class VirtualBench(DeviceBench):
         if self._table_backlog:
             self._deliver_table(self._table_backlog)
             self._table_backlog = []
+        # What one open line gave in this drain is one block, however the pty's reads cut it: a pty takes
+        # ~14 kB at once (a 1 s batch at 1000 Hz is 40 kB) and hands bytes to the reader when the kernel
+        # gets to it, so blocks cut at the reads made the navigation (its flags are per block) depend on
+        # the host's timing. A block from a line the driver opened again in this drain is a block apart.
+        held: list = []
+        held_line = None
         for _ in range(MAX_DRAIN_POLLS):
             block = self.imu.read_block()
-            self._deliver_imu(block)
+            line = (self.imu.counters.reconnects, id(self.world.imu_link))
+            if len(block):
+                if held and line != held_line:
+                    self._deliver_held(held)
+                held.append(block.samples)
+                held_line = line
+            if held and not self.imu.connected:
+                self._deliver_held(held)
             if self.world.imu.outbox_bytes:  # the emulator's outbox may exceed what the pty holds at once
                 self.world.imu.flush()
             elif len(block) and self.world.imu.port_open and self._imu_line.settled():
@@ -298,7 +311,14 @@ class VirtualBench(DeviceBench):
                 if not self._imu_line.behind():
                     break
                 time.sleep(DRAIN_POLL_S)
+        if held:
+            self._deliver_held(held)
         self._drain_gps()
+
+    def _deliver_held(self, held: list) -> None:
+        """The held samples to the nav loop and the log as one block (and ``held`` emptied)."""
+        self._deliver_imu(ImuBlock(held[0] if len(held) == 1 else np.concatenate(held)))
+        held.clear()
 
     def _drain_gps(self) -> None:
         for _ in range(MAX_DRAIN_POLLS):

@@ -191,3 +191,20 @@ def test_byte_errors_and_raw_byte_listeners_keep_the_imu_in_step():
         bench.close()
     with pytest.raises(ValueError, match="imu_batch_s"):
         VirtualBench(world, nav, imu_batch_s=0.0)
+
+
+def test_a_batch_larger_than_the_pty_is_one_block():
+    """At 1000 Hz a 1 s batch is 40 kB, about three times what a pty takes at once: the drain reads it
+    in several rounds, which the kernel cuts as it gets to them. It is still one block per batch (a
+    block per read made the navigation's per-block flags, and so the solutions, depend on the host)."""
+    world = WorldConfig(load_imu_spec("harbin-fog"), lat_rad=LAT, lon_rad=LON, seed=3, imu_rate_hz=1000.0)
+    nav = NavLoopConfig(LAT, LON, imu_rate_hz=1000.0, align_s=4.0, coarse_align_s=2.0)
+    bench = VirtualBench(world, nav)
+    try:
+        bench.clock.sleep(8.0)
+        bench.sync_sensors()
+        assert bench.nav.stats.samples == 8000
+        # the first step is at 0.1 s (0.1 s of samples), then one a second
+        assert bench.nav.stats.blocks == 9 and bench.nav.stats.max_block_samples == 1000
+    finally:
+        bench.close()
