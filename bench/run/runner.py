@@ -10,6 +10,7 @@ emergency stop.
 from __future__ import annotations
 
 import hashlib
+import logging
 import math
 import os
 import signal
@@ -160,7 +161,12 @@ class Progress:
 
     Phases: homing (until ``homed``: the table's first arrival at 0°, where the scheme's time
     starts), alignment (until ``aligned``), navigation, stop (from ``stopping``: the controlled stop).
-    The leg ends ``total_s`` after the homing; before it, at least ``total_s`` from now."""
+    The leg ends ``total_s`` after the homing; before it, at least ``total_s`` from now.
+
+    While a line is drawn on a terminal, a warning logged through ``logging`` (a driver's, or one of
+    the ``warnings`` module's) would be glued onto it: from the first redraw to ``done`` the root
+    logger gets a handler that blanks the line, prints the record on a line of its own and draws the
+    line again, unless the application configured handlers of its own."""
 
     TTY_PERIOD_S = 0.2  # at most 5 redraws a second
     SAMPLE_PERIOD_S = 0.2  # the rate's samples, piped or not
@@ -188,6 +194,8 @@ class Progress:
         self._drawn = 0  # the length of the line on the terminal (to blank what a shorter one leaves)
         self._sim_s = 0.0
         self.width = self._terminal_width() if self.tty else 0
+        self._log_handler: "logging.Handler | bool | None" = None  # None: not yet decided (see _hold_logging)
+        self._captured_warnings = False
 
     def _terminal_width(self) -> int:
         try:
@@ -232,6 +240,7 @@ class Progress:
             self._redraw(wall, self._sim_s)
             self.stream.write("\n")
             self.stream.flush()
+            self._release_logging()
         elif self._last_decile < 10:  # a leg cut short: where it ended
             self.stream.write(self.text(wall, self._sim_s) + "\n")
             self.stream.flush()
@@ -302,6 +311,36 @@ class Progress:
         self.stream.flush()
         self._drawn = len(line)
         self._next_draw_wall = wall + self.TTY_PERIOD_S
+        if self._log_handler is None:
+            self._hold_logging()
+
+    def print_above(self, text: str) -> None:
+        """``text`` on a line of its own above the status line, which is drawn again under it."""
+        if self.closed or not self.tty or not self._drawn:
+            if self.stream is not None:
+                self.stream.write(text + "\n")
+                self.stream.flush()
+            return
+        self.stream.write("\r" + " " * self._drawn + "\r" + text + "\n")
+        self._drawn = 0
+        self._redraw(self._wall_clock(), self._sim_s)
+
+    def _hold_logging(self) -> None:
+        root = logging.getLogger()
+        if root.handlers:  # the application's own logging: not ours to reroute
+            self._log_handler = False
+            return
+        self._log_handler = _AboveStatusLine(self)
+        root.addHandler(self._log_handler)
+        self._captured_warnings = not logging.getLogger("py.warnings").handlers
+        logging.captureWarnings(True)
+
+    def _release_logging(self) -> None:
+        if self._log_handler:
+            logging.getLogger().removeHandler(self._log_handler)
+            if self._captured_warnings:
+                logging.captureWarnings(False)
+        self._log_handler = None
 
     def _line(self, wall: float, sim_s: float) -> None:
         self._sim_s = sim_s
@@ -323,6 +362,20 @@ class Progress:
             self._next_line_sim = k * self.total_s / (10 - k) if k < 10 else math.inf
         else:
             self._next_line_sim = k / 10 * self.end_s(0.0)
+
+
+class _AboveStatusLine(logging.Handler):
+    """What Python's last-resort handler would print (warnings and worse, the bare message), above the line."""
+
+    def __init__(self, progress: Progress):
+        super().__init__(logging.WARNING)
+        self.progress = progress
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.progress.print_above(self.format(record))
+        except Exception:  # noqa: BLE001 - logging never raises into the leg
+            self.handleError(record)
 
 
 def _hms(seconds: float) -> str:

@@ -220,3 +220,29 @@ def test_on_a_terminal_the_table_starts_on_its_own_line_and_a_degraded_leg_says_
     (cause_line,) = [line for line in lines[i:] if line.startswith("leg 1 degraded: ")]
     assert "IMU data lost" in cause_line
     assert lines.index(cause_line) > i + 2  # under the table's rows
+
+
+def test_a_warning_logged_while_the_line_is_drawn_gets_a_line_of_its_own(monkeypatch):
+    # a driver's logging.warning (and a warnings.warn) used to be glued onto the redrawn line
+    import logging
+    import warnings
+    monkeypatch.setattr(logging.getLogger(), "handlers", [])  # as under `bench run`: nobody configured logging
+    wall = FakeWall()
+    stream = Tty()
+    progress = Progress("leg 1", 100.0, stream, wall=wall)
+    progress.homed(0.1)
+    wall.t = 1.0
+    progress.tick(10.0)  # drawn
+    logging.getLogger("drivers.test").warning("no IMU data yet")
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        warnings.warn("a library's warning")
+    wall.t = 2.0
+    progress.done(20.0)
+    text = stream.getvalue()
+    lines = [part.split("\r")[-1] for part in text.split("\n")]
+    assert "no IMU data yet" in lines  # exactly the message on a line of its own, nothing of the status before it
+    assert any(line.endswith("a library's warning") and "leg 1" not in line for line in lines)
+    assert text.endswith("\n") and lines[-2].startswith("leg 1:")  # the line drawn again, and ended
+    # after the leg, logging is as it was: nothing of ours is left on the root logger
+    assert not any(type(h).__name__ == "_AboveStatusLine" for h in logging.getLogger().handlers)
