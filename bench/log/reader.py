@@ -7,6 +7,7 @@ import struct
 import zlib
 from collections import Counter, deque
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping, NamedTuple
 
@@ -81,9 +82,11 @@ class _ChunkDecoder:
     and, per chunk, its wanted messages decoded into ``LogBatch``es. Runs on the
     reader's worker thread, one chunk after the other in file order."""
 
-    def __init__(self, topics: Iterable[str], fields: Mapping[str, Iterable[str]] | None):
+    def __init__(self, topics: Iterable[str], fields: Mapping[str, Iterable[str]] | None,
+                 encoded: Iterable[str] = ()):
         self.wanted = set(topics)
         self.fields = dict(fields or {})
+        self.encoded = set(encoded)  # topics whose batches also carry each message's encoded bytes
         self.schemas: dict[int, mcap_records.Schema] = {}
         self.channels: dict[int, mcap_records.Channel] = {}
         self.plans: dict[int, tuple] = {}  # channel id -> ("flat", plan) | ("value", decode) | ("skip",)
@@ -246,6 +249,15 @@ class _ChunkDecoder:
     def _decode(self, cid, data, starts, ends, log_time, publish_time, order) -> LogBatch | None:
         """The wanted messages of one channel; None when the topic is not wanted.
         Messages that do not decode are left out (the caller counts them)."""
+        batch = self._decode_plan(cid, data, starts, ends, log_time, publish_time, order)
+        if batch is not None and self.channels[cid].topic in self.encoded:
+            # the payloads as they are in the file (copied verbatim by `bench replay`), of the kept messages
+            kept = range(len(starts)) if len(batch) == len(starts) else np.flatnonzero(np.isin(order, batch.order))
+            s, e = starts.tolist(), ends.tolist()
+            batch = replace(batch, messages=[data[s[k]:e[k]].tobytes() for k in kept])
+        return batch
+
+    def _decode_plan(self, cid, data, starts, ends, log_time, publish_time, order) -> LogBatch | None:
         plan = self._plan(cid)
         topic = self.channels[cid].topic
         if plan[0] == "skip":
@@ -523,6 +535,15 @@ class RunLogReader:
             pass
         return self.report
 
+    def summary_topics(self) -> dict[str, str]:
+        """``topics()`` from the summary section of a complete file (its channel records: no chunk is
+        read); a file without a usable summary (a crashed run) falls back to ``topics()``."""
+        indexed = self._indexed_chunks(set())
+        if indexed is None:
+            return self.topics()
+        schemas = {r.id: r.name for r in indexed.records if isinstance(r, mcap_records.Schema)}
+        return {r.topic: schemas.get(r.schema_id, "") for r in indexed.records if isinstance(r, mcap_records.Channel)}
+
     def topics(self) -> dict[str, str]:
         """Topic -> schema name, from the readable part."""
         out: dict[str, str] = {}
@@ -659,7 +680,8 @@ class RunLogReader:
                               statistics, int((~has_wanted).sum()))
 
     def read_chunks(self, topics: Iterable[str], fields: Mapping[str, Iterable[str]] | None = None, *,
-                    readahead: int = 4, use_index: bool = True) -> Iterator[list[LogBatch]]:
+                    readahead: int = 4, use_index: bool = True,
+                    encoded: Iterable[str] = ()) -> Iterator[list[LogBatch]]:
         """One pass over several topics, a chunk at a time: per chunk, a ``LogBatch`` per
         wanted topic in it (flat messages as concatenated numpy columns, the rest as
         protobuf messages). The fast path of ``bench view`` and ``bench report``: chunks
@@ -676,9 +698,12 @@ class RunLogReader:
         channel are read (the writer keeps the review topics in chunks of their own, so
         ``bench report`` skips the IMU and raw-frame chunks; ``report.chunks_skipped``);
         the report's message counts then come from the file's statistics. A file without
-        a usable summary (a crashed run), or ``use_index=False``, is scanned chunk by chunk."""
+        a usable summary (a crashed run), or ``use_index=False``, is scanned chunk by chunk.
+        ``encoded``: topics (among ``topics``) whose batches also hold, in ``messages``, each message's
+        payload as it is in the file (bytes; decoded columns as usual), to copy it verbatim into another
+        log; ``channel(topic)`` then gives its channel and schema."""
         report = self._new_report()
-        decoder = _ChunkDecoder(topics, fields)
+        decoder = self._pass = _ChunkDecoder(topics, fields, encoded)
         indexed = self._indexed_chunks(decoder.wanted) if use_index else None
         pipeline = _ChunkPipeline(decoder, report, by_index=indexed is not None, readahead=readahead)
         try:
@@ -689,6 +714,17 @@ class RunLogReader:
         finally:
             pipeline.close()
             self.report = report
+
+    def channel(self, topic: str) -> tuple | None:
+        """(mcap Channel, Schema or None) of ``topic`` as the current or last ``read_chunks`` pass has
+        seen it (the first channel of that topic); None before it has."""
+        decoder = getattr(self, "_pass", None)
+        if decoder is None:
+            return None
+        for channel in list(decoder.channels.values()):
+            if channel.topic == topic:
+                return channel, decoder.schemas.get(channel.schema_id)
+        return None
 
     def _read_by_index(self, pipeline: "_ChunkPipeline", indexed: IndexedChunks) -> Iterator[list[LogBatch]]:
         """The chunks the index names, in file order; the report's counts from the file's statistics."""

@@ -75,7 +75,8 @@ from typing import NamedTuple
 import numpy as np
 
 from bench import strict_json
-from bench.log import (TOPIC_GPS_FIX, TOPIC_IMU_BLOCK, TOPIC_RAW_CAN, TOPIC_RAW_SERIAL_PREFIX, TOPIC_TABLE_STATUS,
+from bench.log import (TOPIC_GPS_FIX, TOPIC_IMU_BLOCK, TOPIC_RAW_CAN, TOPIC_RAW_SERIAL_PREFIX, TOPIC_TABLE_STATE,
+                       TOPIC_TABLE_STATUS, TOPIC_EVENTS,
                        NotMcapError, RunLogReader, RunLogWriter)
 from bench.log.schema import CAN_FLAG_ERROR, CAN_FLAG_FD, CAN_FLAG_REMOTE
 from drivers.interfaces import IMU_SAMPLE_DTYPE, FixQuality, GpsFix, ImuBlock
@@ -126,7 +127,7 @@ def leg_config(reader: RunLogReader) -> tuple[NavLoopConfig, dict]:
         campaign = campaign_from_dict(tomllib.loads(text), source or texts[0].name, text, base_dir)
     except (tomllib.TOMLDecodeError, ValueError) as exc:
         raise ValueError(f"campaign: the attached campaign does not load: {exc}") from None
-    hardware = any(ev.name == "host" for ev in reader.events())  # run_leg writes it on hardware only
+    hardware = _is_hardware_log(reader)
     lat, lon = (math.radians(x) for x in (campaign.start_deg() if not hardware else (campaign.lat_deg,
                                                                                       campaign.lon_deg)))
     cfg = NavLoopConfig(lat, lon, campaign.height_m, campaign.imu_rate_hz, align_s=campaign.alignment_s,
@@ -135,6 +136,19 @@ def leg_config(reader: RunLogReader) -> tuple[NavLoopConfig, dict]:
     duration_s = _leg_duration(reader.path, campaign, meta.get("leg"))
     return cfg, {"campaign": campaign.name, "leg": meta.get("leg"), "hardware": hardware,
                  "campaign_file": source, "duration_s": duration_s}
+
+
+def _is_hardware_log(reader: RunLogReader) -> bool:
+    """Whether the leg ran on hardware: run_leg writes a "host" event at t = 0 there only, before the bench
+    starts. Read from the first events (by the chunk index: the review chunks), not the whole topic."""
+    for batches in reader.read_chunks([TOPIC_EVENTS]):
+        for b in batches:
+            for t, message in zip(np.asarray(b.log_time_ns).tolist(), b.messages):  # foxglove.Log messages
+                if t > 0:
+                    return False  # past the start: no host event
+                if message.name == "host":
+                    return True
+    return False
 
 
 def _leg_duration(path, campaign, leg: str | None) -> float | None:
@@ -255,23 +269,36 @@ def _fixes_from_columns(gps: dict | None) -> list[GpsFix] | None:
     """GpsFix per row, the numbers as RunLogWriter wrote them (repr: exact); None where the log lacks them.
 
     ``quality`` only keeps valid/invalid (all the nav loop looks at): GPS or INVALID."""
+    table = _fix_table(gps)
+    return None if table is None else _fixes_at(table, range(len(table["time_s"])))
+
+
+def _fix_table(gps: dict | None) -> dict | None:
+    """The fixes' columns as arrays (a fix's numbers only: 16 floats, not an object per fix held for the
+    whole leg); None where the log lacks the exact numbers."""
     if gps is None:
         return None
     col = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in gps.items()}
     if np.isnan(col["time_s"]).any() or np.isnan(col["lat_rad"]).any() or np.isnan(col["lon_rad"]).any():
         return None
+    col["satellites"] = np.nan_to_num(col["satellites"]).astype(int)
+    return col
+
+
+def _fixes_at(col: dict, idx) -> list[GpsFix]:
+    """GpsFix of rows ``idx`` of a ``_fix_table``."""
+    idx = np.asarray(idx, dtype=np.int64)
     opt = lambda x: None if x != x else x  # noqa: E731 - NaN: the fix has no such angle
-    sats = np.nan_to_num(col["satellites"]).astype(int).tolist()
+    c = {k: v[idx].tolist() for k, v in col.items()}
     return [GpsFix(time_s=t, lat_rad=la, lon_rad=lo, height_m=h, vel_enu_mps=(ve, vn, vu),
                    quality=FixQuality.INVALID if bad else FixQuality.GPS, satellites=n, hdop=hd,
                    sigma_horizontal_m=sg, received_time_s=rt, heading_rad=opt(hr), heading_roll_rad=opt(rr),
                    heading_pitch_rad=opt(pr), heading_valid=bool(hv))
             for t, la, lo, h, ve, vn, vu, bad, n, hd, sg, rt, hr, rr, pr, hv in zip(
-                col["time_s"].tolist(), col["lat_rad"].tolist(), col["lon_rad"].tolist(), col["altitude"].tolist(),
-                col["velocity_x"].tolist(), col["velocity_y"].tolist(), col["velocity_z"].tolist(),
-                col["quality_invalid"].tolist(), sats, col["hdop"].tolist(), col["sigma_horizontal_m"].tolist(),
-                col["received_time_s"].tolist(), col["heading_rad"].tolist(), col["heading_roll_rad"].tolist(),
-                col["heading_pitch_rad"].tolist(), col["heading_valid"].tolist())]
+                c["time_s"], c["lat_rad"], c["lon_rad"], c["altitude"], c["velocity_x"], c["velocity_y"],
+                c["velocity_z"], c["quality_invalid"], c["satellites"], c["hdop"], c["sigma_horizontal_m"],
+                c["received_time_s"], c["heading_rad"], c["heading_roll_rad"], c["heading_pitch_rad"],
+                c["heading_valid"])]
 
 
 class Streams(NamedTuple):
@@ -291,8 +318,21 @@ def replay(streams: Streams, cfg: NavLoopConfig, on_solutions=None, on_event=Non
     ``gps_order``: "arrival" puts a fix after the last block ending at or before its ``received_time_s``
     (the virtual bench: the driver's clock is the lockstep world's, the IMU time line); "publish" after
     the last block written before it (the log's publish times: wall time of each write, which the bench
-    makes right after the nav loop took the data — the hardware bench, whose driver clock is the host's)."""
+    makes right after the nav loop took the data — the hardware bench, whose driver clock is the host's).
+    The whole streams at once (``--from-raw``, ``--export-imu``); ``stream_replay`` reads them as it goes."""
     samples, bounds, statuses, fixes, (imu_pub, gps_pub) = streams[:5]
+    nav = new_nav(cfg, on_solutions, on_event, on_columns)
+    n_blocks = len(bounds) - 1
+    publish = gps_order == "publish" and len(gps_pub) == len(fixes) and len(imu_pub) == n_blocks
+    feeder = Feeder(nav, cfg, fix_keys(fixes, gps_pub if publish else None), lambda idx: [fixes[i] for i in idx],
+                    publish)
+    feeder.add_statuses(np.ascontiguousarray(statuses, dtype=float))
+    feeder.add_blocks(samples, np.diff(bounds), imu_pub if publish else None)
+    feeder.pump(final=True)
+    return nav
+
+
+def new_nav(cfg: NavLoopConfig, on_solutions=None, on_event=None, on_columns=None) -> NavLoop:
     nav = NavLoop(cfg)
     if on_solutions is not None:
         nav.subscribe(on_solutions)
@@ -300,46 +340,196 @@ def replay(streams: Streams, cfg: NavLoopConfig, on_solutions=None, on_event=Non
         nav.subscribe_columns(on_columns)
     if on_event is not None:
         nav.subscribe_events(on_event)
-    n_blocks = len(bounds) - 1
-    block_end_t = samples["device_time_s"][bounds[1:] - 1] if n_blocks else np.zeros(0)
-    # statuses up to each block's end go before it (searchsorted side=right: time <= end)
-    # in the logged order, which is the delivery order: the nav loop drops a status not newer than the last
-    # one, so a late or repeated one must come where it came live (hence the running maximum, not a sort)
-    # the virtual bench's drain at time ``now`` delivers the statuses up to ``now`` and the IMU samples the
-    # port has by then: up to one sample period behind (a frame leaves after its sample's end). So a block
-    # gets the statuses up to one sample period past its last sample (the nav loop unwraps the angle per
-    # batch and interpolates where it has a later status: the batches must be the live ones for equal bits)
-    lead_s = 1.0 / cfg.imu_rate_hz
-    running = np.maximum.accumulate(statuses[0]) if statuses.shape[1] else statuses[0]
-    status_upto = np.maximum.accumulate(np.searchsorted(running, block_end_t + lead_s + _TOL_S, side="right"))
-    # each fix after the last block ending at or before its arrival (received_time_s)
-    if gps_order == "publish" and len(gps_pub) == len(fixes) and len(imu_pub) == n_blocks:
-        fix_after = np.searchsorted(imu_pub, gps_pub, side="right") - 1
-    else:
-        arrival = np.array([f.received_time_s if math.isfinite(f.received_time_s) else f.time_s for f in fixes])
-        fix_after = np.searchsorted(block_end_t, arrival + _TOL_S, side="right") - 1  # -1: before any block
-    fix_order = np.argsort(fix_after, kind="stable")
-    fi, nf = 0, len(fixes)
-    while fi < nf and fix_after[fix_order[fi]] < 0:
-        fi += 1
-    nav.on_gps([fixes[i] for i in fix_order[:fi]]) if fi else None
-    sent = 0
-    statuses = np.ascontiguousarray(statuses, dtype=float)
-    for k in range(n_blocks):
-        upto = int(status_upto[k])
-        if upto > sent:
-            nav.on_table_columns(statuses[:, sent:upto])
-            sent = upto
-        nav.on_imu(ImuBlock(samples[bounds[k]:bounds[k + 1]]))
-        if fi < nf and fix_after[fix_order[fi]] == k:
-            j = fi
-            while j < nf and fix_after[fix_order[j]] == k:
-                j += 1
-            nav.on_gps([fixes[i] for i in fix_order[fi:j]])
-            fi = j
-    if fi < nf:
-        nav.on_gps([fixes[i] for i in fix_order[fi:]])
     return nav
+
+
+def fix_keys(fixes, gps_pub=None) -> np.ndarray:
+    """Each fix's place on the blocks' key line: it goes after the last block whose key is <= it (arrival:
+    block key = its last sample's time, fix key = ``received_time_s`` (else ``time_s``) + 1 ns; publish:
+    both the log's publish times)."""
+    if gps_pub is not None:
+        return np.asarray(gps_pub, dtype=np.int64)
+    arrival = np.array([f.received_time_s if math.isfinite(f.received_time_s) else f.time_s for f in fixes],
+                       dtype=float)
+    return arrival + _TOL_S
+
+
+class Feeder:
+    """The delivery rule of ``replay`` (module docstring), applied as the streams are read.
+
+    Blocks wait until what goes before and after them is known: every table status up to one sample period
+    past the block's end (known once a status later than that has been read: the statuses are in delivery
+    order, their running maximum rises) and the next block's key (the fixes after a block are those with a
+    key below the next block's). The fixes are known whole beforehand (their keys sorted once). What waits
+    is bounded by how far the log's file order runs behind its time line (the writer's batches and flushes),
+    or by a table silence: not by the leg's length."""
+
+    def __init__(self, nav: NavLoop, cfg: NavLoopConfig, keys: np.ndarray, fixes_at, publish: bool = False):
+        self.nav, self.fixes_at, self.publish = nav, fixes_at, publish
+        self.lead_s = 1.0 / cfg.imu_rate_hz
+        self.fix_order = np.argsort(keys, kind="stable")
+        self.sorted_keys = keys[self.fix_order]
+        self.next_fix = 0  # into fix_order
+        self.statuses = np.zeros((3, 0))
+        self.running = np.zeros(0)  # running maximum of the statuses' times
+        self.base = 0  # index (in all statuses) of self.statuses[:, 0]
+        self.sent = 0  # statuses delivered
+        self.latest = -math.inf  # the running maximum so far
+        self.blocks: list = []  # (samples, rows, keys) pieces not delivered yet; the first from row self.at
+        self.block_at = 0  # next block of self.blocks[0]
+        self.row_at = 0  # its first row
+        self.started = False
+        self.samples = 0
+        self.n_blocks = 0
+
+    def add_statuses(self, columns: np.ndarray) -> None:
+        """(3, m): time, angle, rate, in delivery (log) order."""
+        if columns.shape[1] == 0:
+            return
+        running = np.maximum.accumulate(np.concatenate(([self.latest], columns[0])))[1:]
+        done = self.sent - self.base
+        if done > 65536:  # forget what was delivered
+            self.statuses, self.running, self.base = self.statuses[:, done:], self.running[done:], self.sent
+        self.statuses = np.concatenate([self.statuses, columns], axis=1)
+        self.running = np.concatenate([self.running, running])
+        self.latest = float(running[-1])
+
+    def add_blocks(self, samples: np.ndarray, rows: np.ndarray, keys: np.ndarray | None = None) -> None:
+        """IMU blocks: ``samples`` (IMU_SAMPLE_DTYPE), block k of ``rows[k]`` samples; ``keys`` their
+        publish times (the publish rule) or None (their last sample's time)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        rows = rows[rows > 0]  # an empty block is not delivered (as the live bench: nothing to read)
+        if len(rows) == 0:
+            return
+        ends = np.cumsum(rows)
+        end_t = samples["device_time_s"][ends - 1]
+        if keys is None:
+            keys = end_t
+        self.blocks.append((samples, ends - rows, ends, end_t, keys))
+
+    def _next_key(self):
+        """The key of the block after the first waiting one (None: not read yet)."""
+        first = self.blocks[0]
+        if self.block_at + 1 < len(first[1]):
+            return first[4][self.block_at + 1]
+        return self.blocks[1][4][0] if len(self.blocks) > 1 else None
+
+    def _fixes_below(self, key) -> None:
+        stop = len(self.sorted_keys) if key is None else int(np.searchsorted(self.sorted_keys, key, side="left"))
+        if stop > self.next_fix:
+            self.nav.on_gps(self.fixes_at(np.sort(self.fix_order[self.next_fix:stop])))  # in logged order
+            self.next_fix = stop
+
+    def pump(self, final: bool = False) -> None:
+        """Deliver every block whose surroundings are known (all of them when ``final``: the streams ended)."""
+        nav = self.nav
+        if not self.started and (self.blocks or final):
+            self.started = True
+            if self.blocks:
+                self._fixes_below(self.blocks[0][4][0])  # fixes before any block
+        while self.blocks:
+            samples, starts, ends, end_t, keys = self.blocks[0]
+            k = self.block_at
+            threshold = float(end_t[k]) + self.lead_s + _TOL_S
+            next_key = self._next_key()
+            if not final and (next_key is None or not self.latest > threshold):
+                return
+            upto = self.base + int(np.searchsorted(self.running, threshold, side="right"))
+            if upto > self.sent:
+                nav.on_table_columns(self.statuses[:, self.sent - self.base:upto - self.base])
+                self.sent = upto
+            nav.on_imu(ImuBlock(samples[starts[k]:ends[k]]))
+            self.samples += int(ends[k] - starts[k])
+            self.n_blocks += 1
+            if next_key is not None:
+                self._fixes_below(next_key)
+            self.block_at += 1
+            if self.block_at == len(starts):
+                self.blocks.pop(0)
+                self.block_at = 0
+        if final:
+            self._fixes_below(None)
+
+
+# ------------------------------------------------------------------ streaming from the log
+# what the nav loop reads of a block (sequence, status and temperature are not: left undecoded, zero)
+_IMU_FIELDS = ("device_time_s", "dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_mps", "dv_y_mps", "dv_z_mps")
+_STATUS_FIELDS = ("time_s", "angle_rad", "rate_rad_s")
+# copied verbatim into the replayed log (the inputs navigated on, as the leg logged them)
+COPIED_TOPICS = (TOPIC_TABLE_STATUS, TOPIC_TABLE_STATE, TOPIC_GPS_FIX)
+
+
+def copy_batch(reader: RunLogReader, log: RunLogWriter | None, batch) -> None:
+    """A batch read with ``encoded=`` into ``log``: the same schema, bytes, log and publish times."""
+    if log is None or not batch.messages:
+        return
+    channel, schema = reader.channel(batch.topic)
+    log.write_encoded(batch.topic, schema.name if schema else "", schema.encoding if schema else "",
+                      schema.data if schema else b"", channel.message_encoding, batch.log_time_ns,
+                      batch.publish_time_ns, batch.messages)
+
+
+def read_fixes(reader: RunLogReader, log: RunLogWriter | None = None):
+    """The GPS fixes (the first pass: the review chunks only, by the chunk index), as (fixes_at, count,
+    arrival keys, publish times); with ``log``, the fixes and /table/state copied into it on the way."""
+    gps = {k: [] for k in _GPS_FIELDS}
+    published = []
+    topics = [TOPIC_GPS_FIX, TOPIC_TABLE_STATE] if log is not None else [TOPIC_GPS_FIX]
+    for batches in reader.read_chunks(topics, fields={TOPIC_GPS_FIX: _GPS_FIELDS},
+                                      encoded=topics if log is not None else ()):
+        for b in batches:
+            copy_batch(reader, log, b)
+            if b.topic != TOPIC_GPS_FIX:
+                continue
+            published.append(np.asarray(b.publish_time_ns))
+            if gps is not None and not all(k in b.columns for k in _GPS_FIELDS):
+                gps = None
+            if gps is not None:
+                for k in _GPS_FIELDS:
+                    gps[k].append(np.asarray(b.columns[k]))
+    table = _fix_table(gps)
+    published = np.concatenate(published) if published else np.zeros(0, np.int64)
+    if table is None:  # a log without the exact numbers in the fixes' metadata: decoded one by one
+        fixes = list(reader.gps_fixes())
+        return (lambda idx: [fixes[i] for i in idx]), len(fixes), fix_keys(fixes), published
+    rt, t = table["received_time_s"], table["time_s"]
+    keys = np.where(np.isfinite(rt), rt, t) + _TOL_S
+    return (lambda idx: _fixes_at(table, idx)), len(t), keys, published
+
+
+def stream_replay(reader: RunLogReader, cfg: NavLoopConfig, log: RunLogWriter | None = None, on_columns=None,
+                  on_event=None, gps_order: str = "arrival") -> tuple[NavLoop, "Feeder"]:
+    """``replay`` from the log as it is read, in bounded memory: two passes by the chunk index, the review
+    chunks (GPS fixes; with ``log``, they and /table/state copied), then the IMU blocks and table
+    statuses (with ``log``, the statuses copied as they come), a chunk group at a time."""
+    nav = new_nav(cfg, on_event=on_event, on_columns=on_columns)
+    fixes_at, n_fixes, arrival, published = read_fixes(reader, log)
+    publish = gps_order == "publish" and len(published) == n_fixes
+    feeder = Feeder(nav, cfg, published if publish else arrival, fixes_at, publish)
+    feeder.fixes = n_fixes
+    feeder.table_statuses = 0
+    n_fields = len(_IMU_FIELDS)
+    for batches in reader.read_chunks([TOPIC_IMU_BLOCK, TOPIC_TABLE_STATUS],
+                                      fields={TOPIC_IMU_BLOCK: _IMU_FIELDS, TOPIC_TABLE_STATUS: _STATUS_FIELDS},
+                                      encoded=[TOPIC_TABLE_STATUS] if log is not None else ()):
+        for b in batches:
+            if b.topic == TOPIC_TABLE_STATUS:
+                copy_batch(reader, log, b)
+                feeder.add_statuses(np.stack([np.asarray(b.columns[k], dtype=float) for k in _STATUS_FIELDS]))
+                feeder.table_statuses += len(b.columns["time_s"])
+                continue
+            cols = b.columns
+            if len(cols) < n_fields:
+                continue
+            samples = np.zeros(len(cols["device_time_s"]), IMU_SAMPLE_DTYPE)
+            samples["device_time_s"] = cols["device_time_s"]
+            for axis, s in enumerate("xyz"):
+                samples["dtheta_rad"][:, axis] = cols[f"dtheta_{s}_rad"]
+                samples["dv_mps"][:, axis] = cols[f"dv_{s}_mps"]
+            feeder.add_blocks(samples, b.rows, np.asarray(b.publish_time_ns) if publish else None)
+        feeder.pump()
+    feeder.pump(final=True)
+    return nav, feeder
 
 
 # ------------------------------------------------------------------ from the raw bytes
@@ -381,9 +571,9 @@ class _LoggedCanBus:
         pass
 
 
-def has_raw(reader: RunLogReader) -> dict:
+def has_raw(reader: RunLogReader, topics=None) -> dict:
     """Which raw channels the log has: {"imu": bool, "gps": bool, "can": bool}."""
-    topics = reader.topics()
+    topics = reader.summary_topics() if topics is None else topics
     return {"imu": TOPIC_RAW_SERIAL_PREFIX + "imu" in topics, "gps": TOPIC_RAW_SERIAL_PREFIX + "gps" in topics,
             "can": TOPIC_RAW_CAN in topics}
 
@@ -552,6 +742,42 @@ def output_paths(output: str) -> tuple[Path, Path]:
     return out / "replay.mcap", out / "summary.json"
 
 
+class SolutionSink:
+    """The replay's solutions: into the new log a few thousand rows at a time (the writer batches them by
+    log time anyway; one call per IMU block cost as much as the navigation), and the summary's error
+    figures (as LegStats: up to the leg's end, ``end``, once the alignment says when that is)."""
+
+    def __init__(self, log: RunLogWriter, duration_s, keep_export: bool = False, rows: int = 16384):
+        self.log, self.rows, self.keep_export = log, rows, keep_export
+        self.pending: list = []
+        self.pending_rows = 0
+        self.max, self.final, self.last, self.n, self.end = 0.0, math.nan, math.nan, 0, math.inf
+        self.export: list = []  # NAV_COLUMNS rows for --export-imu
+
+    def add(self, columns: dict) -> None:
+        self.pending.append(columns)
+        self.pending_rows += len(columns["time_s"])
+        if self.pending_rows >= self.rows:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.pending:
+            return
+        cols = {k: [x for part in self.pending for x in part[k]] for k in SOLUTION_COLUMNS}
+        self.pending.clear()
+        self.pending_rows = 0
+        self.log.write_nav_solution_columns(**cols)
+        if self.keep_export:
+            self.export.append(np.array([cols[k] for k in _EXPORT_NAV], dtype=float).T)
+        t = np.array(cols["time_s"])
+        e = np.hypot(cols["position_error_north_m"], cols["position_error_east_m"])
+        e = e[np.isfinite(e) & (t <= self.end + 1e-9)]
+        if len(e):
+            self.max, self.final = max(self.max, float(e.max())), float(e[-1])
+        self.last = float(t[-1])
+        self.n += len(t)
+
+
 def cmd_replay(args) -> int:
     src = Path(args.log)
     if not src.is_file():
@@ -572,96 +798,79 @@ def cmd_replay(args) -> int:
                                                     ("align_method", args.align_method)) if value is not None]
     wall0 = time.perf_counter()
     from_raw = getattr(args, "from_raw", False)
-    if not from_raw and TOPIC_IMU_BLOCK not in reader.topics() and any(has_raw(reader).values()):
+    topics = reader.summary_topics()  # from the summary: no chunk read
+    if not from_raw and TOPIC_IMU_BLOCK not in topics and any(has_raw(reader, topics).values()):
         from_raw = True  # nothing decoded to replay, only the bytes
-    streams = read_raw_streams(reader) if from_raw else read_streams(reader)
-    settings["input"] = streams.source
-    samples, bounds, statuses, fixes = streams[:4]
+    # the whole streams in memory for --from-raw (the drivers' decoders) and --export-imu (its file is
+    # sized up front); else streamed from the log: bounded memory whatever the leg's length
+    whole = from_raw or export_path is not None
+    streams = (read_raw_streams(reader) if from_raw else read_streams(reader)) if whole else None
+    settings["input"] = streams.source if whole else "decoded"
     read_s = time.perf_counter() - wall0
     log_path.parent.mkdir(parents=True, exist_ok=True)
     source_run = reader.metadata().get("rsins.run", {})
     label = replay_label(src, settings)
     log = RunLogWriter(log_path, raw_serial=False, raw_can=False,
                        metadata=replay_run_metadata(src, source_run, settings, label))
-    log.add_metadata(REPLAY_METADATA, replay_metadata(src, source_run, settings, label, streams.source))
+    log.add_metadata(REPLAY_METADATA, replay_metadata(src, source_run, settings, label, settings["input"]))
     for attachment in reader.attachments():  # the campaign and IMU spec: a replay of a replay finds its settings
         if attachment.name.startswith(("campaign/", "imu_spec")):
             log.add_attachment(attachment.name, attachment.data, attachment.media_type)
     log.write_event(0.0, label, name="replay", data=settings)
-    err = {"max": 0.0, "final": math.nan, "last": math.nan, "n": 0, "end": math.inf}
     duration_s = leg.get("duration_s")
+    out = SolutionSink(log, duration_s, keep_export=export_path is not None)
 
     def on_event(ev):
         log.write_nav_event(ev)
         if ev.kind == "alignment" and duration_s is not None:  # as LegStats: the stop's seconds do not count
-            err["end"] = ev.time_s + duration_s
+            out.end = ev.time_s + duration_s
 
-    pending: list = []
-    nav_parts: list = []  # NAV_COLUMNS rows for --export-imu
-
-    pending_rows = [0]
-
-    def flush():
-        # solutions written a few thousand at a time (the writer batches them by log time anyway):
-        # one call per IMU block cost as much as the navigation; columns, not NavSolution objects
-        if not pending:
-            return
-        cols = {k: [x for part in pending for x in part[k]] for k in SOLUTION_COLUMNS}
-        log.write_nav_solution_columns(**cols)
-        if export_path is not None:
-            nav_parts.append(np.array([cols[k] for k in _EXPORT_NAV], dtype=float).T)
-        t = np.array(cols["time_s"])
-        e = np.hypot(cols["position_error_north_m"], cols["position_error_east_m"])
-        e = e[np.isfinite(e) & (t <= err["end"] + 1e-9)]
-        if len(e):
-            err["max"], err["final"] = max(err["max"], float(e.max())), float(e[-1])
-        err["last"] = float(t[-1])
-        err["n"] += len(t)
-        pending.clear()
-        pending_rows[0] = 0
-
-    def track(columns):
-        pending.append(columns)
-        pending_rows[0] += len(columns["time_s"])
-        if pending_rows[0] >= 4096:
-            flush()
-
+    gps_order = "publish" if leg["hardware"] else "arrival"
     try:
         nav0 = time.perf_counter()
-        nav = replay(streams, cfg, on_columns=track, on_event=on_event,
-                     gps_order="publish" if leg["hardware"] else "arrival")
-        flush()
+        if whole:
+            nav = replay(streams, cfg, on_columns=out.add, on_event=on_event, gps_order=gps_order)
+            counts = {"samples": len(streams.samples), "blocks": len(streams.bounds) - 1,
+                      "table_statuses": streams.statuses.shape[1], "gps_fixes": len(streams.fixes)}
+        else:
+            nav, feeder = stream_replay(reader, cfg, log, on_columns=out.add, on_event=on_event, gps_order=gps_order)
+            counts = {"samples": feeder.samples, "blocks": feeder.n_blocks, "table_statuses": feeder.table_statuses,
+                      "gps_fixes": feeder.fixes}
+            stop = reader.report.stop_reason if reader.report is not None and not reader.report.complete else ""
+            if stop:
+                raise ValueError(f"log: {src} is truncated ({stop}); bench replay needs a complete log")
+        out.flush()
         nav_s = time.perf_counter() - nav0
-        copy_inputs(log, streams)
+        if whole:
+            copy_inputs(log, streams)
         wall = time.perf_counter() - wall0
         if export_path is not None:
             from bench.log.imu_export import log_header_text
 
             header = log_header_text(src.name, cfg.imu_rate_hz, math.degrees(cfg.lat_rad), math.degrees(cfg.lon_rad),
                                      cfg.align_s, label)
-            export_log(export_path, streams, cfg, np.concatenate(nav_parts) if nav_parts else np.zeros((0, 13)),
+            export_log(export_path, streams, cfg, np.concatenate(out.export) if out.export else np.zeros((0, 13)),
                        header)
-        log.write_event(err["last"] if math.isfinite(err["last"]) else 0.0,
-                        f"replay of {src.name}: {len(samples)} samples", name="replay")
+        log.write_event(out.last if math.isfinite(out.last) else 0.0,
+                        f"replay of {src.name}: {counts['samples']} samples", name="replay")
     finally:
         log.close()
     nav_start = nav.nav_start_time_s
     summary = {
         "source_log": str(src), "output": str(log_path), "settings": settings,
-        "leg": leg, "samples": int(len(samples)), "blocks": int(len(bounds) - 1),
-        "table_statuses": int(statuses.shape[1]), "gps_fixes": len(fixes),
-        "solutions": err["n"], "nav_start_s": nav_start,
+        "leg": leg, **counts,
+        "solutions": out.n, "nav_start_s": nav_start,
         "duration_s": duration_s,
-        "navigated_s": 0.0 if nav_start is None or not err["n"] else
-        round(max(0.0, min(err["last"], err["end"]) - nav_start), 6),
-        "max_position_error_nmi": err["max"] / earth.NMI_M if err["n"] else None,
-        "final_position_error_nmi": err["final"] / earth.NMI_M,
-        "max_position_error_m": err["max"] if err["n"] else None, "final_position_error_m": err["final"],
+        "navigated_s": 0.0 if nav_start is None or not out.n else
+        round(max(0.0, min(out.last, out.end) - nav_start), 6),
+        "max_position_error_nmi": out.max / earth.NMI_M if out.n else None,
+        "final_position_error_nmi": out.final / earth.NMI_M,
+        "max_position_error_m": out.max if out.n else None, "final_position_error_m": out.final,
         "alignment": None if nav.alignment is None else nav.alignment.as_dict(),
         "nav_events": {k: sum(1 for e in nav.events if e.kind == k) for k in {e.kind for e in nav.events}},
         "wall_s": round(wall, 3), "read_s": round(read_s, 3), "nav_s": round(nav_s, 3),
-        "samples_per_s": len(samples) / wall if wall > 0 else None,  # read + nav, with the kernels' first load
-        "nav_samples_per_s": len(samples) / nav_s if nav_s > 0 else None,
+        "samples_per_s": counts["samples"] / wall if wall > 0 else None,  # with the kernels' first load
+        "nav_samples_per_s": counts["samples"] / nav_s if nav_s > 0 else None,
         "export_imu": export_path,
     }
     summary_path.write_text(strict_json.dumps(summary, indent=2) + "\n")
@@ -670,6 +879,6 @@ def cmd_replay(args) -> int:
     else:
         print(f"replay of {src}: {summary['samples']} samples in {wall:.2f} s "
               f"({summary['samples_per_s'] or 0:,.0f} samples/s); max position error "
-              f"{err['max'] / earth.NMI_M:.3f} nmi, final {err['final'] / earth.NMI_M:.3f} nmi; "
+              f"{out.max / earth.NMI_M:.3f} nmi, final {out.final / earth.NMI_M:.3f} nmi; "
               f"navigated {summary['navigated_s']:.1f} s -> {log_path}")
     return 0
