@@ -106,7 +106,9 @@ class _ChunkDecoder:
             channel = self.channels[channel_id]
             schema = self.schemas.get(channel.schema_id)
             plan = ("skip",)
-            if channel.topic in self.wanted:
+            if channel.topic in self.wanted and channel.topic in self.encoded and self.fields.get(channel.topic) == ():
+                plan = ("bytes",)  # only the encoded payloads: nothing decoded
+            elif channel.topic in self.wanted:
                 layout = wire_layout(schema, self.fields.get(channel.topic))
                 flat = flat_plan(layout) if layout is not None else None
                 fix_numbers = location_fix_numbers(schema) if channel.topic in self.fields else None
@@ -262,6 +264,8 @@ class _ChunkDecoder:
         topic = self.channels[cid].topic
         if plan[0] == "skip":
             return None
+        if plan[0] == "bytes":
+            return LogBatch(topic, log_time, publish_time, order)
         if plan[0] == "location_fix":
             return decode_location_fixes(topic, plan[1], plan[2], data, starts, ends, log_time, publish_time, order)
         if plan[0] == "value":
@@ -701,9 +705,11 @@ class RunLogReader:
         a usable summary (a crashed run), or ``use_index=False``, is scanned chunk by chunk.
         ``encoded``: topics (among ``topics``) whose batches also hold, in ``messages``, each message's
         payload as it is in the file (bytes; decoded columns as usual), to copy it verbatim into another
-        log; ``channel(topic)`` then gives its channel and schema."""
+        log; ``channel(topic)`` then gives its channel and schema. An encoded topic whose ``fields`` are
+        ``()`` is not decoded at all (only the payloads)."""
         report = self._new_report()
         decoder = self._pass = _ChunkDecoder(topics, fields, encoded)
+        self._passes = [*getattr(self, "_passes", []), decoder]  # passes under way (channel() looks in each)
         indexed = self._indexed_chunks(decoder.wanted) if use_index else None
         pipeline = _ChunkPipeline(decoder, report, by_index=indexed is not None, readahead=readahead)
         try:
@@ -714,16 +720,15 @@ class RunLogReader:
         finally:
             pipeline.close()
             self.report = report
+            self._passes = [d for d in self._passes if d is not decoder]
 
     def channel(self, topic: str) -> tuple | None:
-        """(mcap Channel, Schema or None) of ``topic`` as the current or last ``read_chunks`` pass has
-        seen it (the first channel of that topic); None before it has."""
-        decoder = getattr(self, "_pass", None)
-        if decoder is None:
-            return None
-        for channel in list(decoder.channels.values()):
-            if channel.topic == topic:
-                return channel, decoder.schemas.get(channel.schema_id)
+        """(mcap Channel, Schema or None) of ``topic`` as a ``read_chunks`` pass under way (or the last)
+        has seen it (the first channel of that topic); None before one has."""
+        for decoder in [*reversed(getattr(self, "_passes", [])), getattr(self, "_pass", None)]:
+            for channel in list(decoder.channels.values()) if decoder is not None else ():
+                if channel.topic == topic:
+                    return channel, decoder.schemas.get(channel.schema_id)
         return None
 
     def _read_by_index(self, pipeline: "_ChunkPipeline", indexed: IndexedChunks) -> Iterator[list[LogBatch]]:

@@ -567,33 +567,40 @@ class RunLogWriter:
             self._write(TOPIC_RAW_SERIAL_PREFIX + port, message, seconds_to_ns(time_s), self._wall_clock_ns())
 
 
-    def write_encoded(self, topic: str, schema_name: str, schema_encoding: str, schema_data: bytes,
-                      message_encoding: str, log_time_ns, publish_time_ns, payloads) -> None:
-        """Messages already encoded, e.g. copied verbatim from another log (``bench replay``): the same
-        schema, bytes, log and publish times. One call for many messages (one lock, no row batching);
-        a review topic's messages go into chunks of their own, as the writer keeps them."""
-        if not len(payloads):
+    def write_encoded(self, records, schemas: Mapping[str, Any]) -> None:
+        """Messages already encoded (``bench replay``: copied verbatim from the leg's log, or batches
+        encoded by bench/log/copy.py), written in the order given: ``records`` (topic, log time ns,
+        publish time ns, payload bytes); ``schemas``: topic -> its protobuf message class, or (schema
+        name, schema encoding, schema data, message encoding) as in the source log, for a topic's first
+        message. One lock for all (no row batching); review-topic records go into chunks of their own,
+        as the writer keeps them (write them apart from the bulky ones)."""
+        if not records:
             return
         with self._lock:
             self._check_open()
-            review = topic in REVIEW_TOPICS
+            review = any(record[0] in REVIEW_TOPICS for record in records)
             if review:
-                self._mcap.flush()  # end the bulky chunk: these (and their channel) go in one of their own
-            channel_id = self._channels.get(topic)
-            if channel_id is None:
-                schema_id = self._schemas.get(schema_name)
-                if schema_id is None:
-                    schema_id = self._schemas[schema_name] = self._mcap.register_schema(
-                        schema_name, schema_encoding, bytes(schema_data))
-                channel_id = self._channels[topic] = self._mcap.register_channel(
-                    topic=topic, message_encoding=message_encoding, schema_id=schema_id)
-            sequence = self._sequence[topic]
-            add = self._mcap.add_message
-            for k, (log_time, publish_time, data) in enumerate(zip(np.asarray(log_time_ns).tolist(),
-                                                                  np.asarray(publish_time_ns).tolist(), payloads)):
-                add(channel_id=channel_id, log_time=log_time, data=data, publish_time=publish_time,
-                    sequence=sequence + k)
-            self._sequence[topic] = sequence + len(payloads)
+                self._mcap.flush()  # end the bulky chunk: these (and their channels) go in one of their own
+            ids = {}
+            for topic in {record[0] for record in records}:
+                channel_id = self._channels.get(topic)
+                if channel_id is None:
+                    schema = schemas[topic]
+                    if not isinstance(schema, tuple):
+                        channel_id = self._channel_id(topic, schema)
+                    else:
+                        name, encoding, data, message_encoding = schema
+                        schema_id = self._schemas.get(name)
+                        if schema_id is None:
+                            schema_id = self._schemas[name] = self._mcap.register_schema(name, encoding, bytes(data))
+                        channel_id = self._channels[topic] = self._mcap.register_channel(
+                            topic=topic, message_encoding=message_encoding, schema_id=schema_id)
+                ids[topic] = channel_id
+            add, sequence = self._mcap.add_message, self._sequence
+            for topic, log_time_ns, publish_time_ns, data in records:
+                add(channel_id=ids[topic], log_time=log_time_ns, data=data, publish_time=publish_time_ns,
+                    sequence=sequence[topic])
+                sequence[topic] += 1
             if review:
                 self._mcap.flush()
             self._unflushed = True

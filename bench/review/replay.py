@@ -381,6 +381,7 @@ class Feeder:
         self.started = False
         self.samples = 0
         self.n_blocks = 0
+        self.on_fixes = None  # called with the indices (file order) of each group of fixes delivered
 
     def add_statuses(self, columns: np.ndarray) -> None:
         """(3, m): time, angle, rate, in delivery (log) order."""
@@ -417,8 +418,11 @@ class Feeder:
     def _fixes_below(self, key) -> None:
         stop = len(self.sorted_keys) if key is None else int(np.searchsorted(self.sorted_keys, key, side="left"))
         if stop > self.next_fix:
-            self.nav.on_gps(self.fixes_at(np.sort(self.fix_order[self.next_fix:stop])))  # in logged order
+            idx = np.sort(self.fix_order[self.next_fix:stop])  # in logged order
+            self.nav.on_gps(self.fixes_at(idx))
             self.next_fix = stop
+            if self.on_fixes is not None:
+                self.on_fixes(idx)
 
     def pump(self, final: bool = False) -> None:
         """Deliver every block whose surroundings are known (all of them when ``final``: the streams ended)."""
@@ -459,28 +463,44 @@ _STATUS_FIELDS = ("time_s", "angle_rad", "rate_rad_s")
 COPIED_TOPICS = (TOPIC_TABLE_STATUS, TOPIC_TABLE_STATE, TOPIC_GPS_FIX)
 
 
-def copy_batch(reader: RunLogReader, log: RunLogWriter | None, batch) -> None:
-    """A batch read with ``encoded=`` into ``log``: the same schema, bytes, log and publish times."""
-    if log is None or not batch.messages:
-        return
-    channel, schema = reader.channel(batch.topic)
-    log.write_encoded(batch.topic, schema.name if schema else "", schema.encoding if schema else "",
-                      schema.data if schema else b"", channel.message_encoding, batch.log_time_ns,
-                      batch.publish_time_ns, batch.messages)
+def source_schema(reader: RunLogReader, topic: str) -> tuple:
+    """(schema name, schema encoding, schema data, message encoding) of ``topic`` in the source log."""
+    channel, schema = reader.channel(topic)
+    return (schema.name, schema.encoding, schema.data, channel.message_encoding) if schema is not None else \
+        ("", "", b"", channel.message_encoding)
 
 
-def read_fixes(reader: RunLogReader, log: RunLogWriter | None = None):
-    """The GPS fixes (the first pass: the review chunks only, by the chunk index), as (fixes_at, count,
-    arrival keys, publish times); with ``log``, the fixes and /table/state copied into it on the way."""
+def batch_records(batch) -> list:
+    """(topic, log time ns, publish time ns, payload) of a batch read with ``encoded=``."""
+    return list(zip([batch.topic] * len(batch.messages), np.asarray(batch.log_time_ns).tolist(),
+                    np.asarray(batch.publish_time_ns).tolist(), batch.messages))
+
+
+class _FixRows:
+    """GpsFix objects of a fix table's rows, made a window at a time (the fixes are asked for nearly in
+    order, one or two a block: one call per fix would cost as much as the fix)."""
+
+    def __init__(self, table: dict, window: int = 4096):
+        self.table, self.window, self.n = table, window, len(table["time_s"])
+        self.lo, self.hi, self.rows = 0, 0, []
+
+    def __call__(self, idx) -> list[GpsFix]:
+        out = []
+        for i in np.asarray(idx).tolist():
+            if not self.lo <= i < self.hi:
+                self.lo, self.hi = i, min(self.n, i + self.window)
+                self.rows = _fixes_at(self.table, range(self.lo, self.hi))
+            out.append(self.rows[i - self.lo])
+        return out
+
+
+def read_fixes(reader: RunLogReader):
+    """The GPS fixes (a pass of their own: the review chunks only, by the chunk index) as (fixes_at,
+    count, arrival keys, publish times): their numbers as columns, the GpsFix objects made as delivered."""
     gps = {k: [] for k in _GPS_FIELDS}
     published = []
-    topics = [TOPIC_GPS_FIX, TOPIC_TABLE_STATE] if log is not None else [TOPIC_GPS_FIX]
-    for batches in reader.read_chunks(topics, fields={TOPIC_GPS_FIX: _GPS_FIELDS},
-                                      encoded=topics if log is not None else ()):
+    for batches in reader.read_chunks([TOPIC_GPS_FIX], fields={TOPIC_GPS_FIX: _GPS_FIELDS}):
         for b in batches:
-            copy_batch(reader, log, b)
-            if b.topic != TOPIC_GPS_FIX:
-                continue
             published.append(np.asarray(b.publish_time_ns))
             if gps is not None and not all(k in b.columns for k in _GPS_FIELDS):
                 gps = None
@@ -494,41 +514,101 @@ def read_fixes(reader: RunLogReader, log: RunLogWriter | None = None):
         return (lambda idx: [fixes[i] for i in idx]), len(fixes), fix_keys(fixes), published
     rt, t = table["received_time_s"], table["time_s"]
     keys = np.where(np.isfinite(rt), rt, t) + _TOL_S
-    return (lambda idx: _fixes_at(table, idx)), len(t), keys, published
+    return _FixRows(table), len(t), keys, published
 
 
-def stream_replay(reader: RunLogReader, cfg: NavLoopConfig, log: RunLogWriter | None = None, on_columns=None,
+class _ReviewCopies:
+    """The leg's GPS fix and /table/state messages, read as the replay needs them (a pass of their own, by
+    the chunk index, payloads only) and handed out in file order, to be copied verbatim."""
+
+    def __init__(self, reader: RunLogReader):
+        self.reader = reader
+        topics = [TOPIC_GPS_FIX, TOPIC_TABLE_STATE]
+        self.passes = reader.read_chunks(topics, fields={t: () for t in topics}, encoded=topics)
+        self.pending: list = []  # records read, not handed out
+        self.fixes = 0  # GPS fixes handed out
+        self.schemas: dict = {}
+
+    def _more(self) -> bool:
+        batches = next(self.passes, None)
+        if batches is None:
+            return False
+        records = []
+        for b in batches:
+            if b.topic not in self.schemas:
+                self.schemas[b.topic] = source_schema(self.reader, b.topic)
+            records += [(o, r) for o, r in zip(np.asarray(b.order).tolist(), batch_records(b))]
+        records.sort(key=lambda x: x[0])  # file order across the topics
+        self.pending.extend(r for _, r in records)
+        return True
+
+    def take(self, fixes: int | None) -> list:
+        """The records up to and with the first ``fixes`` GPS fixes (None: all the rest)."""
+        out = []
+        while fixes is None or self.fixes < fixes:
+            if not self.pending and not self._more():
+                break
+            k, n = 0, len(self.pending)
+            while k < n and (fixes is None or self.fixes < fixes):
+                if self.pending[k][0] == TOPIC_GPS_FIX:
+                    self.fixes += 1
+                k += 1
+            out += self.pending[:k]
+            del self.pending[:k]
+        return out
+
+    def close(self) -> None:
+        self.passes.close()
+
+
+def stream_replay(reader: RunLogReader, cfg: NavLoopConfig, sink: "SolutionSink | None" = None, on_columns=None,
                   on_event=None, gps_order: str = "arrival") -> tuple[NavLoop, "Feeder"]:
-    """``replay`` from the log as it is read, in bounded memory: two passes by the chunk index, the review
-    chunks (GPS fixes; with ``log``, they and /table/state copied), then the IMU blocks and table
-    statuses (with ``log``, the statuses copied as they come), a chunk group at a time."""
+    """``replay`` from the log as it is read, in bounded memory: a pass over the review chunks for the GPS
+    fixes' numbers, then the IMU blocks and table statuses a chunk group at a time, by the chunk index.
+    With ``sink``: the solutions go to it, and the inputs into its log verbatim (the statuses as read;
+    the fixes and /table/state by a third pass, in step, each before the solutions after its delivery)."""
+    if sink is not None:
+        on_columns = sink.add
     nav = new_nav(cfg, on_event=on_event, on_columns=on_columns)
-    fixes_at, n_fixes, arrival, published = read_fixes(reader, log)
+    fixes_at, n_fixes, arrival, published = read_fixes(reader)
     publish = gps_order == "publish" and len(published) == n_fixes
     feeder = Feeder(nav, cfg, published if publish else arrival, fixes_at, publish)
     feeder.fixes = n_fixes
     feeder.table_statuses = 0
+    if sink is not None:
+        feeder.on_fixes = sink.mark_fixes
+        sink.copies = _ReviewCopies(reader)
+    copy = sink is not None
+    status_schema = None
     n_fields = len(_IMU_FIELDS)
-    for batches in reader.read_chunks([TOPIC_IMU_BLOCK, TOPIC_TABLE_STATUS],
-                                      fields={TOPIC_IMU_BLOCK: _IMU_FIELDS, TOPIC_TABLE_STATUS: _STATUS_FIELDS},
-                                      encoded=[TOPIC_TABLE_STATUS] if log is not None else ()):
-        for b in batches:
-            if b.topic == TOPIC_TABLE_STATUS:
-                copy_batch(reader, log, b)
-                feeder.add_statuses(np.stack([np.asarray(b.columns[k], dtype=float) for k in _STATUS_FIELDS]))
-                feeder.table_statuses += len(b.columns["time_s"])
-                continue
-            cols = b.columns
-            if len(cols) < n_fields:
-                continue
-            samples = np.zeros(len(cols["device_time_s"]), IMU_SAMPLE_DTYPE)
-            samples["device_time_s"] = cols["device_time_s"]
-            for axis, s in enumerate("xyz"):
-                samples["dtheta_rad"][:, axis] = cols[f"dtheta_{s}_rad"]
-                samples["dv_mps"][:, axis] = cols[f"dv_{s}_mps"]
-            feeder.add_blocks(samples, b.rows, np.asarray(b.publish_time_ns) if publish else None)
-        feeder.pump()
-    feeder.pump(final=True)
+    try:
+        for batches in reader.read_chunks([TOPIC_IMU_BLOCK, TOPIC_TABLE_STATUS],
+                                          fields={TOPIC_IMU_BLOCK: _IMU_FIELDS, TOPIC_TABLE_STATUS: _STATUS_FIELDS},
+                                          encoded=[TOPIC_TABLE_STATUS] if copy else ()):
+            for b in batches:
+                if b.topic == TOPIC_TABLE_STATUS:
+                    if copy:
+                        status_schema = status_schema or {TOPIC_TABLE_STATUS: source_schema(reader, b.topic)}
+                        sink.log.write_encoded(batch_records(b), status_schema)
+                    feeder.add_statuses(np.stack([np.asarray(b.columns[k], dtype=float) for k in _STATUS_FIELDS]))
+                    feeder.table_statuses += len(b.columns["time_s"])
+                    continue
+                cols = b.columns
+                if len(cols) < n_fields:
+                    continue
+                samples = np.zeros(len(cols["device_time_s"]), IMU_SAMPLE_DTYPE)
+                samples["device_time_s"] = cols["device_time_s"]
+                for axis, s in enumerate("xyz"):
+                    samples["dtheta_rad"][:, axis] = cols[f"dtheta_{s}_rad"]
+                    samples["dv_mps"][:, axis] = cols[f"dv_{s}_mps"]
+                feeder.add_blocks(samples, b.rows, np.asarray(b.publish_time_ns) if publish else None)
+            feeder.pump()
+        feeder.pump(final=True)
+        if sink is not None:
+            sink.flush(final=True)
+    finally:
+        if sink is not None:
+            sink.copies.close()
     return nav, feeder
 
 
@@ -743,39 +823,93 @@ def output_paths(output: str) -> tuple[Path, Path]:
 
 
 class SolutionSink:
-    """The replay's solutions: into the new log a few thousand rows at a time (the writer batches them by
-    log time anyway; one call per IMU block cost as much as the navigation), and the summary's error
-    figures (as LegStats: up to the leg's end, ``end``, once the alignment says when that is)."""
+    """The replay's solutions into its log, and the summary's error figures (as LegStats: up to the leg's
+    end, ``end``, once the alignment says when that is).
+
+    Solutions are taken a few thousand rows at a time, cut into the writer's batches (1 s of log time)
+    and encoded in one numba pass (bench/log/copy.py); with ``copies`` (the source's GPS fixes and
+    /table/state, ``_ReviewCopies``), each fix goes in before the solution batches written after its
+    delivery, as the live writer interleaved them (``bench view`` holds a fix's velocity for the nav rows
+    after it in file order)."""
 
     def __init__(self, log: RunLogWriter, duration_s, keep_export: bool = False, rows: int = 16384):
         self.log, self.rows, self.keep_export = log, rows, keep_export
+        self.copies: _ReviewCopies | None = None
         self.pending: list = []
         self.pending_rows = 0
+        self.rows_total = 0  # solutions so far
+        self.carry: dict | None = None  # rows of a batch not full yet (numpy columns)
+        self.carry_at = 0  # row index of its first row
+        self.marks: list = []  # (rows_total when delivered, fixes up to and with it in file order)
         self.max, self.final, self.last, self.n, self.end = 0.0, math.nan, math.nan, 0, math.inf
         self.export: list = []  # NAV_COLUMNS rows for --export-imu
 
     def add(self, columns: dict) -> None:
         self.pending.append(columns)
-        self.pending_rows += len(columns["time_s"])
+        n = len(columns["time_s"])
+        self.pending_rows += n
+        self.rows_total += n
         if self.pending_rows >= self.rows:
             self.flush()
 
-    def flush(self) -> None:
-        if not self.pending:
-            return
-        cols = {k: [x for part in self.pending for x in part[k]] for k in SOLUTION_COLUMNS}
-        self.pending.clear()
-        self.pending_rows = 0
-        self.log.write_nav_solution_columns(**cols)
-        if self.keep_export:
-            self.export.append(np.array([cols[k] for k in _EXPORT_NAV], dtype=float).T)
-        t = np.array(cols["time_s"])
-        e = np.hypot(cols["position_error_north_m"], cols["position_error_east_m"])
+    def mark_fixes(self, idx: np.ndarray) -> None:
+        if self.copies is not None:
+            self.marks.append((self.rows_total, int(idx[-1]) + 1))
+
+    def _stats(self, cols: dict) -> None:
+        t = cols["time_s"]
+        e = cols["position_error_horizontal_m"]
         e = e[np.isfinite(e) & (t <= self.end + 1e-9)]
         if len(e):
             self.max, self.final = max(self.max, float(e.max())), float(e[-1])
         self.last = float(t[-1])
         self.n += len(t)
+
+    def flush(self, final: bool = False) -> None:
+        from bench.log.copy import encode_nav_batches, nav_batch_cuts
+        from bench.log.proto import NavSolutionBatch
+        from bench.log.schema import TOPIC_NAV_SOLUTION, seconds_to_ns
+
+        new = None
+        if self.pending:
+            new = {k: np.array([x for part in self.pending for x in part[k]],
+                               dtype=np.int64 if k == "status" else float) for k in SOLUTION_COLUMNS}
+            new["position_error_horizontal_m"] = np.hypot(new["position_error_north_m"], new["position_error_east_m"])
+            self.pending.clear()
+            self.pending_rows = 0
+            self._stats(new)
+            if self.keep_export:
+                self.export.append(np.column_stack([new[k] for k in _EXPORT_NAV]).astype(float))
+        cols = new if self.carry is None else self.carry if new is None else \
+            {k: np.concatenate([self.carry[k], new[k]]) for k in new}
+        if cols is None:
+            if final and self.copies is not None:
+                self.log.write_encoded(self.copies.take(None), self.copies.schemas)
+            return
+        starts, ends = nav_batch_cuts(cols["time_s"], self.log.batch_span_s, self.log.max_batch_rows, final)
+        batches = encode_nav_batches(cols, starts, ends)
+        log_times = [seconds_to_ns(t) for t in cols["time_s"][starts].tolist()]
+        now = time.time_ns()
+        records = []
+        marks, m = self.marks, 0
+        for b, (end, data, log_time) in enumerate(zip(ends.tolist(), batches, log_times)):
+            # a batch goes in when the row after it arrives (the writer's rule); the fixes delivered
+            # before that row, before it (a forced last batch: after every fix)
+            done_at = self.carry_at + end if not (final and b == len(batches) - 1) else math.inf
+            while m < len(marks) and marks[m][0] <= done_at:
+                records += self.copies.take(marks[m][1])
+                m += 1
+            records.append((TOPIC_NAV_SOLUTION, log_time, now, data))
+        del marks[:m]
+        if final and self.copies is not None:
+            records += self.copies.take(None)
+        if records:
+            self.log.write_encoded(records, {TOPIC_NAV_SOLUTION: NavSolutionBatch,
+                                             **(self.copies.schemas if self.copies is not None else {})})
+        cut = int(ends[-1]) if len(ends) else 0
+        n = len(cols["time_s"])
+        self.carry = None if cut == n else {k: v[cut:] for k, v in cols.items()}
+        self.carry_at += cut
 
 
 def cmd_replay(args) -> int:
@@ -826,6 +960,7 @@ def cmd_replay(args) -> int:
             out.end = ev.time_s + duration_s
 
     gps_order = "publish" if leg["hardware"] else "arrival"
+    truncated = ""
     try:
         nav0 = time.perf_counter()
         if whole:
@@ -833,13 +968,12 @@ def cmd_replay(args) -> int:
             counts = {"samples": len(streams.samples), "blocks": len(streams.bounds) - 1,
                       "table_statuses": streams.statuses.shape[1], "gps_fixes": len(streams.fixes)}
         else:
-            nav, feeder = stream_replay(reader, cfg, log, on_columns=out.add, on_event=on_event, gps_order=gps_order)
+            nav, feeder = stream_replay(reader, cfg, out, on_event=on_event, gps_order=gps_order)
             counts = {"samples": feeder.samples, "blocks": feeder.n_blocks, "table_statuses": feeder.table_statuses,
                       "gps_fixes": feeder.fixes}
-            stop = reader.report.stop_reason if reader.report is not None and not reader.report.complete else ""
-            if stop:
-                raise ValueError(f"log: {src} is truncated ({stop}); bench replay needs a complete log")
-        out.flush()
+            if reader.report is not None and not reader.report.complete:
+                truncated = reader.report.stop_reason or "no footer"
+        out.flush(final=True)
         nav_s = time.perf_counter() - nav0
         if whole:
             copy_inputs(log, streams)
@@ -872,6 +1006,7 @@ def cmd_replay(args) -> int:
         "samples_per_s": counts["samples"] / wall if wall > 0 else None,  # with the kernels' first load
         "nav_samples_per_s": counts["samples"] / nav_s if nav_s > 0 else None,
         "export_imu": export_path,
+        "source_truncated": truncated or None,  # why the source log's readable part ends early (a crashed run)
     }
     summary_path.write_text(strict_json.dumps(summary, indent=2) + "\n")
     if getattr(args, "json", False):
@@ -881,4 +1016,9 @@ def cmd_replay(args) -> int:
               f"({summary['samples_per_s'] or 0:,.0f} samples/s); max position error "
               f"{out.max / earth.NMI_M:.3f} nmi, final {out.final / earth.NMI_M:.3f} nmi; "
               f"navigated {summary['navigated_s']:.1f} s -> {log_path}")
+    if truncated:
+        import sys
+
+        print(f"bench replay: warning: {src} is truncated ({truncated}): replayed its readable part, "
+              f"{counts['samples']} samples", file=sys.stderr)
     return 0
