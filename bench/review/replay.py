@@ -408,21 +408,18 @@ class Feeder:
             keys = end_t
         self.blocks.append((samples, ends - rows, ends, end_t, keys))
 
-    def _next_key(self):
-        """The key of the block after the first waiting one (None: not read yet)."""
-        first = self.blocks[0]
-        if self.block_at + 1 < len(first[1]):
-            return first[4][self.block_at + 1]
-        return self.blocks[1][4][0] if len(self.blocks) > 1 else None
-
     def _fixes_below(self, key) -> None:
         stop = len(self.sorted_keys) if key is None else int(np.searchsorted(self.sorted_keys, key, side="left"))
         if stop > self.next_fix:
-            idx = np.sort(self.fix_order[self.next_fix:stop])  # in logged order
-            self.nav.on_gps(self.fixes_at(idx))
-            self.next_fix = stop
-            if self.on_fixes is not None:
-                self.on_fixes(idx)
+            self._deliver(stop)
+
+    def _deliver(self, stop: int) -> None:
+        """The fixes of sorted places next_fix..stop to the nav loop."""
+        idx = np.sort(self.fix_order[self.next_fix:stop])  # in logged order
+        self.nav.on_gps(self.fixes_at(idx))
+        self.next_fix = stop
+        if self.on_fixes is not None:
+            self.on_fixes(idx)
 
     def pump(self, final: bool = False) -> None:
         """Deliver every block whose surroundings are known (all of them when ``final``: the streams ended)."""
@@ -432,23 +429,40 @@ class Feeder:
             if self.blocks:
                 self._fixes_below(self.blocks[0][4][0])  # fixes before any block
         while self.blocks:
+            # the ready blocks of the first piece at once (their status cuts and fix cuts vectorized)
             samples, starts, ends, end_t, keys = self.blocks[0]
-            k = self.block_at
-            threshold = float(end_t[k]) + self.lead_s + _TOL_S
-            next_key = self._next_key()
-            if not final and (next_key is None or not self.latest > threshold):
-                return
-            upto = self.base + int(np.searchsorted(self.running, threshold, side="right"))
-            if upto > self.sent:
-                nav.on_table_columns(self.statuses[:, self.sent - self.base:upto - self.base])
-                self.sent = upto
-            nav.on_imu(ImuBlock(samples[starts[k]:ends[k]]))
-            self.samples += int(ends[k] - starts[k])
-            self.n_blocks += 1
-            if next_key is not None:
-                self._fixes_below(next_key)
-            self.block_at += 1
-            if self.block_at == len(starts):
+            k0, n = self.block_at, len(starts)
+            following = self.blocks[1][4][0] if len(self.blocks) > 1 else None
+            thresholds = end_t[k0:] + (self.lead_s + _TOL_S)
+            if final:
+                ready = n - k0
+            else:
+                waiting = ~(self.latest > thresholds)  # its statuses are not all read yet
+                ready = int(np.argmax(waiting)) if waiting.any() else n - k0
+                if ready == n - k0 and following is None:
+                    ready -= 1  # the piece's last block needs the next block's key
+                if ready <= 0:
+                    return
+            uptos = (self.base + np.searchsorted(self.running, thresholds[:ready], side="right")).tolist()
+            next_keys = keys[k0 + 1:k0 + ready + 1]
+            stops = np.searchsorted(self.sorted_keys, next_keys, side="left").tolist()
+            if len(stops) < ready:  # the piece's last block: the next piece's first key (None: the end)
+                stops.append(None if following is None else
+                             int(np.searchsorted(self.sorted_keys, following, side="left")))
+            first, last = starts[k0:k0 + ready].tolist(), ends[k0:k0 + ready].tolist()
+            for j in range(ready):
+                upto = uptos[j]
+                if upto > self.sent:
+                    nav.on_table_columns(self.statuses[:, self.sent - self.base:upto - self.base])
+                    self.sent = upto
+                nav.on_imu(ImuBlock(samples[first[j]:last[j]]))
+                stop = stops[j]
+                if stop is not None and stop > self.next_fix:
+                    self._deliver(stop)
+            self.samples += last[-1] - first[0]
+            self.n_blocks += ready
+            self.block_at += ready
+            if self.block_at == n:
                 self.blocks.pop(0)
                 self.block_at = 0
         if final:
@@ -845,7 +859,8 @@ class SolutionSink:
         self.export: list = []  # NAV_COLUMNS rows for --export-imu
 
     def add(self, columns: dict) -> None:
-        self.pending.append(columns)
+        # one (15, rows) array a block (a NaN-free cast of the status ints): the lists freed at once
+        self.pending.append(np.array([columns[k] for k in SOLUTION_COLUMNS], dtype=float))
         n = len(columns["time_s"])
         self.pending_rows += n
         self.rows_total += n
@@ -872,8 +887,9 @@ class SolutionSink:
 
         new = None
         if self.pending:
-            new = {k: np.array([x for part in self.pending for x in part[k]],
-                               dtype=np.int64 if k == "status" else float) for k in SOLUTION_COLUMNS}
+            rows = np.concatenate(self.pending, axis=1) if len(self.pending) > 1 else self.pending[0]
+            new = dict(zip(SOLUTION_COLUMNS, rows))
+            new["status"] = new["status"].astype(np.int64)
             new["position_error_horizontal_m"] = np.hypot(new["position_error_north_m"], new["position_error_east_m"])
             self.pending.clear()
             self.pending_rows = 0
