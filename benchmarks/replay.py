@@ -1,21 +1,30 @@
-"""Throughput of `bench replay` on a leg's log (issue 16: >= 1 M IMU samples/s from the log).
+"""Throughput and memory of `bench replay` on a leg's log (issue 16: >= 1 M IMU samples/s from the log).
 
-Times, in one process after the numba kernels are loaded: reading the streams (``read_streams``),
-the nav loop alone fed from them (``replay``, solutions as columns to a no-op), and the whole verb
-(``cmd_replay``: read, navigate, write the new log with its solutions, table statuses and GPS fixes).
-Each as wall and CPU time (``time.process_time``: the fair figure on a shared machine); the median of
-``--repeat`` passes.
+Per log, each as wall and CPU time (``time.process_time``, every thread: the fair figure on a shared
+machine), the median of ``--repeat`` passes, in one process after a first replay has loaded the numba
+kernels and the imports:
 
-    python benchmarks/replay.py LOG.mcap [LOG.mcap ...] [--repeat N] [--json]
+* ``stream``: read and navigate only (``stream_replay`` without an output log);
+* ``verb``: the whole verb in process (``cmd_replay``: read, navigate, write the new log);
+* ``fresh``: ``bench replay LOG -o OUT --json`` in a new process, once: CPU time and peak RSS of that
+  process (its own getrusage), start-up (imports, kernel cache loads) included;
+* ``--from-raw``: also the verb with ``--from-raw`` (the drivers' decoders; needs a log with raw serial).
 
-Make a log with ``bench run CAMPAIGN -o RUN`` (a 2 h and a 24 h leg: ``--duration-override``).
+With two logs or more, the marginal rate between the shortest and the longest: (samples_b - samples_a) /
+(CPU_b - CPU_a), the start-up and other fixed costs cancelled.
+
+    python benchmarks/replay.py LOG.mcap [LOG.mcap ...] [--repeat N] [--from-raw] [--json]
+
+Make a log with ``bench run CAMPAIGN --legs 2 --duration-override 2h -o RUN`` (and 24h).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -24,6 +33,8 @@ from pathlib import Path
 from bench.log import RunLogReader
 from bench.review import replay
 
+REPO = Path(__file__).resolve().parents[1]
+
 
 def _timed(fn):
     wall0, cpu0 = time.perf_counter(), time.process_time()
@@ -31,57 +42,114 @@ def _timed(fn):
     return out, time.perf_counter() - wall0, time.process_time() - cpu0
 
 
-def bench_log(path: Path, repeat: int) -> dict:
+def _verb(path: Path, from_raw: bool = False) -> dict:
+    out = Path(tempfile.mkdtemp(prefix="replay-bench-")) / "out"
+    args = argparse.Namespace(log=str(path), output=str(out), calibration=None, alignment_duration=None,
+                              align_method=None, export_imu=None, json=False, from_raw=from_raw)
+    try:
+        replay.cmd_replay(args)
+        return json.loads((out / "summary.json").read_text())
+    finally:
+        shutil.rmtree(out.parent, ignore_errors=True)
+
+
+# the verb in a new process, which reports its own CPU time and peak RSS on its last stderr line
+_CHILD = ("import json, resource, sys\n"
+          "from bench.cli import main\n"
+          "rc = main(sys.argv[1:])\n"
+          "u = resource.getrusage(resource.RUSAGE_SELF)\n"
+          "print(json.dumps({'cpu_s': u.ru_utime + u.ru_stime, 'max_rss_kb': u.ru_maxrss}), file=sys.stderr)\n"
+          "sys.exit(rc)\n")
+
+
+def fresh_process(path: Path) -> dict:
+    """The verb in a new process: its wall and CPU time and peak RSS (start-up included)."""
+    out = Path(tempfile.mkdtemp(prefix="replay-bench-")) / "out"
+    env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    try:
+        wall0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-c", _CHILD, "replay", str(path), "-o", str(out), "--json"],
+                              capture_output=True, text=True, env=env, cwd=REPO, timeout=3600)
+        wall = time.perf_counter() - wall0
+    finally:
+        shutil.rmtree(out.parent, ignore_errors=True)
+    lines = proc.stderr.strip().splitlines()
+    if proc.returncode != 0 or not lines:
+        raise SystemExit(f"bench replay {path}: exit {proc.returncode}: {proc.stderr.strip()[-300:]}")
+    usage = json.loads(lines[-1])
+    return {"wall_s": round(wall, 3), "cpu_s": round(usage["cpu_s"], 3), "max_rss_mb": round(usage["max_rss_kb"] / 1024),
+            "max_position_error_m": json.loads(proc.stdout)["max_position_error_m"]}
+
+
+def bench_log(path: Path, repeat: int, from_raw: bool) -> dict:
     reader = RunLogReader(path)
     cfg, _ = replay.leg_config(reader)
-    streams = replay.read_streams(reader)  # warm: kernels and page cache
-    replay.replay(streams, cfg, on_columns=lambda c: None)
-    n = len(streams.samples)
-    figures = {"read": [], "navigate": [], "verb": []}
+    summary = _verb(path)  # warm: kernels, imports and page cache
+    figures = {"stream": [], "verb": []}
+    if from_raw:
+        figures["verb_from_raw"] = []
     for _ in range(repeat):
-        _, wall, cpu = _timed(lambda: replay.read_streams(RunLogReader(path)))
-        figures["read"].append((wall, cpu))
-        _, wall, cpu = _timed(lambda: replay.replay(streams, cfg, on_columns=lambda c: None))
-        figures["navigate"].append((wall, cpu))
-        out = Path(tempfile.mkdtemp(prefix="replay-bench-")) / "out"
-        args = argparse.Namespace(log=str(path), output=str(out), calibration=None, alignment_duration=None,
-                                  align_method=None, export_imu=None, json=False)
-        try:
-            _, wall, cpu = _timed(lambda: replay.cmd_replay(args))
-        finally:
-            shutil.rmtree(out.parent, ignore_errors=True)
+        _, wall, cpu = _timed(lambda: replay.stream_replay(RunLogReader(path), cfg, None, on_columns=lambda c: None))
+        figures["stream"].append((wall, cpu))
+        _, wall, cpu = _timed(lambda: _verb(path))
         figures["verb"].append((wall, cpu))
-    import resource
-
-    result = {"log": str(path), "samples": n, "blocks": len(streams.bounds) - 1, "passes": repeat,
-              "max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)}
+        if from_raw:
+            _, wall, cpu = _timed(lambda: _verb(path, from_raw=True))
+            figures["verb_from_raw"].append((wall, cpu))
+    n = summary["samples"]
+    result = {"log": str(path), "log_bytes": path.stat().st_size, "samples": n, "blocks": summary["blocks"],
+              "passes": repeat, "max_position_error_m": summary["max_position_error_m"]}
     for name, passes in figures.items():
         wall = statistics.median(p[0] for p in passes)
         cpu = statistics.median(p[1] for p in passes)
         result[name] = {"wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "samples_per_s": round(n / wall),
                         "samples_per_cpu_s": round(n / cpu)}
+    fresh = fresh_process(path)
+    if fresh["cpu_s"]:
+        fresh["samples_per_cpu_s"] = round(n / fresh["cpu_s"])
+    fresh["samples_per_s"] = round(n / fresh["wall_s"])
+    result["fresh"] = fresh
     return result
+
+
+def marginal(results: list[dict]) -> dict | None:
+    """(samples_b - samples_a) / (CPU_b - CPU_a) between the shortest and the longest log."""
+    if len(results) < 2:
+        return None
+    a, b = min(results, key=lambda r: r["samples"]), max(results, key=lambda r: r["samples"])
+    out = {"from": a["log"], "to": b["log"]}
+    for name in ("verb", "fresh"):
+        ca, cb = a[name].get("cpu_s"), b[name].get("cpu_s")
+        if ca is not None and cb is not None and cb > ca:
+            out[f"{name}_samples_per_cpu_s"] = round((b["samples"] - a["samples"]) / (cb - ca))
+    return out
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("logs", nargs="+", metavar="LOG.mcap")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--from-raw", action="store_true", help="also time the verb with --from-raw")
     ap.add_argument("--json", action="store_true")
     opts = ap.parse_args()
     if opts.repeat < 1:
         ap.error("--repeat: must be >= 1")
-    results = [bench_log(Path(p), opts.repeat) for p in opts.logs]
+    results = [bench_log(Path(p), opts.repeat, opts.from_raw) for p in opts.logs]
+    doc = {"logs": results, "marginal": marginal(results), "load_average": list(os.getloadavg())}
     if opts.json:
-        print(json.dumps(results, indent=2))
+        print(json.dumps(doc, indent=2))
         return 0
     for r in results:
-        print(f"{r['log']}: {r['samples']:,} samples, {r['blocks']:,} blocks (median of {r['passes']}; "
-              f"peak RSS {r['max_rss_mb']:,} MB)")
-        for name in ("read", "navigate", "verb"):
-            f = r[name]
-            print(f"  {name:9s} {f['samples_per_s']:>11,} samples/s wall ({f['wall_s']} s), "
-                  f"{f['samples_per_cpu_s']:>11,} samples/s CPU ({f['cpu_s']} s)")
+        print(f"{r['log']}: {r['samples']:,} samples, {r['blocks']:,} blocks, {r['log_bytes'] / 1e6:,.0f} MB "
+              f"(median of {r['passes']})")
+        for name in ("stream", "verb", "verb_from_raw", "fresh"):
+            if name in r:
+                f = r[name]
+                cpu = f"{f['samples_per_cpu_s']:>11,} samples/s CPU ({f['cpu_s']} s)" if f.get("cpu_s") else ""
+                print(f"  {name:13s} {f['samples_per_s']:>11,} samples/s wall ({f['wall_s']} s), {cpu}"
+                      + (f"; peak RSS {f['max_rss_mb']:,} MB" if f.get("max_rss_mb") else ""))
+    if doc["marginal"]:
+        print(f"marginal: {doc['marginal']}")
     print("goal: >= 1,000,000 samples/s for the verb")
     return 0
 

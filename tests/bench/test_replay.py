@@ -231,3 +231,145 @@ def test_replay_from_the_raw_bytes_is_the_replay_from_the_decoded_channels_bit_f
     for name in logged:
         assert np.array_equal(logged[name], replayed[name], equal_nan=True), name
     assert RunLogReader(out / "replay.mcap").metadata()["rsins.replay"]["input"] == "raw"
+
+
+# ------------------------------------------------------------------ streaming (issue 16's last goals)
+@pytest.fixture(scope="module")
+def replayed(leg_log, tmp_path_factory):
+    """The leg replayed in process (no start-up), nothing changed: OUT/replay.mcap."""
+    from bench.cli import main as bench_main
+
+    out = tmp_path_factory.mktemp("replayed") / "out"
+    assert bench_main(["replay", str(leg_log), "-o", str(out)]) == 0
+    return out / "replay.mcap"
+
+
+def test_the_feeder_in_any_pieces_gives_the_whole_replay(leg_log):
+    """The streaming rule (blocks wait for the statuses past their end and for the next block's key) fed
+    in random pieces, statuses and blocks interleaved as a file might hold them, against the whole-leg
+    feed: the same solution bit for bit and the same events. With the watermark off by one status or one
+    block (a block sent before its statuses, a fix after the wrong block) the table angle or the GPS
+    reference of some solutions would differ."""
+    from bench.review import replay
+
+    reader = RunLogReader(leg_log)
+    cfg, _ = replay.leg_config(reader)
+    streams = replay.read_streams(reader)
+    whole = []
+    nav = replay.replay(streams, cfg, on_columns=whole.append)
+    expected = {k: np.concatenate([c[k] for c in whole]) for k in whole[0]}
+    events = [(e.time_s, e.kind) for e in nav.events]
+    rng = np.random.default_rng(16)
+    samples, bounds, statuses, fixes = streams[:4]
+    for trial in range(2):
+        got = []
+        nav = replay.new_nav(cfg, on_columns=got.append)
+        feeder = replay.Feeder(nav, cfg, replay.fix_keys(fixes), lambda idx: [fixes[i] for i in idx])
+        b = s = 0
+        n_blocks, n_status = len(bounds) - 1, statuses.shape[1]
+        while b < n_blocks or s < n_status:
+            if s < n_status and (b >= n_blocks or rng.random() < 0.5):  # a few statuses
+                step = int(rng.integers(1, 400))
+                feeder.add_statuses(statuses[:, s:s + step])
+                s += step
+            else:  # a few blocks, as one batch of the file
+                step = int(rng.integers(1, 40))
+                rows = np.diff(bounds[b:b + step + 1])
+                feeder.add_blocks(samples[bounds[b]:bounds[min(b + step, n_blocks)]], rows)
+                b += step
+            feeder.pump()
+        feeder.pump(final=True)
+        assert feeder.n_blocks == n_blocks and feeder.samples == len(samples)
+        result = {k: np.concatenate([c[k] for c in got]) for k in got[0]}
+        for name in expected:
+            assert np.array_equal(expected[name], result[name], equal_nan=True), (trial, name)
+        assert [(e.time_s, e.kind) for e in nav.events] == events
+
+
+def test_nav_batches_are_protobufs_bytes_cut_as_the_writer_cuts(tmp_path):
+    """bench/log/copy.py against the references it replaces: protobuf's serializer (NavSolutionBatch) and
+    RunLogWriter's own batching (1 s of log time, at most max_batch_rows rows)."""
+    from bench.log import RunLogWriter
+    from bench.log import proto
+    from bench.log.copy import NAV_BATCH_COLUMNS, encode_nav_batches, nav_batch_cuts
+
+    rng = np.random.default_rng(3)
+    n = 3000
+    # 10 Hz, with bursts (more than max_batch_rows in a second) and gaps
+    t = 7.0 + np.cumsum(np.tile(np.r_[np.full(100, 0.1), np.full(60, 0.01), [2.5]], n // 161 + 1)[:n])
+    cols = {k: rng.normal(size=n) for k in NAV_BATCH_COLUMNS}
+    cols["time_s"] = t
+    cols["status"] = rng.choice([0, 2, 34, 127, 128, 300, 70000, 2 ** 32 - 1], n)  # 1- to 5-byte varints
+    cols["ship_heading_error_rad"][::3] = np.nan
+    cols["position_error_north_m"][::7] = -0.0
+    path = tmp_path / "w.mcap"
+    with RunLogWriter(path, raw_serial=False, raw_can=False, max_batch_rows=25) as log:
+        log.write_nav_solution_columns(**{k: v for k, v in cols.items() if k != "position_error_horizontal_m"})
+    cols["position_error_horizontal_m"] = np.hypot(cols["position_error_north_m"], cols["position_error_east_m"])
+    written = [len(c.columns["time_s"]) for c in RunLogReader(path).columns([TOPIC_NAV_SOLUTION])]
+    starts, ends = nav_batch_cuts(t, 1.0, 25, final=True)
+    assert (ends - starts).tolist() == written and max(written) == 25
+    open_starts, _ = nav_batch_cuts(t, 1.0, 25, final=False)  # the last batch not full: held back
+    assert len(open_starts) == len(starts) - 1
+    for b, data in enumerate(encode_nav_batches(cols, starts, ends)):
+        part = {k: np.asarray(v)[starts[b]:ends[b]].tolist() for k, v in cols.items()}
+        assert data == proto.NavSolutionBatch(**part).SerializeToString(), b
+
+
+def _encoded(path, topics):
+    out = {t: [] for t in topics}
+    for batches in RunLogReader(path).read_chunks(topics, fields={t: () for t in topics}, encoded=topics):
+        for b in batches:
+            out[b.topic] += list(zip(b.log_time_ns.tolist(), b.publish_time_ns.tolist(), b.messages))
+    return out
+
+
+def test_the_inputs_are_copied_verbatim_and_the_fixes_interleaved_as_logged(leg_log, replayed):
+    """Table statuses, table states and GPS fixes: the same bytes, log and publish times as the leg's. And
+    each fix sits in file order before the nav batches written after its delivery, as live: ``bench view``
+    holds a fix's velocity for the nav rows after it in file order (bench/review/gps_reference.py)."""
+    from bench.log import TOPIC_GPS_FIX, TOPIC_TABLE_STATE
+    from bench.review.gps_reference import gps_velocity_fixes, held_gps_velocity
+
+    topics = [TOPIC_TABLE_STATUS, TOPIC_TABLE_STATE, TOPIC_GPS_FIX]
+    src, rep = _encoded(leg_log, topics), _encoded(replayed, topics)
+    assert len(src[TOPIC_TABLE_STATUS]) > 100 and len(src[TOPIC_GPS_FIX]) > 100 and src[TOPIC_TABLE_STATE]
+    for topic in topics:
+        assert rep[topic] == src[topic], topic
+    held = {}
+    for name, path in (("leg", leg_log), ("replay", replayed)):
+        east = []
+        last = np.full(2, np.nan)
+        for batches in RunLogReader(path).read_chunks([TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX]):
+            order, velocity, _ = gps_velocity_fixes(b for b in batches if b.topic == TOPIC_GPS_FIX)
+            for b in batches:
+                if b.topic == TOPIC_NAV_SOLUTION:
+                    east.append(held_gps_velocity(b, order, velocity, last)[0])
+            if len(order):
+                last = velocity[-1]
+        held[name] = np.concatenate(east)
+    assert len(held["leg"]) == len(held["replay"]) > 1000
+    # the same fix held for nearly every row (the live writer also cut a batch at each wall-clock flush)
+    assert np.mean(held["leg"] == held["replay"]) > 0.95
+
+
+def test_a_truncated_log_is_replayed_as_far_as_it_reads_with_a_one_line_warning(leg_log, tmp_path, capsys):
+    """A crashed run's log (no summary, cut mid-chunk): the readable part, said in one line; a log cut
+    before its campaign is one line of error (exit 2). In process: a traceback would fail the test."""
+    from bench.cli import main as bench_main
+
+    data = leg_log.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:int(len(data) * 0.6)])
+    capsys.readouterr()
+    assert bench_main(["replay", str(cut), "-o", str(tmp_path / "out"), "--json"]) == 0
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and "warning" in lines[0] and "truncated" in lines[0], captured.err
+    summary = json.loads(captured.out)
+    full = len(topic_columns(leg_log, TOPIC_IMU_BLOCK)["device_time_s"])
+    assert summary["source_truncated"] and 0 < summary["samples"] < full
+    head = tmp_path / "head.mcap"
+    head.write_bytes(data[:200])
+    assert bench_main(["replay", str(head), "-o", str(tmp_path / "out2")]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
