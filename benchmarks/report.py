@@ -254,6 +254,56 @@ def bench_soak(opts, log):
     return rows, errors
 
 
+def bench_live_view(opts, log):
+    """`bench run --live` against the same leg without (issue 16: within 5 % of CPU)."""
+    res = runs_of("live_view.py", ["--json", "--duration", "20m" if opts.quick else "1h", "--repetitions", "3"], 1,
+                  opts.timeout_s * 2, log)
+    rows = []
+    for x in _data(res):
+        rows.append(Row("Live view (`bench run --live`, issue 16)", f"CPU time live / plain ({x['duration']} leg)",
+                        x["median_cpu_ratio"], "×", 1.05, higher_is_better=False, fmt="{:.3f}",
+                        note=f"median of {x['repetitions']} pairs; wall ratio {x['median_wall_ratio']:.3f}; "
+                             f"same max position error in every pair: {x['all_same_result']}"))
+    return rows, [r["error"] for r in res if "error" in r]
+
+
+def bench_replay(opts, log):
+    """`bench replay` on a 2 h and a 24 h virtual leg at 200 Hz (2 h only with --quick), made first."""
+    import tempfile
+
+    hours = ["2h"] if opts.quick else ["2h", "24h"]
+    rows, errors = [], []
+    with tempfile.TemporaryDirectory(prefix="replay_bench_") as tmp:
+        logs = []
+        for h in hours:
+            log(f"bench run paper-experiment --legs 2 --duration-override {h} (a log to replay)")
+            run = Path(tmp) / h
+            done = subprocess.run([sys.executable, "-m", "bench.cli", "run", str(REPO / "bench" / "campaigns" /
+                                   "paper-experiment.toml"), "--legs", "2", "--duration-override", h, "--seed", "1",
+                                   "-o", str(run)], capture_output=True, text=True, cwd=REPO,
+                                  timeout=opts.timeout_s * 4)
+            if not (run / "leg2.mcap").exists():
+                return [], [f"bench run {h}: exit {done.returncode}: {done.stderr.strip()[-200:]}"]
+            logs.append(str(run / "leg2.mcap"))
+        res = runs_of("replay.py", [*logs, "--json", "--repeat", "1"], 1, opts.timeout_s * 4, log)
+    sec = "bench replay from the log (issue 16)"
+    for x in _data(res):
+        for r in x["logs"]:
+            what = f"{r['samples'] / 1e6:.2f} M samples"
+            rows += [Row(sec, f"verb, in process ({what}; CPU time)", r["verb"]["samples_per_cpu_s"], "samples/s",
+                         1_000_000, note=f"wall {r['verb']['samples_per_s']:,} samples/s"),
+                     Row(sec, f"verb, fresh process, start-up included ({what}; CPU time)",
+                         r["fresh"].get("samples_per_cpu_s"), "samples/s", 1_000_000,
+                         note=f"peak RSS {r['fresh']['max_rss_mb']:,} MB"),
+                     Row(sec, f"read + navigate, no log written ({what}; CPU time)", r["stream"]["samples_per_cpu_s"],
+                         "samples/s", None)]
+        m = x.get("marginal") or {}
+        if m.get("verb_samples_per_cpu_s"):
+            rows.append(Row(sec, "verb, marginal (longest − shortest leg; CPU time)", m["verb_samples_per_cpu_s"],
+                            "samples/s", 1_000_000, note="start-up and other fixed costs cancelled"))
+    return rows, errors + [r["error"] for r in res if "error" in r]
+
+
 BENCHES = {
     "fast_path": bench_fast_path,
     "imu_decode": bench_imu_decode,
@@ -262,6 +312,8 @@ BENCHES = {
     "log_size": bench_log_size,
     "view_report": bench_view_report,
     "soak": bench_soak,
+    "live_view": bench_live_view,
+    "replay": bench_replay,
 }
 
 

@@ -11,6 +11,19 @@ replayed solution is the logged one, bit for bit. The ordering rule, from the lo
 * a GPS fix's ``received_time_s`` is the driver clock at the drain that read it (the lockstep
   world's time): it is delivered after the last IMU block whose last sample is at or before it.
 
+Streaming (the decoded channels, no ``--export-imu``): the log is read in bounded chunks, by its chunk
+index, in three passes: the GPS fixes' numbers (review chunks only: 16 floats a fix, the GpsFix objects
+made as delivered), then the IMU blocks and table statuses a chunk group (~1 MB compressed) at a time,
+with the review chunks read a third time in step for the fixes and /table/state to copy. ``Feeder``
+applies the rule above as they come: a block waits until a status later than its end plus one sample
+period has been read (the statuses are in delivery order and their running maximum only rises) and until
+the next block's key is known (the fixes after a block are those keyed below the next block). Nothing
+else waits, so memory is flat in the leg's length: what waits is bounded by how far the file order runs
+behind the time line (the writer's 1 s batches and its flushes) or by a table silence. The alignment is
+the nav loop's own streaming (``NavLoop`` feeds its aligner block by block): nothing to hold for it.
+``--from-raw`` and ``--export-imu`` hold the leg's streams whole (``read_streams``/``read_raw_streams``,
+the same ``Feeder`` fed at once; the export's file is sized up front).
+
 Input: the decoded channels (IMU blocks, table statuses, GPS fixes) by default. ``--from-raw`` re-decodes
 the bytes instead, through the drivers' own decoders: the IMU's logged serial chunks through
 ``drivers.fog_imu`` ``FrameDecoder`` (one block per chunk, as ``FogImu.read_block`` made them), the GPS's
@@ -33,10 +46,15 @@ format of ``bench simulate --export-imu`` (bench/log/imu_export.py; no truth: Na
 
 What a replayed log holds (for ``bench view`` and ``bench report``):
 
-* topics: ``/nav/solution`` (the new solution), ``/events`` (the nav events, and one ``name="replay"``
-  event at t = 0 whose message is the label and whose data is the settings), ``/table/status`` and
-  ``/table/state`` (the statuses navigated on, every column copied), ``/gps/fix`` (the fixes navigated on;
-  ``quality`` only GPS or INVALID). No IMU blocks and no raw channels (they are the source log's).
+* topics: ``/nav/solution`` (the new solution, in the writer's 1 s batches, encoded by
+  bench/log/copy.py), ``/events`` (the nav events, and one ``name="replay"`` event at t = 0 whose
+  message is the label and whose data is the settings), ``/table/status``, ``/table/state`` and
+  ``/gps/fix``: the inputs navigated on, copied verbatim from the source (the same schema, message bytes,
+  log and publish times: ``RunLogWriter.write_encoded``), each fix in file order before the solution
+  batches written after its delivery (as live: ``bench view`` holds a fix's velocity for the nav rows
+  after it in file order). With ``--from-raw`` or ``--export-imu`` they are written through the
+  writer's rows instead (every status column; a fix's ``quality`` only GPS or INVALID), after the
+  solutions. No IMU blocks and no raw channels (they are the source log's).
 * metadata ``rsins.run``: the writer's usual keys; copied from the source's rsins.run: ``leg``,
   ``rate_dps``, ``accel_dps2``, ``seed``, ``campaign``, ``campaign_file``; and ``replay`` = "true",
   ``replay_of`` (the source log, absolute path), ``replay_label`` (e.g. "replay of leg1.mcap (alignment
@@ -54,14 +72,14 @@ Verified bit for bit on virtual legs, a faulted one included (tests/bench/test_r
 * A hardware log: the GPS driver's clock is the host's, so fixes go in the log's write order
   (publish times) instead; the table statuses there were delivered per service with the latest
   time shift, and the table rule above is not verified against a hardware leg.
-* A fix's quality is rebuilt as GPS or INVALID (all the nav loop looks at); the solution is exact.
+* A fix's quality is rebuilt as GPS or INVALID for the nav loop (all it looks at); the solution is exact.
 * The leg's duration (for the error window) comes from the run's summary.json beside the log,
   else from the campaign: a ``--duration`` override is only known through the former.
+* A truncated log (a crashed run: no summary) is replayed as far as it reads, by a scan (each pass
+  decompresses every chunk), with a one-line warning and ``source_truncated`` in the summary.
 * The first read and navigation load the numba kernels from their cache (~0.5-1 s, once).
-* Memory: the leg's streams are held whole (peak RSS 3.4 GB for a 24 h leg at 200 Hz; ~10 GB at 72 h).
-* Speed (benchmarks/replay.py, 2 h leg): the nav loop alone runs at ~2.4 M samples/s of CPU and the read at
-  ~1.4 M; writing the new log (the copied table statuses above all, through RunLogWriter's per-row
-  batching) takes as long as both, so the verb is short of the 1 M samples/s goal (README).
+* Speed and memory: benchmarks/replay.py, figures in the README (Measured performance) and
+  benchmarks/RESULTS.md.
 """
 from __future__ import annotations
 
