@@ -386,6 +386,7 @@ class Feeder:
         self.nav, self.fixes_at, self.publish = nav, fixes_at, publish
         self.lead_s = 1.0 / cfg.imu_rate_hz
         self.fix_order = np.argsort(keys, kind="stable")
+        self.fix_list = self.fix_order.tolist()
         self.sorted_keys = keys[self.fix_order]
         self.next_fix = 0  # into fix_order
         self.statuses = np.zeros((3, 0))
@@ -433,7 +434,7 @@ class Feeder:
 
     def _deliver(self, stop: int) -> None:
         """The fixes of sorted places next_fix..stop to the nav loop."""
-        idx = np.sort(self.fix_order[self.next_fix:stop])  # in logged order
+        idx = sorted(self.fix_list[self.next_fix:stop])  # in logged order (one fix, mostly)
         self.nav.on_gps(self.fixes_at(idx))
         self.next_fix = stop
         if self.on_fixes is not None:
@@ -518,7 +519,7 @@ class _FixRows:
 
     def __call__(self, idx) -> list[GpsFix]:
         out = []
-        for i in np.asarray(idx).tolist():
+        for i in idx:
             if not self.lo <= i < self.hi:
                 self.lo, self.hi = i, min(self.n, i + self.window)
                 self.rows = _fixes_at(self.table, range(self.lo, self.hi))
@@ -885,9 +886,9 @@ class SolutionSink:
         if self.pending_rows >= self.rows:
             self.flush()
 
-    def mark_fixes(self, idx: np.ndarray) -> None:
+    def mark_fixes(self, idx: list) -> None:
         if self.copies is not None:
-            self.marks.append((self.rows_total, int(idx[-1]) + 1))
+            self.marks.append((self.rows_total, idx[-1] + 1))
 
     def _stats(self, cols: dict) -> None:
         t = cols["time_s"]
