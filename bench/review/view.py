@@ -9,7 +9,9 @@ every 24 h), heading, a map of the GPS track against the INS track, and the
 events as a text log. Several legs go side by side in one recording, on one
 timeline ``leg_time`` that starts at each leg's first message. A `bench replay` log given with the
 leg it replays (its ``replay_of`` metadata) shares its original's column, time line and nav plots
-as ``<label>-replay``, with one more plot: the position error original − replay. The entity paths
+as ``<label>-replay``, with one more plot: the position error original − replay; several replays of
+one leg (``bench view ORIG REPLAY1 REPLAY2``) all share its column (``<label>-replay``, ``<label>-replay_2``,
+each line named by its label, one difference plot each). The entity paths
 and the blueprint (``GROUPS``, ``PLOTS``, ``blueprint_for``) are also `bench run --live`'s.
 
 Long logs stay responsive: every series goes through a min/max envelope
@@ -272,7 +274,9 @@ class LegView:
     # side by side (`bench view ORIGINAL REPLAY`): "original" or "replay", the other one's label,
     # the horizontal position error as read (only for such a pair), and original − replay
     role: str | None = None
-    partner: str | None = None
+    partner: str | None = None  # a replay's original; an original's (first) replay
+    partners: list = field(default_factory=list)  # an original's replays, in the order given
+    series_name: str | None = None  # the name of its lines in a shared plot (role, or label among several)
     position_error: list = field(default_factory=list)  # (time_s, error_m) per batch
     difference: "EnvelopeDecimator | None" = None
     difference_range_m: tuple[float, float] | None = None
@@ -452,10 +456,11 @@ def _send_leg(rec, leg: LegView, stats: RecordingStats) -> None:
         time_s, low, high = decimator.result()
         for column, entity in enumerate(entities):
             _send_series(rec, f"{root}/{entity}", time_s - start_s, low[:, column], high[:, column],
-                         decimator.merged, stats, role=leg.role)
+                         decimator.merged, stats, role=leg.series_name or leg.role)
             if entity == ENTITY_POSITION_M:
                 _send_series(rec, f"{root}/{ENTITY_NMI}", time_s - start_s, low[:, column],
-                             high[:, column], decimator.merged, stats, scale=1.0 / NMI_M, role=leg.role)
+                             high[:, column], decimator.merged, stats, scale=1.0 / NMI_M,
+                             role=leg.series_name or leg.role)
     if leg.difference is not None:
         time_s, low, high = leg.difference.result()
         _send_series(rec, f"{root}/{ENTITY_DIFFERENCE}", time_s - start_s, low[:, 0], high[:, 0],
@@ -485,23 +490,25 @@ def plot_columns(legs) -> list[dict]:
         if getattr(leg, "role", None) == "replay" and leg.partner in labels:
             continue  # shown in its original's column
         r = f"/{leg.label}"
-        replay = getattr(leg, "partner", None) if getattr(leg, "role", None) == "original" else None
-        replay = replay if replay in labels else None
+        replays = []
+        if getattr(leg, "role", None) == "original":
+            replays = [p for p in (getattr(leg, "partners", None) or [leg.partner]) if p in labels]
         plots = []
         for entity, title in PLOTS:
             contents = [f"{r}/{entity}/**"]
-            if replay and entity in NAV_PLOTS:
-                contents.append(f"/{replay}/{entity}/**")
-                title += f" — {leg.label} and {replay}"
+            if replays and entity in NAV_PLOTS:
+                contents += [f"/{replay}/{entity}/**" for replay in replays]
+                title += f" — {leg.label} and {', '.join(replays)}"
             plots.append((f"{leg.label}: {title}", f"{r}/{entity}" if len(contents) == 1 else "/", contents))
-        if replay:
-            plots.append((f"{leg.label}: horizontal position error, original − replay (m)", f"/{replay}",
+        for replay in replays:
+            name = "original − replay" if len(replays) == 1 else f"original − {replay}"
+            plots.append((f"{leg.label}: horizontal position error, {name} (m)", f"/{replay}",
                           [f"/{replay}/{ENTITY_DIFFERENCE.split('/')[0]}/**"]))
-        duration_s = max([leg.duration_s] + [other.duration_s for other in legs if other.label == replay])
-        columns.append({"name": leg.label if not replay else f"{leg.label} | {replay}", "duration_s": duration_s,
+        duration_s = max([leg.duration_s] + [other.duration_s for other in legs if other.label in replays])
+        columns.append({"name": " | ".join([leg.label, *replays]), "duration_s": duration_s,
                         "plots": plots,
-                        "map": [f"{r}/{ENTITY_MAP}/**"] + ([f"/{replay}/{ENTITY_MAP}/**"] if replay else []),
-                        "events": [f"{r}/{ENTITY_EVENTS}/**"] + ([f"/{replay}/{ENTITY_EVENTS}/**"] if replay else []),
+                        "map": [f"{r}/{ENTITY_MAP}/**"] + [f"/{replay}/{ENTITY_MAP}/**" for replay in replays],
+                        "events": [f"{r}/{ENTITY_EVENTS}/**"] + [f"/{replay}/{ENTITY_EVENTS}/**" for replay in replays],
                         "label": leg.label})
     return columns
 
@@ -566,6 +573,10 @@ def build_recording(paths: list[str | os.PathLike], rrd_path: str | os.PathLike,
             out(f"{path}: {leg.events_dropped} events beyond the first {MAX_EVENTS} not shown")
     for replay, original in originals.items():
         _pair(legs[original], legs[replay], max(1, per_leg // (2 * SERIES_SHOWN)))
+    for replay, original in originals.items():
+        legs[original].position_error = []  # every difference taken
+        if len(legs[original].partners) > 1:  # several replays in one plot: each line says which
+            legs[replay].series_name = legs[replay].label
         low_high = legs[replay].difference_range_m
         out(f"{paths[replay]}: a replay of {paths[original]}, side by side as {legs[original].label} and "
             f"{legs[replay].label}; original − replay position error "
@@ -595,7 +606,7 @@ def replay_source(path: Path) -> Path | None:
 
 
 def replay_pairs(paths: list[Path]) -> dict[int, int]:
-    """{index of a replay: index of its original} among ``paths`` (each original paired once). The
+    """{index of a replay: index of its original} among ``paths`` (an original with all its replays given). The
     original is the log at the replay's ``replay_of`` path or, when the logs were moved since (copied
     to a review station), the one given with that file name."""
     resolved = [p.resolve() for p in paths]
@@ -607,7 +618,7 @@ def replay_pairs(paths: list[Path]) -> dict[int, int]:
         candidates = [k for k, p in enumerate(resolved) if p == source.resolve()]
         candidates = candidates or [k for k, p in enumerate(paths) if p.name == source.name]
         for original in candidates:
-            if original != index and original not in pairs.values() and original not in pairs:
+            if original != index and original not in pairs:
                 pairs[index] = original
                 break
     return pairs
@@ -624,7 +635,8 @@ def _unique(label: str, taken: list[str]) -> str:
 def _pair(original: LegView, replay: LegView, buckets: int) -> None:
     """Original − replay horizontal position error at the solution times both logs have (a replay
     with nothing changed has the same times and, bit-identical, a difference of exactly 0)."""
-    original.role, original.partner = "original", replay.label
+    original.role, original.partner = "original", original.partner or replay.label
+    original.partners.append(replay.label)
     replay.role, replay.partner = "replay", original.label
     # one time line: the replay's log starts later (at its first solution or event), on the same IMU
     # time; relative to its own start its lines would be shifted against the original's
@@ -637,7 +649,7 @@ def _pair(original: LegView, replay: LegView, buckets: int) -> None:
     e_o = np.concatenate([e for _, e in original.position_error])
     t_r = np.concatenate([t for t, _ in replay.position_error])
     e_r = np.concatenate([e for _, e in replay.position_error])
-    original.position_error = replay.position_error = []
+    replay.position_error = []  # the original's: kept for its other replays (build_recording frees it)
     order = np.argsort(t_r, kind="stable")
     t_r, e_r = t_r[order], e_r[order]
     at = np.minimum(np.searchsorted(t_r, t_o), len(t_r) - 1)

@@ -373,3 +373,35 @@ def test_a_truncated_log_is_replayed_as_far_as_it_reads_with_a_one_line_warning(
     head.write_bytes(data[:200])
     assert bench_main(["replay", str(head), "-o", str(tmp_path / "out2")]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_view_shows_an_original_with_two_of_its_replays_in_one_column(leg_log, replayed, tmp_path):
+    """`bench view ORIG REPLAY1 REPLAY2`: both replays in the original's plots, each line named by its
+    label, one difference plot each (nothing changed: exactly 0; another alignment: not)."""
+    from bench.cli import main as bench_main
+    from bench.review import view
+
+    changed = tmp_path / "changed"
+    assert bench_main(["replay", str(leg_log), "-o", str(changed), "--alignment-duration", "30"]) == 0
+    lines = []
+    legs, stats = view.build_recording([leg_log, replayed, changed / "replay.mcap"], tmp_path / "three.rrd",
+                                       max_points=200_000, out=lines.append)
+    assert [leg.label for leg in legs] == ["leg1", "leg1-replay", "leg1-replay_2"]
+    assert [leg.role for leg in legs] == ["original", "replay", "replay"]
+    assert legs[0].partners == ["leg1-replay", "leg1-replay_2"]
+    assert [leg.series_name for leg in legs] == [None, "leg1-replay", "leg1-replay_2"]
+    assert legs[1].difference_range_m == (0.0, 0.0)
+    low, high = legs[2].difference_range_m
+    assert max(abs(low), abs(high)) > 0
+    (column,) = view.plot_columns(legs)
+    contents = {title: entities for title, _, entities in column["plots"]}
+    position = [e for title, e in contents.items() if "horizontal position error (m)" in title]
+    assert position == [["/leg1/position_error_m/**", "/leg1-replay/position_error_m/**",
+                         "/leg1-replay_2/position_error_m/**"]]
+    differences = [e for title, e in contents.items() if "original −" in title]
+    assert differences == [["/leg1-replay/position_error_difference_m/**"],
+                           ["/leg1-replay_2/position_error_difference_m/**"]]
+    for entity in ("/leg1-replay/position_error_difference_m/original_minus_replay",
+                   "/leg1-replay_2/position_error_difference_m/original_minus_replay"):
+        assert stats.points_by_entity.get(entity, 0) > 0, entity
+    assert sum("a replay of" in line for line in lines) == 2
