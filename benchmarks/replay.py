@@ -20,6 +20,8 @@ Make a log with ``bench run CAMPAIGN --legs 2 --duration-override 2h -o RUN`` (a
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import shutil
@@ -47,7 +49,8 @@ def _verb(path: Path, from_raw: bool = False) -> dict:
     args = argparse.Namespace(log=str(path), output=str(out), calibration=None, alignment_duration=None,
                               align_method=None, export_imu=None, json=False, from_raw=from_raw)
     try:
-        replay.cmd_replay(args)
+        with contextlib.redirect_stdout(io.StringIO()):  # its one-line summary: not in this script's output
+            replay.cmd_replay(args)
         return json.loads((out / "summary.json").read_text())
     finally:
         shutil.rmtree(out.parent, ignore_errors=True)
