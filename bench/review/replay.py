@@ -868,7 +868,7 @@ class SolutionSink:
     def __init__(self, log: RunLogWriter, duration_s, keep_export: bool = False, rows: int = 16384):
         self.log, self.rows, self.keep_export = log, rows, keep_export
         self.copies: _ReviewCopies | None = None
-        self.pending: list = []
+        self.pending: list = [[] for _ in SOLUTION_COLUMNS]  # a list a column (SOLUTION_COLUMNS)
         self.pending_rows = 0
         self.rows_total = 0  # solutions so far
         self.carry: dict | None = None  # rows of a batch not full yet (numpy columns)
@@ -878,8 +878,10 @@ class SolutionSink:
         self.export: list = []  # NAV_COLUMNS rows for --export-imu
 
     def add(self, columns: dict) -> None:
-        # one (15, rows) array a block (a NaN-free cast of the status ints): the lists freed at once
-        self.pending.append(np.array([columns[k] for k in SOLUTION_COLUMNS], dtype=float))
+        # the block's lists onto one list a column (a list of floats converts to numpy at C speed; one
+        # small array a block cost ~20 µs, as much as writing it)
+        for k, column in zip(SOLUTION_COLUMNS, self.pending):
+            column.extend(columns[k])
         n = len(columns["time_s"])
         self.pending_rows += n
         self.rows_total += n
@@ -905,12 +907,11 @@ class SolutionSink:
         from bench.log.schema import TOPIC_NAV_SOLUTION, seconds_to_ns
 
         new = None
-        if self.pending:
-            rows = np.concatenate(self.pending, axis=1) if len(self.pending) > 1 else self.pending[0]
-            new = dict(zip(SOLUTION_COLUMNS, rows))
-            new["status"] = new["status"].astype(np.int64)
+        if self.pending_rows:
+            new = {k: np.array(column, dtype=np.int64 if k == "status" else float)
+                   for k, column in zip(SOLUTION_COLUMNS, self.pending)}
             new["position_error_horizontal_m"] = np.hypot(new["position_error_north_m"], new["position_error_east_m"])
-            self.pending.clear()
+            self.pending = [[] for _ in SOLUTION_COLUMNS]
             self.pending_rows = 0
             self._stats(new)
             if self.keep_export:
