@@ -260,11 +260,13 @@ def test_the_feeder_in_any_pieces_gives_the_whole_replay(leg_log):
     expected = {k: np.concatenate([c[k] for c in whole]) for k in whole[0]}
     events = [(e.time_s, e.kind) for e in nav.events]
     rng = np.random.default_rng(16)
-    samples, bounds, statuses, fixes = streams[:4]
-    for trial in range(2):
+    samples, bounds, statuses, fixes, (imu_pub, gps_pub) = streams[:5]
+    for trial, rule in enumerate(("arrival", "arrival", "publish")):  # publish: a hardware log's rule
+        publish = rule == "publish"
         got = []
         nav = replay.new_nav(cfg, on_columns=got.append)
-        feeder = replay.Feeder(nav, cfg, replay.fix_keys(fixes), lambda idx: [fixes[i] for i in idx])
+        feeder = replay.Feeder(nav, cfg, replay.fix_keys(fixes, gps_pub if publish else None),
+                               lambda idx: [fixes[i] for i in idx], publish)
         b = s = 0
         n_blocks, n_status = len(bounds) - 1, statuses.shape[1]
         while b < n_blocks or s < n_status:
@@ -275,7 +277,8 @@ def test_the_feeder_in_any_pieces_gives_the_whole_replay(leg_log):
             else:  # a few blocks, as one batch of the file
                 step = int(rng.integers(1, 40))
                 rows = np.diff(bounds[b:b + step + 1])
-                feeder.add_blocks(samples[bounds[b]:bounds[min(b + step, n_blocks)]], rows)
+                feeder.add_blocks(samples[bounds[b]:bounds[min(b + step, n_blocks)]], rows,
+                                  imu_pub[b:b + step] if publish else None)
                 b += step
             feeder.pump()
         feeder.pump(final=True)
