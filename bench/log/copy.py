@@ -1,8 +1,8 @@
 """Messages for a log written from another one (``bench replay``): nav solution batches encoded in one
 numba pass (protobuf's wire format, byte for byte what ``NavSolutionBatch.SerializeToString`` gives:
 tests/bench/test_replay.py), cut into the writer's batches (``batch_span_s`` of log time, at most
-``max_batch_rows`` rows). Through protobuf a 1 s batch of 10 rows cost ~15 µs to build and serialize,
-as much as reading and navigating its 200 samples again."""
+``max_batch_rows`` rows). Through protobuf a 1 s batch of 10 rows cost ~15 µs to build and serialize
+(here ~2.5 µs): 1.3 s of a 24 h replay."""
 from __future__ import annotations
 
 import numba as nb
