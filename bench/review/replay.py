@@ -11,6 +11,19 @@ replayed solution is the logged one, bit for bit. The ordering rule, from the lo
 * a GPS fix's ``received_time_s`` is the driver clock at the drain that read it (the lockstep
   world's time): it is delivered after the last IMU block whose last sample is at or before it.
 
+Streaming (the decoded channels, no ``--export-imu``): the log is read in bounded chunks, by its chunk
+index, in three passes: the GPS fixes' numbers (review chunks only: 16 floats a fix, the GpsFix objects
+made as delivered), then the IMU blocks and table statuses a chunk group (~1 MB compressed) at a time,
+with the review chunks read a third time in step for the fixes and /table/state to copy. ``Feeder``
+applies the rule above as they come: a block waits until a status later than its end plus one sample
+period has been read (the statuses are in delivery order and their running maximum only rises) and until
+the next block's key is known (the fixes after a block are those keyed below the next block). Nothing
+else waits, so memory is flat in the leg's length: what waits is bounded by how far the file order runs
+behind the time line (the writer's 1 s batches and its flushes) or by a table silence. The alignment is
+the nav loop's own streaming (``NavLoop`` feeds its aligner block by block): nothing to hold for it.
+``--from-raw`` and ``--export-imu`` hold the leg's streams whole (``read_streams``/``read_raw_streams``,
+the same ``Feeder`` fed at once; the export's file is sized up front).
+
 Input: the decoded channels (IMU blocks, table statuses, GPS fixes) by default. ``--from-raw`` re-decodes
 the bytes instead, through the drivers' own decoders: the IMU's logged serial chunks through
 ``drivers.fog_imu`` ``FrameDecoder`` (one block per chunk, as ``FogImu.read_block`` made them), the GPS's
@@ -33,10 +46,15 @@ format of ``bench simulate --export-imu`` (bench/log/imu_export.py; no truth: Na
 
 What a replayed log holds (for ``bench view`` and ``bench report``):
 
-* topics: ``/nav/solution`` (the new solution), ``/events`` (the nav events, and one ``name="replay"``
-  event at t = 0 whose message is the label and whose data is the settings), ``/table/status`` and
-  ``/table/state`` (the statuses navigated on, every column copied), ``/gps/fix`` (the fixes navigated on;
-  ``quality`` only GPS or INVALID). No IMU blocks and no raw channels (they are the source log's).
+* topics: ``/nav/solution`` (the new solution, in the writer's 1 s batches, encoded by
+  bench/log/copy.py), ``/events`` (the nav events, and one ``name="replay"`` event at t = 0 whose
+  message is the label and whose data is the settings), ``/table/status``, ``/table/state`` and
+  ``/gps/fix``: the inputs navigated on, copied verbatim from the source (the same schema, message bytes,
+  log and publish times: ``RunLogWriter.write_encoded``), each fix in file order before the solution
+  batches written after its delivery (as live: ``bench view`` holds a fix's velocity for the nav rows
+  after it in file order). With ``--from-raw`` or ``--export-imu`` they are written through the
+  writer's rows instead (every status column; a fix's ``quality`` only GPS or INVALID), after the
+  solutions. No IMU blocks and no raw channels (they are the source log's).
 * metadata ``rsins.run``: the writer's usual keys; copied from the source's rsins.run: ``leg``,
   ``rate_dps``, ``accel_dps2``, ``seed``, ``campaign``, ``campaign_file``; and ``replay`` = "true",
   ``replay_of`` (the source log, absolute path), ``replay_label`` (e.g. "replay of leg1.mcap (alignment
@@ -54,14 +72,14 @@ Verified bit for bit on virtual legs, a faulted one included (tests/bench/test_r
 * A hardware log: the GPS driver's clock is the host's, so fixes go in the log's write order
   (publish times) instead; the table statuses there were delivered per service with the latest
   time shift, and the table rule above is not verified against a hardware leg.
-* A fix's quality is rebuilt as GPS or INVALID (all the nav loop looks at); the solution is exact.
+* A fix's quality is rebuilt as GPS or INVALID for the nav loop (all it looks at); the solution is exact.
 * The leg's duration (for the error window) comes from the run's summary.json beside the log,
   else from the campaign: a ``--duration`` override is only known through the former.
+* A truncated log (a crashed run: no summary) is replayed as far as it reads, by a scan (each pass
+  decompresses every chunk), with a one-line warning and ``source_truncated`` in the summary.
 * The first read and navigation load the numba kernels from their cache (~0.5-1 s, once).
-* Memory: the leg's streams are held whole (peak RSS 3.4 GB for a 24 h leg at 200 Hz; ~10 GB at 72 h).
-* Speed (benchmarks/replay.py, 2 h leg): the nav loop alone runs at ~2.4 M samples/s of CPU and the read at
-  ~1.4 M; writing the new log (the copied table statuses above all, through RunLogWriter's per-row
-  batching) takes as long as both, so the verb is short of the 1 M samples/s goal (README).
+* Speed and memory: benchmarks/replay.py, figures in the README (Measured performance) and
+  benchmarks/RESULTS.md.
 """
 from __future__ import annotations
 
@@ -75,7 +93,8 @@ from typing import NamedTuple
 import numpy as np
 
 from bench import strict_json
-from bench.log import (TOPIC_GPS_FIX, TOPIC_IMU_BLOCK, TOPIC_RAW_CAN, TOPIC_RAW_SERIAL_PREFIX, TOPIC_TABLE_STATUS,
+from bench.log import (TOPIC_GPS_FIX, TOPIC_IMU_BLOCK, TOPIC_RAW_CAN, TOPIC_RAW_SERIAL_PREFIX, TOPIC_TABLE_STATE,
+                       TOPIC_TABLE_STATUS, TOPIC_EVENTS,
                        NotMcapError, RunLogReader, RunLogWriter)
 from bench.log.schema import CAN_FLAG_ERROR, CAN_FLAG_FD, CAN_FLAG_REMOTE
 from drivers.interfaces import IMU_SAMPLE_DTYPE, FixQuality, GpsFix, ImuBlock
@@ -126,7 +145,7 @@ def leg_config(reader: RunLogReader) -> tuple[NavLoopConfig, dict]:
         campaign = campaign_from_dict(tomllib.loads(text), source or texts[0].name, text, base_dir)
     except (tomllib.TOMLDecodeError, ValueError) as exc:
         raise ValueError(f"campaign: the attached campaign does not load: {exc}") from None
-    hardware = any(ev.name == "host" for ev in reader.events())  # run_leg writes it on hardware only
+    hardware = _is_hardware_log(reader)
     lat, lon = (math.radians(x) for x in (campaign.start_deg() if not hardware else (campaign.lat_deg,
                                                                                       campaign.lon_deg)))
     cfg = NavLoopConfig(lat, lon, campaign.height_m, campaign.imu_rate_hz, align_s=campaign.alignment_s,
@@ -135,6 +154,19 @@ def leg_config(reader: RunLogReader) -> tuple[NavLoopConfig, dict]:
     duration_s = _leg_duration(reader.path, campaign, meta.get("leg"))
     return cfg, {"campaign": campaign.name, "leg": meta.get("leg"), "hardware": hardware,
                  "campaign_file": source, "duration_s": duration_s}
+
+
+def _is_hardware_log(reader: RunLogReader) -> bool:
+    """Whether the leg ran on hardware: run_leg writes a "host" event at t = 0 there only, before the bench
+    starts. Read from the first events (by the chunk index: the review chunks), not the whole topic."""
+    for batches in reader.read_chunks([TOPIC_EVENTS]):
+        for b in batches:
+            for t, message in zip(np.asarray(b.log_time_ns).tolist(), b.messages):  # foxglove.Log messages
+                if t > 0:
+                    return False  # past the start: no host event
+                if message.name == "host":
+                    return True
+    return False
 
 
 def _leg_duration(path, campaign, leg: str | None) -> float | None:
@@ -255,23 +287,36 @@ def _fixes_from_columns(gps: dict | None) -> list[GpsFix] | None:
     """GpsFix per row, the numbers as RunLogWriter wrote them (repr: exact); None where the log lacks them.
 
     ``quality`` only keeps valid/invalid (all the nav loop looks at): GPS or INVALID."""
+    table = _fix_table(gps)
+    return None if table is None else _fixes_at(table, range(len(table["time_s"])))
+
+
+def _fix_table(gps: dict | None) -> dict | None:
+    """The fixes' columns as arrays (a fix's numbers only: 16 floats, not an object per fix held for the
+    whole leg); None where the log lacks the exact numbers."""
     if gps is None:
         return None
     col = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in gps.items()}
     if np.isnan(col["time_s"]).any() or np.isnan(col["lat_rad"]).any() or np.isnan(col["lon_rad"]).any():
         return None
+    col["satellites"] = np.nan_to_num(col["satellites"]).astype(int)
+    return col
+
+
+def _fixes_at(col: dict, idx) -> list[GpsFix]:
+    """GpsFix of rows ``idx`` of a ``_fix_table``."""
+    idx = np.asarray(idx, dtype=np.int64)
     opt = lambda x: None if x != x else x  # noqa: E731 - NaN: the fix has no such angle
-    sats = np.nan_to_num(col["satellites"]).astype(int).tolist()
+    c = {k: v[idx].tolist() for k, v in col.items()}
     return [GpsFix(time_s=t, lat_rad=la, lon_rad=lo, height_m=h, vel_enu_mps=(ve, vn, vu),
                    quality=FixQuality.INVALID if bad else FixQuality.GPS, satellites=n, hdop=hd,
                    sigma_horizontal_m=sg, received_time_s=rt, heading_rad=opt(hr), heading_roll_rad=opt(rr),
                    heading_pitch_rad=opt(pr), heading_valid=bool(hv))
             for t, la, lo, h, ve, vn, vu, bad, n, hd, sg, rt, hr, rr, pr, hv in zip(
-                col["time_s"].tolist(), col["lat_rad"].tolist(), col["lon_rad"].tolist(), col["altitude"].tolist(),
-                col["velocity_x"].tolist(), col["velocity_y"].tolist(), col["velocity_z"].tolist(),
-                col["quality_invalid"].tolist(), sats, col["hdop"].tolist(), col["sigma_horizontal_m"].tolist(),
-                col["received_time_s"].tolist(), col["heading_rad"].tolist(), col["heading_roll_rad"].tolist(),
-                col["heading_pitch_rad"].tolist(), col["heading_valid"].tolist())]
+                c["time_s"], c["lat_rad"], c["lon_rad"], c["altitude"], c["velocity_x"], c["velocity_y"],
+                c["velocity_z"], c["quality_invalid"], c["satellites"], c["hdop"], c["sigma_horizontal_m"],
+                c["received_time_s"], c["heading_rad"], c["heading_roll_rad"], c["heading_pitch_rad"],
+                c["heading_valid"])]
 
 
 class Streams(NamedTuple):
@@ -291,8 +336,21 @@ def replay(streams: Streams, cfg: NavLoopConfig, on_solutions=None, on_event=Non
     ``gps_order``: "arrival" puts a fix after the last block ending at or before its ``received_time_s``
     (the virtual bench: the driver's clock is the lockstep world's, the IMU time line); "publish" after
     the last block written before it (the log's publish times: wall time of each write, which the bench
-    makes right after the nav loop took the data — the hardware bench, whose driver clock is the host's)."""
+    makes right after the nav loop took the data — the hardware bench, whose driver clock is the host's).
+    The whole streams at once (``--from-raw``, ``--export-imu``); ``stream_replay`` reads them as it goes."""
     samples, bounds, statuses, fixes, (imu_pub, gps_pub) = streams[:5]
+    nav = new_nav(cfg, on_solutions, on_event, on_columns)
+    n_blocks = len(bounds) - 1
+    publish = gps_order == "publish" and len(gps_pub) == len(fixes) and len(imu_pub) == n_blocks
+    feeder = Feeder(nav, cfg, fix_keys(fixes, gps_pub if publish else None), lambda idx: [fixes[i] for i in idx],
+                    publish)
+    feeder.add_statuses(np.ascontiguousarray(statuses, dtype=float))
+    feeder.add_blocks(samples, np.diff(bounds), imu_pub if publish else None)
+    feeder.pump(final=True)
+    return nav
+
+
+def new_nav(cfg: NavLoopConfig, on_solutions=None, on_event=None, on_columns=None) -> NavLoop:
     nav = NavLoop(cfg)
     if on_solutions is not None:
         nav.subscribe(on_solutions)
@@ -300,46 +358,291 @@ def replay(streams: Streams, cfg: NavLoopConfig, on_solutions=None, on_event=Non
         nav.subscribe_columns(on_columns)
     if on_event is not None:
         nav.subscribe_events(on_event)
-    n_blocks = len(bounds) - 1
-    block_end_t = samples["device_time_s"][bounds[1:] - 1] if n_blocks else np.zeros(0)
-    # statuses up to each block's end go before it (searchsorted side=right: time <= end)
-    # in the logged order, which is the delivery order: the nav loop drops a status not newer than the last
-    # one, so a late or repeated one must come where it came live (hence the running maximum, not a sort)
-    # the virtual bench's drain at time ``now`` delivers the statuses up to ``now`` and the IMU samples the
-    # port has by then: up to one sample period behind (a frame leaves after its sample's end). So a block
-    # gets the statuses up to one sample period past its last sample (the nav loop unwraps the angle per
-    # batch and interpolates where it has a later status: the batches must be the live ones for equal bits)
-    lead_s = 1.0 / cfg.imu_rate_hz
-    running = np.maximum.accumulate(statuses[0]) if statuses.shape[1] else statuses[0]
-    status_upto = np.maximum.accumulate(np.searchsorted(running, block_end_t + lead_s + _TOL_S, side="right"))
-    # each fix after the last block ending at or before its arrival (received_time_s)
-    if gps_order == "publish" and len(gps_pub) == len(fixes) and len(imu_pub) == n_blocks:
-        fix_after = np.searchsorted(imu_pub, gps_pub, side="right") - 1
-    else:
-        arrival = np.array([f.received_time_s if math.isfinite(f.received_time_s) else f.time_s for f in fixes])
-        fix_after = np.searchsorted(block_end_t, arrival + _TOL_S, side="right") - 1  # -1: before any block
-    fix_order = np.argsort(fix_after, kind="stable")
-    fi, nf = 0, len(fixes)
-    while fi < nf and fix_after[fix_order[fi]] < 0:
-        fi += 1
-    nav.on_gps([fixes[i] for i in fix_order[:fi]]) if fi else None
-    sent = 0
-    statuses = np.ascontiguousarray(statuses, dtype=float)
-    for k in range(n_blocks):
-        upto = int(status_upto[k])
-        if upto > sent:
-            nav.on_table_columns(statuses[:, sent:upto])
-            sent = upto
-        nav.on_imu(ImuBlock(samples[bounds[k]:bounds[k + 1]]))
-        if fi < nf and fix_after[fix_order[fi]] == k:
-            j = fi
-            while j < nf and fix_after[fix_order[j]] == k:
-                j += 1
-            nav.on_gps([fixes[i] for i in fix_order[fi:j]])
-            fi = j
-    if fi < nf:
-        nav.on_gps([fixes[i] for i in fix_order[fi:]])
     return nav
+
+
+def fix_keys(fixes, gps_pub=None) -> np.ndarray:
+    """Each fix's place on the blocks' key line: it goes after the last block whose key is <= it (arrival:
+    block key = its last sample's time, fix key = ``received_time_s`` (else ``time_s``) + 1 ns; publish:
+    both the log's publish times)."""
+    if gps_pub is not None:
+        return np.asarray(gps_pub, dtype=np.int64)
+    arrival = np.array([f.received_time_s if math.isfinite(f.received_time_s) else f.time_s for f in fixes],
+                       dtype=float)
+    return arrival + _TOL_S
+
+
+class Feeder:
+    """The delivery rule of ``replay`` (module docstring), applied as the streams are read.
+
+    Blocks wait until what goes before and after them is known: every table status up to one sample period
+    past the block's end (known once a status later than that has been read: the statuses are in delivery
+    order, their running maximum rises) and the next block's key (the fixes after a block are those with a
+    key below the next block's). The fixes are known whole beforehand (their keys sorted once). What waits
+    is bounded by how far the log's file order runs behind its time line (the writer's batches and flushes),
+    or by a table silence: not by the leg's length."""
+
+    def __init__(self, nav: NavLoop, cfg: NavLoopConfig, keys: np.ndarray, fixes_at, publish: bool = False):
+        self.nav, self.fixes_at, self.publish = nav, fixes_at, publish
+        self.lead_s = 1.0 / cfg.imu_rate_hz
+        self.fix_order = np.argsort(keys, kind="stable")
+        self.fix_list = self.fix_order.tolist()
+        self.sorted_keys = keys[self.fix_order]
+        self.next_fix = 0  # into fix_order
+        self.statuses = np.zeros((3, 0))
+        self.running = np.zeros(0)  # running maximum of the statuses' times
+        self.base = 0  # index (in all statuses) of self.statuses[:, 0]
+        self.sent = 0  # statuses delivered
+        self.latest = -math.inf  # the running maximum so far
+        self.blocks: list = []  # (samples, rows, keys) pieces not delivered yet; the first from row self.at
+        self.block_at = 0  # next block of self.blocks[0]
+        self.row_at = 0  # its first row
+        self.started = False
+        self.samples = 0
+        self.n_blocks = 0
+        self.on_fixes = None  # called with the indices (file order) of each group of fixes delivered
+
+    def add_statuses(self, columns: np.ndarray) -> None:
+        """(3, m): time, angle, rate, in delivery (log) order."""
+        if columns.shape[1] == 0:
+            return
+        running = np.maximum.accumulate(np.concatenate(([self.latest], columns[0])))[1:]
+        done = self.sent - self.base
+        if done > 65536:  # forget what was delivered
+            self.statuses, self.running, self.base = self.statuses[:, done:], self.running[done:], self.sent
+        self.statuses = np.concatenate([self.statuses, columns], axis=1)
+        self.running = np.concatenate([self.running, running])
+        self.latest = float(running[-1])
+
+    def add_blocks(self, samples: np.ndarray, rows: np.ndarray, keys: np.ndarray | None = None) -> None:
+        """IMU blocks: ``samples`` (IMU_SAMPLE_DTYPE), block k of ``rows[k]`` samples; ``keys`` their
+        publish times (the publish rule) or None (their last sample's time)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        rows = rows[rows > 0]  # an empty block is not delivered (as the live bench: nothing to read)
+        if len(rows) == 0:
+            return
+        ends = np.cumsum(rows)
+        end_t = samples["device_time_s"][ends - 1]
+        if keys is None:
+            keys = end_t
+        self.blocks.append((samples, ends - rows, ends, end_t, keys))
+
+    def _fixes_below(self, key) -> None:
+        stop = len(self.sorted_keys) if key is None else int(np.searchsorted(self.sorted_keys, key, side="left"))
+        if stop > self.next_fix:
+            self._deliver(stop)
+
+    def _deliver(self, stop: int) -> None:
+        """The fixes of sorted places next_fix..stop to the nav loop."""
+        idx = sorted(self.fix_list[self.next_fix:stop])  # in logged order (one fix, mostly)
+        self.nav.on_gps(self.fixes_at(idx))
+        self.next_fix = stop
+        if self.on_fixes is not None:
+            self.on_fixes(idx)
+
+    def pump(self, final: bool = False) -> None:
+        """Deliver every block whose surroundings are known (all of them when ``final``: the streams ended)."""
+        nav = self.nav
+        if not self.started and (self.blocks or final):
+            self.started = True
+            if self.blocks:
+                self._fixes_below(self.blocks[0][4][0])  # fixes before any block
+        while self.blocks:
+            # the ready blocks of the first piece at once (their status cuts and fix cuts vectorized)
+            samples, starts, ends, end_t, keys = self.blocks[0]
+            k0, n = self.block_at, len(starts)
+            following = self.blocks[1][4][0] if len(self.blocks) > 1 else None
+            thresholds = end_t[k0:] + (self.lead_s + _TOL_S)
+            if final:
+                ready = n - k0
+            else:
+                waiting = ~(self.latest > thresholds)  # its statuses are not all read yet
+                ready = int(np.argmax(waiting)) if waiting.any() else n - k0
+                if ready == n - k0 and following is None:
+                    ready -= 1  # the piece's last block needs the next block's key
+                if ready <= 0:
+                    return
+            uptos = (self.base + np.searchsorted(self.running, thresholds[:ready], side="right")).tolist()
+            next_keys = keys[k0 + 1:k0 + ready + 1]
+            stops = np.searchsorted(self.sorted_keys, next_keys, side="left").tolist()
+            if len(stops) < ready:  # the piece's last block: the next piece's first key (None: the end)
+                stops.append(None if following is None else
+                             int(np.searchsorted(self.sorted_keys, following, side="left")))
+            first, last = starts[k0:k0 + ready].tolist(), ends[k0:k0 + ready].tolist()
+            for j in range(ready):
+                upto = uptos[j]
+                if upto > self.sent:
+                    nav.on_table_columns(self.statuses[:, self.sent - self.base:upto - self.base])
+                    self.sent = upto
+                nav.on_imu(ImuBlock(samples[first[j]:last[j]]))
+                stop = stops[j]
+                if stop is not None and stop > self.next_fix:
+                    self._deliver(stop)
+            self.samples += last[-1] - first[0]
+            self.n_blocks += ready
+            self.block_at += ready
+            if self.block_at == n:
+                self.blocks.pop(0)
+                self.block_at = 0
+        if final:
+            self._fixes_below(None)
+
+
+# ------------------------------------------------------------------ streaming from the log
+# what the nav loop reads of a block (sequence, status and temperature are not: left undecoded, zero)
+_IMU_FIELDS = ("device_time_s", "dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_mps", "dv_y_mps", "dv_z_mps")
+_STATUS_FIELDS = ("time_s", "angle_rad", "rate_rad_s")
+# copied verbatim into the replayed log (the inputs navigated on, as the leg logged them)
+COPIED_TOPICS = (TOPIC_TABLE_STATUS, TOPIC_TABLE_STATE, TOPIC_GPS_FIX)
+
+
+def source_schema(reader: RunLogReader, topic: str) -> tuple:
+    """(schema name, schema encoding, schema data, message encoding) of ``topic`` in the source log."""
+    channel, schema = reader.channel(topic)
+    return (schema.name, schema.encoding, schema.data, channel.message_encoding) if schema is not None else \
+        ("", "", b"", channel.message_encoding)
+
+
+def batch_records(batch) -> list:
+    """(topic, log time ns, publish time ns, payload) of a batch read with ``encoded=``."""
+    return list(zip([batch.topic] * len(batch.messages), np.asarray(batch.log_time_ns).tolist(),
+                    np.asarray(batch.publish_time_ns).tolist(), batch.messages))
+
+
+class _FixRows:
+    """GpsFix objects of a fix table's rows, made a window at a time (the fixes are asked for nearly in
+    order, one or two a block: one call per fix would cost as much as the fix)."""
+
+    def __init__(self, table: dict, window: int = 4096):
+        self.table, self.window, self.n = table, window, len(table["time_s"])
+        self.lo, self.hi, self.rows = 0, 0, []
+
+    def __call__(self, idx) -> list[GpsFix]:
+        out = []
+        for i in idx:
+            if not self.lo <= i < self.hi:
+                self.lo, self.hi = i, min(self.n, i + self.window)
+                self.rows = _fixes_at(self.table, range(self.lo, self.hi))
+            out.append(self.rows[i - self.lo])
+        return out
+
+
+def read_fixes(reader: RunLogReader):
+    """The GPS fixes (a pass of their own: the review chunks only, by the chunk index) as (fixes_at,
+    count, arrival keys, publish times): their numbers as columns, the GpsFix objects made as delivered."""
+    gps = {k: [] for k in _GPS_FIELDS}
+    published = []
+    for batches in reader.read_chunks([TOPIC_GPS_FIX], fields={TOPIC_GPS_FIX: _GPS_FIELDS}):
+        for b in batches:
+            published.append(np.asarray(b.publish_time_ns))
+            if gps is not None and not all(k in b.columns for k in _GPS_FIELDS):
+                gps = None
+            if gps is not None:
+                for k in _GPS_FIELDS:
+                    gps[k].append(np.asarray(b.columns[k]))
+    table = _fix_table(gps)
+    published = np.concatenate(published) if published else np.zeros(0, np.int64)
+    if table is None:  # a log without the exact numbers in the fixes' metadata: decoded one by one
+        fixes = list(reader.gps_fixes())
+        return (lambda idx: [fixes[i] for i in idx]), len(fixes), fix_keys(fixes), published
+    rt, t = table["received_time_s"], table["time_s"]
+    keys = np.where(np.isfinite(rt), rt, t) + _TOL_S
+    return _FixRows(table), len(t), keys, published
+
+
+class _ReviewCopies:
+    """The leg's GPS fix and /table/state messages, read as the replay needs them (a pass of their own, by
+    the chunk index, payloads only) and handed out in file order, to be copied verbatim."""
+
+    def __init__(self, reader: RunLogReader):
+        self.reader = reader
+        topics = [TOPIC_GPS_FIX, TOPIC_TABLE_STATE]
+        self.passes = reader.read_chunks(topics, fields={t: () for t in topics}, encoded=topics)
+        self.pending: list = []  # records read, not handed out
+        self.fixes = 0  # GPS fixes handed out
+        self.schemas: dict = {}
+
+    def _more(self) -> bool:
+        batches = next(self.passes, None)
+        if batches is None:
+            return False
+        records = []
+        for b in batches:
+            if b.topic not in self.schemas:
+                self.schemas[b.topic] = source_schema(self.reader, b.topic)
+            records += [(o, r) for o, r in zip(np.asarray(b.order).tolist(), batch_records(b))]
+        records.sort(key=lambda x: x[0])  # file order across the topics
+        self.pending.extend(r for _, r in records)
+        return True
+
+    def take(self, fixes: int | None) -> list:
+        """The records up to and with the first ``fixes`` GPS fixes (None: all the rest)."""
+        out = []
+        while fixes is None or self.fixes < fixes:
+            if not self.pending and not self._more():
+                break
+            k, n = 0, len(self.pending)
+            while k < n and (fixes is None or self.fixes < fixes):
+                if self.pending[k][0] == TOPIC_GPS_FIX:
+                    self.fixes += 1
+                k += 1
+            out += self.pending[:k]
+            del self.pending[:k]
+        return out
+
+    def close(self) -> None:
+        self.passes.close()
+
+
+def stream_replay(reader: RunLogReader, cfg: NavLoopConfig, sink: "SolutionSink | None" = None, on_columns=None,
+                  on_event=None, gps_order: str = "arrival") -> tuple[NavLoop, "Feeder"]:
+    """``replay`` from the log as it is read, in bounded memory: a pass over the review chunks for the GPS
+    fixes' numbers, then the IMU blocks and table statuses a chunk group at a time, by the chunk index.
+    With ``sink``: the solutions go to it, and the inputs into its log verbatim (the statuses as read;
+    the fixes and /table/state by a third pass, in step, each before the solutions after its delivery)."""
+    if sink is not None:
+        on_columns = sink.add
+    nav = new_nav(cfg, on_event=on_event, on_columns=on_columns)
+    fixes_at, n_fixes, arrival, published = read_fixes(reader)
+    publish = gps_order == "publish" and len(published) == n_fixes
+    feeder = Feeder(nav, cfg, published if publish else arrival, fixes_at, publish)
+    feeder.fixes = n_fixes
+    feeder.table_statuses = 0
+    if sink is not None:
+        feeder.on_fixes = sink.mark_fixes
+        sink.copies = _ReviewCopies(reader)
+    copy = sink is not None
+    status_schema = None
+    n_fields = len(_IMU_FIELDS)
+    try:
+        for batches in reader.read_chunks([TOPIC_IMU_BLOCK, TOPIC_TABLE_STATUS],
+                                          fields={TOPIC_IMU_BLOCK: _IMU_FIELDS, TOPIC_TABLE_STATUS: _STATUS_FIELDS},
+                                          encoded=[TOPIC_TABLE_STATUS] if copy else ()):
+            for b in batches:
+                if b.topic == TOPIC_TABLE_STATUS:
+                    if copy:
+                        status_schema = status_schema or {TOPIC_TABLE_STATUS: source_schema(reader, b.topic)}
+                        sink.log.write_encoded(batch_records(b), status_schema)
+                    feeder.add_statuses(np.stack([np.asarray(b.columns[k], dtype=float) for k in _STATUS_FIELDS]))
+                    feeder.table_statuses += len(b.columns["time_s"])
+                    continue
+                cols = b.columns
+                if len(cols) < n_fields:
+                    continue
+                samples = np.zeros(len(cols["device_time_s"]), IMU_SAMPLE_DTYPE)
+                samples["device_time_s"] = cols["device_time_s"]
+                for axis, s in enumerate("xyz"):
+                    samples["dtheta_rad"][:, axis] = cols[f"dtheta_{s}_rad"]
+                    samples["dv_mps"][:, axis] = cols[f"dv_{s}_mps"]
+                feeder.add_blocks(samples, b.rows, np.asarray(b.publish_time_ns) if publish else None)
+            feeder.pump()
+        feeder.pump(final=True)
+        if sink is not None:
+            sink.flush(final=True)
+    finally:
+        if sink is not None:
+            sink.copies.close()
+    return nav, feeder
 
 
 # ------------------------------------------------------------------ from the raw bytes
@@ -381,9 +684,9 @@ class _LoggedCanBus:
         pass
 
 
-def has_raw(reader: RunLogReader) -> dict:
+def has_raw(reader: RunLogReader, topics=None) -> dict:
     """Which raw channels the log has: {"imu": bool, "gps": bool, "can": bool}."""
-    topics = reader.topics()
+    topics = reader.summary_topics() if topics is None else topics
     return {"imu": TOPIC_RAW_SERIAL_PREFIX + "imu" in topics, "gps": TOPIC_RAW_SERIAL_PREFIX + "gps" in topics,
             "can": TOPIC_RAW_CAN in topics}
 
@@ -552,6 +855,99 @@ def output_paths(output: str) -> tuple[Path, Path]:
     return out / "replay.mcap", out / "summary.json"
 
 
+class SolutionSink:
+    """The replay's solutions into its log, and the summary's error figures (as LegStats: up to the leg's
+    end, ``end``, once the alignment says when that is).
+
+    Solutions are taken a few thousand rows at a time, cut into the writer's batches (1 s of log time)
+    and encoded in one numba pass (bench/log/copy.py); with ``copies`` (the source's GPS fixes and
+    /table/state, ``_ReviewCopies``), each fix goes in before the solution batches written after its
+    delivery, as the live writer interleaved them (``bench view`` holds a fix's velocity for the nav rows
+    after it in file order)."""
+
+    def __init__(self, log: RunLogWriter, duration_s, keep_export: bool = False, rows: int = 16384):
+        self.log, self.rows, self.keep_export = log, rows, keep_export
+        self.copies: _ReviewCopies | None = None
+        self.pending: list = [[] for _ in SOLUTION_COLUMNS]  # a list a column (SOLUTION_COLUMNS)
+        self.pending_rows = 0
+        self.rows_total = 0  # solutions so far
+        self.carry: dict | None = None  # rows of a batch not full yet (numpy columns)
+        self.carry_at = 0  # row index of its first row
+        self.marks: list = []  # (rows_total when delivered, fixes up to and with it in file order)
+        self.max, self.final, self.last, self.n, self.end = 0.0, math.nan, math.nan, 0, math.inf
+        self.export: list = []  # NAV_COLUMNS rows for --export-imu
+
+    def add(self, columns: dict) -> None:
+        # the block's lists onto one list a column (a list of floats converts to numpy at C speed; one
+        # small array a block cost ~20 µs, as much as writing it)
+        for k, column in zip(SOLUTION_COLUMNS, self.pending):
+            column.extend(columns[k])
+        n = len(columns["time_s"])
+        self.pending_rows += n
+        self.rows_total += n
+        if self.pending_rows >= self.rows:
+            self.flush()
+
+    def mark_fixes(self, idx: list) -> None:
+        if self.copies is not None:
+            self.marks.append((self.rows_total, idx[-1] + 1))
+
+    def _stats(self, cols: dict) -> None:
+        t = cols["time_s"]
+        e = cols["position_error_horizontal_m"]
+        e = e[np.isfinite(e) & (t <= self.end + 1e-9)]
+        if len(e):
+            self.max, self.final = max(self.max, float(e.max())), float(e[-1])
+        self.last = float(t[-1])
+        self.n += len(t)
+
+    def flush(self, final: bool = False) -> None:
+        from bench.log.copy import encode_nav_batches, nav_batch_cuts
+        from bench.log.proto import NavSolutionBatch
+        from bench.log.schema import TOPIC_NAV_SOLUTION, seconds_to_ns
+
+        new = None
+        if self.pending_rows:
+            new = {k: np.array(column, dtype=np.int64 if k == "status" else float)
+                   for k, column in zip(SOLUTION_COLUMNS, self.pending)}
+            new["position_error_horizontal_m"] = np.hypot(new["position_error_north_m"], new["position_error_east_m"])
+            self.pending = [[] for _ in SOLUTION_COLUMNS]
+            self.pending_rows = 0
+            self._stats(new)
+            if self.keep_export:
+                self.export.append(np.column_stack([new[k] for k in _EXPORT_NAV]).astype(float))
+        cols = new if self.carry is None else self.carry if new is None else \
+            {k: np.concatenate([self.carry[k], new[k]]) for k in new}
+        if cols is None:
+            if final and self.copies is not None:
+                self.log.write_encoded(self.copies.take(None), self.copies.schemas)
+            return
+        starts, ends = nav_batch_cuts(cols["time_s"], self.log.batch_span_s, self.log.max_batch_rows, final)
+        batches = encode_nav_batches(cols, starts, ends)
+        log_times = [seconds_to_ns(t) for t in cols["time_s"][starts].tolist()]
+        now = time.time_ns()
+        records = []
+        marks, m = self.marks, 0
+        for b, (end, data, log_time) in enumerate(zip(ends.tolist(), batches, log_times)):
+            # a batch goes in when the row after it arrives (the writer's rule); the fixes delivered
+            # before that row, before it (a forced last batch: after every fix)
+            done_at = self.carry_at + end if not (final and b == len(batches) - 1) else math.inf
+            while m < len(marks) and marks[m][0] <= done_at:
+                records += self.copies.take(marks[m][1])
+                m += 1
+            records.append((TOPIC_NAV_SOLUTION, log_time, now, data))
+        del marks[:m]
+        if final and self.copies is not None:
+            records += self.copies.take(None)
+        if records:
+            self.log.write_encoded(records, {TOPIC_NAV_SOLUTION: NavSolutionBatch,
+                                             **(self.copies.schemas if self.copies is not None else {})})
+        cut = int(ends[-1]) if len(ends) else 0
+        n = len(cols["time_s"])
+        self.carry = None if cut == n else {k: v[cut:] for k, v in cols.items()}
+        self.carry_at += cut
+
+
 def cmd_replay(args) -> int:
     src = Path(args.log)
     if not src.is_file():
@@ -572,97 +968,81 @@ def cmd_replay(args) -> int:
                                                     ("align_method", args.align_method)) if value is not None]
     wall0 = time.perf_counter()
     from_raw = getattr(args, "from_raw", False)
-    if not from_raw and TOPIC_IMU_BLOCK not in reader.topics() and any(has_raw(reader).values()):
+    topics = reader.summary_topics()  # from the summary: no chunk read
+    if not from_raw and TOPIC_IMU_BLOCK not in topics and any(has_raw(reader, topics).values()):
         from_raw = True  # nothing decoded to replay, only the bytes
-    streams = read_raw_streams(reader) if from_raw else read_streams(reader)
-    settings["input"] = streams.source
-    samples, bounds, statuses, fixes = streams[:4]
+    # the whole streams in memory for --from-raw (the drivers' decoders) and --export-imu (its file is
+    # sized up front); else streamed from the log: bounded memory whatever the leg's length
+    whole = from_raw or export_path is not None
+    streams = (read_raw_streams(reader) if from_raw else read_streams(reader)) if whole else None
+    settings["input"] = streams.source if whole else "decoded"
     read_s = time.perf_counter() - wall0
     log_path.parent.mkdir(parents=True, exist_ok=True)
     source_run = reader.metadata().get("rsins.run", {})
     label = replay_label(src, settings)
     log = RunLogWriter(log_path, raw_serial=False, raw_can=False,
                        metadata=replay_run_metadata(src, source_run, settings, label))
-    log.add_metadata(REPLAY_METADATA, replay_metadata(src, source_run, settings, label, streams.source))
+    log.add_metadata(REPLAY_METADATA, replay_metadata(src, source_run, settings, label, settings["input"]))
     for attachment in reader.attachments():  # the campaign and IMU spec: a replay of a replay finds its settings
         if attachment.name.startswith(("campaign/", "imu_spec")):
             log.add_attachment(attachment.name, attachment.data, attachment.media_type)
     log.write_event(0.0, label, name="replay", data=settings)
-    err = {"max": 0.0, "final": math.nan, "last": math.nan, "n": 0, "end": math.inf}
     duration_s = leg.get("duration_s")
+    out = SolutionSink(log, duration_s, keep_export=export_path is not None)
 
     def on_event(ev):
         log.write_nav_event(ev)
         if ev.kind == "alignment" and duration_s is not None:  # as LegStats: the stop's seconds do not count
-            err["end"] = ev.time_s + duration_s
+            out.end = ev.time_s + duration_s
 
-    pending: list = []
-    nav_parts: list = []  # NAV_COLUMNS rows for --export-imu
-
-    pending_rows = [0]
-
-    def flush():
-        # solutions written a few thousand at a time (the writer batches them by log time anyway):
-        # one call per IMU block cost as much as the navigation; columns, not NavSolution objects
-        if not pending:
-            return
-        cols = {k: [x for part in pending for x in part[k]] for k in SOLUTION_COLUMNS}
-        log.write_nav_solution_columns(**cols)
-        if export_path is not None:
-            nav_parts.append(np.array([cols[k] for k in _EXPORT_NAV], dtype=float).T)
-        t = np.array(cols["time_s"])
-        e = np.hypot(cols["position_error_north_m"], cols["position_error_east_m"])
-        e = e[np.isfinite(e) & (t <= err["end"] + 1e-9)]
-        if len(e):
-            err["max"], err["final"] = max(err["max"], float(e.max())), float(e[-1])
-        err["last"] = float(t[-1])
-        err["n"] += len(t)
-        pending.clear()
-        pending_rows[0] = 0
-
-    def track(columns):
-        pending.append(columns)
-        pending_rows[0] += len(columns["time_s"])
-        if pending_rows[0] >= 4096:
-            flush()
-
+    gps_order = "publish" if leg["hardware"] else "arrival"
+    truncated = ""
     try:
         nav0 = time.perf_counter()
-        nav = replay(streams, cfg, on_columns=track, on_event=on_event,
-                     gps_order="publish" if leg["hardware"] else "arrival")
-        flush()
+        if whole:
+            nav = replay(streams, cfg, on_columns=out.add, on_event=on_event, gps_order=gps_order)
+            counts = {"samples": len(streams.samples), "blocks": len(streams.bounds) - 1,
+                      "table_statuses": streams.statuses.shape[1], "gps_fixes": len(streams.fixes)}
+        else:
+            nav, feeder = stream_replay(reader, cfg, out, on_event=on_event, gps_order=gps_order)
+            counts = {"samples": feeder.samples, "blocks": feeder.n_blocks, "table_statuses": feeder.table_statuses,
+                      "gps_fixes": feeder.fixes}
+            if reader.report is not None and not reader.report.complete:
+                truncated = reader.report.stop_reason or "no footer"
+        out.flush(final=True)
         nav_s = time.perf_counter() - nav0
-        copy_inputs(log, streams)
+        if whole:
+            copy_inputs(log, streams)
         wall = time.perf_counter() - wall0
         if export_path is not None:
             from bench.log.imu_export import log_header_text
 
             header = log_header_text(src.name, cfg.imu_rate_hz, math.degrees(cfg.lat_rad), math.degrees(cfg.lon_rad),
                                      cfg.align_s, label)
-            export_log(export_path, streams, cfg, np.concatenate(nav_parts) if nav_parts else np.zeros((0, 13)),
+            export_log(export_path, streams, cfg, np.concatenate(out.export) if out.export else np.zeros((0, 13)),
                        header)
-        log.write_event(err["last"] if math.isfinite(err["last"]) else 0.0,
-                        f"replay of {src.name}: {len(samples)} samples", name="replay")
+        log.write_event(out.last if math.isfinite(out.last) else 0.0,
+                        f"replay of {src.name}: {counts['samples']} samples", name="replay")
     finally:
         log.close()
     nav_start = nav.nav_start_time_s
     summary = {
         "source_log": str(src), "output": str(log_path), "settings": settings,
-        "leg": leg, "samples": int(len(samples)), "blocks": int(len(bounds) - 1),
-        "table_statuses": int(statuses.shape[1]), "gps_fixes": len(fixes),
-        "solutions": err["n"], "nav_start_s": nav_start,
+        "leg": leg, **counts,
+        "solutions": out.n, "nav_start_s": nav_start,
         "duration_s": duration_s,
-        "navigated_s": 0.0 if nav_start is None or not err["n"] else
-        round(max(0.0, min(err["last"], err["end"]) - nav_start), 6),
-        "max_position_error_nmi": err["max"] / earth.NMI_M if err["n"] else None,
-        "final_position_error_nmi": err["final"] / earth.NMI_M,
-        "max_position_error_m": err["max"] if err["n"] else None, "final_position_error_m": err["final"],
+        "navigated_s": 0.0 if nav_start is None or not out.n else
+        round(max(0.0, min(out.last, out.end) - nav_start), 6),
+        "max_position_error_nmi": out.max / earth.NMI_M if out.n else None,
+        "final_position_error_nmi": out.final / earth.NMI_M,
+        "max_position_error_m": out.max if out.n else None, "final_position_error_m": out.final,
         "alignment": None if nav.alignment is None else nav.alignment.as_dict(),
         "nav_events": {k: sum(1 for e in nav.events if e.kind == k) for k in {e.kind for e in nav.events}},
         "wall_s": round(wall, 3), "read_s": round(read_s, 3), "nav_s": round(nav_s, 3),
-        "samples_per_s": len(samples) / wall if wall > 0 else None,  # read + nav, with the kernels' first load
-        "nav_samples_per_s": len(samples) / nav_s if nav_s > 0 else None,
+        "samples_per_s": counts["samples"] / wall if wall > 0 else None,  # with the kernels' first load
+        "nav_samples_per_s": counts["samples"] / nav_s if nav_s > 0 else None,
         "export_imu": export_path,
+        "source_truncated": truncated or None,  # why the source log's readable part ends early (a crashed run)
     }
     summary_path.write_text(strict_json.dumps(summary, indent=2) + "\n")
     if getattr(args, "json", False):
@@ -670,6 +1050,11 @@ def cmd_replay(args) -> int:
     else:
         print(f"replay of {src}: {summary['samples']} samples in {wall:.2f} s "
               f"({summary['samples_per_s'] or 0:,.0f} samples/s); max position error "
-              f"{err['max'] / earth.NMI_M:.3f} nmi, final {err['final'] / earth.NMI_M:.3f} nmi; "
+              f"{out.max / earth.NMI_M:.3f} nmi, final {out.final / earth.NMI_M:.3f} nmi; "
               f"navigated {summary['navigated_s']:.1f} s -> {log_path}")
+    if truncated:
+        import sys
+
+        print(f"bench replay: warning: {src} is truncated ({truncated}): replayed its readable part, "
+              f"{counts['samples']} samples", file=sys.stderr)
     return 0
