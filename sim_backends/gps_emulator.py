@@ -49,7 +49,7 @@ from datetime import datetime, timedelta, timezone
 from typing import Callable, NamedTuple, Protocol, Sequence
 
 import numpy as np
-from drivers.gps_nmea.codec import HEADING_SENTENCE_TYPES, KNOT_MPS, SENTENCE_TYPES, serialize_sentence
+from drivers.gps_nmea.codec import HEADING_SENTENCE_TYPES, KNOT_MPS, SENTENCE_TYPES, checksums, serialize_sentence
 from drivers.interfaces import FixQuality
 from nav import earth
 from nav.paper import HARBIN_HEIGHT_M, HARBIN_LAT_DEG, HARBIN_LON_DEG
@@ -75,6 +75,9 @@ class GnssTruth(NamedTuple):
 Truth = Callable[[float], "GnssTruth | tuple[float, float, float, Sequence[float]]"]
 
 TALKERS = ("GP", "GN")
+# how the sentences are built: "template" (one format string a sentence, the fast path) or
+# "pynmeagps" (serialize_sentence's walk of pynmeagps' field table, the reference); the same bytes
+FORMATTERS = ("template", "pynmeagps")
 RATE_RANGE_HZ = (1.0, 10.0)
 
 
@@ -202,6 +205,7 @@ class GpsEmulator:
         heading_sentences: Sequence[str] = (),
         sigma_heading_deg: float = 0.05,
         sigma_attitude_deg: float = 0.1,
+        formatter: str = "template",
     ) -> None:
         if not (RATE_RANGE_HZ[0] <= rate_hz <= RATE_RANGE_HZ[1]):
             raise ValueError(f"rate_hz must be in {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g} Hz, got {rate_hz}")
@@ -230,6 +234,8 @@ class GpsEmulator:
             raise ValueError(f"satellites must be in 4..40, got {satellites}")
         if start_utc.tzinfo is None:
             raise ValueError("start_utc must be timezone-aware (UTC)")
+        if formatter not in FORMATTERS:
+            raise ValueError(f"formatter must be one of {FORMATTERS}, got {formatter!r}")
 
         self.truth = truth
         self.sink = sink
@@ -249,11 +255,13 @@ class GpsEmulator:
         self.geoid_separation_m = float(geoid_separation_m)
         self.faults = faults or GpsFaults()
         self.on_epoch = on_epoch
+        self.formatter = formatter
         start_utc = start_utc.astimezone(timezone.utc)
         # NMEA time has 0.01 s resolution; a start between ticks would skew every stamp
         self.start_utc = start_utc - timedelta(microseconds=start_utc.microsecond % 10000)
         self.counters = GpsEmulatorCounters()
-        self.last_epoch: GpsEpoch | None = None
+        self._last_epoch: GpsEpoch | None = None
+        self._last_epoch_fields: dict | None = None  # GpsEpoch's fields: the frozen dataclass only when asked
 
         # Separate streams so that switching faults (heading) on does not change the noise realisation.
         # (A SeedSequence's k-th child does not depend on how many are spawned.)
@@ -344,18 +352,22 @@ class GpsEmulator:
         if not (in_outage and self.faults.outage_silent):
             fix = _EpochFix(utc, lat_rep, lon_rep, h_rep, v_east, v_north, quality, satellites, hdop)
             out: list[bytes] = []  # the epoch's bytes, garbage included, go out in one write
-            for sentence_type in self.sentence_types:
-                raw = self._build(sentence_type, fix)
-                written.append(self._write_sentence(raw, out))
-            if heading is not None:
-                for sentence_type in self.heading_sentence_types:
-                    raw = self._build_heading(sentence_type, fix, *heading)
-                    written.append(self._write_sentence(raw, out, self._heading_fault_rng))
+            if self.formatter == "pynmeagps":
+                raws = [self._build(sentence_type, fix) for sentence_type in self.sentence_types]
+                if heading is not None:
+                    raws += [self._build_heading(sentence_type, fix, *heading)
+                             for sentence_type in self.heading_sentence_types]
+            else:
+                raws = self._format_epoch(fix, heading)
+            n_position = len(self.sentence_types)
+            for k, raw in enumerate(raws):
+                written.append(self._write_sentence(raw, out, None if k < n_position else self._heading_fault_rng))
             self.sink.write(b"".join(out))
 
         self.counters.epochs += 1
         self.counters.outage_epochs += in_outage
-        epoch = GpsEpoch(
+        self._last_epoch = None
+        self._last_epoch_fields = dict(
             t_s=t_s,
             utc=utc,
             truth_lat_rad=lat,
@@ -376,9 +388,15 @@ class GpsEmulator:
             roll_rad=heading[1] if heading is not None else None,
             pitch_rad=heading[2] if heading is not None else None,
         )
-        self.last_epoch = epoch
         if self.on_epoch is not None:
-            self.on_epoch(epoch)
+            self.on_epoch(self.last_epoch)
+
+    @property
+    def last_epoch(self) -> GpsEpoch | None:
+        """What the emulator decided for the latest epoch (None before the first), built when asked."""
+        if self._last_epoch is None and self._last_epoch_fields is not None:
+            self._last_epoch = GpsEpoch(**self._last_epoch_fields)
+        return self._last_epoch
 
     def _heading(self, truth: GnssTruth) -> tuple[float, float | None, float | None] | None:
         """The reported (heading [0, 2π), roll, pitch) in radians, or None when no heading goes out.
@@ -416,6 +434,82 @@ class GpsEmulator:
         return raw
 
     # ------------------------------------------------------------------ sentences
+    def _format_epoch(self, fix: "_EpochFix", heading: tuple | None) -> list[bytes]:
+        """All of an epoch's sentences, byte for byte what :meth:`_build` and :meth:`_build_heading`
+        give through pynmeagps' field table (``serialize_sentence``), in one pass: each sentence is
+        one template over the fields this receiver writes, the checksums one compiled call.
+
+        ``serialize_sentence`` costs ~60 us a sentence here (a kwargs dict, ``val2str`` per field);
+        this ~3 us. The values are the same expressions as in ``_build``; what ``val2str`` adds is
+        inlined: ``str`` of the strings and ints, ``ddd2dmm`` of lat/lon, ``%d%m%y`` of the date,
+        N/S and E/W from the sign. tests/sim_backends/test_gps_formatter.py holds both to the same bytes.
+        """
+        talker, utc, quality = self.talker, fix.utc, fix.quality
+        valid = quality != FixQuality.INVALID
+        hms = "%02d%02d%02d" % (utc.hour, utc.minute, utc.second)
+        time_str = "%s.%02d" % (hms, utc.microsecond // 10000)
+        if valid:
+            lat_deg, lon_deg = math.degrees(fix.lat_rad), math.degrees(fix.lon_rad)
+            position = "%s,%s,%s,%s" % (_ddd2dmm(lat_deg, 10), "S" if lat_deg < 0 else "N",
+                                        _ddd2dmm(lon_deg, 11), "W" if lon_deg < 0 else "E")
+            speed_mps = math.hypot(fix.v_east, fix.v_north)
+            course = "%.2f" % (math.degrees(math.atan2(fix.v_east, fix.v_north)) % 360.0)
+            knots = "%.3f" % (speed_mps / KNOT_MPS)
+            mode = "D" if quality == FixQuality.DGPS else "A"
+        else:
+            position, course, knots, mode = ",N,,E", "", "", "N"
+        bodies = []
+        for sentence_type in self.sentence_types:
+            if sentence_type == "RMC":
+                bodies.append("%sRMC,%s,%s,%s,%s,%s,%02d%02d%02d,,,%s,V" % (
+                    talker, time_str, "A" if valid else "V", position, knots, course,
+                    utc.day, utc.month, utc.year % 100, mode))
+            elif sentence_type == "VTG":
+                kmh = "%.3f" % (speed_mps * 3.6) if valid else ""
+                bodies.append("%sVTG,%s,T,,M,%s,N,%s,K,%s" % (talker, course, knots, kmh, mode))
+            elif sentence_type == "GGA":
+                if valid:
+                    differential = quality == FixQuality.DGPS
+                    rest = "%.2f,%.3f,M,%.3f,M,%s" % (fix.hdop, fix.height_m - self.geoid_separation_m,
+                                                      self.geoid_separation_m,
+                                                      "1.0,0000" if differential else ",")
+                else:
+                    rest = ",,M,,M,,"
+                bodies.append("%sGGA,%s,%s,%d,%02d,%s" % (talker, time_str, position, int(quality),
+                                                          fix.satellites, rest))
+            elif sentence_type == "GST":
+                if valid:
+                    sh = self.sigma_horizontal_m
+                    rest = "%.2f,%.2f,%.2f,0.0,%.2f,%.2f,%.2f" % (sh / max(fix.hdop, 0.1), sh, sh, sh, sh,
+                                                                  self.sigma_vertical_m)
+                else:
+                    rest = ",,,,,,"
+                bodies.append("%sGST,%s,%s" % (talker, time_str, rest))
+            else:  # ZDA
+                bodies.append("%sZDA,%s,%02d,%02d,%04d,00,00" % (talker, time_str, utc.day, utc.month, utc.year))
+        if heading is not None:
+            heading_rad, roll_rad, pitch_rad = heading
+            heading_deg = math.degrees(heading_rad) % 360.0
+            heading_str = ("%.3f" % heading_deg if round(heading_deg, 3) < 360.0 else "0.000") if valid else ""
+            for sentence_type in self.heading_sentence_types:
+                if sentence_type == "HDT":
+                    bodies.append("%sHDT,%s,T" % (talker, heading_str))
+                elif sentence_type == "THS":
+                    bodies.append("%sTHS,%s,%s" % (talker, heading_str, "A" if valid else "V"))
+                else:  # PASHR
+                    roll_ok, pitch_ok = valid and roll_rad is not None, valid and pitch_rad is not None
+                    sa = "%.3f" % self.sigma_attitude_deg
+                    bodies.append("PASHR,%s.%03d,%s,T,%s,%s,,%s,%s,%s,%d,0" % (
+                        hms, utc.microsecond // 1000,
+                        ("%.2f" % heading_deg if round(heading_deg, 2) < 360.0 else "0.00") if valid else "",
+                        "%+.2f" % math.degrees(roll_rad) if roll_ok else "",
+                        "%+.2f" % math.degrees(pitch_rad) if pitch_ok else "",
+                        sa if roll_ok else "", sa if pitch_ok else "",
+                        "%.3f" % self.sigma_heading_deg if valid else "", int(quality)))
+        joined = "\n".join(bodies).encode("utf-8")
+        return [b"$%s*%02X\r\n" % (body, checksum)
+                for body, checksum in zip(joined.split(b"\n"), checksums(joined))]
+
     def _build(self, sentence_type: str, fix: "_EpochFix") -> bytes:
         valid = fix.quality != FixQuality.INVALID
         time_str = f"{fix.utc:%H%M%S}.{fix.utc.microsecond // 10000:02d}"
@@ -520,6 +614,15 @@ class GpsEmulator:
             gnssQual=int(fix.quality),  # GGA's codes: 0 in an outage
             imuAlign=0,  # GPS only
         )
+
+
+def _ddd2dmm(degrees: float, width: int) -> str:
+    """pynmeagps' ``ddd2dmm`` (nmeahelpers, 5 decimals of a minute) of lat (width 10) or lon (11)."""
+    try:
+        degrees, minutes = divmod(abs(degrees) * 60, 60)
+        return f"{int(degrees * 100) + minutes:.5f}".zfill(width)
+    except (TypeError, ValueError):
+        return ""
 
 
 @dataclass(frozen=True)

@@ -96,6 +96,44 @@ def _checksum(body: bytes) -> int:
     return checksum
 
 
+def _checksums_python(bodies: bytes) -> list[int]:
+    return [_checksum(body) for body in bodies.split(b"\n")]
+
+
+try:  # the XOR of a whole epoch's sentences in one compiled call (~2 us for eight, against ~2 us each)
+    import numba
+    import numpy as np
+
+    @numba.njit(cache=True, nogil=True)
+    def _checksums_kernel(bodies):  # pragma: no cover - compiled
+        out = np.empty(len(bodies) + 1, np.int64)
+        k = 0
+        checksum = 0
+        for byte in bodies:
+            if byte == 10:
+                out[k] = checksum
+                k += 1
+                checksum = 0
+            else:
+                checksum ^= byte
+        out[k] = checksum
+        return out[:k + 1]
+
+    @numba.njit(cache=True, nogil=True)
+    def _checksum_one(body):  # pragma: no cover - compiled
+        checksum = 0
+        for byte in body:
+            checksum ^= byte
+        return checksum
+
+    def checksums(bodies: bytes) -> list[int]:
+        """NMEA checksums of sentence bodies joined by ``\\n`` (one per piece, empty pieces included)."""
+        return _checksums_kernel(bodies).tolist()
+
+except ImportError:  # pragma: no cover - numba is a project dependency; Python still works
+    checksums, _checksum_one = _checksums_python, _checksum
+
+
 # ----------------------------------------------------------------------------- serialise
 def serialize_sentence(talker: str, msg_id: str, **fields) -> bytes:
     """``NMEAMessage(talker, msg_id, GET, **fields).serialize()``, without building the message object.
@@ -157,32 +195,90 @@ def _date_field(text: str):
         return ""  # pynmeagps' value for an impossible date
 
 
+def _text(text: str):
+    return text  # CH, ST, LAD, LND, QS, HX: str2val keeps the text
+
+
+def _decimal(text: str):
+    return float(text) if text != "" else text  # str2val's DE
+
+
+def _integer(text: str):
+    return int(text) if text != "" else text  # str2val's IN
+
+
+_last_time: list = ["", ""]  # (text, value): an epoch's timed sentences carry the same time
+_last_date: list = ["", ""]
+
+
+def _time_value(text: str):
+    if text != _last_time[0]:  # datetime.time is immutable: the value can be shared
+        _last_time[:] = text, _time_field(text) if _TIME_FIELD.fullmatch(text) else NMEAMessage.str2val(text, "TM")
+    return _last_time[1]
+
+
+def _date_value(text: str):
+    if text != _last_date[0]:
+        _last_date[:] = text, _date_field(text) if _DATE_FIELD.fullmatch(text) else NMEAMessage.str2val(text, "DT")
+    return _last_date[1]
+
+
+def _converter(adef: str, kind: str):
+    """The conversion ``NMEAMessage.str2val(text, adef)`` makes, chosen once per field of the table
+    (str2val walks its chain of type tests for every field of every sentence)."""
+    if kind == _KIND_TIME:
+        return _time_value
+    if kind == _KIND_DATE:
+        return _date_value
+    if adef == "DE":
+        return _decimal
+    if adef == "IN":
+        return _integer
+    if adef in ("LA", "LN"):
+        return _dmm2ddd
+    if adef in ("CH", "ST", "LAD", "LND", "QS", "HX"):
+        return _text
+    return lambda text: NMEAMessage.str2val(text, adef)  # pragma: no cover - a type _field_table does not take
+
+
+try:
+    from pynmeagps.nmeahelpers import dmm2ddd as _dmm2ddd  # what str2val calls for LA / LN
+except ImportError:  # pragma: no cover - another pynmeagps layout
+    def _dmm2ddd(text: str):
+        return NMEAMessage.str2val(text, "LA")
+
+# per sentence: (names, converters, the index of lat and of lon whose N/S, E/W field follows them, or -1)
+_PARSE_TABLE = {
+    msg_id.encode(): (tuple(name for name, _, _ in table), tuple(_converter(adef, kind) for _, adef, kind in table),
+                      next((i - 1 for i, row in enumerate(table) if row[2] == _KIND_LAT), -1),
+                      next((i - 1 for i, row in enumerate(table) if row[2] == _KIND_LON), -1))
+    for msg_id, table in FIELDS.items()
+}
+
+
 def parse_sentence(line: bytes):
     """``NMEAReader.parse(line, msgmode=GET, validate=VALCKSUM)``, faster for well-formed epoch sentences.
 
     Raises what ``NMEAReader.parse`` raises (``NMEAParseError`` for a wrong checksum ...).
     """
     match = _WELL_FORMED.fullmatch(line)
-    talker, msg_id = (match.group(1) or match.group(3), match.group(2) or match.group(4)) if match else (b"", b"")
-    table = FIELDS.get(msg_id.decode()) if match else None
-    if table is not None:
-        fields = match.group(5).decode().split(",")
-        if (f"{_checksum(line[1 : match.start(6) - 1]):02X}" == match.group(6).decode().upper()
-                and len(fields) == len(table)):
-            try:
-                values = {}
-                for (name, adef, kind), text in zip(table, fields):
-                    if kind == _KIND_TIME and _TIME_FIELD.fullmatch(text):
-                        values[name] = _time_field(text)
-                    elif kind == _KIND_DATE and _DATE_FIELD.fullmatch(text):
-                        values[name] = _date_field(text)
-                    else:
-                        values[name] = NMEAMessage.str2val(text, adef)
-                    if kind in (_KIND_LAT, _KIND_LON) and isinstance(values.get(kind), (int, float)):
-                        # pynmeagps signs lat/lon by the N/S, E/W field that follows them
-                        south_or_west = text == ("S" if kind == _KIND_LAT else "W")
-                        values[kind] = -abs(values[kind]) if south_or_west else abs(values[kind])
-                return ParsedSentence(talker=talker.decode(), msgID=msg_id.decode(), **values)
-            except (TypeError, ValueError, OverflowError):
-                pass  # pynmeagps decides below
+    if match is not None:
+        talker, msg_id = (match.group(1), match.group(2)) if match.group(2) else (match.group(3), match.group(4))
+        entry = _PARSE_TABLE.get(msg_id)
+        if entry is not None:
+            names, converters, i_lat, i_lon = entry
+            fields = match.group(5).decode().split(",")
+            if (len(fields) == len(names)
+                    and _checksum_one(line[1 : match.start(6) - 1]) == int(match.group(6), 16)):
+                try:
+                    values = [convert(text) for convert, text in zip(converters, fields)]
+                    # pynmeagps signs lat/lon by the N/S, E/W field that follows them
+                    for i, negative in ((i_lat, "S"), (i_lon, "W")):
+                        if i >= 0 and isinstance(values[i], (int, float)):
+                            values[i] = -abs(values[i]) if fields[i + 1] == negative else abs(values[i])
+                    sentence = ParsedSentence(talker=talker.decode(), msgID=msg_id.decode())
+                    sentence.__dict__.update(zip(names, values))
+                    return sentence
+                except (TypeError, ValueError, OverflowError):
+                    pass  # pynmeagps decides below
     return NMEAReader.parse(line, msgmode=GET, validate=VALCKSUM)

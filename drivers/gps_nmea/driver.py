@@ -207,6 +207,7 @@ class NmeaGps:
         self._buffer = bytearray()
         self._pending: _Epoch | None = None
         self._type_history: deque[frozenset[str]] = deque(maxlen=EPOCH_HISTORY)
+        self._history_types: frozenset[str] | None = None  # their union (None: to be computed)
         self._day_offset = 0
         self._reference_date: date | None = None
         self._last_time_s: float | None = None
@@ -364,7 +365,9 @@ class NmeaGps:
     def _expected_types(self) -> frozenset[str]:
         if self.epoch_sentences is not None:
             return self.epoch_sentences
-        return frozenset().union(*self._type_history)
+        if self._history_types is None:  # the union changes only when an epoch is flushed
+            self._history_types = frozenset().union(*self._type_history)
+        return self._history_types
 
     def _accept(self, message: object, now: float, fixes: list[GpsFix]) -> None:
         kind = getattr(message, "msgID", "")
@@ -406,6 +409,7 @@ class NmeaGps:
         if epoch is None:
             return
         self._type_history.append(frozenset(epoch.types))
+        self._history_types = None
         if epoch.gga is None:
             # no position in this epoch; its sentences are already counted
             self.counters.headings_without_fix += sum(s is not None for s in (epoch.hdt, epoch.ths, epoch.ashr))
