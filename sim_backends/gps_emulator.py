@@ -75,6 +75,7 @@ class GnssTruth(NamedTuple):
 Truth = Callable[[float], "GnssTruth | tuple[float, float, float, Sequence[float]]"]
 
 TALKERS = ("GP", "GN")
+NOISE_BLOCK = 640  # normals drawn at once from the position and velocity noise stream (5 an epoch)
 # how the sentences are built: "template" (one format string a sentence, the fast path) or
 # "pynmeagps" (serialize_sentence's walk of pynmeagps' field table, the reference); the same bytes
 FORMATTERS = ("template", "pynmeagps")
@@ -275,8 +276,12 @@ class GpsEmulator:
         self._dt_s = 1.0 / self.rate_hz
         self._phi = math.exp(-self._dt_s / self.correlation_time_s)
         self._drive = math.sqrt(1.0 - self._phi**2)  # keeps the variance stationary
-        self._sigma_enu_m = np.array([self.sigma_horizontal_m, self.sigma_horizontal_m, self.sigma_vertical_m])
-        self._noise_enu_m = self._sigma_enu_m * self._noise_rng.standard_normal(3)  # stationary start
+        self._sigma_enu_m = (self.sigma_horizontal_m, self.sigma_horizontal_m, self.sigma_vertical_m)
+        # the noise stream's normals, drawn NOISE_BLOCK at a time: a Generator's normals come one after
+        # another from its bit stream, so a block holds the values the draws of 3 and 2 would give
+        self._normals: list[float] = []
+        self._normals_used = 0
+        self._noise_enu_m = [s * w for s, w in zip(self._sigma_enu_m, self._noise_normals(3))]  # stationary start
         self._satellites = self.nominal_satellites
         self._next_index = 0
         self.time_s = 0.0  # latest until_s passed to step()
@@ -319,12 +324,22 @@ class GpsEmulator:
 
     # ------------------------------------------------------------------ one epoch
     def _advance_models(self) -> None:
-        w = self._noise_rng.standard_normal(3)
-        self._noise_enu_m = self._phi * self._noise_enu_m + self._sigma_enu_m * self._drive * w
+        phi, drive = self._phi, self._drive
+        # x phi + (sigma drive) w per axis, the operations (and so the bits) of the numpy expression it was
+        self._noise_enu_m = [phi * x + (s * drive) * w
+                             for x, s, w in zip(self._noise_enu_m, self._sigma_enu_m, self._noise_normals(3))]
         # satellites rise and set on a time scale of tens of seconds
         if self._sat_rng.random() < self._dt_s / 30.0:
             low, high = max(4, self.nominal_satellites - 3), self.nominal_satellites + 3
             self._satellites = int(np.clip(self._satellites + self._sat_rng.choice((-1, 1)), low, high))
+
+    def _noise_normals(self, n: int) -> list[float]:
+        k = self._normals_used
+        if k + n > len(self._normals):
+            self._normals = self._normals[k:] + self._noise_rng.standard_normal(NOISE_BLOCK).tolist()
+            k = 0
+        self._normals_used = k + n
+        return self._normals[k:k + n]
 
     def _emit_epoch(self, t_s: float) -> None:
         if self._next_index > 0:
@@ -332,14 +347,15 @@ class GpsEmulator:
         truth = self.truth(t_s)
         truth = truth if isinstance(truth, GnssTruth) else GnssTruth(*truth)
         lat, lon, h, vel = truth.lat_rad, truth.lon_rad, truth.height_m, truth.vel_enu_mps
-        noise_e, noise_n, noise_u = (float(x) for x in self._noise_enu_m)
+        noise_e, noise_n, noise_u = self._noise_enu_m
         radius_m, radius_n = earth.radii(lat)
         lat_rep = lat + noise_n / (radius_m + h)
         lon_rep = lon + noise_e / ((radius_n + h) * math.cos(lat))
         lon_rep = (lon_rep + math.pi) % (2.0 * math.pi) - math.pi
         h_rep = h + noise_u
-        vel_noise = self.sigma_velocity_mps * self._noise_rng.standard_normal(2)
-        v_east, v_north = float(vel[0]) + float(vel_noise[0]), float(vel[1]) + float(vel_noise[1])
+        w_east, w_north = self._noise_normals(2)
+        v_east = float(vel[0]) + self.sigma_velocity_mps * w_east
+        v_north = float(vel[1]) + self.sigma_velocity_mps * w_north
 
         in_outage = self.faults.in_outage(t_s)
         quality = FixQuality.INVALID if in_outage else self.fix_quality

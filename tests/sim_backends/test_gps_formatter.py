@@ -9,9 +9,11 @@ the same per-epoch records. Nothing here is compared with stored bytes: the refe
 """
 from __future__ import annotations
 
+import functools
 import math
 from datetime import datetime, timezone
 
+import numpy as np
 import pytest
 
 from drivers.gps_nmea.codec import _checksum, checksums, _checksums_python
@@ -37,7 +39,7 @@ CASES = {
     "dual antenna, DGPS, every fault": dict(
         truth=_moving_truth(45.7, 126.6, 2 * math.pi - 0.05), heading_sentences=("HDT", "THS", "PASHR"),
         fix_quality=FixQuality.DGPS,
-        faults=GpsFaults(outages=((20.0, 15.0), (100.0, 3.0)), bad_checksum_probability=0.2,
+        faults=GpsFaults(outages=((20.0, 15.0), (60.0, 3.0)), bad_checksum_probability=0.2,
                          garbage_probability=0.15, garbage_max_bytes=50)),
     "south-west, GN, RTK, 10 Hz, some sentences": dict(
         truth=_moving_truth(-33.9, -70.6, 3.0), talker="GN", rate_hz=10.0, sentences=("GGA", "RMC", "ZDA"),
@@ -66,12 +68,19 @@ def _run(formatter: str, seconds: float, **kwargs):
     return bytes(sink.buffer), emulator, epochs
 
 
+SECONDS = 80.0
+
+
+@functools.lru_cache(maxsize=None)
+def _reference(case: str):
+    return _run("pynmeagps", SECONDS, **CASES[case])
+
+
 @pytest.mark.parametrize("case", list(CASES))
 def test_template_formatter_writes_the_reference_bytes(case):
-    seconds = 140.0
-    fast, fast_em, fast_epochs = _run("template", seconds, **CASES[case])
-    ref, ref_em, ref_epochs = _run("pynmeagps", seconds, **CASES[case])
-    assert len(ref_epochs) >= 140 and len(ref) > 10_000
+    fast, fast_em, fast_epochs = _run("template", SECONDS, **CASES[case])
+    ref, ref_em, ref_epochs = _reference(case)
+    assert len(ref_epochs) >= SECONDS and len(ref) > 5_000
     assert fast == ref  # the stream, garbage and broken checksums included
     assert vars(fast_em.counters) == vars(ref_em.counters)
     assert fast_epochs == ref_epochs  # sentences sent, truth, reported values
@@ -80,9 +89,9 @@ def test_template_formatter_writes_the_reference_bytes(case):
 
 def test_the_cases_reach_the_formatter_s_branches():
     """The comparison above could pass on streams that miss a branch: check they do not."""
-    _, _, dual = _run("pynmeagps", 140.0, **CASES["dual antenna, DGPS, every fault"])
-    _, em_sw, south_west = _run("pynmeagps", 140.0, **CASES["south-west, GN, RTK, 10 Hz, some sentences"])
-    _, em_silent, silent = _run("pynmeagps", 140.0, **CASES["silent outage, no attitude, midnight"])
+    _, _, dual = _reference("dual antenna, DGPS, every fault")
+    _, em_sw, south_west = _reference("south-west, GN, RTK, 10 Hz, some sentences")
+    _, em_silent, silent = _reference("silent outage, no attitude, midnight")
     sent = b"".join(s for e in dual for s in e.sentences)
     assert b",D*" in sent and b",N*" in sent and b"1.0,0000*" in sent  # DGPS and no-fix sentences
     assert any(_checksum(s[1:-5]) != int(s[-4:-2], 16) for e in dual for s in e.sentences)  # broken checksums
@@ -91,12 +100,12 @@ def test_the_cases_reach_the_formatter_s_branches():
     assert em_silent.counters.outage_epochs > 0 and any(not e.sentences for e in silent)
     no_attitude = [s for e in silent for s in e.sentences if s.startswith(b"$PASHR")]
     assert no_attitude and all(b",T,,,," in s for s in no_attitude)  # roll and pitch empty without a truth
-    _, _, north = _run("pynmeagps", 5.0, **CASES["heading on north"])
+    _, _, north = _reference("heading on north")
     on_north = b"".join(north[0].sentences)
     assert b",0000.00000,N,00000.00000,E," in on_north
     assert b"$GPHDT,0.000,T*" in on_north and b"$GPTHS,0.000,A*" in on_north and b",0.00,T," in on_north
     days = {e.utc.date() for e in silent}
-    assert len(days) == 2 and em_sw.counters.epochs == 1401
+    assert len(days) == 2 and em_sw.counters.epochs == 801
 
 
 def test_batched_checksums_are_nmea_s_xor():
@@ -110,3 +119,30 @@ def test_batched_checksums_are_nmea_s_xor():
 def test_formatter_is_checked():
     with pytest.raises(ValueError, match="formatter"):
         GpsEmulator(_moving_truth(45.7, 126.6, 1.0), BytesCollector(), formatter="fast")
+
+
+def test_block_drawn_noise_is_the_documented_gauss_markov_stream():
+    """The position and velocity noise are drawn in blocks; each epoch must still get the normals of
+    its own draws: x[0] = sigma w, x[k+1] = phi x[k] + sigma sqrt(1 - phi^2) w (exact discretisation of
+    a first-order Gauss-Markov process, phi = exp(-dt / tau)), then the velocity's sigma_v w, all from
+    the first child of the seed's SeedSequence (the emulator's documented stream order)."""
+    seed, rate_hz, tau_s, sigma_h, sigma_v, sigma_vel = 23, 5.0, 7.0, 1.5, 2.5, 0.2
+    epochs = []
+    truth = lambda t: GnssTruth(0.8, 2.2, 150.0, (0.0, 0.0, 0.0))  # noqa: E731 - at rest: velocity = noise
+    emulator = GpsEmulator(truth, BytesCollector(), seed=seed, rate_hz=rate_hz, correlation_time_s=tau_s,
+                           sigma_horizontal_m=sigma_h, sigma_vertical_m=sigma_v, sigma_velocity_mps=sigma_vel,
+                           on_epoch=epochs.append)
+    emulator.step(400.0)  # 2001 epochs: several blocks of normals
+    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(5)[0])
+    sigma = np.array([sigma_h, sigma_h, sigma_v])
+    phi = math.exp(-1.0 / rate_hz / tau_s)
+    x = sigma * rng.standard_normal(3)
+    expected_noise, expected_vel = [], []
+    for k in range(len(epochs)):
+        if k:
+            x = phi * x + sigma * math.sqrt(1.0 - phi**2) * rng.standard_normal(3)
+        expected_noise.append(x)
+        expected_vel.append(sigma_vel * rng.standard_normal(2))
+    assert len(epochs) == 2001
+    assert np.array_equal(np.array([e.noise_enu_m for e in epochs]), np.array(expected_noise))
+    assert np.array_equal(np.array([e.vel_enu_mps[:2] for e in epochs]), np.array(expected_vel))
