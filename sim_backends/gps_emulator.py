@@ -35,9 +35,12 @@ Outages (see :class:`GpsFaults`): by default the receiver keeps talking with
 RMC status V, VTG mode N, GST with empty fields, ZDA still carrying time (the
 receiver clock keeps running). With ``outage_silent=True`` it sends nothing.
 
-The sentences are pynmeagps' (``NMEAMessage(..., GET).serialize()``, byte for byte),
-written through ``drivers.gps_nmea.codec.serialize_sentence``, the field table the
-driver parses with; a test parses them with pynmea2, an independent parser.
+The sentences are pynmeagps' (``NMEAMessage(..., GET).serialize()``, byte for byte). The
+reference builds them through ``drivers.gps_nmea.codec.serialize_sentence``, the field table
+the driver parses with (``formatter="pynmeagps"``); the default writes each from one format
+string and takes the epoch's checksums in one compiled call (``formatter="template"``, a fifth
+of the cost), held to the reference's bytes under every fault
+(tests/sim_backends/test_gps_formatter.py); a test parses them with pynmea2, an independent parser.
 """
 from __future__ import annotations
 
@@ -455,10 +458,11 @@ class GpsEmulator:
         give through pynmeagps' field table (``serialize_sentence``), in one pass: each sentence is
         one template over the fields this receiver writes, the checksums one compiled call.
 
-        ``serialize_sentence`` costs ~60 us a sentence here (a kwargs dict, ``val2str`` per field);
-        this ~3 us. The values are the same expressions as in ``_build``; what ``val2str`` adds is
-        inlined: ``str`` of the strings and ints, ``ddd2dmm`` of lat/lon, ``%d%m%y`` of the date,
-        N/S and E/W from the sign. tests/sim_backends/test_gps_formatter.py holds both to the same bytes.
+        Through ``serialize_sentence`` the five epoch sentences cost ~120 us of CPU (a kwargs dict
+        and ``val2str`` per field); this ~25 us. The values are the same expressions as in
+        ``_build``; what ``val2str`` adds is inlined: ``str`` of the strings and ints, ``ddd2dmm``
+        of lat/lon, ``%d%m%y`` of the date, N/S and E/W from the sign.
+        tests/sim_backends/test_gps_formatter.py holds both to the same bytes.
         """
         talker, utc, quality = self.talker, fix.utc, fix.quality
         valid = quality != FixQuality.INVALID
