@@ -134,6 +134,12 @@ except ImportError:  # pragma: no cover - numba is a project dependency; Python 
     checksums, _checksum_one = _checksums_python, _checksum
 
 
+def warm_up() -> None:
+    """Load (or compile, on a cold cache) the checksum kernels now, not at a live port's first sentence."""
+    checksums(b"GP\nGP")
+    _checksum_one(b"GP")
+
+
 # ----------------------------------------------------------------------------- serialise
 def serialize_sentence(talker: str, msg_id: str, **fields) -> bytes:
     """``NMEAMessage(talker, msg_id, GET, **fields).serialize()``, without building the message object.
@@ -207,20 +213,29 @@ def _integer(text: str):
     return int(text) if text != "" else text  # str2val's IN
 
 
-_last_time: list = ["", ""]  # (text, value): an epoch's timed sentences carry the same time
-_last_date: list = ["", ""]
+# the latest (text, value) of a time and a date field: an epoch's timed sentences carry the same
+# time. datetime.time and .date are immutable, so the value can be shared; the pair is one tuple,
+# read and replaced whole, so a parse on another thread never sees one text with another's value.
+_last_time = [("", "")]
+_last_date = [("", "")]
 
 
 def _time_value(text: str):
-    if text != _last_time[0]:  # datetime.time is immutable: the value can be shared
-        _last_time[:] = text, _time_field(text) if _TIME_FIELD.fullmatch(text) else NMEAMessage.str2val(text, "TM")
-    return _last_time[1]
+    last = _last_time[0]
+    if text == last[0]:
+        return last[1]
+    value = _time_field(text) if _TIME_FIELD.fullmatch(text) else NMEAMessage.str2val(text, "TM")
+    _last_time[0] = (text, value)
+    return value
 
 
 def _date_value(text: str):
-    if text != _last_date[0]:
-        _last_date[:] = text, _date_field(text) if _DATE_FIELD.fullmatch(text) else NMEAMessage.str2val(text, "DT")
-    return _last_date[1]
+    last = _last_date[0]
+    if text == last[0]:
+        return last[1]
+    value = _date_field(text) if _DATE_FIELD.fullmatch(text) else NMEAMessage.str2val(text, "DT")
+    _last_date[0] = (text, value)
+    return value
 
 
 def _converter(adef: str, kind: str):

@@ -84,7 +84,8 @@ from typing import Iterable
 import serial
 from pynmeagps.exceptions import NMEAMessageError, NMEAParseError, NMEAStreamError, NMEATypeError
 
-from drivers.gps_nmea.codec import HEADING_SENTENCE_TYPES, KMPH_MPS, KNOT_MPS, SENTENCE_TYPES, parse_sentence
+from drivers.gps_nmea.codec import (HEADING_SENTENCE_TYPES, KMPH_MPS, KNOT_MPS, SENTENCE_TYPES, parse_sentence,
+                                    warm_up)
 from drivers.interfaces import Clock, FixQuality, GpsCounters, GpsFix, MonotonicClock
 
 BAUD_RATES = (9600, 19200, 38400, 57600, 115200)
@@ -217,6 +218,7 @@ class NmeaGps:
     def open(self) -> None:
         if self._serial is not None:
             return
+        warm_up()  # the parse's compiled checksum, before the port's bytes wait for it
         try:
             self._serial = self._open_port()
         except (serial.SerialException, OSError, ValueError) as err:
