@@ -162,6 +162,84 @@ class CanFrameRun:
         return [data[i:i + dlc] for i in range(0, len(data), dlc)]
 
 
+class CanFrameBlock:
+    """Frames of standard (11-bit) ids, ``dlc`` bytes each, in the order they were on the bus, as
+    one record: a step's worth of a lockstep emulator's traffic (status and state frames mixed).
+
+    ``ids`` the frames' ids (an integer array), ``data`` their payloads end to end. The bytes
+    are the frames' own; a driver takes every frame as it would take it alone (the turntable
+    driver decodes the block's status frames in one call). ``CanFrameRun`` is the one-id case.
+    """
+
+    __slots__ = ("ids", "dlc", "data", "timestamp")
+
+    def __init__(self, ids, dlc: int, data: bytes, timestamp: float = 0.0):
+        ids = np.asarray(ids, dtype=np.int64)
+        if ids.ndim != 1 or not 0 < dlc <= 8 or len(data) != len(ids) * dlc:
+            raise ValueError(f"CanFrameBlock: {len(data)} bytes are not {len(ids)} frames of dlc {dlc}")
+        self.ids, self.dlc, self.data, self.timestamp = ids, dlc, data, timestamp
+
+    @property
+    def count(self) -> int:
+        return len(self.ids)
+
+    def payloads(self) -> list[bytes]:
+        data, dlc = self.data, self.dlc
+        return [data[i:i + dlc] for i in range(0, len(data), dlc)]
+
+
+class TableStatusColumns:
+    """Table statuses as columns (arrays of equal length, in time order): what a batch of
+    ``TableStatus`` records holds, without a record per status. ``len``, indexing and iteration
+    give ``TableStatus`` records (a listener written for a list of them works unchanged);
+    ``nav_rows`` is the (3, m) array (time, angle, rate) ``NavLoop.on_table_columns`` takes."""
+
+    __slots__ = ("time_s", "angle_rad", "rate_rad_s", "mode", "in_position", "faults", "ack_counter")
+    FIELDS = ("time_s", "angle_rad", "rate_rad_s", "mode", "in_position", "faults", "ack_counter")
+
+    def __init__(self, time_s, angle_rad, rate_rad_s, mode, in_position, faults, ack_counter):
+        self.time_s, self.angle_rad, self.rate_rad_s = time_s, angle_rad, rate_rad_s
+        self.mode, self.in_position, self.faults, self.ack_counter = mode, in_position, faults, ack_counter
+
+    @classmethod
+    def from_statuses(cls, statuses) -> "TableStatusColumns":
+        statuses = list(statuses)
+        if not statuses:
+            return cls.empty()
+        t, a, r, mode, in_pos, faults, ack = zip(*statuses)
+        return cls(np.array(t, float), np.array(a, float), np.array(r, float), np.array(mode, np.int64),
+                   np.array(in_pos, bool), np.array(faults, np.int64), np.array(ack, np.int64))
+
+    @classmethod
+    def empty(cls) -> "TableStatusColumns":
+        f, i = np.empty(0), np.empty(0, np.int64)
+        return cls(f, f, f, i, np.empty(0, bool), i, i)
+
+    @classmethod
+    def concat(cls, parts) -> "TableStatusColumns":
+        parts = [p for p in parts if len(p)]
+        if len(parts) == 1:
+            return parts[0]
+        if not parts:
+            return cls.empty()
+        return cls(*(np.concatenate([getattr(p, name) for p in parts]) for name in cls.FIELDS))
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+    def __getitem__(self, k: int) -> TableStatus:
+        return TableStatus(float(self.time_s[k]), float(self.angle_rad[k]), float(self.rate_rad_s[k]),
+                           TableMode(int(self.mode[k])), bool(self.in_position[k]), TableFault(int(self.faults[k])),
+                           int(self.ack_counter[k]))
+
+    def __iter__(self):
+        return (self[k] for k in range(len(self)))
+
+    @property
+    def nav_rows(self) -> np.ndarray:
+        return np.vstack((self.time_s, self.angle_rad, self.rate_rad_s))
+
+
 class TurntableError(Exception):
     """Base of all turntable errors."""
 
@@ -207,8 +285,8 @@ class Turntable(Protocol):
 
     on_frame: list[Callable[[Any, float, bool], None]]
     """Raw traffic for the log: each ``callback(frame, clock_time_s, sent)`` for every frame received
-    and sent; ``frame`` a ``can.Message`` or a ``CanFrameRun``. Starts empty; a backend without a
-    frame-level wire never calls it."""
+    and sent; ``frame`` a ``can.Message``, a ``CanFrameRun`` or a ``CanFrameBlock``. Starts empty; a
+    backend without a frame-level wire never calls it."""
 
     on_event: Callable[[TableEvent], None] | None
     """Set by the bench to hear each ``TableEvent`` (faults raised and cleared, rejected, retried

@@ -47,7 +47,7 @@ import can
 import numba as nb
 import numpy as np
 
-from drivers.interfaces import CanFrameRun, TableFault, TableMode
+from drivers.interfaces import CanFrameBlock, CanFrameRun, TableFault, TableMode
 from drivers.turntable_920e.codec import REJECT_REASONS, fast_codec, load_dbc
 from sim_backends.motion import move_pieces
 
@@ -211,6 +211,12 @@ class TurntableEmulator:
     ):
         self.bus = bus
         self._send_run = getattr(bus, "send_run", None)  # a bus with a bulk send takes a status run whole
+        # a bus that takes a block of mixed frames (sim_backends.world.LockstepCanBus) gets a step's
+        # frames as one record at the step's end: nobody reads the bus in the middle of a step
+        self._send_block = getattr(bus, "send_block", None)
+        self._stepping = False
+        self._outbox_ids: list[int] = []
+        self._outbox_data: list[bytes] = []
         self._take_scheduled = getattr(bus, "take_scheduled", None)  # periodic frames on simulated time
         self.db = load_dbc()
         self._msg_command = self.db.get_message_by_name("TT_Command")
@@ -229,6 +235,7 @@ class TurntableEmulator:
         # status runs come from the compiled loop (same bytes as the per-frame path)
         self._status_kernel = _status_layout(status_codec)
         self._status_buffer = np.empty((256, status_codec.length), np.uint8)
+        self._outbox_dlc = status_codec.length  # a frame of another length goes alone, after the block
         self._seg_version = 0  # bumped whenever the motion pieces change
         self._seg_arrays: tuple[int, np.ndarray, np.ndarray] | None = None
         self.rng = np.random.default_rng(seed)
@@ -369,7 +376,28 @@ class TurntableEmulator:
     # ----------------------------------------------------------------- lockstep
     def step(self, until_s: float) -> None:
         """Process received frames, then advance to ``until_s`` emitting every
-        frame due on the way, stamped with its exact simulated time."""
+        frame due on the way, stamped with its exact simulated time. On a bus
+        with ``send_block`` the step's frames go out as one ``CanFrameBlock``
+        when it ends (the same frames in the same order)."""
+        self._stepping = self._send_block is not None
+        try:
+            self._step(until_s)
+        finally:
+            self._stepping = False
+            self._flush_outbox()
+
+    def _flush_outbox(self) -> None:
+        if not self._outbox_ids:
+            return
+        block = CanFrameBlock(self._outbox_ids, self._outbox_dlc, b"".join(self._outbox_data))
+        self._outbox_ids, self._outbox_data = [], []
+        try:
+            self._send_block(block, timeout=0)
+            self.counters.tx_frames += block.count
+        except can.CanError:
+            self.counters.tx_errors += block.count
+
+    def _step(self, until_s: float) -> None:
         self._process_rx()
         if until_s < self._t:
             return
@@ -703,6 +731,10 @@ class TurntableEmulator:
             return
         data, frame_id, length = b"".join(chunks), self._msg_status.frame_id, self._msg_status.length
         counters = self.counters
+        if self._stepping and length == self._outbox_dlc:
+            self._outbox_ids.extend([frame_id] * (len(data) // length))
+            self._outbox_data.append(data)
+            return
         if self._send_run is not None:
             run = CanFrameRun(frame_id, length, data)
             try:
@@ -780,6 +812,12 @@ class TurntableEmulator:
         if self._t < self._bus_off_until_s:
             self.counters.tx_dropped += 1
             return
+        if self._stepping:
+            if len(msg.data) == self._outbox_dlc:
+                self._outbox_ids.append(msg.arbitration_id)
+                self._outbox_data.append(bytes(msg.data))
+                return
+            self._flush_outbox()  # the frames before it go first
         try:
             self.bus.send(msg, timeout=0)  # never block the simulated world on a slow reader
             self.counters.tx_frames += 1

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
-from drivers.interfaces import CanFrameRun
+from drivers.interfaces import CanFrameBlock, CanFrameRun
 from nav import earth
 from nav.imu_spec import ImuErrors
 from nav.paper import HARBIN_HEIGHT_M, HARBIN_LAT_DEG, HARBIN_LON_DEG
@@ -75,7 +75,8 @@ class LockstepCanBus(can.BusABC):
     ``_matches_filters``). Make a connected pair with ``lockstep_can_pair``.
 
     Bulk transfer: ``send_run`` puts a ``CanFrameRun`` (frames of one id, back to
-    back) on the bus; ``recv_frames`` hands it over whole, ``recv`` frame by frame.
+    back) on the bus, ``send_block`` a ``CanFrameBlock`` (frames of mixed ids: the table
+    emulator's step); ``recv_frames`` hands either over whole, ``recv`` frame by frame.
 
     Periodic frames on simulated time: with a ``clock`` (``now()``), ``send_periodic`` is
     the lockstep form of the kernel's broadcast manager (``LockstepCyclicTask``): frame k of
@@ -120,6 +121,14 @@ class LockstepCanBus(can.BusABC):
             if peer._open:
                 peer._rx.append(run)
 
+    def send_block(self, block: CanFrameBlock, timeout: float | None = None) -> None:
+        """Send the frames of ``block`` back to back, in its order (one record on the bus)."""
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
+        for peer in self._peers:
+            if peer._open:
+                peer._rx.append(block)
+
     def _send_periodic_internal(self, msgs, period, duration=None, autostart=True, modifier_callback=None):
         if self.clock is None or duration is not None or modifier_callback is not None:
             return super()._send_periodic_internal(msgs, period, duration, autostart, modifier_callback)
@@ -162,9 +171,11 @@ class LockstepCanBus(can.BusABC):
         if not rx:
             return None
         item = rx.popleft()
-        if type(item) is CanFrameRun:
-            messages = [can.Message(arbitration_id=item.arbitration_id, is_extended_id=False, data=data,
-                                    timestamp=item.timestamp) for data in item.payloads()]
+        kind = type(item)
+        if kind is CanFrameRun or kind is CanFrameBlock:
+            ids = [item.arbitration_id] * item.count if kind is CanFrameRun else item.ids.tolist()
+            messages = [can.Message(arbitration_id=frame_id, is_extended_id=False, data=data,
+                                    timestamp=item.timestamp) for frame_id, data in zip(ids, item.payloads())]
             rx.extendleft(reversed(messages[1:]))
             return messages[0]
         return item
@@ -177,8 +188,9 @@ class LockstepCanBus(can.BusABC):
             if msg is None or self._filters is None or self._matches_filters(msg):
                 return msg
 
-    def recv_frames(self, timeout: float | None = None) -> can.Message | CanFrameRun | None:
-        """Like ``recv``, but a run sent with ``send_run`` comes as it was sent (a bulk receive)."""
+    def recv_frames(self, timeout: float | None = None) -> can.Message | CanFrameRun | CanFrameBlock | None:
+        """Like ``recv``, but a run or block sent with ``send_run`` / ``send_block`` comes as it was
+        sent (a bulk receive)."""
         if self._filters is not None:
             return self.recv()
         if not self._open:
@@ -189,7 +201,7 @@ class LockstepCanBus(can.BusABC):
     @property
     def pending(self) -> int:
         """Frames waiting to be received."""
-        return sum(item.count if type(item) is CanFrameRun else 1 for item in self._rx)
+        return sum(item.count if type(item) in (CanFrameRun, CanFrameBlock) else 1 for item in self._rx)
 
     def shutdown(self) -> None:
         if self._open:

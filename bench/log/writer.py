@@ -24,7 +24,8 @@ from mcap.writer import CompressionType, IndexType, Writer as McapWriter
 from mcap_protobuf.schema import register_schema
 
 from bench.log import proto
-from drivers.interfaces import CanFrameRun, FixQuality, GpsFix, ImuBlock, TableFault, TableMode, TableStatus
+from drivers.interfaces import (CanFrameBlock, CanFrameRun, FixQuality, GpsFix, ImuBlock, TableFault, TableMode,
+                                TableStatus, TableStatusColumns)
 from nav.solution import NavSolution
 from bench.log.schema import (
     CAN_FLAG_ERROR,
@@ -315,6 +316,13 @@ class RunLogWriter:
     def write_table_status(self, statuses: TableStatus | Iterable[TableStatus]) -> None:
         """Table status reports, buffered into ~1 s batches; a change of mode,
         in-position or faults also goes to /table/state at once."""
+        if type(statuses) is TableStatusColumns:  # columns already (the lockstep bench's batches)
+            if len(statuses):
+                self.write_table_status_columns(
+                    time_s=statuses.time_s, angle_rad=statuses.angle_rad, rate_rad_s=statuses.rate_rad_s,
+                    mode=statuses.mode, in_position=statuses.in_position, faults=statuses.faults,
+                    ack_counter=statuses.ack_counter)
+            return
         if isinstance(statuses, TableStatus):
             statuses = (statuses,)
         statuses = list(statuses)
@@ -472,7 +480,7 @@ class RunLogWriter:
         simulated time) else the frame's bus time stamp."""
         if not self.raw_can:
             return
-        if type(frame) is CanFrameRun:
+        if type(frame) is CanFrameRun or type(frame) is CanFrameBlock:
             return self._write_can_run(frame, time_s, bus, tx)
         flags = ((CAN_FLAG_EXTENDED_ID if getattr(frame, "is_extended_id", False) else 0)
                  | (CAN_FLAG_REMOTE if getattr(frame, "is_remote_frame", False) else 0)
@@ -504,8 +512,9 @@ class RunLogWriter:
             if times[-1] >= times[0] + self.batch_span_s or len(times) >= self.max_batch_rows:
                 self._write_full_batches(pending, force=False)
 
-    def _write_can_run(self, run: CanFrameRun, time_s: float | None, bus: str | None, tx: bool | None) -> None:
-        """The frames of a run: one row each, like ``write_can_frame`` of each frame in turn."""
+    def _write_can_run(self, run: CanFrameRun | CanFrameBlock, time_s: float | None, bus: str | None,
+                       tx: bool | None) -> None:
+        """The frames of a run or block: one row each, like ``write_can_frame`` of each frame in turn."""
         bus_time_s = float(run.timestamp or 0.0)
         log_time_s = bus_time_s if time_s is None else time_s
         if not (math.isfinite(float(log_time_s)) and log_time_s >= 0):
@@ -517,8 +526,9 @@ class RunLogWriter:
             bus_name = str(bus or "")
             pending = (self._can_appenders.get(bus_name) or self._can_row_appenders(bus_name))[0]
             columns = pending.columns
-            for name, values in (("time_s", [log_time_s] * n), ("bus_time_s", [bus_time_s] * n),
-                                 ("id", [int(run.arbitration_id)] * n), ("flags", [flags] * n),
+            ids = run.ids.tolist() if type(run) is CanFrameBlock else [int(run.arbitration_id)] * n
+            for name, values in (("time_s", [log_time_s] * n), ("bus_time_s", [bus_time_s] * n), ("id", ids),
+                                 ("flags", [flags] * n),
                                  ("length_bytes", [run.dlc] * n), ("data", run.payloads())):
                 columns[name].extend(values)
             times = columns["time_s"]

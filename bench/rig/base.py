@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from drivers.interfaces import GnssReceiver, InertialSensor, Turntable
+from drivers.interfaces import GnssReceiver, InertialSensor, TableStatusColumns, Turntable
 from nav.loop import NavLoop
 
 
@@ -28,8 +28,13 @@ class DeviceBench:
         self.on_gps_fixes: list = []
 
     # the one fan-out of both benches: the nav loop first, then whoever listens (the logger)
-    def _deliver_table(self, statuses: list) -> None:
-        self.nav.on_table(statuses)
+    def _deliver_table(self, statuses) -> None:
+        """``statuses``: a list of TableStatus or TableStatusColumns (the lockstep bench's); the
+        listeners get it as it is (both give TableStatus records by index and iteration)."""
+        if type(statuses) is TableStatusColumns:
+            self.nav.on_table_columns(statuses.nav_rows)
+        else:
+            self.nav.on_table(statuses)
         for callback in self.on_table_statuses:
             callback(statuses)
 

@@ -17,6 +17,7 @@ from bench.rig.clock import STEP_MODES, LockstepClock
 from bench.rig.base import DeviceBench
 from drivers.fog_imu.driver import FogImu
 from drivers.gps_nmea.driver import NmeaGps
+from drivers.interfaces import TableStatusColumns
 from nav.solution import NavSolution
 from drivers.turntable_920e.driver import Turntable920E
 from nav.loop import NavLoop, NavLoopConfig
@@ -141,7 +142,7 @@ class VirtualBench(DeviceBench):
             self.nav.subscribe(self.solutions.extend)
         self.sensor_batch_s = sensor_batch_s
         self._next_sync_s = 0.0
-        self._table_backlog: list = []  # statuses polled but not yet given to the nav loop
+        self._table_backlog: list = []  # statuses polled (TableStatusColumns) but not yet given to the nav loop
         self.clock.on_tick.append(self.service)
 
     def _step_table(self, until_s: float) -> None:
@@ -161,11 +162,20 @@ class VirtualBench(DeviceBench):
         return (t >= self._next_sync_s - 1e-9 or self.sensor_batch_s is None or t < self._fault_window_until_s
                 or (self._table_actions and self._table_actions[0].time_s <= t) or not self.imu.connected)
 
+    def table_quiet_until_s(self) -> float:
+        """Until when nothing can happen on the table's side of the wire but what the controller
+        commands: the next table fault injected (now, while a fault's window is open). The scheme
+        executor checks its stop request and the table's faults less often before it
+        (``SchemeExecutor.quiet_until``), so a dwell is one long sleep of long clock steps."""
+        if self.clock.now() < self._fault_window_until_s:
+            return -math.inf
+        return self._table_actions[0].time_s if self._table_actions else math.inf
+
     def service(self, now: float) -> None:
         """After each world tick: drain the table driver; catch the sensors up when a batch is due."""
-        statuses = self.table.poll()
-        if statuses:
-            self._table_backlog.extend(statuses)
+        statuses = self.table.poll_columns()  # columns: no record per status on the way to the nav loop and log
+        if len(statuses):
+            self._table_backlog.append(statuses)
         # while the IMU port is gone the driver is read every tick, as a real-time loop reads it every
         # millisecond, so it reconnects within its own backoff and not at the next batch
         if self.sensor_batch_s is None or now >= self._next_sync_s - 1e-9 or not self.imu.connected:
@@ -186,7 +196,7 @@ class VirtualBench(DeviceBench):
     def _drain_sensors(self) -> None:
         """Everything the drivers have into the nav loop: table statuses, IMU blocks, then GPS fixes."""
         if self._table_backlog:
-            self._deliver_table(self._table_backlog)
+            self._deliver_table(TableStatusColumns.concat(self._table_backlog))
             self._table_backlog = []
         for _ in range(MAX_DRAIN_POLLS):
             block = self.imu.read_block()

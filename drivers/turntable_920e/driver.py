@@ -37,9 +37,12 @@ from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
 import can
+import numba as nb
+import numpy as np
 
 from drivers.interfaces import (
     AckTimeout,
+    CanFrameBlock,
     CanFrameRun,
     Clock,
     LimitError,
@@ -49,6 +52,7 @@ from drivers.interfaces import (
     TableFaultError,
     TableMode,
     TableStatus,
+    TableStatusColumns,
     TurntableError,
 )
 from drivers.turntable_920e.codec import REJECT_REASONS, STATUS_TIMESTAMP_MODULUS_S, fast_codec, load_dbc
@@ -110,6 +114,63 @@ class DriverCounters:
     ack_timeouts: int = 0
     rejections: int = 0
     heartbeats_sent: int = 0
+
+
+@nb.njit(cache=True)
+def _status_block(words, positions, layout, conversion, deg, modulus_s, clock_s, unwrap, time_s, angle_rad,
+                  rate_rad_s, valid):
+    """The TT_Status frames of a block, decoded, checked and unwrapped in one call: what
+    ``_on_status_payloads`` does frame by frame, expression for expression (the codec's
+    ``decode_values``, the range check, ``_TimeUnwrapper``), so the numbers are the same bits.
+
+    ``words``: the block's payloads as little-endian 64-bit words; ``positions``: the status
+    frames among them. ``layout`` rows (start bit, mask, sign bit, span) and ``conversion`` rows
+    (scale, offset) of (angle, rate, time stamp), from the codec. ``unwrap``: the unwrapper's
+    (has a last value, last device time, last clock time, initial guess or NaN), updated in
+    place. Out: the three columns and ``valid`` (False: angle out of [0, 360), skipped)."""
+    values = np.empty(3)
+    for k in range(len(positions)):
+        w = words[positions[k]]
+        for j in range(3):
+            raw = np.int64((w >> np.uint64(layout[j, 0])) & np.uint64(layout[j, 1]))
+            if raw & layout[j, 2]:
+                raw -= layout[j, 3]
+            values[j] = raw * conversion[j, 0] + conversion[j, 1]
+        angle_deg, rate_dps, timestamp_ms = values[0], values[1], values[2]
+        if not (0.0 <= angle_deg < 360.0):
+            valid[k] = False
+            continue
+        valid[k] = True
+        raw_s = timestamp_ms / 1000.0
+        if unwrap[0] == 0.0:
+            expected = raw_s if math.isnan(unwrap[3]) else unwrap[3]
+        else:
+            expected = unwrap[1] + (clock_s - unwrap[2])
+        wraps = round((expected - raw_s) / modulus_s)
+        device_s = raw_s + wraps * modulus_s
+        unwrap[0], unwrap[1], unwrap[2] = 1.0, device_s, clock_s
+        time_s[k] = device_s
+        angle_rad[k] = angle_deg * deg
+        rate_rad_s[k] = rate_dps * deg
+
+
+def _status_block_layout(codec) -> tuple[np.ndarray, np.ndarray] | None:
+    """``_status_block``'s layout of TT_Status (angle, rate, time stamp: three linear signals in
+    one 8-byte word, in that order), else None (blocks are taken frame by frame)."""
+    signals = codec.linear_layout()
+    if signals is None or codec.length != 8 or codec.signal_names != ("Angle_deg", "Rate_dps", "TimeStamp_ms"):
+        return None
+    layout = np.array([(start, mask, sign, span) for (start, mask, *_), (_, _, sign, span, *_)
+                       in zip(signals, codec._dec)], np.int64)
+    conversion = np.array([(scale, offset) for *_, scale, offset in signals], np.float64)
+    return layout, conversion
+
+
+def warm_up_status_block_kernel() -> None:
+    """Compile ``_status_block`` (or load it from numba's cache) now, with the types the driver passes."""
+    _status_block(np.zeros(1, np.uint64), np.zeros(1, np.int64), np.zeros((3, 4), np.int64), np.ones((3, 2)),
+                  1.0, 1.0, 0.0, np.array([0.0, 0.0, 0.0, math.nan]), np.empty(1), np.empty(1), np.empty(1),
+                  np.empty(1, np.bool_))
 
 
 class _TimeUnwrapper:
@@ -198,6 +259,7 @@ class Turntable920E:
         order = [self._codec_status.signal_names.index(n) for n in ("Angle_deg", "Rate_dps", "TimeStamp_ms")]
         # (angle, rate, time stamp) of a TT_Status payload; None: the DBC orders them otherwise, use _handle
         self._decode_status = self._codec_status.decode_values if order == [0, 1, 2] else None
+        self._status_block_layout = _status_block_layout(self._codec_status)  # None: blocks frame by frame
 
         if bus is None:
             config = {k: v for k, v in (("interface", interface), ("channel", channel), ("bitrate", bitrate)) if v is not None}
@@ -213,7 +275,9 @@ class Turntable920E:
         self.bus = bus
 
         self._status: TableStatus | None = None
-        self._pending: deque[TableStatus] = deque(maxlen=100_000)
+        # statuses not yet polled, in order: TableStatusColumns (from a block) and lists of TableStatus
+        self._pending: list = []
+        self._pending_count = 0
         self._state: dict | None = None
         self._state_fields = (TableMode.OFF, False, 0)  # mode, in_position, ack_counter of self._state
         self._state_serial = 0  # TT_State frames decoded so far
@@ -305,12 +369,46 @@ class Turntable920E:
             self._heartbeat_due_s = now + self.heartbeat_period_s
 
     # ----------------------------------------------------------------- receive
+    MAX_PENDING = 100_000  # statuses kept for a caller that does not poll (the oldest go first)
+
     def poll(self) -> list[TableStatus]:
         """Drain received frames; return the TableStatus records new since the last poll."""
         self._pump()
-        out = list(self._pending)
-        self._pending.clear()
+        out = []
+        for part in self._take_pending():
+            out.extend(part)
         return out
+
+    def poll_columns(self) -> TableStatusColumns:
+        """``poll`` as columns: the same statuses without a record each (a bulk receive's are
+        decoded into columns; the lockstep bench takes them so, its nav loop and log too)."""
+        self._pump()
+        parts = self._take_pending()
+        return TableStatusColumns.concat([p if type(p) is TableStatusColumns else TableStatusColumns.from_statuses(p)
+                                          for p in parts])
+
+    def _take_pending(self) -> list:
+        parts, self._pending, self._pending_count = self._pending, [], 0
+        return parts
+
+    def _queue(self, statuses) -> None:
+        """Statuses (a list of TableStatus or TableStatusColumns) for the next poll, at most MAX_PENDING."""
+        pending = self._pending
+        if type(statuses) is list and pending and type(pending[-1]) is list:
+            pending[-1].extend(statuses)
+        else:
+            pending.append(statuses)
+        self._pending_count += len(statuses)
+        while self._pending_count > self.MAX_PENDING:  # nobody polls: forget the oldest
+            excess = self._pending_count - self.MAX_PENDING
+            first = pending[0]
+            if len(first) <= excess:
+                pending.pop(0)
+                self._pending_count -= len(first)
+            else:
+                pending[0] = (first[excess:] if type(first) is list else
+                              TableStatusColumns(*(getattr(first, f)[excess:] for f in TableStatusColumns.FIELDS)))
+                self._pending_count -= excess
 
     def status(self) -> TableStatus | None:
         """The latest status (from the newest TT_Status and TT_State)."""
@@ -338,7 +436,9 @@ class Turntable920E:
                 return
             for callback in callbacks:
                 callback(msg, now(), False)
-            if type(msg) is CanFrameRun:  # a bus's bulk receive: frames of one id back to back
+            if type(msg) is CanFrameBlock:  # a bus's bulk receive: a step's frames of mixed ids
+                self._on_block(msg, now())
+            elif type(msg) is CanFrameRun:  # a bus's bulk receive: frames of one id back to back
                 if msg.arbitration_id == status_id and msg.dlc == status_length and fast_status:
                     counters.frames += msg.count
                     self._on_status_payloads(msg.payloads(), now())
@@ -354,11 +454,68 @@ class Turntable920E:
             else:
                 self._handle(msg)
 
+    def _on_block(self, block: CanFrameBlock, now_s: float) -> None:
+        """A block of frames, in order: its TT_Status frames decoded in one call into columns
+        (``_status_block``), every other frame through ``_handle`` at its place, so each status
+        carries the mode, in-position, faults and acknowledgement of the TT_State before it."""
+        layout = self._status_block_layout
+        if layout is None or block.dlc != 8 or self._decode_status is None:
+            for frame_id, data in zip(block.ids.tolist(), block.payloads()):
+                self._handle(can.Message(arbitration_id=frame_id, is_extended_id=False, data=data,
+                                         timestamp=block.timestamp))
+            return
+        counters = self.counters
+        is_status = block.ids == self._status_id
+        positions = np.flatnonzero(is_status)
+        others = np.flatnonzero(~is_status).tolist()
+        m = len(positions)
+        counters.frames += m  # the others are counted in _handle
+        time_s, angle_rad, rate_rad_s, valid = np.empty(m), np.empty(m), np.empty(m), np.empty(m, np.bool_)
+        if m:
+            u = self._unwrap_status
+            guess = math.nan
+            if u._last_device_s is None:
+                first = u._initial_guess()
+                guess = math.nan if first is None else float(first)
+            state = np.array([0.0 if u._last_device_s is None else 1.0, u._last_device_s or 0.0, u._last_clock_s,
+                              guess])
+            _status_block(np.frombuffer(block.data, "<u8"), positions, layout[0], layout[1], _DEG,
+                          float(u.modulus_s), float(now_s), state, time_s, angle_rad, rate_rad_s, valid)
+            if state[0]:
+                u._last_device_s, u._last_clock_s = float(state[1]), float(state[2])
+        mode, in_position, faults, ack = (np.empty(m, np.int64), np.empty(m, np.bool_), np.empty(m, np.int64),
+                                          np.empty(m, np.int64))
+        start, data = 0, block.data
+        for p in others + [None]:
+            end = m if p is None else int(np.searchsorted(positions, p))
+            if end > start:  # the statuses since the last other frame carry the state then in effect
+                fields = self._state_fields
+                mode[start:end], in_position[start:end], ack[start:end] = int(fields[0]), fields[1], fields[2]
+                faults[start:end] = int(self.faults)
+                start = end
+            if p is not None:
+                self._handle(can.Message(arbitration_id=int(block.ids[p]), is_extended_id=False,
+                                         data=data[8 * p:8 * p + 8], timestamp=block.timestamp))
+        n_valid = int(valid.sum())
+        counters.status_frames += n_valid
+        counters.out_of_range += m - n_valid
+        if n_valid == 0:
+            return
+        if n_valid < m:
+            time_s, angle_rad, rate_rad_s = time_s[valid], angle_rad[valid], rate_rad_s[valid]
+            mode, in_position, faults, ack = mode[valid], in_position[valid], faults[valid], ack[valid]
+        columns = TableStatusColumns(time_s, angle_rad, rate_rad_s, mode, in_position, faults, ack)
+        # status() as the frames left it: the newest status, with the newest state's fields
+        fields = self._state_fields
+        self._status = TableStatus(float(time_s[-1]), float(angle_rad[-1]), float(rate_rad_s[-1]), fields[0],
+                                   fields[1], self.faults, fields[2])
+        self._queue(columns)
+
     def _on_status_payloads(self, payloads, now_s: float) -> None:
         """TT_Status payloads of the right length, in order: decoded, checked, queued for ``poll``."""
         counters, decode_status, unwrap = self.counters, self._decode_status, self._unwrap_status
         mode, in_position, ack_counter = self._state_fields
-        faults, pending = self.faults, self._pending
+        faults, pending = self.faults, []
         status = None
         for data in payloads:
             try:
@@ -375,6 +532,7 @@ class Turntable920E:
             pending.append(status)
         if status is not None:
             self._status = status
+            self._queue(pending)
 
     def _handle(self, msg: can.Message) -> None:
         counters = self.counters
@@ -428,7 +586,7 @@ class Turntable920E:
             ack_counter=ack_counter,
         )
         self._status = status
-        self._pending.append(status)
+        self._queue([status])
 
     @staticmethod
     def _mode_of(state: dict) -> TableMode:

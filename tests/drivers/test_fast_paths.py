@@ -22,7 +22,7 @@ from pynmeagps import GET, NMEAMessage
 
 from drivers.fog_imu import codec
 from drivers.gps_nmea import codec as nmea_codec
-from drivers.interfaces import CanFrameRun
+from drivers.interfaces import CanFrameBlock, CanFrameRun
 from drivers.turntable_920e.codec import fast_codec, load_dbc
 from sim_backends import gps_emulator as ge
 from sim_backends.world import lockstep_can_pair
@@ -178,7 +178,8 @@ def test_a_can_frame_run_must_hold_whole_frames():
 
 
 def test_turntable_driver_decodes_a_run_as_its_frames_one_by_one():
-    """The same table traffic, delivered in runs (bulk receive) or frame by frame: the same statuses."""
+    """The same table traffic, delivered in blocks (bulk receive: a step's status and state frames
+    mixed, the statuses decoded in one call) or frame by frame: the same statuses."""
     from drivers.turntable_920e.driver import Turntable920E
     from sim_backends.turntable_emulator import TurntableEmulator
 
@@ -200,7 +201,7 @@ def test_turntable_driver_decodes_a_run_as_its_frames_one_by_one():
         driver = Turntable920E(bus=controller, clock=Clock(), heartbeat="poll", poll_interval_s=0.02)
         emulator.inject_encoder_glitch(0.5, 0.0)  # a fault raised and (after enable) cleared on the way
         out, runs = [], []
-        driver.on_frame.append(lambda frame, _t, _sent: runs.append(type(frame) is CanFrameRun))
+        driver.on_frame.append(lambda frame, _t, _sent: runs.append(type(frame) in (CanFrameRun, CanFrameBlock)))
         try:
             driver.enable()
             driver.move_relative(math.radians(90.0), math.radians(20.0), math.radians(5.6))

@@ -51,7 +51,7 @@ def _leg(step: str, log_path, duration_s: float = 90.0, faults: str | None = Non
     bench = VirtualBench(world_cfg, nav_cfg, step=step, faults=parse_faults(faults) if faults else None)
     emulator = bench.world.turntable
     sent, received, step_times = [], [], []
-    send, send_run, rx_one = emulator.bus.send, emulator.bus.send_run, emulator._rx_one
+    send, send_run, send_block, rx_one = emulator.bus.send, emulator.bus.send_run, emulator.bus.send_block, emulator._rx_one
 
     def record_send(msg, timeout=None):
         sent.append((msg.arbitration_id, bytes(msg.data), emulator.time_s))
@@ -61,12 +61,16 @@ def _leg(step: str, log_path, duration_s: float = 90.0, faults: str | None = Non
         sent.extend((run.arbitration_id, payload, None) for payload in run.payloads())  # stamped inside
         return send_run(run, timeout)
 
+    def record_block(block, timeout=None):
+        sent.extend((frame_id, payload, None) for frame_id, payload in zip(block.ids.tolist(), block.payloads()))
+        return send_block(block, timeout)
+
     def record_rx(msg):
         received.append((msg.arbitration_id, bytes(msg.data), emulator.time_s))
         return rx_one(msg)
 
     emulator.bus.send, emulator.bus.send_run, emulator._rx_one = record_send, record_run, record_rx
-    emulator._send_run = record_run
+    emulator._send_run, emulator._send_block = record_run, record_block
     bench.clock.on_tick.append(step_times.append)
     writer = RunLogWriter(log_path, metadata={"test": "event stepping"})
     log_bench(bench, writer)
@@ -111,6 +115,7 @@ def test_event_stepping_takes_fewer_steps(legs):
 def test_table_sends_the_same_frames_and_hears_the_same_commands(legs):
     tick, event = legs["tick"], legs["event"]
     assert [f[:2] for f in tick["sent"]] == [f[:2] for f in event["sent"]]  # every status and state frame
+    assert len(tick["sent"]) >= 100 * (tick["end_s"] - 1.0)  # 100 Hz status frames at least (blocks included)
     commands = {step: [r for r in legs[step]["received"] if r[0] != HEARTBEAT_ID] for step in legs}
     assert commands["tick"] == commands["event"] and len(commands["tick"]) >= 6  # bytes and times
 
