@@ -113,6 +113,7 @@ def _instrument(bench: VirtualBench, timers: _Timers) -> None:
     bench.gps.read_fixes = timers.wrap("driver: GPS NMEA", bench.gps.read_fixes)
     bench.nav.on_imu = timers.wrap("nav: on_imu (align + strapdown)", bench.nav.on_imu)
     bench.nav.on_table = timers.wrap("nav: on_table", bench.nav.on_table)
+    bench.nav.on_table_columns = timers.wrap("nav: on_table", bench.nav.on_table_columns)  # the lockstep bench's
     bench.nav.on_gps = timers.wrap("nav: on_gps", bench.nav.on_gps)
 
 

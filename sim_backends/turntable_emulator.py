@@ -488,14 +488,13 @@ class TurntableEmulator:
         ):
             self.counters.rx_dropped += 1
             return
-        signals = self._codecs[spec.name].decode(bytes(msg.data))
-        if spec is self._msg_heartbeat:
+        if spec is self._msg_heartbeat:  # its rolling counter is not checked: no decode (10 a second)
             self.counters.heartbeats += 1
             self._last_heartbeat_s = self._t
             self._heartbeat_armed = True
             self._watchdog_tripped = False
         else:
-            self._on_command(signals)
+            self._on_command(self._codecs[spec.name].decode(bytes(msg.data)))
 
     def _on_command(self, sig: dict) -> None:
         counter = int(sig["Counter"])

@@ -318,10 +318,7 @@ class RunLogWriter:
         in-position or faults also goes to /table/state at once."""
         if type(statuses) is TableStatusColumns:  # columns already (the lockstep bench's batches)
             if len(statuses):
-                self.write_table_status_columns(
-                    time_s=statuses.time_s, angle_rad=statuses.angle_rad, rate_rad_s=statuses.rate_rad_s,
-                    mode=statuses.mode, in_position=statuses.in_position, faults=statuses.faults,
-                    ack_counter=statuses.ack_counter)
+                self._write_table_status_arrays(statuses)
             return
         if isinstance(statuses, TableStatus):
             statuses = (statuses,)
@@ -353,6 +350,30 @@ class RunLogWriter:
                 reason = "first" if self._last_table_state is None else "changed"
                 self._write_table_state(columns["time_s"][k], *state, reason, publish_time_ns)
             self._buffer_rows(TOPIC_TABLE_STATUS, "", columns)
+
+    def _write_table_status_arrays(self, statuses: TableStatusColumns) -> None:
+        """``write_table_status_columns`` of TableStatusColumns, its checks and state changes done
+        on the arrays (a batch is ~100 statuses a second: numpy, not a loop per row); the same rows."""
+        time_s = statuses.time_s
+        if not np.all((time_s >= 0.0) & (time_s < math.inf)):  # NaN fails both comparisons
+            bad = time_s[~((time_s >= 0.0) & (time_s < math.inf))][0]
+            raise LogTimeError(f"log time must be finite and >= 0 s, got {float(bad)!r}")
+        modes, in_pos, fault_bits = statuses.mode, statuses.in_position, statuses.faults
+        changed = np.empty(len(time_s), bool)
+        changed[1:] = (modes[1:] != modes[:-1]) | (in_pos[1:] != in_pos[:-1]) | (fault_bits[1:] != fault_bits[:-1])
+        with self._lock:
+            self._check_open()
+            last = self._last_table_state
+            changed[0] = last is None or (int(modes[0]), int(in_pos[0]), int(fault_bits[0])) != tuple(map(int, last))
+            publish_time_ns = self._wall_clock_ns()
+            for k in np.flatnonzero(changed).tolist():  # a few per leg
+                reason = "first" if self._last_table_state is None else "changed"
+                self._write_table_state(float(time_s[k]), TableMode(int(modes[k])), bool(in_pos[k]),
+                                        TableFault(int(fault_bits[k])), reason, publish_time_ns)
+            self._buffer_rows(TOPIC_TABLE_STATUS, "", {
+                "time_s": time_s.tolist(), "angle_rad": statuses.angle_rad.tolist(),
+                "rate_rad_s": statuses.rate_rad_s.tolist(), "mode": modes.tolist(), "in_position": in_pos.tolist(),
+                "faults": fault_bits.tolist(), "ack_counter": statuses.ack_counter.tolist()})
 
     def write_table_state(self, time_s: float, mode: TableMode, in_position: bool, faults: TableFault,
                           reason: str = "") -> None:

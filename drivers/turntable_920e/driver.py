@@ -485,17 +485,33 @@ class Turntable920E:
                 u._last_device_s, u._last_clock_s = float(state[1]), float(state[2])
         mode, in_position, faults, ack = (np.empty(m, np.int64), np.empty(m, np.bool_), np.empty(m, np.int64),
                                           np.empty(m, np.int64))
-        start, data = 0, block.data
-        for p in others + [None]:
-            end = m if p is None else int(np.searchsorted(positions, p))
+        start, data, ids = 0, block.data, block.ids.tolist()
+        state_id, decode_state, state_modes = self._state_id, self._codec_state.decode, self._state_modes
+        fast_state = self._codec_state.length == 8
+        for p, end in zip(others + [None], np.searchsorted(positions, others).tolist() + [m]):
             if end > start:  # the statuses since the last other frame carry the state then in effect
                 fields = self._state_fields
                 mode[start:end], in_position[start:end], ack[start:end] = int(fields[0]), fields[1], fields[2]
                 faults[start:end] = int(self.faults)
                 start = end
-            if p is not None:
-                self._handle(can.Message(arbitration_id=int(block.ids[p]), is_extended_id=False,
-                                         data=data[8 * p:8 * p + 8], timestamp=block.timestamp))
+            if p is None:
+                break
+            payload = data[8 * p:8 * p + 8]
+            if ids[p] == state_id and fast_state:  # TT_State (10 a second): what _handle does with it
+                counters.frames += 1
+                try:
+                    sig = decode_state(payload)
+                except Exception:  # noqa: BLE001 - a bad frame is counted, never a traceback
+                    counters.decode_errors += 1
+                    continue
+                if sig["Mode"] not in state_modes:
+                    counters.out_of_range += 1
+                    continue
+                counters.state_frames += 1
+                self._on_state(sig, now_s)
+            else:
+                self._handle(can.Message(arbitration_id=ids[p], is_extended_id=False, data=payload,
+                                         timestamp=block.timestamp))
         n_valid = int(valid.sum())
         counters.status_frames += n_valid
         counters.out_of_range += m - n_valid
