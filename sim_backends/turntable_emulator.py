@@ -67,19 +67,51 @@ _RUN_COMPLETE, _RUN_BUFFER_FULL, _RUN_UNENCODABLE = 0, 1, 2
 
 
 @nb.njit(cache=True)
+def _status_word(t_now, seg_t, seg, res, glitch_until, glitch_offset, modulus, wire, layout, conversion, values):
+    """One TT_Status payload as a little-endian word: ``_send_status`` and its encode, expression
+    for expression (numba's ``round`` and float ``%`` are Python's: half to even, sign of the
+    divisor), so the bytes are the same. Returns (ok, word); not ok: a value the signal cannot
+    hold (NaN, out of range), which the Python path decides."""
+    i = np.searchsorted(seg_t, t_now, side="right") - 1
+    if i < 0:
+        i = 0
+    t0, a0, w0, acc = seg[i, 0], seg[i, 1], seg[i, 2], seg[i, 3]
+    tau = t_now - t0
+    angle, rate = a0 + w0 * tau + 0.5 * acc * tau * tau, w0 + acc * tau
+    angle_deg = angle / _DEG
+    if t_now < glitch_until:
+        angle_deg += glitch_offset
+    if not math.isfinite(angle_deg) or not math.isfinite(rate) or not math.isfinite(t_now):
+        return False, np.int64(0)
+    q = round(angle_deg / res)
+    angle_deg = (q * res) % 360.0
+    if angle_deg > wire[0]:
+        angle_deg = 0.0
+    values[0] = angle_deg
+    values[1] = max(wire[1], min(wire[2], rate / _DEG))
+    values[2] = (round(t_now * wire[3]) % modulus) * wire[4]
+    bits = np.int64(0)
+    for j in range(3):
+        raw = round((values[j] - conversion[j, 1]) / conversion[j, 0])
+        if raw < layout[j, 2] or raw > layout[j, 3]:
+            return False, np.int64(0)
+        bits |= (raw & layout[j, 1]) << layout[j, 0]
+    return True, bits
+
+
+@nb.njit(cache=True)
 def _status_frames(k, period, until_s, stop_before_s, now, seg_t, seg, res, glitch_until, glitch_offset, modulus,
                    wire, layout, conversion, out):
     """TT_Status payloads of a run into ``out`` (n, length) uint8, for ``_send_status_run``.
 
-    ``_send_status`` and its encode, expression for expression (numba's ``round`` and float ``%``
-    are Python's: half to even, sign of the divisor), so the bytes are the same; tests compare
-    them with the per-frame path and with cantools. Every number of the wire comes from the
-    codec (``_status_layout``, ``_status_wire``): ``layout`` rows (start bit, mask, lo, hi) and
-    ``conversion`` rows (scale, offset) of the DBC's three linear signals (angle, rate, time
-    stamp), ``wire`` = (angle maximum, rate minimum, rate maximum, time-stamp ticks per second,
-    time-stamp scale) and ``modulus`` (time-stamp ticks before it wraps). Stops at the run's
-    end, when ``out`` is full, or before a value the signal cannot hold (NaN, out of range: the
-    Python path decides). Returns (frames, k, now, why stopped).
+    Each frame is ``_status_word``; tests compare the bytes with the per-frame path and with
+    cantools. Every number of the wire comes from the codec (``_status_layout``,
+    ``_status_wire``): ``layout`` rows (start bit, mask, lo, hi) and ``conversion`` rows
+    (scale, offset) of the DBC's three linear signals (angle, rate, time stamp), ``wire`` =
+    (angle maximum, rate minimum, rate maximum, time-stamp ticks per second, time-stamp scale)
+    and ``modulus`` (time-stamp ticks before it wraps). Stops at the run's end, when ``out`` is
+    full, or before a value the signal cannot hold (NaN, out of range: the Python path decides).
+    Returns (frames, k, now, why stopped).
     """
     n = 0
     values = np.empty(3)
@@ -90,34 +122,98 @@ def _status_frames(k, period, until_s, stop_before_s, now, seg_t, seg, res, glit
         if n == out.shape[0]:
             return n, k, now, _RUN_BUFFER_FULL
         t_now = t if t > now else now
-        i = np.searchsorted(seg_t, t_now, side="right") - 1
-        if i < 0:
-            i = 0
-        t0, a0, w0, acc = seg[i, 0], seg[i, 1], seg[i, 2], seg[i, 3]
-        tau = t_now - t0
-        angle, rate = a0 + w0 * tau + 0.5 * acc * tau * tau, w0 + acc * tau
-        angle_deg = angle / _DEG
-        if t_now < glitch_until:
-            angle_deg += glitch_offset
-        if not math.isfinite(angle_deg) or not math.isfinite(rate) or not math.isfinite(t_now):
+        ok, bits = _status_word(t_now, seg_t, seg, res, glitch_until, glitch_offset, modulus, wire, layout,
+                                conversion, values)
+        if not ok:
             return n, k, now, _RUN_UNENCODABLE
-        q = round(angle_deg / res)
-        angle_deg = (q * res) % 360.0
-        if angle_deg > wire[0]:
-            angle_deg = 0.0
-        values[0] = angle_deg
-        values[1] = max(wire[1], min(wire[2], rate / _DEG))
-        values[2] = (round(t_now * wire[3]) % modulus) * wire[4]
-        bits = np.int64(0)
-        for j in range(3):
-            raw = round((values[j] - conversion[j, 1]) / conversion[j, 0])
-            if raw < layout[j, 2] or raw > layout[j, 3]:
-                return n, k, now, _RUN_UNENCODABLE
-            bits |= (raw & layout[j, 1]) << layout[j, 0]
         for b in range(out.shape[1]):
             out[n, b] = (bits >> (8 * b)) & 0xFF
         n += 1
         k += 1
+        now = t_now
+
+
+_STEP_COMPLETE, _STEP_BUFFER_FULL, _STEP_TO_PYTHON = 0, 1, 2
+
+
+@nb.njit(cache=True)
+def _step_frames(until_s, now, k_status, status_period, k_state, state_period, t_timer, rx_times, i_rx, last_hb,
+                 hb_armed, wd_tripped, wd_timeout, seg_t, seg, res, glitch_until, glitch_offset, modulus, wire, layout,
+                 conversion, state_values, state_layout, state_conversion, in_position_mode, arrival_s, state_counter,
+                 status_id, state_id, ids, out):
+    """A plain step of ``TurntableEmulator._step``'s event loop, compiled: status frames, state
+    frames and the heartbeats the bus scheduled (``rx_times``, from ``i_rx``), in the loop's
+    order (a heartbeat before a frame due after it; at the same instant the frame first; a
+    status before a state frame), each at its time. Plain: no transmit or receive fault armed,
+    no command, every scheduled frame a heartbeat (the caller checked). Hands back to Python
+    (``_STEP_TO_PYTHON``) before anything else (the watchdog, a timer, a value a signal cannot
+    hold); ``_STEP_BUFFER_FULL`` when ``out`` is full. Status frames are ``_status_word``; a state
+    frame is ``_send_state``'s values (``state_values``: its constants, the rest filled here)
+    through the codec's encode (``state_layout`` rows: start bit, mask, lo, hi, kind 1 linear /
+    2 identity; ``state_conversion``: scale, offset). Frames go into ``ids`` / ``out`` (n, 8).
+    Returns (n, k_status, k_state, now, i_rx, last_hb, hb_armed, wd_tripped, state_counter,
+    heartbeats, why)."""
+    n, heartbeats = 0, 0
+    values = np.empty(3)
+    n_rx = len(rx_times)
+    while True:
+        t_status = k_status * status_period
+        t_state = k_state * state_period
+        t_wd = last_hb + wd_timeout if hb_armed and not wd_tripped else math.inf
+        t_next = min(t_status, t_state, t_wd, t_timer)
+        t_rx = rx_times[i_rx] if i_rx < n_rx else math.inf
+        if t_rx < t_next and t_rx <= until_s:  # a heartbeat: what _rx_one does with it
+            now = max(now, t_rx)
+            heartbeats += 1
+            last_hb = now
+            hb_armed = True
+            wd_tripped = False
+            i_rx += 1
+            continue
+        if t_next > until_s:
+            return n, k_status, k_state, now, i_rx, last_hb, hb_armed, wd_tripped, state_counter, heartbeats, \
+                _STEP_COMPLETE
+        if t_wd <= t_next or t_timer <= t_next:
+            return n, k_status, k_state, now, i_rx, last_hb, hb_armed, wd_tripped, state_counter, heartbeats, \
+                _STEP_TO_PYTHON
+        if n == out.shape[0]:
+            return n, k_status, k_state, now, i_rx, last_hb, hb_armed, wd_tripped, state_counter, heartbeats, \
+                _STEP_BUFFER_FULL
+        t_now = max(now, t_next)
+        if t_status <= t_next:
+            ok, bits = _status_word(t_now, seg_t, seg, res, glitch_until, glitch_offset, modulus, wire, layout,
+                                    conversion, values)
+            if not ok:
+                return n, k_status, k_state, now, i_rx, last_hb, hb_armed, wd_tripped, state_counter, heartbeats, \
+                    _STEP_TO_PYTHON
+            ids[n] = status_id
+            k_status += 1
+        else:  # _send_state at t_now
+            i = np.searchsorted(seg_t, t_now, side="right") - 1
+            if i < 0:
+                i = 0
+            rate = seg[i, 2] + seg[i, 3] * (t_now - seg[i, 0])
+            counter = (state_counter + 1) & 0xFF
+            state_values[1] = 1.0 if in_position_mode and t_now >= arrival_s else 0.0
+            state_values[7] = 1.0 if hb_armed and t_now - last_hb < wd_timeout else 0.0
+            state_values[8] = 1.0 if rate != 0.0 else 0.0
+            state_values[12] = counter
+            state_values[13] = (round(t_now * wire[3]) % modulus) * wire[4]
+            bits = np.int64(0)
+            for j in range(state_layout.shape[0]):
+                v = state_values[j]
+                raw = round((v - state_conversion[j, 1]) / state_conversion[j, 0]) if state_layout[j, 4] == 1 \
+                    else round(v)
+                if raw < state_layout[j, 2] or raw > state_layout[j, 3]:
+                    return n, k_status, k_state, now, i_rx, last_hb, hb_armed, wd_tripped, state_counter, \
+                        heartbeats, _STEP_TO_PYTHON
+                bits |= (raw & state_layout[j, 1]) << state_layout[j, 0]
+            ids[n] = state_id
+            state_counter = counter
+            k_state += 1
+        for b in range(out.shape[1]):
+            out[n, b] = (bits >> (8 * b)) & 0xFF
+        n += 1
         now = t_now
 
 
@@ -128,6 +224,17 @@ def warm_up_status_kernel() -> None:
     this before it publishes a link. Argument types are those ``_send_status_run`` passes."""
     _status_frames(0, 0.01, -1.0, 0.0, 0.0, np.zeros(1), np.zeros((1, 4)), 0.001, -math.inf, 0.0, 1, np.ones(5),
                    np.zeros((3, 4), np.int64), np.ones((3, 2)), np.zeros((1, 8), np.uint8))
+
+
+def _state_layout(codec) -> tuple[np.ndarray, np.ndarray] | None:
+    """``_step_frames``' layout of TT_State: every signal a plain integer (linear or identity) in
+    one 8-byte little-endian word, as rows (start bit, mask, lo, hi, kind) and (scale, offset);
+    else None (state frames go the Python way)."""
+    if not codec.fast or codec.length != 8 or any(e[4] not in (1, 2) for e in codec._enc):
+        return None
+    layout = np.array([(start, mask, lo, hi, kind) for start, mask, lo, hi, kind, *_ in codec._enc], np.int64)
+    conversion = np.array([(scale, offset) for *_, scale, offset, _ in codec._enc], np.float64)
+    return layout, conversion
 
 
 def _status_layout(codec) -> tuple[np.ndarray, np.ndarray] | None:
@@ -236,6 +343,9 @@ class TurntableEmulator:
         self._status_kernel = _status_layout(status_codec)
         self._status_buffer = np.empty((256, status_codec.length), np.uint8)
         self._outbox_dlc = status_codec.length  # a frame of another length goes alone, after the block
+        # a plain step (status, state and heartbeat frames only) runs in the compiled loop (_step_frames)
+        self._state_kernel = _state_layout(self._codecs["TT_State"]) if self._state_positional else None
+        self._step_ids = np.empty(len(self._status_buffer), np.int64)
         self._seg_version = 0  # bumped whenever the motion pieces change
         self._seg_arrays: tuple[int, np.ndarray, np.ndarray] | None = None
         self.rng = np.random.default_rng(seed)
@@ -406,6 +516,8 @@ class TurntableEmulator:
         # frame sent at a step's end is handled at the start of the next step)
         scheduled = self._take_scheduled(until_s) if self._take_scheduled is not None else ()
         i_rx, n_rx = 0, len(scheduled)
+        if self._plain_step(scheduled):  # the common case, compiled; the loop below takes what it leaves
+            i_rx = self._step_compiled(until_s, scheduled)
         for _ in range(10_000_000):  # bounded: each pass consumes one due item
             t_status = self._k_status * self.status_period_s
             t_state = self._k_state * self.state_period_s
@@ -443,6 +555,50 @@ class TurntableEmulator:
         self._t = until_s
         if self._history_floor_s < self._t - self.max_history_s:
             self._trim(self._t - self.max_history_s)
+
+    def _plain_step(self, scheduled) -> bool:
+        """Can ``_step_frames`` take this step: a block bus, both layouts, no transmit or receive
+        fault armed, and nothing but heartbeats scheduled (``_rx_one``'s checks all pass)?"""
+        if not (self._stepping and self._state_kernel is not None and self._status_kernel is not None
+                and self._tx_plain() and not self.rx_drop_probability and not any(self.rx_faults.drop.values())):
+            return False
+        heartbeat_id, length = self._msg_heartbeat.frame_id, self._msg_heartbeat.length
+        return all(msg.arbitration_id == heartbeat_id and len(msg.data) == length and not (
+            msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame) for _, msg in scheduled)
+
+    def _step_compiled(self, until_s: float, scheduled) -> int:
+        """Run ``_step_frames`` to ``until_s`` (or to what it hands back); returns how many of the
+        scheduled frames it took."""
+        layout, conversion = self._status_kernel
+        state_layout, state_conversion = self._state_kernel
+        seg_t, seg = self._segment_arrays()
+        f = int(self.faults)
+        state_values = np.array([int(self.mode), 0, bool(f & _INTERLOCK_OPEN), bool(f & _OVERSPEED),
+                                 bool(f & _WATCHDOG), bool(f & _ENCODER), bool(f & _AMPLIFIER), 0, 0,
+                                 self._ack_counter, self._reject_counter, self._reject_reason, 0, 0], np.float64)
+        rx_times = np.array([t for t, _ in scheduled], np.float64)
+        t_timer = self._timers[0][0] if self._timers else math.inf
+        in_position_mode = self.mode in (TableMode.POSITION, TableMode.RELATIVE)
+        ids, out, counters = self._step_ids, self._status_buffer, self.counters
+        i_rx = 0
+        while True:
+            # scalars cast to one set of types: a config's int or a numpy scalar would be a new compile
+            (n, self._k_status, self._k_state, self._t, i_rx, self._last_heartbeat_s, self._heartbeat_armed,
+             self._watchdog_tripped, self._state_counter, heartbeats, why) = _step_frames(
+                float(until_s), float(self._t), int(self._k_status), float(self.status_period_s), int(self._k_state),
+                float(self.state_period_s), float(t_timer), rx_times, int(i_rx), float(self._last_heartbeat_s),
+                bool(self._heartbeat_armed), bool(self._watchdog_tripped), float(self.watchdog_timeout_s), seg_t, seg,
+                float(self.encoder_resolution_deg), float(self._encoder_glitch_until_s),
+                float(self._encoder_offset_deg), int(self._ts_modulus_ticks), self._status_wire, layout, conversion,
+                state_values, state_layout, state_conversion, bool(in_position_mode), float(self._arrival_s),
+                int(self._state_counter), int(self._msg_status.frame_id), int(self._msg_state.frame_id), ids, out)
+            counters.heartbeats += heartbeats
+            counters.rx_frames += heartbeats
+            if n:
+                self._outbox_ids.extend(ids[:n].tolist())
+                self._outbox_data.append(out[:n].tobytes())
+            if why != _STEP_BUFFER_FULL:
+                return i_rx
 
     def run_realtime(self, stop_event: threading.Event, tick_s: float = 0.001) -> None:
         """Run against the wall clock until ``stop_event`` is set (for a thread)."""

@@ -66,11 +66,24 @@ def _leg(step: str, log_path, duration_s: float = 90.0, faults: str | None = Non
         return send_block(block, timeout)
 
     def record_rx(msg):
-        received.append((msg.arbitration_id, bytes(msg.data), emulator.time_s))
+        if id(msg) not in scheduled:  # a scheduled heartbeat is recorded as it is taken (below)
+            received.append((msg.arbitration_id, bytes(msg.data), emulator.time_s))
         return rx_one(msg)
+
+    take_scheduled, scheduled = emulator._take_scheduled, set()
+
+    def record_scheduled(until_s):
+        # the lockstep heartbeat task's frames, handled each at its due time (by the compiled step,
+        # or by _rx_one when the step goes the Python way)
+        due = take_scheduled(until_s)
+        scheduled.clear()
+        scheduled.update(id(msg) for _, msg in due)
+        received.extend((msg.arbitration_id, bytes(msg.data), t) for t, msg in due)
+        return due
 
     emulator.bus.send, emulator.bus.send_run, emulator._rx_one = record_send, record_run, record_rx
     emulator._send_run, emulator._send_block = record_run, record_block
+    emulator._take_scheduled = record_scheduled
     bench.clock.on_tick.append(step_times.append)
     writer = RunLogWriter(log_path, metadata={"test": "event stepping"})
     log_bench(bench, writer)

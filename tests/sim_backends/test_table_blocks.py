@@ -52,10 +52,22 @@ def _leg(quiet: bool, log_path):
         return send_block(block, timeout)
 
     def record_rx(msg):
-        received.append((msg.arbitration_id, bytes(msg.data), emulator.time_s))
+        if id(msg) not in scheduled:  # a scheduled heartbeat is recorded as it is taken (below)
+            received.append((msg.arbitration_id, bytes(msg.data), emulator.time_s))
         return rx_one(msg)
 
-    emulator._send_block, emulator._rx_one = record_block, record_rx
+    take_scheduled, scheduled = emulator._take_scheduled, set()
+
+    def record_scheduled(until_s):
+        # the lockstep heartbeat task's frames, handled each at its due time (by the compiled step,
+        # or by _rx_one when the step goes the Python way)
+        due = take_scheduled(until_s)
+        scheduled.clear()
+        scheduled.update(id(msg) for _, msg in due)
+        received.extend((msg.arbitration_id, bytes(msg.data), t) for t, msg in due)
+        return due
+
+    emulator._send_block, emulator._rx_one, emulator._take_scheduled = record_block, record_rx, record_scheduled
     step_times = []
     bench.clock.on_tick.append(step_times.append)
     writer = RunLogWriter(log_path, metadata={"test": "table blocks"})
@@ -138,15 +150,20 @@ def test_the_log_is_the_same_but_when_a_received_frame_was_read(legs):
 
 def _frames(block_bus: bool, seed: int = 5) -> tuple[list, object]:
     """Every frame an emulator sends through moves, commands, heartbeats and a fault, stepped unevenly."""
-    controller, table_bus = lockstep_can_pair()
+    clock = _Clock(0.0)
+    controller, table_bus = lockstep_can_pair(clock=clock)
     if not block_bus:
         table_bus.send_block = None  # a bus without the bulk send: frame by frame (and status runs)
     table = TurntableEmulator(table_bus, seed=seed)
     frames, t, counter, rnd = [], 0.0, 0, random.Random(3)
+    beats = controller.send_periodic([can.Message(arbitration_id=HEARTBEAT.frame_id, is_extended_id=False,
+                                                  data=HEARTBEAT.encode({"Counter": k})) for k in range(256)], 0.1)
     for i in range(2500):
-        if i % 7 == 0:
+        if i % 7 == 0 and i < 500:  # polled beats besides (a controller sending both)
             controller.send(can.Message(arbitration_id=HEARTBEAT.frame_id, is_extended_id=False,
                                         data=HEARTBEAT.encode({"Counter": i & 0xFF})))
+        if i == 2200:
+            beats.stop()  # the controller goes silent: the watchdog trips 0.5 s later
         if i % 400 == 50:
             counter = (counter + 1) & 0xF
             controller.send(can.Message(arbitration_id=COMMAND.frame_id, is_extended_id=False, data=COMMAND.encode(
@@ -157,6 +174,7 @@ def _frames(block_bus: bool, seed: int = 5) -> tuple[list, object]:
         if i == 1800:
             table.delay_tx("TT_State", 0.3, 2)
         t += rnd.choice((0.001, 0.013, 0.02, 0.1, 0.137, 1.0))
+        clock.t = t
         table.step(t)
         while (msg := controller.recv(timeout=0)) is not None:
             frames.append((msg.arbitration_id, bytes(msg.data)))
@@ -170,6 +188,9 @@ def test_emulator_blocks_hold_the_frames_it_sends_one_by_one():
     single, single_counters = _frames(False)
     assert len(single) > 10_000 and {STATUS.frame_id, STATE.frame_id} <= {f for f, _ in single}
     assert block == single and block_counters == single_counters
+    assert block_counters.heartbeats > 1000 and block_counters.commands_accepted >= 5
+    states = [STATE.decode(data) for frame_id, data in single if frame_id == STATE.frame_id]
+    assert any(s["Fault_Encoder"] for s in states) and states[-1]["Fault_Watchdog"] == 1
 
 
 def _status_frame(angle_deg: float, rate_dps: float, stamp_ms: float) -> tuple[int, bytes]:
