@@ -166,6 +166,30 @@ def _status_block_layout(codec) -> tuple[np.ndarray, np.ndarray] | None:
     return layout, conversion
 
 
+@nb.njit(cache=True)
+def _raw_signals(words, positions, layout, out):
+    """The raw (sign-extended) signal values of the frames at ``positions`` into ``out`` (k, signals):
+    ``decode_values``' ``(word >> start) & mask``, less the span when the sign bit is set."""
+    for k in range(len(positions)):
+        w = words[positions[k]]
+        for j in range(layout.shape[0]):
+            raw = np.int64((w >> np.uint64(layout[j, 0])) & np.uint64(layout[j, 1]))
+            if raw & layout[j, 2]:
+                raw -= layout[j, 3]
+            out[k, j] = raw
+
+
+def _state_block_layout(codec):
+    """``_raw_signals``' layout of TT_State (rows start bit, mask, sign bit, span) and its linear
+    signals (index, name, scale, offset): every signal a plain integer (identity: the raw value is
+    the value) or linear, in one 8-byte word; else None (a block's state frames go through the codec)."""
+    if not codec.fast or codec.length != 8 or any(d[4] not in (1, 2) for d in codec._dec):
+        return None
+    layout = np.array([(start, mask, sign, span) for start, mask, sign, span, *_ in codec._dec], np.int64)
+    linear = tuple((j, codec.signal_names[j], d[5], d[6]) for j, d in enumerate(codec._dec) if d[4] == 1)
+    return layout, linear
+
+
 def warm_up_status_block_kernel() -> None:
     """Compile ``_status_block`` (or load it from numba's cache) now, with the types the driver passes."""
     _status_block(np.zeros(1, np.uint64), np.zeros(1, np.int64), np.zeros((3, 4), np.int64), np.ones((3, 2)),
@@ -260,6 +284,7 @@ class Turntable920E:
         # (angle, rate, time stamp) of a TT_Status payload; None: the DBC orders them otherwise, use _handle
         self._decode_status = self._codec_status.decode_values if order == [0, 1, 2] else None
         self._status_block_layout = _status_block_layout(self._codec_status)  # None: blocks frame by frame
+        self._state_block_layout = _state_block_layout(self._codec_state)  # None: a block's states one by one
 
         if bus is None:
             config = {k: v for k, v in (("interface", interface), ("channel", channel), ("bitrate", bitrate)) if v is not None}
@@ -483,35 +508,40 @@ class Turntable920E:
                           float(u.modulus_s), float(now_s), state, time_s, angle_rad, rate_rad_s, valid)
             if state[0]:
                 u._last_device_s, u._last_clock_s = float(state[1]), float(state[2])
-        mode, in_position, faults, ack = (np.empty(m, np.int64), np.empty(m, np.bool_), np.empty(m, np.int64),
-                                          np.empty(m, np.int64))
-        start, data, ids = 0, block.data, block.ids.tolist()
-        state_id, decode_state, state_modes = self._state_id, self._codec_state.decode, self._state_modes
-        fast_state = self._codec_state.length == 8
-        for p, end in zip(others + [None], np.searchsorted(positions, others).tolist() + [m]):
-            if end > start:  # the statuses since the last other frame carry the state then in effect
-                fields = self._state_fields
-                mode[start:end], in_position[start:end], ack[start:end] = int(fields[0]), fields[1], fields[2]
-                faults[start:end] = int(self.faults)
-                start = end
-            if p is None:
-                break
-            payload = data[8 * p:8 * p + 8]
-            if ids[p] == state_id and fast_state:  # TT_State (10 a second): what _handle does with it
+        words = np.frombuffer(block.data, "<u8") if m else None
+        ids, data = block.ids.tolist(), block.data
+        state_id, state_modes, state_layout = self._state_id, self._state_modes, self._state_block_layout
+        state_rows = iter(())
+        if others and state_layout is not None:  # the TT_State frames' raw values, in one call
+            at = [p for p in others if ids[p] == state_id]
+            raws = np.empty((len(at), len(state_layout[0])), np.int64)
+            _raw_signals(words if words is not None else np.frombuffer(data, "<u8"), np.array(at, np.int64),
+                         state_layout[0], raws)
+            state_rows = iter(raws.tolist())
+        names = self._codec_state.signal_names
+        fields = self._state_fields
+        segments = [(int(fields[0]), fields[1], fields[2], int(self.faults))]  # in effect before each other frame
+        for p in others:
+            if ids[p] == state_id and state_layout is not None:  # TT_State (10 a second): _handle's way with it
                 counters.frames += 1
-                try:
-                    sig = decode_state(payload)
-                except Exception:  # noqa: BLE001 - a bad frame is counted, never a traceback
-                    counters.decode_errors += 1
-                    continue
+                raw = next(state_rows)
+                sig = dict(zip(names, raw))  # decode_values: an identity signal is its raw value ...
+                for j, name, scale, offset in state_layout[1]:
+                    sig[name] = raw[j] * scale + offset  # ... a linear one raw * scale + offset
                 if sig["Mode"] not in state_modes:
                     counters.out_of_range += 1
-                    continue
-                counters.state_frames += 1
-                self._on_state(sig, now_s)
+                else:
+                    counters.state_frames += 1
+                    self._on_state(sig, now_s)
             else:
-                self._handle(can.Message(arbitration_id=ids[p], is_extended_id=False, data=payload,
+                self._handle(can.Message(arbitration_id=ids[p], is_extended_id=False, data=data[8 * p:8 * p + 8],
                                          timestamp=block.timestamp))
+            fields = self._state_fields
+            segments.append((int(fields[0]), fields[1], fields[2], int(self.faults)))
+        # each status carries the state in effect after the other frames before it
+        rows = np.array(segments, np.int64)[np.searchsorted(np.array(others, np.int64), positions)] if m else \
+            np.empty((0, 4), np.int64)
+        mode, in_position, ack, faults = rows[:, 0], rows[:, 1].astype(bool), rows[:, 2], rows[:, 3]
         n_valid = int(valid.sum())
         counters.status_frames += n_valid
         counters.out_of_range += m - n_valid
