@@ -70,6 +70,7 @@ _FAULT_SIGNALS = {
 
 
 _FAULT_BITS = tuple((name, int(bit)) for name, bit in _FAULT_SIGNALS.items())
+_MODES = {int(mode): mode for mode in TableMode}
 
 
 class CommandRejected(TurntableError):
@@ -518,7 +519,7 @@ class Turntable920E:
             _raw_signals(words if words is not None else np.frombuffer(data, "<u8"), np.array(at, np.int64),
                          state_layout[0], raws)
             state_rows = iter(raws.tolist())
-        names = self._codec_state.signal_names
+        names, last_state = self._codec_state.signal_names, None
         fields = self._state_fields
         segments = [(int(fields[0]), fields[1], fields[2], int(self.faults))]  # in effect before each other frame
         for p in others:
@@ -532,7 +533,8 @@ class Turntable920E:
                     counters.out_of_range += 1
                 else:
                     counters.state_frames += 1
-                    self._on_state(sig, now_s)
+                    self._on_state(sig, now_s, keep_current=False)
+                    last_state = sig
             else:
                 self._handle(can.Message(arbitration_id=ids[p], is_extended_id=False, data=data[8 * p:8 * p + 8],
                                          timestamp=block.timestamp))
@@ -546,6 +548,8 @@ class Turntable920E:
         counters.status_frames += n_valid
         counters.out_of_range += m - n_valid
         if n_valid == 0:
+            if last_state is not None:  # status() with the newest state's fields, as _on_state leaves it
+                self._keep_status_current(last_state, self.faults)
             return
         if n_valid < m:
             time_s, angle_rad, rate_rad_s = time_s[valid], angle_rad[valid], rate_rad_s[valid]
@@ -636,12 +640,10 @@ class Turntable920E:
 
     @staticmethod
     def _mode_of(state: dict) -> TableMode:
-        try:
-            return TableMode(int(state.get("Mode", 0)))
-        except ValueError:
-            return TableMode.OFF
+        return _MODES.get(int(state.get("Mode", 0)), TableMode.OFF)  # a dict, not the enum's call (10 a second)
 
-    def _on_state(self, sig: dict, now: float) -> None:
+    def _on_state(self, sig: dict, now: float, keep_current: bool = True) -> None:
+        """``keep_current`` False: ``status()`` is left as it was (a block sets it after its last frame)."""
         self._unwrap_state(sig["TimeStamp_ms"] / 1000.0, now)
         self._state = sig
         self._state_fields = (self._mode_of(sig), bool(sig.get("InPosition", 0)), int(sig.get("AckCounter", 0)))
@@ -650,16 +652,16 @@ class Turntable920E:
         for name, bit in _FAULT_BITS:  # plain ints: IntFlag operators cost ~1 us each
             if sig.get(name):
                 bits |= bit
-        if bits == int(self.faults):
-            return self._keep_status_current(sig, self.faults)
-        faults = TableFault(bits)
-        raised, cleared = faults & ~self.faults, self.faults & ~faults
-        self.faults = faults
-        if raised:
-            self._event("fault_raised", faults, f"raised {raised!r}")
-        if cleared:
-            self._event("fault_cleared", faults, f"cleared {cleared!r}")
-        self._keep_status_current(sig, faults)
+        if bits != int(self.faults):
+            faults = TableFault(bits)
+            raised, cleared = faults & ~self.faults, self.faults & ~faults
+            self.faults = faults
+            if raised:
+                self._event("fault_raised", faults, f"raised {raised!r}")
+            if cleared:
+                self._event("fault_cleared", faults, f"cleared {cleared!r}")
+        if keep_current:
+            self._keep_status_current(sig, self.faults)
 
     def _keep_status_current(self, sig: dict, faults: TableFault) -> None:
         if self._status is not None:  # keep status() current between TT_Status frames

@@ -223,6 +223,8 @@ def _odd_block() -> list[tuple[int, bytes]]:
             frames.append((0x7FF, bytes(8)))
         if k == 200:
             frames.append(_state_frame(TableMode.POSITION, 1, 3, stamp))
+    # a block of state frames only (status() takes the newest state's fields)
+    frames += [_state_frame(TableMode.STOP, 0, 4, 0.0), _state_frame(TableMode.RATE, 0, 5, 0.0, watchdog=1)]
     return frames
 
 
@@ -239,15 +241,14 @@ class _Clock:
         self.t += seconds
 
 
-def _driver_reading(frames, as_block: bool, chunks: int):
+def _driver_reading(frames, as_block: bool, cuts: list[int]):
     controller, table_bus = lockstep_can_pair()
     driver = Turntable920E(bus=controller, clock=_Clock(), heartbeat="off")
     logged = []
     driver.on_frame.append(lambda frame, _t, _sent: logged.append(type(frame)))
     statuses, status_after = [], []
     try:
-        for part in np.array_split(np.arange(len(frames)), chunks):
-            part_frames = [frames[i] for i in part]
+        for part_frames in np.split(np.array(frames, dtype=object), cuts):
             if as_block:
                 table_bus.send_block(CanFrameBlock([f for f, _ in part_frames], 8, b"".join(d for _, d in part_frames)))
                 statuses.append(driver.poll_columns())
@@ -266,11 +267,14 @@ def _driver_reading(frames, as_block: bool, chunks: int):
 
 def test_driver_decodes_a_block_as_its_frames_one_by_one():
     frames = _odd_block()
-    block, block_after, block_counters, block_events, block_logged = _driver_reading(frames, True, 3)
-    single, single_after, single_counters, single_events, _ = _driver_reading(frames, False, 3)
-    assert block_logged == [CanFrameBlock] * 3
+    cuts = [100, 200, len(frames) - 2]
+    block, block_after, block_counters, block_events, block_logged = _driver_reading(frames, True, cuts)
+    single, single_after, single_counters, single_events, _ = _driver_reading(frames, False, cuts)
+    assert block_logged == [CanFrameBlock] * 4
+    assert single_after[-1].mode == TableMode.RATE and single_after[-1].ack_counter == 5
     assert len(single) == 300 and single_counters["out_of_range"] == 1 and single_counters["foreign_frames"] == 1
-    assert single_counters["unknown_id"] == 1 and single_events == [("fault_raised", 4), ("fault_cleared", 0)]
+    assert single_counters["unknown_id"] == 1
+    assert single_events == [("fault_raised", 4), ("fault_cleared", 0), ("fault_raised", 4)]
     for name in TableStatusColumns.FIELDS:
         assert np.array_equal(getattr(block, name), getattr(single, name)), name
     assert list(block) == list(single) and block_after == single_after
@@ -294,7 +298,7 @@ def test_table_status_columns_read_as_records():
 
 def test_log_writes_columns_and_blocks_as_records_and_frames(tmp_path):
     frames = _odd_block()
-    statuses = list(_driver_reading(frames, False, 1)[0])
+    statuses = list(_driver_reading(frames, False, [])[0])
     paths = {}
     for form in ("records", "columns"):
         path = paths[form] = tmp_path / f"{form}.mcap"
