@@ -188,6 +188,22 @@ class CanFrameBlock:
         return [data[i:i + dlc] for i in range(0, len(data), dlc)]
 
 
+_TABLE_MODES: dict[int, TableMode] = {int(m): m for m in TableMode}
+_TABLE_FAULTS: dict[int, TableFault] = {}
+
+
+def _table_mode(value: int) -> TableMode:
+    mode = _TABLE_MODES.get(value)
+    return TableMode(value) if mode is None else mode  # an unknown value raises as TableMode() does
+
+
+def _table_fault(bits: int) -> TableFault:
+    fault = _TABLE_FAULTS.get(bits)
+    if fault is None:
+        fault = _TABLE_FAULTS[bits] = TableFault(bits)
+    return fault
+
+
 class TableStatusColumns:
     """Table statuses as columns (arrays of equal length, in time order): what a batch of
     ``TableStatus`` records holds, without a record per status. ``len``, indexing and iteration
@@ -229,11 +245,15 @@ class TableStatusColumns:
 
     def __getitem__(self, k: int) -> TableStatus:
         return TableStatus(float(self.time_s[k]), float(self.angle_rad[k]), float(self.rate_rad_s[k]),
-                           TableMode(int(self.mode[k])), bool(self.in_position[k]), TableFault(int(self.faults[k])),
+                           _table_mode(int(self.mode[k])), bool(self.in_position[k]), _table_fault(int(self.faults[k])),
                            int(self.ack_counter[k]))
 
     def __iter__(self):
-        return (self[k] for k in range(len(self)))
+        # the records of ~100 statuses a second: built from lists, the enum members looked up, not called
+        modes = [_table_mode(m) for m in self.mode.tolist()]
+        faults = [_table_fault(f) for f in self.faults.tolist()]
+        return map(TableStatus._make, zip(self.time_s.tolist(), self.angle_rad.tolist(), self.rate_rad_s.tolist(),
+                                          modes, self.in_position.tolist(), faults, self.ack_counter.tolist()))
 
     @property
     def nav_rows(self) -> np.ndarray:
