@@ -75,7 +75,9 @@ class DeviceHealth:
         self._reconnects("imu", self._bench.imu.counters.reconnects, float(block.device_time_s[0]))
 
     def _table(self, statuses) -> None:
-        self._data("table", np.fromiter((s.time_s for s in statuses), float, len(statuses)))
+        times = getattr(statuses, "time_s", None)  # TableStatusColumns (the lockstep bench's): the column itself
+        self._data("table", times if times is not None else np.fromiter((s.time_s for s in statuses), float,
+                                                                         len(statuses)))
 
     def _gps(self, fixes) -> None:
         times = [self.log_time(f.received_time_s) for f in fixes if f.quality != FixQuality.INVALID]
