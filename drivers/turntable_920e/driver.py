@@ -191,13 +191,6 @@ def _state_block_layout(codec):
     return layout, linear
 
 
-def warm_up_status_block_kernel() -> None:
-    """Compile ``_status_block`` (or load it from numba's cache) now, with the types the driver passes."""
-    _status_block(np.zeros(1, np.uint64), np.zeros(1, np.int64), np.zeros((3, 4), np.int64), np.ones((3, 2)),
-                  1.0, 1.0, 0.0, np.array([0.0, 0.0, 0.0, math.nan]), np.empty(1), np.empty(1), np.empty(1),
-                  np.empty(1, np.bool_))
-
-
 class _TimeUnwrapper:
     """Unwraps the table's 26.2 s time stamp, using the driver clock to count wraps."""
 
