@@ -28,6 +28,16 @@ MAX_DRAIN_POLLS = 5000
 DRAIN_POLL_S = 20e-6
 
 
+def _first_grid_point(t: float, tick: float) -> float:
+    """The first point k * tick of ``LockstepClock``'s grid at or after ``t`` (the product, as the clock forms it)."""
+    k = math.ceil(t / tick)
+    while k > 0 and (k - 1) * tick >= t:
+        k -= 1
+    while k * tick < t:
+        k += 1
+    return k * tick
+
+
 class _LineAccount:
     """Bytes an emulator's pty accepted against bytes its driver read.
 
@@ -162,14 +172,37 @@ class VirtualBench(DeviceBench):
         return (t >= self._next_sync_s - 1e-9 or self.sensor_batch_s is None or t < self._fault_window_until_s
                 or (self._table_actions and self._table_actions[0].time_s <= t) or not self.imu.connected)
 
-    def table_quiet_until_s(self) -> float:
-        """Until when nothing can happen on the table's side of the wire but what the controller
-        commands: the next table fault injected (now, while a fault's window is open). The scheme
-        executor checks its stop request and the table's faults less often before it
-        (``SchemeExecutor.quiet_until``), so a dwell is one long sleep of long clock steps."""
-        if self.clock.now() < self._fault_window_until_s:
-            return -math.inf
-        return self._table_actions[0].time_s if self._table_actions else math.inf
+    def quiet_sleep_end(self, now: float, t_end: float, piece_s: float, max_pieces: int) -> float:
+        """How far a controller sleeping in pieces (ends ``e + min(piece_s, t_end - e)`` from
+        ``now``: ``SchemeExecutor``'s checks) may sleep at once with the same outcome: the end of
+        the last of at most ``max_pieces`` pieces such that at no piece end left out could anything
+        be seen or be done differently. Nothing can be seen before the next table fault injected
+        or the IMU port's next cut, nor while a fault's window is open, the IMU port is gone or
+        the sensors are caught up every step. A piece end left out is no clock step: it must not
+        be where tick or event stepping would catch the sensors up (the first step at or after a
+        batch's time; a grid step comes first unless the piece end is within 1e-9 s of it), and
+        a piece within one tick (a single clock step) stays a sleep of its own. The ends are the
+        same float sums, and the clock lands on the last exactly (else the run ends before it)."""
+        end = now + min(piece_s, t_end - now)
+        if self.sensor_batch_s is None or not self.imu.connected or now < self._fault_window_until_s:
+            return end
+        quiet_s = min(self._table_actions[0].time_s if self._table_actions else math.inf,
+                      self.world.imu.next_port_cut_s(self.world.time_s))
+        tick, batch, next_sync = self.clock.tick_s, self.sensor_batch_s, self._next_sync_s
+        grid = _first_grid_point(next_sync - 1e-9, tick)  # where the clock catches the sensors up next
+        for _ in range(max_pieces - 1):
+            if end >= t_end - 1e-9 or end >= quiet_s:
+                break
+            after = end + min(piece_s, t_end - end)
+            if after - end <= tick + 1e-12 or now + (after - now) != after:
+                break
+            while grid < end - 1e-9:  # caught up at that grid step, before the piece end
+                next_sync = (math.floor(grid / batch + 1e-9) + 1) * batch
+                grid = _first_grid_point(next_sync - 1e-9, tick)
+            if end >= next_sync - 1e-9 or grid <= end + 1e-9:
+                break  # a step at this piece end catches the sensors up (or nearly at a grid step): keep it
+            end = after
+        return end
 
     def service(self, now: float) -> None:
         """After each world tick: drain the table driver; catch the sensors up when a batch is due."""

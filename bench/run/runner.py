@@ -413,7 +413,7 @@ def run_leg(campaign: Campaign, leg: Leg, duration_s: float, seed: int, log_path
     status, cause = "ok", ""
     scheme = _leg_scheme(leg)
     executor = _LegExecutor(bench.table, bench.clock, scheme.moves_rad, scheme.rate_rad_s, scheme.accel_rad_s2,
-                            scheme.dwell_s, should_stop=stop, quiet_until=getattr(bench, "table_quiet_until_s", None))
+                            scheme.dwell_s, should_stop=stop, quiet_sleep_end=getattr(bench, "quiet_sleep_end", None))
     executor.on_homed = lambda now: progress.homed(now - clock_start)
     executor.on_event = guard.wrap(lambda ev: log.write_event(bench.log_time(ev.time_s), f"scheme {ev.kind}: {ev.message}",
                                                               level="info" if ev.kind == "arrived" else "warning",

@@ -21,7 +21,7 @@ from sim_backends.motion import move_duration_s
 ARRIVAL_TOLERANCE_RAD = math.radians(3.0 / 3600.0)
 CONFIRMATION_WINDOW_S = 0.25  # TT_State period (0.1 s) with margin
 SLEEP_PIECE_S = 0.25  # a long sleep is checked (stop request, table faults) at least this often ...
-MAX_QUIET_PIECES = 20  # ... or, while the bench vouches nothing can be seen (``quiet_until``), every 20 pieces
+MAX_QUIET_PIECES = 20  # ... or every 20 pieces, where the bench vouches the pieces between change nothing
 RECOVERY_TIMEOUT_S = 10.0  # a table that stays unreachable longer than this ends the leg (its watchdog
 # stopped it within 0.5 s; a longer wait only delays telling the operator, who can --resume)
 
@@ -52,14 +52,14 @@ class SchemeExecutor:
     def __init__(self, table: Turntable, clock: Clock, moves_rad: tuple[float, ...], rate_rad_s: float,
                  accel_rad_s2: float, dwell_s: float, on_event: Callable[[SchemeEvent], None] | None = None,
                  check_interval_s: float = 0.02, should_stop: Callable[[], bool] = lambda: False,
-                 quiet_until: Callable[[], float] | None = None):
+                 quiet_sleep_end: Callable[[float, float, float, int], float] | None = None):
         self.table, self.clock = table, clock
         self.moves = moves_rad
         self.rate, self.accel, self.dwell_s = rate_rad_s, accel_rad_s2, dwell_s
         self.on_event = on_event
         self.check_interval_s = check_interval_s
         self.should_stop = should_stop
-        self.quiet_until = quiet_until
+        self.quiet_sleep_end = quiet_sleep_end
         self.stopped = False
         self.recoveries = 0
         self.max_recoveries = 10
@@ -75,28 +75,18 @@ class SchemeExecutor:
     def _sleep_until(self, t_end: float) -> None:
         while self.clock.now() < t_end - 1e-9 and not self._stop_requested():
             # long sleeps in pieces: a stop request is seen within 0.25 s (of simulated time, on a
-            # lockstep clock, up to MAX_QUIET_PIECES of them while the bench says nothing can happen)
+            # lockstep clock, up to MAX_QUIET_PIECES of them where the bench says so)
             now = self.clock.now()
             self.clock.sleep(self._piece_end(now, t_end) - now)
 
     def _piece_end(self, now: float, t_end: float) -> float:
-        """Where the next check falls: the end of the next 0.25 s piece or, while the bench's
-        ``quiet_until()`` (a lockstep bench: its next table fault, or now while one's window is
-        open) is later, of the last piece before it, so the checks that can see anything fall
-        where the 0.25 s pieces put them, to the bit (the pieces' ends are the same float sums
-        and the clock must land on them exactly, else the piece ends there)."""
-        end = now + min(SLEEP_PIECE_S, t_end - now)
-        if self.quiet_until is None or getattr(self.clock, "realtime", True):
-            return end
-        quiet_s = self.quiet_until()
-        for _ in range(MAX_QUIET_PIECES - 1):
-            if end >= t_end - 1e-9 or end >= quiet_s:
-                break
-            after = end + min(SLEEP_PIECE_S, t_end - end)
-            if now + (after - now) != after:  # the clock's target would not be this float
-                break
-            end = after
-        return end
+        """The end of the next 0.25 s piece or, with ``quiet_sleep_end`` (a lockstep bench's
+        ``VirtualBench.quiet_sleep_end``) on a clock that is not real time, of the last of the
+        next pieces it vouches can be slept as one: nothing can be seen at the checks between, and
+        the clock's steps and what they catch up come out the same."""
+        if self.quiet_sleep_end is None or getattr(self.clock, "realtime", True):
+            return now + min(SLEEP_PIECE_S, t_end - now)
+        return self.quiet_sleep_end(now, t_end, SLEEP_PIECE_S, MAX_QUIET_PIECES)
 
     def _stop_requested(self) -> bool:
         if not self.stopped and self.should_stop():
@@ -238,7 +228,7 @@ def run_scheme(bench, scheme, duration_s: float, **options) -> SchemeExecutor:
     """``scheme`` (a ``sim_backends.motion.RotationScheme``) on a bench's table for ``duration_s``
     after homing, as a leg runs it but without the record; on a virtual bench every sensor frame
     up to the end has reached the nav loop when it returns."""
-    options.setdefault("quiet_until", getattr(bench, "table_quiet_until_s", None))
+    options.setdefault("quiet_sleep_end", getattr(bench, "quiet_sleep_end", None))
     executor = SchemeExecutor(bench.table, bench.clock, scheme.moves_rad, scheme.rate_rad_s, scheme.accel_rad_s2,
                               scheme.dwell_s, **options)
     executor.execute(duration_s)

@@ -1,7 +1,7 @@
 """The table path's bulk forms (#18) against the per-frame forms they stand for, in the same code.
 
 * the lockstep leg whose scheme executor checks a quiet dwell every 5 s instead of every 0.25 s
-  (``SchemeExecutor.quiet_until``) against the same leg checked every 0.25 s: the same
+  (``SchemeExecutor.quiet_sleep_end``) against the same leg checked every 0.25 s: the same
   navigation (np.array_equal), events, table frames and commands (bytes and times), the same
   log but for the time the driver read each received frame, which moves later by less than
   one sensor batch (derived below);
@@ -39,10 +39,10 @@ HEARTBEAT, COMMAND = fast_codec("TT_Heartbeat"), fast_codec("TT_Command")
 FAULT_AT_S = 45.0  # inside the leg's third dwell: quiet pieces before it, 0.25 s pieces in its window
 
 
-def _leg(quiet: bool, log_path):
+def _leg(quiet: bool, log_path, dwell_s: float = 10.0, faults: str = f"turntable.bus_off=[[{FAULT_AT_S},1.0]]"):
     world_cfg = WorldConfig(load_imu_spec("harbin-fog"), lat_rad=LAT, lon_rad=LON, seed=7)
     nav_cfg = NavLoopConfig(LAT, LON, imu_rate_hz=200.0, align_s=30.0, coarse_align_s=10.0)
-    bench = VirtualBench(world_cfg, nav_cfg, faults=parse_faults(f"turntable.bus_off=[[{FAULT_AT_S},1.0]]"))
+    bench = VirtualBench(world_cfg, nav_cfg, faults=parse_faults(faults) if faults else None)
     emulator = bench.world.turntable
     sent, received = [], []
     send_block, rx_one = emulator._send_block, emulator._rx_one
@@ -68,18 +68,24 @@ def _leg(quiet: bool, log_path):
         return due
 
     emulator._send_block, emulator._rx_one, emulator._take_scheduled = record_block, record_rx, record_scheduled
-    step_times = []
+    step_times, syncs, sync = [], [], bench.sync_sensors
+
+    def record_sync(until_s=None):  # where the sensors are caught up (a batch's time, or the step after it)
+        syncs.append(bench.clock.now() if until_s is None else until_s)
+        return sync(until_s)
+
+    bench.sync_sensors = record_sync
     bench.clock.on_tick.append(step_times.append)
     writer = RunLogWriter(log_path, metadata={"test": "table blocks"})
     log_bench(bench, writer)
     try:
-        options = {} if quiet else {"quiet_until": None}
+        options = {} if quiet else {"quiet_sleep_end": None}
         executor = run_scheme(bench, RotationScheme("eight-sequence", math.radians(20), math.radians(5.6),
-                                                    dwell_s=10.0), 60.0, **options)
+                                                    dwell_s=dwell_s), 60.0, **options)
         writer.close()
         solutions = np.array([(s.time_s, s.lat_rad, s.lon_rad, s.height_m, *s.vel_enu_mps, s.roll_rad, s.pitch_rad,
                                s.heading_rad, s.table_angle_rad) for s in bench.solutions])
-        return dict(solutions=solutions, sent=sent, received=received, steps=np.array(step_times),
+        return dict(solutions=solutions, sent=sent, received=received, steps=np.array(step_times), syncs=syncs,
                     events=[(e.kind, e.time_s, e.message) for e in executor.events], moves=executor.moves_done,
                     recoveries=executor.recoveries, counters=bench.counters(), end_s=bench.clock.now(),
                     batch_s=bench.sensor_batch_s)
@@ -102,9 +108,23 @@ def test_quiet_pieces_change_nothing_the_leg_sees(legs):
     assert quiet["counters"] == pieces["counters"]
     assert quiet["sent"] == pieces["sent"] and len(quiet["sent"]) >= 100 * 60  # 100 Hz statuses and more
     assert quiet["received"] == pieces["received"]  # commands and heartbeats, bytes and times
+    assert quiet["syncs"] == pieces["syncs"]  # the sensors caught up at the same times
     # before the fault (its window steps every tick in both): the dwells' 0.25 s checks are left out
     before = {leg: np.count_nonzero(legs[leg]["steps"] < FAULT_AT_S) for leg in legs}
     assert before[True] < 0.5 * before[False]
+
+
+def test_a_short_last_piece_across_a_sensor_batch_stays_a_sleep_of_its_own(tmp_path):
+    """With 2.07 s dwells a dwell's last piece (0.07 s, within one tick: one clock step) crosses a
+    sensor batch's time, so the sensors are caught up at its end, not at the batch's time: the
+    long sleeps must keep that piece a sleep of its own, and every other catch-up where it was."""
+    quiet, pieces = (_leg(q, tmp_path / f"{q}.mcap", dwell_s=2.07, faults=None) for q in (True, False))
+    inner = np.array(pieces["syncs"][1:-1])  # not the first (homing) and the last (the leg's end)
+    assert np.any(np.abs(inner - np.round(inner)) > 1e-6)  # a catch-up at a piece's end, off the batch grid
+    assert quiet["syncs"] == pieces["syncs"]
+    assert np.array_equal(quiet["solutions"], pieces["solutions"], equal_nan=True)
+    assert quiet["events"] == pieces["events"] and quiet["sent"] == pieces["sent"]
+    assert len(quiet["steps"]) < 0.5 * len(pieces["steps"])
 
 
 def _rows(path):
