@@ -182,10 +182,12 @@ class VirtualBench(DeviceBench):
         be where tick or event stepping would catch the sensors up (the first step at or after a
         batch's time; a grid step comes first unless the piece end is within 1e-9 s of it), and
         a piece within one tick (a single clock step) stays a sleep of its own. The ends are the
-        same float sums, and the clock lands on the last exactly (else the run ends before it)."""
+        same float sums, and the clock lands on the last exactly (else the run ends before it).
+        Event stepping only: with tick stepping the driver's heartbeat goes out from the steps."""
         end = now + min(piece_s, t_end - now)
-        if self.sensor_batch_s is None or not self.imu.connected or now < self._fault_window_until_s:
-            return end
+        if (self.clock.step_mode != "event" or self.sensor_batch_s is None or not self.imu.connected
+                or now < self._fault_window_until_s):
+            return end  # tick stepping (the reference) polls the heartbeat at every step: its pieces stay
         quiet_s = min(self._table_actions[0].time_s if self._table_actions else math.inf,
                       self.world.imu.next_port_cut_s(self.world.time_s))
         tick, batch, next_sync = self.clock.tick_s, self.sensor_batch_s, self._next_sync_s
