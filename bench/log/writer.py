@@ -24,7 +24,8 @@ from mcap.writer import CompressionType, IndexType, Writer as McapWriter
 from mcap_protobuf.schema import register_schema
 
 from bench.log import proto
-from drivers.interfaces import CanFrameRun, FixQuality, GpsFix, ImuBlock, TableFault, TableMode, TableStatus
+from drivers.interfaces import (CanFrameBlock, CanFrameRun, FixQuality, GpsFix, ImuBlock, TableFault, TableMode,
+                                TableStatus, TableStatusColumns)
 from nav.solution import NavSolution
 from bench.log.schema import (
     CAN_FLAG_ERROR,
@@ -315,6 +316,10 @@ class RunLogWriter:
     def write_table_status(self, statuses: TableStatus | Iterable[TableStatus]) -> None:
         """Table status reports, buffered into ~1 s batches; a change of mode,
         in-position or faults also goes to /table/state at once."""
+        if type(statuses) is TableStatusColumns:  # columns already (the lockstep bench's batches)
+            if len(statuses):
+                self._write_table_status_arrays(statuses)
+            return
         if isinstance(statuses, TableStatus):
             statuses = (statuses,)
         statuses = list(statuses)
@@ -345,6 +350,30 @@ class RunLogWriter:
                 reason = "first" if self._last_table_state is None else "changed"
                 self._write_table_state(columns["time_s"][k], *state, reason, publish_time_ns)
             self._buffer_rows(TOPIC_TABLE_STATUS, "", columns)
+
+    def _write_table_status_arrays(self, statuses: TableStatusColumns) -> None:
+        """``write_table_status_columns`` of TableStatusColumns, its checks and state changes done
+        on the arrays (a batch is ~100 statuses a second: numpy, not a loop per row); the same rows."""
+        time_s = statuses.time_s
+        if not np.all((time_s >= 0.0) & (time_s < math.inf)):  # NaN fails both comparisons
+            bad = time_s[~((time_s >= 0.0) & (time_s < math.inf))][0]
+            raise LogTimeError(f"log time must be finite and >= 0 s, got {float(bad)!r}")
+        modes, in_pos, fault_bits = statuses.mode, statuses.in_position, statuses.faults
+        changed = np.empty(len(time_s), bool)
+        changed[1:] = (modes[1:] != modes[:-1]) | (in_pos[1:] != in_pos[:-1]) | (fault_bits[1:] != fault_bits[:-1])
+        with self._lock:
+            self._check_open()
+            last = self._last_table_state
+            changed[0] = last is None or (int(modes[0]), int(in_pos[0]), int(fault_bits[0])) != tuple(map(int, last))
+            publish_time_ns = self._wall_clock_ns()
+            for k in np.flatnonzero(changed).tolist():  # a few per leg
+                reason = "first" if self._last_table_state is None else "changed"
+                self._write_table_state(float(time_s[k]), TableMode(int(modes[k])), bool(in_pos[k]),
+                                        TableFault(int(fault_bits[k])), reason, publish_time_ns)
+            self._buffer_rows(TOPIC_TABLE_STATUS, "", {
+                "time_s": time_s.tolist(), "angle_rad": statuses.angle_rad.tolist(),
+                "rate_rad_s": statuses.rate_rad_s.tolist(), "mode": modes.tolist(), "in_position": in_pos.tolist(),
+                "faults": fault_bits.tolist(), "ack_counter": statuses.ack_counter.tolist()})
 
     def write_table_state(self, time_s: float, mode: TableMode, in_position: bool, faults: TableFault,
                           reason: str = "") -> None:
@@ -472,7 +501,7 @@ class RunLogWriter:
         simulated time) else the frame's bus time stamp."""
         if not self.raw_can:
             return
-        if type(frame) is CanFrameRun:
+        if type(frame) is CanFrameRun or type(frame) is CanFrameBlock:
             return self._write_can_run(frame, time_s, bus, tx)
         flags = ((CAN_FLAG_EXTENDED_ID if getattr(frame, "is_extended_id", False) else 0)
                  | (CAN_FLAG_REMOTE if getattr(frame, "is_remote_frame", False) else 0)
@@ -504,8 +533,9 @@ class RunLogWriter:
             if times[-1] >= times[0] + self.batch_span_s or len(times) >= self.max_batch_rows:
                 self._write_full_batches(pending, force=False)
 
-    def _write_can_run(self, run: CanFrameRun, time_s: float | None, bus: str | None, tx: bool | None) -> None:
-        """The frames of a run: one row each, like ``write_can_frame`` of each frame in turn."""
+    def _write_can_run(self, run: CanFrameRun | CanFrameBlock, time_s: float | None, bus: str | None,
+                       tx: bool | None) -> None:
+        """The frames of a run or block: one row each, like ``write_can_frame`` of each frame in turn."""
         bus_time_s = float(run.timestamp or 0.0)
         log_time_s = bus_time_s if time_s is None else time_s
         if not (math.isfinite(float(log_time_s)) and log_time_s >= 0):
@@ -517,8 +547,9 @@ class RunLogWriter:
             bus_name = str(bus or "")
             pending = (self._can_appenders.get(bus_name) or self._can_row_appenders(bus_name))[0]
             columns = pending.columns
-            for name, values in (("time_s", [log_time_s] * n), ("bus_time_s", [bus_time_s] * n),
-                                 ("id", [int(run.arbitration_id)] * n), ("flags", [flags] * n),
+            ids = run.ids.tolist() if type(run) is CanFrameBlock else [int(run.arbitration_id)] * n
+            for name, values in (("time_s", [log_time_s] * n), ("bus_time_s", [bus_time_s] * n), ("id", ids),
+                                 ("flags", [flags] * n),
                                  ("length_bytes", [run.dlc] * n), ("data", run.payloads())):
                 columns[name].extend(values)
             times = columns["time_s"]

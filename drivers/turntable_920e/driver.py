@@ -37,9 +37,12 @@ from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
 import can
+import numba as nb
+import numpy as np
 
 from drivers.interfaces import (
     AckTimeout,
+    CanFrameBlock,
     CanFrameRun,
     Clock,
     LimitError,
@@ -49,6 +52,7 @@ from drivers.interfaces import (
     TableFaultError,
     TableMode,
     TableStatus,
+    TableStatusColumns,
     TurntableError,
 )
 from drivers.turntable_920e.codec import REJECT_REASONS, STATUS_TIMESTAMP_MODULUS_S, fast_codec, load_dbc
@@ -66,6 +70,7 @@ _FAULT_SIGNALS = {
 
 
 _FAULT_BITS = tuple((name, int(bit)) for name, bit in _FAULT_SIGNALS.items())
+_MODES = {int(mode): mode for mode in TableMode}
 
 
 class CommandRejected(TurntableError):
@@ -110,6 +115,80 @@ class DriverCounters:
     ack_timeouts: int = 0
     rejections: int = 0
     heartbeats_sent: int = 0
+
+
+@nb.njit(cache=True)
+def _status_block(words, positions, layout, conversion, deg, modulus_s, clock_s, unwrap, time_s, angle_rad,
+                  rate_rad_s, valid):
+    """The TT_Status frames of a block, decoded, checked and unwrapped in one call: what
+    ``_on_status_payloads`` does frame by frame, expression for expression (the codec's
+    ``decode_values``, the range check, ``_TimeUnwrapper``), so the numbers are the same bits.
+
+    ``words``: the block's payloads as little-endian 64-bit words; ``positions``: the status
+    frames among them. ``layout`` rows (start bit, mask, sign bit, span) and ``conversion`` rows
+    (scale, offset) of (angle, rate, time stamp), from the codec. ``unwrap``: the unwrapper's
+    (has a last value, last device time, last clock time, initial guess or NaN), updated in
+    place. Out: the three columns and ``valid`` (False: angle out of [0, 360), skipped)."""
+    values = np.empty(3)
+    for k in range(len(positions)):
+        w = words[positions[k]]
+        for j in range(3):
+            raw = np.int64((w >> np.uint64(layout[j, 0])) & np.uint64(layout[j, 1]))
+            if raw & layout[j, 2]:
+                raw -= layout[j, 3]
+            values[j] = raw * conversion[j, 0] + conversion[j, 1]
+        angle_deg, rate_dps, timestamp_ms = values[0], values[1], values[2]
+        if not (0.0 <= angle_deg < 360.0):
+            valid[k] = False
+            continue
+        valid[k] = True
+        raw_s = timestamp_ms / 1000.0
+        if unwrap[0] == 0.0:
+            expected = raw_s if math.isnan(unwrap[3]) else unwrap[3]
+        else:
+            expected = unwrap[1] + (clock_s - unwrap[2])
+        wraps = round((expected - raw_s) / modulus_s)
+        device_s = raw_s + wraps * modulus_s
+        unwrap[0], unwrap[1], unwrap[2] = 1.0, device_s, clock_s
+        time_s[k] = device_s
+        angle_rad[k] = angle_deg * deg
+        rate_rad_s[k] = rate_dps * deg
+
+
+def _status_block_layout(codec) -> tuple[np.ndarray, np.ndarray] | None:
+    """``_status_block``'s layout of TT_Status (angle, rate, time stamp: three linear signals in
+    one 8-byte word, in that order), else None (blocks are taken frame by frame)."""
+    signals = codec.linear_layout()
+    if signals is None or codec.length != 8 or codec.signal_names != ("Angle_deg", "Rate_dps", "TimeStamp_ms"):
+        return None
+    layout = np.array([(start, mask, sign, span) for (start, mask, *_), (_, _, sign, span, *_)
+                       in zip(signals, codec._dec)], np.int64)
+    conversion = np.array([(scale, offset) for *_, scale, offset in signals], np.float64)
+    return layout, conversion
+
+
+@nb.njit(cache=True)
+def _raw_signals(words, positions, layout, out):
+    """The raw (sign-extended) signal values of the frames at ``positions`` into ``out`` (k, signals):
+    ``decode_values``' ``(word >> start) & mask``, less the span when the sign bit is set."""
+    for k in range(len(positions)):
+        w = words[positions[k]]
+        for j in range(layout.shape[0]):
+            raw = np.int64((w >> np.uint64(layout[j, 0])) & np.uint64(layout[j, 1]))
+            if raw & layout[j, 2]:
+                raw -= layout[j, 3]
+            out[k, j] = raw
+
+
+def _state_block_layout(codec):
+    """``_raw_signals``' layout of TT_State (rows start bit, mask, sign bit, span) and its linear
+    signals (index, name, scale, offset): every signal a plain integer (identity: the raw value is
+    the value) or linear, in one 8-byte word; else None (a block's state frames go through the codec)."""
+    if not codec.fast or codec.length != 8 or any(d[4] not in (1, 2) for d in codec._dec):
+        return None
+    layout = np.array([(start, mask, sign, span) for start, mask, sign, span, *_ in codec._dec], np.int64)
+    linear = tuple((j, codec.signal_names[j], d[5], d[6]) for j, d in enumerate(codec._dec) if d[4] == 1)
+    return layout, linear
 
 
 class _TimeUnwrapper:
@@ -198,6 +277,8 @@ class Turntable920E:
         order = [self._codec_status.signal_names.index(n) for n in ("Angle_deg", "Rate_dps", "TimeStamp_ms")]
         # (angle, rate, time stamp) of a TT_Status payload; None: the DBC orders them otherwise, use _handle
         self._decode_status = self._codec_status.decode_values if order == [0, 1, 2] else None
+        self._status_block_layout = _status_block_layout(self._codec_status)  # None: blocks frame by frame
+        self._state_block_layout = _state_block_layout(self._codec_state)  # None: a block's states one by one
 
         if bus is None:
             config = {k: v for k, v in (("interface", interface), ("channel", channel), ("bitrate", bitrate)) if v is not None}
@@ -213,7 +294,9 @@ class Turntable920E:
         self.bus = bus
 
         self._status: TableStatus | None = None
-        self._pending: deque[TableStatus] = deque(maxlen=100_000)
+        # statuses not yet polled, in order: TableStatusColumns (from a block) and lists of TableStatus
+        self._pending: list = []
+        self._pending_count = 0
         self._state: dict | None = None
         self._state_fields = (TableMode.OFF, False, 0)  # mode, in_position, ack_counter of self._state
         self._state_serial = 0  # TT_State frames decoded so far
@@ -305,12 +388,46 @@ class Turntable920E:
             self._heartbeat_due_s = now + self.heartbeat_period_s
 
     # ----------------------------------------------------------------- receive
+    MAX_PENDING = 100_000  # statuses kept for a caller that does not poll (the oldest go first)
+
     def poll(self) -> list[TableStatus]:
         """Drain received frames; return the TableStatus records new since the last poll."""
         self._pump()
-        out = list(self._pending)
-        self._pending.clear()
+        out = []
+        for part in self._take_pending():
+            out.extend(part)
         return out
+
+    def poll_columns(self) -> TableStatusColumns:
+        """``poll`` as columns: the same statuses without a record each (a bulk receive's are
+        decoded into columns; the lockstep bench takes them so, its nav loop and log too)."""
+        self._pump()
+        parts = self._take_pending()
+        return TableStatusColumns.concat([p if type(p) is TableStatusColumns else TableStatusColumns.from_statuses(p)
+                                          for p in parts])
+
+    def _take_pending(self) -> list:
+        parts, self._pending, self._pending_count = self._pending, [], 0
+        return parts
+
+    def _queue(self, statuses) -> None:
+        """Statuses (a list of TableStatus or TableStatusColumns) for the next poll, at most MAX_PENDING."""
+        pending = self._pending
+        if type(statuses) is list and pending and type(pending[-1]) is list:
+            pending[-1].extend(statuses)
+        else:
+            pending.append(statuses)
+        self._pending_count += len(statuses)
+        while self._pending_count > self.MAX_PENDING:  # nobody polls: forget the oldest
+            excess = self._pending_count - self.MAX_PENDING
+            first = pending[0]
+            if len(first) <= excess:
+                pending.pop(0)
+                self._pending_count -= len(first)
+            else:
+                pending[0] = (first[excess:] if type(first) is list else
+                              TableStatusColumns(*(getattr(first, f)[excess:] for f in TableStatusColumns.FIELDS)))
+                self._pending_count -= excess
 
     def status(self) -> TableStatus | None:
         """The latest status (from the newest TT_Status and TT_State)."""
@@ -338,7 +455,9 @@ class Turntable920E:
                 return
             for callback in callbacks:
                 callback(msg, now(), False)
-            if type(msg) is CanFrameRun:  # a bus's bulk receive: frames of one id back to back
+            if type(msg) is CanFrameBlock:  # a bus's bulk receive: a step's frames of mixed ids
+                self._on_block(msg, now())
+            elif type(msg) is CanFrameRun:  # a bus's bulk receive: frames of one id back to back
                 if msg.arbitration_id == status_id and msg.dlc == status_length and fast_status:
                     counters.frames += msg.count
                     self._on_status_payloads(msg.payloads(), now())
@@ -354,11 +473,92 @@ class Turntable920E:
             else:
                 self._handle(msg)
 
+    def _on_block(self, block: CanFrameBlock, now_s: float) -> None:
+        """A block of frames, in order: its TT_Status frames decoded in one call into columns
+        (``_status_block``), every other frame through ``_handle`` at its place, so each status
+        carries the mode, in-position, faults and acknowledgement of the TT_State before it."""
+        layout = self._status_block_layout
+        if layout is None or block.dlc != 8 or self._decode_status is None:
+            for frame_id, data in zip(block.ids.tolist(), block.payloads()):
+                self._handle(can.Message(arbitration_id=frame_id, is_extended_id=False, data=data,
+                                         timestamp=block.timestamp))
+            return
+        counters = self.counters
+        is_status = block.ids == self._status_id
+        positions = np.flatnonzero(is_status)
+        others = np.flatnonzero(~is_status).tolist()
+        m = len(positions)
+        counters.frames += m  # the others are counted in _handle
+        time_s, angle_rad, rate_rad_s, valid = np.empty(m), np.empty(m), np.empty(m), np.empty(m, np.bool_)
+        if m:
+            u = self._unwrap_status
+            guess = math.nan
+            if u._last_device_s is None:
+                first = u._initial_guess()
+                guess = math.nan if first is None else float(first)
+            state = np.array([0.0 if u._last_device_s is None else 1.0, u._last_device_s or 0.0, u._last_clock_s,
+                              guess])
+            _status_block(np.frombuffer(block.data, "<u8"), positions, layout[0], layout[1], _DEG,
+                          float(u.modulus_s), float(now_s), state, time_s, angle_rad, rate_rad_s, valid)
+            if state[0]:
+                u._last_device_s, u._last_clock_s = float(state[1]), float(state[2])
+        words = np.frombuffer(block.data, "<u8") if m else None
+        ids, data = block.ids.tolist(), block.data
+        state_id, state_modes, state_layout = self._state_id, self._state_modes, self._state_block_layout
+        state_rows = iter(())
+        if others and state_layout is not None:  # the TT_State frames' raw values, in one call
+            at = [p for p in others if ids[p] == state_id]
+            raws = np.empty((len(at), len(state_layout[0])), np.int64)
+            _raw_signals(words if words is not None else np.frombuffer(data, "<u8"), np.array(at, np.int64),
+                         state_layout[0], raws)
+            state_rows = iter(raws.tolist())
+        names, last_state = self._codec_state.signal_names, None
+        fields = self._state_fields
+        segments = [(int(fields[0]), fields[1], fields[2], int(self.faults))]  # in effect before each other frame
+        for p in others:
+            if ids[p] == state_id and state_layout is not None:  # TT_State (10 a second): _handle's way with it
+                counters.frames += 1
+                raw = next(state_rows)
+                sig = dict(zip(names, raw))  # decode_values: an identity signal is its raw value ...
+                for j, name, scale, offset in state_layout[1]:
+                    sig[name] = raw[j] * scale + offset  # ... a linear one raw * scale + offset
+                if sig["Mode"] not in state_modes:
+                    counters.out_of_range += 1
+                else:
+                    counters.state_frames += 1
+                    self._on_state(sig, now_s, keep_current=False)
+                    last_state = sig
+            else:
+                self._handle(can.Message(arbitration_id=ids[p], is_extended_id=False, data=data[8 * p:8 * p + 8],
+                                         timestamp=block.timestamp))
+            fields = self._state_fields
+            segments.append((int(fields[0]), fields[1], fields[2], int(self.faults)))
+        # each status carries the state in effect after the other frames before it
+        rows = np.array(segments, np.int64)[np.searchsorted(np.array(others, np.int64), positions)] if m else \
+            np.empty((0, 4), np.int64)
+        mode, in_position, ack, faults = rows[:, 0], rows[:, 1].astype(bool), rows[:, 2], rows[:, 3]
+        n_valid = int(valid.sum())
+        counters.status_frames += n_valid
+        counters.out_of_range += m - n_valid
+        if n_valid == 0:
+            if last_state is not None:  # status() with the newest state's fields, as _on_state leaves it
+                self._keep_status_current(last_state, self.faults)
+            return
+        if n_valid < m:
+            time_s, angle_rad, rate_rad_s = time_s[valid], angle_rad[valid], rate_rad_s[valid]
+            mode, in_position, faults, ack = mode[valid], in_position[valid], faults[valid], ack[valid]
+        columns = TableStatusColumns(time_s, angle_rad, rate_rad_s, mode, in_position, faults, ack)
+        # status() as the frames left it: the newest status, with the newest state's fields
+        fields = self._state_fields
+        self._status = TableStatus(float(time_s[-1]), float(angle_rad[-1]), float(rate_rad_s[-1]), fields[0],
+                                   fields[1], self.faults, fields[2])
+        self._queue(columns)
+
     def _on_status_payloads(self, payloads, now_s: float) -> None:
         """TT_Status payloads of the right length, in order: decoded, checked, queued for ``poll``."""
         counters, decode_status, unwrap = self.counters, self._decode_status, self._unwrap_status
         mode, in_position, ack_counter = self._state_fields
-        faults, pending = self.faults, self._pending
+        faults, pending = self.faults, []
         status = None
         for data in payloads:
             try:
@@ -375,6 +575,7 @@ class Turntable920E:
             pending.append(status)
         if status is not None:
             self._status = status
+            self._queue(pending)
 
     def _handle(self, msg: can.Message) -> None:
         counters = self.counters
@@ -428,16 +629,14 @@ class Turntable920E:
             ack_counter=ack_counter,
         )
         self._status = status
-        self._pending.append(status)
+        self._queue([status])
 
     @staticmethod
     def _mode_of(state: dict) -> TableMode:
-        try:
-            return TableMode(int(state.get("Mode", 0)))
-        except ValueError:
-            return TableMode.OFF
+        return _MODES.get(int(state.get("Mode", 0)), TableMode.OFF)  # a dict, not the enum's call (10 a second)
 
-    def _on_state(self, sig: dict, now: float) -> None:
+    def _on_state(self, sig: dict, now: float, keep_current: bool = True) -> None:
+        """``keep_current`` False: ``status()`` is left as it was (a block sets it after its last frame)."""
         self._unwrap_state(sig["TimeStamp_ms"] / 1000.0, now)
         self._state = sig
         self._state_fields = (self._mode_of(sig), bool(sig.get("InPosition", 0)), int(sig.get("AckCounter", 0)))
@@ -446,16 +645,16 @@ class Turntable920E:
         for name, bit in _FAULT_BITS:  # plain ints: IntFlag operators cost ~1 us each
             if sig.get(name):
                 bits |= bit
-        if bits == int(self.faults):
-            return self._keep_status_current(sig, self.faults)
-        faults = TableFault(bits)
-        raised, cleared = faults & ~self.faults, self.faults & ~faults
-        self.faults = faults
-        if raised:
-            self._event("fault_raised", faults, f"raised {raised!r}")
-        if cleared:
-            self._event("fault_cleared", faults, f"cleared {cleared!r}")
-        self._keep_status_current(sig, faults)
+        if bits != int(self.faults):
+            faults = TableFault(bits)
+            raised, cleared = faults & ~self.faults, self.faults & ~faults
+            self.faults = faults
+            if raised:
+                self._event("fault_raised", faults, f"raised {raised!r}")
+            if cleared:
+                self._event("fault_cleared", faults, f"cleared {cleared!r}")
+        if keep_current:
+            self._keep_status_current(sig, self.faults)
 
     def _keep_status_current(self, sig: dict, faults: TableFault) -> None:
         if self._status is not None:  # keep status() current between TT_Status frames
