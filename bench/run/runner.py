@@ -134,8 +134,9 @@ class StopRequest:
         return self.count >= 2
 
     def _handler(self, signum, frame):
-        # only flags here: the controller acts on them at its next check (within 0.25 s of clock
-        # time), so no command is sent from inside a half-finished one
+        # only flags here: the controller acts on them at its next check (within 0.25 s of wall time
+        # on hardware; on the lockstep clock up to 5 s of simulated time, a few ms of wall time), so
+        # no command is sent from inside a half-finished one
         self.count += 1
         self.reason = signal.Signals(signum).name
 
