@@ -24,7 +24,8 @@ from mcap.writer import CompressionType, IndexType, Writer as McapWriter
 from mcap_protobuf.schema import register_schema
 
 from bench.log import proto
-from drivers.interfaces import CanFrameRun, FixQuality, GpsFix, ImuBlock, TableFault, TableMode, TableStatus
+from drivers.interfaces import (CanFrameBlock, CanFrameRun, FixQuality, GpsFix, ImuBlock, TableFault, TableMode,
+                                TableStatus, TableStatusColumns)
 from nav.solution import NavSolution
 from bench.log.schema import (
     CAN_FLAG_ERROR,
@@ -311,6 +312,10 @@ class RunLogWriter:
     def write_table_status(self, statuses: TableStatus | Iterable[TableStatus]) -> None:
         """Table status reports, buffered into ~1 s batches; a change of mode,
         in-position or faults also goes to /table/state at once."""
+        if type(statuses) is TableStatusColumns:  # columns already (the lockstep bench's batches)
+            if len(statuses):
+                self._write_table_status_arrays(statuses)
+            return
         if isinstance(statuses, TableStatus):
             statuses = (statuses,)
         statuses = list(statuses)
@@ -341,6 +346,30 @@ class RunLogWriter:
                 reason = "first" if self._last_table_state is None else "changed"
                 self._write_table_state(columns["time_s"][k], *state, reason, publish_time_ns)
             self._buffer_rows(TOPIC_TABLE_STATUS, "", columns)
+
+    def _write_table_status_arrays(self, statuses: TableStatusColumns) -> None:
+        """``write_table_status_columns`` of TableStatusColumns, its checks and state changes done
+        on the arrays (a batch is ~100 statuses a second: numpy, not a loop per row); the same rows."""
+        time_s = statuses.time_s
+        if not np.all((time_s >= 0.0) & (time_s < math.inf)):  # NaN fails both comparisons
+            bad = time_s[~((time_s >= 0.0) & (time_s < math.inf))][0]
+            raise LogTimeError(f"log time must be finite and >= 0 s, got {float(bad)!r}")
+        modes, in_pos, fault_bits = statuses.mode, statuses.in_position, statuses.faults
+        changed = np.empty(len(time_s), bool)
+        changed[1:] = (modes[1:] != modes[:-1]) | (in_pos[1:] != in_pos[:-1]) | (fault_bits[1:] != fault_bits[:-1])
+        with self._lock:
+            self._check_open()
+            last = self._last_table_state
+            changed[0] = last is None or (int(modes[0]), int(in_pos[0]), int(fault_bits[0])) != tuple(map(int, last))
+            publish_time_ns = self._wall_clock_ns()
+            for k in np.flatnonzero(changed).tolist():  # a few per leg
+                reason = "first" if self._last_table_state is None else "changed"
+                self._write_table_state(float(time_s[k]), TableMode(int(modes[k])), bool(in_pos[k]),
+                                        TableFault(int(fault_bits[k])), reason, publish_time_ns)
+            self._buffer_rows(TOPIC_TABLE_STATUS, "", {
+                "time_s": time_s.tolist(), "angle_rad": statuses.angle_rad.tolist(),
+                "rate_rad_s": statuses.rate_rad_s.tolist(), "mode": modes.tolist(), "in_position": in_pos.tolist(),
+                "faults": fault_bits.tolist(), "ack_counter": statuses.ack_counter.tolist()})
 
     def write_table_state(self, time_s: float, mode: TableMode, in_position: bool, faults: TableFault,
                           reason: str = "") -> None:
@@ -468,7 +497,7 @@ class RunLogWriter:
         simulated time) else the frame's bus time stamp."""
         if not self.raw_can:
             return
-        if type(frame) is CanFrameRun:
+        if type(frame) is CanFrameRun or type(frame) is CanFrameBlock:
             return self._write_can_run(frame, time_s, bus, tx)
         flags = ((CAN_FLAG_EXTENDED_ID if getattr(frame, "is_extended_id", False) else 0)
                  | (CAN_FLAG_REMOTE if getattr(frame, "is_remote_frame", False) else 0)
@@ -500,8 +529,9 @@ class RunLogWriter:
             if times[-1] >= times[0] + self.batch_span_s or len(times) >= self.max_batch_rows:
                 self._write_full_batches(pending, force=False)
 
-    def _write_can_run(self, run: CanFrameRun, time_s: float | None, bus: str | None, tx: bool | None) -> None:
-        """The frames of a run: one row each, like ``write_can_frame`` of each frame in turn."""
+    def _write_can_run(self, run: CanFrameRun | CanFrameBlock, time_s: float | None, bus: str | None,
+                       tx: bool | None) -> None:
+        """The frames of a run or block: one row each, like ``write_can_frame`` of each frame in turn."""
         bus_time_s = float(run.timestamp or 0.0)
         log_time_s = bus_time_s if time_s is None else time_s
         if not (math.isfinite(float(log_time_s)) and log_time_s >= 0):
@@ -513,8 +543,9 @@ class RunLogWriter:
             bus_name = str(bus or "")
             pending = (self._can_appenders.get(bus_name) or self._can_row_appenders(bus_name))[0]
             columns = pending.columns
-            for name, values in (("time_s", [log_time_s] * n), ("bus_time_s", [bus_time_s] * n),
-                                 ("id", [int(run.arbitration_id)] * n), ("flags", [flags] * n),
+            ids = run.ids.tolist() if type(run) is CanFrameBlock else [int(run.arbitration_id)] * n
+            for name, values in (("time_s", [log_time_s] * n), ("bus_time_s", [bus_time_s] * n), ("id", ids),
+                                 ("flags", [flags] * n),
                                  ("length_bytes", [run.dlc] * n), ("data", run.payloads())):
                 columns[name].extend(values)
             times = columns["time_s"]
@@ -562,6 +593,44 @@ class RunLogWriter:
             self._serial_offset_bytes[port] += len(data)
             self._write(TOPIC_RAW_SERIAL_PREFIX + port, message, seconds_to_ns(time_s), self._wall_clock_ns())
 
+
+    def write_encoded(self, records, schemas: Mapping[str, Any]) -> None:
+        """Messages already encoded (``bench replay``: copied verbatim from the leg's log, or batches
+        encoded by bench/log/copy.py), written in the order given: ``records`` (topic, log time ns,
+        publish time ns, payload bytes); ``schemas``: topic -> its protobuf message class, or (schema
+        name, schema encoding, schema data, message encoding) as in the source log, for a topic's first
+        message. One lock for all (no row batching); review-topic records go into chunks of their own,
+        as the writer keeps them (write them apart from the bulky ones)."""
+        if not records:
+            return
+        with self._lock:
+            self._check_open()
+            review = any(record[0] in REVIEW_TOPICS for record in records)
+            if review:
+                self._mcap.flush()  # end the bulky chunk: these (and their channels) go in one of their own
+            ids = {}
+            for topic in {record[0] for record in records}:
+                channel_id = self._channels.get(topic)
+                if channel_id is None:
+                    schema = schemas[topic]
+                    if not isinstance(schema, tuple):
+                        channel_id = self._channel_id(topic, schema)
+                    else:
+                        name, encoding, data, message_encoding = schema
+                        schema_id = self._schemas.get(name)
+                        if schema_id is None:
+                            schema_id = self._schemas[name] = self._mcap.register_schema(name, encoding, bytes(data))
+                        channel_id = self._channels[topic] = self._mcap.register_channel(
+                            topic=topic, message_encoding=message_encoding, schema_id=schema_id)
+                ids[topic] = channel_id
+            add, sequence = self._mcap.add_message, self._sequence
+            for topic, log_time_ns, publish_time_ns, data in records:
+                add(channel_id=ids[topic], log_time=log_time_ns, data=data, publish_time=publish_time_ns,
+                    sequence=sequence[topic])
+                sequence[topic] += 1
+            if review:
+                self._mcap.flush()
+            self._unflushed = True
 
     # ----------------------------------------------------------------- batching
     def _buffer_rows(self, topic: str, bus: str, columns: dict[str, list]) -> None:

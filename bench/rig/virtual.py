@@ -19,6 +19,7 @@ from bench.rig.base import DeviceBench
 from drivers.fog_imu.driver import FogImu
 from drivers.interfaces import ImuBlock
 from drivers.gps_nmea.driver import NmeaGps
+from drivers.interfaces import TableStatusColumns
 from nav.solution import NavSolution
 from drivers.turntable_920e.driver import Turntable920E
 from nav.loop import NavLoop, NavLoopConfig
@@ -27,6 +28,16 @@ from sim_backends.world import VirtualWorld, WorldConfig, lockstep_can_pair
 
 MAX_DRAIN_POLLS = 5000
 DRAIN_POLL_S = 20e-6
+
+
+def _first_grid_point(t: float, tick: float) -> float:
+    """The first point k * tick of ``LockstepClock``'s grid at or after ``t`` (the product, as the clock forms it)."""
+    k = math.ceil(t / tick)
+    while k > 0 and (k - 1) * tick >= t:
+        k -= 1
+    while k * tick < t:
+        k += 1
+    return k * tick
 
 
 class _LineAccount:
@@ -167,7 +178,7 @@ class VirtualBench(DeviceBench):
             self.nav.subscribe(self.solutions.extend)
         self.sensor_batch_s = sensor_batch_s
         self._next_sync_s = 0.0
-        self._table_backlog: list = []  # statuses polled but not yet given to the nav loop
+        self._table_backlog: list = []  # statuses polled (TableStatusColumns) but not yet given to the nav loop
         imu_faults = world_cfg.imu_faults
         self.imu_batch_s = None if (imu_batch_s is None or step != "event" or sensor_batch_s is None or (
             imu_faults is not None and (imu_faults.ber > 0 or imu_faults.drop_byte_probability > 0))) else imu_batch_s
@@ -191,11 +202,45 @@ class VirtualBench(DeviceBench):
         return (t >= self._next_sync_s - 1e-9 or self.sensor_batch_s is None or t < self._fault_window_until_s
                 or (self._table_actions and self._table_actions[0].time_s <= t) or not self.imu.connected)
 
+    def quiet_sleep_end(self, now: float, t_end: float, piece_s: float, max_pieces: int) -> float:
+        """How far a controller sleeping in pieces (ends ``e + min(piece_s, t_end - e)`` from
+        ``now``: ``SchemeExecutor``'s checks) may sleep at once with the same outcome: the end of
+        the last of at most ``max_pieces`` pieces such that at no piece end left out could anything
+        be seen or be done differently. Nothing can be seen before the next table fault injected
+        or the IMU port's next cut, nor while a fault's window is open, the IMU port is gone or
+        the sensors are caught up every step. A piece end left out is no clock step: it must not
+        be where tick or event stepping would catch the sensors up (the first step at or after a
+        batch's time; a grid step comes first unless the piece end is within 1e-9 s of it), and
+        a piece within one tick (a single clock step) stays a sleep of its own. The ends are the
+        same float sums, and the clock lands on the last exactly (else the run ends before it).
+        Event stepping only: with tick stepping the driver's heartbeat goes out from the steps."""
+        end = now + min(piece_s, t_end - now)
+        if (self.clock.step_mode != "event" or self.sensor_batch_s is None or not self.imu.connected
+                or now < self._fault_window_until_s):
+            return end  # tick stepping (the reference) polls the heartbeat at every step: its pieces stay
+        quiet_s = min(self._table_actions[0].time_s if self._table_actions else math.inf,
+                      self.world.imu.next_port_cut_s(self.world.time_s))
+        tick, batch, next_sync = self.clock.tick_s, self.sensor_batch_s, self._next_sync_s
+        grid = _first_grid_point(next_sync - 1e-9, tick)  # where the clock catches the sensors up next
+        for _ in range(max_pieces - 1):
+            if end >= t_end - 1e-9 or end >= quiet_s:
+                break
+            after = end + min(piece_s, t_end - end)
+            if after - end <= tick + 1e-12 or now + (after - now) != after:
+                break
+            while grid < end - 1e-9:  # caught up at that grid step, before the piece end
+                next_sync = (math.floor(grid / batch + 1e-9) + 1) * batch
+                grid = _first_grid_point(next_sync - 1e-9, tick)
+            if end >= next_sync - 1e-9 or grid <= end + 1e-9:
+                break  # a step at this piece end catches the sensors up (or nearly at a grid step): keep it
+            end = after
+        return end
+
     def service(self, now: float) -> None:
         """After each world tick: drain the table driver; catch the sensors up when a batch is due."""
-        statuses = self.table.poll()
-        if statuses:
-            self._table_backlog.extend(statuses)
+        statuses = self.table.poll_columns()  # columns: no record per status on the way to the nav loop and log
+        if len(statuses):
+            self._table_backlog.append(statuses)
         # while the IMU port is gone the driver is read every tick, as a real-time loop reads it every
         # millisecond, so it reconnects within its own backoff and not at the next batch
         if self.sensor_batch_s is None or now >= self._next_sync_s - 1e-9 or not self.imu.connected:
@@ -237,7 +282,7 @@ class VirtualBench(DeviceBench):
                     t = t_cut if world.time_s < t_cut < until else until
                     world.step_sensors(t)  # the IMU is there already: the GPS only
                     if backlog:
-                        self._deliver_table(backlog)
+                        self._deliver_table(TableStatusColumns.concat(backlog))
                         backlog = []
                     last = k == len(deferred) - 1 and t >= until
                     # the frames written by t: sample times up to it (half a period of margin)
@@ -285,7 +330,7 @@ class VirtualBench(DeviceBench):
     def _drain_sensors(self) -> None:
         """Everything the drivers have into the nav loop: table statuses, IMU blocks, then GPS fixes."""
         if self._table_backlog:
-            self._deliver_table(self._table_backlog)
+            self._deliver_table(TableStatusColumns.concat(self._table_backlog))
             self._table_backlog = []
         # What one open line gave in this drain is one block, however the pty's reads cut it: a pty takes
         # ~14 kB at once (a 1 s batch at 1000 Hz is 40 kB) and hands bytes to the reader when the kernel

@@ -84,7 +84,8 @@ from typing import Iterable
 import serial
 from pynmeagps.exceptions import NMEAMessageError, NMEAParseError, NMEAStreamError, NMEATypeError
 
-from drivers.gps_nmea.codec import HEADING_SENTENCE_TYPES, KMPH_MPS, KNOT_MPS, SENTENCE_TYPES, parse_sentence
+from drivers.gps_nmea.codec import (HEADING_SENTENCE_TYPES, KMPH_MPS, KNOT_MPS, SENTENCE_TYPES, parse_sentence,
+                                    warm_up)
 from drivers.interfaces import Clock, FixQuality, GpsCounters, GpsFix, MonotonicClock
 
 BAUD_RATES = (9600, 19200, 38400, 57600, 115200)
@@ -207,6 +208,7 @@ class NmeaGps:
         self._buffer = bytearray()
         self._pending: _Epoch | None = None
         self._type_history: deque[frozenset[str]] = deque(maxlen=EPOCH_HISTORY)
+        self._history_types: frozenset[str] | None = None  # their union (None: to be computed)
         self._day_offset = 0
         self._reference_date: date | None = None
         self._last_time_s: float | None = None
@@ -216,6 +218,7 @@ class NmeaGps:
     def open(self) -> None:
         if self._serial is not None:
             return
+        warm_up()  # the parse's compiled checksum, before the port's bytes wait for it
         try:
             self._serial = self._open_port()
         except (serial.SerialException, OSError, ValueError) as err:
@@ -364,7 +367,9 @@ class NmeaGps:
     def _expected_types(self) -> frozenset[str]:
         if self.epoch_sentences is not None:
             return self.epoch_sentences
-        return frozenset().union(*self._type_history)
+        if self._history_types is None:  # the union changes only when an epoch is flushed
+            self._history_types = frozenset().union(*self._type_history)
+        return self._history_types
 
     def _accept(self, message: object, now: float, fixes: list[GpsFix]) -> None:
         kind = getattr(message, "msgID", "")
@@ -406,6 +411,7 @@ class NmeaGps:
         if epoch is None:
             return
         self._type_history.append(frozenset(epoch.types))
+        self._history_types = None
         if epoch.gga is None:
             # no position in this epoch; its sentences are already counted
             self.counters.headings_without_fix += sum(s is not None for s in (epoch.hdt, epoch.ths, epoch.ashr))
