@@ -356,12 +356,42 @@ def test_the_inputs_are_copied_verbatim_and_the_fixes_interleaved_as_logged(leg_
     assert np.mean(held["leg"] == held["replay"]) > 0.95
 
 
+def _rechunked(source, path, chunk_size):
+    """``source``'s metadata, attachments and messages in a log of chunks of ``chunk_size`` bytes."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(source, "rb") as f_in, open(path, "wb") as f_out:
+        reader, writer = make_reader(f_in), Writer(f_out, chunk_size=chunk_size)
+        header = reader.get_header()
+        writer.start(header.profile, header.library)
+        # the self-description first, where the leg wrote it (a cut log keeps it)
+        for metadata in reader.iter_metadata():
+            writer.add_metadata(metadata.name, metadata.metadata)
+        for attachment in reader.iter_attachments():
+            writer.add_attachment(attachment.create_time, attachment.log_time, attachment.name,
+                                  attachment.media_type, attachment.data)
+        schemas, channels = {}, {}
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
+                                                               schemas.get(channel.schema_id, 0), channel.metadata)
+            writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time,
+                               message.sequence)
+        writer.finish()
+    return path
+
+
 def test_a_truncated_log_is_replayed_as_far_as_it_reads_with_a_one_line_warning(leg_log, tmp_path, capsys):
     """A crashed run's log (no summary, cut mid-chunk): the readable part, said in one line; a log cut
     before its campaign is one line of error (exit 2). In process: a traceback would fail the test."""
     from bench.cli import main as bench_main
 
-    data = leg_log.read_bytes()
+    # the leg writes a chunk per wall-clock flush, and a fast leg makes few: the same messages in
+    # small chunks, so that a cut at 60 % of the bytes leaves whole chunks of IMU blocks before it
+    data = _rechunked(leg_log, tmp_path / "small-chunks.mcap", chunk_size=64 * 1024).read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[:int(len(data) * 0.6)])
     capsys.readouterr()

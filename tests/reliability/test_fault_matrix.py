@@ -140,7 +140,7 @@ CAMPAIGN = textwrap.dedent("""
     rate_dps = 20.0
     accel_dps2 = 5.6
     dwell_s = 10
-    duration = "20m"
+    duration = "40m"
 """)
 
 
@@ -163,8 +163,10 @@ def _wait_for(proc, text, timeout_s=120):
 def test_kill_9_mid_leg_leaves_a_readable_log_and_resume_completes(tmp_path):
     proc = _start(tmp_path)
     try:
+        # mid-leg whatever the machine's speed: at ~700x the 42 min leg has ~1.8 s of wall time left
+        # after its 50 % line (a 1.5 s sleep after it outlived a 22 min leg on a quiet machine)
         _wait_for(proc, "50.0%")
-        time.sleep(1.5)
+        time.sleep(0.3)
         killed_at_ns = time.time_ns()
         proc.kill()
         proc.wait(timeout=30)
