@@ -172,8 +172,14 @@ def bench_virtual_bench(opts, log):
                      opts.timeout_s, log)
     fast = runs_of("virtual_bench.py", ["--json", "--duration-s", "1200", "--no-breakdown", "--imu-rate", "1000",
                                         "--no-log"], opts.runs, opts.timeout_s, log)
+    # issue 18's figure: the marginal cost of simulated time (start-up and alignment cancel), 2 h minus 20 min
+    short = runs_of("virtual_bench.py", ["--json", "--duration-s", "1200", "--no-breakdown"], opts.runs,
+                    opts.timeout_s, log)
+    long = [] if opts.quick else runs_of("virtual_bench.py", ["--json", "--duration-s", "7200", "--no-breakdown"],
+                                         opts.runs, opts.timeout_s, log)
     d, d_fast, d_no_log = _data(res), _data(fast), _data(no_log)
     sec = "Virtual bench (lockstep: emulators, ptys/virtual CAN, real drivers, nav, scheme executor)"
+    marginal_ms = [(b["cpu_s"] - a["cpu_s"]) / (7200 - 1200) * 1e3 for a, b in zip(_data(short), _data(long))]
     rows = [] if not d_fast else [
         Row(sec, f"IMU samples through the drivers at 1000 Hz IMU (20 min simulated, {clock})",
             [x[field] for x in d_fast], "samples/s", 100_000,
@@ -194,7 +200,12 @@ def bench_virtual_bench(opts, log):
         Row(sec, "real-time factor without the log (CPU time)", [x["real_time_factor_cpu"] for x in d_no_log], "×",
             None, fmt="{:,.0f}", note="emulators, drivers and nav only: what the log costs is the difference"),
     ]
-    return rows, [r["error"] for r in res + no_log + fast if "error" in r]
+    rows += [] if not marginal_ms else [
+        Row(sec, "marginal CPU per simulated second with the log (2 h leg − 20 min leg)", marginal_ms, "ms", 1.0,
+            higher_is_better=False, fmt="{:,.3f}", note="1 000× real time on CPU is ≤ 1 ms (issue 18); the 72 h "
+            "leg's CPU is about 20 min's + 71.7 h × this"),
+    ]
+    return rows, [r["error"] for r in res + no_log + fast + short + long if "error" in r]
 
 
 def bench_log_size(opts, log):
@@ -392,7 +403,30 @@ def write_markdown(path: Path, rows: list[Row], errors: dict, info: dict, starte
               "process; RSS growth from the end of the 20 s warm-up; CPU = process CPU time / wall time.",
               "- `view_report.py`: a synthetic 72 h leg log, then `bench view --save` and `bench report` timed in "
               "fresh processes.", ""]
+    kept = _hand_measured_blocks(path)
+    if kept:
+        lines += ["## Measured by hand (kept as written when this file is regenerated)", "", *kept]
     path.write_text("\n".join(lines))
+
+
+HAND_BEGIN, HAND_END = "<!-- by hand -->", "<!-- /by hand -->"
+
+
+def _hand_measured_blocks(path: Path) -> list[str]:
+    """The lines between ``HAND_BEGIN`` and ``HAND_END`` in the file being replaced, markers included:
+    figures such as paired runs against another tree, which this script cannot make."""
+    if not path.exists():
+        return []
+    kept, inside = [], False
+    for line in path.read_text().splitlines():
+        if line.strip() == HAND_BEGIN:
+            inside = True
+        if inside:
+            kept.append(line)
+        if line.strip() == HAND_END:
+            inside = False
+            kept.append("")
+    return kept
 
 
 def main(argv: list[str] | None = None) -> int:
