@@ -59,7 +59,13 @@ def main(argv=None) -> int:
     p.add_argument("--rates", default="1,10,100")
     p.add_argument("--json", help="write the tallies here")
     p.add_argument("--verbose", action="store_true", help="print each miss")
+    p.add_argument("--keep", help="keep each seed's characterization in KEEP/sSEED (logs ~4 MB a seed), to "
+                   "analyse again with --reanalyse after an estimator changes")
+    p.add_argument("--reanalyse", action="store_true",
+                   help="no new steps: analyse the kept KEEP/sSEED again (bench characterize --resume)")
     args = p.parse_args(argv)
+    if args.reanalyse and not args.keep:
+        p.error("--reanalyse: needs --keep DIR")
 
     from bench.cli import main as bench
     from bench.strict_json import dumps, loads_strict
@@ -68,19 +74,26 @@ def main(argv=None) -> int:
     held: dict[str, int] = {}
     seen: dict[str, int] = {}
     unidentified: dict[str, int] = {}
+    per_seed: dict[str, dict] = {}
     cpu0, wall0 = time.process_time(), time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
+    with contextlib.ExitStack() as stack:
+        tmp = Path(args.keep) if args.keep else Path(stack.enter_context(tempfile.TemporaryDirectory()))
+        tmp.mkdir(parents=True, exist_ok=True)
         for seed in range(args.first_seed, args.first_seed + args.seeds):
-            out = Path(tmp) / f"s{seed}"
+            out = tmp / f"s{seed}"
+            where = ["--resume", str(out)] if args.reanalyse else ["-o", str(out)]
             with contextlib.redirect_stdout(io.StringIO()):
-                rc = bench(["characterize", "--imu", args.imu, "--virtual", "-o", str(out), "--static-duration",
+                rc = bench(["characterize", "--imu", args.imu, "--virtual", *where, "--static-duration",
                             args.static, "--rate-duration", args.rate, "--rates", args.rates, "--seed", str(seed),
                             "--quiet"])
             if rc != 0:
                 print(f"seed {seed}: bench characterize exited {rc}", file=sys.stderr)
                 return 1
             terms = loads_strict((out / "imu_spec.uncertainty.json").read_text())
+            per_seed[str(seed)] = terms
             for name, term in terms.items():
+                if term.get("report_only"):  # a value without an interval, or a bound (nonlinearity)
+                    continue
                 if not term.get("measured"):
                     unidentified[name] = unidentified.get(name, 0) + 1
                     continue
@@ -104,7 +117,8 @@ def main(argv=None) -> int:
         print(f"| {name} | {truth[name]:.6g} | not identified in {n}/{args.seeds} | — |")
     if args.json:
         Path(args.json).write_text(dumps({"imu": args.imu, "seeds": args.seeds, "cpu_s": cpu, "wall_s": wall,
-                                          "terms": rows, "not_identified": unidentified}, indent=2))
+                                          "terms": rows, "not_identified": unidentified, "truth": truth,
+                                          "per_seed": per_seed}, indent=2))
     return 0
 
 

@@ -72,6 +72,11 @@ from scipy.stats import chi2
 
 CONFIDENCE = 0.95
 MIN_SHARE = 0.5  # a term is read only where it is at least this share of sigma^2
+# A term is identified only if its read stays > 0 at the lower chi-square bound of level
+# FALSE_POSITIVE / (number of taus): the read tau (or the fitted T) is searched over the whole curve,
+# so a plain 95 % bound at the chosen tau would be passed by chance far more often than 5 % of the
+# time (Bonferroni: the family-wise rate over all taus is <= FALSE_POSITIVE, whatever their correlation).
+FALSE_POSITIVE = 0.05
 
 
 # --------------------------------------------------------------------------- the kernel
@@ -384,6 +389,12 @@ def _fit(tau, avar, edf, T, active):
     return coef, A, resid
 
 
+def _identify_low2(avar, edf):
+    """The Allan variance's lower bound at the identification level (one-sided FALSE_POSITIVE / n_tau)."""
+    level = FALSE_POSITIVE / max(len(avar), 1)
+    return avar * edf / chi2.ppf(1.0 - level, np.maximum(edf, 1e-9))
+
+
 def _fit_visible(tau, avar, lo2, hi2, edf, T, terms):
     """Fit, then drop the term least visible until every term left is read as identified: a term the
     fit gives only to follow the scatter (a share below one half everywhere, or a read consistent with
@@ -391,7 +402,7 @@ def _fit_visible(tau, avar, lo2, hi2, edf, T, terms):
     active = list(terms)
     while True:
         coef, A, resid = _fit(tau, avar, edf, T, active)
-        reads = {j: _read(j, coef, A, avar, lo2, hi2, tau) for j in active if coef[j] > 0}
+        reads = {j: _read(j, coef, A, avar, lo2, hi2, tau, edf=edf) for j in active if coef[j] > 0}
         for j in active:
             if coef[j] == 0:
                 reads.pop(j, None)
@@ -403,9 +414,10 @@ def _fit_visible(tau, avar, lo2, hi2, edf, T, terms):
         active.remove(min(weak, key=lambda j: peak[j]))
 
 
-def _read(j, coef, A, avar, lo2, hi2, tau, to_param=math.sqrt, force_bound=False, near_tau=None):
+def _read(j, coef, A, avar, lo2, hi2, tau, to_param=math.sqrt, force_bound=False, near_tau=None, edf=None):
     """Read term j at its most precise tau (see the module doc), or at the visible tau nearest to
-    ``near_tau`` (log scale) when given; to_param maps the coefficient."""
+    ``near_tau`` (log scale) when given; to_param maps the coefficient. With ``edf`` the read must
+    also stay > 0 at the identification level (FALSE_POSITIVE over all taus), else it is a bound."""
     parts = A * coef
     model = parts.sum(axis=1)
     share = np.divide(parts[:, j], model, out=np.zeros_like(model), where=model > 0)
@@ -427,6 +439,8 @@ def _read(j, coef, A, avar, lo2, hi2, tau, to_param=math.sqrt, force_bound=False
     high_c = (hi2[i] - others) / A[i, j]
     if low_c <= 0 or value_c <= 0:
         return upper
+    if edf is not None and (_identify_low2(avar, edf)[i] - others) <= 0:
+        return upper  # visible at 95 % at this one tau, but not beyond the search over the curve
     return Estimate(float(to_param(value_c)), float(to_param(low_c)), float(to_param(high_c)),
                     float(tau[i]), True)
 
@@ -488,12 +502,12 @@ def fit_noise_terms(adev: AllanDeviation, axis: int = 0, correlation_time_s: flo
         T = float(correlation_time_s)
         coef, A, _ = _fit_visible(tau, avar, lo2, hi2, edf, T, (_Q, _N, _GM, _K))
         gm_edge = False
-    arw = _read(_N, coef, A, avar, lo2, hi2, tau)
+    arw = _read(_N, coef, A, avar, lo2, hi2, tau, edf=edf)
     # with T fitted, sigma is read at the GM peak, where the curve does not change with T (first order)
     gm = _read(_GM, coef, A, avar, lo2, hi2, tau, force_bound=gm_edge,
-               near_tau=None if correlation_time_s else GM_PEAK_X * T)
-    rrw = _read(_K, coef, A, avar, lo2, hi2, tau)
-    quant = _read(_Q, coef, A, avar, lo2, hi2, tau)
+               near_tau=None if correlation_time_s else GM_PEAK_X * T, edf=edf)
+    rrw = _read(_K, coef, A, avar, lo2, hi2, tau, edf=edf)
+    quant = _read(_Q, coef, A, avar, lo2, hi2, tau, edf=edf)
     i = int(np.argmin(s))
     # a floor is a minimum the curve significantly falls to and rises from (white noise alone has none)
     lo = np.sqrt(lo2)

@@ -13,9 +13,10 @@ effective degrees of freedom of a linear combination).
 consecutive batches; the scatter of the batch means gives the Type A uncertainty with
 ``n_batches - 1`` degrees of freedom (the method of batch means: right for white noise and for
 correlated noise much shorter than a batch). The IMU frame carries float32 increments, so a
-steady input is rounded the same way every sample: half an ulp of the mean increment, uniform,
-is the Type B floor (u = ulp / √12), with infinite degrees of freedom. It only matters for a
-noiseless (simulated) sensor.
+steady noiseless input is rounded the same way every sample: half an ulp of the mean increment,
+uniform, is the Type B floor (u = ulp / √12), with infinite degrees of freedom. Where the
+sensor's own per-sample scatter is an ulp or more the rounding is dithered (independent per
+sample, in the batch scatter already) and no floor is added.
 
 **Four positions** (``multi_position``): at table angle θ the horizontal sensors read
 
@@ -109,9 +110,18 @@ def step_mean(increments: np.ndarray, dt_s: float, n_batches: int = 10) -> Measu
     batches = x[: m * n_batches].reshape(n_batches, m).mean(axis=1) / dt_s
     mean = float(x.mean() / dt_s)
     u_a = float(batches.std(ddof=1) / math.sqrt(n_batches))
-    u_b = float32_resolution(x.mean()) / math.sqrt(12.0) / dt_s
+    ulp = float32_resolution(x.mean())
+    if float(x.std()) >= ulp:
+        # the sensor's own noise spans an ulp or more: the rounding is dithered, an independent
+        # uniform error per sample (Widrow's quantization theorem; for a Gaussian of sigma = q the
+        # error's law differs from uniform by e^(-2 pi^2) ~ 3e-9), already in the batch scatter and
+        # averaged down like the noise. Counting it as a floor common to the steps overstated the
+        # high-rate steps' u (at 100 °/s the ulp is 1.5x the ARW over 16 s) and biased the ladder's
+        # weights: see docs/characterization.md, the z gyro bias
+        return Measured(mean, u_a, n_batches - 1.0, 0.0)
+    u_b = ulp / math.sqrt(12.0) / dt_s
     u = math.hypot(u_a, u_b)
-    # a steady input is rounded alike in every step at that value: the floor is common to them
+    # a steady (noiseless) input is rounded alike in every step at that value: the floor is common to them
     return Measured(mean, u, welch_satterthwaite([(u_a, n_batches - 1), (u_b, math.inf)]), u_b)
 
 
@@ -208,6 +218,7 @@ class LinearFit:
     residuals: np.ndarray  # y − model, input units
     dof: int
     chi2: float
+    residual_u: np.ndarray | None = None  # standard uncertainty of each residual: s u_i √(1 − h_ii)
 
 
 def residual_fit(X: np.ndarray, y: np.ndarray, u: np.ndarray) -> LinearFit:
@@ -225,7 +236,10 @@ def residual_fit(X: np.ndarray, y: np.ndarray, u: np.ndarray) -> LinearFit:
     dof = n - p
     cov = np.linalg.inv(A) * (chi2 / dof)
     params = [Measured(float(beta[j]), float(math.sqrt(max(cov[j, j], 0.0))), float(dof)) for j in range(p)]
-    return LinearFit(params, r, dof, chi2)
+    # leverage of the weighted fit: Var(r_i) = σ_i² (1 − h_ii), h = diag(X (XᵀWX)⁻¹ Xᵀ W)
+    h = np.einsum("ij,jk,ik->i", X, np.linalg.inv(A), X) * w
+    r_u = np.sqrt(chi2 / dof) * u * np.sqrt(np.clip(1.0 - h, 0.0, None))
+    return LinearFit(params, r, dof, chi2, r_u)
 
 
 @dataclass(frozen=True)
@@ -237,6 +251,9 @@ class RateFit:
     nonlinearity_ppm_of_rate: np.ndarray  # rate steps only: residual / |x| · 1e6 (nan at the static point)
     nonlinearity_ppm_fs: float  # max |residual| over the rate steps / full scale · 1e6
     dof: int
+    residual_u_radps: np.ndarray | None = None  # each residual's standard uncertainty (residual_fit)
+    nonlinearity_u_ppm_fs: float = math.nan  # that of the largest residual, ppm of full scale
+    nonlinearity_bound_ppm_fs: float = math.nan  # 95 % upper bound: max_i (|r_i| + t u(r_i)) / FS
 
 
 def rate_fit(true_rate_radps, measured: list[Measured], full_scale_radps: float) -> RateFit:
@@ -250,8 +267,14 @@ def rate_fit(true_rate_radps, measured: list[Measured], full_scale_radps: float)
     k, ka, b = fit.params
     moving = np.abs(x) > 1e-3  # above 0.06 °/s: a rate step, not Earth rate alone
     ppm_rate = np.where(moving, fit.residuals / np.where(moving, np.abs(x), 1.0) * 1e6, np.nan)
-    ppm_fs = float(np.max(np.abs(fit.residuals[moving])) / full_scale_radps * 1e6) if moving.any() else math.nan
-    return RateFit(k, ka, b, fit.residuals, ppm_rate, ppm_fs, fit.dof)
+    ppm_fs = u_fs = bound_fs = math.nan
+    if moving.any():
+        r, ru = np.abs(fit.residuals[moving]), fit.residual_u[moving]
+        i = int(np.argmax(r))
+        t = float(stats.t.ppf(0.5 + COVERAGE / 2, fit.dof))
+        ppm_fs, u_fs = (float(v / full_scale_radps * 1e6) for v in (r[i], ru[i]))
+        bound_fs = float(np.max(r + t * ru) / full_scale_radps * 1e6)
+    return RateFit(k, ka, b, fit.residuals, ppm_rate, ppm_fs, fit.dof, fit.residual_u, u_fs, bound_fs)
 
 
 def cross_axis_fit(z_rate_radps, measured: list[Measured]) -> tuple[Measured, Measured, np.ndarray]:
@@ -267,9 +290,11 @@ def _num(v: float) -> str:
     return repr(float(v)) if v == v else "nan"
 
 
-def spec_toml(name: str, description: str, gyro: dict, accel: dict, comments: dict[str, str]) -> str:
+def spec_toml(name: str, description: str, gyro: dict, accel: dict, comments: dict[str, str],
+              notes: dict[str, list[str]] | None = None) -> str:
     """The spec in nav.imu_spec's schema. ``gyro`` / ``accel``: field -> value (a float, a list of 3,
-    or a dict of axis pairs); ``comments``: "gyro.bias_dph" -> the comment written after it."""
+    or a dict of axis pairs); ``comments``: "gyro.bias_dph" -> the comment written after it;
+    ``notes``: section -> comment-only lines at the section's end (values the schema has no field for)."""
     lines = [f"name = {_string(name)}", f"description = {_string(description)}", ""]
     for section, fields in (("gyro", gyro), ("accel", accel)):
         lines.append(f"[{section}]")
@@ -282,6 +307,7 @@ def spec_toml(name: str, description: str, gyro: dict, accel: dict, comments: di
                 text = _num(value)
             note = comments.get(f"{section}.{key}")
             lines.append(f"{key} = {text}" + (f"  # {note}" if note else ""))
+        lines += [f"# {line}" for line in (notes or {}).get(section, [])]
         lines.append("")
     return "\n".join(lines)
 

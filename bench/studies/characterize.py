@@ -361,7 +361,14 @@ def read_step(log_path: Path, step: Step, plan: Plan) -> StepData:
         raise CharacterizeError(f"{where}: no table status inside the step's window")
     enc_rate = float(np.polyfit(tw - tw[0], aw, 1)[0])
     span = float(tw[-1] - tw[0])
-    u_enc = math.radians(encoder_resolution_deg()) / math.sqrt(6.0) / span
+    q = math.radians(encoder_resolution_deg())
+    if abs(enc_rate) * float(np.median(np.diff(tw))) >= q:
+        # a count or more between statuses: each status's rounding is an independent uniform error
+        # (q/√12), and the least-squares slope's is that over √Σ(t − t̄)² (the end-angle bound below,
+        # 16x larger on 16 s at 100 Hz, overstated the rate steps' u and biased the ladder's weights)
+        u_enc = q / math.sqrt(12.0) / math.sqrt(float(np.sum((tw - tw.mean()) ** 2)))
+    else:  # slower: the roundings are correlated along the ramp; bound by the two end angles
+        u_enc = q / math.sqrt(6.0) / span
     return StepData(step, dt, dtheta, dv, theta, enc_rate, u_enc)
 
 
@@ -563,6 +570,36 @@ def build_spec(result: dict, campaign, plan: Plan) -> tuple[str, dict]:
                                        "tau_s": e.tau_s, "measured": True, "identified": True,
                                        "how": "Allan deviation pooled over 4 positions × 3 axes"}
             comments[f"{kind}.{field}"] = f"measured; 95 % [{e.low * factor:.4g}, {e.high * factor:.4g}] {unit}"
+    # the Gauss-Markov correlation time of each bias instability: fitted with it (nav.allan), or the
+    # prior's (then given to the fit), else the schema's default (moot while the instability is 0)
+    for kind, section, default in (("gyro", gyro, imu.gyro_bias_instability_tau_s),
+                                   ("accel", accel, imu.accel_bias_instability_tau_s)):
+        fit_k = result["allan"][kind]["pooled_fit"]
+        key = f"{kind}.bias_instability_tau_s"
+        if prior is not None:
+            T = getattr(prior, f"{kind}_bias_instability_tau_s")
+            how = f"NOT measured: from the prior {plan.prior}, given to the Allan fit"
+        elif fit_k.bias_instability.identified and fit_k.correlation_time_s is not None:
+            T = fit_k.correlation_time_s
+            how = "fitted with the bias instability (Allan deviation, pooled); no interval (docs/allan.md)"
+        else:
+            T = default
+            how = "NOT measured: no bias instability identified; the [imu] spec's value, moot while it is 0"
+        section["bias_instability_tau_s"] = float(T)
+        comments[key] = how
+        side[key] = {"value": float(T), "unit": "s", "how": how, "report_only": True,
+                     "measured": bool(prior is None and fit_k.bias_instability.identified)}
+    # the nonlinearity: the schema (and the simulator's error model, the rate design) has no such term,
+    # so it is a comment and a sidecar entry, never a field a later run would read
+    fin = lambda v: v if math.isfinite(v) else None  # noqa: E731 (no rate step above 0.06 °/s: none)
+    side["gyro.nonlinearity_ppm_fs[z]"] = {
+        "value": fin(fit.nonlinearity_ppm_fs), "u": fin(fit.nonlinearity_u_ppm_fs), "dof": fit.dof,
+        "upper_bound_95": fin(fit.nonlinearity_bound_ppm_fs), "unit": "ppm of full scale", "report_only": True,
+        "measured": True, "how": "largest rate-ladder residual of the K, K_a, b fit (no schema field)",
+        "residuals_ppm_of_rate": [v for v in fit.nonlinearity_ppm_of_rate if math.isfinite(v)]}
+    notes = {"gyro": [f"z nonlinearity (no schema field: the error model has no such term): largest ladder "
+                      f"residual {fit.nonlinearity_ppm_fs:.3g} ± {fit.nonlinearity_u_ppm_fs:.2g} ppm of full scale "
+                      f"(u, {fit.dof} dof), 95 % upper bound {fit.nonlinearity_bound_ppm_fs:.3g} ppm FS"]}
     gyro["range_dps"] = math.degrees((prior or imu).gyro_range)
     accel["range_g"] = (prior or imu).accel_range / 9.80665
     comments["gyro.range_dps"] = comments["accel.range_g"] = "NOT measured: the datasheet's (prior or [imu] spec)"
@@ -571,7 +608,7 @@ def build_spec(result: dict, campaign, plan: Plan) -> tuple[str, dict]:
     # a seed means something only on the virtual bench (the simulated noise)
     desc = (f"Characterized on the {'hardware' if on_hardware else 'virtual bench'} (bench characterize"
             f"{'' if on_hardware else f', seed {plan.seed}'}); uncertainties in imu_spec.uncertainty.json.")
-    text = ch.spec_toml(name, desc, gyro, accel, comments)
+    text = ch.spec_toml(name, desc, gyro, accel, comments, notes)
     imu_errors_from_dict(tomllib.loads(text))  # the schema must load what we write
     return text, side
 
@@ -629,6 +666,11 @@ def _plots(result: dict, out_dir: Path) -> list[str]:
 
 
 def _row(name: str, s: dict) -> str:
+    if "upper_bound_95" in s and s["value"] is not None:
+        return (f"| {name} | {s['value']:.3g} ± {s['u']:.2g} {s['unit']} (u) | ≤ {s['upper_bound_95']:.3g} | "
+                f"{s['how']} |")
+    if "value" in s and "low" not in s:  # a value without an interval (a correlation time)
+        return f"| {name} | {s['value']:.6g} {s['unit']} | — | {s['how']} |"
     if not s.get("measured"):
         return f"| {name} | — | — | {s.get('how', 'not measured')} |"
     return f"| {name} | {s['value']:.6g} {s['unit']} | [{s['low']:.6g}, {s['high']:.6g}] | {s['how']} |"
