@@ -33,6 +33,7 @@ from nav.imu_spec import DEG_PER_H, UG, load_imu_spec
 from sim_backends.imu_errors import ImuErrorModel
 
 GOAL = (0.90, 0.99)
+FALSE_ID_MAX = 0.05  # nav.allan.FALSE_POSITIVE: a term absent from the record identified at most this often
 
 
 def _record(spec, dt, n, seed):
@@ -54,6 +55,10 @@ def coverage(seeds: int, progress: bool = True) -> dict:
     hits = {k: [] for k in ("gm: ARW", "gm: VRW", "gm: gyro GM sigma (T given)", "gm: accel GM sigma (T given)",
                             "gm: gyro GM sigma (T fitted)", "harbin-fog: ARW", "harbin-fog: VRW",
                             "gm: the curve sigma(tau), every tau")}
+    # the identification rule's false positives: harbin-fog has no GM, RRW or quantization, so any of
+    # them identified (T fitted, as bench characterize does without a prior) is a false identification
+    false_id = {"harbin-fog: GM identified (T fitted)": [], "harbin-fog: RRW identified (T fitted)": [],
+                "harbin-fog: quantization identified (T fitted)": []}
     fitted_T = []
     identified = {"gm: gyro GM sigma (T given)": 0, "gm: accel GM sigma (T given)": 0}
     for seed in range(seeds):
@@ -81,6 +86,9 @@ def coverage(seeds: int, progress: bool = True) -> dict:
             t = fit_noise_terms(b, axis=k, correlation_time_s=preset.gyro_bias_instability_tau_s)
             key, truth = ("harbin-fog: ARW", preset.gyro_arw) if k < 3 else ("harbin-fog: VRW", preset.accel_vrw)
             hits[key].append(_inside(t.random_walk, truth))
+            f = fit_noise_terms(b, axis=k)
+            for name, est in (("GM", f.bias_instability), ("RRW", f.rate_random_walk), ("quantization", f.quantization)):
+                false_id[f"harbin-fog: {name} identified (T fitted)"].append(bool(est.identified))
         if progress and (seed + 1) % 20 == 0:
             print(f"  {seed + 1}/{seeds} seeds", file=sys.stderr, flush=True)
     rows = {}
@@ -90,6 +98,10 @@ def coverage(seeds: int, progress: bool = True) -> dict:
                      "judged": True, "in_goal": GOAL[0] <= p <= GOAL[1]}
         if key in identified:
             rows[key]["identified_fraction"] = identified[key] / len(h)
+    for key, h in false_id.items():
+        p = float(np.mean(h))
+        rows[key] = {"trials": len(h), "coverage": p, "sd": math.sqrt(max(p * (1 - p), 1e-12) / len(h)),
+                     "judged": True, "in_goal": p <= FALSE_ID_MAX, "false_positive_rate": True}
     ft = np.array(fitted_T, dtype=float)
     return {"seeds": seeds, "terms": rows,
             "fitted_T_s": {"truth": T, "median": float(np.nanmedian(ft)),
@@ -124,10 +136,11 @@ def main(argv=None) -> int:
         print(json.dumps(out, indent=1))
     elif args.seeds:
         print(f"coverage of the 95 % intervals, {args.seeds} seeds (goal {GOAL[0]:.2f}-{GOAL[1]:.2f})")
-        print(f"{'term':34s} {'trials':>6s} {'coverage':>9s} {'±1 sd':>7s}  goal")
+        print(f"{'term':46s} {'trials':>6s} {'coverage':>9s} {'±1 sd':>7s}  goal")
         for key, r in out["coverage"]["terms"].items():
             verdict = "ok" if r["in_goal"] else "MISSED"
-            print(f"{key:34s} {r['trials']:6d} {r['coverage']:9.3f} {r['sd']:7.3f}  {verdict}")
+            goal = f"<= {FALSE_ID_MAX:.2f} (rate, not a coverage)" if r.get("false_positive_rate") else ""
+            print(f"{key:46s} {r['trials']:6d} {r['coverage']:9.3f} {r['sd']:7.3f}  {verdict} {goal}")
         ft = out["coverage"]["fitted_T_s"]
         print(f"fitted T: median {ft['median']:.1f} s, 5-95 % {ft['p05']:.1f}-{ft['p95']:.1f} s (truth {ft['truth']:g} s)")
     if "speed" in out and not args.json:

@@ -404,7 +404,10 @@ def _allan_terms(data: list[StepData], correlation_time_s: float | None = None) 
     n = min(len(d.dtheta) for d in data)  # one τ grid for every record
     for kind in ("gyro", "accel"):
         curves = [allan.allan_deviation((d.dtheta if kind == "gyro" else d.dv)[:n], d.dt_s) for d in data]
-        fits = [[allan.fit_noise_terms(c, axis, correlation_time_s) for axis in range(3)] for c in curves]
+        # per position only the random walk is reported (the spec's terms come from the pooled curve):
+        # the correlation time is not searched there (a given T: 1/40 of the fit's CPU time)
+        fits = [[allan.fit_noise_terms(c, axis, correlation_time_s or float(c.tau_s[-1])) for axis in range(3)]
+                for c in curves]
         avar = np.mean([c.adev**2 for c in curves], axis=0).mean(axis=1)
         edf = np.sum([c.edf for c in curves], axis=0).sum(axis=1)
         low, high = allan.chi2_interval(avar, edf)

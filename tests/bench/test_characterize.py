@@ -111,6 +111,13 @@ def test_spec_feeds_bench_design(fog, capsys):
     assert main(["design", "--imu", str(spec), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["imu"] == loaded.name and result["optimal_rate_dps"] > 0
+    # the correlation time is a field (read back), the nonlinearity a comment with its uncertainty
+    text = spec.read_text()
+    assert text.count("bias_instability_tau_s = ") == 2
+    assert loaded.gyro_bias_instability_tau_s == load_imu_spec("harbin-fog").gyro_bias_instability_tau_s
+    nonlin = _terms(fog)["gyro.nonlinearity_ppm_fs[z]"]
+    assert nonlin["report_only"] and 0 <= nonlin["value"] <= nonlin["upper_bound_95"] and nonlin["u"] > 0
+    assert "# z nonlinearity (no schema field" in text and f"{nonlin['value']:.3g} ±" in text
 
 
 def test_outputs_written(fog):
@@ -129,15 +136,24 @@ def test_resume_redoes_nothing(fog, capsys):
     assert {p.name: p.stat().st_mtime_ns for p in fog.glob("*.mcap")} == before
 
 
-def test_resume_with_a_prior_analyses_again_and_marks_the_prior(fog, capsys):
-    """The steps are not rerun; the terms one vertical axis cannot see come from the prior, marked."""
+def test_resume_with_a_prior_analyses_again_and_marks_the_prior(fog, capsys, tmp_path):
+    """The steps are not rerun; the terms one vertical axis cannot see come from the prior, marked.
+    The prior is paper-group1 with correlation times of its own (the schema's default is 3600 s)."""
+    from importlib import resources
+    preset = (resources.files("nav") / "imu_presets" / "paper-group1.toml").read_text()
+    prior = tmp_path / "paper-group1.toml"
+    prior.write_text(preset.replace("[gyro]\n", "[gyro]\nbias_instability_tau_s = 1234.0\n")
+                     .replace("[accel]\n", "[accel]\nbias_instability_tau_s = 567.0\n"))
     assert main(["characterize", "--imu", "harbin-fog", "--virtual", "--resume", str(fog), "--seed", str(FOG_SEED),
-                 "--prior", "paper-group1", *SHORT]) == 0
+                 "--prior", str(prior), *SHORT]) == 0
     text = (fog / "imu_spec.toml").read_text()
     spec = load_imu_spec(fog / "imu_spec.toml")
     assert spec.gyro_scale_factor[0] / 1e-6 == pytest.approx(1.0)  # paper-group1's, not measured
     assert spec.gyro_scale_factor[2] / 1e-6 == pytest.approx(5.0, abs=0.2)  # measured: harbin-fog's
-    assert "from the prior paper-group1" in text
+    assert f"from the prior {prior}" in text
+    # the prior's correlation times were given to the Allan fit, and are written as such
+    assert (spec.gyro_bias_instability_tau_s, spec.accel_bias_instability_tau_s) == (1234.0, 567.0)
+    assert "bias_instability_tau_s = " in text and "given to the Allan fit" in text
 
 
 def _one_line_error(argv, capsys, *words):

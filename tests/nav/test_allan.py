@@ -241,3 +241,18 @@ def test_bad_input_is_one_line_naming_the_field(call, field):
         call()
     msg = str(info.value)
     assert msg.startswith(field) and "\n" not in msg
+
+
+def test_absent_terms_are_identified_in_at_most_five_percent_of_white_records():
+    """The identification rule's false-positive rate (nav.allan.FALSE_POSITIVE, 5 % per term): on pure
+    white rate noise (IEEE 952 C.1.2: only N/sqrt(tau)), with T fitted as bench characterize does, a
+    GM, RRW or quantization term is identified in at most 1 of 30 records. The read tau and T are
+    searched over the whole curve; the former rule, a 95 % bound at the chosen tau, passed 6 of 200
+    such records on three terms (benchmarks/allan_coverage.py measures the rate on the bench's noise)."""
+    false = 0
+    for seed in range(30):
+        y = np.random.default_rng(1000 + seed).standard_normal(2000)
+        t = fit_noise_terms(allan_deviation(y, 0.01))
+        assert t.random_walk.identified  # N = 1 / sqrt(dt) = 10 (rate sigma 1/dt, times sqrt(dt))
+        false += t.bias_instability.identified or t.rate_random_walk.identified or t.quantization.identified
+    assert false <= 1

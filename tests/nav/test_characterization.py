@@ -136,3 +136,36 @@ def test_spec_toml_loads_in_the_schema_with_comments():
     assert spec.gyro_installation[0, 2] == pytest.approx(0.5 * ARCSEC)  # δxy: D[0, 2]
     assert spec.gyro_installation[1, 2] == pytest.approx(0.25 * ARCSEC)  # −δyx: D[1, 2]
     assert spec.accel_bias[2] == pytest.approx(10.0 * UG)
+
+
+def test_dithered_float32_rounding_adds_no_common_floor():
+    """A high rate with sensor noise of several ulps per sample: the float32 rounding is an independent
+    uniform error per sample (Widrow's quantization theorem), inside the batch scatter; a floor common to
+    the steps (ulp/√12 per step, not averaged) would overstate u by ~1.5× at 100 °/s. The intervals of
+    the batch-means u hold the true mean rate ~95 % of the time."""
+    dt, rate, sigma = 0.005, math.radians(100.0), 2e-8  # per-sample noise, rad: ~20 ulps at 8.7e-3 rad
+    ulp = float(np.spacing(np.float32(rate * dt)))
+    assert sigma > 10 * ulp
+    hits, trials = 0, 300
+    for seed in range(trials):
+        rng = np.random.default_rng(seed)
+        inc = (rate * dt + sigma * rng.standard_normal(2000)).astype(np.float32).astype(float)
+        m = ch.step_mean(inc, dt)
+        assert m.u_common == 0.0 and m.dof == 9
+        hits += m.holds(rate)
+    assert 0.92 <= hits / trials <= 0.98
+
+
+def test_residual_uncertainty_is_the_leverage_formula():
+    """u(r_i)² = s² u_i² (1 − h_ii) (Draper & Smith, Applied Regression Analysis, §2.1: Var(e) = σ²(I − H)):
+    the mean of u(r_i)² over trials equals the scatter of r_i, point by point."""
+    x = np.array([1.0, -1.0, 10.0, -10.0, 100.0, -100.0, 0.01])
+    X = np.column_stack([x, np.abs(x), np.ones_like(x)])
+    u = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2])
+    rng = np.random.default_rng(4)
+    r, ru2 = [], []
+    for _ in range(4000):
+        fit = ch.residual_fit(X, 3.0 * x + u * rng.standard_normal(len(x)), u)
+        r.append(fit.residuals)
+        ru2.append(fit.residual_u ** 2)
+    np.testing.assert_allclose(np.mean(ru2, axis=0), np.var(r, axis=0), rtol=0.08)
