@@ -14,9 +14,13 @@ only) at 200 Hz for 200 s. The issue's goal: coverage in [0.90, 0.99] for ARW, V
 with T given and with T fitted (whose interval leaves T's uncertainty out: sigma is read at the fitted
 GM peak, where the curve does not move with T to first order).
 
+False identifications: on the harbin-fog records (no GM, RRW or quantization in the preset) each axis is
+also fitted with T fitted, as bench characterize does without a prior; a GM, RRW or quantization term
+identified there is a false positive. Goal: at most nav.allan.FALSE_POSITIVE (5 %) per term.
+
 Speed: allan_deviation of a (n, 6) record, n = hours x 3600 x 200, default taus (10 per decade);
 process CPU time and wall time, as the machine is shared.
-Exit status 1 when a coverage is outside [0.90, 0.99].
+Exit status 1 when a coverage is outside [0.90, 0.99] or a false-identification rate above 5 %.
 """
 from __future__ import annotations
 
