@@ -7,7 +7,12 @@ per term. Steps are shorter than a lab's (defaults below); the intervals are mea
 any length.
 
     PYTHONPATH=. .venv/bin/python benchmarks/characterize_coverage.py --seeds 40 [--imu harbin-fog]
-        [--static 60s] [--rate 20s] [--rates 1,10,100] [--json OUT.json]
+        [--static 60s] [--rate 20s] [--rates 1,10,100] [--json OUT.json] [--keep DIR [--reanalyse]]
+
+--keep DIR keeps each seed's run (DIR/sSEED, ~4 MB: the logs), and --reanalyse then analyses the
+kept runs again with the current estimators without simulating anything (~1.5 s of CPU a seed):
+the way to check an estimator change on the same noise. The JSON has every seed's sidecar
+(per_seed), so other statistics (error / half-width) can be computed from it.
 
 Cost: ~6.5 s of CPU per seed with the defaults (4 × 60 s static, 6 × 20 s rate steps), after a
 first seed that compiles the numba kernels.
