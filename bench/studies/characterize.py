@@ -405,7 +405,8 @@ def _allan_terms(data: list[StepData], correlation_time_s: float | None = None) 
     for kind in ("gyro", "accel"):
         curves = [allan.allan_deviation((d.dtheta if kind == "gyro" else d.dv)[:n], d.dt_s) for d in data]
         # per position only the random walk is reported (the spec's terms come from the pooled curve):
-        # the correlation time is not searched there (a given T: 1/40 of the fit's CPU time)
+        # the correlation time is not searched there (its 41-point grid per record was most of the
+        # analysis: 3.1 s of CPU a seed against 0.4 s without)
         fits = [[allan.fit_noise_terms(c, axis, correlation_time_s or float(c.tau_s[-1])) for axis in range(3)]
                 for c in curves]
         avar = np.mean([c.adev**2 for c in curves], axis=0).mean(axis=1)
