@@ -38,7 +38,9 @@ terms there (a small correction by construction); its 95 % interval is the chi-s
 sigma^2 at that tau, carried through the same subtraction. So an interval is that of one Allan-variance
 estimate (whose edf is honest), not a least-squares covariance, which would ignore that the
 overlapping estimates at neighbouring taus share their data. A term whose share is below one half
-everywhere, or whose lower bound is 0, is not identified: identified=False, value = high = the upper
+everywhere, or whose lower bound is 0, or whose read does not stay above 0 at the one-sided chi-square
+bound of level FALSE_POSITIVE / n_tau (Bonferroni over the taus searched: <= 5 % false identifications
+per term), is not identified: identified=False, value = high = the upper
 bound min over tau of sqrt(high^2 / shape(tau)) (the term can be no larger than the whole curve), low=0.
 
 "Bias instability" here is OUR simulator's spec parameter (sim_backends/imu_errors.py,
