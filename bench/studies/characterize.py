@@ -197,8 +197,17 @@ def _hold(angle_rad: float):
         executor.rate = math.radians(HOMING_DPS)
         executor.table.enable()
         if executor.home(angle_rad):
-            executor.run(executor.clock.now() + total_s)  # no moves, a dwell as long as the step
+            _dwell(executor, executor.clock.now() + total_s)  # no moves, a dwell as long as the step
     return motion
+
+
+def _dwell(executor, end_s: float) -> None:
+    """Rest (at the position or at the rate) until ``end_s``, a watchdog trip meanwhile reset, as
+    SchemeExecutor.run's dwell does. Not run() itself: with no moves (scheme "none") its loop takes
+    ``moves[i % 0]`` when its dwell ends within 1e-9 s short of the end, which a 2 h step's float
+    clock does (ZeroDivisionError in step 2 of the lab-default campaign; reported for
+    bench/run/scheme_executor.py)."""
+    executor._dwell_until(end_s)
 
 
 def _spin(rate_rad_s: float, accel_rad_s2: float):
@@ -207,7 +216,7 @@ def _spin(rate_rad_s: float, accel_rad_s2: float):
         executor.table.enable()
         if executor.home(0.0):
             executor.table.rate_mode(rate_rad_s, accel_rad_s2)
-            executor.run(executor.clock.now() + total_s + abs(rate_rad_s) / accel_rad_s2)
+            _dwell(executor, executor.clock.now() + total_s + abs(rate_rad_s) / accel_rad_s2)
     return motion
 
 
