@@ -139,6 +139,9 @@ class SchemeExecutor:
         status = self.table.status()
         target = status.angle_rad if status else 0.0
         start = self.clock.now() if arrived_at_s is None else arrived_at_s
+        if not self.moves:  # a hold: the whole run is the dwell (one that ends a hair short must not look for a move)
+            self._dwell_until(end_time_s)
+            return
         self._dwell_until(min(end_time_s, start + self.dwell_s))
         i = 0
         while self.clock.now() < end_time_s and not self._stop_requested():

@@ -68,3 +68,21 @@ def test_two_runs_with_a_seed_are_bit_identical():
     assert len(a) == len(b) > 0
     # repr prints every float exactly (shortest round trip) and NaN equal to NaN
     assert [repr(s) for s in a] == [repr(s) for s in b]
+
+
+def test_a_scheme_without_moves_holds_for_the_whole_run_whatever_its_dwell():
+    # characterization's static steps: no moves; a dwell ending a hair before the run's end used to
+    # look up moves[i % 0] (ZeroDivisionError)
+    from bench.run.scheme_executor import SchemeExecutor
+
+    bench = VirtualBench(WorldConfig(load_imu_spec("ideal"), LAT, LON, seed=1),
+                         NavLoopConfig(LAT, LON, imu_rate_hz=200.0, align_s=0.0, output_rate_hz=1.0))
+    try:
+        bench.table.enable()
+        executor = SchemeExecutor(bench.table, bench.clock, (), math.radians(10.0), math.radians(5.0),
+                                  dwell_s=20.0 - 1e-10)
+        executor.run(bench.clock.now() + 20.0)
+        assert bench.clock.now() >= 20.0 - 1e-9 and executor.moves_done == 0
+        assert abs(bench.table.status().angle_rad) < 1e-9
+    finally:
+        bench.close()
