@@ -30,6 +30,7 @@ from nav.loop import NavLoopConfig
 from sim_backends.motion import RotationScheme
 from sim_backends.world import LockstepCanBus, lockstep_can_pair
 from drivers.turntable_920e.codec import fast_codec
+from table_frames import record_received
 
 LAT, LON = math.radians(45.7), math.radians(126.6)
 TICK_S = 0.1
@@ -50,8 +51,8 @@ def _leg(step: str, log_path, duration_s: float = 90.0, faults: str | None = Non
     nav_cfg = NavLoopConfig(LAT, LON, imu_rate_hz=200.0, align_s=40.0, coarse_align_s=10.0)
     bench = VirtualBench(world_cfg, nav_cfg, step=step, faults=parse_faults(faults) if faults else None)
     emulator = bench.world.turntable
-    sent, received, step_times = [], [], []
-    send, send_run, send_block, rx_one = emulator.bus.send, emulator.bus.send_run, emulator.bus.send_block, emulator._rx_one
+    sent, received, step_times = [], record_received(emulator), []
+    send, send_run, send_block = emulator.bus.send, emulator.bus.send_run, emulator.bus.send_block
 
     def record_send(msg, timeout=None):
         sent.append((msg.arbitration_id, bytes(msg.data), emulator.time_s))
@@ -65,25 +66,8 @@ def _leg(step: str, log_path, duration_s: float = 90.0, faults: str | None = Non
         sent.extend((frame_id, payload, None) for frame_id, payload in zip(block.ids.tolist(), block.payloads()))
         return send_block(block, timeout)
 
-    def record_rx(msg):
-        if id(msg) not in scheduled:  # a scheduled heartbeat is recorded as it is taken (below)
-            received.append((msg.arbitration_id, bytes(msg.data), emulator.time_s))
-        return rx_one(msg)
-
-    take_scheduled, scheduled = emulator._take_scheduled, set()
-
-    def record_scheduled(until_s):
-        # the lockstep heartbeat task's frames, handled each at its due time (by the compiled step,
-        # or by _rx_one when the step goes the Python way)
-        due = take_scheduled(until_s)
-        scheduled.clear()
-        scheduled.update(id(msg) for _, msg in due)
-        received.extend((msg.arbitration_id, bytes(msg.data), t) for t, msg in due)
-        return due
-
-    emulator.bus.send, emulator.bus.send_run, emulator._rx_one = record_send, record_run, record_rx
+    emulator.bus.send, emulator.bus.send_run = record_send, record_run
     emulator._send_run, emulator._send_block = record_run, record_block
-    emulator._take_scheduled = record_scheduled
     bench.clock.on_tick.append(step_times.append)
     writer = RunLogWriter(log_path, metadata={"test": "event stepping"})
     log_bench(bench, writer)

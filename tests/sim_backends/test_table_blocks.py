@@ -32,6 +32,7 @@ from nav.loop import NavLoopConfig
 from sim_backends.motion import RotationScheme
 from sim_backends.turntable_emulator import TurntableEmulator
 from sim_backends.world import WorldConfig, lockstep_can_pair
+from table_frames import record_received
 
 LAT, LON = math.radians(45.7), math.radians(126.6)
 STATUS, STATE = fast_codec("TT_Status"), fast_codec("TT_State")
@@ -44,30 +45,14 @@ def _leg(quiet: bool, log_path, dwell_s: float = 10.0, faults: str = f"turntable
     nav_cfg = NavLoopConfig(LAT, LON, imu_rate_hz=200.0, align_s=30.0, coarse_align_s=10.0)
     bench = VirtualBench(world_cfg, nav_cfg, faults=parse_faults(faults) if faults else None)
     emulator = bench.world.turntable
-    sent, received = [], []
-    send_block, rx_one = emulator._send_block, emulator._rx_one
+    sent, received = [], record_received(emulator)
+    send_block = emulator._send_block
 
     def record_block(block, timeout=None):
         sent.extend(zip(block.ids.tolist(), block.payloads()))
         return send_block(block, timeout)
 
-    def record_rx(msg):
-        if id(msg) not in scheduled:  # a scheduled heartbeat is recorded as it is taken (below)
-            received.append((msg.arbitration_id, bytes(msg.data), emulator.time_s))
-        return rx_one(msg)
-
-    take_scheduled, scheduled = emulator._take_scheduled, set()
-
-    def record_scheduled(until_s):
-        # the lockstep heartbeat task's frames, handled each at its due time (by the compiled step,
-        # or by _rx_one when the step goes the Python way)
-        due = take_scheduled(until_s)
-        scheduled.clear()
-        scheduled.update(id(msg) for _, msg in due)
-        received.extend((msg.arbitration_id, bytes(msg.data), t) for t, msg in due)
-        return due
-
-    emulator._send_block, emulator._rx_one, emulator._take_scheduled = record_block, record_rx, record_scheduled
+    emulator._send_block = record_block
     step_times, syncs, sync = [], [], bench.sync_sensors
 
     def record_sync(until_s=None):  # where the sensors are caught up (a batch's time, or the step after it)
