@@ -18,7 +18,6 @@ from typing import Any, Callable, Iterable, Iterator, Mapping
 
 import numpy as np
 from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
-from google.protobuf.descriptor import FieldDescriptor
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from mcap.well_known import MessageEncoding
 from mcap.writer import CompressionType, IndexType, Writer as McapWriter
@@ -662,17 +661,12 @@ class RunLogWriter:
             log_time_ns = seconds_to_ns(batch["time_s"][0])
             if pending.topic == TOPIC_RAW_CAN:
                 batch["data"] = b"".join(batch["data"])
-                batch["bus"] = pending.bus
-                message_class = proto.CanFrameBatch
+                message = proto.CanFrameBatch(bus=pending.bus, **batch)
             elif pending.topic == TOPIC_TABLE_STATUS:
-                message_class = proto.TableStatusBatch
+                message = proto.TableStatusBatch(**batch)
             else:
-                message_class = proto.NavSolutionBatch
-            data = batch_message_bytes(message_class, batch)
-            if data is None:  # a column numpy cannot vouch for: protobuf's checks and errors
-                self._write(pending.topic, message_class(**batch), log_time_ns, self._wall_clock_ns())
-            else:
-                self._write_serialized(pending.topic, message_class, data, log_time_ns, self._wall_clock_ns())
+                message = proto.NavSolutionBatch(**batch)
+            self._write(pending.topic, message, log_time_ns, self._wall_clock_ns())
 
 
 def _varint(value: int) -> bytes:
@@ -711,86 +705,6 @@ def imu_block_message_bytes(samples: np.ndarray) -> bytes:
     parts.append(_packed_varints(8, samples["sequence"]))
     parts.append(_packed_varints(9, samples["status"]))
     parts.append(_packed(10, samples["temperature_c"].astype("<f4", copy=False).tobytes()))
-    return b"".join(parts)
-
-
-def _varints(values: np.ndarray) -> bytes:
-    """The varints of non-negative integers below 2**35, concatenated (a packed field's payload)."""
-    if len(values) and values.max() < 0x80:
-        return values.astype(np.uint8).tobytes()
-    values = values.astype(np.uint64)
-    shifts = np.arange(0, 35, 7, dtype=np.uint64)  # up to 5 bytes: enough for uint32
-    groups = (values[:, None] >> shifts) & np.uint64(0x7F)
-    width = 1 + (values[:, None] >= (np.uint64(1) << shifts[1:])).sum(axis=1)  # bytes per value
-    keep = np.arange(5) < width[:, None]
-    groups[np.arange(5) < (width - 1)[:, None]] |= np.uint64(0x80)  # continuation bit on all but the last
-    return groups[keep].astype(np.uint8).tobytes()
-
-
-_F = FieldDescriptor
-_BATCH_LAYOUTS: dict[Any, tuple] = {}
-
-
-def _batch_layout(message_class) -> tuple:
-    """(name, field number, kind) of a flat message's fields in number order (the order
-    protobuf serializes them in); kind None for a field this serializer does not do."""
-    layout = _BATCH_LAYOUTS.get(message_class)
-    if layout is None:
-        kinds = {(_F.TYPE_DOUBLE, True): "double", (_F.TYPE_UINT32, True): "uint32", (_F.TYPE_ENUM, True): "enum",
-                 (_F.TYPE_BOOL, True): "bool", (_F.TYPE_BYTES, False): "bytes", (_F.TYPE_STRING, False): "string"}
-        layout = _BATCH_LAYOUTS[message_class] = tuple(
-            (f.name, f.number, kinds.get((f.type, f.is_repeated)))
-            for f in sorted(message_class.DESCRIPTOR.fields, key=lambda f: f.number))
-    return layout
-
-
-def batch_message_bytes(message_class, columns: Mapping[str, Any]) -> bytes | None:
-    """The serialized ``message_class(**columns)`` of a batch (``proto.TableStatusBatch``,
-    ``CanFrameBatch``, ``NavSolutionBatch``: packed repeated doubles, uint32s, enums and bools,
-    a bytes and a string scalar): the bytes ``SerializeToString`` gives, without building the
-    message (filling its repeated fields from lists cost most of the table-status and raw-CAN
-    log). None when a column is not plainly of its field's type or range (bools for an integer,
-    floats for a uint32, a negative enum, a string that is not UTF-8...): the caller then builds
-    the message, so protobuf checks it and raises its own error, as before."""
-    parts = []
-    for name, number, kind in _batch_layout(message_class):
-        values = columns.get(name)
-        if values is None:
-            continue
-        if kind is None:
-            return None
-        if kind == "bytes" or kind == "string":
-            if kind == "string":
-                if type(values) is not str:
-                    return None
-                try:
-                    values = values.encode("utf-8")
-                except UnicodeEncodeError:
-                    return None
-            elif type(values) is not bytes:
-                return None
-            if values:  # proto3: an empty scalar is not written
-                parts.append(_packed(number, values))
-            continue
-        if len(values) == 0:
-            continue
-        array = np.asarray(values)
-        if array.ndim != 1:
-            return None
-        dtype_kind = array.dtype.kind
-        if kind == "double":
-            if dtype_kind != "f":
-                return None
-            payload = array.astype("<f8", copy=False).tobytes()
-        elif kind == "bool":
-            if dtype_kind != "b":
-                return None
-            payload = array.astype(np.uint8).tobytes()
-        else:  # uint32 or an enum (int32: a negative one would be ten bytes)
-            if dtype_kind not in "iu" or array.min() < 0 or array.max() >= (1 << 32 if kind == "uint32" else 1 << 31):
-                return None
-            payload = _varints(array)
-        parts.append(_packed(number, payload))
     return b"".join(parts)
 
 
