@@ -386,3 +386,28 @@ def location_fixes(data, starts, ends, numbers, quality_key, invalid_value, valu
             else:
                 return DECODE_BAD_WIRE_TYPE, values, invalid, values_at, values_length
     return DECODE_OK, values, invalid, values_at, values_length
+
+
+@nb.njit(cache=True, nogil=True)
+def table_status_changes(time_s, mode, in_position, faults, has_last, last_mode, last_in_position, last_faults):
+    """The writer's checks of a table-status batch in one pass (a dozen numpy calls on ~100 rows cost
+    more than the work): (index of the first log time not finite and >= 0, or -1; the rows whose
+    (mode, in_position, faults) differs from the row before, row 0 compared with the last state
+    logged, or always a change when ``has_last`` is False)."""
+    n = time_s.shape[0]
+    for k in range(n):
+        if not (time_s[k] >= 0.0 and time_s[k] < np.inf):  # NaN fails both comparisons
+            return k, np.empty(0, np.int64)
+    changed = np.empty(n, np.int64)
+    count = 0
+    for k in range(n):
+        if k == 0:
+            differs = (not has_last or mode[0] != last_mode or in_position[0] != last_in_position
+                       or faults[0] != last_faults)
+        else:
+            differs = (mode[k] != mode[k - 1] or in_position[k] != in_position[k - 1]
+                       or faults[k] != faults[k - 1])
+        if differs:
+            changed[count] = k
+            count += 1
+    return -1, changed[:count]

@@ -24,6 +24,7 @@ from mcap.writer import CompressionType, IndexType, Writer as McapWriter
 from mcap_protobuf.schema import register_schema
 
 from bench.log import proto
+from bench.log.kernels import table_status_changes
 from drivers.interfaces import (CanFrameBlock, CanFrameRun, FixQuality, GpsFix, ImuBlock, TableFault, TableMode,
                                 TableStatus, TableStatusColumns)
 from nav.solution import NavSolution
@@ -349,20 +350,20 @@ class RunLogWriter:
 
     def _write_table_status_arrays(self, statuses: TableStatusColumns) -> None:
         """``write_table_status_columns`` of TableStatusColumns, its checks and state changes done
-        on the arrays (a batch is ~100 statuses a second: numpy, not a loop per row); the same rows."""
+        on the arrays (a batch is ~100 statuses a second: one compiled pass, not a loop per row); the same rows."""
         time_s = statuses.time_s
-        if not np.all((time_s >= 0.0) & (time_s < math.inf)):  # NaN fails both comparisons
-            bad = time_s[~((time_s >= 0.0) & (time_s < math.inf))][0]
-            raise LogTimeError(f"log time must be finite and >= 0 s, got {float(bad)!r}")
         modes, in_pos, fault_bits = statuses.mode, statuses.in_position, statuses.faults
-        changed = np.empty(len(time_s), bool)
-        changed[1:] = (modes[1:] != modes[:-1]) | (in_pos[1:] != in_pos[:-1]) | (fault_bits[1:] != fault_bits[:-1])
         with self._lock:
-            self._check_open()
             last = self._last_table_state
-            changed[0] = last is None or (int(modes[0]), int(in_pos[0]), int(fault_bits[0])) != tuple(map(int, last))
+            last_mode, last_in_pos, last_faults = (0, 0, 0) if last is None else tuple(map(int, last))
+            # one compiled pass: the log-time check and the rows whose state changed (as numpy did it)
+            bad, changed = table_status_changes(time_s, modes, in_pos, fault_bits, last is not None, last_mode,
+                                                last_in_pos, last_faults)
+            if bad >= 0:
+                raise LogTimeError(f"log time must be finite and >= 0 s, got {float(time_s[bad])!r}")
+            self._check_open()
             publish_time_ns = self._wall_clock_ns()
-            for k in np.flatnonzero(changed).tolist():  # a few per leg
+            for k in changed.tolist():  # a few per leg
                 reason = "first" if self._last_table_state is None else "changed"
                 self._write_table_state(float(time_s[k]), TableMode(int(modes[k])), bool(in_pos[k]),
                                         TableFault(int(fault_bits[k])), reason, publish_time_ns)
