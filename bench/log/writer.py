@@ -24,7 +24,6 @@ from mcap.writer import CompressionType, IndexType, Writer as McapWriter
 from mcap_protobuf.schema import register_schema
 
 from bench.log import proto
-from bench.log.kernels import table_status_changes
 from drivers.interfaces import (CanFrameBlock, CanFrameRun, FixQuality, GpsFix, ImuBlock, TableFault, TableMode,
                                 TableStatus, TableStatusColumns)
 from nav.solution import NavSolution
@@ -351,6 +350,8 @@ class RunLogWriter:
     def _write_table_status_arrays(self, statuses: TableStatusColumns) -> None:
         """``write_table_status_columns`` of TableStatusColumns, its checks and state changes done
         on the arrays (a batch is ~100 statuses a second: one compiled pass, not a loop per row); the same rows."""
+        from bench.log.kernels import table_status_changes  # numba loads with the first batch, not the writer
+
         time_s = statuses.time_s
         modes, in_pos, fault_bits = statuses.mode, statuses.in_position, statuses.faults
         with self._lock:
