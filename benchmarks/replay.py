@@ -8,12 +8,14 @@ kernels and the imports:
 * ``verb``: the whole verb in process (``cmd_replay``: read, navigate, write the new log);
 * ``fresh``: ``bench replay LOG -o OUT --json`` in a new process, once: CPU time and peak RSS of that
   process (its own getrusage), start-up (imports, kernel cache loads) included;
-* ``--from-raw``: also the verb with ``--from-raw`` (the drivers' decoders; needs a log with raw serial).
+* ``--from-raw``: also the verb with ``--from-raw`` (the drivers' decoders; needs a log with raw serial);
+* ``--breakdown``: one more pass of the verb with each part's CPU time (``time.thread_time`` of the thread
+  that runs it, exclusive of the parts it calls): where the CPU goes, threads included.
 
 With two logs or more, the marginal rate between the shortest and the longest: (samples_b - samples_a) /
 (CPU_b - CPU_a), the start-up and other fixed costs cancelled.
 
-    python benchmarks/replay.py LOG.mcap [LOG.mcap ...] [--repeat N] [--from-raw] [--json]
+    python benchmarks/replay.py LOG.mcap [LOG.mcap ...] [--repeat N] [--from-raw] [--breakdown] [--json]
 
 Make a log with ``bench run CAMPAIGN --legs 2 --duration-override 2h -o RUN`` (and 24h).
 """
@@ -29,10 +31,13 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 from bench.log import RunLogReader
+from bench.log import reader as log_reader
+from bench.log import writer as log_writer
 from bench.review import replay
 
 REPO = Path(__file__).resolve().parents[1]
@@ -54,6 +59,67 @@ def _verb(path: Path, from_raw: bool = False) -> dict:
         return json.loads((out / "summary.json").read_text())
     finally:
         shutil.rmtree(out.parent, ignore_errors=True)
+
+
+# the verb's parts timed by --breakdown: (owner, method, label); the label says which thread runs it
+_PARTS = (
+    (log_reader._ChunkDecoder, "unpack_group", "read: decompress, CRC, walk (2 unpack threads)"),
+    (log_reader._ChunkDecoder, "chunk", "read: decode the wanted fields (decode thread)"),
+    (replay.Feeder, "pump", "navigate: feeder + nav loop (main)"),
+    (replay.SolutionSink, "flush", "write: encode solutions, take the copies (main)"),
+    (log_writer.RunLogWriter, "write_encoded", "write: messages into mcap (main; chunks compressed when full)"),
+    (log_writer.RunLogWriter, "flush", "write: periodic flush (flusher thread)"),
+    (log_writer.RunLogWriter, "close", "write: close, summary, fsync (main)"),
+)
+
+
+@contextlib.contextmanager
+def _part_clock():
+    """Wrap _PARTS' methods so each adds its thread's CPU time, less that of the wrapped parts it calls,
+    to ``totals[label]``; restored on exit."""
+    totals: dict[str, float] = {}
+    local = threading.local()
+    saved = []
+
+    def wrap(fn, label):
+        def timed(*args, **kwargs):
+            stack = local.__dict__.setdefault("stack", [])
+            frame = [time.thread_time(), 0.0]
+            stack.append(frame)
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                stack.pop()
+                spent = time.thread_time() - frame[0]
+                totals[label] = totals.get(label, 0.0) + spent - frame[1]
+                if stack:
+                    stack[-1][1] += spent
+        return timed
+
+    for owner, name, label in _PARTS:
+        raw = owner.__dict__[name]
+        saved.append((owner, name, raw))
+        fn = raw.__func__ if isinstance(raw, staticmethod) else raw
+        setattr(owner, name, staticmethod(wrap(fn, label)) if isinstance(raw, staticmethod) else wrap(fn, label))
+    try:
+        yield totals
+    finally:
+        for owner, name, raw in saved:
+            setattr(owner, name, raw)
+
+
+def breakdown(path: Path) -> dict:
+    """One pass of the verb (warm) with the CPU time of each part; ``main, other``: the main thread's time
+    outside the parts (set-up, the reads' hand-out, the summary)."""
+    with _part_clock() as totals:
+        main0, wall0, cpu0 = time.thread_time(), time.perf_counter(), time.process_time()
+        _verb(path)
+        main, wall, cpu = time.thread_time() - main0, time.perf_counter() - wall0, time.process_time() - cpu0
+    main_parts = sum(v for k, v in totals.items() if "(main" in k)
+    parts = {k: round(v, 3) for k, v in totals.items()}
+    parts["main, other"] = round(main - main_parts, 3)
+    parts["threads, other (not timed)"] = round(cpu - main - sum(v for k, v in totals.items() if "(main" not in k), 3)
+    return {"wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "main_thread_cpu_s": round(main, 3), "parts_cpu_s": parts}
 
 
 # the verb in a new process, which reports its own CPU time and peak RSS on its last stderr line
@@ -84,7 +150,7 @@ def fresh_process(path: Path) -> dict:
             "max_position_error_m": json.loads(proc.stdout)["max_position_error_m"]}
 
 
-def bench_log(path: Path, repeat: int, from_raw: bool) -> dict:
+def bench_log(path: Path, repeat: int, from_raw: bool, parts: bool = False) -> dict:
     reader = RunLogReader(path)
     cfg, _ = replay.leg_config(reader)
     summary = _verb(path)  # warm: kernels, imports and page cache
@@ -107,6 +173,8 @@ def bench_log(path: Path, repeat: int, from_raw: bool) -> dict:
         cpu = statistics.median(p[1] for p in passes)
         result[name] = {"wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "samples_per_s": round(n / wall),
                         "samples_per_cpu_s": round(n / cpu)}
+    if parts:
+        result["breakdown"] = breakdown(path)
     fresh = fresh_process(path)
     if fresh["cpu_s"]:
         fresh["samples_per_cpu_s"] = round(n / fresh["cpu_s"])
@@ -133,11 +201,12 @@ def main() -> int:
     ap.add_argument("logs", nargs="+", metavar="LOG.mcap")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--from-raw", action="store_true", help="also time the verb with --from-raw")
+    ap.add_argument("--breakdown", action="store_true", help="also one pass with each part's CPU time")
     ap.add_argument("--json", action="store_true")
     opts = ap.parse_args()
     if opts.repeat < 1:
         ap.error("--repeat: must be >= 1")
-    results = [bench_log(Path(p), opts.repeat, opts.from_raw) for p in opts.logs]
+    results = [bench_log(Path(p), opts.repeat, opts.from_raw, opts.breakdown) for p in opts.logs]
     doc = {"logs": results, "marginal": marginal(results), "load_average": list(os.getloadavg())}
     if opts.json:
         print(json.dumps(doc, indent=2))
@@ -151,6 +220,11 @@ def main() -> int:
                 cpu = f"{f['samples_per_cpu_s']:>11,} samples/s CPU ({f['cpu_s']} s)" if f.get("cpu_s") else ""
                 print(f"  {name:13s} {f['samples_per_s']:>11,} samples/s wall ({f['wall_s']} s), {cpu}"
                       + (f"; peak RSS {f['max_rss_mb']:,} MB" if f.get("max_rss_mb") else ""))
+        if "breakdown" in r:
+            b = r["breakdown"]
+            print(f"  breakdown     {b['cpu_s']} s CPU ({b['main_thread_cpu_s']} s main thread), {b['wall_s']} s wall:")
+            for label, spent in sorted(b["parts_cpu_s"].items(), key=lambda kv: -kv[1]):
+                print(f"    {spent:8.3f} s  {label}")
     if doc["marginal"]:
         print(f"marginal: {doc['marginal']}")
     print("goal: >= 1,000,000 samples/s for the verb")
