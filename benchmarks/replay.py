@@ -74,8 +74,8 @@ _PARTS = (
 
 
 @contextlib.contextmanager
-def _part_clock():
-    """Wrap _PARTS' methods so each adds its thread's CPU time, less that of the wrapped parts it calls,
+def part_clock(parts=_PARTS):
+    """Wrap the ``parts``' methods so each adds its thread's CPU time, less that of the wrapped parts it calls,
     to ``totals[label]``; restored on exit."""
     totals: dict[str, float] = {}
     local = threading.local()
@@ -96,7 +96,7 @@ def _part_clock():
                     stack[-1][1] += spent
         return timed
 
-    for owner, name, label in _PARTS:
+    for owner, name, label in parts:
         raw = owner.__dict__[name]
         saved.append((owner, name, raw))
         fn = raw.__func__ if isinstance(raw, staticmethod) else raw
@@ -111,7 +111,7 @@ def _part_clock():
 def breakdown(path: Path) -> dict:
     """One pass of the verb (warm) with the CPU time of each part; ``main, other``: the main thread's time
     outside the parts (set-up, the reads' hand-out, the summary)."""
-    with _part_clock() as totals:
+    with part_clock() as totals:
         main0, wall0, cpu0 = time.thread_time(), time.perf_counter(), time.process_time()
         _verb(path)
         main, wall, cpu = time.thread_time() - main0, time.perf_counter() - wall0, time.process_time() - cpu0

@@ -438,3 +438,55 @@ def test_view_shows_an_original_with_two_of_its_replays_in_one_column(leg_log, r
                    "/leg1-replay_2/position_error_difference_m/original_minus_replay"):
         assert stats.points_by_entity.get(entity, 0) > 0, entity
     assert sum("a replay of" in line for line in lines) == 2
+
+
+# ------------------------------------------------------------------ benchmarks/replay.py --breakdown
+def _replay_benchmark():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("replay_benchmark", ROOT / "benchmarks" / "replay.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_part_clock_counts_each_part_exclusive_of_the_parts_it_calls_and_restores_the_methods():
+    import time
+
+    def burn(seconds):
+        t0 = time.thread_time()
+        while time.thread_time() - t0 < seconds:
+            pass
+
+    class Work:
+        def outer(self):
+            burn(0.02)
+            self.inner()
+
+        def inner(self):
+            burn(0.06)
+
+        @staticmethod
+        def alone():
+            burn(0.01)
+
+    originals = (Work.__dict__["outer"], Work.__dict__["inner"], Work.__dict__["alone"])
+    bench_mod = _replay_benchmark()
+    with bench_mod.part_clock(((Work, "outer", "outer"), (Work, "inner", "inner"), (Work, "alone", "alone"))) as t:
+        Work().outer()
+        Work.alone()
+    assert (Work.__dict__["outer"], Work.__dict__["inner"], Work.__dict__["alone"]) == originals
+    # outer burns 0.02 s itself and 0.06 s in inner: its own figure must not hold inner's
+    assert 0.06 <= t["inner"] < 0.075
+    assert 0.02 <= t["outer"] < 0.035
+    assert 0.01 <= t["alone"] < 0.025
+
+
+def test_breakdown_accounts_for_the_main_thread_and_names_the_reading_navigating_and_writing(leg_log):
+    b = _replay_benchmark().breakdown(leg_log)
+    parts = b["parts_cpu_s"]
+    main_parts = sum(v for k, v in parts.items() if "(main" in k or k == "main, other")
+    assert main_parts == pytest.approx(b["main_thread_cpu_s"], abs=0.01)  # every main-thread second placed once
+    for label in ("read: decompress, CRC, walk (2 unpack threads)", "navigate: feeder + nav loop (main)",
+                  "write: messages into mcap (main; chunks compressed when full)"):
+        assert parts[label] > 0, label
+    assert b["cpu_s"] >= b["main_thread_cpu_s"]
