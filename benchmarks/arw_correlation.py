@@ -135,6 +135,35 @@ def generator_ratios(seeds, shift: int = 0) -> np.ndarray:
     return out
 
 
+def estimator_coverage(seeds) -> np.ndarray:
+    """Per seed: does nav.allan's pooled ARW interval, built as bench.studies.characterize._allan_terms
+    builds it (12 records' Allan variance averaged, edf summed, the noise terms fitted), hold the truth,
+    on the generator's gyro noise at the static windows?"""
+    from nav import allan
+    from sim_backends.imu_errors import noise_keys, standard_normals
+
+    spec = load_imu_spec("harbin-fog")
+    dt, N = 0.005, spec.gyro_arw  # the kept runs' 200 Hz
+    n = min(w[1] for w in WINDOWS)  # one tau grid for every record, as the analysis takes
+
+    hits = np.zeros(len(seeds), bool)
+    for r, seed in enumerate(seeds):
+        curves = []
+        for i, (k0, m) in enumerate(WINDOWS):
+            key, spare = noise_keys(seed * 1000 + i)
+            x = standard_normals(key, spare, k0, m, np.array([0, 1, 2]))[:n] * (N * math.sqrt(dt))
+            curves.append(allan.allan_deviation(x, dt))
+        avar = np.mean([c.adev ** 2 for c in curves], axis=0).mean(axis=1)
+        edf = np.sum([c.edf for c in curves], axis=0).sum(axis=1)
+        low, high = allan.chi2_interval(avar, edf)
+        res = None if curves[0].resolution is None else np.max([c.resolution for c in curves], axis=0).max(axis=1)
+        pooled = allan.AllanDeviation(curves[0].tau_s, np.sqrt(avar), edf, np.sqrt(low), np.sqrt(high), n, dt,
+                                      None, res)
+        e = allan.fit_noise_terms(pooled, 0, None).random_walk
+        hits[r] = e.low <= N <= e.high
+    return hits
+
+
 def coverage(a: np.ndarray, n: int) -> np.ndarray:
     """Per seed: does the chi-square 95 % interval on the pooled m = 1 value (edf 0.667 n per record,
     summed over the 12) hold the truth (ratio 1)?"""
@@ -159,6 +188,8 @@ def main(argv=None) -> int:
     gn.add_argument("stop", type=int)
     gn.add_argument("--block", type=int, default=150)
     gn.add_argument("--shift", type=int, default=0, help="move the windows by this many samples (same keys)")
+    gn.add_argument("--estimator", action="store_true",
+                    help="also nav.allan's pooled ARW interval (as bench characterize builds it; ~0.14 s a seed)")
     args = p.parse_args(argv)
     c0, w0 = time.process_time(), time.perf_counter()
     if args.mode == "generator":
@@ -168,6 +199,13 @@ def main(argv=None) -> int:
               f"{time.process_time() - c0:.1f} s CPU, {time.perf_counter() - w0:.1f} s wall")
         summarize("all", a, WINDOW_N)
         print(f"all: coverage {coverage(a, WINDOW_N).mean():.4f}")
+        if args.estimator:
+            if args.shift:
+                raise SystemExit("--estimator: only at the static windows (--shift 0)")
+            hits = estimator_coverage(seeds)
+            print(f"nav.allan pooled ARW interval holds the truth {int(hits.sum())}/{len(hits)} = {hits.mean():.4f}"
+                  + "".join(f"; seeds {seeds[i]}-{seeds[i] + args.block - 1}: {int(hits[i:i + args.block].sum())}"
+                            for i in range(0, len(seeds) - args.block + 1, args.block)))
         blocks = []
         for i in range(0, len(seeds) - args.block + 1, args.block):
             b = a[i:i + args.block]
