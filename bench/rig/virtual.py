@@ -17,9 +17,8 @@ import numpy as np
 from bench.rig.clock import STEP_MODES, LockstepClock
 from bench.rig.base import DeviceBench
 from drivers.fog_imu.driver import FogImu
-from drivers.interfaces import ImuBlock
 from drivers.gps_nmea.driver import NmeaGps
-from drivers.interfaces import TableStatusColumns
+from drivers.interfaces import ImuBlock, TableStatusColumns
 from nav.solution import NavSolution
 from drivers.turntable_920e.driver import Turntable920E
 from nav.loop import NavLoop, NavLoopConfig
