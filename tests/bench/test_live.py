@@ -26,9 +26,10 @@ from tiny_campaign import tiny_campaign
 REPO = Path(__file__).resolve().parents[2]
 # short legs: 1 min of alignment (sigma limit relaxed so the leg is ok), then the navigation
 CAMPAIGN = tiny_campaign("live", max_heading_sigma_deg=5.0)
-BROWSER_LEG = "4m"  # ~10 s of wall time at the bench's present speed: still running at PAUSE_AT_PCT
+BROWSER_LEG = "15m"  # a few s of wall time at the bench's present speed (~600x): still running at PAUSE_AT_PCT
+# and after PAUSE_AFTER_S (with "4m" the faster bench was paused with only its first batch streamed, once in 3)
 PAUSE_AT_PCT = 40.0
-PAUSE_AFTER_S = 1.5  # wall time since its ports listen: the pump's first batch is out
+PAUSE_AFTER_S = 3.0  # wall time since its ports listen: several of the pump's 0.5 s batches are out
 # The start of the first plot (table angle: a live leg fills its planned axis from the left), below the
 # welcome page's highlighted "Welcome to rerun" entry (saturated blue: a page that never connects must
 # not pass). Measured: the welcome page 0.0; 30 s of a 5 min leg drawn 0.007; 2 min of 11 min 0.020.
