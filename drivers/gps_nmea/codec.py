@@ -213,29 +213,31 @@ def _integer(text: str):
     return int(text) if text != "" else text  # str2val's IN
 
 
-# the latest (text, value) of a time and a date field: an epoch's timed sentences carry the same
-# time. datetime.time and .date are immutable, so the value can be shared; the pair is one tuple,
-# read and replaced whole, so a parse on another thread never sees one text with another's value.
-_last_time = [("", "")]
-_last_date = [("", "")]
+class _CachedConverter:
+    """``str2val(text, adef)`` of a time (TM) or date (DT) field, remembering the latest (text, value).
+
+    An epoch's timed sentences carry the same time text, so its value is converted once. The fast
+    conversion is taken when the text has the plain shape (``shape``), else pynmeagps' ``str2val``.
+    datetime.time and .date are immutable, so the value can be shared; the pair is one tuple, read
+    and replaced whole, so a parse on another thread never sees one text with another's value.
+    """
+
+    __slots__ = ("shape", "fast", "adef", "last")
+
+    def __init__(self, shape: re.Pattern, fast, adef: str) -> None:
+        self.shape, self.fast, self.adef, self.last = shape, fast, adef, ("", "")
+
+    def __call__(self, text: str):
+        last = self.last
+        if text == last[0]:
+            return last[1]
+        value = self.fast(text) if self.shape.fullmatch(text) else NMEAMessage.str2val(text, self.adef)
+        self.last = (text, value)
+        return value
 
 
-def _time_value(text: str):
-    last = _last_time[0]
-    if text == last[0]:
-        return last[1]
-    value = _time_field(text) if _TIME_FIELD.fullmatch(text) else NMEAMessage.str2val(text, "TM")
-    _last_time[0] = (text, value)
-    return value
-
-
-def _date_value(text: str):
-    last = _last_date[0]
-    if text == last[0]:
-        return last[1]
-    value = _date_field(text) if _DATE_FIELD.fullmatch(text) else NMEAMessage.str2val(text, "DT")
-    _last_date[0] = (text, value)
-    return value
+_time_value = _CachedConverter(_TIME_FIELD, _time_field, "TM")
+_date_value = _CachedConverter(_DATE_FIELD, _date_field, "DT")
 
 
 def _converter(adef: str, kind: str):
