@@ -12,7 +12,10 @@ What the driver does with the byte stream
   validation does (``drivers.gps_nmea.codec.parse_sentence``, the field table the
   emulator serialises with). A wrong checksum counts in ``counters.bad_checksums``; anything
   else that is not an NMEA sentence counts in ``counters.unparsed``. Neither
-  ever raises.
+  ever raises. With ``parser="compiled"`` (the default) a read's lines are first scanned in one
+  compiled call (``drivers.gps_nmea.scanner``), which converts the sentences a receiver writes
+  to the codec's values exactly and hands every other line to the codec; ``parser="table"``
+  gives every line to the codec (the reference).
 * Groups the sentences of one epoch (they share the UTC time tag; VTG has no
   time tag and joins the epoch being assembled) into one :class:`GpsFix`:
   GGA gives position, quality, satellites, HDOP and altitude; VTG (else RMC)
@@ -77,7 +80,6 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
 from datetime import date, datetime, time as dtime, timedelta, timezone
 from typing import Iterable
 
@@ -86,6 +88,7 @@ from pynmeagps.exceptions import NMEAMessageError, NMEAParseError, NMEAStreamErr
 
 from drivers.gps_nmea.codec import (HEADING_SENTENCE_TYPES, KMPH_MPS, KNOT_MPS, SENTENCE_TYPES, parse_sentence,
                                     warm_up)
+from drivers.gps_nmea import scanner
 from drivers.interfaces import Clock, FixQuality, GpsCounters, GpsFix, MonotonicClock
 
 BAUD_RATES = (9600, 19200, 38400, 57600, 115200)
@@ -101,6 +104,9 @@ MAX_LINE_BYTES = 1024  # NMEA allows 82; generous for proprietary receivers, bou
 READ_CHUNK_BYTES = 4096
 MAX_READS_PER_CALL = 64  # bounds one read_fixes() call even on a firehose
 EPOCH_HISTORY = 3  # epochs whose sentence types define a complete epoch
+# how lines are parsed: "compiled" (scanner first, the codec for what it does not take) or "table"
+# (the codec for every line, the reference); the same fixes and counters
+PARSERS = ("compiled", "table")
 
 
 # GPS time begins in 1980; a receiver date outside this range is a garbled sentence
@@ -118,8 +124,21 @@ def _number(value: object) -> float:
     return math.nan
 
 
-def _seconds_of_day(t: dtime) -> float:
-    return t.hour * 3600.0 + t.minute * 60.0 + t.second + t.microsecond * 1e-6
+def _time_key(t: object) -> int | None:
+    """A UTC time tag as microseconds of the day (equal keys: equal ``datetime.time``); None if not a time."""
+    if not isinstance(t, dtime):
+        return None
+    return ((t.hour * 60 + t.minute) * 60 + t.second) * 1000000 + t.microsecond
+
+
+def _time_parts(key: int) -> tuple[int, int, int, int]:
+    seconds, microsecond = divmod(key, 1000000)
+    return seconds // 3600, seconds // 60 % 60, seconds % 60, microsecond
+
+
+def _seconds_of_day(key: int) -> float:
+    hour, minute, second, microsecond = _time_parts(key)
+    return hour * 3600.0 + minute * 60.0 + second + microsecond * 1e-6  # the order datetime.time's fields were added in
 
 
 def _quality(code: object) -> FixQuality:
@@ -133,23 +152,107 @@ def _quality(code: object) -> FixQuality:
         return FixQuality.INVALID
 
 
-@dataclass
-class _Epoch:
-    """Sentences of one receiver epoch as they arrive."""
+def _plausible(day: object) -> date | None:
+    return day if isinstance(day, date) and _PLAUSIBLE_YEARS[0] <= day.year <= _PLAUSIBLE_YEARS[1] else None
 
-    first_clock_s: float
-    last_clock_s: float
-    time_tag: dtime | None = None
-    types: set[str] = field(default_factory=set)
-    gga: object | None = None
-    gga_clock_s: float = math.nan
-    rmc: object | None = None
-    vtg: object | None = None
-    zda: object | None = None
-    gst: object | None = None
-    hdt: object | None = None
-    ths: object | None = None
-    ashr: object | None = None
+
+def _zda_date(year: object, month: object, day: object) -> date | None:
+    try:
+        return _plausible(date(int(year), int(month), int(day)))
+    except (TypeError, ValueError, AttributeError, OverflowError):
+        return None  # empty or nonsense date fields: the epoch falls back to RMC
+
+
+# What the fix takes from each sentence, one tuple a sentence (no per-sentence object), the same
+# from a pynmeagps message (the codec, below) and from the scanner's values (_SCANNED):
+#   GGA (time key, lat_deg, lon_deg, FixQuality, satellites, hdop, alt_m, sep_m)
+#   RMC (date | None, speed_kn, course_deg)   VTG (speed_kmh, speed_kn, course_deg)
+#   ZDA (date | None,)   GST (sigma_lat_m, sigma_lon_m)
+#   THS (heading_deg, valid)   ASHR (heading_deg, aided, roll_deg, pitch_deg)   HDT (heading_deg,)
+def _message_record(message: object) -> tuple[str, int | None, tuple] | None:
+    """(msgID, time key, record) of a parsed sentence; None for one the driver does not use."""
+    kind = getattr(message, "msgID", "")
+    if kind not in _ACCEPTED_MSG_IDS:
+        return None  # GSV, GSA, other proprietary ...: counted, not needed
+    if kind == "ASHR" and (getattr(message, "talker", "") != "P" or hasattr(message, "msgId")):
+        return None  # not the roll-and-pitch PASHR (PASHR,HPR / ,ATT ... carry a message id first)
+    def get(name: str, default: object) -> object:
+        return getattr(message, name, default)
+
+    time_key = _time_key(get("utctime" if kind == "ASHR" else "time", None))
+    if kind == "GGA":
+        satellites = get("numSV", 0)
+        record = (time_key, _number(get("lat", "")), _number(get("lon", "")), _quality(get("quality", "")),
+                  satellites if isinstance(satellites, int) else 0, _number(get("HDOP", "")),
+                  _number(get("alt", "")), _number(get("sep", "")))
+    elif kind == "RMC":
+        record = (_plausible(get("date", None)), _number(get("spd", "")), _number(get("cog", "")))
+    elif kind == "VTG":
+        record = (_number(get("sogk", "")), _number(get("sogn", "")), _number(get("cogt", "")))
+    elif kind == "ZDA":
+        record = (_zda_date(get("year", None), get("month", None), get("day", None)),)
+    elif kind == "GST":
+        record = (_number(get("stdLat", "")), _number(get("stdLong", "")))
+    elif kind == "THS":
+        record = (_number(get("headt", "")), get("mi", "") in THS_VALID_MODES)
+    elif kind == "ASHR":
+        quality, alignment = get("gnssQual", ""), get("imuAlign", "")
+        aided = (isinstance(quality, int) and quality > 0) or (isinstance(alignment, int) and alignment > 0)
+        record = (_number(get("trueHdg", "")), aided, _number(get("roll", "")), _number(get("pitch", "")))
+    else:  # HDT
+        record = (_number(get("headingT", "")),)
+    return kind, time_key, record
+
+
+def _key(v: float) -> int | None:
+    return None if v != v else int(v)
+
+
+_RMC_DATES: dict[float, date | None] = {}  # the scanner's yymmdd codes seen (a run has a handful)
+
+
+def _rmc_date(code: float) -> date | None:
+    if code != code:
+        return None  # an empty date field
+    day = _RMC_DATES.get(code, False)
+    if day is False:
+        yy, mmdd = divmod(int(code), 10000)
+        try:  # the codec's _date_field: strptime's %y pivot; '' for an impossible date
+            day = _plausible(date(yy + (2000 if yy < 69 else 1900), mmdd // 100, mmdd % 100))
+        except ValueError:
+            day = None
+        if len(_RMC_DATES) < 4096:
+            _RMC_DATES[code] = day
+    return day
+
+
+# the scanner's values (one list of floats a line, the codec's field order; NaN for an empty field)
+# as _message_record's (time key, record)
+_SCANNED = {
+    "GGA": lambda v: (_key(v[0]), (_key(v[0]), v[1], v[3], _quality("" if v[5] != v[5] else int(v[5])),
+                                   0 if v[6] != v[6] else int(v[6]), v[7], v[8], v[10])),
+    "RMC": lambda v: (_key(v[0]), (_rmc_date(v[8]), v[6], v[7])),
+    "VTG": lambda v: (None, (v[6], v[4], v[0])),
+    "GST": lambda v: (_key(v[0]), (v[5], v[6])),
+    "ZDA": lambda v: (_key(v[0]), (_zda_date(v[3], v[2], v[1]),)),
+    "HDT": lambda v: (None, (v[0],)),
+    "THS": lambda v: (None, (v[0], v[1] == 65.0 or v[1] == 69.0)),  # mode A or E
+    "ASHR": lambda v: (_key(v[0]), (v[1], v[9] > 0.0 or v[10] > 0.0, v[3], v[4])),  # NaN > 0 is False
+}
+_SCANNED_BY_CODE = tuple(_SCANNED[kind] for kind in scanner.KINDS)
+
+
+class _Epoch:
+    """The records (see _message_record) of one receiver epoch's sentences as they arrive, by msgID
+    (its keys are the epoch's sentence types)."""
+
+    __slots__ = ("first_clock_s", "last_clock_s", "time_tag", "records", "gga_clock_s")
+
+    def __init__(self, now: float) -> None:
+        self.first_clock_s = self.last_clock_s = now
+        self.time_tag: int | None = None  # microseconds of the day
+        self.records: dict[str, tuple] = {}
+        self.gga_clock_s = math.nan
 
 
 class NmeaGps:
@@ -165,7 +268,10 @@ class NmeaGps:
         epoch_timeout_s: float = 1.5,
         reconnect_attempts: int | None = 10,
         reconnect_interval_s: float = 0.5,
+        parser: str = "compiled",
     ) -> None:
+        if parser not in PARSERS:
+            raise ValueError(f"parser must be one of {PARSERS}, got {parser!r}")
         if baud not in BAUD_RATES:
             raise ValueError(f"baud must be one of {BAUD_RATES} (9600-115200), got {baud!r}")
         if epoch_sentences is not None:
@@ -192,6 +298,7 @@ class NmeaGps:
         self.epoch_timeout_s = float(epoch_timeout_s)
         self.reconnect_attempts = None if reconnect_attempts is None else int(reconnect_attempts)
         self.reconnect_interval_s = float(reconnect_interval_s)
+        self.parser = parser
 
         self.counters = GpsCounters()
         # raw bytes as read, for forensics logging: callback(data: bytes, clock_time_s: float)
@@ -218,7 +325,8 @@ class NmeaGps:
     def open(self) -> None:
         if self._serial is not None:
             return
-        warm_up()  # the parse's compiled checksum, before the port's bytes wait for it
+        warm_up()  # the parse's compiled checksum and the scanner, before the port's bytes wait for them
+        scanner.warm_up()
         try:
             self._serial = self._open_port()
         except (serial.SerialException, OSError, ValueError) as err:
@@ -319,10 +427,17 @@ class NmeaGps:
         if not data:
             return fixes
         self._buffer += data
-        *lines, rest = self._buffer.split(b"\n")
-        self._buffer = bytearray(rest)
-        for line in lines:
-            self._handle_line(bytes(line), now, fixes)
+        if self.parser == "compiled":
+            end = self._buffer.rfind(b"\n") + 1
+            if end:
+                lines = bytes(self._buffer[:end])
+                del self._buffer[:end]
+                self._scan_lines(lines, now, fixes)
+        else:
+            *lines, rest = self._buffer.split(b"\n")
+            self._buffer = bytearray(rest)
+            for line in lines:
+                self._handle_line(bytes(line), now, fixes)
         if len(self._buffer) > MAX_LINE_BYTES:
             # no line end in sight: junk, except perhaps a sentence that has just started
             start = self._buffer.rfind(b"$")
@@ -331,6 +446,23 @@ class NmeaGps:
             self.counters.unparsed += 1
             self._sentence_lost = True
         return fixes
+
+    def _scan_lines(self, lines: bytes, now: float, fixes: list[GpsFix]) -> None:
+        """``\\n``-terminated lines through the scanner; what it does not take, line by line through the codec."""
+        status, kinds, junk, bounds, values = scanner.scan(lines)
+        rows = values.tolist()
+        counters = self.counters
+        for i, line_status in enumerate(status.tolist()):
+            if line_status == scanner.ACCEPTED:
+                kind_code = int(kinds[i])
+                if junk[i]:
+                    counters.unparsed += 1  # junk glued in front of a sentence
+                counters.sentences += 1
+                time_key, record = _SCANNED_BY_CODE[kind_code](rows[i])
+                self._accept(scanner.KINDS[kind_code], time_key, record, now, fixes)
+                self._sentence_lost = False
+            elif line_status == scanner.DELEGATE:
+                self._handle_line(lines[bounds[i, 0]:bounds[i, 1]], now, fixes)
 
     def _handle_line(self, line: bytes, now: float, fixes: list[GpsFix]) -> None:
         line = line.strip()
@@ -360,7 +492,9 @@ class NmeaGps:
             self._sentence_lost = True
             return
         self.counters.sentences += 1
-        self._accept(message, now, fixes)
+        accepted = _message_record(message)
+        if accepted is not None:
+            self._accept(*accepted, now, fixes)
         self._sentence_lost = False
 
     # ------------------------------------------------------------------ epochs
@@ -371,50 +505,42 @@ class NmeaGps:
             self._history_types = frozenset().union(*self._type_history)
         return self._history_types
 
-    def _accept(self, message: object, now: float, fixes: list[GpsFix]) -> None:
-        kind = getattr(message, "msgID", "")
-        if kind not in _ACCEPTED_MSG_IDS:
-            return  # GSV, GSA, other proprietary ...: counted, not needed
-        if kind == "ASHR" and (getattr(message, "talker", "") != "P" or hasattr(message, "msgId")):
-            return  # not the roll-and-pitch PASHR (PASHR,HPR / ,ATT ... carry a message id first)
-        time_tag = getattr(message, "utctime" if kind == "ASHR" else "time", None)
-        if not isinstance(time_tag, dtime):
-            time_tag = None  # VTG, or an empty time field
+    def _accept(self, kind: str, time_tag: int | None, record: tuple, now: float, fixes: list[GpsFix]) -> None:
+        """One sentence's record into the epoch being assembled (``time_tag`` None: VTG, or an empty time)."""
         epoch = self._pending
-        if kind in _UNTIMED and epoch is not None and self._sentence_lost:
-            # VTG (HDT, THS) has no time tag. Right after a lost sentence it may open the next
-            # epoch (whose first timed sentence was lost) or continue this one: we cannot tell,
-            # so it is not used; the epoch falls back to RMC speed and course (another heading).
-            return
-        if epoch is not None and (
-            kind in epoch.types
-            or (time_tag is not None and epoch.time_tag is not None and time_tag != epoch.time_tag)
-        ):
-            self._flush(fixes)
-            epoch = None
+        if epoch is not None:
+            if self._sentence_lost and kind in _UNTIMED:
+                # VTG (HDT, THS) has no time tag. Right after a lost sentence it may open the next
+                # epoch (whose first timed sentence was lost) or continue this one: we cannot tell,
+                # so it is not used; the epoch falls back to RMC speed and course (another heading).
+                return
+            if kind in epoch.records or (time_tag is not None and epoch.time_tag is not None
+                                         and time_tag != epoch.time_tag):
+                self._flush(fixes)
+                epoch = None
         if epoch is None:
-            epoch = self._pending = _Epoch(first_clock_s=now, last_clock_s=now)
+            epoch = self._pending = _Epoch(now)
         if epoch.time_tag is None:
             epoch.time_tag = time_tag
-        epoch.types.add(kind)
+        records = epoch.records
+        records[kind] = record
         epoch.last_clock_s = now
         if kind == "GGA":
-            epoch.gga, epoch.gga_clock_s = message, now
-        else:
-            setattr(epoch, kind.lower(), message)
+            epoch.gga_clock_s = now
         expected = self._expected_types()
-        if expected and epoch.types >= expected:
+        if expected and records.keys() >= expected:
             self._flush(fixes)
 
     def _flush(self, fixes: list[GpsFix]) -> None:
         epoch, self._pending = self._pending, None
         if epoch is None:
             return
-        self._type_history.append(frozenset(epoch.types))
+        records = epoch.records
+        self._type_history.append(frozenset(records))
         self._history_types = None
-        if epoch.gga is None:
+        if "GGA" not in records:
             # no position in this epoch; its sentences are already counted
-            self.counters.headings_without_fix += sum(s is not None for s in (epoch.hdt, epoch.ths, epoch.ashr))
+            self.counters.headings_without_fix += ("HDT" in records) + ("THS" in records) + ("ASHR" in records)
             return
         fix = self._build_fix(epoch)
         if fix is None:
@@ -428,19 +554,13 @@ class NmeaGps:
         self.last_fix = fix
         fixes.append(fix)
 
-    def _epoch_date(self, epoch: _Epoch) -> date | None:
-        zda = epoch.zda
-        if zda is not None:
-            try:
-                day = date(int(zda.year), int(zda.month), int(zda.day))
-                if _PLAUSIBLE_YEARS[0] <= day.year <= _PLAUSIBLE_YEARS[1]:
-                    return day
-            except (TypeError, ValueError, AttributeError):
-                pass  # empty or nonsense date fields: fall back to RMC
-        rmc_date = getattr(epoch.rmc, "date", None)
-        if isinstance(rmc_date, date) and _PLAUSIBLE_YEARS[0] <= rmc_date.year <= _PLAUSIBLE_YEARS[1]:
-            return rmc_date
-        return None
+    @staticmethod
+    def _epoch_date(records: dict[str, tuple]) -> date | None:
+        zda, rmc = records.get("ZDA"), records.get("RMC")
+        day = zda[0] if zda is not None else None
+        if day is None and rmc is not None:
+            day = rmc[0]
+        return day
 
     def _unwrapped_time_s(self, seconds_of_day: float, day: date | None) -> float:
         if day is not None and self._reference_date is not None and abs((day - self._reference_date).days
@@ -459,36 +579,33 @@ class NmeaGps:
         return time_s
 
     def _build_fix(self, epoch: _Epoch) -> GpsFix | None:
-        gga = epoch.gga
-        time_tag = gga.time if isinstance(getattr(gga, "time", None), dtime) else epoch.time_tag
-        if time_tag is None:
+        records = epoch.records
+        time_key, lat_deg, lon_deg, quality, satellites, hdop, altitude_msl_m, geoid_separation_m = records["GGA"]
+        if time_key is None:
+            time_key = epoch.time_tag
+        if time_key is None:
             return None
-        day = self._epoch_date(epoch)
-        time_s = self._unwrapped_time_s(_seconds_of_day(time_tag), day)
+        day = self._epoch_date(records)
+        time_s = self._unwrapped_time_s(_seconds_of_day(time_key), day)
         if day is not None:
-            self.last_utc = datetime.combine(day, time_tag.replace(tzinfo=None), tzinfo=timezone.utc)
+            self.last_utc = datetime(day.year, day.month, day.day, *_time_parts(time_key), tzinfo=timezone.utc)
 
-        lat_deg, lon_deg = _number(getattr(gga, "lat", "")), _number(getattr(gga, "lon", ""))
-        quality = _quality(getattr(gga, "quality", ""))
         if not (math.isfinite(lat_deg) and math.isfinite(lon_deg)):
             quality = FixQuality.INVALID
-        altitude_msl_m = _number(getattr(gga, "alt", ""))
-        geoid_separation_m = _number(getattr(gga, "sep", ""))
         if math.isnan(geoid_separation_m):
             geoid_separation_m = 0.0
-        satellites = getattr(gga, "numSV", 0)
-        heading_rad, heading_valid, roll_rad, pitch_rad = self._heading(epoch)
+        heading_rad, heading_valid, roll_rad, pitch_rad = self._heading(records)
 
         return GpsFix(
             time_s=time_s,
             lat_rad=math.radians(lat_deg),
             lon_rad=math.radians(lon_deg),
             height_m=altitude_msl_m + geoid_separation_m,
-            vel_enu_mps=self._velocity_enu(epoch),
+            vel_enu_mps=self._velocity_enu(records),
             quality=quality,
-            satellites=satellites if isinstance(satellites, int) else 0,
-            hdop=_number(getattr(gga, "HDOP", "")),
-            sigma_horizontal_m=self._sigma_horizontal_m(epoch),
+            satellites=satellites,
+            hdop=hdop,
+            sigma_horizontal_m=self._sigma_horizontal_m(records),
             received_time_s=epoch.gga_clock_s,
             heading_rad=heading_rad,
             heading_roll_rad=roll_rad,
@@ -497,22 +614,22 @@ class NmeaGps:
         )
 
     @staticmethod
-    def _heading(epoch: _Epoch) -> tuple[float | None, bool, float | None, float | None]:
+    def _heading(records: dict[str, tuple]) -> tuple[float | None, bool, float | None, float | None]:
         """(heading_rad, heading_valid, roll_rad, pitch_rad) from the epoch's THS, PASHR, HDT."""
-        candidates = []  # (heading_deg, valid) in order of preference
-        if epoch.ths is not None:
-            candidates.append((_number(getattr(epoch.ths, "headt", "")), getattr(epoch.ths, "mi", "") in THS_VALID_MODES))
         roll_rad = pitch_rad = None
-        if epoch.ashr is not None:
-            ashr = epoch.ashr
-            quality, alignment = getattr(ashr, "gnssQual", ""), getattr(ashr, "imuAlign", "")
-            aided = (isinstance(quality, int) and quality > 0) or (isinstance(alignment, int) and alignment > 0)
-            candidates.append((_number(getattr(ashr, "trueHdg", "")), aided))
-            roll_deg, pitch_deg = _number(getattr(ashr, "roll", "")), _number(getattr(ashr, "pitch", ""))
+        ths, ashr, hdt = records.get("THS"), records.get("ASHR"), records.get("HDT")
+        if ths is None and ashr is None and hdt is None:
+            return None, False, roll_rad, pitch_rad
+        candidates = []  # (heading_deg, valid) in order of preference
+        if ths is not None:
+            candidates.append(ths)
+        if ashr is not None:
+            heading_deg, aided, roll_deg, pitch_deg = ashr
+            candidates.append((heading_deg, aided))
             roll_rad = math.radians(roll_deg) if -180.0 <= roll_deg <= 180.0 else None
             pitch_rad = math.radians(pitch_deg) if -90.0 <= pitch_deg <= 90.0 else None
-        if epoch.hdt is not None:
-            candidates.append((_number(getattr(epoch.hdt, "headingT", "")), True))
+        if hdt is not None:
+            candidates.append((hdt[0], True))
         # a number on the compass (360.0 is north written from above); NaN, inf and the rest are no heading
         numbers = [(deg, valid) for deg, valid in candidates if 0.0 <= deg <= 360.0]
         if not numbers:
@@ -521,27 +638,28 @@ class NmeaGps:
         return math.radians(heading_deg) % (2.0 * math.pi), valid, roll_rad, pitch_rad
 
     @staticmethod
-    def _velocity_enu(epoch: _Epoch) -> tuple[float, float, float]:
+    def _velocity_enu(records: dict[str, tuple]) -> tuple[float, float, float]:
         speed_mps = course_deg = math.nan
-        if epoch.vtg is not None:
-            speed_mps = _number(getattr(epoch.vtg, "sogk", "")) * KMPH_MPS
+        vtg, rmc = records.get("VTG"), records.get("RMC")
+        if vtg is not None:
+            speed_kmh, speed_kn, course_deg = vtg
+            speed_mps = speed_kmh * KMPH_MPS
             if math.isnan(speed_mps):
-                speed_mps = _number(getattr(epoch.vtg, "sogn", "")) * KNOT_MPS
-            course_deg = _number(getattr(epoch.vtg, "cogt", ""))
-        if math.isnan(speed_mps) and epoch.rmc is not None:
-            speed_mps = _number(getattr(epoch.rmc, "spd", "")) * KNOT_MPS
-            course_deg = _number(getattr(epoch.rmc, "cog", ""))
+                speed_mps = speed_kn * KNOT_MPS
+        if math.isnan(speed_mps) and rmc is not None:
+            _, speed_kn, course_deg = rmc
+            speed_mps = speed_kn * KNOT_MPS
         if speed_mps == 0.0 and math.isnan(course_deg):
             course_deg = 0.0  # receivers leave the course empty at rest
         course_rad = math.radians(course_deg)
         return (speed_mps * math.sin(course_rad), speed_mps * math.cos(course_rad), 0.0)
 
     @staticmethod
-    def _sigma_horizontal_m(epoch: _Epoch) -> float:
-        if epoch.gst is None:
+    def _sigma_horizontal_m(records: dict[str, tuple]) -> float:
+        gst = records.get("GST")
+        if gst is None:
             return math.nan
-        sigma_lat_m = _number(getattr(epoch.gst, "stdLat", ""))
-        sigma_lon_m = _number(getattr(epoch.gst, "stdLong", ""))
+        sigma_lat_m, sigma_lon_m = gst
         return math.sqrt((sigma_lat_m**2 + sigma_lon_m**2) / 2.0)
 
     # ------------------------------------------------------------------ status

@@ -5,7 +5,9 @@ of pynmeagps' field definitions and hands everything else to ``NMEAReader.parse`
 driver whose every line goes to ``NMEAReader.parse`` (the reference), on the same damaged stream
 (broken checksums, garbage bursts, outages, mutated fields with a right checksum, cut and glued
 lines, fed in random chunks), it must return the same fixes chunk by chunk and end with the same
-counters: a malformed line is counted and skipped as pynmeagps' parse decides.
+counters: a malformed line is counted and skipped as pynmeagps' parse decides. The driver's default,
+the compiled scanner in front of the table walk, must give them too (tests/drivers/test_gps_scanner.py
+holds it to the table walk on more).
 """
 from __future__ import annotations
 
@@ -53,9 +55,9 @@ def _pynmeagps_parse(line: bytes):
     return NMEAReader.parse(line, msgmode=GET, validate=VALCKSUM)
 
 
-def _read(parse, stream: bytes, seed: int, monkeypatch) -> tuple[list[list[str]], dict, int]:
+def _read(parse, stream: bytes, seed: int, monkeypatch, parser: str = "table") -> tuple[list[list[str]], dict, int]:
     monkeypatch.setattr(driver_module, "parse_sentence", parse)
-    gps = NmeaGps("loop://")
+    gps = NmeaGps("loop://", parser=parser)
     rnd = random.Random(seed)
     got, i = [], 0
     while i < len(stream):
@@ -78,6 +80,7 @@ def test_fast_parse_gives_the_fixes_and_counters_of_pynmeagps(seed, monkeypatch)
     fast = _read(fast_parse, stream, seed, monkeypatch)
     reference = _read(_pynmeagps_parse, stream, seed, monkeypatch)
     assert fast == reference
+    assert _read(codec.parse_sentence, stream, seed, monkeypatch, parser="compiled") == reference
     fixes, counters = sum(len(chunk) for chunk in fast[0]), fast[1]
     # the stream did exercise what is compared: fixes, invalid ones, and every kind of bad line
     assert sum(fast_hits) > 0.6 * len(fast_hits)  # most lines took the table walk, not the fallback
