@@ -1,7 +1,8 @@
-"""The virtual bench on the GPS fast path (template formatter, table-walk parser) against the reference.
+"""The virtual bench on the GPS fast path (template formatter, compiled scanner) against the reference.
 
 The reference is the same bench with the emulator building every sentence through pynmeagps' field
-table (``formatter="pynmeagps"``) and the driver parsing every line with ``NMEAReader.parse``. The
+table (``formatter="pynmeagps"``) and the driver parsing every line with ``NMEAReader.parse``
+(``parser="table"`` with the codec's parse replaced). The
 wire carries the same bytes (tests/sim_backends/test_gps_formatter.py), so nothing may differ that
 the bench, the nav loop or the log sees: the navigation (np.array_equal), the GPS counters, the
 leg's record, the log's channels and their rows, and the logged fixes themselves.
@@ -41,6 +42,7 @@ def _leg(reference: bool, log_path, monkeypatch) -> dict:
     bench = VirtualBench(world_cfg, nav_cfg)
     if reference:
         bench.world.gps.formatter = "pynmeagps"
+        bench.gps.parser = "table"  # every line to NMEAReader.parse, not the compiled scanner first
     writer = RunLogWriter(log_path, metadata={"test": "gps fast path"})
     log_bench(bench, writer)
     try:
