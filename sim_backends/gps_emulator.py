@@ -79,9 +79,10 @@ Truth = Callable[[float], "GnssTruth | tuple[float, float, float, Sequence[float
 
 TALKERS = ("GP", "GN")
 NOISE_BLOCK = 640  # normals drawn at once from the position and velocity noise stream (5 an epoch)
-# how the sentences are built: "template" (one format string a sentence, the fast path) or
-# "pynmeagps" (serialize_sentence's walk of pynmeagps' field table, the reference); the same bytes
-FORMATTERS = ("template", "pynmeagps")
+# how the sentences are built: "compiled" (the epoch written in one compiled call, the fast path),
+# "template" (one Python format string a sentence, where the compiled call gives up) or "pynmeagps"
+# (serialize_sentence's walk of pynmeagps' field table, the reference); the same bytes
+FORMATTERS = ("compiled", "template", "pynmeagps")
 RATE_RANGE_HZ = (1.0, 10.0)
 
 
@@ -209,7 +210,7 @@ class GpsEmulator:
         heading_sentences: Sequence[str] = (),
         sigma_heading_deg: float = 0.05,
         sigma_attitude_deg: float = 0.1,
-        formatter: str = "template",
+        formatter: str = "compiled",
     ) -> None:
         if not (RATE_RANGE_HZ[0] <= rate_hz <= RATE_RANGE_HZ[1]):
             raise ValueError(f"rate_hz must be in {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g} Hz, got {rate_hz}")
@@ -260,6 +261,10 @@ class GpsEmulator:
         self.faults = faults or GpsFaults()
         self.on_epoch = on_epoch
         self.formatter = formatter
+        self._codes = np.array([_SENTENCE_CODES[t] for t in self.sentence_types], np.int64)
+        self._codes_heading = np.array([_SENTENCE_CODES[t] for t in (*self.sentence_types,
+                                                                     *self.heading_sentence_types)], np.int64)
+        self._talker_bytes = np.frombuffer(self.talker.encode("ascii"), np.uint8).copy()
         start_utc = start_utc.astimezone(timezone.utc)
         # NMEA time has 0.01 s resolution; a start between ticks would skew every stamp
         self.start_utc = start_utc - timedelta(microseconds=start_utc.microsecond % 10000)
@@ -376,11 +381,18 @@ class GpsEmulator:
                 if heading is not None:
                     raws += [self._build_heading(sentence_type, fix, *heading)
                              for sentence_type in self.heading_sentence_types]
+            elif self.formatter == "compiled" and COMPILED_FORMATTER:
+                raws = self._compiled_epoch(fix, heading) or self._format_epoch(fix, heading)
             else:
                 raws = self._format_epoch(fix, heading)
-            n_position = len(self.sentence_types)
-            for k, raw in enumerate(raws):
-                written.append(self._write_sentence(raw, out, None if k < n_position else self._heading_fault_rng))
+            faults = self.faults
+            if faults.garbage_probability or faults.bad_checksum_probability:
+                n_position = len(self.sentence_types)
+                for k, raw in enumerate(raws):
+                    written.append(self._write_sentence(raw, out, None if k < n_position else self._heading_fault_rng))
+            else:  # _write_sentence draws nothing without faults: the sentences go as they are
+                written = out = raws
+                self.counters.sentences += len(raws)
             self.sink.write(b"".join(out))
 
         self.counters.epochs += 1
@@ -453,6 +465,43 @@ class GpsEmulator:
         return raw
 
     # ------------------------------------------------------------------ sentences
+    def _compiled_epoch(self, fix: "_EpochFix", heading: tuple | None) -> list[bytes] | None:
+        """:meth:`_format_epoch`'s sentences from one compiled call (``_format_kernel``); None where the
+        kernel cannot write a value exactly. The values are _format_epoch's expressions."""
+        utc, quality = fix.utc, fix.quality
+        valid = quality != FixQuality.INVALID
+        speed_mps = math.hypot(fix.v_east, fix.v_north)
+        ints = [0] * _I_N
+        floats = [0.0] * _F_N
+        ints[_I_HH], ints[_I_MM], ints[_I_SS] = utc.hour, utc.minute, utc.second
+        ints[_I_CS], ints[_I_MS] = utc.microsecond // 10000, utc.microsecond // 1000
+        ints[_I_DAY], ints[_I_MONTH], ints[_I_YEAR] = utc.day, utc.month, utc.year
+        ints[_I_QUALITY], ints[_I_SATS], ints[_I_VALID] = int(quality), fix.satellites, valid
+        ints[_I_DGPS] = quality == FixQuality.DGPS
+        if valid:
+            floats[_F_LAT], floats[_F_LON] = math.degrees(fix.lat_rad), math.degrees(fix.lon_rad)
+            floats[_F_COURSE] = math.degrees(math.atan2(fix.v_east, fix.v_north)) % 360.0
+            floats[_F_KNOTS], floats[_F_KMH] = speed_mps / KNOT_MPS, speed_mps * 3.6
+            floats[_F_HDOP], floats[_F_ALT] = fix.hdop, fix.height_m - self.geoid_separation_m
+            floats[_F_SEP] = self.geoid_separation_m
+            floats[_F_RANGE_RMS] = self.sigma_horizontal_m / max(fix.hdop, 0.1)
+            floats[_F_SH], floats[_F_SV] = self.sigma_horizontal_m, self.sigma_vertical_m
+        codes = self._codes
+        if heading is not None:
+            codes = self._codes_heading
+            heading_rad, roll_rad, pitch_rad = heading
+            floats[_F_HEADING] = math.degrees(heading_rad) % 360.0
+            ints[_I_ROLL_OK], ints[_I_PITCH_OK] = roll_rad is not None, pitch_rad is not None
+            floats[_F_ROLL] = math.degrees(roll_rad) if roll_rad is not None else 0.0
+            floats[_F_PITCH] = math.degrees(pitch_rad) if pitch_rad is not None else 0.0
+            floats[_F_SA], floats[_F_SHDG] = self.sigma_attitude_deg, self.sigma_heading_deg
+        out, ends = _format_kernel(codes, self._talker_bytes, np.array(ints, np.int64), np.array(floats))
+        ends = ends.tolist()
+        if ends[0] < 0:
+            return None
+        data = out.tobytes()
+        return [data[a:b] for a, b in zip([0, *ends[:-1]], ends)]
+
     def _format_epoch(self, fix: "_EpochFix", heading: tuple | None) -> list[bytes]:
         """All of an epoch's sentences, byte for byte what :meth:`_build` and :meth:`_build_heading`
         give through pynmeagps' field table (``serialize_sentence``), in one pass: each sentence is
@@ -645,8 +694,7 @@ def _ddd2dmm(degrees: float, width: int) -> str:
         return ""
 
 
-@dataclass(frozen=True)
-class _EpochFix:
+class _EpochFix(NamedTuple):
     utc: datetime
     lat_rad: float
     lon_rad: float
@@ -656,3 +704,310 @@ class _EpochFix:
     quality: FixQuality
     satellites: int
     hdop: float
+
+
+# ----------------------------------------------------------------------------- the compiled formatter
+# An epoch's sentences written in one compiled call, byte for byte _format_epoch's: the values are
+# the same Python expressions (computed before the call), the kernel only writes them. "%.kf" % x
+# is the exact x * 10**k rounded half to even (scanner.scaled_round, as CPython's dtoa rounds), so
+# the digits are Python's; a value it cannot write exactly (NaN, inf, |x| * 10**k >= 2**52) makes the
+# call give up and the epoch goes through _format_epoch.
+_SENTENCE_CODES = {name: k for k, name in enumerate((*SENTENCE_TYPES, *HEADING_SENTENCE_TYPES))}
+_C_RMC, _C_VTG, _C_GGA, _C_GST, _C_ZDA, _C_HDT, _C_THS, _C_PASHR = (_SENTENCE_CODES[n] for n in (
+    "RMC", "VTG", "GGA", "GST", "ZDA", "HDT", "THS", "PASHR"))
+# the kernel's integer and float inputs, by index
+(_I_HH, _I_MM, _I_SS, _I_CS, _I_MS, _I_DAY, _I_MONTH, _I_YEAR, _I_QUALITY, _I_SATS, _I_VALID, _I_DGPS,
+ _I_ROLL_OK, _I_PITCH_OK, _I_N) = range(15)
+(_F_LAT, _F_LON, _F_COURSE, _F_KNOTS, _F_KMH, _F_HDOP, _F_ALT, _F_SEP, _F_RANGE_RMS, _F_SH, _F_SV, _F_HEADING,
+ _F_ROLL, _F_PITCH, _F_SA, _F_SHDG, _F_N) = range(17)
+
+try:
+    import numba
+
+    from drivers.gps_nmea.scanner import scaled_round as _scaled_round
+
+    @numba.njit(cache=True, nogil=True)
+    def _put(out, pos, text):  # pragma: no cover - compiled
+        for c in text:
+            out[pos] = c
+            pos += 1
+        return pos
+
+    @numba.njit(cache=True, nogil=True)
+    def _put_int(out, pos, value, width):  # pragma: no cover - compiled
+        """'%0{width}d' % value of a value >= 0."""
+        n = 1
+        v = value
+        while v >= 10:
+            v //= 10
+            n += 1
+        while n < width:
+            out[pos] = 48
+            pos += 1
+            width -= 1
+        end = pos + n
+        for i in range(end - 1, pos - 1, -1):
+            out[i] = 48 + value % 10
+            value //= 10
+        return end
+
+    @numba.njit(cache=True, nogil=True)
+    def _put_fixed(out, pos, x, decimals, plus, width):  # pragma: no cover - compiled
+        """'%.{decimals}f' % x ('%+.{decimals}f' with plus), zero-filled to width as str.zfill; -1 if not exact."""
+        scale = 10.0 ** decimals
+        a = abs(x)
+        if not a * scale < 4.0e15:
+            return -1  # NaN, inf, too large: Python's formatting decides
+        n = int(_scaled_round(a, scale))
+        negative = x < 0.0 or (x == 0.0 and math.copysign(1.0, x) < 0.0)
+        if negative:
+            out[pos] = 45
+            pos += 1
+        elif plus:
+            out[pos] = 43
+            pos += 1
+        unit = 1
+        for _ in range(decimals):
+            unit *= 10
+        digits = 1
+        v = n // unit
+        while v >= 10:
+            v //= 10
+            digits += 1
+        length = digits + (decimals + 1 if decimals else 0) + (1 if negative or plus else 0)
+        pos = _put_int(out, pos, n // unit, digits + max(width - length, 0))
+        if decimals:
+            out[pos] = 46
+            pos += 1
+            pos = _put_int(out, pos, n % unit, decimals)
+        return pos
+
+    @numba.njit(cache=True, nogil=True)
+    def _put_dmm(out, pos, degrees, width):  # pragma: no cover - compiled
+        """_ddd2dmm(degrees, width): Python's float divmod(abs(degrees) * 60, 60), then '%.5f', zfill."""
+        a = abs(degrees) * 60.0
+        mod = np.fmod(a, 60.0)  # exact, as C fmod (what Python's float divmod takes) always is
+        div = (a - mod) / 60.0
+        if div != 0.0:
+            whole = math.floor(div)
+            if div - whole > 0.5:
+                whole += 1.0
+        else:
+            whole = 0.0
+        if not abs(whole) < 1e15:
+            return -1
+        return _put_fixed(out, pos, float(int(whole * 100.0)) + mod, 5, False, width)
+
+    @numba.njit(cache=True, nogil=True)
+    def _format_kernel(codes, talker, iv, fv):  # pragma: no cover - compiled
+        """The epoch's sentences into one buffer: (bytes, the end of each sentence); ends[0] == -1 if not exact."""
+        out = np.empty(160 * len(codes) + 16, np.uint8)
+        ends = np.empty(len(codes), np.int64)
+        ends[0] = -1
+        valid = iv[_I_VALID] != 0
+        pos = 0
+        for k in range(len(codes)):
+            code = codes[k]
+            start = pos
+            out[pos] = 36  # $
+            pos += 1
+            if code == _C_PASHR:
+                pos = _put(out, pos, b"PASHR,")
+            else:
+                out[pos] = talker[0]
+                out[pos + 1] = talker[1]
+                pos += 2
+            timed = code == _C_RMC or code == _C_GGA or code == _C_GST or code == _C_ZDA
+            if code == _C_RMC:
+                pos = _put(out, pos, b"RMC,")
+            elif code == _C_VTG:
+                pos = _put(out, pos, b"VTG,")
+            elif code == _C_GGA:
+                pos = _put(out, pos, b"GGA,")
+            elif code == _C_GST:
+                pos = _put(out, pos, b"GST,")
+            elif code == _C_ZDA:
+                pos = _put(out, pos, b"ZDA,")
+            elif code == _C_HDT:
+                pos = _put(out, pos, b"HDT,")
+            elif code == _C_THS:
+                pos = _put(out, pos, b"THS,")
+            if timed or code == _C_PASHR:  # hhmmss.cc, PASHR's hhmmss.mmm
+                pos = _put_int(out, pos, iv[_I_HH], 2)
+                pos = _put_int(out, pos, iv[_I_MM], 2)
+                pos = _put_int(out, pos, iv[_I_SS], 2)
+                out[pos] = 46
+                pos += 1
+                if code == _C_PASHR:
+                    pos = _put_int(out, pos, iv[_I_MS], 3)
+                else:
+                    pos = _put_int(out, pos, iv[_I_CS], 2)
+                out[pos] = 44
+                pos += 1
+            if code == _C_RMC or code == _C_GGA:
+                if code == _C_RMC:
+                    pos = _put(out, pos, b"A," if valid else b"V,")
+                if valid:
+                    pos = _put_dmm(out, pos, fv[_F_LAT], 10)
+                    if pos < 0:
+                        return out, ends
+                    pos = _put(out, pos, b",S," if fv[_F_LAT] < 0.0 else b",N,")
+                    pos = _put_dmm(out, pos, fv[_F_LON], 11)
+                    if pos < 0:
+                        return out, ends
+                    pos = _put(out, pos, b",W," if fv[_F_LON] < 0.0 else b",E,")
+                else:
+                    pos = _put(out, pos, b",N,,E,")
+            if code == _C_RMC or code == _C_VTG:
+                mode = (b"D" if iv[_I_DGPS] != 0 else b"A") if valid else b"N"
+                if code == _C_RMC:  # knots, course, date, mode
+                    if valid:
+                        pos = _put_fixed(out, pos, fv[_F_KNOTS], 3, False, 0)
+                        if pos < 0:
+                            return out, ends
+                    out[pos] = 44
+                    pos += 1
+                    if valid:
+                        pos = _put_fixed(out, pos, fv[_F_COURSE], 2, False, 0)
+                        if pos < 0:
+                            return out, ends
+                    out[pos] = 44
+                    pos += 1
+                    pos = _put_int(out, pos, iv[_I_DAY], 2)
+                    pos = _put_int(out, pos, iv[_I_MONTH], 2)
+                    pos = _put_int(out, pos, iv[_I_YEAR] % 100, 2)
+                    pos = _put(out, pos, b",,,")
+                    pos = _put(out, pos, mode)
+                    pos = _put(out, pos, b",V")
+                else:  # VTG: course,T,,M,knots,N,kmh,K,mode
+                    if valid:
+                        pos = _put_fixed(out, pos, fv[_F_COURSE], 2, False, 0)
+                        if pos < 0:
+                            return out, ends
+                    pos = _put(out, pos, b",T,,M,")
+                    if valid:
+                        pos = _put_fixed(out, pos, fv[_F_KNOTS], 3, False, 0)
+                        if pos < 0:
+                            return out, ends
+                    pos = _put(out, pos, b",N,")
+                    if valid:
+                        pos = _put_fixed(out, pos, fv[_F_KMH], 3, False, 0)
+                        if pos < 0:
+                            return out, ends
+                    pos = _put(out, pos, b",K,")
+                    pos = _put(out, pos, mode)
+            elif code == _C_GGA:  # quality,sats,hdop,alt,M,sep,M,diffAge,diffStation
+                pos = _put_int(out, pos, iv[_I_QUALITY], 1)
+                out[pos] = 44
+                pos += 1
+                pos = _put_int(out, pos, iv[_I_SATS], 2)
+                out[pos] = 44
+                pos += 1
+                if valid:
+                    pos = _put_fixed(out, pos, fv[_F_HDOP], 2, False, 0)
+                    if pos < 0:
+                        return out, ends
+                    out[pos] = 44
+                    pos += 1
+                    pos = _put_fixed(out, pos, fv[_F_ALT], 3, False, 0)
+                    if pos < 0:
+                        return out, ends
+                    pos = _put(out, pos, b",M,")
+                    pos = _put_fixed(out, pos, fv[_F_SEP], 3, False, 0)
+                    if pos < 0:
+                        return out, ends
+                    pos = _put(out, pos, b",M,")
+                    pos = _put(out, pos, b"1.0,0000" if iv[_I_DGPS] != 0 else b",")
+                else:
+                    pos = _put(out, pos, b",,M,,M,,")
+            elif code == _C_GST:
+                if valid:
+                    for j in range(7):
+                        if j == 3:
+                            pos = _put(out, pos, b"0.0")
+                        else:
+                            x = fv[_F_RANGE_RMS] if j == 0 else (fv[_F_SV] if j == 6 else fv[_F_SH])
+                            pos = _put_fixed(out, pos, x, 2, False, 0)
+                            if pos < 0:
+                                return out, ends
+                        if j < 6:
+                            out[pos] = 44
+                            pos += 1
+                else:
+                    pos = _put(out, pos, b",,,,,,")
+            elif code == _C_ZDA:
+                pos = _put_int(out, pos, iv[_I_DAY], 2)
+                out[pos] = 44
+                pos += 1
+                pos = _put_int(out, pos, iv[_I_MONTH], 2)
+                out[pos] = 44
+                pos += 1
+                pos = _put_int(out, pos, iv[_I_YEAR], 4)
+                pos = _put(out, pos, b",00,00")
+            elif code == _C_HDT or code == _C_THS:
+                if valid:
+                    if _scaled_round(fv[_F_HEADING], 1e3) < 360000.0:  # round(heading_deg, 3) < 360
+                        pos = _put_fixed(out, pos, fv[_F_HEADING], 3, False, 0)
+                    else:
+                        pos = _put(out, pos, b"0.000")
+                if code == _C_HDT:
+                    pos = _put(out, pos, b",T")
+                else:
+                    pos = _put(out, pos, b",A" if valid else b",V")
+            elif code == _C_PASHR:  # heading,T,roll,pitch,,rollAcc,pitchAcc,hdgAcc,quality,0
+                if valid:
+                    if _scaled_round(fv[_F_HEADING], 1e2) < 36000.0:
+                        pos = _put_fixed(out, pos, fv[_F_HEADING], 2, False, 0)
+                    else:
+                        pos = _put(out, pos, b"0.00")
+                pos = _put(out, pos, b",T,")
+                roll_ok, pitch_ok = valid and iv[_I_ROLL_OK] != 0, valid and iv[_I_PITCH_OK] != 0
+                if roll_ok:
+                    pos = _put_fixed(out, pos, fv[_F_ROLL], 2, True, 0)
+                    if pos < 0:
+                        return out, ends
+                out[pos] = 44
+                pos += 1
+                if pitch_ok:
+                    pos = _put_fixed(out, pos, fv[_F_PITCH], 2, True, 0)
+                    if pos < 0:
+                        return out, ends
+                pos = _put(out, pos, b",,")
+                if roll_ok:
+                    pos = _put_fixed(out, pos, fv[_F_SA], 3, False, 0)
+                    if pos < 0:
+                        return out, ends
+                out[pos] = 44
+                pos += 1
+                if pitch_ok:
+                    pos = _put_fixed(out, pos, fv[_F_SA], 3, False, 0)
+                    if pos < 0:
+                        return out, ends
+                out[pos] = 44
+                pos += 1
+                if valid:
+                    pos = _put_fixed(out, pos, fv[_F_SHDG], 3, False, 0)
+                    if pos < 0:
+                        return out, ends
+                out[pos] = 44
+                pos += 1
+                pos = _put_int(out, pos, iv[_I_QUALITY], 1)
+                pos = _put(out, pos, b",0")
+            if pos < 0 or pos > len(out) - 16 * (len(codes) - k):
+                return out, ends  # pragma: no cover - a value too wide for the buffer
+            checksum = 0
+            for i in range(start + 1, pos):
+                checksum ^= out[i]
+            out[pos] = 42  # *
+            hi, lo = checksum >> 4, checksum & 15
+            out[pos + 1] = 48 + hi if hi < 10 else 55 + hi
+            out[pos + 2] = 48 + lo if lo < 10 else 55 + lo
+            out[pos + 3] = 13
+            out[pos + 4] = 10
+            pos += 5
+            ends[k] = pos
+        return out[:pos], ends
+
+    COMPILED_FORMATTER = True
+except ImportError:  # pragma: no cover - numba is a project dependency
+    COMPILED_FORMATTER = False

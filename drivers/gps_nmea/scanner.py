@@ -118,16 +118,19 @@ def _integer(buf, a, b):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def round10(x):  # pragma: no cover - compiled
-    """Python's ``round(x, 10)`` of a finite 0 <= x < 2**52 / 1e10: the exact x * 1e10 rounded half to even, / 1e10."""
-    p = x * 1e10
-    # Dekker's two-product: p + err == x * 1e10 exactly (no FMA contraction without fastmath)
+def scaled_round(x, scale):  # pragma: no cover - compiled
+    """The exact x * scale rounded half to even, as a float: finite 0 <= x, x * scale < 2**52, scale < 2**53 exact.
+
+    ``round(x, k)`` is this / 10**k and ``"%.kf" % x`` its digits (CPython's dtoa rounds the exact
+    binary value, ties to even)."""
+    p = x * scale
+    # Dekker's two-product: p + err == x * scale exactly (no FMA contraction without fastmath)
     c = _SPLIT * x
     xh = c - (c - x)
     xl = x - xh
-    c = _SPLIT * 1e10
-    yh = c - (c - 1e10)
-    yl = 1e10 - yh
+    c = _SPLIT * scale
+    yh = c - (c - scale)
+    yl = scale - yh
     err = ((xh * yh - p) + xh * yl + xl * yh) + xl * yl
     f = np.floor(p)
     d = (p - f) - 0.5  # exact: p - floor(p) and the half are multiples of p's ulp (p < 2**52)
@@ -135,7 +138,13 @@ def round10(x):  # pragma: no cover - compiled
         f += 1.0
     elif d == 0.0 and err == 0.0 and f % 2.0 == 1.0:  # an exact tie: to even
         f += 1.0
-    return f / 1e10
+    return f
+
+
+@numba.njit(cache=True, nogil=True)
+def round10(x):  # pragma: no cover - compiled
+    """Python's ``round(x, 10)`` of a finite 0 <= x < 2**52 / 1e10 (one correctly rounded division of exact operands)."""
+    return scaled_round(x, 1e10) / 1e10
 
 
 @numba.njit(cache=True, nogil=True)

@@ -1,7 +1,8 @@
-"""The GPS emulator's template formatter against its reference, pynmeagps' field table.
+"""The GPS emulator's compiled and template formatters against their reference, pynmeagps' field table.
 
-``GpsEmulator(formatter="template")`` (the default, the virtual bench's) writes each sentence from
-one format string and takes the epoch's checksums in one compiled call; ``formatter="pynmeagps"``
+``GpsEmulator(formatter="compiled")`` (the default, the virtual bench's) writes an epoch's sentences
+in one compiled call; ``formatter="template"`` (where the compiled call gives up) writes each
+sentence from one format string and takes the epoch's checksums in one compiled call; ``formatter="pynmeagps"``
 builds every sentence through ``serialize_sentence`` (pynmeagps' ``val2str`` per field, itself held
 to ``NMEAMessage.serialize()`` in tests/drivers/test_fast_paths.py). Both must put the same bytes on
 the wire, epoch after epoch, with every fault the emulator injects, and leave the same counters and
@@ -76,9 +77,10 @@ def _reference(case: str):
     return _run("pynmeagps", SECONDS, **CASES[case])
 
 
+@pytest.mark.parametrize("formatter", ["compiled", "template"])
 @pytest.mark.parametrize("case", list(CASES))
-def test_template_formatter_writes_the_reference_bytes(case):
-    fast, fast_em, fast_epochs = _run("template", SECONDS, **CASES[case])
+def test_template_formatter_writes_the_reference_bytes(case, formatter):
+    fast, fast_em, fast_epochs = _run(formatter, SECONDS, **CASES[case])
     ref, ref_em, ref_epochs = _reference(case)
     assert len(ref_epochs) >= SECONDS and len(ref) > 5_000
     assert fast == ref  # the stream, garbage and broken checksums included
@@ -146,3 +148,19 @@ def test_block_drawn_noise_is_the_documented_gauss_markov_stream():
     assert len(epochs) == 2001
     assert np.array_equal(np.array([e.noise_enu_m for e in epochs]), np.array(expected_noise))
     assert np.array_equal(np.array([e.vel_enu_mps[:2] for e in epochs]), np.array(expected_vel))
+
+
+def test_compiled_fixed_point_is_pythons_percent_f():
+    """The compiled formatter's "%.kf" (and "%+.kf", zfill) against Python's, on exact ties
+    (j / 2**m: x * 10**k ends in .5 exactly, rounded to even) and ordinary values."""
+    from sim_backends.gps_emulator import _put_fixed
+
+    rnd = np.random.default_rng(3)
+    ties = [(2 * j + 1) / 2.0 ** m for m in range(1, 12) for j in rnd.integers(0, 400_000, 60).tolist()]
+    values = ties + rnd.uniform(-400, 400, 3000).tolist() + [0.0, -0.0, -0.001, 359.9995, 1e-9, 0.125, 2.675]
+    out = np.zeros(64, np.uint8)
+    for x in values:
+        for decimals, plus, width in ((2, False, 0), (3, False, 0), (5, False, 11), (2, True, 0)):
+            end = _put_fixed(out, 0, x, decimals, plus, width)
+            expected = (("%+.*f" if plus else "%.*f") % (decimals, x)).zfill(width)
+            assert out[:end].tobytes().decode() == expected, (x, decimals, plus, width)
