@@ -5,7 +5,7 @@ epoch into memory, and the driver parsing it, fed one epoch a call as the virtua
 
 Figures: µs of CPU (time.process_time) per epoch (= per simulated second at 1 Hz), wall beside it,
 the median of ``--repeats``; the driver with ``parser="compiled"`` (the scanner) and ``"table"``
-(the codec's per-line walk, the reference), the emulator with ``formatter="template"`` and
+(the codec's per-line walk, the reference), the emulator with ``formatter="compiled"``, ``"template"`` and
 ``"pynmeagps"``. No pty and no serial port: the pty write and pyserial's read are outside (the
 virtual bench's ``--cpu-breakdown`` has them).
 """
@@ -66,7 +66,7 @@ def main() -> int:
     _driver(_epochs(5, args.heading)[0], "compiled")
     results: dict[str, list[tuple[float, float]]] = {}
     for _ in range(args.repeats):
-        for formatter in ("template", "pynmeagps"):
+        for formatter in ("compiled", "template", "pynmeagps"):
             chunks, cpu, wall = _epochs(n, args.heading, formatter)
             results.setdefault(f"emulator {formatter}", []).append((cpu, wall))
         for parser in ("compiled", "table"):

@@ -78,6 +78,7 @@ after ``reconnect_attempts`` consecutive failures :class:`GpsLinkError` is raise
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from datetime import date, datetime, time as dtime, timedelta, timezone
@@ -240,6 +241,16 @@ _SCANNED = {
     "ASHR": lambda v: (_key(v[0]), (v[1], v[9] > 0.0 or v[10] > 0.0, v[3], v[4])),  # NaN > 0 is False
 }
 _SCANNED_BY_CODE = tuple(_SCANNED[kind] for kind in scanner.KINDS)
+_SCANNED_KINDS, _ACCEPTED, _DELEGATE = scanner.KINDS, scanner.ACCEPTED, scanner.DELEGATE
+_GPS_FIX_FIELDS = tuple(f.name for f in dataclasses.fields(GpsFix))
+
+
+def _gps_fix(*values) -> GpsFix:
+    """``GpsFix(*values)`` without the frozen dataclass's per-field ``object.__setattr__`` (the same
+    object: its fields in its __dict__, in order; eq, hash and repr read them)."""
+    fix = object.__new__(GpsFix)
+    fix.__dict__.update(zip(_GPS_FIX_FIELDS, values))
+    return fix
 
 
 class _Epoch:
@@ -449,20 +460,17 @@ class NmeaGps:
 
     def _scan_lines(self, lines: bytes, now: float, fixes: list[GpsFix]) -> None:
         """``\\n``-terminated lines through the scanner; what it does not take, line by line through the codec."""
-        status, kinds, junk, bounds, values = scanner.scan(lines)
-        rows = values.tolist()
+        facts, values = scanner.scan_lines(lines)
         counters = self.counters
-        for i, line_status in enumerate(status.tolist()):
-            if line_status == scanner.ACCEPTED:
-                kind_code = int(kinds[i])
-                if junk[i]:
+        for (status, kind_code, junk, start, end), row in zip(facts.tolist(), values.tolist()):
+            if status == _ACCEPTED:
+                if junk:
                     counters.unparsed += 1  # junk glued in front of a sentence
                 counters.sentences += 1
-                time_key, record = _SCANNED_BY_CODE[kind_code](rows[i])
-                self._accept(scanner.KINDS[kind_code], time_key, record, now, fixes)
+                self._accept(_SCANNED_KINDS[kind_code], *_SCANNED_BY_CODE[kind_code](row), now, fixes)
                 self._sentence_lost = False
-            elif line_status == scanner.DELEGATE:
-                self._handle_line(lines[bounds[i, 0]:bounds[i, 1]], now, fixes)
+            elif status == _DELEGATE:
+                self._handle_line(lines[start:end], now, fixes)
 
     def _handle_line(self, line: bytes, now: float, fixes: list[GpsFix]) -> None:
         line = line.strip()
@@ -596,22 +604,12 @@ class NmeaGps:
             geoid_separation_m = 0.0
         heading_rad, heading_valid, roll_rad, pitch_rad = self._heading(records)
 
-        return GpsFix(
-            time_s=time_s,
-            lat_rad=math.radians(lat_deg),
-            lon_rad=math.radians(lon_deg),
-            height_m=altitude_msl_m + geoid_separation_m,
-            vel_enu_mps=self._velocity_enu(records),
-            quality=quality,
-            satellites=satellites,
-            hdop=hdop,
-            sigma_horizontal_m=self._sigma_horizontal_m(records),
-            received_time_s=epoch.gga_clock_s,
-            heading_rad=heading_rad,
-            heading_roll_rad=roll_rad,
-            heading_pitch_rad=pitch_rad,
-            heading_valid=heading_valid,
-        )
+        # GpsFix's fields in order: time_s, lat_rad, lon_rad, height_m, vel_enu_mps, quality, satellites,
+        # hdop, sigma_horizontal_m, received_time_s, heading_rad, heading_roll_rad, heading_pitch_rad,
+        # heading_valid
+        return _gps_fix(time_s, math.radians(lat_deg), math.radians(lon_deg), altitude_msl_m + geoid_separation_m,
+                        self._velocity_enu(records), quality, satellites, hdop, self._sigma_horizontal_m(records),
+                        epoch.gga_clock_s, heading_rad, roll_rad, pitch_rad, heading_valid)
 
     @staticmethod
     def _heading(records: dict[str, tuple]) -> tuple[float | None, bool, float | None, float | None]:

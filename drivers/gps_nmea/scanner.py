@@ -341,34 +341,38 @@ def _scan(buf, types, counts):  # pragma: no cover - compiled
     for c in buf:
         if c == 10:
             n_lines += 1
-    status = np.zeros(n_lines, np.int64)
-    kinds = np.full(n_lines, -1, np.int64)
-    junk = np.zeros(n_lines, np.bool_)
-    bounds = np.zeros((n_lines, 2), np.int64)
+    # one array of line facts and one of values: each array a compiled call returns costs a boxing
+    lines = np.zeros((n_lines, 5), np.int64)  # status, kind, junk, start, end
     values = np.full((n_lines, MAX_FIELDS), np.nan)
     k = 0
     a = 0
     for i in range(len(buf)):
         if buf[i] != 10:
             continue
-        bounds[k, 0], bounds[k, 1] = a, i
-        status[k], kinds[k], junk[k] = _scan_line(buf, a, i, types, counts, values[k])
+        status, kind, junk = _scan_line(buf, a, i, types, counts, values[k])
+        lines[k, 0], lines[k, 1], lines[k, 2], lines[k, 3], lines[k, 4] = status, kind, junk, a, i
         k += 1
         a = i + 1
-    return status, kinds, junk, bounds, values
+    return lines, values
 
 
-def scan(lines: bytes):
-    """Scan the ``\\n``-terminated lines of ``lines``: (status, kind, junk, bounds, values), one row a line.
+def scan_lines(lines: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """Scan the ``\\n``-terminated lines of ``lines``: (facts, values), one row a line.
 
-    ``status`` EMPTY (nothing after strip), ACCEPTED (``kind`` indexes :data:`KINDS`, ``values``
-    holds its fields, ``junk``: bytes before its ``$``), DELEGATE (give ``lines[bounds[i, 0]:bounds[i, 1]]``
-    to the codec). Bytes after the last ``\\n`` are not looked at.
+    ``facts[i]`` = (status, kind, junk, start, end): status EMPTY (nothing after strip), ACCEPTED
+    (``kind`` indexes :data:`KINDS`, ``values[i]`` holds its fields, junk: bytes before its ``$``)
+    or DELEGATE (give ``lines[start:end]`` to the codec). Bytes after the last ``\\n`` are not looked at.
     """
     return _scan(np.frombuffer(lines, np.uint8), FIELD_TYPES, FIELD_COUNTS)
 
 
+def scan(lines: bytes):
+    """:func:`scan_lines` as separate columns: (status, kind, junk, bounds, values)."""
+    facts, values = scan_lines(lines)
+    return facts[:, 0], facts[:, 1], facts[:, 2].astype(bool), facts[:, 3:5], values
+
+
 def warm_up() -> None:
     """Load (or compile, on a cold cache) the kernel now, not at a port's first read."""
-    scan(b"$GPHDT,1.0,T*00\n\n")
+    scan_lines(b"$GPHDT,1.0,T*00\n\n")
     round10(1.5)

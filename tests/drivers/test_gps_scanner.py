@@ -236,3 +236,15 @@ def test_round10_is_pythons_round():
     ])
     bad = [x for x in xs.tolist() if scanner.round10(x) != round(x, 10)]
     assert bad == []
+
+
+def test_fix_built_without_setattr_is_a_gps_fix():
+    from drivers.gps_nmea.driver import _gps_fix
+    from drivers.interfaces import GpsFix
+
+    values = (1.5, -0.1, 0.2, 30.0, (1.0, 2.0, 0.0), FixQuality.DGPS, 9, 0.9, 1.4, 7.25, 0.5, -0.01, 0.02, True)
+    fast, reference = _gps_fix(*values), GpsFix(*values)
+    assert fast == reference and repr(fast) == repr(reference) and hash(fast) == hash(reference)
+    assert vars(fast) == vars(reference) and list(vars(fast)) == list(vars(reference))
+    with pytest.raises(AttributeError):
+        fast.lat_rad = 0.0  # still frozen
