@@ -270,7 +270,7 @@ class GpsEmulator:
         self.start_utc = start_utc - timedelta(microseconds=start_utc.microsecond % 10000)
         self.counters = GpsEmulatorCounters()
         self._last_epoch: GpsEpoch | None = None
-        self._last_epoch_fields: dict | None = None  # GpsEpoch's fields: the frozen dataclass only when asked
+        self._last_epoch_fields: tuple | None = None  # GpsEpoch's fields in order: the frozen dataclass only when asked
 
         # Separate streams so that switching faults (heading) on does not change the noise realisation.
         # (A SeedSequence's k-th child does not depend on how many are spawned.)
@@ -398,27 +398,13 @@ class GpsEmulator:
         self.counters.epochs += 1
         self.counters.outage_epochs += in_outage
         self._last_epoch = None
-        self._last_epoch_fields = dict(
-            t_s=t_s,
-            utc=utc,
-            truth_lat_rad=lat,
-            truth_lon_rad=lon,
-            truth_height_m=h,
-            noise_enu_m=(noise_e, noise_n, noise_u),
-            lat_rad=lat_rep,
-            lon_rad=lon_rep,
-            height_m=h_rep,
-            vel_enu_mps=(v_east, v_north, 0.0),
-            quality=quality,
-            satellites=satellites,
-            hdop=hdop,
-            in_outage=in_outage,
-            sentences=tuple(written),
-            truth_heading_rad=truth.heading_rad if heading is not None else None,
-            heading_rad=heading[0] if heading is not None else None,
-            roll_rad=heading[1] if heading is not None else None,
-            pitch_rad=heading[2] if heading is not None else None,
-        )
+        # GpsEpoch's fields in order: t_s, utc, truth lat, lon, height, noise_enu_m, lat_rad, lon_rad,
+        # height_m, vel_enu_mps, quality, satellites, hdop, in_outage, sentences, truth_heading_rad,
+        # heading_rad, roll_rad, pitch_rad
+        self._last_epoch_fields = (
+            t_s, utc, lat, lon, h, (noise_e, noise_n, noise_u), lat_rep, lon_rep, h_rep, (v_east, v_north, 0.0),
+            quality, satellites, hdop, in_outage, tuple(written),
+            *((truth.heading_rad, *heading) if heading is not None else (None, None, None, None)))
         if self.on_epoch is not None:
             self.on_epoch(self.last_epoch)
 
@@ -426,7 +412,7 @@ class GpsEmulator:
     def last_epoch(self) -> GpsEpoch | None:
         """What the emulator decided for the latest epoch (None before the first), built when asked."""
         if self._last_epoch is None and self._last_epoch_fields is not None:
-            self._last_epoch = GpsEpoch(**self._last_epoch_fields)
+            self._last_epoch = GpsEpoch(*self._last_epoch_fields)
         return self._last_epoch
 
     def _heading(self, truth: GnssTruth) -> tuple[float, float | None, float | None] | None:
@@ -470,31 +456,30 @@ class GpsEmulator:
         kernel cannot write a value exactly. The values are _format_epoch's expressions."""
         utc, quality = fix.utc, fix.quality
         valid = quality != FixQuality.INVALID
-        speed_mps = math.hypot(fix.v_east, fix.v_north)
-        ints = [0] * _I_N
-        floats = [0.0] * _F_N
-        ints[_I_HH], ints[_I_MM], ints[_I_SS] = utc.hour, utc.minute, utc.second
-        ints[_I_CS], ints[_I_MS] = utc.microsecond // 10000, utc.microsecond // 1000
-        ints[_I_DAY], ints[_I_MONTH], ints[_I_YEAR] = utc.day, utc.month, utc.year
-        ints[_I_QUALITY], ints[_I_SATS], ints[_I_VALID] = int(quality), fix.satellites, valid
-        ints[_I_DGPS] = quality == FixQuality.DGPS
-        if valid:
-            floats[_F_LAT], floats[_F_LON] = math.degrees(fix.lat_rad), math.degrees(fix.lon_rad)
-            floats[_F_COURSE] = math.degrees(math.atan2(fix.v_east, fix.v_north)) % 360.0
-            floats[_F_KNOTS], floats[_F_KMH] = speed_mps / KNOT_MPS, speed_mps * 3.6
-            floats[_F_HDOP], floats[_F_ALT] = fix.hdop, fix.height_m - self.geoid_separation_m
-            floats[_F_SEP] = self.geoid_separation_m
-            floats[_F_RANGE_RMS] = self.sigma_horizontal_m / max(fix.hdop, 0.1)
-            floats[_F_SH], floats[_F_SV] = self.sigma_horizontal_m, self.sigma_vertical_m
-        codes = self._codes
+        codes, heading_deg, roll_deg, pitch_deg, roll_ok, pitch_ok = self._codes, 0.0, 0.0, 0.0, False, False
         if heading is not None:
             codes = self._codes_heading
             heading_rad, roll_rad, pitch_rad = heading
-            floats[_F_HEADING] = math.degrees(heading_rad) % 360.0
-            ints[_I_ROLL_OK], ints[_I_PITCH_OK] = roll_rad is not None, pitch_rad is not None
-            floats[_F_ROLL] = math.degrees(roll_rad) if roll_rad is not None else 0.0
-            floats[_F_PITCH] = math.degrees(pitch_rad) if pitch_rad is not None else 0.0
-            floats[_F_SA], floats[_F_SHDG] = self.sigma_attitude_deg, self.sigma_heading_deg
+            heading_deg = math.degrees(heading_rad) % 360.0
+            roll_ok, pitch_ok = roll_rad is not None, pitch_rad is not None
+            roll_deg = math.degrees(roll_rad) if roll_ok else 0.0
+            pitch_deg = math.degrees(pitch_rad) if pitch_ok else 0.0
+        microsecond = utc.microsecond
+        # in the order of the _I_ indices
+        ints = [utc.hour, utc.minute, utc.second, microsecond // 10000, microsecond // 1000, utc.day, utc.month,
+                utc.year, int(quality), fix.satellites, valid, quality == FixQuality.DGPS, roll_ok, pitch_ok]
+        if valid:
+            speed_mps = math.hypot(fix.v_east, fix.v_north)
+            sh = self.sigma_horizontal_m
+            # in the order of the _F_ indices
+            floats = [math.degrees(fix.lat_rad), math.degrees(fix.lon_rad),
+                      math.degrees(math.atan2(fix.v_east, fix.v_north)) % 360.0, speed_mps / KNOT_MPS, speed_mps * 3.6,
+                      fix.hdop, fix.height_m - self.geoid_separation_m, self.geoid_separation_m,
+                      sh / max(fix.hdop, 0.1), sh, self.sigma_vertical_m, heading_deg, roll_deg, pitch_deg,
+                      self.sigma_attitude_deg, self.sigma_heading_deg]
+        else:  # nothing but the time, the date, the quality and the satellites is written
+            floats = [0.0] * _F_HEADING + [heading_deg, roll_deg, pitch_deg, self.sigma_attitude_deg,
+                                           self.sigma_heading_deg]
         out, ends = _format_kernel(codes, self._talker_bytes, np.array(ints, np.int64), np.array(floats))
         ends = ends.tolist()
         if ends[0] < 0:
