@@ -137,9 +137,6 @@ def _time_parts(key: int) -> tuple[int, int, int, int]:
     return seconds // 3600, seconds // 60 % 60, seconds % 60, microsecond
 
 
-def _seconds_of_day(key: int) -> float:
-    hour, minute, second, microsecond = _time_parts(key)
-    return hour * 3600.0 + minute * 60.0 + second + microsecond * 1e-6  # the order datetime.time's fields were added in
 
 
 def _quality(code: object) -> FixQuality:
@@ -420,10 +417,11 @@ class NmeaGps:
                     data += chunk
             except (serial.SerialException, OSError):
                 link_lost = True
+        data = bytes(data)
         if data:
             for callback in self.on_bytes:
-                callback(bytes(data), now)
-        fixes = self.feed(bytes(data), now)
+                callback(data, now)
+        fixes = self.feed(data, now)
         if link_lost:
             self._drop_port()
             self._next_reconnect_s = now  # first attempt straight away on the next call
@@ -535,7 +533,11 @@ class NmeaGps:
         epoch.last_clock_s = now
         if kind == "GGA":
             epoch.gga_clock_s = now
-        expected = self._expected_types()
+        expected = self.epoch_sentences
+        if expected is None:
+            expected = self._history_types
+            if expected is None:
+                expected = self._expected_types()
         if expected and records.keys() >= expected:
             self._flush(fixes)
 
@@ -594,9 +596,12 @@ class NmeaGps:
         if time_key is None:
             return None
         day = self._epoch_date(records)
-        time_s = self._unwrapped_time_s(_seconds_of_day(time_key), day)
+        hour, minute, second, microsecond = _time_parts(time_key)
+        # the order datetime.time's fields were added in
+        time_s = self._unwrapped_time_s(hour * 3600.0 + minute * 60.0 + second + microsecond * 1e-6, day)
         if day is not None:
-            self.last_utc = datetime(day.year, day.month, day.day, *_time_parts(time_key), tzinfo=timezone.utc)
+            self.last_utc = datetime(day.year, day.month, day.day, hour, minute, second, microsecond,
+                                     tzinfo=timezone.utc)
 
         if not (math.isfinite(lat_deg) and math.isfinite(lon_deg)):
             quality = FixQuality.INVALID
