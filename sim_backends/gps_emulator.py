@@ -37,9 +37,10 @@ receiver clock keeps running). With ``outage_silent=True`` it sends nothing.
 
 The sentences are pynmeagps' (``NMEAMessage(..., GET).serialize()``, byte for byte). The
 reference builds them through ``drivers.gps_nmea.codec.serialize_sentence``, the field table
-the driver parses with (``formatter="pynmeagps"``); the default writes each from one format
-string and takes the epoch's checksums in one compiled call (``formatter="template"``, a fifth
-of the cost), held to the reference's bytes under every fault
+the driver parses with (``formatter="pynmeagps"``); ``formatter="template"`` writes each from one
+format string and takes the epoch's checksums in one compiled call (a fifth of the cost); the
+default, ``formatter="compiled"``, writes the whole epoch in one compiled call (the template where a
+value cannot be written exactly). Both are held to the reference's bytes under every fault
 (tests/sim_backends/test_gps_formatter.py); a test parses them with pynmea2, an independent parser.
 """
 from __future__ import annotations
