@@ -266,6 +266,8 @@ class GpsEmulator:
         self._codes_heading = np.array([_SENTENCE_CODES[t] for t in (*self.sentence_types,
                                                                      *self.heading_sentence_types)], np.int64)
         self._talker_bytes = np.frombuffer(self.talker.encode("ascii"), np.uint8).copy()
+        if formatter == "compiled":
+            warm_up_formatter()  # loaded (or compiled) now, not at a real-time receiver's first epoch
         start_utc = start_utc.astimezone(timezone.utc)
         # NMEA time has 0.01 s resolution; a start between ticks would skew every stamp
         self.start_utc = start_utc - timedelta(microseconds=start_utc.microsecond % 10000)
@@ -997,3 +999,15 @@ try:
     COMPILED_FORMATTER = True
 except ImportError:  # pragma: no cover - numba is a project dependency
     COMPILED_FORMATTER = False
+
+
+def warm_up_formatter() -> None:
+    """Load (or compile, on a cold cache) the compiled formatter's kernel once."""
+    global _formatter_warm
+    if COMPILED_FORMATTER and not _formatter_warm:
+        _format_kernel(np.array([_C_GGA], np.int64), np.frombuffer(b"GP", np.uint8).copy(),
+                       np.zeros(_I_N, np.int64), np.zeros(_F_N))
+        _formatter_warm = True
+
+
+_formatter_warm = False
