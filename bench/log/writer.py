@@ -20,10 +20,10 @@ import numpy as np
 from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from mcap.well_known import MessageEncoding
-from mcap.writer import CompressionType, IndexType, Writer as McapWriter
 from mcap_protobuf.schema import register_schema
 
 from bench.log import proto
+from bench.log.mcap_file import McapFileWriter
 from drivers.interfaces import (CanFrameBlock, CanFrameRun, FixQuality, GpsFix, ImuBlock, TableFault, TableMode,
                                 TableStatus, TableStatusColumns)
 from nav.solution import NavSolution
@@ -119,11 +119,11 @@ class RunLogWriter:
         self._wall_clock_ns = wall_clock_ns
         self._file = open(self.path, "wb")
         # Message indexes (~25 % of a 200 Hz log) only speed up seeking inside a chunk;
-        # our reader does not need them, other MCAP tools may.
-        index_types = IndexType.ALL if message_indexes else IndexType.ALL & ~IndexType.MESSAGE
-        self._mcap = McapWriter(self._file, chunk_size=chunk_size_bytes, compression=CompressionType.ZSTD,
-                                index_types=index_types)
-        self._lock = threading.RLock()  # the mcap Writer is not thread-safe; the flusher shares it
+        # our reader does not need them, other MCAP tools may. The file is the one mcap-python's
+        # Writer would write (zstd chunks, every index, statistics, summary offsets), ~10x cheaper.
+        self._mcap = McapFileWriter(self._file, chunk_size=chunk_size_bytes, compression="zstd",
+                                    message_indexes=message_indexes)
+        self._lock = threading.RLock()  # the MCAP writer is not thread-safe; the flusher shares it
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._sequence: Counter[str] = Counter()
@@ -134,7 +134,7 @@ class RunLogWriter:
         self._closed = False
         self._failed: OSError | None = None  # an error of the background flush, raised to the writer
         self.flushes = 0
-        self._mcap.start(profile=PROFILE, library=f"rsins-bench/{_software_version()} (mcap-python)")
+        self._mcap.start(profile=PROFILE, library=f"rsins-bench/{_software_version()} (bench.log.mcap_file)")
         self._write_self_description(campaign_file, imu_spec, metadata)
         self._mcap.flush()  # header, metadata and attachments reach the OS before any data
         self._stop_flusher = threading.Event()
@@ -625,11 +625,7 @@ class RunLogWriter:
                         channel_id = self._channels[topic] = self._mcap.register_channel(
                             topic=topic, message_encoding=message_encoding, schema_id=schema_id)
                 ids[topic] = channel_id
-            add, sequence = self._mcap.add_message, self._sequence
-            for topic, log_time_ns, publish_time_ns, data in records:
-                add(channel_id=ids[topic], log_time=log_time_ns, data=data, publish_time=publish_time_ns,
-                    sequence=sequence[topic])
-                sequence[topic] += 1
+            self._mcap.add_messages(records, ids, self._sequence)
             if review:
                 self._mcap.flush()
             self._unflushed = True
