@@ -226,9 +226,8 @@ class RunLogWriter:
             # channel record sits in a review chunk).
             self._review.append((topic, message_class, data, log_time_ns, publish_time_ns, sequence))
             return
-        channel_id = self._channel_id(topic, message_class)
-        self._mcap.add_message(channel_id=channel_id, log_time=log_time_ns, data=data,
-                               publish_time=publish_time_ns, sequence=sequence)
+        channel_id = self._channels.get(topic) or self._channel_id(topic, message_class)
+        self._mcap.add_message(channel_id, log_time_ns, data, publish_time_ns, sequence)
 
     def _write_review_chunk(self) -> None:
         """End the open (bulky) chunk, then write the held review messages: they get
@@ -238,9 +237,10 @@ class RunLogWriter:
             return
         self._mcap.flush()
         held, self._review = self._review, []
+        add, channels = self._mcap.add_message, self._channels
         for topic, message_class, data, log_time_ns, publish_time_ns, sequence in held:
-            self._mcap.add_message(channel_id=self._channel_id(topic, message_class), log_time=log_time_ns,
-                                   data=data, publish_time=publish_time_ns, sequence=sequence)
+            add(channels.get(topic) or self._channel_id(topic, message_class), log_time_ns, data, publish_time_ns,
+                sequence)
 
     def _flush_periodically(self) -> None:
         # Fixed wall-clock deadlines, so the time a flush takes does not stretch the period.
