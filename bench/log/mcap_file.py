@@ -1,8 +1,8 @@
-"""McapFileWriter: the subset of MCAP (https://mcap.dev/spec) the run log writes, a message in ~1 us.
+"""McapFileWriter: the subset of MCAP (https://mcap.dev/spec) the run log writes, a message in ~2 us.
 
 The run log used mcap-python's ``mcap.writer.Writer``, which builds a record object, a BytesIO
-write per field and an index entry object per message (~10 us each: 221 us of the virtual bench's
-CPU per simulated second, 4.3 s of a 24 h ``bench replay``). This writer keeps the open chunk as
+write per field and an index entry object per message (~9 us each, ``benchmarks/mcap_writer.py``;
+~3.7 s of a 24 h ``bench replay``'s CPU with its chunks' zstd). This writer keeps the open chunk as
 one bytearray: a message is one precompiled ``struct`` pack of its 31-byte header, the payload
 appended, and its (log time, offset) appended to its channel's list; chunk times, statistics and
 message indexes are worked out once per chunk from those lists.

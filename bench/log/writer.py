@@ -120,7 +120,8 @@ class RunLogWriter:
         self._file = open(self.path, "wb")
         # Message indexes (~25 % of a 200 Hz log) only speed up seeking inside a chunk;
         # our reader does not need them, other MCAP tools may. The file is the one mcap-python's
-        # Writer would write (zstd chunks, every index, statistics, summary offsets), ~10x cheaper.
+        # Writer would write (zstd chunks, every index, statistics, summary offsets) at ~1/5 of its CPU
+        # a message (benchmarks/mcap_writer.py).
         self._mcap = McapFileWriter(self._file, chunk_size=chunk_size_bytes, compression="zstd",
                                     message_indexes=message_indexes)
         self._lock = threading.RLock()  # the MCAP writer is not thread-safe; the flusher shares it
