@@ -1,6 +1,7 @@
 """The run log: one MCAP file per leg, protobuf channels, a writer and a streaming reader.
 
-Modules: ``schema`` (topics, records, errors), ``writer``, ``reader``, ``container`` (the MCAP
+Modules: ``schema`` (topics, records, errors), ``writer``, ``mcap_file`` (the MCAP records written
+by hand, the bytes mcap-python's Writer writes at a tenth of its cost), ``reader``, ``container`` (the MCAP
 records and chunks read by hand, for truncated files), ``columns`` (protobuf wire -> numpy),
 ``convert`` (log messages -> bench types), ``kernels`` (numba scans), ``proto`` (our schemas).
 
