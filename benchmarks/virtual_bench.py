@@ -45,7 +45,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.log import RunLogWriter  # noqa: E402
 from bench.run.runner import log_bench  # noqa: E402
 from bench.rig.virtual import VirtualBench  # noqa: E402
-from bench.run.scheme_executor import run_scheme  # noqa: E402
+from bench.run.scheme_executor import SchemeExecutor, run_scheme  # noqa: E402
+from drivers.interfaces import TableStatusColumns  # noqa: E402
 from nav.loop import NavLoopConfig  # noqa: E402
 from nav.paper import HARBIN_LAT_DEG, HARBIN_LON_DEG  # noqa: E402
 from nav.imu_spec import load_imu_spec
@@ -64,15 +65,16 @@ class _Timers:
         self.total = defaultdict(float)
         self.calls = defaultdict(int)
         self.background = defaultdict(float)  # other threads' CPU time, timed apart
+        self.children = defaultdict(int)  # timed calls made inside each label's calls (their wrappers' cost is in it)
         self._stack: list[list] = []
 
     def wrap(self, label: str, fn):
         perf = self.clock
         stack = self._stack
-        total, calls = self.total, self.calls
+        total, calls, children = self.total, self.calls, self.children
 
         def timed(*args, **kwargs):
-            frame = [0.0]
+            frame = [0.0, 0]
             stack.append(frame)
             t0 = perf()
             try:
@@ -82,8 +84,10 @@ class _Timers:
                 stack.pop()
                 total[label] += dt - frame[0]
                 calls[label] += 1
+                children[label] += frame[1]
                 if stack:
                     stack[-1][0] += dt
+                    stack[-1][1] += 1
 
         return timed
 
@@ -111,6 +115,7 @@ def _instrument(bench: VirtualBench, timers: _Timers) -> None:
     w = bench.world
     w.turntable.step = timers.wrap("world: table emulator", w.turntable.step)
     w.imu.step = timers.wrap("world: IMU emulator (framing, pty write)", w.imu.step)
+    w.imu.flush = timers.wrap("world: IMU emulator (framing, pty write)", w.imu.flush)  # the rest of a full pty's
     w.imu.source = timers.wrap("world: IMU truth + error model", w.imu.source)
     w.gps.step = timers.wrap("world: GPS emulator", w.gps.step)
     bench.table._pump = timers.wrap("driver: turntable (CAN recv + decode)", bench.table._pump)
@@ -120,6 +125,64 @@ def _instrument(bench: VirtualBench, timers: _Timers) -> None:
     bench.nav.on_table = timers.wrap("nav: on_table", bench.nav.on_table)
     bench.nav.on_table_columns = timers.wrap("nav: on_table", bench.nav.on_table_columns)  # the lockstep bench's
     bench.nav.on_gps = timers.wrap("nav: on_gps", bench.nav.on_gps)
+
+
+def _instrument_glue(bench: VirtualBench, timers: _Timers) -> None:
+    """The bench's own plumbing between the components above, each piece its own line (issue 18's
+    "other"): what remains unlabelled is the executor's callers, the breakdown's own cost and start-up."""
+    clock = bench.clock
+    clock.sleep = timers.wrap("glue: lockstep clock (step loop, step_at)", clock.sleep)
+    clock._step_world = timers.wrap("glue: table step (fault actions)", clock._step_world)
+    clock.on_tick[:] = [timers.wrap("glue: service (table poll, batch deferral)", cb) if cb == bench.service else cb
+                        for cb in clock.on_tick]
+    w = bench.world
+    w.step_table = timers.wrap("world: table step plumbing (bus, heartbeat task)", w.step_table)
+    for name in ("step_sensors", "step_imu"):
+        setattr(w, name, timers.wrap("world: sensor step plumbing", getattr(w, name)))
+    for name in ("sync_sensors", "_replay_deferred", "_drain_sensors", "_read_imu_all", "_drain_gps", "_deliver_held"):
+        setattr(bench, name, timers.wrap("glue: sensor catch-up (replay, drains)", getattr(bench, name)))
+    for name in ("_deliver_table", "_deliver_imu", "_deliver_gps"):
+        setattr(bench, name, timers.wrap("glue: delivery fan-out + log guard", getattr(bench, name)))
+    bench.quiet_sleep_end = timers.wrap("glue: executor's quiet_sleep_end", bench.quiet_sleep_end)
+    bench.table.poll_columns = timers.wrap("driver: turntable poll_columns (concat)", bench.table.poll_columns)
+
+
+def _instrument_executor(executor_cls, timers: _Timers) -> dict:
+    """The scheme executor's own Python (its checks, the table's status and commands), at class level
+    (``run_scheme`` makes the instance); returns what to restore."""
+    saved = {(executor_cls, "execute"): executor_cls.execute,
+             (TableStatusColumns, "concat"): TableStatusColumns.__dict__["concat"]}
+    executor_cls.execute = timers.wrap("executor (checks, table commands)", executor_cls.execute)
+    TableStatusColumns.concat = classmethod(timers.wrap("glue: TableStatusColumns.concat",
+                                                        TableStatusColumns.concat.__func__))
+    return saved
+
+
+def _timer_cost_per_call_s(clock) -> float:
+    """CPU one timed call's wrapper spends outside the span it records, which lands in its caller's
+    line (or in "other"): a timed parent making 5 000 timed empty calls against one making bare calls."""
+    def noop():
+        return None
+
+    def loop(f, n=5_000):
+        for _ in range(n):
+            f()
+    estimates = []
+    for _ in range(5):
+        cal = _Timers(clock)
+        child = cal.wrap("child", noop)
+        cal.wrap("timed", lambda: loop(child))()
+        cal.wrap("bare", lambda: loop(noop))()
+        estimates.append((cal.total["timed"] - cal.total["bare"]) / 5_000)
+    return max(0.0, statistics.median(estimates))
+
+
+def _thread_cpu_s(thread) -> float | None:
+    """Another thread's CPU time so far (Linux, POSIX: its own CPU clock), None where unknown."""
+    try:
+        return time.clock_gettime(time.pthread_getcpuclockid(thread.ident))
+    except (AttributeError, OSError, TypeError):
+        return None
 
 
 def _heading_error_deg(measured_rad: float, true_rad: float) -> float:
@@ -147,6 +210,8 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
     timers = _Timers(time.thread_time if cpu_breakdown else time.perf_counter)
     if breakdown:
         _instrument(bench, timers)
+        _instrument_glue(bench, timers)
+        saved_executor = _instrument_executor(SchemeExecutor, timers)
     log_dir = tempfile.TemporaryDirectory(prefix="rsins-virtual-bench-")
     writer = None
     if log:
@@ -156,10 +221,19 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
         log_bench(bench, writer)
     scheme = RotationScheme("eight-sequence", math.radians(rate_dps), math.radians(accel_dps2))
     t0, cpu0 = time.perf_counter(), time.process_time()
+    flusher_cpu0 = _thread_cpu_s(writer._flusher) if (breakdown and writer is not None) else None
     bench.executor = run_scheme(bench, scheme, duration_s)
     if writer is not None:
-        writer.close()  # the summary, the last chunk and the fsync are part of the leg's cost
+        flusher_cpu = None if flusher_cpu0 is None else _thread_cpu_s(writer._flusher)
+        close = timers.wrap("log: close (last chunk, summary, fsync)", writer.close) if breakdown else writer.close
+        close()  # the summary, the last chunk and the fsync are part of the leg's cost
+        if flusher_cpu is not None and cpu_breakdown:  # its wakeups and waits, outside its flushes
+            timers.background["log: flush thread outside flush (wakeups)"] = max(
+                0.0, flusher_cpu - flusher_cpu0 - timers.background["log: flush thread (zstd, file write)"])
     wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    if breakdown:
+        for (cls, name), fn in saved_executor.items():
+            setattr(cls, name, fn)
     log_bytes = (Path(log_dir.name) / "leg.mcap").stat().st_size if writer is not None else 0
     log_dir.cleanup()
     samples = bench.nav.stats.samples
@@ -199,13 +273,17 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
         digest.update(repr(dataclasses.astuple(s)).encode())
     result["solutions_sha256"] = digest.hexdigest()[:16]
     if breakdown:
-        totals = dict(timers.total)
+        # each timed call's wrapper costs its caller's line a little: taken out of each line into one of its own
+        per_call = _timer_cost_per_call_s(timers.clock)
+        totals = {k: max(0.0, v - per_call * timers.children[k]) for k, v in timers.total.items()}
         if cpu_breakdown:
             totals.update(timers.background)
-        accounted = sum(totals.values())
+        timer_cost = per_call * sum(timers.calls.values())
+        accounted = sum(totals.values()) + timer_cost
         total = cpu if cpu_breakdown else wall
         rows = sorted(totals.items(), key=lambda kv: -kv[1])
-        rows.append(("other (clock, executor, bench glue)", max(total - accounted, 0.0)))
+        rows.append((f"breakdown timers' own cost ({per_call * 1e6:.2f} us a call)", timer_cost))
+        rows.append(("other (unlabelled: run_scheme's end, start-up)", max(total - accounted, 0.0)))
         result["breakdown_clock"] = "cpu" if cpu_breakdown else "wall"
         result["breakdown"] = {k: {"wall_s": round(v, 3), "share": round(v / total, 4), "calls": timers.calls.get(k, 0),
                                    "us_per_sim_s": round(v / max(bench.clock.now(), 1e-9) * 1e6, 1)}

@@ -202,6 +202,11 @@ class FogImuEmulator:
     def sample_time_s(self, frame_index) -> np.ndarray | float:
         return self.start_time_s + np.asarray(frame_index) / self.rate_hz
 
+    def frame_time_s(self, frame_index: float) -> float:
+        """``sample_time_s`` of one index as a float (the same IEEE sum and quotient, without numpy's
+        scalar round trip: it runs per sensor batch)."""
+        return float(self.start_time_s + float(frame_index) / self.rate_hz)
+
     @property
     def time_s(self) -> float:
         """Sample time of the last frame sampled."""

@@ -13,8 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from contextlib import contextmanager
-from typing import Callable, Iterator
+from typing import Callable
 
 
 class RealTimeClock:
@@ -41,6 +40,22 @@ class RealTimeClock:
 
 
 STEP_MODES = ("tick", "event")
+
+
+class _AsOf:
+    """``LockstepClock.as_of``'s context: the clock reads ``t`` inside, its own time again after."""
+
+    __slots__ = ("clock", "t", "saved")
+
+    def __init__(self, clock: "LockstepClock", t: float):
+        self.clock, self.t = clock, t
+
+    def __enter__(self) -> None:
+        self.saved = self.clock._t
+        self.clock._t = self.t
+
+    def __exit__(self, *exc_info) -> None:
+        self.clock._t = self.saved
 
 
 class LockstepClock:
@@ -71,17 +86,13 @@ class LockstepClock:
     def now(self) -> float:
         return self._t
 
-    @contextmanager
-    def as_of(self, t: float) -> Iterator[None]:
+    def as_of(self, t: float) -> "_AsOf":
         """``now()`` reads ``t`` (an earlier step's time) inside: work a step left for later (the
         virtual bench's deferred IMU reads) is done as it would have been at that step, so whatever
-        it stamps with the clock (a GPS fix's arrival) is stamped as then. Nothing sleeps inside."""
-        saved = self._t
-        self._t = t
-        try:
-            yield
-        finally:
-            self._t = saved
+        it stamps with the clock (a GPS fix's arrival) is stamped as then. Nothing sleeps inside.
+        (A plain context manager object: it runs per sensor batch, and a generator-based one cost
+        three times as much.)"""
+        return _AsOf(self, t)
 
     @property
     def steps(self) -> int:
@@ -113,8 +124,15 @@ class LockstepClock:
                     t = target
                     break
                 t = (math.floor(t / tick + 1e-9) + 1) * tick  # the next grid point
-                if not merge or any(wants(t) for wants in step_at):
+                if not merge:
                     break
+                # (a plain loop, not any() over a generator: this runs at every grid point merged)
+                for wants in step_at:
+                    if wants(t):
+                        break
+                else:
+                    continue
+                break
             self._t = t
             self._steps += 1
             step_world(t)

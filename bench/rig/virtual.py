@@ -16,6 +16,7 @@ import numpy as np
 
 from bench.rig.clock import STEP_MODES, LockstepClock
 from bench.rig.base import DeviceBench
+from drivers.fog_imu.codec import concat_samples
 from drivers.fog_imu.driver import FogImu
 from drivers.gps_nmea.driver import NmeaGps
 from drivers.interfaces import ImuBlock, TableStatusColumns
@@ -285,8 +286,8 @@ class VirtualBench(DeviceBench):
                         backlog = []
                     last = k == len(deferred) - 1 and t >= until
                     # the frames written by t: sample times up to it (half a period of margin)
-                    end = len(times) if last else int(np.searchsorted(
-                        times, float(emulator.sample_time_s(emulator.sample_index_until(t) + 0.5)), side="right"))
+                    end = len(times) if last else int(times.searchsorted(
+                        emulator.frame_time_s(emulator.sample_index_until(t) + 0.5), side="right"))
                     self._deliver_imu(ImuBlock(samples[start:end]))
                     start = end
                     self._drain_gps()
@@ -311,7 +312,7 @@ class VirtualBench(DeviceBench):
                 time.sleep(DRAIN_POLL_S)
         if not parts:
             return ImuBlock.empty().samples
-        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+        return concat_samples(parts)
 
     def sync_sensors(self, until_s: float | None = None) -> None:
         """Step the IMU and GPS emulators to ``until_s`` (default: now) and feed everything to the nav loop."""
