@@ -257,7 +257,9 @@ class TableStatusColumns:
 
     @property
     def nav_rows(self) -> np.ndarray:
-        return np.vstack((self.time_s, self.angle_rad, self.rate_rad_s))
+        # np.array of the three equal-length columns: vstack's (3, m) array, without its per-call
+        # Python (atleast_2d, dispatch): ~5x cheaper, and it runs per sensor batch
+        return np.array((self.time_s, self.angle_rad, self.rate_rad_s))
 
 
 class TurntableError(Exception):
