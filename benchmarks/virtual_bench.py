@@ -7,6 +7,7 @@ in lockstep, at 200 Hz IMU / 100 Hz table status / 1 Hz GPS:
 
     python benchmarks/virtual_bench.py [--duration-s 3600] [--rate-dps 7] [--accel-dps2 0.7] [--imu-rate 200] [--no-log] [--step event|tick] [--json]
     python benchmarks/virtual_bench.py --paired BASE_TREE [--pairs 2] [--legs 1200,7200,3600] [--json]
+    python benchmarks/virtual_bench.py --imu-read-path [--duration-s 3600] [--imu-batch-s 3]
 
 ``--paired``: the marginal cost of simulated time (issue 18), this tree against another checkout
 (e.g. ``git worktree add --detach ../base main``) in the same run: each leg length runs as a
@@ -292,6 +293,35 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
     return result
 
 
+def imu_read_path(duration_s: float, seed: int, imu_rate_hz: float = 200.0, batch_s: float = IMU_BATCH_S) -> dict:
+    """The IMU's path alone as the lockstep bench drives it (``--imu-read-path``): the emulator stepped
+    ``batch_s`` at a time (truth, error model, framing, the pty write) and the driver's drain of the
+    line (``VirtualBench._read_imu_all``: pty reads, decode, the join), each on this thread's CPU clock."""
+    lat, lon = math.radians(HARBIN_LAT_DEG), math.radians(HARBIN_LON_DEG)
+    world_cfg = WorldConfig(load_imu_spec("harbin-fog"), lat_rad=lat, lon_rad=lon, imu_rate_hz=imu_rate_hz,
+                            table_status_rate_hz=100.0, gps_rate_hz=1.0, seed=seed)
+    bench = VirtualBench(world_cfg, NavLoopConfig(lat, lon, imu_rate_hz=imu_rate_hz, align_s=600.0),
+                         imu_batch_s=batch_s)
+    try:
+        t, step_cpu, read_cpu, samples = 0.0, 0.0, 0.0, 0
+        n = max(1, int(round(duration_s / batch_s)))
+        for k in range(n + 10):  # the first 10 batches warm the kernels and the pty up, untimed
+            t += batch_s
+            c0 = time.thread_time()
+            bench.world.step_imu(t)
+            c1 = time.thread_time()
+            got = len(bench._read_imu_all())
+            c2 = time.thread_time()
+            if k >= 10:
+                step_cpu, read_cpu, samples = step_cpu + c1 - c0, read_cpu + c2 - c1, samples + got
+        simulated = n * batch_s
+        return {"simulated_s": simulated, "batch_s": batch_s, "samples": samples,
+                "emulator_us_per_sim_s": round(step_cpu / simulated * 1e6, 1),
+                "driver_read_us_per_sim_s": round(read_cpu / simulated * 1e6, 1)}
+    finally:
+        bench.close()
+
+
 def _one_process(tree: Path, duration_s: float, extra: list[str]) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree))
     cmd = [sys.executable, str(tree / "benchmarks" / "virtual_bench.py"), "--duration-s", f"{duration_s:g}",
@@ -362,8 +392,16 @@ def main() -> int:
     ap.add_argument("--pairs", type=int, default=1, help="with --paired: runs of each leg length per tree")
     ap.add_argument("--legs", default="1200,7200,3600",
                     help="with --paired: leg lengths, s (the shortest and longest give the marginal cost)")
+    ap.add_argument("--imu-read-path", action="store_true",
+                    help="only the IMU's emulator step and driver drain, batch by batch (--imu-batch-s), CPU per simulated s")
     ap.add_argument("--json", action="store_true")
     opts = ap.parse_args()
+    if opts.imu_read_path:
+        r = imu_read_path(opts.duration_s, opts.seed, opts.imu_rate, opts.imu_batch_s or 1.0)
+        print(json.dumps(r, indent=2) if opts.json else
+              f"IMU path, {r['simulated_s']:g} s in {r['batch_s']:g} s batches ({r['samples']:,} samples): emulator "
+              f"{r['emulator_us_per_sim_s']} us, driver drain {r['driver_read_us_per_sim_s']} us of CPU per simulated s")
+        return 0
     if opts.paired is not None:
         legs = [float(x) for x in opts.legs.split(",")]
         if len(legs) < 2 or opts.pairs < 1:
