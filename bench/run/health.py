@@ -16,6 +16,27 @@ import numpy as np
 
 from drivers.interfaces import FixQuality, TableEvent
 
+def _max_step_numpy(times: np.ndarray) -> float:
+    """The largest step between consecutive times (NaN if any step is NaN, -inf for fewer than two)."""
+    return float(np.diff(times).max()) if len(times) > 1 else -math.inf
+
+
+try:  # per delivered batch (three a simulated second): numpy's diff and max cost ~15 us there, this ~1
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def _max_step(times):  # pragma: no cover - compiled
+        m = -np.inf
+        for i in range(1, times.shape[0]):
+            d = times[i] - times[i - 1]
+            if d != d:
+                return d  # NaN, as numpy's max gives it
+            if d > m:
+                m = d
+        return m
+except ImportError:  # pragma: no cover - numba is a dependency; the reference stays usable
+    _max_step = _max_step_numpy
+
 # Outage thresholds: longer than normal spacing and jitter, shorter than anything that matters.
 IMU_OUTAGE_S = 0.05  # 10 samples at 200 Hz; single lost frames are sequence gaps, counted by the driver
 TABLE_OUTAGE_S = 0.1  # 10 status periods at 100 Hz
@@ -99,8 +120,8 @@ class DeviceHealth:
         first_s, last_s = float(times[0]), float(times[-1])
         if track.last_s is not None and first_s - track.last_s > track.gap_s:
             self._outage(track, track.last_s, first_s)
-        steps = np.diff(times)
-        if len(steps) and steps.max() > track.gap_s:
+        if _max_step(times) > track.gap_s:  # rare: only then the steps themselves
+            steps = np.diff(times)
             for i in np.nonzero(steps > track.gap_s)[0]:
                 self._outage(track, float(times[i]), float(times[i + 1]))
         track.last_s = last_s if track.last_s is None else max(track.last_s, last_s)
