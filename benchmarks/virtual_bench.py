@@ -162,12 +162,12 @@ def _instrument_executor(executor_cls, timers: _Timers) -> dict:
 def _timer_cost_per_call_s(clock) -> float:
     """CPU one timed call's wrapper spends outside the span it records, which lands in its caller's
     line (or in "other"): a timed parent making 5 000 timed empty calls against one making bare calls."""
-    def noop():
+    def noop(a, b):  # two arguments, as most of the timed calls take (a time, a block)
         return None
 
     def loop(f, n=5_000):
         for _ in range(n):
-            f()
+            f(1.0, None)
     estimates = []
     for _ in range(5):
         cal = _Timers(clock)
