@@ -7,6 +7,7 @@ in lockstep, at 200 Hz IMU / 100 Hz table status / 1 Hz GPS:
 
     python benchmarks/virtual_bench.py [--duration-s 3600] [--rate-dps 7] [--accel-dps2 0.7] [--imu-rate 200] [--no-log] [--step event|tick] [--json]
     python benchmarks/virtual_bench.py --paired BASE_TREE [--pairs 2] [--legs 1200,7200,3600] [--json]
+    python benchmarks/virtual_bench.py --imu-read-path [--duration-s 3600] [--imu-batch-s 3]
 
 ``--paired``: the marginal cost of simulated time (issue 18), this tree against another checkout
 (e.g. ``git worktree add --detach ../base main``) in the same run: each leg length runs as a
@@ -45,7 +46,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.log import RunLogWriter  # noqa: E402
 from bench.run.runner import log_bench  # noqa: E402
 from bench.rig.virtual import VirtualBench  # noqa: E402
-from bench.run.scheme_executor import run_scheme  # noqa: E402
+from bench.run.scheme_executor import SchemeExecutor, run_scheme  # noqa: E402
+from drivers.interfaces import TableStatusColumns  # noqa: E402
 from nav.loop import NavLoopConfig  # noqa: E402
 from nav.paper import HARBIN_LAT_DEG, HARBIN_LON_DEG  # noqa: E402
 from nav.imu_spec import load_imu_spec
@@ -64,15 +66,16 @@ class _Timers:
         self.total = defaultdict(float)
         self.calls = defaultdict(int)
         self.background = defaultdict(float)  # other threads' CPU time, timed apart
+        self.children = defaultdict(int)  # timed calls made inside each label's calls (their wrappers' cost is in it)
         self._stack: list[list] = []
 
     def wrap(self, label: str, fn):
         perf = self.clock
         stack = self._stack
-        total, calls = self.total, self.calls
+        total, calls, children = self.total, self.calls, self.children
 
         def timed(*args, **kwargs):
-            frame = [0.0]
+            frame = [0.0, 0]
             stack.append(frame)
             t0 = perf()
             try:
@@ -82,8 +85,10 @@ class _Timers:
                 stack.pop()
                 total[label] += dt - frame[0]
                 calls[label] += 1
+                children[label] += frame[1]
                 if stack:
                     stack[-1][0] += dt
+                    stack[-1][1] += 1
 
         return timed
 
@@ -111,6 +116,7 @@ def _instrument(bench: VirtualBench, timers: _Timers) -> None:
     w = bench.world
     w.turntable.step = timers.wrap("world: table emulator", w.turntable.step)
     w.imu.step = timers.wrap("world: IMU emulator (framing, pty write)", w.imu.step)
+    w.imu.flush = timers.wrap("world: IMU emulator (framing, pty write)", w.imu.flush)  # the rest of a full pty's
     w.imu.source = timers.wrap("world: IMU truth + error model", w.imu.source)
     w.gps.step = timers.wrap("world: GPS emulator", w.gps.step)
     bench.table._pump = timers.wrap("driver: turntable (CAN recv + decode)", bench.table._pump)
@@ -120,6 +126,64 @@ def _instrument(bench: VirtualBench, timers: _Timers) -> None:
     bench.nav.on_table = timers.wrap("nav: on_table", bench.nav.on_table)
     bench.nav.on_table_columns = timers.wrap("nav: on_table", bench.nav.on_table_columns)  # the lockstep bench's
     bench.nav.on_gps = timers.wrap("nav: on_gps", bench.nav.on_gps)
+
+
+def _instrument_glue(bench: VirtualBench, timers: _Timers) -> None:
+    """The bench's own plumbing between the components above, each piece its own line (issue 18's
+    "other"): what remains unlabelled is the executor's callers, the breakdown's own cost and start-up."""
+    clock = bench.clock
+    clock.sleep = timers.wrap("glue: lockstep clock (step loop, step_at)", clock.sleep)
+    clock._step_world = timers.wrap("glue: table step (fault actions)", clock._step_world)
+    clock.on_tick[:] = [timers.wrap("glue: service (table poll, batch deferral)", cb) if cb == bench.service else cb
+                        for cb in clock.on_tick]
+    w = bench.world
+    w.step_table = timers.wrap("world: table step plumbing (bus, heartbeat task)", w.step_table)
+    for name in ("step_sensors", "step_imu"):
+        setattr(w, name, timers.wrap("world: sensor step plumbing", getattr(w, name)))
+    for name in ("sync_sensors", "_replay_deferred", "_drain_sensors", "_read_imu_all", "_drain_gps", "_deliver_held"):
+        setattr(bench, name, timers.wrap("glue: sensor catch-up (replay, drains)", getattr(bench, name)))
+    for name in ("_deliver_table", "_deliver_imu", "_deliver_gps"):
+        setattr(bench, name, timers.wrap("glue: delivery fan-out + log guard", getattr(bench, name)))
+    bench.quiet_sleep_end = timers.wrap("glue: executor's quiet_sleep_end", bench.quiet_sleep_end)
+    bench.table.poll_columns = timers.wrap("driver: turntable poll_columns (concat)", bench.table.poll_columns)
+
+
+def _instrument_executor(executor_cls, timers: _Timers) -> dict:
+    """The scheme executor's own Python (its checks, the table's status and commands), at class level
+    (``run_scheme`` makes the instance); returns what to restore."""
+    saved = {(executor_cls, "execute"): executor_cls.execute,
+             (TableStatusColumns, "concat"): TableStatusColumns.__dict__["concat"]}
+    executor_cls.execute = timers.wrap("executor (checks, table commands)", executor_cls.execute)
+    TableStatusColumns.concat = classmethod(timers.wrap("glue: TableStatusColumns.concat",
+                                                        TableStatusColumns.concat.__func__))
+    return saved
+
+
+def _timer_cost_per_call_s(clock) -> float:
+    """CPU one timed call's wrapper spends outside the span it records, which lands in its caller's
+    line (or in "other"): a timed parent making 5 000 timed empty calls against one making bare calls."""
+    def noop(a, b):  # two arguments, as most of the timed calls take (a time, a block)
+        return None
+
+    def loop(f, n=5_000):
+        for _ in range(n):
+            f(1.0, None)
+    estimates = []
+    for _ in range(5):
+        cal = _Timers(clock)
+        child = cal.wrap("child", noop)
+        cal.wrap("timed", lambda: loop(child))()
+        cal.wrap("bare", lambda: loop(noop))()
+        estimates.append((cal.total["timed"] - cal.total["bare"]) / 5_000)
+    return max(0.0, statistics.median(estimates))
+
+
+def _thread_cpu_s(thread) -> float | None:
+    """Another thread's CPU time so far (Linux, POSIX: its own CPU clock), None where unknown."""
+    try:
+        return time.clock_gettime(time.pthread_getcpuclockid(thread.ident))
+    except (AttributeError, OSError, TypeError):
+        return None
 
 
 def _heading_error_deg(measured_rad: float, true_rad: float) -> float:
@@ -147,6 +211,8 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
     timers = _Timers(time.thread_time if cpu_breakdown else time.perf_counter)
     if breakdown:
         _instrument(bench, timers)
+        _instrument_glue(bench, timers)
+        saved_executor = _instrument_executor(SchemeExecutor, timers)
     log_dir = tempfile.TemporaryDirectory(prefix="rsins-virtual-bench-")
     writer = None
     if log:
@@ -156,10 +222,19 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
         log_bench(bench, writer)
     scheme = RotationScheme("eight-sequence", math.radians(rate_dps), math.radians(accel_dps2))
     t0, cpu0 = time.perf_counter(), time.process_time()
+    flusher_cpu0 = _thread_cpu_s(writer._flusher) if (breakdown and writer is not None) else None
     bench.executor = run_scheme(bench, scheme, duration_s)
     if writer is not None:
-        writer.close()  # the summary, the last chunk and the fsync are part of the leg's cost
+        flusher_cpu = None if flusher_cpu0 is None else _thread_cpu_s(writer._flusher)
+        close = timers.wrap("log: close (last chunk, summary, fsync)", writer.close) if breakdown else writer.close
+        close()  # the summary, the last chunk and the fsync are part of the leg's cost
+        if flusher_cpu is not None and cpu_breakdown:  # its wakeups and waits, outside its flushes
+            timers.background["log: flush thread outside flush (wakeups)"] = max(
+                0.0, flusher_cpu - flusher_cpu0 - timers.background["log: flush thread (zstd, file write)"])
     wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    if breakdown:
+        for (cls, name), fn in saved_executor.items():
+            setattr(cls, name, fn)
     log_bytes = (Path(log_dir.name) / "leg.mcap").stat().st_size if writer is not None else 0
     log_dir.cleanup()
     samples = bench.nav.stats.samples
@@ -199,19 +274,52 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
         digest.update(repr(dataclasses.astuple(s)).encode())
     result["solutions_sha256"] = digest.hexdigest()[:16]
     if breakdown:
-        totals = dict(timers.total)
+        # each timed call's wrapper costs its caller's line a little: taken out of each line into one of its own
+        per_call = _timer_cost_per_call_s(timers.clock)
+        totals = {k: max(0.0, v - per_call * timers.children[k]) for k, v in timers.total.items()}
         if cpu_breakdown:
             totals.update(timers.background)
-        accounted = sum(totals.values())
+        timer_cost = per_call * sum(timers.calls.values())
+        accounted = sum(totals.values()) + timer_cost
         total = cpu if cpu_breakdown else wall
         rows = sorted(totals.items(), key=lambda kv: -kv[1])
-        rows.append(("other (clock, executor, bench glue)", max(total - accounted, 0.0)))
+        rows.append((f"breakdown timers' own cost ({per_call * 1e6:.2f} us a call)", timer_cost))
+        rows.append(("other (unlabelled: run_scheme's end, start-up)", max(total - accounted, 0.0)))
         result["breakdown_clock"] = "cpu" if cpu_breakdown else "wall"
         result["breakdown"] = {k: {"wall_s": round(v, 3), "share": round(v / total, 4), "calls": timers.calls.get(k, 0),
                                    "us_per_sim_s": round(v / max(bench.clock.now(), 1e-9) * 1e6, 1)}
                                for k, v in rows}
     bench.close()
     return result
+
+
+def imu_read_path(duration_s: float, seed: int, imu_rate_hz: float = 200.0, batch_s: float = IMU_BATCH_S) -> dict:
+    """The IMU's path alone as the lockstep bench drives it (``--imu-read-path``): the emulator stepped
+    ``batch_s`` at a time (truth, error model, framing, the pty write) and the driver's drain of the
+    line (``VirtualBench._read_imu_all``: pty reads, decode, the join), each on this thread's CPU clock."""
+    lat, lon = math.radians(HARBIN_LAT_DEG), math.radians(HARBIN_LON_DEG)
+    world_cfg = WorldConfig(load_imu_spec("harbin-fog"), lat_rad=lat, lon_rad=lon, imu_rate_hz=imu_rate_hz,
+                            table_status_rate_hz=100.0, gps_rate_hz=1.0, seed=seed)
+    bench = VirtualBench(world_cfg, NavLoopConfig(lat, lon, imu_rate_hz=imu_rate_hz, align_s=600.0),
+                         imu_batch_s=batch_s)
+    try:
+        t, step_cpu, read_cpu, samples = 0.0, 0.0, 0.0, 0
+        n = max(1, int(round(duration_s / batch_s)))
+        for k in range(n + 10):  # the first 10 batches warm the kernels and the pty up, untimed
+            t += batch_s
+            c0 = time.thread_time()
+            bench.world.step_imu(t)
+            c1 = time.thread_time()
+            got = len(bench._read_imu_all())
+            c2 = time.thread_time()
+            if k >= 10:
+                step_cpu, read_cpu, samples = step_cpu + c1 - c0, read_cpu + c2 - c1, samples + got
+        simulated = n * batch_s
+        return {"simulated_s": simulated, "batch_s": batch_s, "samples": samples,
+                "emulator_us_per_sim_s": round(step_cpu / simulated * 1e6, 1),
+                "driver_read_us_per_sim_s": round(read_cpu / simulated * 1e6, 1)}
+    finally:
+        bench.close()
 
 
 def _one_process(tree: Path, duration_s: float, extra: list[str]) -> dict:
@@ -284,8 +392,16 @@ def main() -> int:
     ap.add_argument("--pairs", type=int, default=1, help="with --paired: runs of each leg length per tree")
     ap.add_argument("--legs", default="1200,7200,3600",
                     help="with --paired: leg lengths, s (the shortest and longest give the marginal cost)")
+    ap.add_argument("--imu-read-path", action="store_true",
+                    help="only the IMU's emulator step and driver drain, batch by batch (--imu-batch-s), CPU per simulated s")
     ap.add_argument("--json", action="store_true")
     opts = ap.parse_args()
+    if opts.imu_read_path:
+        r = imu_read_path(opts.duration_s, opts.seed, opts.imu_rate, opts.imu_batch_s or 1.0)
+        print(json.dumps(r, indent=2) if opts.json else
+              f"IMU path, {r['simulated_s']:g} s in {r['batch_s']:g} s batches ({r['samples']:,} samples): emulator "
+              f"{r['emulator_us_per_sim_s']} us, driver drain {r['driver_read_us_per_sim_s']} us of CPU per simulated s")
+        return 0
     if opts.paired is not None:
         legs = [float(x) for x in opts.legs.split(",")]
         if len(legs) < 2 or opts.pairs < 1:
