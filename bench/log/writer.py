@@ -494,78 +494,76 @@ class RunLogWriter:
 
     def write_can_frame(self, frame, *, time_s: float | None = None, bus: str | None = None,
                         tx: bool | None = None) -> None:
-        """A python-can ``Message`` (or anything with its attributes) or a ``CanFrameRun``,
-        buffered into a ~1 s batch of its bus. Log time = ``time_s`` if given (e.g.
-        simulated time) else the frame's bus time stamp."""
+        """A python-can ``Message`` (or anything with its attributes), a ``CanFrameRun`` or a
+        ``CanFrameBlock``, buffered into a ~1 s batch of its bus. Log time = ``time_s`` if given
+        (e.g. simulated time) else the frame's bus time stamp."""
         if not self.raw_can:
             return
-        if type(frame) is CanFrameRun or type(frame) is CanFrameBlock:
+        kind = type(frame)
+        if kind is CanFrameRun or kind is CanFrameBlock:
             return self._write_can_run(frame, time_s, bus, tx)
-        flags = ((CAN_FLAG_EXTENDED_ID if getattr(frame, "is_extended_id", False) else 0)
-                 | (CAN_FLAG_REMOTE if getattr(frame, "is_remote_frame", False) else 0)
-                 | (CAN_FLAG_ERROR if getattr(frame, "is_error_frame", False) else 0)
-                 | (CAN_FLAG_FD if getattr(frame, "is_fd", False) else 0))
-        is_tx = (not getattr(frame, "is_rx", True)) if tx is None else tx
-        flags |= CAN_FLAG_TX if is_tx else 0
-        bus_time_s = float(getattr(frame, "timestamp", 0.0) or 0.0)
-        bus_name = bus if bus is not None else str(getattr(frame, "channel", "") or "")
-        # One row straight into the bus's pending batch (what write_can_frame_columns does for
-        # n rows, without building and checking six one-element columns: ~110 frames a second).
+        if kind is can_message_type():  # python-can's own: its attributes are there (a heartbeat 10 a second)
+            flags = ((CAN_FLAG_EXTENDED_ID if frame.is_extended_id else 0) | (CAN_FLAG_REMOTE if frame.is_remote_frame
+                     else 0) | (CAN_FLAG_ERROR if frame.is_error_frame else 0) | (CAN_FLAG_FD if frame.is_fd else 0))
+            is_tx = (not frame.is_rx) if tx is None else tx
+            bus_time_s = float(frame.timestamp or 0.0)
+            if bus is None:
+                bus = str(frame.channel or "")
+        else:
+            flags = ((CAN_FLAG_EXTENDED_ID if getattr(frame, "is_extended_id", False) else 0)
+                     | (CAN_FLAG_REMOTE if getattr(frame, "is_remote_frame", False) else 0)
+                     | (CAN_FLAG_ERROR if getattr(frame, "is_error_frame", False) else 0)
+                     | (CAN_FLAG_FD if getattr(frame, "is_fd", False) else 0))
+            is_tx = (not getattr(frame, "is_rx", True)) if tx is None else tx
+            bus_time_s = float(getattr(frame, "timestamp", 0.0) or 0.0)
+            if bus is None:
+                bus = str(getattr(frame, "channel", "") or "")
+        if is_tx:
+            flags |= CAN_FLAG_TX
         log_time_s = bus_time_s if time_s is None else time_s
         if not (math.isfinite(float(log_time_s)) and log_time_s >= 0):
             raise LogTimeError(f"log time must be finite and >= 0 s, got {float(log_time_s)!r}")
-        payload = bytes(frame.data)
-        with self._lock:
-            self._check_open()
-            bus_name = str(bus_name)
-            appenders = self._can_appenders.get(bus_name)
-            if appenders is None:
-                appenders = self._can_row_appenders(bus_name)
-            pending, times, add_time, add_bus_time, add_id, add_flags, add_length, add_data = appenders
-            add_time(log_time_s)
-            add_bus_time(bus_time_s)
-            add_id(int(frame.arbitration_id))
-            add_flags(flags)
-            add_length(len(payload))
-            add_data(payload)
-            if times[-1] >= times[0] + self.batch_span_s or len(times) >= self.max_batch_rows:
-                self._write_full_batches(pending, force=False)
+        # one row, one segment of the bus's pending batch (its columns are made when the batch is written)
+        self._add_can_segment(str(bus), log_time_s, (log_time_s, bus_time_s, int(frame.arbitration_id), flags,
+                                                     bytes(frame.data)), 1)
 
     def _write_can_run(self, run: CanFrameRun | CanFrameBlock, time_s: float | None, bus: str | None,
                        tx: bool | None) -> None:
-        """The frames of a run or block: one row each, like ``write_can_frame`` of each frame in turn."""
+        """The frames of a run or block: one row each, like ``write_can_frame`` of each frame in turn
+        (kept as one segment: the block's ids array and payload bytes as they are)."""
         bus_time_s = float(run.timestamp or 0.0)
         log_time_s = bus_time_s if time_s is None else time_s
         if not (math.isfinite(float(log_time_s)) and log_time_s >= 0):
             raise LogTimeError(f"log time must be finite and >= 0 s, got {float(log_time_s)!r}")
         n = run.count
-        flags = CAN_FLAG_TX if tx else 0
+        if n == 0:
+            return
+        ids = run.ids if type(run) is CanFrameBlock else int(run.arbitration_id)
+        self._add_can_segment(str(bus or ""), log_time_s, (log_time_s, bus_time_s, ids, CAN_FLAG_TX if tx else 0,
+                                                           bytes(run.data), n, run.dlc), n)
+
+    def _add_can_segment(self, bus: str, log_time_s: float, segment: tuple, rows: int) -> None:
+        """``segment`` (``_CanPending``'s) into the pending batch of ``bus``; full batches written."""
         with self._lock:
             self._check_open()
-            bus_name = str(bus or "")
-            pending = (self._can_appenders.get(bus_name) or self._can_row_appenders(bus_name))[0]
-            columns = pending.columns
-            ids = run.ids.tolist() if type(run) is CanFrameBlock else [int(run.arbitration_id)] * n
-            for name, values in (("time_s", [log_time_s] * n), ("bus_time_s", [bus_time_s] * n), ("id", ids),
-                                 ("flags", [flags] * n),
-                                 ("length_bytes", [run.dlc] * n), ("data", run.payloads())):
-                columns[name].extend(values)
-            times = columns["time_s"]
-            if times[-1] >= times[0] + self.batch_span_s or len(times) >= self.max_batch_rows:
+            pending = self._can_appenders.get(bus)
+            if pending is None:
+                pending = self._can_row_appenders(bus)
+            times = pending.times
+            times.append(log_time_s)
+            pending.segments.append(segment)
+            pending.rows += rows
+            if log_time_s >= times[0] + self.batch_span_s or pending.rows >= self.max_batch_rows:
                 self._write_full_batches(pending, force=False)
 
-    def _can_row_appenders(self, bus: str) -> tuple:
-        """The pending raw CAN batch of ``bus`` and the ``append`` of each of its columns (the
-        column lists live as long as the batch: written rows are deleted from them in place)."""
+    def _can_row_appenders(self, bus: str) -> "_CanPending":
+        """The pending raw CAN batch of ``bus`` (made on its first frame)."""
         # Caller holds the lock.
         pending = self._pending.get((TOPIC_RAW_CAN, bus))
         if pending is None:
-            pending = self._pending[(TOPIC_RAW_CAN, bus)] = _PendingBatch(
-                TOPIC_RAW_CAN, bus, {name: [] for name in _CAN_COLUMNS})
-        columns = pending.columns
-        appenders = (pending, columns["time_s"], *(columns[name].append for name in _CAN_COLUMNS))
-        self._can_appenders[bus] = appenders
-        return appenders
+            pending = self._pending[(TOPIC_RAW_CAN, bus)] = _CanPending(TOPIC_RAW_CAN, bus)
+        self._can_appenders[bus] = pending
+        return pending
 
     def write_can_frame_columns(self, *, time_s, id, data, bus: str = "", bus_time_s=None, flags=None) -> None:
         """Frames of one bus from equal-length columns: ``data`` a list of payloads
@@ -578,9 +576,8 @@ class RunLogWriter:
                            defaults={"flags": 0})
         if columns is None:
             return
-        with self._lock:
-            self._check_open()
-            self._buffer_rows(TOPIC_RAW_CAN, str(bus), columns)
+        for row in zip(columns["time_s"], columns["bus_time_s"], columns["id"], columns["flags"], columns["data"]):
+            self._add_can_segment(str(bus), row[0], (row[0], float(row[1]), int(row[2]), int(row[3]), row[4]), 1)
 
     def write_serial_chunk(self, port: str, data: bytes, time_s: float) -> None:
         """Bytes as read from serial ``port`` (logical name, e.g. "imu") at clock time ``time_s``."""
@@ -650,6 +647,8 @@ class RunLogWriter:
 
     def _write_full_batches(self, pending: "_PendingBatch", force: bool) -> None:
         """Write the rows of ``pending`` that fill a batch (all of them when ``force``)."""
+        if type(pending) is _CanPending:
+            return self._write_can_batches(pending, force)
         times = pending.columns["time_s"]
         while times:
             # Rows come in time order: the batch ends at the first row one span after its first.
@@ -661,14 +660,46 @@ class RunLogWriter:
             for values in pending.columns.values():
                 del values[:end]
             log_time_ns = seconds_to_ns(batch["time_s"][0])
-            if pending.topic == TOPIC_RAW_CAN:
-                batch["data"] = b"".join(batch["data"])
-                message = proto.CanFrameBatch(bus=pending.bus, **batch)
-            elif pending.topic == TOPIC_TABLE_STATUS:
+            if pending.topic == TOPIC_TABLE_STATUS:
                 message = proto.TableStatusBatch(**batch)
             else:
                 message = proto.NavSolutionBatch(**batch)
             self._write(pending.topic, message, log_time_ns, self._wall_clock_ns())
+
+
+    def _write_can_batches(self, pending: "_CanPending", force: bool) -> None:
+        """``_write_full_batches`` of a raw CAN batch: the same cuts (a batch ends at the first row one
+        span after its first, or at ``max_batch_rows``), its message serialised from the segments'
+        arrays (``can_batch_message_bytes``)."""
+        # Caller holds the lock.
+        times, segments = pending.times, pending.segments
+        while segments:
+            # a segment's rows share its log time: the span ends at a segment's start
+            end = bisect_left(times, times[0] + self.batch_span_s)
+            if end >= len(times) and pending.rows < self.max_batch_rows and not force:
+                return
+            rows, k = 0, 0
+            for k in range(end):
+                rows += 1 if len(segments[k]) == 5 else segments[k][5]
+            rows = max(1, min(rows, pending.rows, self.max_batch_rows))
+            batch, taken = [], 0
+            while taken < rows:  # whole segments, the last one cut at max_batch_rows
+                segment = segments[0]
+                n = 1 if len(segment) == 5 else segment[5]
+                if taken + n > rows:
+                    k = rows - taken
+                    head, tail = _split_can_segment(segment, k)
+                    batch.append(head)
+                    segments[0] = tail
+                    taken += k
+                    break
+                batch.append(segments.pop(0))
+                times.pop(0)
+                taken += n
+            pending.rows -= taken
+            data = can_batch_message_bytes(batch, pending.bus)
+            self._write_serialized(TOPIC_RAW_CAN, proto.CanFrameBatch, data, seconds_to_ns(batch[0][0]),
+                                   self._wall_clock_ns())
 
 
 def _varint(value: int) -> bytes:
@@ -712,6 +743,106 @@ def imu_block_message_bytes(samples: np.ndarray) -> bytes:
 
 # the columns of a raw CAN batch, in the order write_can_frame_columns buffers them
 _CAN_COLUMNS = ("time_s", "bus_time_s", "id", "flags", "length_bytes", "data")
+
+
+class _CanPending:
+    """A bus's raw CAN rows not yet written, as segments in order: one frame (log time, bus time,
+    id, flags, payload), or the frames of a run or block that share a log time (log time, bus time,
+    ids (an array, or one id for a run), flags, payloads end to end, frames, dlc). ``times``: each
+    segment's log time (rows come in time order), ``rows``: how many frames in all."""
+
+    __slots__ = ("topic", "bus", "segments", "times", "rows")
+
+    def __init__(self, topic: str, bus: str):
+        self.topic, self.bus = topic, bus
+        self.segments: list[tuple] = []
+        self.times: list[float] = []
+        self.rows = 0
+
+
+def _split_can_segment(segment: tuple, k: int) -> tuple[tuple, tuple]:
+    """A run or block segment as its first ``k`` frames and the rest."""
+    log_time_s, bus_time_s, ids, flags, data, n, dlc = segment
+    head_ids, tail_ids = (ids[:k], ids[k:]) if isinstance(ids, np.ndarray) else (ids, ids)
+    return ((log_time_s, bus_time_s, head_ids, flags, data[:k * dlc], k, dlc),
+            (log_time_s, bus_time_s, tail_ids, flags, data[k * dlc:], n - k, dlc))
+
+
+def can_message_type():
+    """python-can's ``Message`` class (imported on first use: the writer does not need python-can)."""
+    global _CAN_MESSAGE
+    if _CAN_MESSAGE is None:
+        try:
+            import can
+            _CAN_MESSAGE = can.Message
+        except ImportError:  # no python-can: every frame takes the getattr way
+            _CAN_MESSAGE = type(None)
+    return _CAN_MESSAGE
+
+
+_CAN_MESSAGE = None
+
+
+def _uint32_varints(values: np.ndarray, what: str) -> bytes:
+    """The varints of uint32 ``values`` end to end (protobuf's packed encoding). Most batches hold
+    11-bit ids of 128 and more, two bytes each, or values below 128, a byte each."""
+    if len(values) == 0:
+        return b""
+    lo, hi = int(values.min()), int(values.max())
+    if lo < 0 or hi > 0xFFFFFFFF:
+        raise ValueError(f"{what}: {lo if lo < 0 else hi} is not a uint32")
+    if hi < 0x80:
+        return values.astype(np.uint8).tobytes()
+    if lo >= 0x80 and hi < 0x4000:
+        out = np.empty((len(values), 2), np.uint8)
+        out[:, 0] = (values & 0x7F) | 0x80
+        out[:, 1] = values >> 7
+        return out.tobytes()
+    return b"".join(_varint(v) for v in values.tolist())
+
+
+def can_batch_message_bytes(segments: list[tuple], bus: str) -> bytes:
+    """The serialized ``proto.CanFrameBatch`` of ``_CanPending`` segments (at least one row): the
+    bytes ``SerializeToString`` gives (fields in number order, repeated ones packed, empty ``data``
+    and ``bus`` left out), built from the blocks' arrays without a Python value per frame."""
+    counts = [1 if len(segment) == 5 else segment[5] for segment in segments]
+    n = sum(counts)
+    if len(segments) == 1 or counts.count(1) == len(counts):  # no repeat needed
+        each = None
+    else:
+        each = np.array(counts, np.int64)
+    head = np.array([segment[:2] for segment in segments], "<f8").T  # log time, bus time per segment
+    lengths = np.array([len(segment[4]) if len(segment) == 5 else segment[6] for segment in segments], np.int64)
+    flags = np.array([segment[3] for segment in segments], np.int64)
+    id_parts, singles = [], []
+    for segment in segments:
+        if len(segment) == 5:
+            singles.append(segment[2])
+            continue
+        if singles:
+            id_parts.append(np.array(singles, np.int64))
+            singles = []
+        ids = segment[2]
+        id_parts.append(ids if isinstance(ids, np.ndarray) else np.full(segment[5], ids, np.int64))
+    if singles:
+        id_parts.append(np.array(singles, np.int64))
+    ids = id_parts[0] if len(id_parts) == 1 else np.concatenate(id_parts)
+    if each is not None:
+        head, lengths, flags = np.repeat(head, each, axis=1), np.repeat(lengths, each), np.repeat(flags, each)
+    elif len(segments) == 1 and n > 1:
+        head, lengths, flags = np.repeat(head, n, axis=1), np.repeat(lengths, n), np.repeat(flags, n)
+    raw, size = head.tobytes(), 8 * n
+    length = _varint(size)
+    data = b"".join(segment[4] for segment in segments)
+    parts = [b"\x0a" + length + raw[:size], b"\x12" + length + raw[size:],  # fields 1, 2: packed doubles
+             _packed(3, _uint32_varints(ids, "id")), _packed(4, _uint32_varints(flags, "flags")),
+             _packed(5, _uint32_varints(lengths, "length_bytes"))]
+    if data:
+        parts.append(b"\x32" + _varint(len(data)) + data)
+    if bus:
+        encoded = bus.encode()
+        parts.append(b"\x3a" + _varint(len(encoded)) + encoded)
+    return b"".join(parts)
 
 
 @dataclass

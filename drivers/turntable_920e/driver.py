@@ -118,45 +118,101 @@ class DriverCounters:
 
 
 @nb.njit(cache=True)
-def _status_block(words, positions, layout, conversion, deg, modulus_s, clock_s, unwrap, time_s, angle_rad,
-                  rate_rad_s, valid):
-    """The TT_Status frames of a block, decoded, checked and unwrapped in one call: what
-    ``_on_status_payloads`` does frame by frame, expression for expression (the codec's
-    ``decode_values``, the range check, ``_TimeUnwrapper``), so the numbers are the same bits.
+def _unwrap_one(raw_s, clock_s, modulus_s, unwrap):
+    """``_TimeUnwrapper.__call__`` on its state ``unwrap`` (has a last value, last device time, last
+    clock time, initial guess or NaN), updated in place, expression for expression."""
+    if unwrap[0] == 0.0:
+        expected = raw_s if math.isnan(unwrap[3]) else unwrap[3]
+    else:
+        expected = unwrap[1] + (clock_s - unwrap[2])
+    wraps = round((expected - raw_s) / modulus_s)
+    device_s = raw_s + wraps * modulus_s
+    unwrap[0], unwrap[1], unwrap[2] = 1.0, device_s, clock_s
+    return device_s
 
-    ``words``: the block's payloads as little-endian 64-bit words; ``positions``: the status
-    frames among them. ``layout`` rows (start bit, mask, sign bit, span) and ``conversion`` rows
-    (scale, offset) of (angle, rate, time stamp), from the codec. ``unwrap``: the unwrapper's
-    (has a last value, last device time, last clock time, initial guess or NaN), updated in
-    place. Out: the three columns and ``valid`` (False: angle out of [0, 360), skipped)."""
+
+@nb.njit(cache=True)
+def _block_columns(words, ids, layout, spec, constants, clock_s, state):
+    """A block's TT_Status and TT_State frames in one pass, in order: what ``_handle`` and
+    ``_on_status_payloads`` do frame by frame, expression for expression (the codec's
+    ``decode_values``, the range checks, ``_TimeUnwrapper``), so the numbers are the same bits.
+
+    ``words``: the payloads as little-endian 64-bit words, ``ids`` their ids. ``layout`` rows
+    (start bit, mask, sign bit, span): TT_Status's (angle, rate, time stamp), then every TT_State
+    signal. ``spec``: status id, state id, the state's Mode, InPosition, AckCounter and
+    TimeStamp_ms signal indices, the known modes as a bit mask, then (signal index, TableFault
+    bit) of each fault flag. ``constants``: the status signals' (scale, offset) rows, the state
+    time stamp's (scale, offset), degrees to radians, the time stamp's modulus (s). ``state``
+    (updated in place): the status and state unwrappers' (has a last value, last device time,
+    last clock time, initial guess or NaN), then the state in effect (mode, in position,
+    acknowledgement, fault bits), which each status carries.
+
+    Returns the valid statuses' (time, angle, rate) and (mode, in position, acknowledgement,
+    faults) rows; the status, state and other frames' counts; the state frames with a known mode
+    (counted), the index of the last of them (-1: none); every state frame's raw values; and the
+    indices of those whose fault bits differ from the state's before them."""
+    n = len(ids)
+    status_id, state_id = spec[0], spec[1]
+    i_mode, i_pos, i_ack, i_ts, mode_mask = spec[2], spec[3], spec[4], spec[5], spec[6]
+    n_faults = (len(spec) - 7) // 2
+    n_sig = layout.shape[0] - 3
+    deg, modulus_s = constants[8], constants[9]
+    floats = np.empty((3, n))
+    ints = np.empty((4, n), np.int64)
+    state_raw = np.empty((n, n_sig), np.int64)
+    changes = np.empty(n, np.int64)
     values = np.empty(3)
-    for k in range(len(positions)):
-        w = words[positions[k]]
-        for j in range(3):
-            raw = np.int64((w >> np.uint64(layout[j, 0])) & np.uint64(layout[j, 1]))
-            if raw & layout[j, 2]:
-                raw -= layout[j, 3]
-            values[j] = raw * conversion[j, 0] + conversion[j, 1]
-        angle_deg, rate_dps, timestamp_ms = values[0], values[1], values[2]
-        if not (0.0 <= angle_deg < 360.0):
-            valid[k] = False
-            continue
-        valid[k] = True
-        raw_s = timestamp_ms / 1000.0
-        if unwrap[0] == 0.0:
-            expected = raw_s if math.isnan(unwrap[3]) else unwrap[3]
+    m, n_valid, n_state, n_other, n_good, last_good, n_changes = 0, 0, 0, 0, 0, -1, 0
+    for p in range(n):
+        w = words[p]
+        if ids[p] == status_id:
+            m += 1
+            for j in range(3):
+                raw = np.int64((w >> np.uint64(layout[j, 0])) & np.uint64(layout[j, 1]))
+                if raw & layout[j, 2]:
+                    raw -= layout[j, 3]
+                values[j] = raw * constants[2 * j] + constants[2 * j + 1]
+            angle_deg, rate_dps, timestamp_ms = values[0], values[1], values[2]
+            if not (0.0 <= angle_deg < 360.0):
+                continue
+            floats[0, n_valid] = _unwrap_one(timestamp_ms / 1000.0, clock_s, modulus_s, state[0:4])
+            floats[1, n_valid] = angle_deg * deg
+            floats[2, n_valid] = rate_dps * deg
+            for j in range(4):
+                ints[j, n_valid] = np.int64(state[8 + j])
+            n_valid += 1
+        elif ids[p] == state_id:
+            for j in range(n_sig):
+                raw = np.int64((w >> np.uint64(layout[3 + j, 0])) & np.uint64(layout[3 + j, 1]))
+                if raw & layout[3 + j, 2]:
+                    raw -= layout[3 + j, 3]
+                state_raw[n_state, j] = raw
+            mode = state_raw[n_state, i_mode]
+            if 0 <= mode < 63 and (mode_mask >> mode) & 1:
+                _unwrap_one((state_raw[n_state, i_ts] * constants[6] + constants[7]) / 1000.0, clock_s, modulus_s,
+                            state[4:8])
+                bits = 0
+                for j in range(n_faults):
+                    if state_raw[n_state, spec[7 + 2 * j]] != 0:
+                        bits |= spec[8 + 2 * j]
+                if bits != np.int64(state[11]):
+                    changes[n_changes] = n_state
+                    n_changes += 1
+                state[8] = mode
+                state[9] = 1.0 if state_raw[n_state, i_pos] != 0 else 0.0
+                state[10] = state_raw[n_state, i_ack]
+                state[11] = bits
+                n_good += 1
+                last_good = n_state
+            n_state += 1
         else:
-            expected = unwrap[1] + (clock_s - unwrap[2])
-        wraps = round((expected - raw_s) / modulus_s)
-        device_s = raw_s + wraps * modulus_s
-        unwrap[0], unwrap[1], unwrap[2] = 1.0, device_s, clock_s
-        time_s[k] = device_s
-        angle_rad[k] = angle_deg * deg
-        rate_rad_s[k] = rate_dps * deg
+            n_other += 1
+    return (floats[:, :n_valid], ints[:, :n_valid], m, n_state, n_other, n_good, last_good, state_raw[:n_state],
+            changes[:n_changes])
 
 
 def _status_block_layout(codec) -> tuple[np.ndarray, np.ndarray] | None:
-    """``_status_block``'s layout of TT_Status (angle, rate, time stamp: three linear signals in
+    """``_block_columns``' layout of TT_Status (angle, rate, time stamp: three linear signals in
     one 8-byte word, in that order), else None (blocks are taken frame by frame)."""
     signals = codec.linear_layout()
     if signals is None or codec.length != 8 or codec.signal_names != ("Angle_deg", "Rate_dps", "TimeStamp_ms"):
@@ -167,28 +223,33 @@ def _status_block_layout(codec) -> tuple[np.ndarray, np.ndarray] | None:
     return layout, conversion
 
 
-@nb.njit(cache=True)
-def _raw_signals(words, positions, layout, out):
-    """The raw (sign-extended) signal values of the frames at ``positions`` into ``out`` (k, signals):
-    ``decode_values``' ``(word >> start) & mask``, less the span when the sign bit is set."""
-    for k in range(len(positions)):
-        w = words[positions[k]]
-        for j in range(layout.shape[0]):
-            raw = np.int64((w >> np.uint64(layout[j, 0])) & np.uint64(layout[j, 1]))
-            if raw & layout[j, 2]:
-                raw -= layout[j, 3]
-            out[k, j] = raw
-
-
-def _state_block_layout(codec):
-    """``_raw_signals``' layout of TT_State (rows start bit, mask, sign bit, span) and its linear
-    signals (index, name, scale, offset): every signal a plain integer (identity: the raw value is
-    the value) or linear, in one 8-byte word; else None (a block's state frames go through the codec)."""
-    if not codec.fast or codec.length != 8 or any(d[4] not in (1, 2) for d in codec._dec):
+def _block_spec(status_codec, state_codec):
+    """``_block_columns``' ``layout``, ``spec`` and ``constants`` for the two codecs, and the state's
+    linear signals (index, name, scale, offset) for its dict; None unless TT_Status is three linear
+    signals (angle, rate, time stamp) and TT_State plain integers (identity: the raw value is the
+    value; the time stamp may be linear) with Mode, InPosition, AckCounter, TimeStamp_ms and the
+    fault flags, each in one 8-byte word (blocks then go frame by frame)."""
+    status = _status_block_layout(status_codec)
+    codec = state_codec
+    if status is None or not codec.fast or codec.length != 8 or any(d[4] not in (1, 2) for d in codec._dec):
         return None
-    layout = np.array([(start, mask, sign, span) for start, mask, sign, span, *_ in codec._dec], np.int64)
-    linear = tuple((j, codec.signal_names[j], d[5], d[6]) for j, d in enumerate(codec._dec) if d[4] == 1)
-    return layout, linear
+    names = codec.signal_names
+    needed = ("Mode", "InPosition", "AckCounter", "TimeStamp_ms", *_FAULT_SIGNALS)
+    if any(name not in names for name in needed):
+        return None
+    if any(codec._dec[names.index(name)][4] != 2 for name in needed if name != "TimeStamp_ms"):
+        return None
+    layout = np.vstack((status[0], np.array([(start, mask, sign, span) for start, mask, sign, span, *_
+                                             in codec._dec], np.int64)))
+    index = [names.index(n) for n in ("Mode", "InPosition", "AckCounter", "TimeStamp_ms")]
+    mode_mask = sum(1 << int(mode) for mode in TableMode if 0 <= int(mode) < 63)
+    spec = np.array([status_codec.frame_id, codec.frame_id, *index, mode_mask,
+                     *(v for name, bit in _FAULT_BITS for v in (names.index(name), bit))], np.int64)
+    ts = codec._dec[index[3]]
+    ts_conversion = (float(ts[5]), float(ts[6])) if ts[4] == 1 else (1.0, 0.0)
+    constants = np.array([*status[1].ravel(), *ts_conversion, _DEG, STATUS_TIMESTAMP_MODULUS_S], np.float64)
+    linear = tuple((j, names[j], d[5], d[6]) for j, d in enumerate(codec._dec) if d[4] == 1)
+    return layout, spec, constants, linear
 
 
 class _TimeUnwrapper:
@@ -277,8 +338,9 @@ class Turntable920E:
         order = [self._codec_status.signal_names.index(n) for n in ("Angle_deg", "Rate_dps", "TimeStamp_ms")]
         # (angle, rate, time stamp) of a TT_Status payload; None: the DBC orders them otherwise, use _handle
         self._decode_status = self._codec_status.decode_values if order == [0, 1, 2] else None
-        self._status_block_layout = _status_block_layout(self._codec_status)  # None: blocks frame by frame
-        self._state_block_layout = _state_block_layout(self._codec_state)  # None: a block's states one by one
+        self._block_spec = _block_spec(self._codec_status, self._codec_state)  # None: blocks frame by frame
+        # _block_columns' state: the two unwrappers' and the state in effect (copied in and out per block)
+        self._block_state = np.empty(12)
 
         if bus is None:
             config = {k: v for k, v in (("interface", interface), ("channel", channel), ("bitrate", bitrate)) if v is not None}
@@ -474,85 +536,88 @@ class Turntable920E:
                 self._handle(msg)
 
     def _on_block(self, block: CanFrameBlock, now_s: float) -> None:
-        """A block of frames, in order: its TT_Status frames decoded in one call into columns
-        (``_status_block``), every other frame through ``_handle`` at its place, so each status
-        carries the mode, in-position, faults and acknowledgement of the TT_State before it."""
-        layout = self._status_block_layout
-        if layout is None or block.dlc != 8 or self._decode_status is None:
+        """A block of frames, in order: its TT_Status and TT_State frames decoded in one call into
+        columns (``_block_columns``), so each status carries the mode, in-position, faults and
+        acknowledgement of the TT_State before it; a fault change is an event at its place, every
+        other frame goes through ``_handle``. Without the compiled layouts, frame by frame."""
+        spec = self._block_spec
+        if spec is None or block.dlc != 8 or self._decode_status is None:
             for frame_id, data in zip(block.ids.tolist(), block.payloads()):
                 self._handle(can.Message(arbitration_id=frame_id, is_extended_id=False, data=data,
                                          timestamp=block.timestamp))
             return
+        us, ua = self._unwrap_status, self._unwrap_state
+        guess = math.nan
+        if us._last_device_s is None or ua._last_device_s is None:  # the first frame's (the clock's time)
+            first = us._initial_guess()
+            guess = math.nan if first is None else float(first)
+        fields, faults_before = self._state_fields, int(self.faults)
+        state = self._block_state
+        state[:] = (0.0, 0.0, 0.0, guess, 0.0, 0.0, 0.0, guess, int(fields[0]), fields[1], fields[2], faults_before)
+        if us._last_device_s is not None:
+            state[0:3] = (1.0, us._last_device_s, us._last_clock_s)
+        if ua._last_device_s is not None:
+            state[4:7] = (1.0, ua._last_device_s, ua._last_clock_s)
+        floats, ints, m, n_state, n_other, n_good, last_good, state_raw, changes = _block_columns(
+            np.frombuffer(block.data, "<u8"), block.ids, spec[0], spec[1], spec[2], float(now_s), state)
+        s = state.tolist()
+        if s[0]:
+            us._last_device_s, us._last_clock_s = s[1], s[2]
+        if s[4]:
+            ua._last_device_s, ua._last_clock_s = s[5], s[6]
         counters = self.counters
-        is_status = block.ids == self._status_id
-        positions = np.flatnonzero(is_status)
-        others = np.flatnonzero(~is_status).tolist()
-        m = len(positions)
-        counters.frames += m  # the others are counted in _handle
-        time_s, angle_rad, rate_rad_s, valid = np.empty(m), np.empty(m), np.empty(m), np.empty(m, np.bool_)
-        if m:
-            u = self._unwrap_status
-            guess = math.nan
-            if u._last_device_s is None:
-                first = u._initial_guess()
-                guess = math.nan if first is None else float(first)
-            state = np.array([0.0 if u._last_device_s is None else 1.0, u._last_device_s or 0.0, u._last_clock_s,
-                              guess])
-            _status_block(np.frombuffer(block.data, "<u8"), positions, layout[0], layout[1], _DEG,
-                          float(u.modulus_s), float(now_s), state, time_s, angle_rad, rate_rad_s, valid)
-            if state[0]:
-                u._last_device_s, u._last_clock_s = float(state[1]), float(state[2])
-        words = np.frombuffer(block.data, "<u8") if m else None
-        ids, data = block.ids.tolist(), block.data
-        state_id, state_modes, state_layout = self._state_id, self._state_modes, self._state_block_layout
-        state_rows = iter(())
-        if others and state_layout is not None:  # the TT_State frames' raw values, in one call
-            at = [p for p in others if ids[p] == state_id]
-            raws = np.empty((len(at), len(state_layout[0])), np.int64)
-            _raw_signals(words if words is not None else np.frombuffer(data, "<u8"), np.array(at, np.int64),
-                         state_layout[0], raws)
-            state_rows = iter(raws.tolist())
-        names, last_state = self._codec_state.signal_names, None
-        fields = self._state_fields
-        segments = [(int(fields[0]), fields[1], fields[2], int(self.faults))]  # in effect before each other frame
-        for p in others:
-            if ids[p] == state_id and state_layout is not None:  # TT_State (10 a second): _handle's way with it
-                counters.frames += 1
-                raw = next(state_rows)
-                sig = dict(zip(names, raw))  # decode_values: an identity signal is its raw value ...
-                for j, name, scale, offset in state_layout[1]:
-                    sig[name] = raw[j] * scale + offset  # ... a linear one raw * scale + offset
-                if sig["Mode"] not in state_modes:
-                    counters.out_of_range += 1
-                else:
-                    counters.state_frames += 1
-                    self._on_state(sig, now_s, keep_current=False)
-                    last_state = sig
-            else:
-                self._handle(can.Message(arbitration_id=ids[p], is_extended_id=False, data=data[8 * p:8 * p + 8],
-                                         timestamp=block.timestamp))
-            fields = self._state_fields
-            segments.append((int(fields[0]), fields[1], fields[2], int(self.faults)))
-        # each status carries the state in effect after the other frames before it
-        rows = np.array(segments, np.int64)[np.searchsorted(np.array(others, np.int64), positions)] if m else \
-            np.empty((0, 4), np.int64)
-        mode, in_position, ack, faults = rows[:, 0], rows[:, 1].astype(bool), rows[:, 2], rows[:, 3]
-        n_valid = int(valid.sum())
+        counters.frames += m + n_state
+        if n_other:  # ids the kernel does not take (another controller's frames, unknown ids): counted
+            status_id, state_id = self._status_id, self._state_id
+            for p, frame_id in enumerate(block.ids.tolist()):
+                if frame_id != status_id and frame_id != state_id:
+                    self._handle(can.Message(arbitration_id=frame_id, is_extended_id=False,
+                                             data=block.data[8 * p:8 * p + 8], timestamp=block.timestamp))
+        last_state = None
+        if n_state:
+            counters.state_frames += n_good
+            counters.out_of_range += n_state - n_good
+            if n_good:
+                self._state_serial += n_good
+                for j in changes.tolist():  # a fault raised or cleared: _on_state's events, with that frame's state
+                    sig = self._state_dict(state_raw[j], spec[3])
+                    self._set_state(sig)
+                    bits = 0
+                    for name, bit in _FAULT_BITS:
+                        if sig.get(name):
+                            bits |= bit
+                    self._fault_bits(bits)
+                last_state = self._state_dict(state_raw[last_good], spec[3])
+                self._set_state(last_state)
+        n_valid = floats.shape[1]
         counters.status_frames += n_valid
         counters.out_of_range += m - n_valid
         if n_valid == 0:
             if last_state is not None:  # status() with the newest state's fields, as _on_state leaves it
                 self._keep_status_current(last_state, self.faults)
             return
-        if n_valid < m:
-            time_s, angle_rad, rate_rad_s = time_s[valid], angle_rad[valid], rate_rad_s[valid]
-            mode, in_position, faults, ack = mode[valid], in_position[valid], faults[valid], ack[valid]
-        columns = TableStatusColumns(time_s, angle_rad, rate_rad_s, mode, in_position, faults, ack)
+        time_s, angle_rad, rate_rad_s = floats
+        columns = TableStatusColumns(time_s, angle_rad, rate_rad_s, ints[0], ints[1].astype(bool), ints[3], ints[2])
         # status() as the frames left it: the newest status, with the newest state's fields
         fields = self._state_fields
         self._status = TableStatus(float(time_s[-1]), float(angle_rad[-1]), float(rate_rad_s[-1]), fields[0],
                                    fields[1], self.faults, fields[2])
         self._queue(columns)
+
+    def _state_dict(self, raw: np.ndarray, linear) -> dict:
+        """The TT_State signals ``decode`` gives for the raw values ``raw``: an identity signal is
+        its raw value, a linear one raw * scale + offset."""
+        raw = raw.tolist()
+        sig = dict(zip(self._codec_state.signal_names, raw))
+        for j, name, scale, offset in linear:
+            sig[name] = raw[j] * scale + offset
+        return sig
+
+    def _set_state(self, sig: dict) -> None:
+        """``_on_state``'s record of the newest TT_State (a block's frames: its time stamp was unwrapped
+        by the kernel, its faults are set apart)."""
+        self._state = sig
+        self._state_fields = (self._mode_of(sig), bool(sig.get("InPosition", 0)), int(sig.get("AckCounter", 0)))
 
     def _on_status_payloads(self, payloads, now_s: float) -> None:
         """TT_Status payloads of the right length, in order: decoded, checked, queued for ``poll``."""
@@ -638,23 +703,27 @@ class Turntable920E:
     def _on_state(self, sig: dict, now: float, keep_current: bool = True) -> None:
         """``keep_current`` False: ``status()`` is left as it was (a block sets it after its last frame)."""
         self._unwrap_state(sig["TimeStamp_ms"] / 1000.0, now)
-        self._state = sig
-        self._state_fields = (self._mode_of(sig), bool(sig.get("InPosition", 0)), int(sig.get("AckCounter", 0)))
+        self._set_state(sig)
         self._state_serial += 1
         bits = 0
         for name, bit in _FAULT_BITS:  # plain ints: IntFlag operators cost ~1 us each
             if sig.get(name):
                 bits |= bit
         if bits != int(self.faults):
-            faults = TableFault(bits)
-            raised, cleared = faults & ~self.faults, self.faults & ~faults
-            self.faults = faults
-            if raised:
-                self._event("fault_raised", faults, f"raised {raised!r}")
-            if cleared:
-                self._event("fault_cleared", faults, f"cleared {cleared!r}")
+            self._fault_bits(bits)
         if keep_current:
             self._keep_status_current(sig, self.faults)
+
+    def _fault_bits(self, bits: int) -> None:
+        """The faults a TT_State reports (``bits``, differing from ``self.faults``): set, and an event
+        for what was raised and one for what was cleared."""
+        faults = TableFault(bits)
+        raised, cleared = faults & ~self.faults, self.faults & ~faults
+        self.faults = faults
+        if raised:
+            self._event("fault_raised", faults, f"raised {raised!r}")
+        if cleared:
+            self._event("fault_cleared", faults, f"cleared {cleared!r}")
 
     def _keep_status_current(self, sig: dict, faults: TableFault) -> None:
         if self._status is not None:  # keep status() current between TT_Status frames
