@@ -6,6 +6,7 @@ import math
 import os
 import platform
 import socket
+import struct
 import threading
 import time
 from bisect import bisect_left
@@ -783,60 +784,64 @@ def can_message_type():
 _CAN_MESSAGE = None
 
 
+_pack_double = struct.Struct("<d").pack
+_VARINT_CACHE: dict[int, bytes] = {}
+# the two-byte varints of 128 .. 16383 (11-bit ids among them), indexed by value
+_VARINT2 = np.stack(((np.arange(1 << 14) & 0x7F) | 0x80, np.arange(1 << 14) >> 7), axis=1).astype(np.uint8)
+
+
+def _uint32_varint(value: int, what: str) -> bytes:
+    """``_varint`` of a uint32 (a few distinct ones: ids, flags, lengths), remembered."""
+    out = _VARINT_CACHE.get(value)
+    if out is None:
+        if not 0 <= value <= 0xFFFFFFFF:
+            raise ValueError(f"{what}: {value} is not a uint32")
+        out = _varint(value)
+        if len(_VARINT_CACHE) < 4096:  # bounded: a bus of many ids just computes the rest
+            _VARINT_CACHE[value] = out
+    return out
+
+
 def _uint32_varints(values: np.ndarray, what: str) -> bytes:
-    """The varints of uint32 ``values`` end to end (protobuf's packed encoding). Most batches hold
-    11-bit ids of 128 and more, two bytes each, or values below 128, a byte each."""
-    if len(values) == 0:
-        return b""
+    """The varints of uint32 ``values`` end to end (protobuf's packed encoding): a block's 11-bit ids
+    of 128 and more are two bytes each, from a table."""
     lo, hi = int(values.min()), int(values.max())
+    if lo >= 0x80 and hi < 0x4000:
+        return _VARINT2[values].tobytes()
     if lo < 0 or hi > 0xFFFFFFFF:
         raise ValueError(f"{what}: {lo if lo < 0 else hi} is not a uint32")
     if hi < 0x80:
         return values.astype(np.uint8).tobytes()
-    if lo >= 0x80 and hi < 0x4000:
-        out = np.empty((len(values), 2), np.uint8)
-        out[:, 0] = (values & 0x7F) | 0x80
-        out[:, 1] = values >> 7
-        return out.tobytes()
     return b"".join(_varint(v) for v in values.tolist())
 
 
 def can_batch_message_bytes(segments: list[tuple], bus: str) -> bytes:
     """The serialized ``proto.CanFrameBatch`` of ``_CanPending`` segments (at least one row): the
     bytes ``SerializeToString`` gives (fields in number order, repeated ones packed, empty ``data``
-    and ``bus`` left out), built from the blocks' arrays without a Python value per frame."""
-    counts = [1 if len(segment) == 5 else segment[5] for segment in segments]
-    n = sum(counts)
-    if len(segments) == 1 or counts.count(1) == len(counts):  # no repeat needed
-        each = None
-    else:
-        each = np.array(counts, np.int64)
-    head = np.array([segment[:2] for segment in segments], "<f8").T  # log time, bus time per segment
-    lengths = np.array([len(segment[4]) if len(segment) == 5 else segment[6] for segment in segments], np.int64)
-    flags = np.array([segment[3] for segment in segments], np.int64)
-    id_parts, singles = [], []
+    and ``bus`` left out). A block's rows share their log time, bus time, flags and length, so
+    those fields are one value's bytes repeated; its ids come from its array."""
+    times, bus_times, ids, flags, lengths, data = [], [], [], [], [], []
+    varint = _uint32_varint
     for segment in segments:
-        if len(segment) == 5:
-            singles.append(segment[2])
-            continue
-        if singles:
-            id_parts.append(np.array(singles, np.int64))
-            singles = []
-        ids = segment[2]
-        id_parts.append(ids if isinstance(ids, np.ndarray) else np.full(segment[5], ids, np.int64))
-    if singles:
-        id_parts.append(np.array(singles, np.int64))
-    ids = id_parts[0] if len(id_parts) == 1 else np.concatenate(id_parts)
-    if each is not None:
-        head, lengths, flags = np.repeat(head, each, axis=1), np.repeat(lengths, each), np.repeat(flags, each)
-    elif len(segments) == 1 and n > 1:
-        head, lengths, flags = np.repeat(head, n, axis=1), np.repeat(lengths, n), np.repeat(flags, n)
-    raw, size = head.tobytes(), 8 * n
-    length = _varint(size)
-    data = b"".join(segment[4] for segment in segments)
-    parts = [b"\x0a" + length + raw[:size], b"\x12" + length + raw[size:],  # fields 1, 2: packed doubles
-             _packed(3, _uint32_varints(ids, "id")), _packed(4, _uint32_varints(flags, "flags")),
-             _packed(5, _uint32_varints(lengths, "length_bytes"))]
+        if len(segment) == 5:  # one frame
+            log_time_s, bus_time_s, frame_id, flag, payload = segment
+            times.append(_pack_double(log_time_s))
+            bus_times.append(_pack_double(bus_time_s))
+            ids.append(varint(frame_id, "id"))
+            flags.append(varint(flag, "flags"))
+            lengths.append(varint(len(payload), "length_bytes"))
+        else:  # a run or block of n frames
+            log_time_s, bus_time_s, frame_ids, flag, payload, n, dlc = segment
+            times.append(_pack_double(log_time_s) * n)
+            bus_times.append(_pack_double(bus_time_s) * n)
+            ids.append(_uint32_varints(frame_ids, "id") if isinstance(frame_ids, np.ndarray)
+                       else varint(frame_ids, "id") * n)
+            flags.append(varint(flag, "flags") * n)
+            lengths.append(varint(dlc, "length_bytes") * n)
+        data.append(payload)
+    parts = [_packed(1, b"".join(times)), _packed(2, b"".join(bus_times)), _packed(3, b"".join(ids)),
+             _packed(4, b"".join(flags)), _packed(5, b"".join(lengths))]
+    data = b"".join(data)
     if data:
         parts.append(b"\x32" + _varint(len(data)) + data)
     if bus:
