@@ -217,6 +217,25 @@ def _step_frames(until_s, now, k_status, status_period, k_state, state_period, t
         now = t_now
 
 
+@nb.njit(cache=True)
+def _step_frames_packed(f, i, rx_times, seg_t, seg, wire, layout, conversion, state_values, state_layout,
+                        state_conversion, ids, out):
+    """``_step_frames`` with its scalars in two arrays (a dispatch of 13 arguments instead of 32):
+    ``f`` (until, now, status period, state period, next timer, last heartbeat, watchdog timeout,
+    encoder resolution, glitch end, glitch offset, arrival) and ``i`` (status k, state k, next
+    scheduled frame, heartbeat armed, watchdog tripped, time-stamp modulus, in-position mode,
+    state counter, status id, state id), the state it hands back written into them. Returns
+    (frames, heartbeats, why)."""
+    (n, k_status, k_state, now, i_rx, last_hb, hb_armed, wd_tripped, state_counter, heartbeats,
+     why) = _step_frames(f[0], f[1], i[0], f[2], i[1], f[3], f[4], rx_times, i[2], f[5], i[3] != 0, i[4] != 0, f[6],
+                         seg_t, seg, f[7], f[8], f[9], i[5], wire, layout, conversion, state_values, state_layout,
+                         state_conversion, i[6] != 0, f[10], i[7], i[8], i[9], ids, out)
+    f[1], f[5] = now, last_hb
+    i[0], i[1], i[2], i[3], i[4], i[7] = k_status, k_state, i_rx, 1 if hb_armed else 0, 1 if wd_tripped else 0, \
+        state_counter
+    return n, heartbeats, why
+
+
 def warm_up_status_kernel() -> None:
     """Compile ``_status_frames`` (or load it from numba's cache) now. Its first call in a process
     takes from a fraction of a second (cache) to seconds (compile): a real-time emulator must not
@@ -322,7 +341,7 @@ class TurntableEmulator:
         # frames as one record at the step's end: nobody reads the bus in the middle of a step
         self._send_block = getattr(bus, "send_block", None)
         self._stepping = False
-        self._outbox_ids: list[int] = []
+        self._outbox_ids: list = []  # the step's ids in parts: arrays (the compiled step's) and lists of ints
         self._outbox_data: list[bytes] = []
         self._take_scheduled = getattr(bus, "take_scheduled", None)  # periodic frames on simulated time
         self.db = load_dbc()
@@ -497,15 +516,25 @@ class TurntableEmulator:
             self._flush_outbox()
 
     def _flush_outbox(self) -> None:
-        if not self._outbox_ids:
+        parts = self._outbox_ids
+        if not parts:
             return
-        block = CanFrameBlock(self._outbox_ids, self._outbox_dlc, b"".join(self._outbox_data))
+        ids = parts[0] if len(parts) == 1 and type(parts[0]) is np.ndarray else np.concatenate(
+            [np.asarray(part, np.int64) for part in parts])
+        block = CanFrameBlock(ids, self._outbox_dlc, b"".join(self._outbox_data))
         self._outbox_ids, self._outbox_data = [], []
         try:
             self._send_block(block, timeout=0)
             self.counters.tx_frames += block.count
         except can.CanError:
             self.counters.tx_errors += block.count
+
+    def _outbox_id_list(self) -> list:
+        """The list part at the outbox's end, for ids the Python path adds one by one."""
+        parts = self._outbox_ids
+        if not parts or type(parts[-1]) is not list:
+            parts.append([])
+        return parts[-1]
 
     def _step(self, until_s: float) -> None:
         self._process_rx()
@@ -562,6 +591,8 @@ class TurntableEmulator:
         if not (self._stepping and self._state_kernel is not None and self._status_kernel is not None
                 and self._tx_plain() and not self.rx_drop_probability and not any(self.rx_faults.drop.values())):
             return False
+        if not scheduled:
+            return True
         heartbeat_id, length = self._msg_heartbeat.frame_id, self._msg_heartbeat.length
         return all(msg.arbitration_id == heartbeat_id and len(msg.data) == length and not (
             msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame) for _, msg in scheduled)
@@ -582,20 +613,21 @@ class TurntableEmulator:
         ids, out, counters = self._step_ids, self._status_buffer, self.counters
         i_rx = 0
         while True:
-            # scalars cast to one set of types: a config's int or a numpy scalar would be a new compile
-            (n, self._k_status, self._k_state, self._t, i_rx, self._last_heartbeat_s, self._heartbeat_armed,
-             self._watchdog_tripped, self._state_counter, heartbeats, why) = _step_frames(
-                float(until_s), float(self._t), int(self._k_status), float(self.status_period_s), int(self._k_state),
-                float(self.state_period_s), float(t_timer), rx_times, int(i_rx), float(self._last_heartbeat_s),
-                bool(self._heartbeat_armed), bool(self._watchdog_tripped), float(self.watchdog_timeout_s), seg_t, seg,
-                float(self.encoder_resolution_deg), float(self._encoder_glitch_until_s),
-                float(self._encoder_offset_deg), int(self._ts_modulus_ticks), self._status_wire, layout, conversion,
-                state_values, state_layout, state_conversion, bool(in_position_mode), float(self._arrival_s),
-                int(self._state_counter), int(self._msg_status.frame_id), int(self._msg_state.frame_id), ids, out)
+            f = np.array((until_s, self._t, self.status_period_s, self.state_period_s, t_timer, self._last_heartbeat_s,
+                          self.watchdog_timeout_s, self.encoder_resolution_deg, self._encoder_glitch_until_s,
+                          self._encoder_offset_deg, self._arrival_s), np.float64)
+            i = np.array((self._k_status, self._k_state, i_rx, self._heartbeat_armed, self._watchdog_tripped,
+                          self._ts_modulus_ticks, in_position_mode, self._state_counter, self._msg_status.frame_id,
+                          self._msg_state.frame_id), np.int64)
+            n, heartbeats, why = _step_frames_packed(f, i, rx_times, seg_t, seg, self._status_wire, layout, conversion,
+                                                     state_values, state_layout, state_conversion, ids, out)
+            self._t, self._last_heartbeat_s = float(f[1]), float(f[5])
+            self._k_status, self._k_state, i_rx, armed, tripped, _, _, self._state_counter = i[:8].tolist()
+            self._heartbeat_armed, self._watchdog_tripped = bool(armed), bool(tripped)
             counters.heartbeats += heartbeats
             counters.rx_frames += heartbeats
             if n:
-                self._outbox_ids.extend(ids[:n].tolist())
+                self._outbox_ids.append(ids[:n].copy())  # a part of the step's block (an array of ids)
                 self._outbox_data.append(out[:n].tobytes())
             if why != _STEP_BUFFER_FULL:
                 return i_rx
@@ -887,7 +919,7 @@ class TurntableEmulator:
         data, frame_id, length = b"".join(chunks), self._msg_status.frame_id, self._msg_status.length
         counters = self.counters
         if self._stepping and length == self._outbox_dlc:
-            self._outbox_ids.extend([frame_id] * (len(data) // length))
+            self._outbox_id_list().extend([frame_id] * (len(data) // length))
             self._outbox_data.append(data)
             return
         if self._send_run is not None:
@@ -969,7 +1001,7 @@ class TurntableEmulator:
             return
         if self._stepping:
             if len(msg.data) == self._outbox_dlc:
-                self._outbox_ids.append(msg.arbitration_id)
+                self._outbox_id_list().append(msg.arbitration_id)
                 self._outbox_data.append(bytes(msg.data))
                 return
             self._flush_outbox()  # the frames before it go first

@@ -17,6 +17,7 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping
 
+import numba as nb
 import numpy as np
 from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from foxglove_schemas_protobuf.Log_pb2 import Log
@@ -503,10 +504,11 @@ class RunLogWriter:
         kind = type(frame)
         if kind is CanFrameRun or kind is CanFrameBlock:
             return self._write_can_run(frame, time_s, bus, tx)
-        if kind is can_message_type():  # python-can's own: its attributes are there (a heartbeat 10 a second)
+        if kind is _CAN_MESSAGE:  # python-can's own: its attributes are there (a heartbeat 10 a second)
             flags = ((CAN_FLAG_EXTENDED_ID if frame.is_extended_id else 0) | (CAN_FLAG_REMOTE if frame.is_remote_frame
                      else 0) | (CAN_FLAG_ERROR if frame.is_error_frame else 0) | (CAN_FLAG_FD if frame.is_fd else 0))
-            is_tx = (not frame.is_rx) if tx is None else tx
+            if (not frame.is_rx) if tx is None else tx:
+                flags |= CAN_FLAG_TX
             bus_time_s = float(frame.timestamp or 0.0)
             if bus is None:
                 bus = str(frame.channel or "")
@@ -515,18 +517,27 @@ class RunLogWriter:
                      | (CAN_FLAG_REMOTE if getattr(frame, "is_remote_frame", False) else 0)
                      | (CAN_FLAG_ERROR if getattr(frame, "is_error_frame", False) else 0)
                      | (CAN_FLAG_FD if getattr(frame, "is_fd", False) else 0))
-            is_tx = (not getattr(frame, "is_rx", True)) if tx is None else tx
+            if (not getattr(frame, "is_rx", True)) if tx is None else tx:
+                flags |= CAN_FLAG_TX
             bus_time_s = float(getattr(frame, "timestamp", 0.0) or 0.0)
             if bus is None:
                 bus = str(getattr(frame, "channel", "") or "")
-        if is_tx:
-            flags |= CAN_FLAG_TX
         log_time_s = bus_time_s if time_s is None else time_s
-        if not (math.isfinite(float(log_time_s)) and log_time_s >= 0):
+        if not 0.0 <= log_time_s < math.inf:  # NaN fails both comparisons
             raise LogTimeError(f"log time must be finite and >= 0 s, got {float(log_time_s)!r}")
         # one row, one segment of the bus's pending batch (its columns are made when the batch is written)
-        self._add_can_segment(str(bus), log_time_s, (log_time_s, bus_time_s, int(frame.arbitration_id), flags,
-                                                     bytes(frame.data)), 1)
+        segment = (log_time_s, bus_time_s, int(frame.arbitration_id), flags, bytes(frame.data))
+        with self._lock:
+            self._check_open()
+            pending = self._can_appenders.get(bus) if type(bus) is str else None
+            if pending is None:
+                pending = self._can_row_appenders(str(bus))
+            times = pending.times
+            times.append(log_time_s)
+            pending.segments.append(segment)
+            pending.rows += 1
+            if log_time_s >= times[0] + self.batch_span_s or pending.rows >= self.max_batch_rows:
+                self._write_full_batches(pending, force=False)
 
     def _write_can_run(self, run: CanFrameRun | CanFrameBlock, time_s: float | None, bus: str | None,
                        tx: bool | None) -> None:
@@ -679,9 +690,15 @@ class RunLogWriter:
             end = bisect_left(times, times[0] + self.batch_span_s)
             if end >= len(times) and pending.rows < self.max_batch_rows and not force:
                 return
-            rows, k = 0, 0
-            for k in range(end):
-                rows += 1 if len(segments[k]) == 5 else segments[k][5]
+            rows = sum([1 if len(segment) == 5 else segment[5] for segment in segments[:end]]) if end < len(
+                segments) else pending.rows
+            if 0 < rows <= self.max_batch_rows:  # whole segments (the common case)
+                batch = segments[:end]
+                del segments[:end], times[:end]
+                pending.rows -= rows
+                self._write_serialized(TOPIC_RAW_CAN, proto.CanFrameBatch, can_batch_message_bytes(batch, pending.bus),
+                                       seconds_to_ns(batch[0][0]), self._wall_clock_ns())
+                continue
             rows = max(1, min(rows, pending.rows, self.max_batch_rows))
             batch, taken = [], 0
             while taken < rows:  # whole segments, the last one cut at max_batch_rows
@@ -769,25 +786,14 @@ def _split_can_segment(segment: tuple, k: int) -> tuple[tuple, tuple]:
             (log_time_s, bus_time_s, tail_ids, flags, data[k * dlc:], n - k, dlc))
 
 
-def can_message_type():
-    """python-can's ``Message`` class (imported on first use: the writer does not need python-can)."""
-    global _CAN_MESSAGE
-    if _CAN_MESSAGE is None:
-        try:
-            import can
-            _CAN_MESSAGE = can.Message
-        except ImportError:  # no python-can: every frame takes the getattr way
-            _CAN_MESSAGE = type(None)
-    return _CAN_MESSAGE
-
-
-_CAN_MESSAGE = None
+try:  # python-can's Message, whose attributes write_can_frame reads without getattr's defaults
+    from can import Message as _CAN_MESSAGE
+except ImportError:  # pragma: no cover - the bench installs python-can; anything else takes the getattr way
+    _CAN_MESSAGE = None
 
 
 _pack_double = struct.Struct("<d").pack
 _VARINT_CACHE: dict[int, bytes] = {}
-# the two-byte varints of 128 .. 16383 (11-bit ids among them), indexed by value
-_VARINT2 = np.stack(((np.arange(1 << 14) & 0x7F) | 0x80, np.arange(1 << 14) >> 7), axis=1).astype(np.uint8)
 
 
 def _uint32_varint(value: int, what: str) -> bytes:
@@ -802,51 +808,89 @@ def _uint32_varint(value: int, what: str) -> bytes:
     return out
 
 
+_VARINT_CACHE.update((value, _varint(value)) for value in range(2048))  # the 11-bit ids, flags, lengths
+
+
+@nb.njit(cache=True)
+def _varints_kernel(values, out):
+    """The varints of ``values`` into ``out`` (five bytes a value at most); the bytes written, or
+    -1 at the first value that is not a uint32."""
+    n = 0
+    for k in range(len(values)):
+        v = values[k]
+        if v < 0 or v > 0xFFFFFFFF:
+            return -1
+        while v > 0x7F:
+            out[n] = (v & 0x7F) | 0x80
+            n += 1
+            v >>= 7
+        out[n] = v
+        n += 1
+    return n
+
+
 def _uint32_varints(values: np.ndarray, what: str) -> bytes:
-    """The varints of uint32 ``values`` end to end (protobuf's packed encoding): a block's 11-bit ids
-    of 128 and more are two bytes each, from a table."""
-    lo, hi = int(values.min()), int(values.max())
-    if lo >= 0x80 and hi < 0x4000:
-        return _VARINT2[values].tobytes()
-    if lo < 0 or hi > 0xFFFFFFFF:
-        raise ValueError(f"{what}: {lo if lo < 0 else hi} is not a uint32")
-    if hi < 0x80:
-        return values.astype(np.uint8).tobytes()
-    return b"".join(_varint(v) for v in values.tolist())
+    """The varints of uint32 ``values`` (an int64 array) end to end: protobuf's packed encoding."""
+    out = np.empty(5 * len(values), np.uint8)
+    n = _varints_kernel(values, out)
+    if n < 0:
+        bad = next(v for v in values.tolist() if not 0 <= v <= 0xFFFFFFFF)
+        raise ValueError(f"{what}: {bad} is not a uint32")
+    return out[:n].tobytes()
+
+
+def _can_field(key: bytes, payload: bytes) -> bytes:
+    """A length-delimited field (a packed repeated one, bytes, a string): key, length, payload."""
+    size = len(payload)
+    return key + (_VARINT_CACHE.get(size) or _varint(size)) + payload
 
 
 def can_batch_message_bytes(segments: list[tuple], bus: str) -> bytes:
     """The serialized ``proto.CanFrameBatch`` of ``_CanPending`` segments (at least one row): the
     bytes ``SerializeToString`` gives (fields in number order, repeated ones packed, empty ``data``
     and ``bus`` left out). A block's rows share their log time, bus time, flags and length, so
-    those fields are one value's bytes repeated; its ids come from its array."""
+    those fields are one value's bytes repeated, its ids come from its array; consecutive single
+    frames (a step's heartbeats) are packed together, column by column."""
     times, bus_times, ids, flags, lengths, data = [], [], [], [], [], []
-    varint = _uint32_varint
-    for segment in segments:
-        if len(segment) == 5:  # one frame
-            log_time_s, bus_time_s, frame_id, flag, payload = segment
-            times.append(_pack_double(log_time_s))
-            bus_times.append(_pack_double(bus_time_s))
-            ids.append(varint(frame_id, "id"))
-            flags.append(varint(flag, "flags"))
-            lengths.append(varint(len(payload), "length_bytes"))
-        else:  # a run or block of n frames
-            log_time_s, bus_time_s, frame_ids, flag, payload, n, dlc = segment
-            times.append(_pack_double(log_time_s) * n)
-            bus_times.append(_pack_double(bus_time_s) * n)
-            ids.append(_uint32_varints(frame_ids, "id") if isinstance(frame_ids, np.ndarray)
-                       else varint(frame_ids, "id") * n)
-            flags.append(varint(flag, "flags") * n)
-            lengths.append(varint(dlc, "length_bytes") * n)
+    varints = _VARINT_CACHE
+    start = 0
+    for k in range(len(segments) + 1):
+        segment = segments[k] if k < len(segments) else None
+        if segment is not None and len(segment) == 5:
+            continue
+        if k > start:  # the single frames before this segment, column by column
+            run_times, run_bus_times, run_ids, run_flags, run_payloads = zip(*segments[start:k])
+            fmt = f"<{k - start}d"
+            times.append(struct.pack(fmt, *run_times))
+            bus_times.append(struct.pack(fmt, *run_bus_times))
+            run_lengths = list(map(len, run_payloads))
+            for column, values, what in ((ids, run_ids, "id"), (flags, run_flags, "flags"),
+                                         (lengths, run_lengths, "length_bytes")):
+                try:
+                    column.append(b"".join(map(varints.__getitem__, values)))
+                except KeyError:  # a value not seen yet: checked and remembered
+                    column.append(b"".join(_uint32_varint(v, what) for v in values))
+            data.extend(run_payloads)
+        start = k + 1
+        if segment is None:
+            break
+        log_time_s, bus_time_s, frame_ids, flag, payload, n, dlc = segment  # a run or block of n frames
+        times.append(_pack_double(log_time_s) * n)
+        bus_times.append(_pack_double(bus_time_s) * n)
+        ids.append(_uint32_varints(frame_ids, "id") if isinstance(frame_ids, np.ndarray)
+                   else _uint32_varint(frame_ids, "id") * n)
+        flags.append(_uint32_varint(flag, "flags") * n)
+        lengths.append(_uint32_varint(dlc, "length_bytes") * n)
         data.append(payload)
-    parts = [_packed(1, b"".join(times)), _packed(2, b"".join(bus_times)), _packed(3, b"".join(ids)),
-             _packed(4, b"".join(flags)), _packed(5, b"".join(lengths))]
+    # fields 1-7 are length-delimited (wire type 2): keys 0x0a, 0x12, ... 0x3a
+    parts = [_can_field(b"\x0a", b"".join(times)), _can_field(b"\x12", b"".join(bus_times)),
+             _can_field(b"\x1a", b"".join(ids)), _can_field(b"\x22", b"".join(flags)),
+             _can_field(b"\x2a", b"".join(lengths))]
     data = b"".join(data)
     if data:
-        parts.append(b"\x32" + _varint(len(data)) + data)
+        parts.append(_can_field(b"\x32", data))
     if bus:
-        encoded = bus.encode()
-        parts.append(b"\x3a" + _varint(len(encoded)) + encoded)
+        parts.append(_can_field(b"\x3a", bus.encode()))
     return b"".join(parts)
 
 
