@@ -17,7 +17,6 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping
 
-import numba as nb
 import numpy as np
 from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from foxglove_schemas_protobuf.Log_pb2 import Log
@@ -811,32 +810,14 @@ def _uint32_varint(value: int, what: str) -> bytes:
 _VARINT_CACHE.update((value, _varint(value)) for value in range(2048))  # the 11-bit ids, flags, lengths
 
 
-@nb.njit(cache=True)
-def _varints_kernel(values, out):
-    """The varints of ``values`` into ``out`` (five bytes a value at most); the bytes written, or
-    -1 at the first value that is not a uint32."""
-    n = 0
-    for k in range(len(values)):
-        v = values[k]
-        if v < 0 or v > 0xFFFFFFFF:
-            return -1
-        while v > 0x7F:
-            out[n] = (v & 0x7F) | 0x80
-            n += 1
-            v >>= 7
-        out[n] = v
-        n += 1
-    return n
-
-
 def _uint32_varints(values: np.ndarray, what: str) -> bytes:
-    """The varints of uint32 ``values`` (an int64 array) end to end: protobuf's packed encoding."""
-    out = np.empty(5 * len(values), np.uint8)
-    n = _varints_kernel(values, out)
-    if n < 0:
-        bad = next(v for v in values.tolist() if not 0 <= v <= 0xFFFFFFFF)
-        raise ValueError(f"{what}: {bad} is not a uint32")
-    return out[:n].tobytes()
+    """The varints of uint32 ``values`` end to end (protobuf's packed encoding), each from the cache
+    (a block's ids are a few distinct 11-bit values; a compiled loop would cost its load at start)."""
+    values = values.tolist()
+    try:
+        return b"".join(map(_VARINT_CACHE.__getitem__, values))
+    except KeyError:  # a value not seen yet: checked and remembered
+        return b"".join(_uint32_varint(v, what) for v in values)
 
 
 def _can_field(key: bytes, payload: bytes) -> bytes:
