@@ -546,7 +546,10 @@ class TurntableEmulator:
         scheduled = self._take_scheduled(until_s) if self._take_scheduled is not None else ()
         i_rx, n_rx = 0, len(scheduled)
         if self._plain_step(scheduled):  # the common case, compiled; the loop below takes what it leaves
-            i_rx = self._step_compiled(until_s, scheduled)
+            i_rx, complete = self._step_compiled(until_s, scheduled)
+            if complete:  # nothing is due before until_s: the loop below would end at once
+                self._end_step(until_s)
+                return
         for _ in range(10_000_000):  # bounded: each pass consumes one due item
             t_status = self._k_status * self.status_period_s
             t_state = self._k_state * self.state_period_s
@@ -581,6 +584,9 @@ class TurntableEmulator:
             else:
                 self._k_state += 1
                 self._send_state()
+        self._end_step(until_s)
+
+    def _end_step(self, until_s: float) -> None:
         self._t = until_s
         if self._history_floor_s < self._t - self.max_history_s:
             self._trim(self._t - self.max_history_s)
@@ -599,7 +605,7 @@ class TurntableEmulator:
 
     def _step_compiled(self, until_s: float, scheduled) -> int:
         """Run ``_step_frames`` to ``until_s`` (or to what it hands back); returns how many of the
-        scheduled frames it took."""
+        scheduled frames it took and whether it went all the way (nothing left for the Python loop)."""
         layout, conversion = self._status_kernel
         state_layout, state_conversion = self._state_kernel
         seg_t, seg = self._segment_arrays()
@@ -630,7 +636,7 @@ class TurntableEmulator:
                 self._outbox_ids.append(ids[:n].copy())  # a part of the step's block (an array of ids)
                 self._outbox_data.append(out[:n].tobytes())
             if why != _STEP_BUFFER_FULL:
-                return i_rx
+                return i_rx, why == _STEP_COMPLETE
 
     def run_realtime(self, stop_event: threading.Event, tick_s: float = 0.001) -> None:
         """Run against the wall clock until ``stop_event`` is set (for a thread)."""

@@ -527,7 +527,8 @@ class RunLogWriter:
         # one row, one segment of the bus's pending batch (its columns are made when the batch is written)
         segment = (log_time_s, bus_time_s, int(frame.arbitration_id), flags, bytes(frame.data))
         with self._lock:
-            self._check_open()
+            if self._closed or self._failed is not None:
+                self._check_open()
             pending = self._can_appenders.get(bus) if type(bus) is str else None
             if pending is None:
                 pending = self._can_row_appenders(str(bus))
