@@ -30,7 +30,7 @@ from nav.loop import NavLoopConfig
 from sim_backends.motion import RotationScheme
 from sim_backends.world import LockstepCanBus, lockstep_can_pair
 from drivers.turntable_920e.codec import fast_codec
-from table_frames import record_received
+from table_frames import record_received, record_sent
 
 LAT, LON = math.radians(45.7), math.radians(126.6)
 TICK_S = 0.1
@@ -51,23 +51,7 @@ def _leg(step: str, log_path, duration_s: float = 90.0, faults: str | None = Non
     nav_cfg = NavLoopConfig(LAT, LON, imu_rate_hz=200.0, align_s=40.0, coarse_align_s=10.0)
     bench = VirtualBench(world_cfg, nav_cfg, step=step, faults=parse_faults(faults) if faults else None)
     emulator = bench.world.turntable
-    sent, received, step_times = [], record_received(emulator), []
-    send, send_run, send_block = emulator.bus.send, emulator.bus.send_run, emulator.bus.send_block
-
-    def record_send(msg, timeout=None):
-        sent.append((msg.arbitration_id, bytes(msg.data), emulator.time_s))
-        return send(msg, timeout)
-
-    def record_run(run, timeout=None):
-        sent.extend((run.arbitration_id, payload, None) for payload in run.payloads())  # stamped inside
-        return send_run(run, timeout)
-
-    def record_block(block, timeout=None):
-        sent.extend((frame_id, payload, None) for frame_id, payload in zip(block.ids.tolist(), block.payloads()))
-        return send_block(block, timeout)
-
-    emulator.bus.send, emulator.bus.send_run = record_send, record_run
-    emulator._send_run, emulator._send_block = record_run, record_block
+    sent, received, step_times = record_sent(emulator), record_received(emulator), []
     bench.clock.on_tick.append(step_times.append)
     writer = RunLogWriter(log_path, metadata={"test": "event stepping"})
     log_bench(bench, writer)

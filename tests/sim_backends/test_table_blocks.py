@@ -32,7 +32,7 @@ from nav.loop import NavLoopConfig
 from sim_backends.motion import RotationScheme
 from sim_backends.turntable_emulator import TurntableEmulator
 from sim_backends.world import WorldConfig, lockstep_can_pair
-from table_frames import record_received
+from table_frames import record_received, record_sent, record_syncs
 
 LAT, LON = math.radians(45.7), math.radians(126.6)
 STATUS, STATE = fast_codec("TT_Status"), fast_codec("TT_State")
@@ -45,21 +45,8 @@ def _leg(quiet: bool, log_path, dwell_s: float = 10.0, faults: str = f"turntable
     nav_cfg = NavLoopConfig(LAT, LON, imu_rate_hz=200.0, align_s=30.0, coarse_align_s=10.0)
     bench = VirtualBench(world_cfg, nav_cfg, faults=parse_faults(faults) if faults else None)
     emulator = bench.world.turntable
-    sent, received = [], record_received(emulator)
-    send_block = emulator._send_block
-
-    def record_block(block, timeout=None):
-        sent.extend(zip(block.ids.tolist(), block.payloads()))
-        return send_block(block, timeout)
-
-    emulator._send_block = record_block
-    step_times, syncs, sync = [], [], bench.sync_sensors
-
-    def record_sync(until_s=None):  # where the sensors are caught up (a batch's time, or the step after it)
-        syncs.append(bench.clock.now() if until_s is None else until_s)
-        return sync(until_s)
-
-    bench.sync_sensors = record_sync
+    sent, received = record_sent(emulator), record_received(emulator)
+    step_times, syncs = [], record_syncs(bench)  # where the sensors are caught up
     bench.clock.on_tick.append(step_times.append)
     writer = RunLogWriter(log_path, metadata={"test": "table blocks"})
     log_bench(bench, writer)
@@ -70,7 +57,7 @@ def _leg(quiet: bool, log_path, dwell_s: float = 10.0, faults: str = f"turntable
         writer.close()
         solutions = np.array([(s.time_s, s.lat_rad, s.lon_rad, s.height_m, *s.vel_enu_mps, s.roll_rad, s.pitch_rad,
                                s.heading_rad, s.table_angle_rad) for s in bench.solutions])
-        return dict(solutions=solutions, sent=sent, received=received, steps=np.array(step_times), syncs=syncs,
+        return dict(solutions=solutions, sent=[frame[:2] for frame in sent], received=received, steps=np.array(step_times), syncs=syncs,
                     events=[(e.kind, e.time_s, e.message) for e in executor.events], moves=executor.moves_done,
                     recoveries=executor.recoveries, counters=bench.counters(), end_s=bench.clock.now(),
                     batch_s=bench.sensor_batch_s)
