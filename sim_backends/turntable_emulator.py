@@ -218,14 +218,14 @@ def _step_frames(until_s, now, k_status, status_period, k_state, state_period, t
 
 
 @nb.njit(cache=True)
-def _step_frames_packed(f, i, rx_times, seg_t, seg, wire, layout, conversion, state_values, state_layout,
-                        state_conversion, ids, out):
-    """``_step_frames`` with its scalars in two arrays (a dispatch of 13 arguments instead of 32):
-    ``f`` (until, now, status period, state period, next timer, last heartbeat, watchdog timeout,
-    encoder resolution, glitch end, glitch offset, arrival) and ``i`` (status k, state k, next
-    scheduled frame, heartbeat armed, watchdog tripped, time-stamp modulus, in-position mode,
-    state counter, status id, state id), the state it hands back written into them. Returns
-    (frames, heartbeats, why)."""
+def _step_frames_packed(fs, i, seg_t, seg, wire, layout, conversion, state_layout, state_conversion, ids, out):
+    """``_step_frames`` with its scalars in two arrays (a dispatch of 11 arguments instead of 32).
+    ``fs``: (until, now, status period, state period, next timer, last heartbeat, watchdog timeout,
+    encoder resolution, glitch end, glitch offset, arrival), then the 14 state values, then the
+    scheduled frames' times; ``i``: (status k, state k, next scheduled frame, heartbeat armed,
+    watchdog tripped, time-stamp modulus, in-position mode, state counter, status id, state id).
+    The state it hands back is written into them. Returns (frames, heartbeats, why)."""
+    f, state_values, rx_times = fs[:11], fs[11:25], fs[25:]
     (n, k_status, k_state, now, i_rx, last_hb, hb_armed, wd_tripped, state_counter, heartbeats,
      why) = _step_frames(f[0], f[1], i[0], f[2], i[1], f[3], f[4], rx_times, i[2], f[5], i[3] != 0, i[4] != 0, f[6],
                          seg_t, seg, f[7], f[8], f[9], i[5], wire, layout, conversion, state_values, state_layout,
@@ -610,24 +610,26 @@ class TurntableEmulator:
         state_layout, state_conversion = self._state_kernel
         seg_t, seg = self._segment_arrays()
         f = int(self.faults)
-        state_values = np.array([int(self.mode), 0, bool(f & _INTERLOCK_OPEN), bool(f & _OVERSPEED),
-                                 bool(f & _WATCHDOG), bool(f & _ENCODER), bool(f & _AMPLIFIER), 0, 0,
-                                 self._ack_counter, self._reject_counter, self._reject_reason, 0, 0], np.float64)
-        rx_times = np.array([t for t, _ in scheduled], np.float64)
+        # the 14 values of a state frame that the step does not change (the rest filled in the loop)
+        state_values = (int(self.mode), 0, bool(f & _INTERLOCK_OPEN), bool(f & _OVERSPEED), bool(f & _WATCHDOG),
+                        bool(f & _ENCODER), bool(f & _AMPLIFIER), 0, 0, self._ack_counter, self._reject_counter,
+                        self._reject_reason, 0, 0)
+        rx_times = [t for t, _ in scheduled]
         t_timer = self._timers[0][0] if self._timers else math.inf
         in_position_mode = self.mode in (TableMode.POSITION, TableMode.RELATIVE)
         ids, out, counters = self._step_ids, self._status_buffer, self.counters
         i_rx = 0
         while True:
-            f = np.array((until_s, self._t, self.status_period_s, self.state_period_s, t_timer, self._last_heartbeat_s,
-                          self.watchdog_timeout_s, self.encoder_resolution_deg, self._encoder_glitch_until_s,
-                          self._encoder_offset_deg, self._arrival_s), np.float64)
+            fs = np.array((until_s, self._t, self.status_period_s, self.state_period_s, t_timer,
+                           self._last_heartbeat_s, self.watchdog_timeout_s, self.encoder_resolution_deg,
+                           self._encoder_glitch_until_s, self._encoder_offset_deg, self._arrival_s, *state_values,
+                           *rx_times), np.float64)
             i = np.array((self._k_status, self._k_state, i_rx, self._heartbeat_armed, self._watchdog_tripped,
                           self._ts_modulus_ticks, in_position_mode, self._state_counter, self._msg_status.frame_id,
                           self._msg_state.frame_id), np.int64)
-            n, heartbeats, why = _step_frames_packed(f, i, rx_times, seg_t, seg, self._status_wire, layout, conversion,
-                                                     state_values, state_layout, state_conversion, ids, out)
-            self._t, self._last_heartbeat_s = float(f[1]), float(f[5])
+            n, heartbeats, why = _step_frames_packed(fs, i, seg_t, seg, self._status_wire, layout, conversion,
+                                                     state_layout, state_conversion, ids, out)
+            self._t, self._last_heartbeat_s = float(fs[1]), float(fs[5])
             self._k_status, self._k_state, i_rx, armed, tripped, _, _, self._state_counter = i[:8].tolist()
             self._heartbeat_armed, self._watchdog_tripped = bool(armed), bool(tripped)
             counters.heartbeats += heartbeats

@@ -812,13 +812,24 @@ _VARINT_CACHE.update((value, _varint(value)) for value in range(2048))  # the 11
 
 
 def _uint32_varints(values: np.ndarray, what: str) -> bytes:
-    """The varints of uint32 ``values`` end to end (protobuf's packed encoding), each from the cache
-    (a block's ids are a few distinct 11-bit values; a compiled loop would cost its load at start)."""
-    values = values.tolist()
-    try:
-        return b"".join(map(_VARINT_CACHE.__getitem__, values))
-    except KeyError:  # a value not seen yet: checked and remembered
-        return b"".join(_uint32_varint(v, what) for v in values)
+    """The varints of uint32 ``values`` (an int64 array) end to end (protobuf's packed encoding): a
+    lockstep table's blocks repeat a few patterns of two ids, remembered whole (bounded); any other
+    from the cache of single values."""
+    key = np.asarray(values, np.int64).tobytes()
+    out = _ID_PATTERNS.get(key)
+    if out is None:
+        values = values.tolist()
+        try:
+            out = b"".join(map(_VARINT_CACHE.__getitem__, values))
+        except KeyError:  # a value not seen yet: checked and remembered
+            out = b"".join(_uint32_varint(v, what) for v in values)
+        if len(_ID_PATTERNS) >= 256:
+            _ID_PATTERNS.clear()
+        _ID_PATTERNS[key] = out
+    return out
+
+
+_ID_PATTERNS: dict[bytes, bytes] = {}
 
 
 def _can_field(key: bytes, payload: bytes) -> bytes:
