@@ -563,17 +563,16 @@ class Turntable920E:
                                          timestamp=block.timestamp))
             return
         us, ua = self._unwrap_status, self._unwrap_state
-        guess = math.nan
-        if us._last_device_s is None or ua._last_device_s is None:  # the first frame's (the clock's time)
-            first = us._initial_guess()
-            guess = math.nan if first is None else float(first)
+        unwrap = []
+        for u in (us, ua):  # (has a last value, last device time, last clock time, initial guess or NaN)
+            if u._last_device_s is not None:
+                unwrap += (1.0, u._last_device_s, u._last_clock_s, math.nan)
+            else:  # the first frame's guess (the lockstep clock's time)
+                first = u._initial_guess()
+                unwrap += (0.0, 0.0, 0.0, math.nan if first is None else float(first))
         fields, faults_before = self._state_fields, int(self.faults)
         state = self._block_state
-        state[:] = (0.0, 0.0, 0.0, guess, 0.0, 0.0, 0.0, guess, int(fields[0]), fields[1], fields[2], faults_before)
-        if us._last_device_s is not None:
-            state[0:3] = (1.0, us._last_device_s, us._last_clock_s)
-        if ua._last_device_s is not None:
-            state[4:7] = (1.0, ua._last_device_s, ua._last_clock_s)
+        state[:] = (*unwrap, int(fields[0]), fields[1], fields[2], faults_before)
         floats, ints, m, n_state, n_other, n_good, last_good, state_raw, changes = _block_columns(
             np.frombuffer(block.data, "<u8"), block.ids, spec[0], spec[1], spec[2], float(now_s), state)
         s = state.tolist()
