@@ -215,8 +215,7 @@ class LockstepCyclicTask:
     """A periodic send on simulated time (``LockstepCanBus.send_periodic`` with a clock): frame
     ``k % len(frames)`` is due at ``start_s + k * period_s`` (a product, not a running sum, so
     the due times do not drift). ``on_send(msg, time_s)``, if set, hears each frame as it goes
-    (the driver's frame log and counter); ``on_send_many(items)``, if set instead, hears the
-    (time, frame) items of a take in one call. ``lockstep`` tells a driver that no thread of its own
+    (the driver's frame log and counter). ``lockstep`` tells a driver that no thread of its own
     sends the first frame late."""
 
     lockstep = True
@@ -227,29 +226,23 @@ class LockstepCyclicTask:
         self.bus, self.frames, self.period_s, self.start_s = bus, list(msgs), float(period_s), float(start_s)
         self.k = 0
         self.on_send = None
-        self.on_send_many = None  # or one call with the (time, frame) of every frame a take sends
         self.stopped = False
 
     def take(self, until_s: float, inclusive: bool) -> list[tuple[float, can.Message]]:
         out = []
         if self.stopped:
             return out
-        frames, start_s, period_s, k = self.frames, self.start_s, self.period_s, self.k
+        frames, on_send, start_s, period_s = self.frames, self.on_send, self.start_s, self.period_s
         count = len(frames)
         while True:
-            t = start_s + k * period_s
+            t = start_s + self.k * period_s
             if t > until_s or (t == until_s and not inclusive):
-                break
-            out.append((t, frames[k % count]))
-            k += 1
-        self.k = k
-        if out:
-            if self.on_send_many is not None:  # all at once, in order (nothing happens between them)
-                self.on_send_many(out)
-            elif self.on_send is not None:
-                for t, msg in out:
-                    self.on_send(msg, t)
-        return out
+                return out
+            msg = frames[self.k % count]
+            self.k += 1  # before on_send: a frame whose log write fails is gone, the next ones are not
+            out.append((t, msg))
+            if on_send is not None:
+                on_send(msg, t)
 
     def stop(self) -> None:
         self.stopped = True

@@ -409,8 +409,6 @@ class Turntable920E:
                 # a bus that sends periodic frames on simulated time (sim_backends.world.LockstepCanBus
                 # with a clock): each frame is counted and logged as a polled beat would be
                 self._heartbeat_task.on_send = self._heartbeat_sent
-                if hasattr(self._heartbeat_task, "on_send_many"):  # a step's beats in one call
-                    self._heartbeat_task.on_send_many = self._heartbeats_sent
             elif hasattr(self._heartbeat_task, "on_error"):  # python-can's thread-based task
                 # a bus that fails (adapter unplugged) is counted and tried again every period; without
                 # this the task's thread dies with a traceback and the table's watchdog stops the table
@@ -423,20 +421,6 @@ class Turntable920E:
         self._heartbeat_counter = (self._heartbeat_counter + 1) & 0xFF
         for callback in self.on_frame:
             callback(msg, time_s, True)
-
-    def _heartbeats_sent(self, items) -> None:
-        """``_heartbeat_sent`` of each (time, frame) in ``items``, in order."""
-        self.counters.heartbeats_sent += len(items)
-        self._heartbeat_counter = (self._heartbeat_counter + len(items)) & 0xFF
-        callbacks = self.on_frame
-        if len(callbacks) == 1:
-            callback = callbacks[0]
-            for time_s, msg in items:
-                callback(msg, time_s, True)
-        else:
-            for time_s, msg in items:
-                for callback in callbacks:
-                    callback(msg, time_s, True)
 
     def _heartbeat_failed(self, exc: Exception) -> bool:
         self.counters.send_errors += 1
