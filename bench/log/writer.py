@@ -759,10 +759,6 @@ def imu_block_message_bytes(samples: np.ndarray) -> bytes:
     return b"".join(parts)
 
 
-# the columns of a raw CAN batch, in the order write_can_frame_columns buffers them
-_CAN_COLUMNS = ("time_s", "bus_time_s", "id", "flags", "length_bytes", "data")
-
-
 class _CanPending:
     """A bus's raw CAN rows not yet written, as segments in order: one frame (log time, bus time,
     id, flags, payload), or the frames of a run or block that share a log time (log time, bus time,
