@@ -217,6 +217,25 @@ def _step_frames(until_s, now, k_status, status_period, k_state, state_period, t
         now = t_now
 
 
+@nb.njit(cache=True)
+def _step_frames_packed(fs, i, seg_t, seg, wire, layout, conversion, state_layout, state_conversion, ids, out):
+    """``_step_frames`` with its scalars in two arrays (a dispatch of 11 arguments instead of 32).
+    ``fs``: (until, now, status period, state period, next timer, last heartbeat, watchdog timeout,
+    encoder resolution, glitch end, glitch offset, arrival), then the 14 state values, then the
+    scheduled frames' times; ``i``: (status k, state k, next scheduled frame, heartbeat armed,
+    watchdog tripped, time-stamp modulus, in-position mode, state counter, status id, state id).
+    The state it hands back is written into them. Returns (frames, heartbeats, why)."""
+    f, state_values, rx_times = fs[:11], fs[11:25], fs[25:]
+    (n, k_status, k_state, now, i_rx, last_hb, hb_armed, wd_tripped, state_counter, heartbeats,
+     why) = _step_frames(f[0], f[1], i[0], f[2], i[1], f[3], f[4], rx_times, i[2], f[5], i[3] != 0, i[4] != 0, f[6],
+                         seg_t, seg, f[7], f[8], f[9], i[5], wire, layout, conversion, state_values, state_layout,
+                         state_conversion, i[6] != 0, f[10], i[7], i[8], i[9], ids, out)
+    f[1], f[5] = now, last_hb
+    i[0], i[1], i[2], i[3], i[4], i[7] = k_status, k_state, i_rx, 1 if hb_armed else 0, 1 if wd_tripped else 0, \
+        state_counter
+    return n, heartbeats, why
+
+
 def warm_up_status_kernel() -> None:
     """Compile ``_status_frames`` (or load it from numba's cache) now. Its first call in a process
     takes from a fraction of a second (cache) to seconds (compile): a real-time emulator must not
@@ -322,7 +341,7 @@ class TurntableEmulator:
         # frames as one record at the step's end: nobody reads the bus in the middle of a step
         self._send_block = getattr(bus, "send_block", None)
         self._stepping = False
-        self._outbox_ids: list[int] = []
+        self._outbox_ids: list = []  # the step's ids in parts: arrays (the compiled step's) and lists of ints
         self._outbox_data: list[bytes] = []
         self._take_scheduled = getattr(bus, "take_scheduled", None)  # periodic frames on simulated time
         self.db = load_dbc()
@@ -497,15 +516,25 @@ class TurntableEmulator:
             self._flush_outbox()
 
     def _flush_outbox(self) -> None:
-        if not self._outbox_ids:
+        parts = self._outbox_ids
+        if not parts:
             return
-        block = CanFrameBlock(self._outbox_ids, self._outbox_dlc, b"".join(self._outbox_data))
+        ids = parts[0] if len(parts) == 1 and type(parts[0]) is np.ndarray else np.concatenate(
+            [np.asarray(part, np.int64) for part in parts])
+        block = CanFrameBlock(ids, self._outbox_dlc, b"".join(self._outbox_data))
         self._outbox_ids, self._outbox_data = [], []
         try:
             self._send_block(block, timeout=0)
             self.counters.tx_frames += block.count
         except can.CanError:
             self.counters.tx_errors += block.count
+
+    def _outbox_id_list(self) -> list:
+        """The list part at the outbox's end, for ids the Python path adds one by one."""
+        parts = self._outbox_ids
+        if not parts or type(parts[-1]) is not list:
+            parts.append([])
+        return parts[-1]
 
     def _step(self, until_s: float) -> None:
         self._process_rx()
@@ -517,7 +546,10 @@ class TurntableEmulator:
         scheduled = self._take_scheduled(until_s) if self._take_scheduled is not None else ()
         i_rx, n_rx = 0, len(scheduled)
         if self._plain_step(scheduled):  # the common case, compiled; the loop below takes what it leaves
-            i_rx = self._step_compiled(until_s, scheduled)
+            i_rx, complete = self._step_compiled(until_s, scheduled)
+            if complete:  # nothing is due before until_s: the loop below would end at once
+                self._end_step(until_s)
+                return
         for _ in range(10_000_000):  # bounded: each pass consumes one due item
             t_status = self._k_status * self.status_period_s
             t_state = self._k_state * self.state_period_s
@@ -552,6 +584,9 @@ class TurntableEmulator:
             else:
                 self._k_state += 1
                 self._send_state()
+        self._end_step(until_s)
+
+    def _end_step(self, until_s: float) -> None:
         self._t = until_s
         if self._history_floor_s < self._t - self.max_history_s:
             self._trim(self._t - self.max_history_s)
@@ -562,43 +597,48 @@ class TurntableEmulator:
         if not (self._stepping and self._state_kernel is not None and self._status_kernel is not None
                 and self._tx_plain() and not self.rx_drop_probability and not any(self.rx_faults.drop.values())):
             return False
+        if not scheduled:
+            return True
         heartbeat_id, length = self._msg_heartbeat.frame_id, self._msg_heartbeat.length
         return all(msg.arbitration_id == heartbeat_id and len(msg.data) == length and not (
             msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame) for _, msg in scheduled)
 
     def _step_compiled(self, until_s: float, scheduled) -> int:
         """Run ``_step_frames`` to ``until_s`` (or to what it hands back); returns how many of the
-        scheduled frames it took."""
+        scheduled frames it took and whether it went all the way (nothing left for the Python loop)."""
         layout, conversion = self._status_kernel
         state_layout, state_conversion = self._state_kernel
         seg_t, seg = self._segment_arrays()
         f = int(self.faults)
-        state_values = np.array([int(self.mode), 0, bool(f & _INTERLOCK_OPEN), bool(f & _OVERSPEED),
-                                 bool(f & _WATCHDOG), bool(f & _ENCODER), bool(f & _AMPLIFIER), 0, 0,
-                                 self._ack_counter, self._reject_counter, self._reject_reason, 0, 0], np.float64)
-        rx_times = np.array([t for t, _ in scheduled], np.float64)
+        # the 14 values of a state frame that the step does not change (the rest filled in the loop)
+        state_values = (int(self.mode), 0, bool(f & _INTERLOCK_OPEN), bool(f & _OVERSPEED), bool(f & _WATCHDOG),
+                        bool(f & _ENCODER), bool(f & _AMPLIFIER), 0, 0, self._ack_counter, self._reject_counter,
+                        self._reject_reason, 0, 0)
+        rx_times = [t for t, _ in scheduled]
         t_timer = self._timers[0][0] if self._timers else math.inf
         in_position_mode = self.mode in (TableMode.POSITION, TableMode.RELATIVE)
         ids, out, counters = self._step_ids, self._status_buffer, self.counters
         i_rx = 0
         while True:
-            # scalars cast to one set of types: a config's int or a numpy scalar would be a new compile
-            (n, self._k_status, self._k_state, self._t, i_rx, self._last_heartbeat_s, self._heartbeat_armed,
-             self._watchdog_tripped, self._state_counter, heartbeats, why) = _step_frames(
-                float(until_s), float(self._t), int(self._k_status), float(self.status_period_s), int(self._k_state),
-                float(self.state_period_s), float(t_timer), rx_times, int(i_rx), float(self._last_heartbeat_s),
-                bool(self._heartbeat_armed), bool(self._watchdog_tripped), float(self.watchdog_timeout_s), seg_t, seg,
-                float(self.encoder_resolution_deg), float(self._encoder_glitch_until_s),
-                float(self._encoder_offset_deg), int(self._ts_modulus_ticks), self._status_wire, layout, conversion,
-                state_values, state_layout, state_conversion, bool(in_position_mode), float(self._arrival_s),
-                int(self._state_counter), int(self._msg_status.frame_id), int(self._msg_state.frame_id), ids, out)
+            fs = np.array((until_s, self._t, self.status_period_s, self.state_period_s, t_timer,
+                           self._last_heartbeat_s, self.watchdog_timeout_s, self.encoder_resolution_deg,
+                           self._encoder_glitch_until_s, self._encoder_offset_deg, self._arrival_s, *state_values,
+                           *rx_times), np.float64)
+            i = np.array((self._k_status, self._k_state, i_rx, self._heartbeat_armed, self._watchdog_tripped,
+                          self._ts_modulus_ticks, in_position_mode, self._state_counter, self._msg_status.frame_id,
+                          self._msg_state.frame_id), np.int64)
+            n, heartbeats, why = _step_frames_packed(fs, i, seg_t, seg, self._status_wire, layout, conversion,
+                                                     state_layout, state_conversion, ids, out)
+            self._t, self._last_heartbeat_s = float(fs[1]), float(fs[5])
+            self._k_status, self._k_state, i_rx, armed, tripped, _, _, self._state_counter = i[:8].tolist()
+            self._heartbeat_armed, self._watchdog_tripped = bool(armed), bool(tripped)
             counters.heartbeats += heartbeats
             counters.rx_frames += heartbeats
             if n:
-                self._outbox_ids.extend(ids[:n].tolist())
+                self._outbox_ids.append(ids[:n].copy())  # a part of the step's block (an array of ids)
                 self._outbox_data.append(out[:n].tobytes())
             if why != _STEP_BUFFER_FULL:
-                return i_rx
+                return i_rx, why == _STEP_COMPLETE
 
     def run_realtime(self, stop_event: threading.Event, tick_s: float = 0.001) -> None:
         """Run against the wall clock until ``stop_event`` is set (for a thread)."""
@@ -887,7 +927,7 @@ class TurntableEmulator:
         data, frame_id, length = b"".join(chunks), self._msg_status.frame_id, self._msg_status.length
         counters = self.counters
         if self._stepping and length == self._outbox_dlc:
-            self._outbox_ids.extend([frame_id] * (len(data) // length))
+            self._outbox_id_list().extend([frame_id] * (len(data) // length))
             self._outbox_data.append(data)
             return
         if self._send_run is not None:
@@ -969,7 +1009,7 @@ class TurntableEmulator:
             return
         if self._stepping:
             if len(msg.data) == self._outbox_dlc:
-                self._outbox_ids.append(msg.arbitration_id)
+                self._outbox_id_list().append(msg.arbitration_id)
                 self._outbox_data.append(bytes(msg.data))
                 return
             self._flush_outbox()  # the frames before it go first

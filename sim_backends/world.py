@@ -232,13 +232,14 @@ class LockstepCyclicTask:
         out = []
         if self.stopped:
             return out
-        frames, on_send = self.frames, self.on_send
+        frames, on_send, start_s, period_s = self.frames, self.on_send, self.start_s, self.period_s
+        count = len(frames)
         while True:
-            t = self.start_s + self.k * self.period_s
+            t = start_s + self.k * period_s
             if t > until_s or (t == until_s and not inclusive):
                 return out
-            msg = frames[self.k % len(frames)]
-            self.k += 1
+            msg = frames[self.k % count]
+            self.k += 1  # before on_send: a frame whose log write fails is gone, the next ones are not
             out.append((t, msg))
             if on_send is not None:
                 on_send(msg, t)

@@ -6,6 +6,7 @@ import math
 import os
 import platform
 import socket
+import struct
 import threading
 import time
 from bisect import bisect_left
@@ -495,78 +496,87 @@ class RunLogWriter:
 
     def write_can_frame(self, frame, *, time_s: float | None = None, bus: str | None = None,
                         tx: bool | None = None) -> None:
-        """A python-can ``Message`` (or anything with its attributes) or a ``CanFrameRun``,
-        buffered into a ~1 s batch of its bus. Log time = ``time_s`` if given (e.g.
-        simulated time) else the frame's bus time stamp."""
+        """A python-can ``Message`` (or anything with its attributes), a ``CanFrameRun`` or a
+        ``CanFrameBlock``, buffered into a ~1 s batch of its bus. Log time = ``time_s`` if given
+        (e.g. simulated time) else the frame's bus time stamp."""
         if not self.raw_can:
             return
-        if type(frame) is CanFrameRun or type(frame) is CanFrameBlock:
+        kind = type(frame)
+        if kind is CanFrameRun or kind is CanFrameBlock:
             return self._write_can_run(frame, time_s, bus, tx)
-        flags = ((CAN_FLAG_EXTENDED_ID if getattr(frame, "is_extended_id", False) else 0)
-                 | (CAN_FLAG_REMOTE if getattr(frame, "is_remote_frame", False) else 0)
-                 | (CAN_FLAG_ERROR if getattr(frame, "is_error_frame", False) else 0)
-                 | (CAN_FLAG_FD if getattr(frame, "is_fd", False) else 0))
-        is_tx = (not getattr(frame, "is_rx", True)) if tx is None else tx
-        flags |= CAN_FLAG_TX if is_tx else 0
-        bus_time_s = float(getattr(frame, "timestamp", 0.0) or 0.0)
-        bus_name = bus if bus is not None else str(getattr(frame, "channel", "") or "")
-        # One row straight into the bus's pending batch (what write_can_frame_columns does for
-        # n rows, without building and checking six one-element columns: ~110 frames a second).
+        if kind is _CAN_MESSAGE:  # python-can's own: its attributes are there (a heartbeat 10 a second)
+            flags = ((CAN_FLAG_EXTENDED_ID if frame.is_extended_id else 0) | (CAN_FLAG_REMOTE if frame.is_remote_frame
+                     else 0) | (CAN_FLAG_ERROR if frame.is_error_frame else 0) | (CAN_FLAG_FD if frame.is_fd else 0))
+            if (not frame.is_rx) if tx is None else tx:
+                flags |= CAN_FLAG_TX
+            bus_time_s = float(frame.timestamp or 0.0)
+            if bus is None:
+                bus = str(frame.channel or "")
+        else:
+            flags = ((CAN_FLAG_EXTENDED_ID if getattr(frame, "is_extended_id", False) else 0)
+                     | (CAN_FLAG_REMOTE if getattr(frame, "is_remote_frame", False) else 0)
+                     | (CAN_FLAG_ERROR if getattr(frame, "is_error_frame", False) else 0)
+                     | (CAN_FLAG_FD if getattr(frame, "is_fd", False) else 0))
+            if (not getattr(frame, "is_rx", True)) if tx is None else tx:
+                flags |= CAN_FLAG_TX
+            bus_time_s = float(getattr(frame, "timestamp", 0.0) or 0.0)
+            if bus is None:
+                bus = str(getattr(frame, "channel", "") or "")
         log_time_s = bus_time_s if time_s is None else time_s
-        if not (math.isfinite(float(log_time_s)) and log_time_s >= 0):
+        if not 0.0 <= log_time_s < math.inf:  # NaN fails both comparisons
             raise LogTimeError(f"log time must be finite and >= 0 s, got {float(log_time_s)!r}")
-        payload = bytes(frame.data)
+        # one row, one segment of the bus's pending batch (its columns are made when the batch is written)
+        segment = (log_time_s, bus_time_s, int(frame.arbitration_id), flags, bytes(frame.data))
         with self._lock:
-            self._check_open()
-            bus_name = str(bus_name)
-            appenders = self._can_appenders.get(bus_name)
-            if appenders is None:
-                appenders = self._can_row_appenders(bus_name)
-            pending, times, add_time, add_bus_time, add_id, add_flags, add_length, add_data = appenders
-            add_time(log_time_s)
-            add_bus_time(bus_time_s)
-            add_id(int(frame.arbitration_id))
-            add_flags(flags)
-            add_length(len(payload))
-            add_data(payload)
-            if times[-1] >= times[0] + self.batch_span_s or len(times) >= self.max_batch_rows:
+            if self._closed or self._failed is not None:
+                self._check_open()
+            pending = self._can_appenders.get(bus) if type(bus) is str else None
+            if pending is None:
+                pending = self._can_row_appenders(str(bus))
+            times = pending.times
+            times.append(log_time_s)
+            pending.segments.append(segment)
+            pending.rows += 1
+            if log_time_s >= times[0] + self.batch_span_s or pending.rows >= self.max_batch_rows:
                 self._write_full_batches(pending, force=False)
 
     def _write_can_run(self, run: CanFrameRun | CanFrameBlock, time_s: float | None, bus: str | None,
                        tx: bool | None) -> None:
-        """The frames of a run or block: one row each, like ``write_can_frame`` of each frame in turn."""
+        """The frames of a run or block: one row each, like ``write_can_frame`` of each frame in turn
+        (kept as one segment: the block's ids array and payload bytes as they are)."""
         bus_time_s = float(run.timestamp or 0.0)
         log_time_s = bus_time_s if time_s is None else time_s
         if not (math.isfinite(float(log_time_s)) and log_time_s >= 0):
             raise LogTimeError(f"log time must be finite and >= 0 s, got {float(log_time_s)!r}")
         n = run.count
-        flags = CAN_FLAG_TX if tx else 0
+        if n == 0:
+            return
+        ids = run.ids if type(run) is CanFrameBlock else int(run.arbitration_id)
+        self._add_can_segment(str(bus or ""), log_time_s, (log_time_s, bus_time_s, ids, CAN_FLAG_TX if tx else 0,
+                                                           bytes(run.data), n, run.dlc), n)
+
+    def _add_can_segment(self, bus: str, log_time_s: float, segment: tuple, rows: int) -> None:
+        """``segment`` (``_CanPending``'s) into the pending batch of ``bus``; full batches written."""
         with self._lock:
             self._check_open()
-            bus_name = str(bus or "")
-            pending = (self._can_appenders.get(bus_name) or self._can_row_appenders(bus_name))[0]
-            columns = pending.columns
-            ids = run.ids.tolist() if type(run) is CanFrameBlock else [int(run.arbitration_id)] * n
-            for name, values in (("time_s", [log_time_s] * n), ("bus_time_s", [bus_time_s] * n), ("id", ids),
-                                 ("flags", [flags] * n),
-                                 ("length_bytes", [run.dlc] * n), ("data", run.payloads())):
-                columns[name].extend(values)
-            times = columns["time_s"]
-            if times[-1] >= times[0] + self.batch_span_s or len(times) >= self.max_batch_rows:
+            pending = self._can_appenders.get(bus)
+            if pending is None:
+                pending = self._can_row_appenders(bus)
+            times = pending.times
+            times.append(log_time_s)
+            pending.segments.append(segment)
+            pending.rows += rows
+            if log_time_s >= times[0] + self.batch_span_s or pending.rows >= self.max_batch_rows:
                 self._write_full_batches(pending, force=False)
 
-    def _can_row_appenders(self, bus: str) -> tuple:
-        """The pending raw CAN batch of ``bus`` and the ``append`` of each of its columns (the
-        column lists live as long as the batch: written rows are deleted from them in place)."""
+    def _can_row_appenders(self, bus: str) -> "_CanPending":
+        """The pending raw CAN batch of ``bus`` (made on its first frame)."""
         # Caller holds the lock.
         pending = self._pending.get((TOPIC_RAW_CAN, bus))
         if pending is None:
-            pending = self._pending[(TOPIC_RAW_CAN, bus)] = _PendingBatch(
-                TOPIC_RAW_CAN, bus, {name: [] for name in _CAN_COLUMNS})
-        columns = pending.columns
-        appenders = (pending, columns["time_s"], *(columns[name].append for name in _CAN_COLUMNS))
-        self._can_appenders[bus] = appenders
-        return appenders
+            pending = self._pending[(TOPIC_RAW_CAN, bus)] = _CanPending(TOPIC_RAW_CAN, bus)
+        self._can_appenders[bus] = pending
+        return pending
 
     def write_can_frame_columns(self, *, time_s, id, data, bus: str = "", bus_time_s=None, flags=None) -> None:
         """Frames of one bus from equal-length columns: ``data`` a list of payloads
@@ -579,9 +589,8 @@ class RunLogWriter:
                            defaults={"flags": 0})
         if columns is None:
             return
-        with self._lock:
-            self._check_open()
-            self._buffer_rows(TOPIC_RAW_CAN, str(bus), columns)
+        for row in zip(columns["time_s"], columns["bus_time_s"], columns["id"], columns["flags"], columns["data"]):
+            self._add_can_segment(str(bus), row[0], (row[0], float(row[1]), int(row[2]), int(row[3]), row[4]), 1)
 
     def write_serial_chunk(self, port: str, data: bytes, time_s: float) -> None:
         """Bytes as read from serial ``port`` (logical name, e.g. "imu") at clock time ``time_s``."""
@@ -647,6 +656,8 @@ class RunLogWriter:
 
     def _write_full_batches(self, pending: "_PendingBatch", force: bool) -> None:
         """Write the rows of ``pending`` that fill a batch (all of them when ``force``)."""
+        if type(pending) is _CanPending:
+            return self._write_can_batches(pending, force)
         times = pending.columns["time_s"]
         while times:
             # Rows come in time order: the batch ends at the first row one span after its first.
@@ -658,14 +669,52 @@ class RunLogWriter:
             for values in pending.columns.values():
                 del values[:end]
             log_time_ns = seconds_to_ns(batch["time_s"][0])
-            if pending.topic == TOPIC_RAW_CAN:
-                batch["data"] = b"".join(batch["data"])
-                message = proto.CanFrameBatch(bus=pending.bus, **batch)
-            elif pending.topic == TOPIC_TABLE_STATUS:
+            if pending.topic == TOPIC_TABLE_STATUS:
                 message = proto.TableStatusBatch(**batch)
             else:
                 message = proto.NavSolutionBatch(**batch)
             self._write(pending.topic, message, log_time_ns, self._wall_clock_ns())
+
+
+    def _write_can_batches(self, pending: "_CanPending", force: bool) -> None:
+        """``_write_full_batches`` of a raw CAN batch: the same cuts (a batch ends at the first row one
+        span after its first, or at ``max_batch_rows``), its message serialised from the segments'
+        arrays (``can_batch_message_bytes``)."""
+        # Caller holds the lock.
+        times, segments = pending.times, pending.segments
+        while segments:
+            # a segment's rows share its log time: the span ends at a segment's start
+            end = bisect_left(times, times[0] + self.batch_span_s)
+            if end >= len(times) and pending.rows < self.max_batch_rows and not force:
+                return
+            rows = sum([1 if len(segment) == 5 else segment[5] for segment in segments[:end]]) if end < len(
+                segments) else pending.rows
+            if 0 < rows <= self.max_batch_rows:  # whole segments (the common case)
+                batch = segments[:end]
+                del segments[:end], times[:end]
+                pending.rows -= rows
+                self._write_serialized(TOPIC_RAW_CAN, proto.CanFrameBatch, can_batch_message_bytes(batch, pending.bus),
+                                       seconds_to_ns(batch[0][0]), self._wall_clock_ns())
+                continue
+            rows = max(1, min(rows, pending.rows, self.max_batch_rows))
+            batch, taken = [], 0
+            while taken < rows:  # whole segments, the last one cut at max_batch_rows
+                segment = segments[0]
+                n = 1 if len(segment) == 5 else segment[5]
+                if taken + n > rows:
+                    k = rows - taken
+                    head, tail = _split_can_segment(segment, k)
+                    batch.append(head)
+                    segments[0] = tail
+                    taken += k
+                    break
+                batch.append(segments.pop(0))
+                times.pop(0)
+                taken += n
+            pending.rows -= taken
+            data = can_batch_message_bytes(batch, pending.bus)
+            self._write_serialized(TOPIC_RAW_CAN, proto.CanFrameBatch, data, seconds_to_ns(batch[0][0]),
+                                   self._wall_clock_ns())
 
 
 def _varint(value: int) -> bytes:
@@ -707,8 +756,128 @@ def imu_block_message_bytes(samples: np.ndarray) -> bytes:
     return b"".join(parts)
 
 
-# the columns of a raw CAN batch, in the order write_can_frame_columns buffers them
-_CAN_COLUMNS = ("time_s", "bus_time_s", "id", "flags", "length_bytes", "data")
+class _CanPending:
+    """A bus's raw CAN rows not yet written, as segments in order: one frame (log time, bus time,
+    id, flags, payload), or the frames of a run or block that share a log time (log time, bus time,
+    ids (an array, or one id for a run), flags, payloads end to end, frames, dlc). ``times``: each
+    segment's log time (rows come in time order), ``rows``: how many frames in all."""
+
+    __slots__ = ("topic", "bus", "segments", "times", "rows")
+
+    def __init__(self, topic: str, bus: str):
+        self.topic, self.bus = topic, bus
+        self.segments: list[tuple] = []
+        self.times: list[float] = []
+        self.rows = 0
+
+
+def _split_can_segment(segment: tuple, k: int) -> tuple[tuple, tuple]:
+    """A run or block segment as its first ``k`` frames and the rest."""
+    log_time_s, bus_time_s, ids, flags, data, n, dlc = segment
+    head_ids, tail_ids = (ids[:k], ids[k:]) if isinstance(ids, np.ndarray) else (ids, ids)
+    return ((log_time_s, bus_time_s, head_ids, flags, data[:k * dlc], k, dlc),
+            (log_time_s, bus_time_s, tail_ids, flags, data[k * dlc:], n - k, dlc))
+
+
+try:  # python-can's Message, whose attributes write_can_frame reads without getattr's defaults
+    from can import Message as _CAN_MESSAGE
+except ImportError:  # pragma: no cover - the bench installs python-can; anything else takes the getattr way
+    _CAN_MESSAGE = None
+
+
+_pack_double = struct.Struct("<d").pack
+_VARINT_CACHE: dict[int, bytes] = {}
+
+
+def _uint32_varint(value: int, what: str) -> bytes:
+    """``_varint`` of a uint32 (a few distinct ones: ids, flags, lengths), remembered."""
+    out = _VARINT_CACHE.get(value)
+    if out is None:
+        if not 0 <= value <= 0xFFFFFFFF:
+            raise ValueError(f"{what}: {value} is not a uint32")
+        out = _varint(value)
+        if len(_VARINT_CACHE) < 4096:  # bounded: a bus of many ids just computes the rest
+            _VARINT_CACHE[value] = out
+    return out
+
+
+_VARINT_CACHE.update((value, _varint(value)) for value in range(2048))  # the 11-bit ids, flags, lengths
+
+
+def _uint32_varints(values: np.ndarray, what: str) -> bytes:
+    """The varints of uint32 ``values`` (an int64 array) end to end (protobuf's packed encoding): a
+    lockstep table's blocks repeat a few patterns of two ids, remembered whole (bounded); any other
+    from the cache of single values."""
+    key = np.asarray(values, np.int64).tobytes()
+    out = _ID_PATTERNS.get(key)
+    if out is None:
+        values = values.tolist()
+        try:
+            out = b"".join(map(_VARINT_CACHE.__getitem__, values))
+        except KeyError:  # a value not seen yet: checked and remembered
+            out = b"".join(_uint32_varint(v, what) for v in values)
+        if len(_ID_PATTERNS) >= 256:
+            _ID_PATTERNS.clear()
+        _ID_PATTERNS[key] = out
+    return out
+
+
+_ID_PATTERNS: dict[bytes, bytes] = {}
+
+
+def _can_field(key: bytes, payload: bytes) -> bytes:
+    """A length-delimited field (a packed repeated one, bytes, a string): key, length, payload."""
+    size = len(payload)
+    return key + (_VARINT_CACHE.get(size) or _varint(size)) + payload
+
+
+def can_batch_message_bytes(segments: list[tuple], bus: str) -> bytes:
+    """The serialized ``proto.CanFrameBatch`` of ``_CanPending`` segments (at least one row): the
+    bytes ``SerializeToString`` gives (fields in number order, repeated ones packed, empty ``data``
+    and ``bus`` left out). A block's rows share their log time, bus time, flags and length, so
+    those fields are one value's bytes repeated, its ids come from its array; consecutive single
+    frames (a step's heartbeats) are packed together, column by column."""
+    times, bus_times, ids, flags, lengths, data = [], [], [], [], [], []
+    varints = _VARINT_CACHE
+    start = 0
+    for k in range(len(segments) + 1):
+        segment = segments[k] if k < len(segments) else None
+        if segment is not None and len(segment) == 5:
+            continue
+        if k > start:  # the single frames before this segment, column by column
+            run_times, run_bus_times, run_ids, run_flags, run_payloads = zip(*segments[start:k])
+            fmt = f"<{k - start}d"
+            times.append(struct.pack(fmt, *run_times))
+            bus_times.append(struct.pack(fmt, *run_bus_times))
+            run_lengths = list(map(len, run_payloads))
+            for column, values, what in ((ids, run_ids, "id"), (flags, run_flags, "flags"),
+                                         (lengths, run_lengths, "length_bytes")):
+                try:
+                    column.append(b"".join(map(varints.__getitem__, values)))
+                except KeyError:  # a value not seen yet: checked and remembered
+                    column.append(b"".join(_uint32_varint(v, what) for v in values))
+            data.extend(run_payloads)
+        start = k + 1
+        if segment is None:
+            break
+        log_time_s, bus_time_s, frame_ids, flag, payload, n, dlc = segment  # a run or block of n frames
+        times.append(_pack_double(log_time_s) * n)
+        bus_times.append(_pack_double(bus_time_s) * n)
+        ids.append(_uint32_varints(frame_ids, "id") if isinstance(frame_ids, np.ndarray)
+                   else _uint32_varint(frame_ids, "id") * n)
+        flags.append(_uint32_varint(flag, "flags") * n)
+        lengths.append(_uint32_varint(dlc, "length_bytes") * n)
+        data.append(payload)
+    # fields 1-7 are length-delimited (wire type 2): keys 0x0a, 0x12, ... 0x3a
+    parts = [_can_field(b"\x0a", b"".join(times)), _can_field(b"\x12", b"".join(bus_times)),
+             _can_field(b"\x1a", b"".join(ids)), _can_field(b"\x22", b"".join(flags)),
+             _can_field(b"\x2a", b"".join(lengths))]
+    data = b"".join(data)
+    if data:
+        parts.append(_can_field(b"\x32", data))
+    if bus:
+        parts.append(_can_field(b"\x3a", bus.encode()))
+    return b"".join(parts)
 
 
 @dataclass
