@@ -254,6 +254,36 @@ def _table_angles(t, buf, start, end, gap_s, extrapolate_s, angle):
     return beyond_gap - stale, stale
 
 
+@nb.njit(cache=True, fastmath=False)
+def _table_blocks(t, sample_bounds, statuses, status_bounds, buf, start, end, keep, gap_s, extrapolate_s, angle,
+                  counts):
+    """``_TableTrack.add_columns`` then ``angles_at`` block by block: block b's samples
+    ``t[sample_bounds[b]:sample_bounds[b + 1]]`` after the statuses ``statuses[:, status_bounds[b]:status_bounds[b + 1]]``
+    (the caller has checked that each batch fits the buffer's spare room). Angles into ``angle``, the block's
+    (extrapolated, stale) sample counts into ``counts[b]``; returns the window's new (start, end)."""
+    for b in range(sample_bounds.shape[0] - 1):
+        s0, s1 = status_bounds[b], status_bounds[b + 1]
+        if s1 > s0:
+            start, end = _table_append(buf, start, end, keep, statuses[:, s0:s1])
+        i0, i1 = sample_bounds[b], sample_bounds[b + 1]
+        extrapolated, stale = _table_angles(t[i0:i1], buf, start, end, gap_s, extrapolate_s, angle[i0:i1])
+        counts[b, 0], counts[b, 1] = extrapolated, stale
+    return start, end
+
+
+@nb.njit(cache=True, fastmath=False)
+def _first_gap(t, prev_t, dt):
+    """Index of the first sample more than one interval after the one before it (``prev_t`` before the
+    first; NaN: none), as ``_has_gap`` counts steps; -1 when there is none."""
+    prev = t[0] - dt if prev_t != prev_t else prev_t
+    for i in range(t.shape[0]):
+        r = np.rint((t[i] - prev) / dt)
+        if r > 1.0 and r < 9.2e18:
+            return i
+        prev = t[i]
+    return -1
+
+
 class NavLoop:
     """Streaming navigation. Call ``on_table``/``on_gps`` as data arrives and ``on_imu`` with each block."""
 
@@ -288,6 +318,7 @@ class NavLoop:
         self._lever = np.array(cfg.antenna_lever_arm_m, dtype=float)
         self._status_cache: dict = {}
         self.nav_start_time_s: float | None = None
+        self._solutions_made = 0  # solution rows so far (on_imu_blocks' count per block)
 
     # -------------------------------------------------------------- wiring
     def subscribe(self, callback: Callable[[list[NavSolution]], None]) -> None:
@@ -404,6 +435,223 @@ class NavLoop:
                 cb(columns)
         return solutions
 
+    def on_imu_blocks(self, samples: np.ndarray, bounds, statuses: np.ndarray, status_ends, fixes: list,
+                      fix_ends) -> np.ndarray:
+        """Many blocks in one call, as if for each block k in turn (``e[-1]`` read as 0):
+
+            on_table_columns(statuses[:, status_ends[k - 1]:status_ends[k]])
+            on_imu(ImuBlock(samples[bounds[k]:bounds[k + 1]]))
+            on_gps(fixes[fix_ends[k - 1]:fix_ends[k]])
+
+        ``samples``: IMU_SAMPLE_DTYPE; ``bounds``: n + 1 sample indices (non-decreasing); ``statuses``: (3, m)
+        rows time, angle, rate. The same solutions, flags, events, stats and state as those calls, bit for
+        bit; the difference: runs of ordinary blocks are navigated in a few compiled calls (the table
+        angles of every block, one strapdown pass, the solution rows), and the subscribers get a run's
+        solutions in one call (the events of the run before them). A block is handed to the per-block
+        calls when it is not ordinary: before navigation (alignment), empty, with an IMU gap in it or at
+        its start, or with a status batch larger than the table buffer's spare room; the fixes after a
+        block end the run when one of them needs more than becoming the reference (the GPS clock offset
+        still being estimated, a GNSS heading to compare). ``stats.last_block_wall_s`` is a run's mean.
+        Returns the number of solutions made in each block."""
+        bounds = np.asarray(bounds, dtype=np.int64)
+        status_ends = np.asarray(status_ends, dtype=np.int64)
+        fix_ends = np.asarray(fix_ends, dtype=np.int64)
+        n = len(bounds) - 1
+        for name, cuts, count in (("bounds", bounds, n + 1), ("status_ends", status_ends, n),
+                                  ("fix_ends", fix_ends, n)):
+            if len(cuts) != count or (count and (cuts[0] < 0 or np.any(np.diff(cuts) < 0))):
+                raise ValueError(f"{name}: {count} non-decreasing indices from 0 up")
+        statuses = np.ascontiguousarray(statuses, dtype=float)
+        made = np.zeros(n, dtype=np.int64)
+        k = 0
+        while k < n:
+            end = self._ordinary_run(samples, bounds, status_ends, fixes, fix_ends, k)
+            if end > k:
+                made[k:end] = self._navigate_run(samples, bounds, statuses, status_ends, fixes, fix_ends, k, end)
+                last = end - 1
+            else:  # one block the ordinary way
+                before = self._solutions_made
+                self.on_table_columns(statuses[:, status_ends[k - 1] if k else 0:status_ends[k]])
+                self.on_imu(ImuBlock(samples[bounds[k]:bounds[k + 1]]))
+                made[k] = self._solutions_made - before
+                last = k
+            f0 = fix_ends[last - 1] if last else 0
+            if fix_ends[last] > f0:
+                self.on_gps(fixes[f0:fix_ends[last]])
+            k = last + 1
+        return made
+
+    def _ordinary_run(self, samples, bounds, status_ends, fixes, fix_ends, k: int) -> int:
+        """The end (exclusive) of the run of ordinary blocks from block k (k: none)."""
+        if self.state is None:
+            return k
+        n = len(bounds) - 1
+        sizes = np.diff(bounds[k:])
+        stop = n
+        empty = np.flatnonzero(sizes == 0)
+        if len(empty):
+            stop = k + int(empty[0])
+        if stop > k:
+            t = samples["device_time_s"][bounds[k]:bounds[stop]]
+            gap = _first_gap(np.ascontiguousarray(t, dtype=float),
+                             math.nan if self._last_time is None else self._last_time, self.dt)
+            if gap >= 0:
+                stop = k + int(np.searchsorted(bounds[k:stop + 1], bounds[k] + gap, side="right")) - 1
+        if stop > k:
+            s_prev = np.concatenate(([status_ends[k - 1] if k else 0], status_ends[k:stop]))
+            room = self._table._buf.shape[1] - self._table.keep
+            big = np.flatnonzero(np.diff(s_prev) > room)
+            if len(big):
+                stop = k + int(big[0])
+        if stop > k + 1:  # the fixes after a block (but the run's last) may only replace the reference
+            f0 = fix_ends[k - 1] if k else 0
+            f1 = fix_ends[stop - 2]
+            if f1 > f0:
+                if self._gps_offset_s is None or self._gps_offset_samples < 10:
+                    special = [f.valid for f in fixes[f0:f1]]
+                else:
+                    special = [f.valid and f.heading_valid and f.heading_rad is not None for f in fixes[f0:f1]]
+                if any(special):
+                    first = f0 + special.index(True)
+                    # the block the fix comes after ends the run
+                    stop = min(stop, int(np.searchsorted(fix_ends[k:stop], first, side="right")) + k + 1)
+        return stop
+
+    def _navigate_run(self, samples, bounds, statuses, status_ends, fixes, fix_ends, k: int, end: int) -> np.ndarray:
+        """Blocks k..end-1, ordinary (``_ordinary_run``): what on_imu does to each, in a few compiled calls."""
+        wall0 = time.perf_counter()
+        cfg, nb_ = self.cfg, end - k
+        s0, s1 = int(bounds[k]), int(bounds[end])
+        part = samples[s0:s1]
+        rel = bounds[k:end + 1] - s0
+        t = np.ascontiguousarray(part["device_time_s"], dtype=float)
+        raw_th = np.ascontiguousarray(part["dtheta_rad"], dtype=float)
+        raw_dv = np.ascontiguousarray(part["dv_mps"], dtype=float)
+        if cfg.calibration is None:
+            dtheta, dv = raw_th, raw_dv
+        else:  # block by block, as on_imu (a matrix product's rounding may depend on the rows it is given)
+            dtheta, dv = np.empty_like(raw_th), np.empty_like(raw_dv)
+            for a, b in zip(rel[:-1].tolist(), rel[1:].tolist()):
+                dtheta[a:b], dv[a:b] = compensate(cfg, raw_th[a:b], raw_dv[a:b])
+        self._last_time = float(t[-1])
+        self._last_dtheta, self._last_dv = raw_th[-1].copy(), raw_dv[-1].copy()
+        # the table: each block's statuses, then its angles
+        st0 = int(status_ends[k - 1]) if k else 0
+        st_bounds = np.concatenate(([st0], status_ends[k:end])) - st0
+        st_bounds = np.maximum.accumulate(st_bounds)
+        table = self._table
+        angle = np.empty(len(t))
+        counts = np.zeros((nb_, 2), dtype=np.int64)
+        table._start, table._end = _table_blocks(t, rel, statuses[:, st0:st0 + int(st_bounds[-1])], st_bounds,
+                                                 table._buf, table._start, table._end, table.keep, table.gap_s,
+                                                 table.extrapolate_s, angle, counts)
+        n_extra, n_stale = counts[:, 0], counts[:, 1]
+        events = []  # (block, order in it, time, kind, message)
+        stale_blocks = np.flatnonzero(n_stale)
+        if len(stale_blocks) and not self.stats.table_stale_samples:
+            b = int(stale_blocks[0])
+            events.append((b, 0, float(t[rel[b]]), "table_stale", "no table status for more than "
+                           f"{cfg.table_extrapolate_s:g} s: angle held"))
+        # one strapdown pass (its state carries from sample to sample: blocks change nothing in it)
+        phase0 = self._phase
+        need = len(t) // self.out_every + 2
+        if self._out.shape[0] < need:
+            self._out = np.empty((need, strapdown.OUT_COLUMNS))
+            self._rows = np.empty((need, _SOL_COLUMNS))
+        rows, self._phase = strapdown.strapdown_block(self.state, dtheta, dv, self.dt, 0.0, self.out_every,
+                                                      phase0, self._out)
+        block_rows = np.diff(np.concatenate(([0], (phase0 + rel[1:]) // self.out_every)))
+        self._solutions_made += rows
+        # the GPS reference of each block: the last valid fix delivered before it (the run's fixes only
+        # replace the reference: _ordinary_run)
+        f0 = int(fix_ends[k - 1]) if k else 0
+        f1 = int(fix_ends[end - 2]) if end - 1 > k else f0
+        run_fixes = fixes[f0:f1]
+        valid = [i for i, f in enumerate(run_fixes) if f.valid]
+        refs = np.empty((1 + len(valid), len(self._no_reference)))
+        refs[0] = self._reference()
+        for j, i in enumerate(valid):
+            refs[j + 1] = self._reference(run_fixes[i])
+        cuts = np.concatenate(([f0], fix_ends[k:end - 1])) - f0  # fixes delivered before each block
+        ref_of_block = np.searchsorted(np.asarray(valid, dtype=np.int64), cuts, side="left")
+        if valid:
+            self._gps = run_fixes[valid[-1]]
+        self.stats.table_extrapolated_samples += int(n_extra.sum())
+        self.stats.table_stale_samples += int(n_stale.sum())
+        self.stats.samples += len(t)
+        self.stats.blocks += nb_
+        self.stats.max_block_samples = max(self.stats.max_block_samples, int(np.diff(rel).max()))
+        columns = solutions = None
+        if rows:
+            _solution_rows_blocks(t, angle, self._out, block_rows, phase0, self.out_every, refs, ref_of_block,
+                                  self._lever, self._rows)
+            columns, solutions = self._run_outputs(rows, block_rows, n_extra, n_stale, events)
+        for _, _, time_s, kind, message in sorted(events, key=lambda e: e[:2]):
+            self._event(time_s, kind, message)
+        wall = time.perf_counter() - wall0
+        self.stats.last_block_wall_s = wall / nb_
+        self.stats.max_block_wall_s = max(self.stats.max_block_wall_s, wall / nb_)
+        if solutions:
+            for cb in self._subscribers:
+                cb(solutions)
+        if columns is not None:
+            for cb in self._column_subscribers:
+                cb(columns)
+        return block_rows
+
+    def _run_outputs(self, rows: int, block_rows, n_extra, n_stale, events: list):
+        """A run's solution rows (``self._rows[:rows]``) as on_imu's outputs: the columns, the objects (with
+        subscribers), the GPS events (into ``events``), the heading history and the pending heading error."""
+        cols = self._rows[:rows].T.tolist()
+        with_rows = np.flatnonzero(block_rows)  # blocks that made solutions: the ones on_imu goes on with
+        ends = np.cumsum(block_rows)[with_rows] - 1  # their last rows
+        # the recent headings: the last two blocks' (each block keeps as many of the list before it as it has)
+        times, headings = self._recent_headings
+        keep = len(times)
+        for r in block_rows[with_rows].tolist():
+            keep = min(r, keep) + r
+        if keep <= rows:
+            self._recent_headings = (cols[_SOL_T][rows - keep:], cols[_SOL_HEADING][rows - keep:])
+        else:
+            self._recent_headings = (times[rows - keep:] + cols[_SOL_T], headings[rows - keep:] + cols[_SOL_HEADING])
+        if self._heading_error is not None:
+            cols[_SOL_HEADING_ERR][0], self._heading_error = self._heading_error, None
+        ok = self._rows[:rows, _SOL_GPS_OK] != 0.0
+        ok_last = ok[ends]
+        # gps_missing / gps_back on each change of the last solution's reference, from the state before
+        changes = np.flatnonzero(ok_last != np.concatenate(([not self._gps_missing], ok_last[:-1])))
+        for c in changes.tolist():
+            b, row = int(with_rows[c]), int(ends[c])
+            if ok_last[c]:
+                events.append((b, 1, cols[_SOL_T][row], "gps_back", "GPS reference back"))
+            else:
+                events.append((b, 1, cols[_SOL_T][row], "gps_missing", "GPS reference missing"))
+        if len(changes):
+            self._gps_missing = not bool(ok_last[-1])
+        # status: by the block's table flags (4 kinds) and the row's reference
+        kind = (n_extra != 0).astype(np.int64) + 2 * (n_stale != 0)
+        pairs = [self._statuses((NavStatus.TABLE_EXTRAPOLATED if c & 1 else NavStatus.NONE)
+                                | (NavStatus.TABLE_STALE if c & 2 else NavStatus.NONE)) for c in range(4)]
+        row_kind = np.repeat(kind, block_rows)
+        columns = None
+        if self._column_subscribers:
+            with_int = np.array([int(p[0]) for p in pairs], dtype=np.int64)
+            without_int = np.array([int(p[1]) for p in pairs], dtype=np.int64)
+            status = np.where(ok, with_int[row_kind], without_int[row_kind]).tolist()
+            h = float(self.state[strapdown.H_REF])
+            columns = dict(zip(SOLUTION_COLUMNS, (
+                cols[_SOL_T], cols[_SOL_LAT], cols[_SOL_LON], [h] * rows, cols[_SOL_VE], cols[_SOL_VN], [0.0] * rows,
+                cols[_SOL_ROLL], cols[_SOL_PITCH], cols[_SOL_HEADING], cols[_SOL_ERR_N], cols[_SOL_ERR_E],
+                status, cols[_SOL_TABLE_ANGLE], cols[_SOL_HEADING_ERR])))
+        solutions = None
+        if self._subscribers:
+            h = float(self.state[strapdown.H_REF])
+            flags = [pairs[c][0] if o else pairs[c][1] for c, o in zip(row_kind.tolist(), ok.tolist())]
+            values = [(t_, la, lo, h, (ve, vn, 0.0), ro, pi, he, en, ee, fl, an, hd if hd == hd else None)
+                      for t_, la, lo, ve, vn, ro, pi, he, en, ee, an, hd, fl in zip(*cols[:_SOL_GPS_OK], flags)]
+            solutions = _solutions(values)
+        return columns, solutions
+
     # -------------------------------------------------------------- internals
     def _bridge_gaps(self, block: ImuBlock):
         t = np.asarray(block.device_time_s, dtype=float)
@@ -450,20 +698,11 @@ class NavLoop:
         if self._out.shape[0] < need:
             self._out = np.empty((need, strapdown.OUT_COLUMNS))
             self._rows = np.empty((need, _SOL_COLUMNS))
-        fix = self._gps
-        if fix is None or self._gps_offset_s is None:
-            ref = self._no_reference
-        elif self._ref_key[0] is fix and self._ref_key[1] == self._gps_offset_s:
-            ref = self._ref  # the same fix and offset as the last block (a 1 Hz fix spans ~5 blocks)
-        else:
-            r_m, r_n = earth.radii(fix.lat_rad)
-            ve, vn = (v if math.isfinite(v) else 0.0 for v in fix.vel_enu_mps[:2])
-            ref = np.array([1.0, fix.time_s + self._gps_offset_s, fix.lat_rad, fix.lon_rad, ve, vn, r_m,
-                            r_n * math.cos(fix.lat_rad), self.cfg.gps_max_age_s])
-            self._ref, self._ref_key = ref, (fix, self._gps_offset_s)
+        ref = self._reference()
         phase0 = self._phase
         rows, self._phase = strapdown.strapdown_block(self.state, dtheta, dv, self.dt, 0.0, self.out_every,
                                                       self._phase, self._out)
+        self._solutions_made += rows
         if rows == 0:
             return [], None
         # (a separate call, not from inside a kernel: numba's cache would not see edits to the strapdown)
@@ -495,6 +734,20 @@ class NavLoop:
         values = [(t_, la, lo, h, (ve, vn, 0.0), ro, pi, he, en, ee, fl, an, hd if hd == hd else None)
                  for t_, la, lo, ve, vn, ro, pi, he, en, ee, an, hd, fl in zip(*cols[:_SOL_GPS_OK], flags)]
         return _solutions(values), columns
+
+    def _reference(self, fix: GpsFix | None = None) -> np.ndarray:
+        """The GPS reference row of ``_solution_rows`` for ``fix`` (default: the latest), on the current offset."""
+        fix = self._gps if fix is None else fix
+        if fix is None or self._gps_offset_s is None:
+            return self._no_reference
+        if self._ref_key[0] is fix and self._ref_key[1] == self._gps_offset_s:
+            return self._ref  # the same fix and offset as the last block (a 1 Hz fix spans ~5 blocks)
+        r_m, r_n = earth.radii(fix.lat_rad)
+        ve, vn = (v if math.isfinite(v) else 0.0 for v in fix.vel_enu_mps[:2])
+        ref = np.array([1.0, fix.time_s + self._gps_offset_s, fix.lat_rad, fix.lon_rad, ve, vn, r_m,
+                        r_n * math.cos(fix.lat_rad), self.cfg.gps_max_age_s])
+        self._ref, self._ref_key = ref, (fix, self._gps_offset_s)
+        return ref
 
     def _statuses(self, table_flags: NavStatus) -> tuple[NavStatus, NavStatus]:
         """Status of a solution with and without the GPS reference (cached: enum arithmetic is slow)."""
@@ -557,28 +810,45 @@ def _solution_rows(t, angle, out, rows, phase0, out_every, ref, lever, rows_out)
     the GPS reference (at the antenna: the INS position moved by C_b_n ``lever``, the antenna's lever arm
     in the ship frame), table angle, and NaN for the ship-heading error (NavLoop's, per GNSS heading).
     ``phase0``: the strapdown's output phase before the block."""
-    two_pi = 2.0 * math.pi
     for r in range(rows):
         # the kernel counts samples; map its rows back to the samples (and device times) they belong to
-        k = (out_every - phase0 - 1) + out_every * r
-        ts, th = t[k], angle[k]
-        lat, lon = out[r, strapdown.OUT_LAT], out[r, strapdown.OUT_LON]
-        rows_out[r, _SOL_T], rows_out[r, _SOL_LAT], rows_out[r, _SOL_LON] = ts, lat, lon
-        rows_out[r, _SOL_VE], rows_out[r, _SOL_VN] = out[r, strapdown.OUT_VE], out[r, strapdown.OUT_VN]
-        roll, pitch, heading = body_euler_wxyz(out[r, strapdown.OUT_QW], out[r, strapdown.OUT_QX],
-                                               out[r, strapdown.OUT_QY], out[r, strapdown.OUT_QZ], th)
-        rows_out[r, _SOL_ROLL], rows_out[r, _SOL_PITCH], rows_out[r, _SOL_HEADING] = roll, pitch, heading % two_pi
-        rows_out[r, _SOL_TABLE_ANGLE] = th % two_pi
-        age = ts - ref[_REF_T] if ref[_REF_HAS] != 0.0 else math.inf
-        if abs(age) <= ref[_REF_MAX_AGE]:
-            # the fix moved on by its velocity to the solution time
-            ref_lat = ref[_REF_LAT] + ref[_REF_VN] * age / ref[_REF_RM]
-            ref_lon = ref[_REF_LON] + ref[_REF_VE] * age / ref[_REF_RN_COS]
-            arm_e, arm_n, _ = body_to_nav_vector(roll, pitch, heading, lever[0], lever[1], lever[2])
-            rows_out[r, _SOL_ERR_N], rows_out[r, _SOL_ERR_E] = earth.position_error_ne(
-                lat + arm_n / ref[_REF_RM], lon + arm_e / ref[_REF_RN_COS], ref_lat, ref_lon, 0.0)
-            rows_out[r, _SOL_GPS_OK] = 1.0
-        else:
-            rows_out[r, _SOL_ERR_N] = rows_out[r, _SOL_ERR_E] = math.nan
-            rows_out[r, _SOL_GPS_OK] = 0.0
-        rows_out[r, _SOL_HEADING_ERR] = math.nan  # set by NavLoop when a GNSS heading arrives
+        _solution_row(r, (out_every - phase0 - 1) + out_every * r, t, angle, out, ref, lever, rows_out)
+
+
+@nb.njit(cache=True, fastmath=False)
+def _solution_rows_blocks(t, angle, out, block_rows, phase0, out_every, refs, ref_of_block, lever, rows_out):
+    """``_solution_rows`` over many blocks navigated in one strapdown call: block b has ``block_rows[b]``
+    rows, made against the reference ``refs[ref_of_block[b]]``."""
+    r = 0
+    for b in range(block_rows.shape[0]):
+        ref = refs[ref_of_block[b]]
+        for _ in range(block_rows[b]):
+            _solution_row(r, (out_every - phase0 - 1) + out_every * r, t, angle, out, ref, lever, rows_out)
+            r += 1
+
+
+@nb.njit(cache=True, fastmath=False)
+def _solution_row(r, k, t, angle, out, ref, lever, rows_out):
+    """Row ``r`` of ``_solution_rows`` (strapdown output row ``r``, made at sample ``k``)."""
+    two_pi = 2.0 * math.pi
+    ts, th = t[k], angle[k]
+    lat, lon = out[r, strapdown.OUT_LAT], out[r, strapdown.OUT_LON]
+    rows_out[r, _SOL_T], rows_out[r, _SOL_LAT], rows_out[r, _SOL_LON] = ts, lat, lon
+    rows_out[r, _SOL_VE], rows_out[r, _SOL_VN] = out[r, strapdown.OUT_VE], out[r, strapdown.OUT_VN]
+    roll, pitch, heading = body_euler_wxyz(out[r, strapdown.OUT_QW], out[r, strapdown.OUT_QX],
+                                           out[r, strapdown.OUT_QY], out[r, strapdown.OUT_QZ], th)
+    rows_out[r, _SOL_ROLL], rows_out[r, _SOL_PITCH], rows_out[r, _SOL_HEADING] = roll, pitch, heading % two_pi
+    rows_out[r, _SOL_TABLE_ANGLE] = th % two_pi
+    age = ts - ref[_REF_T] if ref[_REF_HAS] != 0.0 else math.inf
+    if abs(age) <= ref[_REF_MAX_AGE]:
+        # the fix moved on by its velocity to the solution time
+        ref_lat = ref[_REF_LAT] + ref[_REF_VN] * age / ref[_REF_RM]
+        ref_lon = ref[_REF_LON] + ref[_REF_VE] * age / ref[_REF_RN_COS]
+        arm_e, arm_n, _ = body_to_nav_vector(roll, pitch, heading, lever[0], lever[1], lever[2])
+        rows_out[r, _SOL_ERR_N], rows_out[r, _SOL_ERR_E] = earth.position_error_ne(
+            lat + arm_n / ref[_REF_RM], lon + arm_e / ref[_REF_RN_COS], ref_lat, ref_lon, 0.0)
+        rows_out[r, _SOL_GPS_OK] = 1.0
+    else:
+        rows_out[r, _SOL_ERR_N] = rows_out[r, _SOL_ERR_E] = math.nan
+        rows_out[r, _SOL_GPS_OK] = 0.0
+    rows_out[r, _SOL_HEADING_ERR] = math.nan  # set by NavLoop when a GNSS heading arrives

@@ -97,7 +97,7 @@ from bench.log import (TOPIC_GPS_FIX, TOPIC_IMU_BLOCK, TOPIC_RAW_CAN, TOPIC_RAW_
                        TOPIC_TABLE_STATUS, TOPIC_EVENTS,
                        NotMcapError, RunLogReader, RunLogWriter)
 from bench.log.schema import CAN_FLAG_ERROR, CAN_FLAG_FD, CAN_FLAG_REMOTE
-from drivers.interfaces import IMU_SAMPLE_DTYPE, FixQuality, GpsFix, ImuBlock
+from drivers.interfaces import IMU_SAMPLE_DTYPE, FixQuality, GpsFix
 from nav import earth
 from nav.alignment import ALIGN_METHODS
 from nav.loop import SOLUTION_COLUMNS, NavLoop, NavLoopConfig
@@ -400,7 +400,10 @@ class Feeder:
         self.started = False
         self.samples = 0
         self.n_blocks = 0
-        self.on_fixes = None  # called with the indices (file order) of each group of fixes delivered
+        # called with the indices (file order) of each group of fixes delivered, and the number of solutions
+        # the nav loop has made since (the blocks after the group's, delivered in the same nav call)
+        self.on_fixes = None
+        self.on_delivered = None  # called after each nav call with its fixes marked
 
     def add_statuses(self, columns: np.ndarray) -> None:
         """(3, m): time, angle, rate, in delivery (log) order."""
@@ -438,7 +441,7 @@ class Feeder:
         self.nav.on_gps(self.fixes_at(idx))
         self.next_fix = stop
         if self.on_fixes is not None:
-            self.on_fixes(idx)
+            self.on_fixes(idx, 0)
 
     def pump(self, final: bool = False) -> None:
         """Deliver every block whose surroundings are known (all of them when ``final``: the streams ended)."""
@@ -468,17 +471,33 @@ class Feeder:
             if len(stops) < ready:  # the piece's last block: the next piece's first key (None: the end)
                 stops.append(None if following is None else
                              int(np.searchsorted(self.sorted_keys, following, side="left")))
-            first, last = starts[k0:k0 + ready].tolist(), ends[k0:k0 + ready].tolist()
-            for j in range(ready):
-                upto = uptos[j]
-                if upto > self.sent:
-                    nav.on_table_columns(self.statuses[:, self.sent - self.base:upto - self.base])
-                    self.sent = upto
-                nav.on_imu(ImuBlock(samples[first[j]:last[j]]))
-                stop = stops[j]
-                if stop is not None and stop > self.next_fix:
-                    self._deliver(stop)
-            self.samples += last[-1] - first[0]
+            # the ready blocks in one nav call (NavLoop.on_imu_blocks: as on_table_columns, on_imu, on_gps
+            # block by block): the statuses up to each block's cut, the fixes up to each block's stop
+            sent0, fix0 = self.sent, self.next_fix
+            status_ends = np.maximum.accumulate(np.maximum(np.asarray(uptos, dtype=np.int64), sent0)) - sent0
+            stops = np.asarray([fix0 if s is None else s for s in stops], dtype=np.int64)
+            fix_stops = np.maximum.accumulate(np.maximum(stops, fix0))
+            groups = np.repeat(np.arange(ready), np.diff(np.concatenate(([fix0], fix_stops))))
+            # each block's fixes in logged order (as _deliver): by block, then by file index
+            order = np.asarray(self.fix_list[fix0:int(fix_stops[-1])], dtype=np.int64)
+            idx = order[np.lexsort((order, groups))].tolist()
+            a, b = int(starts[k0]), int(ends[k0 + ready - 1])
+            bounds = np.concatenate((starts[k0:k0 + ready], ends[k0 + ready - 1:k0 + ready])) - a
+            made = nav.on_imu_blocks(samples[a:b], bounds,
+                                     self.statuses[:, sent0 - self.base:sent0 + int(status_ends[-1]) - self.base],
+                                     status_ends, self.fixes_at(idx) if idx else [], fix_stops - fix0)
+            self.sent = sent0 + int(status_ends[-1])
+            self.next_fix = int(fix_stops[-1])
+            if self.on_fixes is not None and idx:
+                behind = int(made.sum()) - np.cumsum(made)  # solutions made after each block
+                group_ends = (fix_stops - fix0).tolist()
+                at = 0
+                for j in np.flatnonzero(np.diff(np.concatenate(([0], fix_stops - fix0)))).tolist():
+                    self.on_fixes(idx[at:group_ends[j]], int(behind[j]))
+                    at = group_ends[j]
+            if self.on_delivered is not None:
+                self.on_delivered()
+            self.samples += b - a
             self.n_blocks += ready
             self.block_at += ready
             if self.block_at == n:
@@ -610,6 +629,8 @@ def stream_replay(reader: RunLogReader, cfg: NavLoopConfig, sink: "SolutionSink 
     feeder.table_statuses = 0
     if sink is not None:
         feeder.on_fixes = sink.mark_fixes
+        feeder.on_delivered = sink.delivered
+        sink.hold = True  # flushed by the feeder once a nav call's fixes are marked (delivered)
         sink.copies = _ReviewCopies(reader)
     copy = sink is not None
     status_schema = None
@@ -868,6 +889,7 @@ class SolutionSink:
     def __init__(self, log: RunLogWriter, duration_s, keep_export: bool = False, rows: int = 16384):
         self.log, self.rows, self.keep_export = log, rows, keep_export
         self.copies: _ReviewCopies | None = None
+        self.hold = False  # add never flushes (the feeder calls delivered)
         self.pending: list = [[] for _ in SOLUTION_COLUMNS]  # a list a column (SOLUTION_COLUMNS)
         self.pending_rows = 0
         self.rows_total = 0  # solutions so far
@@ -885,12 +907,18 @@ class SolutionSink:
         n = len(columns["time_s"])
         self.pending_rows += n
         self.rows_total += n
+        if self.pending_rows >= self.rows and not self.hold:
+            self.flush()
+
+    def delivered(self) -> None:
+        """What ``add`` defers while ``hold``: the marks of the fixes delivered among the rows are in."""
         if self.pending_rows >= self.rows:
             self.flush()
 
-    def mark_fixes(self, idx: list) -> None:
+    def mark_fixes(self, idx: list, behind: int = 0) -> None:
+        """Fixes ``idx`` were delivered before the last ``behind`` solutions added."""
         if self.copies is not None:
-            self.marks.append((self.rows_total, idx[-1] + 1))
+            self.marks.append((self.rows_total - behind, idx[-1] + 1))
 
     def _stats(self, cols: dict) -> None:
         t = cols["time_s"]
