@@ -443,9 +443,37 @@ class Feeder:
         if self.on_fixes is not None:
             self.on_fixes(idx, 0)
 
+    def _deliver_blocks(self, samples, starts, ends, uptos: list, stops: list) -> None:
+        """Blocks ``samples[starts[j]:ends[j]]``, each after the statuses up to ``uptos[j]`` and before the fixes
+        of sorted places up to ``stops[j]`` (None: none), in one nav call (``NavLoop.on_imu_blocks``: as
+        on_table_columns, on_imu, on_gps block by block); then each group's fixes marked (``on_fixes``)
+        with the number of solutions made after it in the call."""
+        sent0, fix0 = self.sent, self.next_fix
+        status_ends = np.maximum.accumulate(np.maximum(np.asarray(uptos, dtype=np.int64), sent0)) - sent0
+        stops = np.asarray([fix0 if s is None else s for s in stops], dtype=np.int64)
+        fix_ends = np.maximum.accumulate(np.maximum(stops, fix0)) - fix0
+        # each block's fixes in logged order (as _deliver): by block, then by file index
+        groups = np.repeat(np.arange(len(starts)), np.diff(np.concatenate(([0], fix_ends))))
+        order = np.asarray(self.fix_list[fix0:fix0 + int(fix_ends[-1])], dtype=np.int64)
+        idx = order[np.lexsort((order, groups))].tolist()
+        a = int(starts[0])
+        bounds = np.concatenate((starts, ends[-1:])) - a
+        made = self.nav.on_imu_blocks(samples[a:int(ends[-1])], bounds,
+                                      self.statuses[:, sent0 - self.base:sent0 + int(status_ends[-1]) - self.base],
+                                      status_ends, self.fixes_at(idx) if idx else [], fix_ends)
+        self.sent = sent0 + int(status_ends[-1])
+        self.next_fix = fix0 + int(fix_ends[-1])
+        if self.on_fixes is not None and idx:
+            behind = int(made.sum()) - np.cumsum(made)  # solutions made after each block
+            at = 0
+            for j in np.flatnonzero(np.diff(np.concatenate(([0], fix_ends)))).tolist():
+                self.on_fixes(idx[at:int(fix_ends[j])], int(behind[j]))
+                at = int(fix_ends[j])
+        if self.on_delivered is not None:
+            self.on_delivered()
+
     def pump(self, final: bool = False) -> None:
         """Deliver every block whose surroundings are known (all of them when ``final``: the streams ended)."""
-        nav = self.nav
         if not self.started and (self.blocks or final):
             self.started = True
             if self.blocks:
@@ -471,32 +499,8 @@ class Feeder:
             if len(stops) < ready:  # the piece's last block: the next piece's first key (None: the end)
                 stops.append(None if following is None else
                              int(np.searchsorted(self.sorted_keys, following, side="left")))
-            # the ready blocks in one nav call (NavLoop.on_imu_blocks: as on_table_columns, on_imu, on_gps
-            # block by block): the statuses up to each block's cut, the fixes up to each block's stop
-            sent0, fix0 = self.sent, self.next_fix
-            status_ends = np.maximum.accumulate(np.maximum(np.asarray(uptos, dtype=np.int64), sent0)) - sent0
-            stops = np.asarray([fix0 if s is None else s for s in stops], dtype=np.int64)
-            fix_stops = np.maximum.accumulate(np.maximum(stops, fix0))
-            groups = np.repeat(np.arange(ready), np.diff(np.concatenate(([fix0], fix_stops))))
-            # each block's fixes in logged order (as _deliver): by block, then by file index
-            order = np.asarray(self.fix_list[fix0:int(fix_stops[-1])], dtype=np.int64)
-            idx = order[np.lexsort((order, groups))].tolist()
             a, b = int(starts[k0]), int(ends[k0 + ready - 1])
-            bounds = np.concatenate((starts[k0:k0 + ready], ends[k0 + ready - 1:k0 + ready])) - a
-            made = nav.on_imu_blocks(samples[a:b], bounds,
-                                     self.statuses[:, sent0 - self.base:sent0 + int(status_ends[-1]) - self.base],
-                                     status_ends, self.fixes_at(idx) if idx else [], fix_stops - fix0)
-            self.sent = sent0 + int(status_ends[-1])
-            self.next_fix = int(fix_stops[-1])
-            if self.on_fixes is not None and idx:
-                behind = int(made.sum()) - np.cumsum(made)  # solutions made after each block
-                group_ends = (fix_stops - fix0).tolist()
-                at = 0
-                for j in np.flatnonzero(np.diff(np.concatenate(([0], fix_stops - fix0)))).tolist():
-                    self.on_fixes(idx[at:group_ends[j]], int(behind[j]))
-                    at = group_ends[j]
-            if self.on_delivered is not None:
-                self.on_delivered()
+            self._deliver_blocks(samples, starts[k0:k0 + ready], ends[k0:k0 + ready], uptos, stops)
             self.samples += b - a
             self.n_blocks += ready
             self.block_at += ready

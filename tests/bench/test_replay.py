@@ -356,6 +356,57 @@ def test_the_inputs_are_copied_verbatim_and_the_fixes_interleaved_as_logged(leg_
     assert np.mean(held["leg"] == held["replay"]) > 0.95
 
 
+def _file_order(path, topics):
+    """(topic, log time, payload) of ``topics``' messages in file order."""
+    records = []
+    for batches in RunLogReader(path).read_chunks(topics, fields={t: () for t in topics}, encoded=topics):
+        for b in batches:
+            records += zip(np.asarray(b.order).tolist(), [b.topic] * len(b.messages), b.log_time_ns.tolist(),
+                           b.messages)
+    return [r[1:] for r in sorted(records, key=lambda r: r[0])]
+
+
+def test_the_nav_call_on_many_blocks_writes_the_log_the_per_block_calls_write(leg_log, tmp_path, monkeypatch):
+    """The feeder's one ``NavLoop.on_imu_blocks`` call per pump against its definition (on_table_columns,
+    on_imu, on_gps block by block, each group of fixes marked for the sink as it is delivered): the same
+    replayed log, message for message in file order (the nav batches, the fixes interleaved between them;
+    the events), with the solution sink flushing every 100 rows so that the marks span many flushes."""
+    from bench.cli import main as bench_main
+    from bench.log import TOPIC_EVENTS, TOPIC_GPS_FIX, TOPIC_TABLE_STATE
+    from bench.review import replay
+    from drivers.interfaces import ImuBlock
+
+    def per_block(self, samples, starts, ends, uptos, stops):  # the feeder's delivery before on_imu_blocks
+        for first, last, upto, stop in zip(starts.tolist(), ends.tolist(), uptos, stops):
+            if upto > self.sent:
+                self.nav.on_table_columns(self.statuses[:, self.sent - self.base:upto - self.base])
+                self.sent = upto
+            self.nav.on_imu(ImuBlock(samples[first:last]))
+            if stop is not None and stop > self.next_fix:
+                self._deliver(stop)  # the fixes, marked at the solutions made so far
+        if self.on_delivered is not None:
+            self.on_delivered()
+
+    monkeypatch.setattr(replay.SolutionSink.__init__, "__defaults__", (False, 100))
+    topics = [TOPIC_NAV_SOLUTION, TOPIC_GPS_FIX, TOPIC_TABLE_STATE, TOPIC_TABLE_STATUS, TOPIC_EVENTS]
+    logs, summaries = {}, {}
+    for name in ("many", "per_block"):
+        if name == "per_block":
+            monkeypatch.setattr(replay.Feeder, "_deliver_blocks", per_block)
+        out = tmp_path / name
+        assert bench_main(["replay", str(leg_log), "-o", str(out)]) == 0
+        logs[name] = _file_order(out / "replay.mcap", topics)
+        summaries[name] = {k: v for k, v in json.loads((out / "summary.json").read_text()).items()
+                           if not k.endswith(("_s", "_per_s")) and k != "output"}
+    nav_batches = [r for r in logs["many"] if r[0] == TOPIC_NAV_SOLUTION]
+    assert len(nav_batches) > 50  # 1 s batches, flushed 100 rows at a time
+    # the events in their own order (the writer files them as its flusher thread runs), the rest as written
+    for name, log in logs.items():
+        logs[name] = ([r for r in log if r[0] != TOPIC_EVENTS], [r for r in log if r[0] == TOPIC_EVENTS])
+    assert logs["many"] == logs["per_block"]
+    assert summaries["many"] == summaries["per_block"]
+
+
 def _rechunked(source, path, chunk_size):
     """``source``'s metadata, attachments and messages in a log of chunks of ``chunk_size`` bytes."""
     from mcap.reader import make_reader
