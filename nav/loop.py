@@ -258,8 +258,8 @@ def _table_angles(t, buf, start, end, gap_s, extrapolate_s, angle):
 def _table_blocks(t, sample_bounds, statuses, status_bounds, buf, start, end, keep, gap_s, extrapolate_s, angle,
                   counts):
     """``_TableTrack.add_columns`` then ``angles_at`` block by block: block b's samples
-    ``t[sample_bounds[b]:sample_bounds[b + 1]]`` after the statuses ``statuses[:, status_bounds[b]:status_bounds[b + 1]]``
-    (the caller has checked that each batch fits the buffer's spare room). Angles into ``angle``, the block's
+    ``t[sample_bounds[b]:sample_bounds[b + 1]]`` after the statuses
+    ``statuses[:, status_bounds[b]:status_bounds[b + 1]]`` (the caller has checked that each batch fits the buffer's spare room). Angles into ``angle``, the block's
     (extrapolated, stale) sample counts into ``counts[b]``; returns the window's new (start, end)."""
     for b in range(sample_bounds.shape[0] - 1):
         s0, s1 = status_bounds[b], status_bounds[b + 1]
@@ -282,6 +282,34 @@ def _first_gap(t, prev_t, dt):
             return i
         prev = t[i]
     return -1
+
+
+def _fix_numbers(fixes, a: int, b: int) -> dict:
+    """What ``on_imu_blocks`` reads of fixes ``a:b`` as arrays: valid, heading (a GNSS heading to compare),
+    time_s, lat_rad, lon_rad, vel_east_mps, vel_north_mps. From ``fixes.fix_columns(a, b)`` where the
+    sequence has it (a replay's fixes: the numbers without the objects), else from the GpsFix objects."""
+    columns = getattr(fixes, "fix_columns", None)
+    if columns is not None:
+        return columns(a, b)
+    part = fixes[a:b]
+    return {"valid": np.array([f.valid for f in part], dtype=bool),
+            "heading": np.array([bool(f.heading_valid) and f.heading_rad is not None for f in part], dtype=bool),
+            "time_s": np.array([f.time_s for f in part], dtype=float),
+            "lat_rad": np.array([f.lat_rad for f in part], dtype=float),
+            "lon_rad": np.array([f.lon_rad for f in part], dtype=float),
+            "vel_east_mps": np.array([f.vel_enu_mps[0] for f in part], dtype=float),
+            "vel_north_mps": np.array([f.vel_enu_mps[1] for f in part], dtype=float)}
+
+
+@nb.njit(cache=True, fastmath=False)
+def _references(lat, lon, t, ve, vn, offset_s, max_age_s, out):
+    """``NavLoop._reference`` of each fix into the rows of ``out`` (the same operations, compiled)."""
+    for j in range(lat.shape[0]):
+        r_m, r_n = earth.radii(lat[j])
+        out[j, _REF_HAS], out[j, _REF_T], out[j, _REF_LAT], out[j, _REF_LON] = 1.0, t[j] + offset_s, lat[j], lon[j]
+        out[j, _REF_VE] = ve[j] if math.isfinite(ve[j]) else 0.0
+        out[j, _REF_VN] = vn[j] if math.isfinite(vn[j]) else 0.0
+        out[j, _REF_RM], out[j, _REF_RN_COS], out[j, _REF_MAX_AGE] = r_m, r_n * math.cos(lat[j]), max_age_s
 
 
 class NavLoop:
@@ -507,12 +535,12 @@ class NavLoop:
             f0 = fix_ends[k - 1] if k else 0
             f1 = fix_ends[stop - 2]
             if f1 > f0:
-                if self._gps_offset_s is None or self._gps_offset_samples < 10:
-                    special = [f.valid for f in fixes[f0:f1]]
-                else:
-                    special = [f.valid and f.heading_valid and f.heading_rad is not None for f in fixes[f0:f1]]
-                if any(special):
-                    first = f0 + special.index(True)
+                numbers = _fix_numbers(fixes, f0, f1)
+                special = numbers["valid"].copy()
+                if self._gps_offset_s is not None and self._gps_offset_samples >= 10:
+                    special &= numbers["heading"]
+                if special.any():
+                    first = f0 + int(np.argmax(special))
                     # the block the fix comes after ends the run
                     stop = min(stop, int(np.searchsorted(fix_ends[k:stop], first, side="right")) + k + 1)
         return stop
@@ -566,16 +594,20 @@ class NavLoop:
         # replace the reference: _ordinary_run)
         f0 = int(fix_ends[k - 1]) if k else 0
         f1 = int(fix_ends[end - 2]) if end - 1 > k else f0
-        run_fixes = fixes[f0:f1]
-        valid = [i for i, f in enumerate(run_fixes) if f.valid]
+        numbers = _fix_numbers(fixes, f0, f1)
+        valid = np.flatnonzero(numbers["valid"])
         refs = np.empty((1 + len(valid), len(self._no_reference)))
         refs[0] = self._reference()
-        for j, i in enumerate(valid):
-            refs[j + 1] = self._reference(run_fixes[i])
+        if len(valid):  # _reference's numbers, in one compiled call
+            _references(numbers["lat_rad"][valid], numbers["lon_rad"][valid], numbers["time_s"][valid],
+                        numbers["vel_east_mps"][valid], numbers["vel_north_mps"][valid], self._gps_offset_s,
+                        cfg.gps_max_age_s, refs[1:])
         cuts = np.concatenate(([f0], fix_ends[k:end - 1])) - f0  # fixes delivered before each block
-        ref_of_block = np.searchsorted(np.asarray(valid, dtype=np.int64), cuts, side="left")
-        if valid:
-            self._gps = run_fixes[valid[-1]]
+        ref_of_block = np.searchsorted(valid, cuts, side="left")
+        if len(valid):
+            last = f0 + int(valid[-1])
+            self._gps = fixes[last:last + 1][0]
+            self._ref, self._ref_key = refs[-1], (self._gps, self._gps_offset_s)
         self.stats.table_extrapolated_samples += int(n_extra.sum())
         self.stats.table_stale_samples += int(n_stale.sum())
         self.stats.samples += len(t)

@@ -460,7 +460,7 @@ class Feeder:
         bounds = np.concatenate((starts, ends[-1:])) - a
         made = self.nav.on_imu_blocks(samples[a:int(ends[-1])], bounds,
                                       self.statuses[:, sent0 - self.base:sent0 + int(status_ends[-1]) - self.base],
-                                      status_ends, self.fixes_at(idx) if idx else [], fix_ends)
+                                      status_ends, _FixView(self.fixes_at, idx), fix_ends)
         self.sent = sent0 + int(status_ends[-1])
         self.next_fix = fix0 + int(fix_ends[-1])
         if self.on_fixes is not None and idx:
@@ -548,6 +548,38 @@ class _FixRows:
                 self.rows = _fixes_at(self.table, range(self.lo, self.hi))
             out.append(self.rows[i - self.lo])
         return out
+
+
+class _FixView:
+    """The fixes of one nav call (rows ``idx`` of the leg's fixes, in delivery order) for
+    ``NavLoop.on_imu_blocks``: GpsFix objects made only for a slice asked for (the per-block calls, the
+    latest reference), and, over a ``_FixRows``, the numbers the nav loop reads as columns (``fix_columns``:
+    one fix an object cost as much as the navigation of its second)."""
+
+    def __init__(self, fixes_at, idx: list):
+        self.fixes_at, self.idx, self.table = fixes_at, idx, None
+        table = getattr(fixes_at, "table", None)
+        if table is not None:
+            self.table, self.rows = table, np.asarray(idx, dtype=np.int64)
+            self.fix_columns = self._columns
+
+    def __len__(self) -> int:
+        return len(self.idx)
+
+    def __getitem__(self, part: slice) -> list[GpsFix]:
+        idx = self.idx[part]
+        if not idx:
+            return []
+        # a few fixes (the last of a run): made alone, not in _FixRows' window of the ones after them
+        return _fixes_at(self.table, idx) if self.table is not None and len(idx) < 4 else self.fixes_at(idx)
+
+    def _columns(self, a: int, b: int) -> dict:
+        """As the GpsFix of ``_fixes_at`` would give them (a NaN flag is true, as bool(NaN))."""
+        rows, t = self.rows[a:b], self.table
+        heading = t["heading_rad"][rows]
+        return {"valid": t["quality_invalid"][rows] == 0,
+                "heading": (t["heading_valid"][rows] != 0) & (heading == heading), "time_s": t["time_s"][rows],
+                "lat_rad": t["lat_rad"][rows], "lon_rad": t["lon_rad"][rows], "vel_east_mps": t["velocity_x"][rows], "vel_north_mps": t["velocity_y"][rows]}
 
 
 def read_fixes(reader: RunLogReader):

@@ -47,6 +47,8 @@ def _leg():
             gps = []
         if 90 < t0 < 91 and gps:
             gps = [dataclasses.replace(gps[0], quality=FixQuality.INVALID)] + gps  # an invalid fix
+        if 60 < t0 < 61 and gps:  # a fix without velocity: moved on by none
+            gps = [dataclasses.replace(f, vel_enu_mps=(math.nan, math.nan, math.nan)) for f in gps]
         if 100 < t0 < 101 and fixes:  # a dual-antenna heading (a fix late by a block): the heading comparison
             gps = [dataclasses.replace(fixes[-1], heading_rad=31 * DEG, heading_valid=True)] + gps
         parts.append(s)
