@@ -284,6 +284,9 @@ def _first_gap(t, prev_t, dt):
     return -1
 
 
+_RUN_SAMPLES = 1 << 18  # on_imu_blocks' longest run: ~22 min at 200 Hz, ~20 MB of scratch and solutions
+
+
 def _fix_numbers(fixes, a: int, b: int) -> dict:
     """What ``on_imu_blocks`` reads of fixes ``a:b`` as arrays: valid, heading (a GNSS heading to compare),
     time_s, lat_rad, lon_rad, vel_east_mps, vel_north_mps. From ``fixes.fix_columns(a, b)`` where the
@@ -327,6 +330,7 @@ class NavLoop:
         self.invalid = False
         self._subscribers: list[Callable[[list[NavSolution]], None]] = []
         self._column_subscribers: list[Callable[[dict], None]] = []
+        self._array_subscribers: list[Callable[[dict], None]] = []  # the columns as numpy arrays
         self._event_subscribers: list[Callable[[NavEvent], None]] = []
         self._table = _TableTrack(cfg.table_gap_s, cfg.table_extrapolate_s)
         self._gps: GpsFix | None = None
@@ -352,11 +356,13 @@ class NavLoop:
     def subscribe(self, callback: Callable[[list[NavSolution]], None]) -> None:
         self._subscribers.append(callback)
 
-    def subscribe_columns(self, callback: Callable[[dict], None]) -> None:
+    def subscribe_columns(self, callback: Callable[[dict], None], arrays: bool = False) -> None:
         """The solutions of each block as columns (``SOLUTION_COLUMNS`` -> list; no heading error: NaN),
         the same numbers as the NavSolution objects. With only column subscribers no objects are built
-        (a replay: they cost as much as the navigation) and ``on_imu`` returns []."""
-        self._column_subscribers.append(callback)
+        (a replay: they cost as much as the navigation) and ``on_imu`` returns []. ``arrays``: the columns as
+        numpy arrays (float64, status int64; the same numbers), made straight from the rows (a replay's
+        sink: no list of floats to build and to turn back into an array)."""
+        (self._array_subscribers if arrays else self._column_subscribers).append(callback)
 
     def subscribe_events(self, callback: Callable[[NavEvent], None]) -> None:
         self._event_subscribers.append(callback)
@@ -461,6 +467,10 @@ class NavLoop:
         if columns is not None:
             for cb in self._column_subscribers:
                 cb(columns)
+            if self._array_subscribers:
+                arrays = {k: np.array(v, dtype=np.int64 if k == "status" else float) for k, v in columns.items()}
+                for cb in self._array_subscribers:
+                    cb(arrays)
         return solutions
 
     def on_imu_blocks(self, samples: np.ndarray, bounds, statuses: np.ndarray, status_ends, fixes: list,
@@ -514,9 +524,10 @@ class NavLoop:
         if self.state is None:
             return k
         n = len(bounds) - 1
-        sizes = np.diff(bounds[k:])
-        stop = n
-        empty = np.flatnonzero(sizes == 0)
+        # at most _RUN_SAMPLES a run (its scratch arrays and solution lists; a whole leg in one call is fine),
+        # and every look below bounded by it (a leg of rare blocks is not scanned to its end at each)
+        stop = max(k + 1, min(n, int(np.searchsorted(bounds, bounds[k] + _RUN_SAMPLES, side="right")) - 1))
+        empty = np.flatnonzero(np.diff(bounds[k:stop + 1]) == 0)
         if len(empty):
             stop = k + int(empty[0])
         if stop > k:
@@ -613,11 +624,11 @@ class NavLoop:
         self.stats.samples += len(t)
         self.stats.blocks += nb_
         self.stats.max_block_samples = max(self.stats.max_block_samples, int(np.diff(rel).max()))
-        columns = solutions = None
+        columns = arrays = solutions = None
         if rows:
             _solution_rows_blocks(t, angle, self._out, block_rows, phase0, self.out_every, refs, ref_of_block,
                                   self._lever, self._rows)
-            columns, solutions = self._run_outputs(rows, block_rows, n_extra, n_stale, events)
+            columns, arrays, solutions = self._run_outputs(rows, block_rows, n_extra, n_stale, events)
         for _, _, time_s, kind, message in sorted(events, key=lambda e: e[:2]):
             self._event(time_s, kind, message)
         wall = time.perf_counter() - wall0
@@ -629,12 +640,18 @@ class NavLoop:
         if columns is not None:
             for cb in self._column_subscribers:
                 cb(columns)
+        if arrays is not None:
+            for cb in self._array_subscribers:
+                cb(arrays)
         return block_rows
 
     def _run_outputs(self, rows: int, block_rows, n_extra, n_stale, events: list):
-        """A run's solution rows (``self._rows[:rows]``) as on_imu's outputs: the columns, the objects (with
-        subscribers), the GPS events (into ``events``), the heading history and the pending heading error."""
-        cols = self._rows[:rows].T.tolist()
+        """A run's solution rows (``self._rows[:rows]``) as on_imu's outputs: the columns (lists, arrays: for
+        the subscribers there are), the objects (with subscribers), the GPS events (into ``events``), the
+        heading history and the pending heading error."""
+        out = self._rows[:rows]
+        if self._heading_error is not None:  # on the first solution after the GNSS heading
+            out[0, _SOL_HEADING_ERR], self._heading_error = self._heading_error, None
         with_rows = np.flatnonzero(block_rows)  # blocks that made solutions: the ones on_imu goes on with
         ends = np.cumsum(block_rows)[with_rows] - 1  # their last rows
         # the recent headings: the last two blocks' (each block keeps as many of the list before it as it has)
@@ -643,21 +660,20 @@ class NavLoop:
         for r in block_rows[with_rows].tolist():
             keep = min(r, keep) + r
         if keep <= rows:
-            self._recent_headings = (cols[_SOL_T][rows - keep:], cols[_SOL_HEADING][rows - keep:])
+            self._recent_headings = (out[rows - keep:, _SOL_T].tolist(), out[rows - keep:, _SOL_HEADING].tolist())
         else:
-            self._recent_headings = (times[rows - keep:] + cols[_SOL_T], headings[rows - keep:] + cols[_SOL_HEADING])
-        if self._heading_error is not None:
-            cols[_SOL_HEADING_ERR][0], self._heading_error = self._heading_error, None
-        ok = self._rows[:rows, _SOL_GPS_OK] != 0.0
+            self._recent_headings = (times[rows - keep:] + out[:, _SOL_T].tolist(),
+                                     headings[rows - keep:] + out[:, _SOL_HEADING].tolist())
+        ok = out[:, _SOL_GPS_OK] != 0.0
         ok_last = ok[ends]
         # gps_missing / gps_back on each change of the last solution's reference, from the state before
         changes = np.flatnonzero(ok_last != np.concatenate(([not self._gps_missing], ok_last[:-1])))
         for c in changes.tolist():
-            b, row = int(with_rows[c]), int(ends[c])
+            b, time_s = int(with_rows[c]), float(out[ends[c], _SOL_T])
             if ok_last[c]:
-                events.append((b, 1, cols[_SOL_T][row], "gps_back", "GPS reference back"))
+                events.append((b, 1, time_s, "gps_back", "GPS reference back"))
             else:
-                events.append((b, 1, cols[_SOL_T][row], "gps_missing", "GPS reference missing"))
+                events.append((b, 1, time_s, "gps_missing", "GPS reference missing"))
         if len(changes):
             self._gps_missing = not bool(ok_last[-1])
         # status: by the block's table flags (4 kinds) and the row's reference
@@ -665,24 +681,31 @@ class NavLoop:
         pairs = [self._statuses((NavStatus.TABLE_EXTRAPOLATED if c & 1 else NavStatus.NONE)
                                 | (NavStatus.TABLE_STALE if c & 2 else NavStatus.NONE)) for c in range(4)]
         row_kind = np.repeat(kind, block_rows)
-        columns = None
-        if self._column_subscribers:
+        h = float(self.state[strapdown.H_REF])
+        columns = arrays = solutions = None
+        if self._column_subscribers or self._array_subscribers:
             with_int = np.array([int(p[0]) for p in pairs], dtype=np.int64)
             without_int = np.array([int(p[1]) for p in pairs], dtype=np.int64)
-            status = np.where(ok, with_int[row_kind], without_int[row_kind]).tolist()
-            h = float(self.state[strapdown.H_REF])
+            status = np.where(ok, with_int[row_kind], without_int[row_kind])
+        if self._array_subscribers:
+            col = lambda c: out[:, c].copy()  # noqa: E731 - out is reused by the next call
+            arrays = dict(zip(SOLUTION_COLUMNS, (
+                col(_SOL_T), col(_SOL_LAT), col(_SOL_LON), np.full(rows, h), col(_SOL_VE), col(_SOL_VN),
+                np.zeros(rows), col(_SOL_ROLL), col(_SOL_PITCH), col(_SOL_HEADING), col(_SOL_ERR_N),
+                col(_SOL_ERR_E), status, col(_SOL_TABLE_ANGLE), col(_SOL_HEADING_ERR))))
+        if self._column_subscribers or self._subscribers:
+            cols = out.T.tolist()
+        if self._column_subscribers:
             columns = dict(zip(SOLUTION_COLUMNS, (
                 cols[_SOL_T], cols[_SOL_LAT], cols[_SOL_LON], [h] * rows, cols[_SOL_VE], cols[_SOL_VN], [0.0] * rows,
                 cols[_SOL_ROLL], cols[_SOL_PITCH], cols[_SOL_HEADING], cols[_SOL_ERR_N], cols[_SOL_ERR_E],
-                status, cols[_SOL_TABLE_ANGLE], cols[_SOL_HEADING_ERR])))
-        solutions = None
+                status.tolist(), cols[_SOL_TABLE_ANGLE], cols[_SOL_HEADING_ERR])))
         if self._subscribers:
-            h = float(self.state[strapdown.H_REF])
             flags = [pairs[c][0] if o else pairs[c][1] for c, o in zip(row_kind.tolist(), ok.tolist())]
             values = [(t_, la, lo, h, (ve, vn, 0.0), ro, pi, he, en, ee, fl, an, hd if hd == hd else None)
                       for t_, la, lo, ve, vn, ro, pi, he, en, ee, an, hd, fl in zip(*cols[:_SOL_GPS_OK], flags)]
             solutions = _solutions(values)
-        return columns, solutions
+        return columns, arrays, solutions
 
     # -------------------------------------------------------------- internals
     def _bridge_gaps(self, block: ImuBlock):
@@ -754,7 +777,7 @@ class NavLoop:
         with_gps, without_gps = self._statuses(table_flags)
         h = float(self.state[strapdown.H_REF])
         columns = None
-        if self._column_subscribers:
+        if self._column_subscribers or self._array_subscribers:
             wi, wo = int(with_gps), int(without_gps)
             columns = dict(zip(SOLUTION_COLUMNS, (
                 cols[_SOL_T], cols[_SOL_LAT], cols[_SOL_LON], [h] * rows, cols[_SOL_VE], cols[_SOL_VN], [0.0] * rows,

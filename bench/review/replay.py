@@ -330,7 +330,7 @@ class Streams(NamedTuple):
 
 
 def replay(streams: Streams, cfg: NavLoopConfig, on_solutions=None, on_event=None,
-           gps_order: str = "arrival", on_columns=None) -> NavLoop:
+           gps_order: str = "arrival", on_columns=None, column_arrays: bool = False) -> NavLoop:
     """Feed a new NavLoop as the live bench did; returns it (its events, stats, alignment).
 
     ``gps_order``: "arrival" puts a fix after the last block ending at or before its ``received_time_s``
@@ -339,7 +339,7 @@ def replay(streams: Streams, cfg: NavLoopConfig, on_solutions=None, on_event=Non
     makes right after the nav loop took the data — the hardware bench, whose driver clock is the host's).
     The whole streams at once (``--from-raw``, ``--export-imu``); ``stream_replay`` reads them as it goes."""
     samples, bounds, statuses, fixes, (imu_pub, gps_pub) = streams[:5]
-    nav = new_nav(cfg, on_solutions, on_event, on_columns)
+    nav = new_nav(cfg, on_solutions, on_event, on_columns, column_arrays)
     n_blocks = len(bounds) - 1
     publish = gps_order == "publish" and len(gps_pub) == len(fixes) and len(imu_pub) == n_blocks
     feeder = Feeder(nav, cfg, fix_keys(fixes, gps_pub if publish else None), lambda idx: [fixes[i] for i in idx],
@@ -350,12 +350,13 @@ def replay(streams: Streams, cfg: NavLoopConfig, on_solutions=None, on_event=Non
     return nav
 
 
-def new_nav(cfg: NavLoopConfig, on_solutions=None, on_event=None, on_columns=None) -> NavLoop:
+def new_nav(cfg: NavLoopConfig, on_solutions=None, on_event=None, on_columns=None,
+            column_arrays: bool = False) -> NavLoop:
     nav = NavLoop(cfg)
     if on_solutions is not None:
         nav.subscribe(on_solutions)
     if on_columns is not None:  # the solutions as columns (NavLoop.subscribe_columns): no objects built
-        nav.subscribe_columns(on_columns)
+        nav.subscribe_columns(on_columns, arrays=column_arrays)
     if on_event is not None:
         nav.subscribe_events(on_event)
     return nav
@@ -657,7 +658,7 @@ def stream_replay(reader: RunLogReader, cfg: NavLoopConfig, sink: "SolutionSink 
     the fixes and /table/state by a third pass, in step, each before the solutions after its delivery)."""
     if sink is not None:
         on_columns = sink.add
-    nav = new_nav(cfg, on_event=on_event, on_columns=on_columns)
+    nav = new_nav(cfg, on_event=on_event, on_columns=on_columns, column_arrays=sink is not None)
     fixes_at, n_fixes, arrival, published = read_fixes(reader)
     publish = gps_order == "publish" and len(published) == n_fixes
     feeder = Feeder(nav, cfg, published if publish else arrival, fixes_at, publish)
@@ -926,7 +927,7 @@ class SolutionSink:
         self.log, self.rows, self.keep_export = log, rows, keep_export
         self.copies: _ReviewCopies | None = None
         self.hold = False  # add never flushes (the feeder calls delivered)
-        self.pending: list = [[] for _ in SOLUTION_COLUMNS]  # a list a column (SOLUTION_COLUMNS)
+        self.pending: list = [[] for _ in SOLUTION_COLUMNS]  # a column's pieces (arrays, lists), SOLUTION_COLUMNS
         self.pending_rows = 0
         self.rows_total = 0  # solutions so far
         self.carry: dict | None = None  # rows of a batch not full yet (numpy columns)
@@ -936,10 +937,17 @@ class SolutionSink:
         self.export: list = []  # NAV_COLUMNS rows for --export-imu
 
     def add(self, columns: dict) -> None:
-        # the block's lists onto one list a column (a list of floats converts to numpy at C speed; one
-        # small array a block cost ~20 µs, as much as writing it)
-        for k, column in zip(SOLUTION_COLUMNS, self.pending):
-            column.extend(columns[k])
+        # a column's pieces: the nav loop's arrays as they come (a run of blocks each), lists (a block's)
+        # onto one list (a list of floats converts to numpy at C speed; one small array a block cost ~20 µs,
+        # as much as writing it)
+        arrays = isinstance(columns["time_s"], np.ndarray)
+        for k, pieces in zip(SOLUTION_COLUMNS, self.pending):
+            if arrays:
+                pieces.append(columns[k])
+            elif pieces and isinstance(pieces[-1], list):
+                pieces[-1].extend(columns[k])
+            else:
+                pieces.append(list(columns[k]))
         n = len(columns["time_s"])
         self.pending_rows += n
         self.rows_total += n
@@ -972,8 +980,8 @@ class SolutionSink:
 
         new = None
         if self.pending_rows:
-            new = {k: np.array(column, dtype=np.int64 if k == "status" else float)
-                   for k, column in zip(SOLUTION_COLUMNS, self.pending)}
+            new = {k: np.concatenate([np.asarray(p, dtype=np.int64 if k == "status" else float) for p in pieces])
+                   for k, pieces in zip(SOLUTION_COLUMNS, self.pending)}
             new["position_error_horizontal_m"] = np.hypot(new["position_error_north_m"], new["position_error_east_m"])
             self.pending = [[] for _ in SOLUTION_COLUMNS]
             self.pending_rows = 0
@@ -1064,7 +1072,8 @@ def cmd_replay(args) -> int:
     try:
         nav0 = time.perf_counter()
         if whole:
-            nav = replay(streams, cfg, on_columns=out.add, on_event=on_event, gps_order=gps_order)
+            nav = replay(streams, cfg, on_columns=out.add, on_event=on_event, gps_order=gps_order,
+                         column_arrays=True)
             counts = {"samples": len(streams.samples), "blocks": len(streams.bounds) - 1,
                       "table_statuses": streams.statuses.shape[1], "gps_fixes": len(streams.fixes)}
         else:

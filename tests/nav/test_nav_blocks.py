@@ -71,9 +71,11 @@ def leg():
 def _nav(method):
     nav = NavLoop(NavLoopConfig(LAT, LON, imu_rate_hz=200.0, align_s=ALIGN_S, coarse_align_s=15.0,
                                 align_method=method))
-    cols, sols = [], []
+    cols, sols, arrays = [], [], []
     nav.subscribe_columns(cols.append)
+    nav.subscribe_columns(arrays.append, arrays=True)
     nav.subscribe(sols.extend)
+    nav.arrays = arrays
     return nav, cols, sols
 
 
@@ -135,6 +137,11 @@ def test_many_blocks_give_the_per_block_solutions_bit_for_bit(leg, method):
     expected, got = _columns(ref_cols), _columns(cols)
     for name in SOLUTION_COLUMNS:
         assert np.array_equal(expected[name], got[name], equal_nan=True), name
+    for arrays in (ref.arrays, nav.arrays):  # the columns as arrays: the same numbers
+        assert all(c["status"].dtype == np.int64 and c["lat_rad"].dtype == np.float64 for c in arrays)
+        as_arrays = _columns(arrays)
+        for name in SOLUTION_COLUMNS:
+            assert np.array_equal(expected[name], as_arrays[name], equal_nan=True), name
     assert np.array_equal(_objects(ref_sols), _objects(sols), equal_nan=True)
     assert made.sum() == len(expected["time_s"]) and len(made) == n_blocks
     assert [(e.time_s, e.kind, e.message, e.data) for e in ref.events] == \
