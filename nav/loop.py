@@ -284,6 +284,7 @@ def _first_gap(t, prev_t, dt):
     return -1
 
 
+_EXTRAPOLATED, _STALE = 1, 2  # a block's table flags, as a small int (the key of NavLoop._statuses)
 _RUN_SAMPLES = 1 << 18  # on_imu_blocks' longest run: ~22 min at 200 Hz, ~20 MB of scratch and solutions
 
 
@@ -449,12 +450,8 @@ class NavLoop:
                     f"{math.degrees(a.heading_sigma_rad):.3g}°, navigating on it")
                 self._event(self.nav_start_time_s, "alignment", message, **a.as_dict())
         if self.state is not None and start < len(t):
-            flags = NavStatus.NONE
-            if n_extra:
-                flags |= NavStatus.TABLE_EXTRAPOLATED
-            if n_stale:
-                flags |= NavStatus.TABLE_STALE
-            solutions, columns = self._navigate(t[start:], dtheta[start:], dv[start:], angle[start:], flags)
+            table_kind = (_EXTRAPOLATED if n_extra else 0) | (_STALE if n_stale else 0)
+            solutions, columns = self._navigate(t[start:], dtheta[start:], dv[start:], angle[start:], table_kind)
         self.stats.samples += len(t)
         self.stats.blocks += 1
         self.stats.max_block_samples = max(self.stats.max_block_samples, len(t))
@@ -677,9 +674,8 @@ class NavLoop:
         if len(changes):
             self._gps_missing = not bool(ok_last[-1])
         # status: by the block's table flags (4 kinds) and the row's reference
-        kind = (n_extra != 0).astype(np.int64) + 2 * (n_stale != 0)
-        pairs = [self._statuses((NavStatus.TABLE_EXTRAPOLATED if c & 1 else NavStatus.NONE)
-                                | (NavStatus.TABLE_STALE if c & 2 else NavStatus.NONE)) for c in range(4)]
+        kind = _EXTRAPOLATED * (n_extra != 0).astype(np.int64) + _STALE * (n_stale != 0)
+        pairs = [self._statuses(c) for c in range(4)]
         row_kind = np.repeat(kind, block_rows)
         h = float(self.state[strapdown.H_REF])
         columns = arrays = solutions = None
@@ -747,7 +743,7 @@ class NavLoop:
         self._last_dtheta, self._last_dv = dtheta[-1].copy(), dv[-1].copy()
         return t, np.ascontiguousarray(dtheta), np.ascontiguousarray(dv)
 
-    def _navigate(self, t, dtheta, dv, angle, table_flags: NavStatus) -> tuple[list[NavSolution], dict | None]:
+    def _navigate(self, t, dtheta, dv, angle, table_kind: int) -> tuple[list[NavSolution], dict | None]:
         n = len(t)
         need = n // self.out_every + 2
         if self._out.shape[0] < need:
@@ -774,7 +770,7 @@ class NavLoop:
         elif ok_last and self._gps_missing:
             self._gps_missing = False
             self._event(cols[_SOL_T][-1], "gps_back", "GPS reference back")
-        with_gps, without_gps = self._statuses(table_flags)
+        with_gps, without_gps = self._statuses(table_kind)
         h = float(self.state[strapdown.H_REF])
         columns = None
         if self._column_subscribers or self._array_subscribers:
@@ -798,18 +794,24 @@ class NavLoop:
         if self._ref_key[0] is fix and self._ref_key[1] == self._gps_offset_s:
             return self._ref  # the same fix and offset as the last block (a 1 Hz fix spans ~5 blocks)
         r_m, r_n = earth.radii(fix.lat_rad)
-        ve, vn = (v if math.isfinite(v) else 0.0 for v in fix.vel_enu_mps[:2])
+        ve, vn = fix.vel_enu_mps[0], fix.vel_enu_mps[1]
+        ve, vn = ve if math.isfinite(ve) else 0.0, vn if math.isfinite(vn) else 0.0
         ref = np.array([1.0, fix.time_s + self._gps_offset_s, fix.lat_rad, fix.lon_rad, ve, vn, r_m,
                         r_n * math.cos(fix.lat_rad), self.cfg.gps_max_age_s])
         self._ref, self._ref_key = ref, (fix, self._gps_offset_s)
         return ref
 
-    def _statuses(self, table_flags: NavStatus) -> tuple[NavStatus, NavStatus]:
-        """Status of a solution with and without the GPS reference (cached: enum arithmetic is slow)."""
-        key = (int(table_flags), self.invalid)
+    def _statuses(self, table_kind: int) -> tuple[NavStatus, NavStatus]:
+        """Status of a solution with and without the GPS reference, for a block's table flags (``table_kind``:
+        _EXTRAPOLATED | _STALE), cached (enum arithmetic is slow: a few µs a block)."""
+        key = (table_kind, self.invalid)
         pair = self._status_cache.get(key)
         if pair is None:
-            status = NavStatus.NAVIGATING | table_flags
+            status = NavStatus.NAVIGATING
+            if table_kind & _EXTRAPOLATED:
+                status |= NavStatus.TABLE_EXTRAPOLATED
+            if table_kind & _STALE:
+                status |= NavStatus.TABLE_STALE
             if self.invalid:
                 status |= NavStatus.INVALID
             pair = self._status_cache[key] = (status, status | NavStatus.GPS_MISSING)
