@@ -288,6 +288,11 @@ _EXTRAPOLATED, _STALE = 1, 2  # a block's table flags, as a small int (the key o
 _RUN_SAMPLES = 1 << 18  # on_imu_blocks' longest run: ~22 min at 200 Hz, ~20 MB of scratch and solutions
 
 
+def _floats(a: np.ndarray) -> np.ndarray:
+    """``a`` itself when float64 (a field of the samples: strided), else a float64 copy."""
+    return a if a.dtype == np.float64 else a.astype(np.float64)
+
+
 def _fix_numbers(fixes, a: int, b: int) -> dict:
     """What ``on_imu_blocks`` reads of fixes ``a:b`` as arrays: valid, heading (a GNSS heading to compare),
     time_s, lat_rad, lon_rad, vel_east_mps, vel_north_mps. From ``fixes.fix_columns(a, b)`` where the
@@ -528,9 +533,8 @@ class NavLoop:
         if len(empty):
             stop = k + int(empty[0])
         if stop > k:
-            t = samples["device_time_s"][bounds[k]:bounds[stop]]
-            gap = _first_gap(np.ascontiguousarray(t, dtype=float),
-                             math.nan if self._last_time is None else self._last_time, self.dt)
+            t = _floats(samples["device_time_s"][bounds[k]:bounds[stop]])
+            gap = _first_gap(t, math.nan if self._last_time is None else self._last_time, self.dt)
             if gap >= 0:
                 stop = k + int(np.searchsorted(bounds[k:stop + 1], bounds[k] + gap, side="right")) - 1
         if stop > k:
@@ -560,9 +564,8 @@ class NavLoop:
         s0, s1 = int(bounds[k]), int(bounds[end])
         part = samples[s0:s1]
         rel = bounds[k:end + 1] - s0
-        t = np.ascontiguousarray(part["device_time_s"], dtype=float)
-        raw_th = np.ascontiguousarray(part["dtheta_rad"], dtype=float)
-        raw_dv = np.ascontiguousarray(part["dv_mps"], dtype=float)
+        # the sample array's fields as they are (strided: the kernels read them in place, no copy)
+        t, raw_th, raw_dv = _floats(part["device_time_s"]), _floats(part["dtheta_rad"]), _floats(part["dv_mps"])
         if cfg.calibration is None:
             dtheta, dv = raw_th, raw_dv
         else:  # block by block, as on_imu (a matrix product's rounding may depend on the rows it is given)
