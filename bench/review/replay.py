@@ -97,7 +97,7 @@ from bench.log import (TOPIC_GPS_FIX, TOPIC_IMU_BLOCK, TOPIC_RAW_CAN, TOPIC_RAW_
                        TOPIC_TABLE_STATUS, TOPIC_EVENTS,
                        NotMcapError, RunLogReader, RunLogWriter)
 from bench.log.schema import CAN_FLAG_ERROR, CAN_FLAG_FD, CAN_FLAG_REMOTE
-from drivers.interfaces import IMU_SAMPLE_DTYPE, FixQuality, GpsFix, ImuBlock
+from drivers.interfaces import IMU_SAMPLE_DTYPE, FixQuality, GpsFix
 from nav import earth
 from nav.alignment import ALIGN_METHODS
 from nav.loop import SOLUTION_COLUMNS, NavLoop, NavLoopConfig
@@ -330,7 +330,7 @@ class Streams(NamedTuple):
 
 
 def replay(streams: Streams, cfg: NavLoopConfig, on_solutions=None, on_event=None,
-           gps_order: str = "arrival", on_columns=None) -> NavLoop:
+           gps_order: str = "arrival", on_columns=None, column_arrays: bool = False) -> NavLoop:
     """Feed a new NavLoop as the live bench did; returns it (its events, stats, alignment).
 
     ``gps_order``: "arrival" puts a fix after the last block ending at or before its ``received_time_s``
@@ -339,7 +339,7 @@ def replay(streams: Streams, cfg: NavLoopConfig, on_solutions=None, on_event=Non
     makes right after the nav loop took the data — the hardware bench, whose driver clock is the host's).
     The whole streams at once (``--from-raw``, ``--export-imu``); ``stream_replay`` reads them as it goes."""
     samples, bounds, statuses, fixes, (imu_pub, gps_pub) = streams[:5]
-    nav = new_nav(cfg, on_solutions, on_event, on_columns)
+    nav = new_nav(cfg, on_solutions, on_event, on_columns, column_arrays)
     n_blocks = len(bounds) - 1
     publish = gps_order == "publish" and len(gps_pub) == len(fixes) and len(imu_pub) == n_blocks
     feeder = Feeder(nav, cfg, fix_keys(fixes, gps_pub if publish else None), lambda idx: [fixes[i] for i in idx],
@@ -350,12 +350,13 @@ def replay(streams: Streams, cfg: NavLoopConfig, on_solutions=None, on_event=Non
     return nav
 
 
-def new_nav(cfg: NavLoopConfig, on_solutions=None, on_event=None, on_columns=None) -> NavLoop:
+def new_nav(cfg: NavLoopConfig, on_solutions=None, on_event=None, on_columns=None,
+            column_arrays: bool = False) -> NavLoop:
     nav = NavLoop(cfg)
     if on_solutions is not None:
         nav.subscribe(on_solutions)
     if on_columns is not None:  # the solutions as columns (NavLoop.subscribe_columns): no objects built
-        nav.subscribe_columns(on_columns)
+        nav.subscribe_columns(on_columns, arrays=column_arrays)
     if on_event is not None:
         nav.subscribe_events(on_event)
     return nav
@@ -400,7 +401,10 @@ class Feeder:
         self.started = False
         self.samples = 0
         self.n_blocks = 0
-        self.on_fixes = None  # called with the indices (file order) of each group of fixes delivered
+        # called with the indices (file order) of each group of fixes delivered, and the number of solutions
+        # the nav loop has made since (the blocks after the group's, delivered in the same nav call)
+        self.on_fixes = None
+        self.on_delivered = None  # called after each nav call with its fixes marked
 
     def add_statuses(self, columns: np.ndarray) -> None:
         """(3, m): time, angle, rate, in delivery (log) order."""
@@ -438,11 +442,39 @@ class Feeder:
         self.nav.on_gps(self.fixes_at(idx))
         self.next_fix = stop
         if self.on_fixes is not None:
-            self.on_fixes(idx)
+            self.on_fixes(idx, 0)
+
+    def _deliver_blocks(self, samples, starts, ends, uptos: list, stops: list) -> None:
+        """Blocks ``samples[starts[j]:ends[j]]``, each after the statuses up to ``uptos[j]`` and before the fixes
+        of sorted places up to ``stops[j]`` (None: none), in one nav call (``NavLoop.on_imu_blocks``: as
+        on_table_columns, on_imu, on_gps block by block); then each group's fixes marked (``on_fixes``)
+        with the number of solutions made after it in the call."""
+        sent0, fix0 = self.sent, self.next_fix
+        status_ends = np.maximum.accumulate(np.maximum(np.asarray(uptos, dtype=np.int64), sent0)) - sent0
+        stops = np.asarray([fix0 if s is None else s for s in stops], dtype=np.int64)
+        fix_ends = np.maximum.accumulate(np.maximum(stops, fix0)) - fix0
+        # each block's fixes in logged order (as _deliver): by block, then by file index
+        groups = np.repeat(np.arange(len(starts)), np.diff(np.concatenate(([0], fix_ends))))
+        order = np.asarray(self.fix_list[fix0:fix0 + int(fix_ends[-1])], dtype=np.int64)
+        idx = order[np.lexsort((order, groups))].tolist()
+        a = int(starts[0])
+        bounds = np.concatenate((starts, ends[-1:])) - a
+        made = self.nav.on_imu_blocks(samples[a:int(ends[-1])], bounds,
+                                      self.statuses[:, sent0 - self.base:sent0 + int(status_ends[-1]) - self.base],
+                                      status_ends, _FixView(self.fixes_at, idx), fix_ends)
+        self.sent = sent0 + int(status_ends[-1])
+        self.next_fix = fix0 + int(fix_ends[-1])
+        if self.on_fixes is not None and idx:
+            behind = int(made.sum()) - np.cumsum(made)  # solutions made after each block
+            at = 0
+            for j in np.flatnonzero(np.diff(np.concatenate(([0], fix_ends)))).tolist():
+                self.on_fixes(idx[at:int(fix_ends[j])], int(behind[j]))
+                at = int(fix_ends[j])
+        if self.on_delivered is not None:
+            self.on_delivered()
 
     def pump(self, final: bool = False) -> None:
         """Deliver every block whose surroundings are known (all of them when ``final``: the streams ended)."""
-        nav = self.nav
         if not self.started and (self.blocks or final):
             self.started = True
             if self.blocks:
@@ -468,17 +500,9 @@ class Feeder:
             if len(stops) < ready:  # the piece's last block: the next piece's first key (None: the end)
                 stops.append(None if following is None else
                              int(np.searchsorted(self.sorted_keys, following, side="left")))
-            first, last = starts[k0:k0 + ready].tolist(), ends[k0:k0 + ready].tolist()
-            for j in range(ready):
-                upto = uptos[j]
-                if upto > self.sent:
-                    nav.on_table_columns(self.statuses[:, self.sent - self.base:upto - self.base])
-                    self.sent = upto
-                nav.on_imu(ImuBlock(samples[first[j]:last[j]]))
-                stop = stops[j]
-                if stop is not None and stop > self.next_fix:
-                    self._deliver(stop)
-            self.samples += last[-1] - first[0]
+            a, b = int(starts[k0]), int(ends[k0 + ready - 1])
+            self._deliver_blocks(samples, starts[k0:k0 + ready], ends[k0:k0 + ready], uptos, stops)
+            self.samples += b - a
             self.n_blocks += ready
             self.block_at += ready
             if self.block_at == n:
@@ -525,6 +549,38 @@ class _FixRows:
                 self.rows = _fixes_at(self.table, range(self.lo, self.hi))
             out.append(self.rows[i - self.lo])
         return out
+
+
+class _FixView:
+    """The fixes of one nav call (rows ``idx`` of the leg's fixes, in delivery order) for
+    ``NavLoop.on_imu_blocks``: GpsFix objects made only for a slice asked for (the per-block calls, the
+    latest reference), and, over a ``_FixRows``, the numbers the nav loop reads as columns (``fix_columns``:
+    one fix an object cost as much as the navigation of its second)."""
+
+    def __init__(self, fixes_at, idx: list):
+        self.fixes_at, self.idx, self.table = fixes_at, idx, None
+        table = getattr(fixes_at, "table", None)
+        if table is not None:
+            self.table, self.rows = table, np.asarray(idx, dtype=np.int64)
+            self.fix_columns = self._columns
+
+    def __len__(self) -> int:
+        return len(self.idx)
+
+    def __getitem__(self, part: slice) -> list[GpsFix]:
+        idx = self.idx[part]
+        if not idx:
+            return []
+        # a few fixes (the last of a run): made alone, not in _FixRows' window of the ones after them
+        return _fixes_at(self.table, idx) if self.table is not None and len(idx) < 4 else self.fixes_at(idx)
+
+    def _columns(self, a: int, b: int) -> dict:
+        """As the GpsFix of ``_fixes_at`` would give them (a NaN flag is true, as bool(NaN))."""
+        rows, t = self.rows[a:b], self.table
+        heading = t["heading_rad"][rows]
+        return {"valid": t["quality_invalid"][rows] == 0,
+                "heading": (t["heading_valid"][rows] != 0) & (heading == heading), "time_s": t["time_s"][rows],
+                "lat_rad": t["lat_rad"][rows], "lon_rad": t["lon_rad"][rows], "vel_east_mps": t["velocity_x"][rows], "vel_north_mps": t["velocity_y"][rows]}
 
 
 def read_fixes(reader: RunLogReader):
@@ -602,7 +658,7 @@ def stream_replay(reader: RunLogReader, cfg: NavLoopConfig, sink: "SolutionSink 
     the fixes and /table/state by a third pass, in step, each before the solutions after its delivery)."""
     if sink is not None:
         on_columns = sink.add
-    nav = new_nav(cfg, on_event=on_event, on_columns=on_columns)
+    nav = new_nav(cfg, on_event=on_event, on_columns=on_columns, column_arrays=sink is not None)
     fixes_at, n_fixes, arrival, published = read_fixes(reader)
     publish = gps_order == "publish" and len(published) == n_fixes
     feeder = Feeder(nav, cfg, published if publish else arrival, fixes_at, publish)
@@ -610,6 +666,8 @@ def stream_replay(reader: RunLogReader, cfg: NavLoopConfig, sink: "SolutionSink 
     feeder.table_statuses = 0
     if sink is not None:
         feeder.on_fixes = sink.mark_fixes
+        feeder.on_delivered = sink.delivered
+        sink.hold = True  # flushed by the feeder once a nav call's fixes are marked (delivered)
         sink.copies = _ReviewCopies(reader)
     copy = sink is not None
     status_schema = None
@@ -868,7 +926,8 @@ class SolutionSink:
     def __init__(self, log: RunLogWriter, duration_s, keep_export: bool = False, rows: int = 16384):
         self.log, self.rows, self.keep_export = log, rows, keep_export
         self.copies: _ReviewCopies | None = None
-        self.pending: list = [[] for _ in SOLUTION_COLUMNS]  # a list a column (SOLUTION_COLUMNS)
+        self.hold = False  # add never flushes (the feeder calls delivered)
+        self.pending: list = [[] for _ in SOLUTION_COLUMNS]  # a column's pieces (arrays, lists), SOLUTION_COLUMNS
         self.pending_rows = 0
         self.rows_total = 0  # solutions so far
         self.carry: dict | None = None  # rows of a batch not full yet (numpy columns)
@@ -878,19 +937,32 @@ class SolutionSink:
         self.export: list = []  # NAV_COLUMNS rows for --export-imu
 
     def add(self, columns: dict) -> None:
-        # the block's lists onto one list a column (a list of floats converts to numpy at C speed; one
-        # small array a block cost ~20 µs, as much as writing it)
-        for k, column in zip(SOLUTION_COLUMNS, self.pending):
-            column.extend(columns[k])
+        # a column's pieces: the nav loop's arrays as they come (a run of blocks each), lists (a block's)
+        # onto one list (a list of floats converts to numpy at C speed; one small array a block cost ~20 µs,
+        # as much as writing it)
+        arrays = isinstance(columns["time_s"], np.ndarray)
+        for k, pieces in zip(SOLUTION_COLUMNS, self.pending):
+            if arrays:
+                pieces.append(columns[k])
+            elif pieces and isinstance(pieces[-1], list):
+                pieces[-1].extend(columns[k])
+            else:
+                pieces.append(list(columns[k]))
         n = len(columns["time_s"])
         self.pending_rows += n
         self.rows_total += n
+        if self.pending_rows >= self.rows and not self.hold:
+            self.flush()
+
+    def delivered(self) -> None:
+        """What ``add`` defers while ``hold``: the marks of the fixes delivered among the rows are in."""
         if self.pending_rows >= self.rows:
             self.flush()
 
-    def mark_fixes(self, idx: list) -> None:
+    def mark_fixes(self, idx: list, behind: int = 0) -> None:
+        """Fixes ``idx`` were delivered before the last ``behind`` solutions added."""
         if self.copies is not None:
-            self.marks.append((self.rows_total, idx[-1] + 1))
+            self.marks.append((self.rows_total - behind, idx[-1] + 1))
 
     def _stats(self, cols: dict) -> None:
         t = cols["time_s"]
@@ -908,8 +980,8 @@ class SolutionSink:
 
         new = None
         if self.pending_rows:
-            new = {k: np.array(column, dtype=np.int64 if k == "status" else float)
-                   for k, column in zip(SOLUTION_COLUMNS, self.pending)}
+            new = {k: np.concatenate([np.asarray(p, dtype=np.int64 if k == "status" else float) for p in pieces])
+                   for k, pieces in zip(SOLUTION_COLUMNS, self.pending)}
             new["position_error_horizontal_m"] = np.hypot(new["position_error_north_m"], new["position_error_east_m"])
             self.pending = [[] for _ in SOLUTION_COLUMNS]
             self.pending_rows = 0
@@ -1000,7 +1072,8 @@ def cmd_replay(args) -> int:
     try:
         nav0 = time.perf_counter()
         if whole:
-            nav = replay(streams, cfg, on_columns=out.add, on_event=on_event, gps_order=gps_order)
+            nav = replay(streams, cfg, on_columns=out.add, on_event=on_event, gps_order=gps_order,
+                         column_arrays=True)
             counts = {"samples": len(streams.samples), "blocks": len(streams.bounds) - 1,
                       "table_statuses": streams.statuses.shape[1], "gps_fixes": len(streams.fixes)}
         else:
