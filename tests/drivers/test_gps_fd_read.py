@@ -38,17 +38,12 @@ def nmea() -> bytes:
     return bytes(sink.buffer)
 
 
-def _driver(port: str, pyserial: bool, monkeypatch) -> NmeaGps:
-    if pyserial:
-        monkeypatch.setattr(NmeaGps, "_fd", property(lambda self: None))
-    driver = NmeaGps(port, clock=_FixedClock(), reconnect_attempts=0)
-    driver.open()
-    return driver
-
-
 def _read_through(data: bytes, pyserial: bool, monkeypatch):
     link = open_pty()
-    driver = _driver(link.slave_path, pyserial, monkeypatch)
+    if pyserial:
+        monkeypatch.setattr(NmeaGps, "_fd", property(lambda self: None))
+    driver = NmeaGps(link.slave_path, clock=_FixedClock(), reconnect_attempts=0)
+    driver.open()
     seen = bytearray()
     driver.on_bytes.append(lambda chunk, t: seen.extend(chunk))
     fixes, written, end = [], 0, time.monotonic() + 5.0
@@ -79,22 +74,40 @@ def test_descriptor_read_gives_what_pyserial_read_gives(nmea, monkeypatch):
     assert fast_counters["bad_checksums"] == fast_counters["unparsed"] == 0
 
 
+def _poll_fixes(driver: NmeaGps, deadline_s: float = 5.0) -> list:
+    end, got = time.monotonic() + deadline_s, []
+    while not got and time.monotonic() < end:
+        got = driver.read_fixes()
+        time.sleep(0.0005)
+    return got
+
+
 @pytest.mark.parametrize("pyserial", [False, True])
-def test_a_port_gone_is_seen_the_same_way(nmea, pyserial, monkeypatch):
-    link = open_pty()
-    driver = _driver(link.slave_path, pyserial, monkeypatch)
+def test_a_port_gone_is_seen_the_same_way_and_reconnected(nmea, pyserial, monkeypatch, tmp_path):
+    """The pty's master closed (a device unplugged): the next read fails and the port is dropped,
+    on either path; a new pty behind the same path is opened again, and read the same way."""
+    port = str(tmp_path / "gps")
+    two_epochs = nmea[: nmea.index(b"\n", nmea.index(b"ZDA", nmea.index(b"ZDA") + 1)) + 1]
+    link = open_pty(port)
+    if pyserial:
+        monkeypatch.setattr(NmeaGps, "_fd", property(lambda self: None))
+    driver = NmeaGps(port, clock=_FixedClock(), reconnect_interval_s=0.0)
+    driver.open()
     try:
-        # two epochs: the first ends when the second begins, the second at its ZDA (the first says what an epoch holds)
-        link.write(nmea[: nmea.index(b"\n", nmea.index(b"ZDA", nmea.index(b"ZDA") + 1)) + 1])
-        end = time.monotonic() + 5.0
-        got = []
-        while not got and time.monotonic() < end:
-            got = driver.read_fixes()
-            time.sleep(0.0005)
-        assert [fix.time_s for fix in got] == [0.0, 1.0] and driver.connected
-        link.close()  # the device unplugged: the slave's next read fails (EIO)
-        driver.read_fixes()
-        assert not driver.connected
+        # two epochs: the first ends when the second begins, the second at its ZDA
+        link.write(two_epochs)
+        assert [fix.time_s for fix in _poll_fixes(driver)] == [0.0, 1.0] and driver.connected
+        link.close()  # the slave's next read fails (EIO)
+        assert driver.read_fixes() == []
+        assert not driver.connected and driver.counters.reconnects == 0
+        link = open_pty(port)  # the device back, another pty behind the same path
+        later = nmea[nmea.index(b"$GPRMC,000002"): nmea.index(b"\n", nmea.index(b"$GPZDA,000003")) + 1]
+        assert driver.read_fixes() == []  # reopened (pyserial's open flushes what the line held)
+        assert driver.connected and driver.counters.reconnects == 1
+        link.write(later)  # epochs 2 and 3
+        got = _poll_fixes(driver)
+        assert (driver._fd is None) == pyserial
+        assert [fix.time_s for fix in got] == [2.0, 3.0]
     finally:
         driver.close()
         link.close()
