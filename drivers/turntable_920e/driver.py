@@ -321,6 +321,8 @@ class Turntable920E:
         # every frame received and sent, for logging: callback(frame, clock_time_s, sent: bool), frame a
         # can.Message or, from a bus with a bulk receive (recv_frames), a CanFrameRun of received frames
         self.on_frame: list = []
+        # a frame callback's error on a lockstep heartbeat, raised from the next poll (see _heartbeat_sent)
+        self._heartbeat_error: Exception | None = None
         self.events: deque[TableEvent] = deque(maxlen=1000)
 
         self.db = load_dbc()
@@ -419,8 +421,16 @@ class Turntable920E:
     def _heartbeat_sent(self, msg: can.Message, time_s: float) -> None:
         self.counters.heartbeats_sent += 1
         self._heartbeat_counter = (self._heartbeat_counter + 1) & 0xFF
+        # Called from inside the world's take of the due beats (LockstepCyclicTask.take): an error
+        # raised here (a log write on a full disk) would leave the take with its frames, so beats
+        # already sent would never reach the table and its watchdog would trip. The error is kept
+        # and raised from the driver's next poll instead; the other callbacks still hear the beat.
         for callback in self.on_frame:
-            callback(msg, time_s, True)
+            try:
+                callback(msg, time_s, True)
+            except Exception as exc:  # noqa: BLE001 - raised again, unchanged, from the next poll
+                if self._heartbeat_error is None:
+                    self._heartbeat_error = exc
 
     def _heartbeat_failed(self, exc: Exception) -> bool:
         self.counters.send_errors += 1
@@ -496,6 +506,9 @@ class Turntable920E:
         return self._status
 
     def _pump(self) -> None:
+        if self._heartbeat_error is not None:  # a heartbeat's callback failed since the last poll
+            exc, self._heartbeat_error = self._heartbeat_error, None
+            raise exc
         self._service_heartbeat()
         bus = self.bus
         recv, callbacks, now = getattr(bus, "recv_frames", bus.recv), self.on_frame, self.clock.now
