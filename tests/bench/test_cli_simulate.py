@@ -45,10 +45,12 @@ def test_csv_output(tmp_path):
     (["--imu", "ideal", "--rate", "5", "--dwell", "0"], "dwell"),
     (["--imu", "ideal", "--rate", "5", "--accel", "-1"], "accel"),
 ])
-def test_bad_input_is_one_line_naming_the_field(args, field):
+def test_bad_input_is_one_line_naming_the_field(bench_cli, args, field):
     if "--duration" not in args:
         args = args + ["--duration", "60s"]
-    proc = bench("simulate", *args)
+    # the first case as a real process (exit status, stderr); the others through the same main in this
+    # process (tests/conftest.py), without a ~2 s start-up each
+    proc = bench("simulate", *args) if field == "imu" else bench_cli("simulate", *args)
     assert proc.returncode != 0
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, proc.stderr

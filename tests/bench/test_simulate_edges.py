@@ -1,11 +1,12 @@
 """`bench simulate` at the edges of its input: every bad value is one line naming the field (exit 2,
 before any simulation), the summary echoes what the user typed, the finals are the last sample's,
-and --json is strict JSON."""
+and --json is strict JSON.
+
+The verb runs in this process (the ``bench_cli`` fixture: the same ``main`` with the same argument
+list, without a subprocess's ~2 s start-up each); `tests/bench/test_cli_simulate.py` runs it as a
+real process."""
 import json
 import math
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -14,9 +15,11 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 
 
-def bench(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "bench.cli", *args], capture_output=True, text=True,
-                          timeout=timeout, cwd=REPO)
+@pytest.fixture
+def bench(bench_cli, monkeypatch):
+    """`bench ARGS` run from the repository, as the subprocess this file used to start did."""
+    monkeypatch.chdir(REPO)
+    return bench_cli
 
 
 def assert_field_error(proc, field):
@@ -36,7 +39,7 @@ def strict_json(text):
 
 
 # --------------------------------------------------------------------------- 3: output checked first
-# 30 simulated days: if the check came after the simulation the run would outlast the timeout.
+# 30 simulated days: the simulation must not even start (the test replaces it with a failure).
 LONG = ["simulate", "--imu", "ideal", "--rate", "10", "--duration", "30d"]
 
 
@@ -46,18 +49,22 @@ LONG = ["simulate", "--imu", "ideal", "--rate", "10", "--duration", "30d"]
     lambda tmp: tmp / "is-a-dir.npz",  # the output itself is a directory
     lambda tmp: Path("/sys/series.npz"),  # not writable even for root
 ], ids=["missing-dir", "parent-is-file", "path-is-dir", "unwritable-dir"])
-def test_unwritable_output_fails_before_simulating(tmp_path, make_path):
+def test_unwritable_output_fails_before_simulating(bench, monkeypatch, tmp_path, make_path):
+    import sim_backends.fast_path
+
+    def never(*args, **kwargs):
+        raise AssertionError("the simulation started before the output was checked")
+
+    monkeypatch.setattr(sim_backends.fast_path, "simulate", never)  # what the verb calls once its checks pass
     (tmp_path / "a-file.txt").write_text("x")
     (tmp_path / "is-a-dir.npz").mkdir()
     before = sorted(p.name for p in tmp_path.iterdir())
-    started = time.monotonic()
-    proc = bench(*LONG, "-o", str(make_path(tmp_path)), timeout=60)
+    proc = bench(*LONG, "-o", str(make_path(tmp_path)))
     assert_field_error(proc, "output")
-    assert time.monotonic() - started < 60
     assert sorted(p.name for p in tmp_path.iterdir()) == before  # no stray file left behind
 
 
-def test_writable_output_check_leaves_only_the_output(tmp_path):
+def test_writable_output_check_leaves_only_the_output(bench, tmp_path):
     out = tmp_path / "series.csv"
     proc = bench("simulate", "--imu", "ideal", "--scheme", "none", "--duration", "10s", "-o", str(out))
     assert proc.returncode == 0, proc.stderr
@@ -76,7 +83,7 @@ def test_writable_output_check_leaves_only_the_output(tmp_path):
     ("--output-rate", "400", "output-rate"),
     ("--duration", "forever", "duration"),
 ])
-def test_every_numeric_flag_is_finite_and_in_range(flag, value, field):
+def test_every_numeric_flag_is_finite_and_in_range(bench, flag, value, field):
     args = {"--imu": "ideal", "--rate": "10", "--duration": "60s"}
     args[flag] = value
     proc = bench("simulate", *[f"{k}={v}" for k, v in args.items()])  # "=": "-inf" is not an option
@@ -86,12 +93,12 @@ def test_every_numeric_flag_is_finite_and_in_range(flag, value, field):
 # --------------------------------------------------------------------------- 5: minimum duration
 @pytest.mark.parametrize("args", [["--duration", "0.5s"], ["--duration", "10s", "--output-rate", "0.05"],
                                   ["--duration", "1ms", "--output-rate", "200"]])
-def test_duration_shorter_than_one_output_interval_is_an_error(args):
+def test_duration_shorter_than_one_output_interval_is_an_error(bench, args):
     line = assert_field_error(bench("simulate", "--imu", "ideal", "--rate", "10", *args), "duration")
     assert "output interval" in line
 
 
-def test_duration_of_exactly_one_output_interval_runs_and_help_states_the_rule():
+def test_duration_of_exactly_one_output_interval_runs_and_help_states_the_rule(bench):
     proc = bench("simulate", "--imu", "ideal", "--rate", "10", "--duration", "2s", "--output-rate", "0.5", "--json")
     assert proc.returncode == 0, proc.stderr
     assert strict_json(proc.stdout)["duration_s"] == 2.0
@@ -107,11 +114,11 @@ def test_duration_of_exactly_one_output_interval_runs_and_help_states_the_rule()
     ["--scheme", "continuous", "--rate", "0.001"],  # below the table
     ["--scheme", "back-and-forth", "--rate", "150"],  # beyond the IMU's ±100 °/s
 ])
-def test_rate_is_checked_whenever_given(args):
+def test_rate_is_checked_whenever_given(bench, args):
     assert_field_error(bench("simulate", "--imu", "harbin-fog", "--duration", "60s", *args), "rate")
 
 
-def test_rate_at_the_range_limits_is_accepted(tmp_path):
+def test_rate_at_the_range_limits_is_accepted(bench, tmp_path):
     wide = tmp_path / "wide.toml"
     wide.write_text("[gyro]\nrange_dps = 300.0\n")
     for imu, rate in (("harbin-fog", "100"), ("ideal", "0.005"), (str(wide), "200")):
@@ -121,14 +128,14 @@ def test_rate_at_the_range_limits_is_accepted(tmp_path):
     assert_field_error(bench("simulate", "--imu", str(wide), "--rate", "200.001", "--duration", "10s"), "rate")
 
 
-def test_accel_means_nothing_without_rotation():
+def test_accel_means_nothing_without_rotation(bench):
     assert_field_error(bench("simulate", "--imu", "ideal", "--scheme", "none", "--accel", "1", "--duration", "10s"),
                        "accel")
 
 
 # --------------------------------------------------------------------------- 7: dwell only with dwells
 @pytest.mark.parametrize("scheme", ["continuous", "none"])
-def test_dwell_with_a_scheme_without_dwells_is_an_error(scheme):
+def test_dwell_with_a_scheme_without_dwells_is_an_error(bench, scheme):
     rate = ["--rate", "10"] if scheme != "none" else []
     assert_field_error(bench("simulate", "--imu", "ideal", "--scheme", scheme, *rate, "--dwell", "30",
                              "--duration", "10s"), "dwell")
@@ -136,7 +143,7 @@ def test_dwell_with_a_scheme_without_dwells_is_an_error(scheme):
 
 @pytest.mark.parametrize("scheme, rate_dps, dwell_s", [("continuous", 10.0, None), ("none", None, None),
                                                        ("eight-sequence", 10.0, 45.0)])
-def test_summary_reports_no_dwell_or_rate_where_they_mean_nothing(scheme, rate_dps, dwell_s):
+def test_summary_reports_no_dwell_or_rate_where_they_mean_nothing(bench, scheme, rate_dps, dwell_s):
     rate = ["--rate", "10"] if rate_dps else []
     proc = bench("simulate", "--imu", "ideal", "--scheme", scheme, *rate, "--duration", "10s", "--json")
     assert proc.returncode == 0, proc.stderr
@@ -145,7 +152,7 @@ def test_summary_reports_no_dwell_or_rate_where_they_mean_nothing(scheme, rate_d
 
 
 # --------------------------------------------------------------------------- 8: inputs echoed
-def test_summary_echoes_the_typed_values_without_float_noise():
+def test_summary_echoes_the_typed_values_without_float_noise(bench):
     proc = bench("simulate", "--imu", "ideal", "--rate", "6", "--accel", "0.7", "--dwell", "30", "--lat", "45.7",
                  "--lon", "126.6", "--heading", "33.3", "--duration", "10s", "--json")
     assert proc.returncode == 0, proc.stderr
@@ -157,7 +164,7 @@ def test_summary_echoes_the_typed_values_without_float_noise():
 
 
 # --------------------------------------------------------------------------- 9: output rate divides
-def test_output_rate_that_does_not_divide_the_imu_rate_is_an_error():
+def test_output_rate_that_does_not_divide_the_imu_rate_is_an_error(bench):
     line = assert_field_error(bench("simulate", "--imu", "ideal", "--rate", "10", "--duration", "60s",
                                     "--output-rate", "3"), "output-rate")
     assert "must divide the IMU rate 200 Hz" in line and "e.g. 1, 2, 4, 5" in line
@@ -166,7 +173,7 @@ def test_output_rate_that_does_not_divide_the_imu_rate_is_an_error():
 
 
 # --------------------------------------------------------------------------- 10: finals at the last sample
-def test_final_errors_are_at_the_last_imu_sample(tmp_path):
+def test_final_errors_are_at_the_last_imu_sample(bench, tmp_path):
     """90.5 s is not a whole number of 1 s output intervals: the finals must still be at t = 90.5 s,
     the same as a run whose every sample is a row."""
     common = ["simulate", "--imu", "paper-group1", "--rate", "21.6", "--duration", "90.5s", "--json"]
@@ -188,7 +195,7 @@ def test_final_errors_are_at_the_last_imu_sample(tmp_path):
 
 # --------------------------------------------------------------------------- 11: strict JSON
 @pytest.mark.parametrize("align", [[], ["--align", "--align-time", "90s"]], ids=["no-alignment", "alignment"])
-def test_json_is_strict_even_when_the_solution_diverges(tmp_path, align):
+def test_json_is_strict_even_when_the_solution_diverges(bench, tmp_path, align):
     spec = tmp_path / "diverging.toml"
     spec.write_text("[accel]\nbias_ug = [1e12, 1e12, 0]\n")  # absurd on purpose: the solution overflows
     proc = bench("simulate", "--imu", str(spec), "--rate", "10", "--duration", "600s", "--json", *align)
@@ -210,7 +217,7 @@ def test_json_is_strict_even_when_the_solution_diverges(tmp_path, align):
     walk(summary)
 
 
-def test_json_of_a_normal_run_is_strict():
+def test_json_of_a_normal_run_is_strict(bench):
     proc = bench("simulate", "--imu", "harbin-fog", "--rate", "7", "--duration", "120s", "--align",
                  "--align-time", "90s", "--json")
     assert proc.returncode == 0, proc.stderr
