@@ -98,10 +98,10 @@ def test_a_bad_imu_calibration_is_one_line_naming_it(tmp_path, value, content, r
     assert message.startswith("imu.calibration: " + reason.format(tmp=tmp_path)) and "\n" not in message, message
 
 
-def test_bench_run_names_a_bad_calibration_path_in_one_line(tmp_path):
+def test_bench_run_names_a_bad_calibration_path_in_one_line(bench_cli, tmp_path):
     path = _campaign_with_calibration(tmp_path, '"nowhere/cal.toml"')
-    proc = subprocess.run([sys.executable, "-m", "bench.cli", "run", path, "-o", str(tmp_path / "run")],
-                          capture_output=True, text=True, timeout=120)
+    # the verb's main in this process (tests/conftest.py); the test above runs it as a real process
+    proc = bench_cli("run", path, "-o", str(tmp_path / "run"))
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
         f"bench run: error: imu.calibration: cannot read {tmp_path}/nowhere/cal.toml: No such file or directory"]

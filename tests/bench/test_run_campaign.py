@@ -69,11 +69,12 @@ def test_a_leg_runs_and_summarises(campaign, tmp_path):
     assert events[-1].message == "leg 1 ok"
 
 
-def test_resume_does_not_repeat_finished_legs(campaign, tmp_path):
+def test_resume_does_not_repeat_finished_legs(bench_cli, campaign, tmp_path):
+    # in this process (tests/conftest.py): the resume's logic is the subject, not the process
     run_dir = tmp_path / "run"
-    assert bench("run", str(campaign), "--legs", "1", "-o", str(run_dir)).returncode == 0
+    assert bench_cli("run", str(campaign), "--legs", "1", "-o", str(run_dir)).returncode == 0
     first = json.loads((run_dir / "summary.json").read_text())["legs"][0]
-    proc = bench("run", str(campaign), "--resume", str(run_dir))
+    proc = bench_cli("run", str(campaign), "--resume", str(run_dir))
     assert proc.returncode == 0, proc.stderr
     legs = json.loads((run_dir / "summary.json").read_text())["legs"]
     assert [leg["leg"] for leg in legs] == [1, 2]

@@ -104,10 +104,9 @@ def test_a_route_is_sailed_with_its_antenna_and_heading_sentences_in_the_log(tmp
     ('mode = "moored"\n[gps]\nantenna_lever_arm_m = [0, 5]', "gps.antenna_lever_arm_m: expected [x, y, z]"),
     ('mode = "moored"\n[gps]\nheading_sentences = ["HDG"]', "gps.heading_sentences[0]: 'HDG'; one of HDT, THS, PASHR"),
 ])
-def test_a_bad_ship_campaign_is_one_line_before_anything_runs(tmp_path, ship, message):
+def test_a_bad_ship_campaign_is_one_line_before_anything_runs(bench_cli, tmp_path, ship, message):
     path = tmp_path / "bad.toml"
     path.write_text(f'[ship]\n{ship}\n[[legs]]\nrate_dps = 7.0\naccel_dps2 = 0.7\nduration = "10m"\n')
-    proc = subprocess.run([sys.executable, "-m", "bench.cli", "run", str(path), "-o", str(tmp_path / "run")],
-                          capture_output=True, text=True, timeout=60)
+    proc = bench_cli("run", str(path), "-o", str(tmp_path / "run"))  # main in this process (tests/conftest.py)
     assert proc.returncode == 2 and message in proc.stderr, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "run").exists()

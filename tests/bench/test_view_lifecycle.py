@@ -159,14 +159,15 @@ def test_port_in_use_is_one_plain_line_naming_port(small_log, tmp_path, taken):
     lambda tmp: tmp / "is-a-dir.rrd",
     lambda tmp: Path("/sys/out.rrd"),  # not writable even for root
 ], ids=["missing-dir", "parent-is-file", "path-is-dir", "unwritable-dir"])
-def test_unwritable_save_is_one_line_before_reading_the_logs(tmp_path, make_path):
+def test_unwritable_save_is_one_line_before_reading_the_logs(bench_cli, monkeypatch, tmp_path, make_path):
     (tmp_path / "a-file.txt").write_text("x")
     (tmp_path / "is-a-dir.rrd").mkdir()
     not_a_log = tmp_path / "notes.mcap"  # reading it would fail with "not an MCAP file"
     not_a_log.write_text("hello\n")
     before = sorted(p.name for p in tmp_path.iterdir())
-    proc = subprocess.run([sys.executable, "-m", "bench.cli", "view", str(not_a_log), "--save",
-                           str(make_path(tmp_path))], cwd=REPO, capture_output=True, text=True, timeout=120)
+    monkeypatch.chdir(REPO)
+    # main in this process (tests/conftest.py): it fails before reading, so it cannot serve or block
+    proc = bench_cli("view", str(not_a_log), "--save", str(make_path(tmp_path)))
     assert proc.returncode == 2, (proc.stdout, proc.stderr)
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("bench view: error: save: "), proc.stderr

@@ -1,4 +1,8 @@
-"""Issue 13: the run's record tells the truth under faults, kills and resumes (each test a reported case)."""
+"""Issue 13: the run's record tells the truth under faults, kills and resumes (each test a reported case).
+
+`bench run` is a real process where the process is the subject (kill -9, SIGINT); elsewhere it runs
+through the same ``main`` in this process (the ``bench_cli`` fixture, tests/conftest.py), which spares
+each call a subprocess's ~2 s start-up."""
 import json
 import os
 import signal
@@ -122,38 +126,38 @@ def snapshot(directory: Path) -> dict:
     return {p.name: p.read_bytes() for p in sorted(directory.iterdir())}
 
 
-def test_a_new_run_never_writes_into_a_non_empty_directory(campaign_file, tmp_path):
+def test_a_new_run_never_writes_into_a_non_empty_directory(bench_cli, campaign_file, tmp_path):
     # issue 13 #4: leg1.mcap was replaced and old leg2/leg3 logs kept
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     (run_dir / "leg2.mcap").write_bytes(b"an older run's log")
     before = snapshot(run_dir)
-    proc = bench("run", str(campaign_file), "-o", str(run_dir))
+    proc = bench_cli("run", str(campaign_file), "-o", str(run_dir))
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "output:" in proc.stderr and "not empty" in proc.stderr
     assert snapshot(run_dir) == before
     for output in (str(campaign_file), "/proc/no-run-here"):  # a file; a place no directory can be made
-        proc = bench("run", str(campaign_file), "-o", output)
+        proc = bench_cli("run", str(campaign_file), "-o", output)
         assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "output:" in proc.stderr, proc.stderr
 
 
-def test_a_resume_refuses_another_seed_unless_forced(campaign_file, tmp_path):
+def test_a_resume_refuses_another_seed_unless_forced(bench_cli, campaign_file, tmp_path):
     # issue 13 #5: the header showed the new seed while the kept legs used the old one
     run_dir = tmp_path / "run"
-    assert bench("run", str(campaign_file), "--legs", "1", "-o", str(run_dir)).returncode == 0
+    assert bench_cli("run", str(campaign_file), "--legs", "1", "-o", str(run_dir)).returncode == 0
     before = snapshot(run_dir)
     for extra, field in ((["--seed", "7"], "seed"), (["--duration-override", "2m"], "duration-override"),
                          (["--faults", "imu.ber=1e-6"], "faults")):
-        proc = bench("run", str(campaign_file), "--resume", str(run_dir), *extra)
+        proc = bench_cli("run", str(campaign_file), "--resume", str(run_dir), *extra)
         assert proc.returncode == 2, proc.stderr
         assert proc.stderr.count("\n") == 1 and field in proc.stderr and "--force" in proc.stderr
         assert snapshot(run_dir) == before
     changed = CAMPAIGN.replace('dwell_s = 10\nduration = "3m"', 'dwell_s = 12\nduration = "3m"')
     assert changed != CAMPAIGN
     campaign_file.write_text(changed)
-    proc = bench("run", str(campaign_file), "--resume", str(run_dir))
+    proc = bench_cli("run", str(campaign_file), "--resume", str(run_dir))
     assert proc.returncode == 2 and "campaign file" in proc.stderr
-    proc = bench("run", str(campaign_file), "--resume", str(run_dir), "--seed", "7", "--force")
+    proc = bench_cli("run", str(campaign_file), "--resume", str(run_dir), "--seed", "7", "--force")
     assert proc.returncode == 0, proc.stderr
     summary = strict((run_dir / "summary.json").read_text())
     leg1, leg2 = summary["legs"]
@@ -161,10 +165,10 @@ def test_a_resume_refuses_another_seed_unless_forced(campaign_file, tmp_path):
     assert any("seed" in d for d in summary["history"][-1]["forced_differences"])
 
 
-def test_kill_9_during_a_resume_keeps_the_finished_legs_and_their_logs(campaign_file, tmp_path):
+def test_kill_9_during_a_resume_keeps_the_finished_legs_and_their_logs(bench_cli, campaign_file, tmp_path):
     # issue 13 #3: the resume rewrote summary.json with "legs": [] and the next resume re-ran leg 1
     run_dir = tmp_path / "run"
-    assert bench("run", str(campaign_file), "--legs", "1", "-o", str(run_dir)).returncode == 0
+    assert bench_cli("run", str(campaign_file), "--legs", "1", "-o", str(run_dir)).returncode == 0
     leg1_log = (run_dir / "leg1.mcap").read_bytes()
     leg1_entry = strict((run_dir / "summary.json").read_text())["legs"][0]
     proc = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", str(campaign_file), "--resume", str(run_dir)],
@@ -184,7 +188,7 @@ def test_kill_9_during_a_resume_keeps_the_finished_legs_and_their_logs(campaign_
     summary = strict((run_dir / "summary.json").read_text())
     assert summary["legs"][0] == leg1_entry and summary["legs"][1]["status"] == "running"
     cut_log = (run_dir / "leg2.mcap").read_bytes()
-    proc = bench("run", str(campaign_file), "--resume", str(run_dir))
+    proc = bench_cli("run", str(campaign_file), "--resume", str(run_dir))
     assert proc.returncode == 0, proc.stderr
     summary = strict((run_dir / "summary.json").read_text())
     leg1, leg2 = summary["legs"]
@@ -196,10 +200,10 @@ def test_kill_9_during_a_resume_keeps_the_finished_legs_and_their_logs(campaign_
     assert summary["status"] == "complete"
 
 
-def test_a_leg_that_never_navigates_is_strict_json_and_its_cause_is_printed(campaign_file, tmp_path):
+def test_a_leg_that_never_navigates_is_strict_json_and_its_cause_is_printed(bench_cli, campaign_file, tmp_path):
     # issue 13 #6 and #12: bare NaN in summary.json and --json; "failed  nan" with the cause hidden
     run_dir = tmp_path / "run"
-    proc = bench("run", str(campaign_file), "--legs", "1", "-o", str(run_dir), "--faults",
+    proc = bench_cli("run", str(campaign_file), "--legs", "1", "-o", str(run_dir), "--faults",
                  "turntable.interlock_open=[[0.5,1000]]")
     assert proc.returncode == 1, proc.stderr
     assert "Traceback" not in proc.stderr
@@ -209,7 +213,7 @@ def test_a_leg_that_never_navigates_is_strict_json_and_its_cause_is_printed(camp
     assert "nan" not in proc.stdout.lower()
     assert f"leg 1 failed: {leg['cause']}" in proc.stdout
     run_dir2 = tmp_path / "run2"
-    proc = bench("run", str(campaign_file), "--legs", "1", "-o", str(run_dir2), "--json", "--faults",
+    proc = bench_cli("run", str(campaign_file), "--legs", "1", "-o", str(run_dir2), "--json", "--faults",
                  "turntable.interlock_open=[[0.5,1000]]")
     assert strict(proc.stdout)["legs"][0]["status"] == "failed"
 
@@ -257,14 +261,14 @@ def test_a_retried_leg_keeps_every_attempt_and_its_log(tmp_path):
         assert RunLogReader(tmp_path / "run" / name).scan().complete
 
 
-def test_a_resume_refuses_a_changed_imu_spec_file(tmp_path):
+def test_a_resume_refuses_a_changed_imu_spec_file(bench_cli, tmp_path):
     # the campaign's own text is the same, the IMU spec it names is not: another run
     spec = tmp_path / "fog.toml"
     spec.write_text("[gyro]\nbias_dph = 0.01\n")
     campaign_file = tmp_path / "c.toml"
     campaign_file.write_text(CAMPAIGN.replace('name = "record"', 'name = "record"\n[imu]\nspec = "fog.toml"'))
     run_dir = tmp_path / "run"
-    assert bench("run", str(campaign_file), "--legs", "1", "-o", str(run_dir)).returncode == 0
+    assert bench_cli("run", str(campaign_file), "--legs", "1", "-o", str(run_dir)).returncode == 0
     spec.write_text("[gyro]\nbias_dph = 0.02\n")
-    proc = bench("run", str(campaign_file), "--resume", str(run_dir))
+    proc = bench_cli("run", str(campaign_file), "--resume", str(run_dir))
     assert proc.returncode == 2 and "campaign file" in proc.stderr, proc.stderr
