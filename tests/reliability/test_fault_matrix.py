@@ -244,7 +244,7 @@ def test_imu_port_closes_and_reopens_and_the_driver_reconnects_within_2_s(tmp_pa
         imu.open()
         t0 = time.monotonic()
         frames_at = []  # (wall time, frames so far)
-        while time.monotonic() - t0 < 12.0:
+        while time.monotonic() - t0 < 9.0:  # the outage at 4-5 s, the reconnection, then data again
             block = imu.read_block()
             if len(block):
                 frames_at.append((time.monotonic() - t0, imu.counters.frames))
@@ -256,7 +256,7 @@ def test_imu_port_closes_and_reopens_and_the_driver_reconnects_within_2_s(tmp_pa
         times = [t for t, _ in frames_at]
         longest_gap = max(b - a for a, b in zip(times, times[1:]))
         assert 0.9 < longest_gap < 1.0 + 2.0
-        assert frames_at[-1][0] > 10.0  # data flowed again to the end
+        assert frames_at[-1][0] > 8.0  # data flowed again to the end
     finally:
         emulate.send_signal(signal.SIGINT)
         try:
