@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -15,14 +14,15 @@ from nav.imu_spec import load_imu_spec
 LAT_DEG = 45.7
 
 
-def export(tmp_path, name: str, *extra: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "bench.cli", "simulate", "--imu", "harbin-fog", "--scheme", "none",
-                           "--duration", "10m", "--lat", str(LAT_DEG), "--export-imu", str(tmp_path / name),
-                           "--json", *extra], capture_output=True, text=True, timeout=300)
+def export(bench_cli, tmp_path, name: str, *extra: str) -> subprocess.CompletedProcess:
+    """`bench simulate --export-imu` through its main in this process (tests/conftest.py; the verb's
+    process is tested in test_cli_simulate.py)."""
+    return bench_cli("simulate", "--imu", "harbin-fog", "--scheme", "none", "--duration", "10m", "--lat", str(LAT_DEG),
+                     "--export-imu", str(tmp_path / name), "--json", *extra)
 
 
-def test_the_exported_increments_are_the_earth_and_gravity_and_carry_the_specs_errors(tmp_path):
-    assert export(tmp_path, "imu.npz").returncode == 0
+def test_the_exported_increments_are_the_earth_and_gravity_and_carry_the_specs_errors(bench_cli, tmp_path):
+    assert export(bench_cli, tmp_path, "imu.npz").returncode == 0
     data = np.load(tmp_path / "imu.npz")
     samples, trajectory = data["samples"], data["trajectory"]
     assert samples.shape == (10 * 60 * 200, 14) and "frames: s = sensor" in str(data["header"])
@@ -48,16 +48,16 @@ def test_the_exported_increments_are_the_earth_and_gravity_and_carry_the_specs_e
     assert np.allclose(trajectory[:, 1], lat) and np.all(trajectory[:, 3] == 0.0)
 
 
-def test_csv_holds_the_same_numbers_and_bad_paths_are_one_line(tmp_path):
-    assert export(tmp_path, "imu.npz", "--seed", "4").returncode == 0
-    assert export(tmp_path, "imu.csv", "--seed", "4").returncode == 0
+def test_csv_holds_the_same_numbers_and_bad_paths_are_one_line(bench_cli, tmp_path):
+    assert export(bench_cli, tmp_path, "imu.npz", "--seed", "4").returncode == 0
+    assert export(bench_cli, tmp_path, "imu.csv", "--seed", "4").returncode == 0
     text = (tmp_path / "imu.csv").read_text().splitlines()
     assert text[0].startswith("# RSINS bench IMU export") and text[6].startswith("t_s,table_angle_rad,")
     csv = np.loadtxt(tmp_path / "imu.csv", delimiter=",", comments="#", skiprows=7)
     assert np.array_equal(csv, np.load(tmp_path / "imu.npz")["samples"])  # %.17g round-trips a double
     assert (tmp_path / "imu.trajectory.csv").exists()
-    proc = export(tmp_path, "imu.mat")
+    proc = export(bench_cli, tmp_path, "imu.mat")
     assert proc.returncode == 2 and proc.stderr.strip().endswith("export-imu: '" + str(tmp_path / "imu.mat")
                                                                  + "' must end in .npz or .csv")
-    proc = export(tmp_path / "missing", "imu.npz")
+    proc = export(bench_cli, tmp_path / "missing", "imu.npz")
     assert proc.returncode == 2 and "export-imu: directory" in proc.stderr and len(proc.stderr.splitlines()) == 1

@@ -7,8 +7,6 @@ it down — the 0.05° requirement of issue 4 leaves room for noise.
 """
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -45,10 +43,10 @@ def test_ten_minute_alignment_of_the_harbin_fog_is_within_0_05_degrees(heading_d
     assert abs(math.degrees(a.roll_rad)) < 0.01 and abs(math.degrees(a.pitch_rad)) < 0.01
 
 
-def test_cli_reports_the_alignment():
-    proc = subprocess.run([sys.executable, "-m", "bench.cli", "simulate", "--imu", "harbin-fog", "--rate", "7",
-                           "--accel", "0.7", "--duration", "60s", "--align", "--heading", "45", "--json"],
-                          capture_output=True, text=True, timeout=300)
+def test_cli_reports_the_alignment(bench_cli):
+    # the verb's main in this process (tests/conftest.py); test_cli_simulate.py runs it as a process
+    proc = bench_cli("simulate", "--imu", "harbin-fog", "--rate", "7", "--accel", "0.7", "--duration", "60s", "--align",
+                     "--heading", "45", "--json")
     assert proc.returncode == 0, proc.stderr
     a = json.loads(proc.stdout)["alignment"]
     assert abs(a["heading_deg"] - 45.0) < 0.05

@@ -1,7 +1,5 @@
 """IMU spec files: units, validation, presets."""
 import math
-import subprocess
-import sys
 
 import pytest
 
@@ -58,11 +56,11 @@ def test_malformed_toml_and_missing_file(tmp_path):
         load_imu_spec("paper-group9")
 
 
-def test_cli_reports_one_line_without_traceback(tmp_path):
+def test_cli_reports_one_line_without_traceback(bench_cli, tmp_path):
     spec = tmp_path / "spec.toml"
     spec.write_text("[gyro]\nbias_dps = 0.01\n")
-    proc = subprocess.run([sys.executable, "-m", "bench.cli", "simulate", "--imu", str(spec), "--rate", "10",
-                           "--duration", "60s"], capture_output=True, text=True, timeout=120)
+    # the verb's main in this process (tests/conftest.py): a traceback would fail the test as an exception
+    proc = bench_cli("simulate", "--imu", str(spec), "--rate", "10", "--duration", "60s")
     assert proc.returncode == 2
     assert proc.stderr.strip().count("\n") == 0
     assert "gyro.bias_dps: unknown key; did you mean bias_dph" in proc.stderr

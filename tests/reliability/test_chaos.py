@@ -103,11 +103,12 @@ def test_the_record_digest_sees_a_changed_row(outage_run, tmp_path):
     assert record_digest(copy) != record_digest(run_dir)
 
 
-def test_replay_keeps_the_run_and_bad_options_are_one_line(tmp_path):
-    proc = chaos("--replay", "4", "-o", str(tmp_path / "keep"), "--json")
+def test_replay_keeps_the_run_and_bad_options_are_one_line(bench_cli, tmp_path):
+    # `bench chaos` through its main in this process (tests/conftest.py); the CI set above is a real process
+    proc = bench_cli("chaos", CAMPAIGN, "--replay", "4", "-o", str(tmp_path / "keep"), "--json")
     result = json.loads(proc.stdout)
     assert result["schedules"] == 1 and (tmp_path / "keep" / "run4" / "s4" / "summary.json").is_file()
     for args, field in ((["--schedules", "-1"], "schedules"), (["--leg-duration", "1s"], "leg-duration"),
                         (["--alignment", "2s"], "alignment")):
-        proc = chaos(*args)
+        proc = bench_cli("chaos", CAMPAIGN, *args)
         assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and field in proc.stderr, proc.stderr
