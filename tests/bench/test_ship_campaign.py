@@ -41,19 +41,19 @@ duration = "{duration}"
 """
 
 
-def run_ship(tmp_path, name: str, ship: str, sentences: str, duration: str) -> dict:
+def run_ship(bench_cli, tmp_path, name: str, ship: str, sentences: str, duration: str) -> dict:
+    """`bench run --json` of the ship campaign, through its main in this process (tests/conftest.py)."""
     path = tmp_path / f"{name}.toml"
     path.write_text(SHIP_CAMPAIGN.format(name=name, ship=textwrap.dedent(ship).strip(), sentences=sentences,
                                          duration=duration))
-    proc = subprocess.run([sys.executable, "-m", "bench.cli", "run", str(path), "-o", str(tmp_path / name), "--json"],
-                          capture_output=True, text=True, timeout=600)
+    proc = bench_cli("run", path, "-o", tmp_path / name, "--json")
     assert proc.returncode == 0, proc.stderr[-2000:]
     (leg,) = json.loads(proc.stdout)["legs"]
     return leg
 
 
-def test_a_moored_ship_aligns_on_gnss_velocity_and_its_heading_matches_the_gnss_heading(tmp_path):
-    leg = run_ship(tmp_path, "moored", 'mode = "moored"', '["HDT"]', "5m")
+def test_a_moored_ship_aligns_on_gnss_velocity_and_its_heading_matches_the_gnss_heading(bench_cli, tmp_path):
+    leg = run_ship(bench_cli, tmp_path, "moored", 'mode = "moored"', '["HDT"]', "5m")
     assert leg["status"] == "ok", leg["cause"]
     align = leg["alignment"]
     # the default on a ship, and the issue's goal: <= 0.05° after 10 min moored with 5° roll at 8 s
@@ -68,14 +68,14 @@ def test_a_moored_ship_aligns_on_gnss_velocity_and_its_heading_matches_the_gnss_
     assert leg["max_position_error_m"] < 20.0 and leg["truth"]["max_position_error_m"] < 20.0
 
 
-def test_a_route_is_sailed_with_its_antenna_and_heading_sentences_in_the_log(tmp_path):
+def test_a_route_is_sailed_with_its_antenna_and_heading_sentences_in_the_log(bench_cli, tmp_path):
     route = """
         mode = "route"
         waypoints = [[45.70, 126.60], [45.71, 126.61], [45.70, 126.62]]
         speed_kn = 8.0
         turn_rate_dps = 1.0
     """
-    leg = run_ship(tmp_path, "route", route, '["THS", "PASHR"]', "12m")
+    leg = run_ship(bench_cli, tmp_path, "route", route, '["THS", "PASHR"]', "12m")
     assert leg["status"] == "ok", leg["cause"]
     assert abs(leg["alignment"]["heading_error_deg"]) <= 0.05  # moored at the first waypoint for it
     # 12 min of free inertial at 8 kn through a turn: tens of metres, not kilometres, against the truth

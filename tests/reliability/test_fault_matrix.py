@@ -159,7 +159,7 @@ def _wait_for(proc, text, timeout_s=120):
     raise AssertionError(f"no {text!r} from bench run")
 
 
-def test_kill_9_mid_leg_leaves_a_readable_log_and_resume_completes(tmp_path):
+def test_kill_9_mid_leg_leaves_a_readable_log_and_resume_completes(bench_cli, tmp_path):
     proc = _start(tmp_path)
     try:
         # mid-leg whatever the machine's speed: at ~700x the 42 min leg has ~1.8 s of wall time left
@@ -176,8 +176,7 @@ def test_kill_9_mid_leg_leaves_a_readable_log_and_resume_completes(tmp_path):
     assert not report.complete and report.messages > 0
     last_publish_ns = max(m.publish_time_ns for m in reader.messages())
     assert killed_at_ns - last_publish_ns <= 1_000_000_000  # at most the last second is lost
-    proc = subprocess.run([sys.executable, "-m", "bench.cli", "run", str(tmp_path / "c.toml"),
-                           "--resume", str(tmp_path / "run")], capture_output=True, text=True, timeout=300)
+    proc = bench_cli("run", tmp_path / "c.toml", "--resume", tmp_path / "run")  # in this process (tests/conftest.py)
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert [leg["status"] for leg in summary["legs"]] == ["ok"]
