@@ -311,11 +311,13 @@ def test_bad_config_is_one_line_naming_the_field(tmp_path, capsys, text, message
     assert len(lines) == 1 and message in lines[0], err
 
 
-def test_bad_config_from_the_command_line_has_no_traceback(tmp_path):
+def test_bad_config_from_the_command_line_has_no_traceback(bench_cli, tmp_path):
+    # the command line's main in this process (tests/conftest.py): a traceback would be an exception here;
+    # both verbs run as real processes in the tests above
     config = tmp_path / "devices.toml"
     config.write_text('[devices.imu]\nport = "/dev/null"\nbaudrate = "fast"\n')
     for verb in ("check", "emulate"):
-        proc = bench("devices", verb, "--config", str(config))
+        proc = bench_cli("devices", verb, "--config", str(config))
         assert proc.returncode == 2 and proc.stdout == ""
         assert proc.stderr.strip().splitlines() == [
             "bench devices: error: devices.imu.baudrate: expected an integer, got a string"], proc.stderr
@@ -352,8 +354,8 @@ def test_bad_emulate_input_is_one_line_and_creates_no_link(tmp_path, capsys, arg
     assert not any(os.path.lexists(p) for p in links)
 
 
-def test_bad_faults_from_the_command_line_has_no_traceback(tmp_path):
-    proc = bench("devices", "emulate", "--duration", "1s", "--imu-link", str(tmp_path / "imu"),
+def test_bad_faults_from_the_command_line_has_no_traceback(bench_cli, tmp_path):
+    proc = bench_cli("devices", "emulate", "--duration", "1s", "--imu-link", str(tmp_path / "imu"),
                  "--gps-link", str(tmp_path / "gps"), "--can-link", str(tmp_path / "can"),
                  "--faults", "imu.ber=1e-6,imu.bit_flips=3")
     assert proc.returncode == 2 and proc.stdout == ""
