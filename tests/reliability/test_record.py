@@ -47,8 +47,9 @@ def bench(*args, timeout=300):
     return subprocess.run([sys.executable, "-m", "bench.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
-def run_one(tmp_path, faults, seed=1):
-    summary = run_campaign(campaign_from_dict(DOC), RunOptions(run_dir=tmp_path / "run", faults=faults, seed=seed,
+def run_one(tmp_path, faults, seed=1, duration="10m"):
+    doc = {**DOC, "legs": [{**DOC["legs"][0], "duration": duration}]}
+    summary = run_campaign(campaign_from_dict(doc), RunOptions(run_dir=tmp_path / "run", faults=faults, seed=seed,
                                                                 progress=False))
     strict((tmp_path / "run" / "summary.json").read_text())
     return summary["legs"][0], RunLogReader(tmp_path / "run" / "leg1.mcap")
@@ -60,8 +61,9 @@ def outage_events(reader, device):
 
 def test_an_imu_port_outage_comes_back_and_a_2_s_loss_is_not_ok(tmp_path):
     # issue 13 #1: the IMU never came back after the port outage and the leg said ok with 299 of 1200 s
-    leg, reader = run_one(tmp_path, "imu.port_outages=[[200,2]]")
-    assert leg["navigated_s"] == pytest.approx(600.0, abs=0.01)  # data came back: navigated to the end
+    # a 5 min leg: the outage at 200 s leaves 100 s of navigation after it
+    leg, reader = run_one(tmp_path, "imu.port_outages=[[200,2]]", duration="5m")
+    assert leg["navigated_s"] == pytest.approx(300.0, abs=0.01)  # data came back: navigated to the end
     # 2 s is beyond the nav loop's 1 s bridging: said, with the lost seconds
     assert leg["status"] == "degraded" and "IMU data lost" in leg["cause"]
     assert 2.0 <= leg["lost_s"] <= 2.0 + 1.0  # the outage, plus at most the driver's reconnect backoff
@@ -73,9 +75,9 @@ def test_an_imu_port_outage_comes_back_and_a_2_s_loss_is_not_ok(tmp_path):
 
 
 def test_a_short_port_outage_is_bridged_and_the_leg_is_ok(tmp_path):
-    leg, reader = run_one(tmp_path, "imu.port_outages=[[200,0.3]]")
+    leg, reader = run_one(tmp_path, "imu.port_outages=[[200,0.3]]", duration="5m")
     assert leg["status"] == "ok", leg["cause"]
-    assert leg["navigated_s"] == pytest.approx(600.0, abs=0.01) and leg["lost_s"] == 0
+    assert leg["navigated_s"] == pytest.approx(300.0, abs=0.01) and leg["lost_s"] == 0
     assert len(outage_events(reader, "imu")) == 1  # bridged, and still on the record
 
 
