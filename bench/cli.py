@@ -6,6 +6,7 @@ one line naming the field on bad input — never a traceback.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 
 
@@ -14,23 +15,32 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from bench import devices
-    from bench.review import replay, report, view
-    from bench.run import command as run
-    from bench.studies import characterize, chaos, design, simulate, study
+# verb -> the wing that registers it. Only the verb's own wing is imported: all of them cost ~2 s
+# (scipy.stats for characterize, rerun for the review wing), paid by every `bench replay` and every test's
+# subprocess otherwise.
+_WINGS = {
+    "simulate": "bench.studies.simulate", "run": "bench.run.command", "chaos": "bench.studies.chaos",
+    "devices": "bench.devices", "design": "bench.studies.design", "study": "bench.studies.study",
+    "view": "bench.review.view", "report": "bench.review.report", "replay": "bench.review.replay",
+    "characterize": "bench.studies.characterize",
+}
 
+
+def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
+    """The parser with every verb, or only ``verb``'s when it is one (the rest are not imported)."""
     parser = _Parser(prog="bench", description="RSINS test bench")
     sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
-    for wing in (simulate, run, chaos, devices, design, study, view, report, replay, characterize):
-        wing.add_parser(sub)
-    from bench.review import live
-    sub.choices["run"].set_defaults(live_view=live.LiveSession)  # run is below review: the root hands it in
+    for name in ([verb] if verb in _WINGS else _WINGS):
+        importlib.import_module(_WINGS[name]).add_parser(sub)
+    if "run" in sub.choices:
+        from bench.review import live
+        sub.choices["run"].set_defaults(live_view=live.LiveSession)  # run is below review: the root hands it in
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    words = sys.argv[1:] if argv is None else argv
+    parser = build_parser(words[0] if words else None)  # the verb is the first word (no options before it)
     args = parser.parse_args(argv)
     try:
         return args.func(args)
