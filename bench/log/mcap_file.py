@@ -61,16 +61,19 @@ class McapFileWriter:
     The calls are those of ``mcap.writer.Writer`` that the run log uses (``start``, ``register_schema``,
     ``register_channel``, ``add_message``, ``add_metadata``, ``add_attachment``, ``flush``: end the open
     chunk and flush the stream, ``finish``), plus ``add_messages`` for a batch. Options as Writer's:
-    ``compression`` "zstd" or "" (none); ``message_indexes`` etc. the IndexType flags.
+    ``compression`` "zstd" or "" (none); ``message_indexes`` etc. the IndexType flags;
+    ``compression_level``: zstd's level (3, the default, is what mcap-python writes).
     """
 
     def __init__(self, stream: IO[bytes], *, chunk_size: int = 1024 * 1024, compression: str = "zstd",
                  message_indexes: bool = True, chunk_indexes: bool = True, attachment_indexes: bool = True,
                  metadata_indexes: bool = True, repeat_schemas: bool = True, repeat_channels: bool = True,
                  use_statistics: bool = True, use_summary_offsets: bool = True, enable_crcs: bool = True,
-                 enable_data_crcs: bool = False):
+                 enable_data_crcs: bool = False, compression_level: int = 3):
         if compression not in ("zstd", ""):
             raise ValueError(f"compression: 'zstd' or '' (none), got {compression!r}")
+        if type(compression_level) is not int or not 1 <= compression_level <= 22:
+            raise ValueError(f"compression_level: a zstd level 1..22, got {compression_level!r}")
         if chunk_size < 0:
             raise ValueError(f"chunk_size: must be >= 0 bytes, got {chunk_size!r}")
         self._stream = stream
@@ -79,7 +82,9 @@ class McapFileWriter:
         self._compression = compression
         # zstandard.compress(data) (what mcap-python calls) is ZstdCompressor(level=3).compress(data);
         # one compressor, reset by each compress(), writes the same frames without its set-up per chunk.
-        self._compress = zstandard.ZstdCompressor(level=3).compress if compression == "zstd" else bytes
+        # compression_level 3 is mcap-python's; other levels write other (equally valid) zstd frames.
+        self._compress = (zstandard.ZstdCompressor(level=compression_level).compress if compression == "zstd"
+                          else bytes)
         self._message_indexes = message_indexes
         self._chunk_indexes = chunk_indexes
         self._attachment_indexes = attachment_indexes

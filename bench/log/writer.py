@@ -55,6 +55,7 @@ from bench.log.schema import (
 )
 
 GPS_TRACK_RGBA = (0.1, 0.7, 0.2, 1.0)  # green on Rerun's / Foxglove's maps
+ZSTD_LEVEL = 1  # the log's chunks' zstd level (see RunLogWriter.__init__)
 
 
 def _software_version() -> str:
@@ -122,9 +123,10 @@ class RunLogWriter:
         # Message indexes (~25 % of a 200 Hz log) only speed up seeking inside a chunk;
         # our reader does not need them, other MCAP tools may. The file is the one mcap-python's
         # Writer would write (zstd chunks, every index, statistics, summary offsets) at ~1/5 of its CPU
-        # a message (benchmarks/mcap_writer.py).
+        # a message (benchmarks/mcap_writer.py). zstd level 1, not mcap-python's 3: half the flusher's
+        # CPU (~3 instead of ~6 ns an uncompressed byte) for a ~7 % larger file (docs/architecture.md).
         self._mcap = McapFileWriter(self._file, chunk_size=chunk_size_bytes, compression="zstd",
-                                    message_indexes=message_indexes)
+                                    message_indexes=message_indexes, compression_level=ZSTD_LEVEL)
         self._lock = threading.RLock()  # the MCAP writer is not thread-safe; the flusher shares it
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}

@@ -85,7 +85,7 @@ def _mcap_python_options(options: dict) -> dict:
     for name, flag in flags.items():
         if not options.get(name, True):
             index_types &= ~flag
-    out = {k: v for k, v in options.items() if k not in flags and k != "compression"}
+    out = {k: v for k, v in options.items() if k not in flags and k not in ("compression", "compression_level")}
     out["compression"] = CompressionType.ZSTD if options.get("compression", "zstd") == "zstd" else CompressionType.NONE
     out["index_types"] = index_types
     return out
@@ -140,6 +140,48 @@ def _leg(path, seconds: int, **writer_options) -> None:
 @pytest.fixture
 def recording(monkeypatch):
     monkeypatch.setattr(log_writer, "McapFileWriter", _Recording)
+    monkeypatch.setattr(log_writer, "ZSTD_LEVEL", 3)  # mcap-python's level: the files compare byte for byte
+
+
+def _chunks(data: bytes) -> list:
+    """The file's chunk records (mcap-python's stream reader, CRCs checked)."""
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+    return [r for r in StreamReader(io.BytesIO(data), emit_chunks=True, validate_crcs=True).records
+            if isinstance(r, Chunk)]
+
+
+def test_the_run_log_writes_zstd_level_1_chunks_holding_what_level_3_ones_hold(tmp_path, monkeypatch):
+    """RunLogWriter's own level (1): the same records as the byte-identical level-3 file, only the
+    chunks' zstd frames differ; it reads back whole (CRCs checked) with mcap-python and RunLogReader."""
+    import zstandard
+    monkeypatch.setattr(log_writer, "McapFileWriter", _Recording)
+    path = tmp_path / "leg.mcap"
+    _leg(path, 6)
+    recorder = _Recording.last
+    assert recorder.options["compression_level"] == 1
+    ours, reference = path.read_bytes(), _reference_file(recorder.calls, recorder.options)
+    assert ours != reference
+    our_chunks, reference_chunks = _chunks(ours), _chunks(reference)
+    assert len(our_chunks) == len(reference_chunks) > 3
+    decompress = zstandard.ZstdDecompressor().decompress
+    level_1 = zstandard.ZstdCompressor(level=1).compress
+    for chunk, expected in zip(our_chunks, reference_chunks):
+        assert chunk.compression == "zstd"
+        raw = decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+        assert raw == decompress(expected.data, max_output_size=expected.uncompressed_size)
+        assert chunk.data == level_1(raw) != expected.data
+        assert (chunk.message_start_time, chunk.message_end_time, chunk.uncompressed_crc) == (
+            expected.message_start_time, expected.message_end_time, expected.uncompressed_crc)
+
+    def messages(data):
+        return [(c.topic, m.sequence, m.log_time, m.publish_time, m.data)
+                for _, c, m in make_reader(io.BytesIO(data), validate_crcs=True).iter_messages(log_time_order=False)]
+    assert messages(ours) == messages(reference)
+    n_added = sum(name == "add_message" for name, _ in recorder.calls)
+    assert _check_with_mcap_python(ours) == n_added
+    reader = RunLogReader(path)
+    assert sum(1 for _ in reader.values()) == n_added and reader.report.complete
 
 
 def _check_with_mcap_python(data: bytes) -> int:
@@ -248,7 +290,10 @@ def test_every_option_is_byte_identical_to_mcap_python(options):
 
 
 @pytest.mark.parametrize("options, field", [(dict(compression="lz4"), "compression"),
-                                            (dict(chunk_size=-1), "chunk_size")])
+                                            (dict(chunk_size=-1), "chunk_size"),
+                                            (dict(compression_level=0), "compression_level"),
+                                            (dict(compression_level=23), "compression_level"),
+                                            (dict(compression_level=1.5), "compression_level")])
 def test_bad_options_are_refused_naming_the_field(options, field):
     with pytest.raises(ValueError, match=f"^{field}: "):
         McapFileWriter(io.BytesIO(), **options)
