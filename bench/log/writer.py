@@ -340,6 +340,8 @@ class RunLogWriter:
                            defaults={"mode": 0, "in_position": False, "faults": 0, "ack_counter": 0})
         if columns is None:
             return
+        # the rows wait as arrays, as TableStatusColumns' do (one kind of pending row, one serialiser)
+        arrays = tuple(_number_array(name, columns[name]) for name in TableStatusColumns.FIELDS)
         with self._lock:
             self._check_open()
             publish_time_ns = self._wall_clock_ns()
@@ -349,7 +351,7 @@ class RunLogWriter:
                 state = (TableMode(modes[k]), bool(in_pos[k]), TableFault(fault_bits[k]))
                 reason = "first" if self._last_table_state is None else "changed"
                 self._write_table_state(columns["time_s"][k], *state, reason, publish_time_ns)
-            self._buffer_rows(TOPIC_TABLE_STATUS, "", columns)
+            self._buffer_table_rows(arrays)
 
     def _write_table_status_arrays(self, statuses: TableStatusColumns) -> None:
         """``write_table_status_columns`` of TableStatusColumns, its checks and state changes done
@@ -372,10 +374,54 @@ class RunLogWriter:
                 reason = "first" if self._last_table_state is None else "changed"
                 self._write_table_state(float(time_s[k]), TableMode(int(modes[k])), bool(in_pos[k]),
                                         TableFault(int(fault_bits[k])), reason, publish_time_ns)
-            self._buffer_rows(TOPIC_TABLE_STATUS, "", {
-                "time_s": time_s.tolist(), "angle_rad": statuses.angle_rad.tolist(),
-                "rate_rad_s": statuses.rate_rad_s.tolist(), "mode": modes.tolist(), "in_position": in_pos.tolist(),
-                "faults": fault_bits.tolist(), "ack_counter": statuses.ack_counter.tolist()})
+            self._buffer_table_rows((time_s, statuses.angle_rad, statuses.rate_rad_s, modes, in_pos, fault_bits,
+                                     statuses.ack_counter))
+
+    def _buffer_table_rows(self, arrays: tuple) -> None:
+        """Rows (``TableStatusColumns.FIELDS``' arrays) into the pending table-status batch; full
+        batches written (the cuts of ``_write_full_batches``). The arrays are kept, not copied (the
+        driver's are new each poll): nothing may write into them afterwards."""
+        # Caller holds the lock.
+        pending = self._pending.get((TOPIC_TABLE_STATUS, ""))
+        if pending is None:
+            pending = self._pending[(TOPIC_TABLE_STATUS, "")] = _TablePending(TOPIC_TABLE_STATUS, "")
+        time_s = arrays[0]
+        if not pending.rows:
+            pending.first_time_s = float(time_s[0])
+        pending.segments.append(arrays)
+        pending.rows += len(time_s)
+        # a batch is due once a row is a span after the first one (rows come in time order) or it is full
+        if float(time_s[-1]) >= pending.first_time_s + self.batch_span_s or pending.rows >= self.max_batch_rows:
+            self._write_table_batches(pending, force=False)
+
+    def _write_table_batches(self, pending: "_TablePending", force: bool) -> None:
+        """``_write_full_batches`` of the table-status rows: the same cuts, each batch serialised
+        from the arrays (``table_status_batch_bytes``)."""
+        # Caller holds the lock.
+        if not pending.rows:
+            return
+        segments = pending.segments
+        columns = segments[0] if len(segments) == 1 else tuple(
+            np.concatenate(column) for column in zip(*segments))
+        times = columns[0]
+        n, start = len(times), 0
+        while start < n:
+            # the batch ends at the first row one span after its first
+            end = int(np.searchsorted(times, float(times[start]) + self.batch_span_s, "left"))
+            if end >= n and n - start < self.max_batch_rows and not force:
+                break  # the span is not full yet: keep buffering until it is or the flush deadline
+            end = max(start + 1, min(end, n, start + self.max_batch_rows))
+            data = table_status_batch_bytes(*(column[start:end] for column in columns))
+            self._write_serialized(TOPIC_TABLE_STATUS, proto.TableStatusBatch, data,
+                                   seconds_to_ns(float(times[start])), self._wall_clock_ns())
+            start = end
+        if start >= n:
+            segments.clear()
+            pending.rows = 0
+        else:
+            pending.segments = [tuple(column[start:] for column in columns)]
+            pending.rows = n - start
+            pending.first_time_s = float(times[start])
 
     def write_table_state(self, time_s: float, mode: TableMode, in_position: bool, faults: TableFault,
                           reason: str = "") -> None:
@@ -660,6 +706,8 @@ class RunLogWriter:
         """Write the rows of ``pending`` that fill a batch (all of them when ``force``)."""
         if type(pending) is _CanPending:
             return self._write_can_batches(pending, force)
+        if type(pending) is _TablePending:
+            return self._write_table_batches(pending, force)
         times = pending.columns["time_s"]
         while times:
             # Rows come in time order: the batch ends at the first row one span after its first.
@@ -880,6 +928,70 @@ def can_batch_message_bytes(segments: list[tuple], bus: str) -> bytes:
     if bus:
         parts.append(_can_field(b"\x3a", bus.encode()))
     return b"".join(parts)
+
+
+class _TablePending:
+    """The table-status rows not yet written: ``segments``, tuples of ``TableStatusColumns.FIELDS``'
+    arrays in time order, ``rows`` of them in all, the first at ``first_time_s``."""
+
+    __slots__ = ("topic", "bus", "segments", "rows", "first_time_s")
+
+    def __init__(self, topic: str, bus: str):
+        self.topic, self.bus = topic, bus
+        self.segments: list[tuple] = []
+        self.rows = 0
+        self.first_time_s = 0.0
+
+
+# the varints of 0 .. 4095 (modes, fault bits, ack counters): a dict, so a negative value misses
+_SMALL_VARINTS = {value: _varint(value) for value in range(4096)}
+
+
+def _packed_small(key: bytes, values: np.ndarray) -> bytes | None:
+    """A packed varint field of ``values`` from ``_SMALL_VARINTS``; None if one is not in it."""
+    values = values.tolist()
+    first = values[0]
+    try:
+        if values.count(first) == len(values):  # one value in nearly every batch
+            payload = _SMALL_VARINTS[first] * len(values)
+        else:
+            payload = b"".join(map(_SMALL_VARINTS.__getitem__, values))
+    except (KeyError, TypeError):
+        return None
+    return key + _varint(len(payload)) + payload
+
+
+def table_status_batch_bytes(time_s, angle_rad, rate_rad_s, mode, in_position, faults, ack_counter) -> bytes:
+    """The serialized ``proto.TableStatusBatch`` of equal-length, non-empty arrays: the bytes
+    ``SerializeToString`` gives (fields in number order, each packed: the doubles' '<f8' bytes, the
+    bools a byte each, small varints from a table), without building the message. A mode, fault or
+    counter outside 0..4095 (never on the bench) goes through protobuf, its range checks included."""
+    size = _varint(8 * len(time_s))
+    parts = [b"\x0a" + size + np.ascontiguousarray(time_s, "<f8").tobytes(),
+             b"\x12" + size + np.ascontiguousarray(angle_rad, "<f8").tobytes(),
+             b"\x1a" + size + np.ascontiguousarray(rate_rad_s, "<f8").tobytes()]
+    for key, values in ((b"\x22", mode), (b"\x2a", None), (b"\x32", faults), (b"\x3a", ack_counter)):
+        if values is None:  # field 5, bool: 0 or 1, a byte each
+            flags = np.asarray(in_position).astype(bool).view(np.uint8).tobytes()
+            parts.append(key + _varint(len(flags)) + flags)
+            continue
+        part = _packed_small(key, values)
+        if part is None:
+            return proto.TableStatusBatch(
+                time_s=np.asarray(time_s).tolist(), angle_rad=np.asarray(angle_rad).tolist(),
+                rate_rad_s=np.asarray(rate_rad_s).tolist(), mode=np.asarray(mode).tolist(),
+                in_position=np.asarray(in_position).tolist(), faults=np.asarray(faults).tolist(),
+                ack_counter=np.asarray(ack_counter).tolist()).SerializeToString()
+        parts.append(part)
+    return b"".join(parts)
+
+
+def _number_array(name: str, values: list) -> np.ndarray:
+    """A column's list as an array (numbers and bools only: what protobuf's fields take)."""
+    array = np.asarray(values)
+    if array.dtype.kind not in "biuf":
+        raise ValueError(f"{name}: numbers expected, got {values[0]!r}" if values else f"{name}: numbers expected")
+    return array
 
 
 @dataclass
