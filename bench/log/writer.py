@@ -446,39 +446,11 @@ class RunLogWriter:
         with self._lock:
             self._check_open()
             publish_time_ns = self._wall_clock_ns()
+            frame = _string_field(b"\x3a", frame_id)
             for fix in fixes:
                 log_time_ns = seconds_to_ns(fix.time_s)
-                message = LocationFix(
-                    frame_id=frame_id, latitude=math.degrees(fix.lat_rad), longitude=math.degrees(fix.lon_rad),
-                    altitude=fix.height_m)
-                message.timestamp.FromNanoseconds(log_time_ns)
-                message.velocity.x, message.velocity.y, message.velocity.z = fix.vel_enu_mps
-                # Rerun's LocationFix importer turns the colour into GeoPoints colours and
-                # rejects the recording (``rerun rrd verify``) when it is unset.
-                message.color.r, message.color.g, message.color.b, message.color.a = GPS_TRACK_RGBA
-                if math.isfinite(fix.sigma_horizontal_m):
-                    # Horizontal only (GST); the vertical variance is not known: left 0.
-                    variance_m2 = fix.sigma_horizontal_m ** 2
-                    message.position_covariance.extend([variance_m2, 0, 0, 0, variance_m2, 0, 0, 0, 0])
-                    message.position_covariance_type = LocationFix.APPROXIMATED
-                extra = {
-                    "time_s": repr(float(fix.time_s)), "lat_rad": repr(float(fix.lat_rad)),
-                    "lon_rad": repr(float(fix.lon_rad)), "quality": FixQuality(fix.quality).name,
-                    "satellites": str(fix.satellites), "hdop": repr(float(fix.hdop)),
-                    "sigma_horizontal_m": repr(float(fix.sigma_horizontal_m)),
-                    "received_time_s": repr(float(fix.received_time_s)),
-                }
-                if fix.heading_valid or any(v is not None for v in (
-                        fix.heading_rad, fix.heading_roll_rad, fix.heading_pitch_rad)):
-                    # only with a heading, so a log without one stays byte for byte what it was;
-                    # absent (None) angles are left out, as the reader takes an absent key for None
-                    for key in ("heading_rad", "heading_roll_rad", "heading_pitch_rad"):
-                        if getattr(fix, key) is not None:
-                            extra[key] = repr(float(getattr(fix, key)))
-                    extra["heading_valid"] = str(bool(fix.heading_valid))
-                for key, value in extra.items():
-                    message.metadata.add(key=key, value=value)
-                self._write(TOPIC_GPS_FIX, message, log_time_ns, publish_time_ns)
+                self._write_serialized(TOPIC_GPS_FIX, LocationFix, location_fix_message_bytes(fix, log_time_ns, frame),
+                                       log_time_ns, publish_time_ns)
 
     def write_nav_solutions(self, solutions: NavSolution | Iterable[NavSolution]) -> None:
         """Nav solutions as the nav loop emits them (a list per IMU block), buffered into ~1 s batches."""
@@ -927,6 +899,87 @@ def can_batch_message_bytes(segments: list[tuple], bus: str) -> bytes:
         parts.append(_can_field(b"\x32", data))
     if bus:
         parts.append(_can_field(b"\x3a", bus.encode()))
+    return b"".join(parts)
+
+
+_ZERO_DOUBLE = bytes(8)
+# foxglove.Color of GPS_TRACK_RGBA, field 8: Rerun's LocationFix importer turns the colour into its
+# GeoPoints' colours and rejects the recording (``rerun rrd verify``) when it is unset
+_GPS_COLOR_FIELD = (lambda color: b"\x42" + _varint(len(color)) + color)(
+    b"".join(bytes([number << 3 | 1]) + _pack_double(v) for number, v in enumerate(GPS_TRACK_RGBA, 1) if v))
+
+
+def _string_field(key: bytes, text: str) -> bytes:
+    """A proto3 string field (left out when empty)."""
+    if not text:
+        return b""
+    raw = text.encode()
+    return key + _varint(len(raw)) + raw
+
+
+def _metadata_field(key: str, value: str) -> bytes:
+    """One foxglove.KeyValuePair of LocationFix.metadata (field 9)."""
+    pair = _string_field(b"\x0a", key) + _string_field(b"\x12", value)
+    return b"\x4a" + _varint(len(pair)) + pair
+
+
+_BYTES = [bytes((n,)) for n in range(128)]
+_GPS_METADATA_KEYS = ("time_s", "lat_rad", "lon_rad", "quality", "satellites", "hdop", "sigma_horizontal_m",
+                      "received_time_s")
+# a KeyValuePair's key field and the value field's key: b"\x0a" len key b"\x12"
+_GPS_METADATA_PREFIXES = tuple(b"\x0a" + bytes((len(key),)) + key.encode() + b"\x12" for key in _GPS_METADATA_KEYS)
+
+
+_pack_xyz = struct.Struct("<BdBdBd").pack
+_pack_xy = struct.Struct("<BdBd").pack
+
+
+def _xyz_fields(x, y, z) -> bytes:
+    """Double fields 1, 2, 3 (LocationFix's latitude, longitude, altitude; a Vector3's x, y, z),
+    proto3's: a +0.0 left out, -0.0 written."""
+    if x and y and z:  # none is zero (the common fix)
+        return _pack_xyz(9, x, 17, y, 25, z)
+    if x and y and _pack_double(z) == _ZERO_DOUBLE:  # a velocity's up: NMEA has none
+        return _pack_xy(9, x, 17, y)
+    return b"".join(key + raw for key, raw in ((b"\x09", _pack_double(x)), (b"\x11", _pack_double(y)),
+                                              (b"\x19", _pack_double(z))) if raw != _ZERO_DOUBLE)
+
+
+def location_fix_message_bytes(fix: GpsFix, log_time_ns: int, frame: bytes) -> bytes:
+    """The serialized foxglove.LocationFix of ``fix`` (``frame``: its frame_id field's bytes): what
+    building the message and ``SerializeToString`` gave (fields in number order, proto3's zeros left
+    out, the submessages present), without the message object. Degrees for maps; the exact radians and the
+    GpsFix fields LocationFix lacks go in its metadata, so a fix reads back equal."""
+    parts = [_xyz_fields(math.degrees(fix.lat_rad), math.degrees(fix.lon_rad), fix.height_m)]  # fields 1-3
+    if math.isfinite(fix.sigma_horizontal_m):
+        # Horizontal only (GST); the vertical variance is not known: left 0. Type APPROXIMATED (1).
+        variance_m2 = fix.sigma_horizontal_m ** 2
+        parts.append(b"\x22\x48" + struct.pack("<9d", variance_m2, 0, 0, 0, variance_m2, 0, 0, 0, 0) + b"\x28\x01")
+    seconds, nanos = divmod(log_time_ns, 1_000_000_000)  # google.protobuf.Timestamp, field 6
+    stamp = (b"\x08" + _varint(seconds) if seconds else b"") + (b"\x10" + _varint(nanos) if nanos else b"")
+    parts.append(b"\x32" + _BYTES[len(stamp)] + stamp)
+    parts.append(frame)
+    parts.append(_GPS_COLOR_FIELD)
+    values = (repr(float(fix.time_s)), repr(float(fix.lat_rad)), repr(float(fix.lon_rad)),
+              FixQuality(fix.quality).name, str(fix.satellites), repr(float(fix.hdop)),
+              repr(float(fix.sigma_horizontal_m)), repr(float(fix.received_time_s)))
+    byte = _BYTES
+    for key, prefix, value in zip(_GPS_METADATA_KEYS, _GPS_METADATA_PREFIXES, values):
+        raw = value.encode()
+        size = len(raw)
+        if 0 < size < 100:  # one byte's lengths: the key's field, a value's key and length prepared
+            parts.append(b"\x4a" + byte[len(prefix) + 1 + size] + prefix + byte[size] + raw)
+        else:
+            parts.append(_metadata_field(key, value))
+    if fix.heading_valid or any(v is not None for v in (fix.heading_rad, fix.heading_roll_rad, fix.heading_pitch_rad)):
+        # only with a heading, so a log without one stays byte for byte what it was;
+        # absent (None) angles are left out, as the reader takes an absent key for None
+        for key in ("heading_rad", "heading_roll_rad", "heading_pitch_rad"):
+            if getattr(fix, key) is not None:
+                parts.append(_metadata_field(key, repr(float(getattr(fix, key)))))
+        parts.append(_metadata_field("heading_valid", str(bool(fix.heading_valid))))
+    velocity = _xyz_fields(*fix.vel_enu_mps)  # foxglove.Vector3, field 11 (present, if empty)
+    parts.append(b"\x5a" + _BYTES[len(velocity)] + velocity)
     return b"".join(parts)
 
 

@@ -1,6 +1,7 @@
-"""The run log's batched messages serialised from arrays (bench/log/writer.py): the bytes protobuf's
-``SerializeToString`` gives for the same rows, and the batch cuts (a batch ends at its first row one
-``batch_span_s`` after its first, or at ``max_batch_rows``; the rest on the flush)."""
+"""The run log's messages serialised without protobuf's message objects (bench/log/writer.py): the
+bytes ``SerializeToString`` gives for the same rows or fix, and the table-status batch cuts (a batch
+ends at its first row one ``batch_span_s`` after its first, or at ``max_batch_rows``; the rest on the
+flush)."""
 from __future__ import annotations
 
 import math
@@ -8,11 +9,13 @@ import struct
 
 import numpy as np
 import pytest
+from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from mcap.reader import make_reader
 
-from bench.log import TOPIC_TABLE_STATUS, RunLogReader, RunLogWriter, proto
-from bench.log.writer import table_status_batch_bytes
-from drivers.interfaces import TableStatusColumns
+from bench.log import TOPIC_GPS_FIX, TOPIC_TABLE_STATUS, RunLogReader, RunLogWriter, proto
+from bench.log.schema import seconds_to_ns
+from bench.log.writer import GPS_TRACK_RGBA, _string_field, location_fix_message_bytes, table_status_batch_bytes
+from drivers.interfaces import FixQuality, GpsFix, TableStatusColumns
 
 # doubles protobuf must carry bit for bit: NaNs (a payload too), signed zero, infinities, extremes
 EDGE_DOUBLES = [math.nan, struct.unpack("<d", b"\x01\x00\x00\x00\x00\x00\xf8\x7f")[0], -0.0, 0.0, math.inf,
@@ -127,3 +130,77 @@ def test_a_column_that_is_not_numbers_is_refused_naming_it(tmp_path):
         with pytest.raises(ValueError, match="^ack_counter: numbers expected"):
             log.write_table_status_columns(time_s=[0.0, 0.01], angle_rad=[0.0, 0.1], rate_rad_s=[1.0, 1.0],
                                            ack_counter=["a", "b"])
+
+
+# --------------------------------------------------------------------------- GPS fixes
+def _reference_location_fix(fix: GpsFix, frame_id: str) -> bytes:
+    """The writer's LocationFix as it was built before (protobuf's message, then SerializeToString)."""
+    message = LocationFix(frame_id=frame_id, latitude=math.degrees(fix.lat_rad), longitude=math.degrees(fix.lon_rad),
+                          altitude=fix.height_m)
+    message.timestamp.FromNanoseconds(seconds_to_ns(fix.time_s))
+    message.velocity.x, message.velocity.y, message.velocity.z = fix.vel_enu_mps
+    message.color.r, message.color.g, message.color.b, message.color.a = GPS_TRACK_RGBA
+    if math.isfinite(fix.sigma_horizontal_m):
+        variance_m2 = fix.sigma_horizontal_m ** 2
+        message.position_covariance.extend([variance_m2, 0, 0, 0, variance_m2, 0, 0, 0, 0])
+        message.position_covariance_type = LocationFix.APPROXIMATED
+    extra = {"time_s": repr(float(fix.time_s)), "lat_rad": repr(float(fix.lat_rad)),
+             "lon_rad": repr(float(fix.lon_rad)), "quality": FixQuality(fix.quality).name,
+             "satellites": str(fix.satellites), "hdop": repr(float(fix.hdop)),
+             "sigma_horizontal_m": repr(float(fix.sigma_horizontal_m)),
+             "received_time_s": repr(float(fix.received_time_s))}
+    if fix.heading_valid or any(v is not None for v in (fix.heading_rad, fix.heading_roll_rad, fix.heading_pitch_rad)):
+        for key in ("heading_rad", "heading_roll_rad", "heading_pitch_rad"):
+            if getattr(fix, key) is not None:
+                extra[key] = repr(float(getattr(fix, key)))
+        extra["heading_valid"] = str(bool(fix.heading_valid))
+    for key, value in extra.items():
+        message.metadata.add(key=key, value=value)
+    return message.SerializeToString()
+
+
+def _fixes() -> list[GpsFix]:
+    """Every optional part present and absent: zeros (left out by proto3), -0.0 (written), a whole
+    second (no nanos), time 0 (an empty timestamp), sigma NaN (no covariance), headings in part."""
+    rng = np.random.default_rng(4)
+    fixes = [GpsFix(0.0, 0.0, 0.0, 0.0),  # every number zero: only the submessages and metadata
+             GpsFix(12.0, -0.0, 2.2, -0.0, (0.0, -0.0, 0.0), FixQuality.GPS, 0, 0.0, 0.0),  # sigma 0: covariance of zeros
+             GpsFix(1.0, math.radians(45.123456789), math.radians(126.6), 31.25, (0.1, -0.2, 0.0),
+                    FixQuality.RTK_FIXED, 11, 0.7, 0.02, 1.05),
+             GpsFix(86399.999999999, 0.7, 2.2, -5.0, quality=FixQuality.INVALID),
+             GpsFix(3.5, 0.7, 2.2, 10.0, heading_rad=1.25, heading_valid=True),
+             GpsFix(3.5, 0.7, 2.2, 10.0, heading_roll_rad=0.01, heading_pitch_rad=-0.02),
+             GpsFix(3.5, 0.7, 2.2, 10.0, heading_valid=True),
+             GpsFix(7.25, 0.7, 2.2, 10.0, (math.nan, math.inf, -math.inf), FixQuality.RTK_FLOAT, 300, math.inf,
+                    1e-300, math.nan, 0.0, 0.0, 0.0, False)]
+    for k in range(40):
+        fixes.append(GpsFix(float(rng.uniform(0, 1e6)), float(rng.uniform(-1.6, 1.6)), float(rng.uniform(-3.2, 3.2)),
+                            float(rng.normal(0, 100)), tuple(rng.normal(0, 3, 3).tolist()),
+                            FixQuality(int(rng.choice([0, 1, 2, 4, 5]))), int(rng.integers(0, 40)),
+                            float(rng.uniform(0, 5)), float(rng.uniform(0, 3)) if k % 3 else math.nan,
+                            float(rng.uniform(0, 1e6)), *([float(rng.uniform(0, 6.3))] * 3 if k % 4 == 0 else []),
+                            heading_valid=bool(k % 8 == 0)))
+    return fixes
+
+
+def test_location_fix_bytes_are_what_the_protobuf_message_gave():
+    frame = _string_field(b"\x3a", "gps")
+    for fix in _fixes():
+        assert location_fix_message_bytes(fix, seconds_to_ns(fix.time_s), frame) == _reference_location_fix(fix, "gps"), fix
+    fix = _fixes()[2]
+    assert location_fix_message_bytes(fix, seconds_to_ns(fix.time_s), _string_field(b"\x3a", "")) == (
+        _reference_location_fix(fix, ""))
+
+
+def test_gps_fixes_in_the_log_are_the_reference_messages(tmp_path):
+    fixes = _fixes()
+    path = tmp_path / "leg.mcap"
+    with RunLogWriter(path, wall_clock_ns=lambda: 1) as log:
+        log.write_gps_fixes(fixes[:3])
+        for fix in fixes[3:]:
+            log.write_gps_fixes(fix, frame_id="antenna")
+    with open(path, "rb") as f:
+        got = [m.data for _, _, m in make_reader(f, validate_crcs=True).iter_messages(topics=[TOPIC_GPS_FIX],
+                                                                                      log_time_order=False)]
+    assert got == ([_reference_location_fix(fix, "gps") for fix in fixes[:3]]
+                   + [_reference_location_fix(fix, "antenna") for fix in fixes[3:]])
