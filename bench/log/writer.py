@@ -691,11 +691,8 @@ class RunLogWriter:
             for values in pending.columns.values():
                 del values[:end]
             log_time_ns = seconds_to_ns(batch["time_s"][0])
-            if pending.topic == TOPIC_TABLE_STATUS:
-                message = proto.TableStatusBatch(**batch)
-            else:
-                message = proto.NavSolutionBatch(**batch)
-            self._write(pending.topic, message, log_time_ns, self._wall_clock_ns())
+            self._write_serialized(pending.topic, proto.NavSolutionBatch, nav_solution_batch_bytes(batch),
+                                   log_time_ns, self._wall_clock_ns())
 
 
     def _write_can_batches(self, pending: "_CanPending", force: bool) -> None:
@@ -1036,6 +1033,48 @@ def table_status_batch_bytes(time_s, angle_rad, rate_rad_s, mode, in_position, f
                 in_position=np.asarray(in_position).tolist(), faults=np.asarray(faults).tolist(),
                 ack_counter=np.asarray(ack_counter).tolist()).SerializeToString()
         parts.append(part)
+    return b"".join(parts)
+
+
+def _packed_fields(message_class) -> tuple:
+    """(key bytes, field name, double?) of a message of packed repeated doubles and small varints, in
+    number order (the order ``SerializeToString`` writes them)."""
+    out = []
+    for field in sorted(message_class.DESCRIPTOR.fields, key=lambda f: f.number):
+        assert field.type in (field.TYPE_DOUBLE, field.TYPE_UINT32), field.name
+        out.append((_varint(field.number << 3 | 2), field.name, field.type == field.TYPE_DOUBLE))
+    return tuple(out)
+
+
+_NAV_BATCH_FIELDS = _packed_fields(proto.NavSolutionBatch)
+_PACK_DOUBLES: dict[int, Callable] = {}
+
+
+def nav_solution_batch_bytes(batch: Mapping[str, list]) -> bytes:
+    """The serialized ``proto.NavSolutionBatch`` of equal-length, non-empty column lists: the bytes
+    ``SerializeToString`` gives (fields in number order, each packed: doubles by one ``struct`` pack,
+    the status bits from the small varints' table), without filling the message's 16 repeated fields.
+    Anything else (a status outside 0..4095, a value that is not a number) goes through protobuf."""
+    n = len(batch["time_s"])
+    pack = _PACK_DOUBLES.get(n)
+    if pack is None:
+        pack = _PACK_DOUBLES[n] = struct.Struct(f"<{n}d").pack
+        if len(_PACK_DOUBLES) > 256:  # bounded: batches are of a few sizes
+            _PACK_DOUBLES.clear()
+    size = _varint(8 * n)
+    parts = []
+    try:
+        for key, name, double in _NAV_BATCH_FIELDS:
+            values = batch[name]
+            if double:
+                parts.append(key + size + pack(*values))
+                continue
+            first = values[0]
+            payload = (_SMALL_VARINTS[first] * n if values.count(first) == n
+                       else b"".join(map(_SMALL_VARINTS.__getitem__, values)))
+            parts.append(key + _varint(len(payload)) + payload)
+    except (KeyError, TypeError, struct.error):
+        return proto.NavSolutionBatch(**batch).SerializeToString()
     return b"".join(parts)
 
 

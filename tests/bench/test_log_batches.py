@@ -12,9 +12,10 @@ import pytest
 from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from mcap.reader import make_reader
 
-from bench.log import TOPIC_GPS_FIX, TOPIC_TABLE_STATUS, RunLogReader, RunLogWriter, proto
+from bench.log import TOPIC_GPS_FIX, TOPIC_NAV_SOLUTION, TOPIC_TABLE_STATUS, RunLogReader, RunLogWriter, proto
 from bench.log.schema import seconds_to_ns
-from bench.log.writer import GPS_TRACK_RGBA, _string_field, location_fix_message_bytes, table_status_batch_bytes
+from bench.log.writer import (GPS_TRACK_RGBA, _string_field, location_fix_message_bytes, nav_solution_batch_bytes,
+                              table_status_batch_bytes)
 from drivers.interfaces import FixQuality, GpsFix, TableStatusColumns
 
 # doubles protobuf must carry bit for bit: NaNs (a payload too), signed zero, infinities, extremes
@@ -204,3 +205,46 @@ def test_gps_fixes_in_the_log_are_the_reference_messages(tmp_path):
                                                                                       log_time_order=False)]
     assert got == ([_reference_location_fix(fix, "gps") for fix in fixes[:3]]
                    + [_reference_location_fix(fix, "antenna") for fix in fixes[3:]])
+
+
+# --------------------------------------------------------------------------- nav solutions
+NAV_FIELDS = [f.name for f in proto.NavSolutionBatch.DESCRIPTOR.fields]
+
+
+def _nav_columns(rng, n: int, status_values=(0, 1, 2, 10, 64, 127, 128, 4095)) -> dict[str, list]:
+    columns = {name: rng.choice(EDGE_DOUBLES + list(rng.normal(0.0, 1.0, 8)), n).tolist() for name in NAV_FIELDS}
+    columns["time_s"] = np.sort(rng.uniform(0.0, 1e5, n)).tolist()
+    columns["status"] = [int(v) for v in rng.choice(status_values, n)]
+    return columns
+
+
+def test_nav_solution_batch_bytes_are_protobufs():
+    rng = np.random.default_rng(21)
+    for n in (1, 10, 15, 16, 17, 300):
+        for status_values in ((0, 1, 2, 10, 64, 127, 128, 4095), (2,), (0, 5000, 2**32 - 1)):
+            columns = _nav_columns(rng, n, status_values)
+            assert nav_solution_batch_bytes(columns) == proto.NavSolutionBatch(**columns).SerializeToString(), n
+    columns = _nav_columns(rng, 3)
+    columns["status"][1] = -1  # not a uint32: refused as protobuf refuses it
+    with pytest.raises(ValueError):
+        nav_solution_batch_bytes(columns)
+
+
+def test_nav_solutions_in_the_log_are_protobufs_of_their_rows(tmp_path, monkeypatch):
+    monkeypatch.setattr(RunLogWriter, "_flush_periodically", lambda self: None)  # cuts by the rows alone
+    rng = np.random.default_rng(6)
+    columns = _nav_columns(rng, 95, (2, 2, 2, 10))
+    columns["time_s"] = (np.arange(95) / 10).tolist()
+    columns["position_error_horizontal_m"] = np.hypot(columns["position_error_north_m"],
+                                                      columns["position_error_east_m"]).tolist()
+    path = tmp_path / "leg.mcap"
+    with RunLogWriter(path, wall_clock_ns=lambda: 1) as log:
+        for start in range(0, 95, 30):  # 3 s of rows a call, as the bench's IMU batches give them
+            log.write_nav_solution_columns(**{name: values[start:start + 30] for name, values in columns.items()
+                                              if name != "position_error_horizontal_m"})
+    with open(path, "rb") as f:
+        got = [m.data for _, _, m in make_reader(f, validate_crcs=True).iter_messages(topics=[TOPIC_NAV_SOLUTION],
+                                                                                      log_time_order=False)]
+    expected = [proto.NavSolutionBatch(**{name: values[k:k + 10] for name, values in columns.items()}
+                                       ).SerializeToString() for k in range(0, 95, 10)]
+    assert got == expected
