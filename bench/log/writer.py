@@ -396,32 +396,43 @@ class RunLogWriter:
 
     def _write_table_batches(self, pending: "_TablePending", force: bool) -> None:
         """``_write_full_batches`` of the table-status rows: the same cuts, each batch serialised
-        from the arrays (``table_status_batch_bytes``)."""
+        from its pieces of the segments' arrays (``table_status_batch_bytes``), never concatenated."""
         # Caller holds the lock.
-        if not pending.rows:
-            return
-        segments = pending.segments
-        columns = segments[0] if len(segments) == 1 else tuple(
-            np.concatenate(column) for column in zip(*segments))
-        times = columns[0]
-        n, start = len(times), 0
-        while start < n:
-            # the batch ends at the first row one span after its first
-            end = int(np.searchsorted(times, float(times[start]) + self.batch_span_s, "left"))
-            if end >= n and n - start < self.max_batch_rows and not force:
-                break  # the span is not full yet: keep buffering until it is or the flush deadline
-            end = max(start + 1, min(end, n, start + self.max_batch_rows))
-            data = table_status_batch_bytes(*(column[start:end] for column in columns))
+        segments, span_s, max_rows = pending.segments, self.batch_span_s, self.max_batch_rows
+        while segments:
+            # the batch ends at the first row one span after its first (rows come in time order),
+            # or at max_rows: segments[:i] whole and the first k rows of segments[i]
+            end_s = float(segments[0][0][0]) + span_s
+            rows = 0
+            for i, segment in enumerate(segments):
+                times = segment[0]
+                m = len(times)
+                k = m if float(times[-1]) < end_s else int(times.searchsorted(end_s))
+                k = min(k, max_rows - rows)
+                rows += k
+                if k < m or rows >= max_rows:
+                    break
+            else:  # no row a span after the first yet, and fewer than max_rows
+                if not force:
+                    break  # keep buffering until it is full or the flush deadline
+            if rows == 0:  # (a first row a span after itself: a huge time) one row, as bisect's cut gave
+                i, k, rows = 0, 1, 1
+            segment = segments[i]
+            pieces = segments[:i]
+            if k:
+                pieces.append(segment if k == len(segment[0]) else tuple(column[:k] for column in segment))
+            if k == len(segment[0]):
+                del segments[:i + 1]
+            else:
+                del segments[:i]
+                segments[0] = tuple(column[k:] for column in segment) if k else segment
+            pending.rows -= rows
+            data = (table_status_batch_bytes(*pieces[0]) if len(pieces) == 1
+                    else table_status_batch_bytes(*map(_Pieces, zip(*pieces))))
             self._write_serialized(TOPIC_TABLE_STATUS, proto.TableStatusBatch, data,
-                                   seconds_to_ns(float(times[start])), self._wall_clock_ns())
-            start = end
-        if start >= n:
-            segments.clear()
-            pending.rows = 0
-        else:
-            pending.segments = [tuple(column[start:] for column in columns)]
-            pending.rows = n - start
-            pending.first_time_s = float(times[start])
+                                   seconds_to_ns(float(pieces[0][0][0])), self._wall_clock_ns())
+        if segments:
+            pending.first_time_s = float(segments[0][0][0])
 
     def write_table_state(self, time_s: float, mode: TableMode, in_position: bool, faults: TableFault,
                           reason: str = "") -> None:
@@ -997,8 +1008,27 @@ class _TablePending:
 _SMALL_VARINTS = {value: _varint(value) for value in range(4096)}
 
 
-def _packed_small(key: bytes, values: np.ndarray) -> bytes | None:
-    """A packed varint field of ``values`` from ``_SMALL_VARINTS``; None if one is not in it."""
+class _Pieces(tuple):
+    """A column of a batch as its pieces (arrays) in order: serialised one after the other."""
+
+    __slots__ = ()
+
+    def doubles(self) -> bytes:
+        return b"".join(piece.astype("<f8", copy=False).tobytes() for piece in self)
+
+    def tolist(self) -> list:
+        out = []
+        for piece in self:
+            out += piece.tolist()
+        return out
+
+    def bools(self) -> bytes:
+        return b"".join(piece.astype(bool, copy=False).view(np.uint8).tobytes() for piece in self)
+
+
+def _packed_small(key: bytes, values) -> bytes | None:
+    """A packed varint field of ``values`` (an array or _Pieces) from ``_SMALL_VARINTS``; None if
+    one is not in it."""
     values = values.tolist()
     first = values[0]
     try:
@@ -1011,27 +1041,37 @@ def _packed_small(key: bytes, values: np.ndarray) -> bytes | None:
     return key + _varint(len(payload)) + payload
 
 
+def _doubles(values) -> bytes:
+    if type(values) is _Pieces:
+        return values.doubles()
+    return np.ascontiguousarray(values, "<f8").tobytes()
+
+
+def _list(values) -> list:
+    return values.tolist() if type(values) is _Pieces else np.asarray(values).tolist()
+
+
 def table_status_batch_bytes(time_s, angle_rad, rate_rad_s, mode, in_position, faults, ack_counter) -> bytes:
-    """The serialized ``proto.TableStatusBatch`` of equal-length, non-empty arrays: the bytes
-    ``SerializeToString`` gives (fields in number order, each packed: the doubles' '<f8' bytes, the
-    bools a byte each, small varints from a table), without building the message. A mode, fault or
-    counter outside 0..4095 (never on the bench) goes through protobuf, its range checks included."""
-    size = _varint(8 * len(time_s))
-    parts = [b"\x0a" + size + np.ascontiguousarray(time_s, "<f8").tobytes(),
-             b"\x12" + size + np.ascontiguousarray(angle_rad, "<f8").tobytes(),
-             b"\x1a" + size + np.ascontiguousarray(rate_rad_s, "<f8").tobytes()]
+    """The serialized ``proto.TableStatusBatch`` of equal-length, non-empty columns (arrays, or
+    _Pieces of them): the bytes ``SerializeToString`` gives (fields in number order, each packed:
+    the doubles' '<f8' bytes, the bools a byte each, small varints from a table), without building
+    the message. A mode, fault or counter outside 0..4095 (never on the bench) goes through
+    protobuf, its range checks included."""
+    raw = [_doubles(time_s), _doubles(angle_rad), _doubles(rate_rad_s)]
+    size = _varint(len(raw[0]))
+    parts = [b"\x0a" + size + raw[0], b"\x12" + size + raw[1], b"\x1a" + size + raw[2]]
     for key, values in ((b"\x22", mode), (b"\x2a", None), (b"\x32", faults), (b"\x3a", ack_counter)):
         if values is None:  # field 5, bool: 0 or 1, a byte each
-            flags = np.asarray(in_position).astype(bool).view(np.uint8).tobytes()
+            flags = (in_position.bools() if type(in_position) is _Pieces
+                     else np.asarray(in_position).astype(bool, copy=False).view(np.uint8).tobytes())
             parts.append(key + _varint(len(flags)) + flags)
             continue
         part = _packed_small(key, values)
         if part is None:
             return proto.TableStatusBatch(
-                time_s=np.asarray(time_s).tolist(), angle_rad=np.asarray(angle_rad).tolist(),
-                rate_rad_s=np.asarray(rate_rad_s).tolist(), mode=np.asarray(mode).tolist(),
-                in_position=np.asarray(in_position).tolist(), faults=np.asarray(faults).tolist(),
-                ack_counter=np.asarray(ack_counter).tolist()).SerializeToString()
+                time_s=_list(time_s), angle_rad=_list(angle_rad), rate_rad_s=_list(rate_rad_s), mode=_list(mode),
+                in_position=_list(in_position), faults=_list(faults), ack_counter=_list(ack_counter)
+            ).SerializeToString()
         parts.append(part)
     return b"".join(parts)
 
