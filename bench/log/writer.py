@@ -55,6 +55,7 @@ from bench.log.schema import (
 )
 
 GPS_TRACK_RGBA = (0.1, 0.7, 0.2, 1.0)  # green on Rerun's / Foxglove's maps
+ZSTD_LEVEL = 1  # the log's chunks' zstd level (see RunLogWriter.__init__)
 
 
 def _software_version() -> str:
@@ -122,9 +123,10 @@ class RunLogWriter:
         # Message indexes (~25 % of a 200 Hz log) only speed up seeking inside a chunk;
         # our reader does not need them, other MCAP tools may. The file is the one mcap-python's
         # Writer would write (zstd chunks, every index, statistics, summary offsets) at ~1/5 of its CPU
-        # a message (benchmarks/mcap_writer.py).
+        # a message (benchmarks/mcap_writer.py). zstd level 1, not mcap-python's 3: half the flusher's
+        # CPU (~3 instead of ~6 ns an uncompressed byte) for a ~7 % larger file (docs/architecture.md).
         self._mcap = McapFileWriter(self._file, chunk_size=chunk_size_bytes, compression="zstd",
-                                    message_indexes=message_indexes)
+                                    message_indexes=message_indexes, compression_level=ZSTD_LEVEL)
         self._lock = threading.RLock()  # the MCAP writer is not thread-safe; the flusher shares it
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
@@ -338,6 +340,8 @@ class RunLogWriter:
                            defaults={"mode": 0, "in_position": False, "faults": 0, "ack_counter": 0})
         if columns is None:
             return
+        # the rows wait as arrays, as TableStatusColumns' do (one kind of pending row, one serialiser)
+        arrays = tuple(_number_array(name, columns[name]) for name in TableStatusColumns.FIELDS)
         with self._lock:
             self._check_open()
             publish_time_ns = self._wall_clock_ns()
@@ -347,7 +351,7 @@ class RunLogWriter:
                 state = (TableMode(modes[k]), bool(in_pos[k]), TableFault(fault_bits[k]))
                 reason = "first" if self._last_table_state is None else "changed"
                 self._write_table_state(columns["time_s"][k], *state, reason, publish_time_ns)
-            self._buffer_rows(TOPIC_TABLE_STATUS, "", columns)
+            self._buffer_table_rows(arrays)
 
     def _write_table_status_arrays(self, statuses: TableStatusColumns) -> None:
         """``write_table_status_columns`` of TableStatusColumns, its checks and state changes done
@@ -370,10 +374,65 @@ class RunLogWriter:
                 reason = "first" if self._last_table_state is None else "changed"
                 self._write_table_state(float(time_s[k]), TableMode(int(modes[k])), bool(in_pos[k]),
                                         TableFault(int(fault_bits[k])), reason, publish_time_ns)
-            self._buffer_rows(TOPIC_TABLE_STATUS, "", {
-                "time_s": time_s.tolist(), "angle_rad": statuses.angle_rad.tolist(),
-                "rate_rad_s": statuses.rate_rad_s.tolist(), "mode": modes.tolist(), "in_position": in_pos.tolist(),
-                "faults": fault_bits.tolist(), "ack_counter": statuses.ack_counter.tolist()})
+            self._buffer_table_rows((time_s, statuses.angle_rad, statuses.rate_rad_s, modes, in_pos, fault_bits,
+                                     statuses.ack_counter))
+
+    def _buffer_table_rows(self, arrays: tuple) -> None:
+        """Rows (``TableStatusColumns.FIELDS``' arrays) into the pending table-status batch; full
+        batches written (the cuts of ``_write_full_batches``). The arrays are kept, not copied (the
+        driver's are new each poll): nothing may write into them afterwards."""
+        # Caller holds the lock.
+        pending = self._pending.get((TOPIC_TABLE_STATUS, ""))
+        if pending is None:
+            pending = self._pending[(TOPIC_TABLE_STATUS, "")] = _TablePending(TOPIC_TABLE_STATUS, "")
+        time_s = arrays[0]
+        if not pending.rows:
+            pending.first_time_s = float(time_s[0])
+        pending.segments.append(arrays)
+        pending.rows += len(time_s)
+        # a batch is due once a row is a span after the first one (rows come in time order) or it is full
+        if float(time_s[-1]) >= pending.first_time_s + self.batch_span_s or pending.rows >= self.max_batch_rows:
+            self._write_table_batches(pending, force=False)
+
+    def _write_table_batches(self, pending: "_TablePending", force: bool) -> None:
+        """``_write_full_batches`` of the table-status rows: the same cuts, each batch serialised
+        from its pieces of the segments' arrays (``table_status_batch_bytes``), never concatenated."""
+        # Caller holds the lock.
+        segments, span_s, max_rows = pending.segments, self.batch_span_s, self.max_batch_rows
+        while segments:
+            # the batch ends at the first row one span after its first (rows come in time order),
+            # or at max_rows: segments[:i] whole and the first k rows of segments[i]
+            end_s = float(segments[0][0][0]) + span_s
+            rows = 0
+            for i, segment in enumerate(segments):
+                times = segment[0]
+                m = len(times)
+                k = m if float(times[-1]) < end_s else int(times.searchsorted(end_s))
+                k = min(k, max_rows - rows)
+                rows += k
+                if k < m or rows >= max_rows:
+                    break
+            else:  # no row a span after the first yet, and fewer than max_rows
+                if not force:
+                    break  # keep buffering until it is full or the flush deadline
+            if rows == 0:  # (a first row a span after itself: a huge time) one row, as bisect's cut gave
+                i, k, rows = 0, 1, 1
+            segment = segments[i]
+            pieces = segments[:i]
+            if k:
+                pieces.append(segment if k == len(segment[0]) else tuple(column[:k] for column in segment))
+            if k == len(segment[0]):
+                del segments[:i + 1]
+            else:
+                del segments[:i]
+                segments[0] = tuple(column[k:] for column in segment) if k else segment
+            pending.rows -= rows
+            data = (table_status_batch_bytes(*pieces[0]) if len(pieces) == 1
+                    else table_status_batch_bytes(*map(_Pieces, zip(*pieces))))
+            self._write_serialized(TOPIC_TABLE_STATUS, proto.TableStatusBatch, data,
+                                   seconds_to_ns(float(pieces[0][0][0])), self._wall_clock_ns())
+        if segments:
+            pending.first_time_s = float(segments[0][0][0])
 
     def write_table_state(self, time_s: float, mode: TableMode, in_position: bool, faults: TableFault,
                           reason: str = "") -> None:
@@ -398,39 +457,11 @@ class RunLogWriter:
         with self._lock:
             self._check_open()
             publish_time_ns = self._wall_clock_ns()
+            frame = _string_field(b"\x3a", frame_id)
             for fix in fixes:
                 log_time_ns = seconds_to_ns(fix.time_s)
-                message = LocationFix(
-                    frame_id=frame_id, latitude=math.degrees(fix.lat_rad), longitude=math.degrees(fix.lon_rad),
-                    altitude=fix.height_m)
-                message.timestamp.FromNanoseconds(log_time_ns)
-                message.velocity.x, message.velocity.y, message.velocity.z = fix.vel_enu_mps
-                # Rerun's LocationFix importer turns the colour into GeoPoints colours and
-                # rejects the recording (``rerun rrd verify``) when it is unset.
-                message.color.r, message.color.g, message.color.b, message.color.a = GPS_TRACK_RGBA
-                if math.isfinite(fix.sigma_horizontal_m):
-                    # Horizontal only (GST); the vertical variance is not known: left 0.
-                    variance_m2 = fix.sigma_horizontal_m ** 2
-                    message.position_covariance.extend([variance_m2, 0, 0, 0, variance_m2, 0, 0, 0, 0])
-                    message.position_covariance_type = LocationFix.APPROXIMATED
-                extra = {
-                    "time_s": repr(float(fix.time_s)), "lat_rad": repr(float(fix.lat_rad)),
-                    "lon_rad": repr(float(fix.lon_rad)), "quality": FixQuality(fix.quality).name,
-                    "satellites": str(fix.satellites), "hdop": repr(float(fix.hdop)),
-                    "sigma_horizontal_m": repr(float(fix.sigma_horizontal_m)),
-                    "received_time_s": repr(float(fix.received_time_s)),
-                }
-                if fix.heading_valid or any(v is not None for v in (
-                        fix.heading_rad, fix.heading_roll_rad, fix.heading_pitch_rad)):
-                    # only with a heading, so a log without one stays byte for byte what it was;
-                    # absent (None) angles are left out, as the reader takes an absent key for None
-                    for key in ("heading_rad", "heading_roll_rad", "heading_pitch_rad"):
-                        if getattr(fix, key) is not None:
-                            extra[key] = repr(float(getattr(fix, key)))
-                    extra["heading_valid"] = str(bool(fix.heading_valid))
-                for key, value in extra.items():
-                    message.metadata.add(key=key, value=value)
-                self._write(TOPIC_GPS_FIX, message, log_time_ns, publish_time_ns)
+                self._write_serialized(TOPIC_GPS_FIX, LocationFix, location_fix_message_bytes(fix, log_time_ns, frame),
+                                       log_time_ns, publish_time_ns)
 
     def write_nav_solutions(self, solutions: NavSolution | Iterable[NavSolution]) -> None:
         """Nav solutions as the nav loop emits them (a list per IMU block), buffered into ~1 s batches."""
@@ -658,6 +689,8 @@ class RunLogWriter:
         """Write the rows of ``pending`` that fill a batch (all of them when ``force``)."""
         if type(pending) is _CanPending:
             return self._write_can_batches(pending, force)
+        if type(pending) is _TablePending:
+            return self._write_table_batches(pending, force)
         times = pending.columns["time_s"]
         while times:
             # Rows come in time order: the batch ends at the first row one span after its first.
@@ -669,11 +702,8 @@ class RunLogWriter:
             for values in pending.columns.values():
                 del values[:end]
             log_time_ns = seconds_to_ns(batch["time_s"][0])
-            if pending.topic == TOPIC_TABLE_STATUS:
-                message = proto.TableStatusBatch(**batch)
-            else:
-                message = proto.NavSolutionBatch(**batch)
-            self._write(pending.topic, message, log_time_ns, self._wall_clock_ns())
+            self._write_serialized(pending.topic, proto.NavSolutionBatch, nav_solution_batch_bytes(batch),
+                                   log_time_ns, self._wall_clock_ns())
 
 
     def _write_can_batches(self, pending: "_CanPending", force: bool) -> None:
@@ -878,6 +908,222 @@ def can_batch_message_bytes(segments: list[tuple], bus: str) -> bytes:
     if bus:
         parts.append(_can_field(b"\x3a", bus.encode()))
     return b"".join(parts)
+
+
+_ZERO_DOUBLE = bytes(8)
+# foxglove.Color of GPS_TRACK_RGBA, field 8: Rerun's LocationFix importer turns the colour into its
+# GeoPoints' colours and rejects the recording (``rerun rrd verify``) when it is unset
+_GPS_COLOR_FIELD = (lambda color: b"\x42" + _varint(len(color)) + color)(
+    b"".join(bytes([number << 3 | 1]) + _pack_double(v) for number, v in enumerate(GPS_TRACK_RGBA, 1) if v))
+
+
+def _string_field(key: bytes, text: str) -> bytes:
+    """A proto3 string field (left out when empty)."""
+    if not text:
+        return b""
+    raw = text.encode()
+    return key + _varint(len(raw)) + raw
+
+
+def _metadata_field(key: str, value: str) -> bytes:
+    """One foxglove.KeyValuePair of LocationFix.metadata (field 9)."""
+    pair = _string_field(b"\x0a", key) + _string_field(b"\x12", value)
+    return b"\x4a" + _varint(len(pair)) + pair
+
+
+_BYTES = [bytes((n,)) for n in range(128)]
+_GPS_METADATA_KEYS = ("time_s", "lat_rad", "lon_rad", "quality", "satellites", "hdop", "sigma_horizontal_m",
+                      "received_time_s")
+# a KeyValuePair's key field and the value field's key: b"\x0a" len key b"\x12"
+_GPS_METADATA_PREFIXES = tuple(b"\x0a" + bytes((len(key),)) + key.encode() + b"\x12" for key in _GPS_METADATA_KEYS)
+
+
+_pack_xyz = struct.Struct("<BdBdBd").pack
+_pack_xy = struct.Struct("<BdBd").pack
+
+
+def _xyz_fields(x, y, z) -> bytes:
+    """Double fields 1, 2, 3 (LocationFix's latitude, longitude, altitude; a Vector3's x, y, z),
+    proto3's: a +0.0 left out, -0.0 written."""
+    if x and y and z:  # none is zero (the common fix)
+        return _pack_xyz(9, x, 17, y, 25, z)
+    if x and y and _pack_double(z) == _ZERO_DOUBLE:  # a velocity's up: NMEA has none
+        return _pack_xy(9, x, 17, y)
+    return b"".join(key + raw for key, raw in ((b"\x09", _pack_double(x)), (b"\x11", _pack_double(y)),
+                                              (b"\x19", _pack_double(z))) if raw != _ZERO_DOUBLE)
+
+
+def location_fix_message_bytes(fix: GpsFix, log_time_ns: int, frame: bytes) -> bytes:
+    """The serialized foxglove.LocationFix of ``fix`` (``frame``: its frame_id field's bytes): what
+    building the message and ``SerializeToString`` gave (fields in number order, proto3's zeros left
+    out, the submessages present), without the message object. Degrees for maps; the exact radians and the
+    GpsFix fields LocationFix lacks go in its metadata, so a fix reads back equal."""
+    parts = [_xyz_fields(math.degrees(fix.lat_rad), math.degrees(fix.lon_rad), fix.height_m)]  # fields 1-3
+    if math.isfinite(fix.sigma_horizontal_m):
+        # Horizontal only (GST); the vertical variance is not known: left 0. Type APPROXIMATED (1).
+        variance_m2 = fix.sigma_horizontal_m ** 2
+        parts.append(b"\x22\x48" + struct.pack("<9d", variance_m2, 0, 0, 0, variance_m2, 0, 0, 0, 0) + b"\x28\x01")
+    seconds, nanos = divmod(log_time_ns, 1_000_000_000)  # google.protobuf.Timestamp, field 6
+    stamp = (b"\x08" + _varint(seconds) if seconds else b"") + (b"\x10" + _varint(nanos) if nanos else b"")
+    parts.append(b"\x32" + _BYTES[len(stamp)] + stamp)
+    parts.append(frame)
+    parts.append(_GPS_COLOR_FIELD)
+    values = (repr(float(fix.time_s)), repr(float(fix.lat_rad)), repr(float(fix.lon_rad)),
+              FixQuality(fix.quality).name, str(fix.satellites), repr(float(fix.hdop)),
+              repr(float(fix.sigma_horizontal_m)), repr(float(fix.received_time_s)))
+    byte = _BYTES
+    for key, prefix, value in zip(_GPS_METADATA_KEYS, _GPS_METADATA_PREFIXES, values):
+        raw = value.encode()
+        size = len(raw)
+        if 0 < size < 100:  # one byte's lengths: the key's field, a value's key and length prepared
+            parts.append(b"\x4a" + byte[len(prefix) + 1 + size] + prefix + byte[size] + raw)
+        else:
+            parts.append(_metadata_field(key, value))
+    if fix.heading_valid or any(v is not None for v in (fix.heading_rad, fix.heading_roll_rad, fix.heading_pitch_rad)):
+        # only with a heading, so a log without one stays byte for byte what it was;
+        # absent (None) angles are left out, as the reader takes an absent key for None
+        for key in ("heading_rad", "heading_roll_rad", "heading_pitch_rad"):
+            if getattr(fix, key) is not None:
+                parts.append(_metadata_field(key, repr(float(getattr(fix, key)))))
+        parts.append(_metadata_field("heading_valid", str(bool(fix.heading_valid))))
+    velocity = _xyz_fields(*fix.vel_enu_mps)  # foxglove.Vector3, field 11 (present, if empty)
+    parts.append(b"\x5a" + _BYTES[len(velocity)] + velocity)
+    return b"".join(parts)
+
+
+class _TablePending:
+    """The table-status rows not yet written: ``segments``, tuples of ``TableStatusColumns.FIELDS``'
+    arrays in time order, ``rows`` of them in all, the first at ``first_time_s``."""
+
+    __slots__ = ("topic", "bus", "segments", "rows", "first_time_s")
+
+    def __init__(self, topic: str, bus: str):
+        self.topic, self.bus = topic, bus
+        self.segments: list[tuple] = []
+        self.rows = 0
+        self.first_time_s = 0.0
+
+
+# the varints of 0 .. 4095 (modes, fault bits, ack counters): a dict, so a negative value misses
+_SMALL_VARINTS = {value: _varint(value) for value in range(4096)}
+
+
+class _Pieces(tuple):
+    """A column of a batch as its pieces (arrays) in order: serialised one after the other."""
+
+    __slots__ = ()
+
+    def doubles(self) -> bytes:
+        return b"".join(piece.astype("<f8", copy=False).tobytes() for piece in self)
+
+    def tolist(self) -> list:
+        out = []
+        for piece in self:
+            out += piece.tolist()
+        return out
+
+    def bools(self) -> bytes:
+        return b"".join(piece.astype(bool, copy=False).view(np.uint8).tobytes() for piece in self)
+
+
+def _packed_small(key: bytes, values) -> bytes | None:
+    """A packed varint field of ``values`` (an array or _Pieces) from ``_SMALL_VARINTS``; None if
+    one is not in it."""
+    values = values.tolist()
+    first = values[0]
+    try:
+        if values.count(first) == len(values):  # one value in nearly every batch
+            payload = _SMALL_VARINTS[first] * len(values)
+        else:
+            payload = b"".join(map(_SMALL_VARINTS.__getitem__, values))
+    except (KeyError, TypeError):
+        return None
+    return key + _varint(len(payload)) + payload
+
+
+def _doubles(values) -> bytes:
+    if type(values) is _Pieces:
+        return values.doubles()
+    return np.ascontiguousarray(values, "<f8").tobytes()
+
+
+def _list(values) -> list:
+    return values.tolist() if type(values) is _Pieces else np.asarray(values).tolist()
+
+
+def table_status_batch_bytes(time_s, angle_rad, rate_rad_s, mode, in_position, faults, ack_counter) -> bytes:
+    """The serialized ``proto.TableStatusBatch`` of equal-length, non-empty columns (arrays, or
+    _Pieces of them): the bytes ``SerializeToString`` gives (fields in number order, each packed:
+    the doubles' '<f8' bytes, the bools a byte each, small varints from a table), without building
+    the message. A mode, fault or counter outside 0..4095 (never on the bench) goes through
+    protobuf, its range checks included."""
+    raw = [_doubles(time_s), _doubles(angle_rad), _doubles(rate_rad_s)]
+    size = _varint(len(raw[0]))
+    parts = [b"\x0a" + size + raw[0], b"\x12" + size + raw[1], b"\x1a" + size + raw[2]]
+    for key, values in ((b"\x22", mode), (b"\x2a", None), (b"\x32", faults), (b"\x3a", ack_counter)):
+        if values is None:  # field 5, bool: 0 or 1, a byte each
+            flags = (in_position.bools() if type(in_position) is _Pieces
+                     else np.asarray(in_position).astype(bool, copy=False).view(np.uint8).tobytes())
+            parts.append(key + _varint(len(flags)) + flags)
+            continue
+        part = _packed_small(key, values)
+        if part is None:
+            return proto.TableStatusBatch(
+                time_s=_list(time_s), angle_rad=_list(angle_rad), rate_rad_s=_list(rate_rad_s), mode=_list(mode),
+                in_position=_list(in_position), faults=_list(faults), ack_counter=_list(ack_counter)
+            ).SerializeToString()
+        parts.append(part)
+    return b"".join(parts)
+
+
+def _packed_fields(message_class) -> tuple:
+    """(key bytes, field name, double?) of a message of packed repeated doubles and small varints, in
+    number order (the order ``SerializeToString`` writes them)."""
+    out = []
+    for field in sorted(message_class.DESCRIPTOR.fields, key=lambda f: f.number):
+        assert field.type in (field.TYPE_DOUBLE, field.TYPE_UINT32), field.name
+        out.append((_varint(field.number << 3 | 2), field.name, field.type == field.TYPE_DOUBLE))
+    return tuple(out)
+
+
+_NAV_BATCH_FIELDS = _packed_fields(proto.NavSolutionBatch)
+_PACK_DOUBLES: dict[int, Callable] = {}
+
+
+def nav_solution_batch_bytes(batch: Mapping[str, list]) -> bytes:
+    """The serialized ``proto.NavSolutionBatch`` of equal-length, non-empty column lists: the bytes
+    ``SerializeToString`` gives (fields in number order, each packed: doubles by one ``struct`` pack,
+    the status bits from the small varints' table), without filling the message's 16 repeated fields.
+    Anything else (a status outside 0..4095, a value that is not a number) goes through protobuf."""
+    n = len(batch["time_s"])
+    pack = _PACK_DOUBLES.get(n)
+    if pack is None:
+        pack = _PACK_DOUBLES[n] = struct.Struct(f"<{n}d").pack
+        if len(_PACK_DOUBLES) > 256:  # bounded: batches are of a few sizes
+            _PACK_DOUBLES.clear()
+    size = _varint(8 * n)
+    parts = []
+    try:
+        for key, name, double in _NAV_BATCH_FIELDS:
+            values = batch[name]
+            if double:
+                parts.append(key + size + pack(*values))
+                continue
+            first = values[0]
+            payload = (_SMALL_VARINTS[first] * n if values.count(first) == n
+                       else b"".join(map(_SMALL_VARINTS.__getitem__, values)))
+            parts.append(key + _varint(len(payload)) + payload)
+    except (KeyError, TypeError, struct.error):
+        return proto.NavSolutionBatch(**batch).SerializeToString()
+    return b"".join(parts)
+
+
+def _number_array(name: str, values: list) -> np.ndarray:
+    """A column's list as an array (numbers and bools only: what protobuf's fields take)."""
+    array = np.asarray(values)
+    if array.dtype.kind not in "biuf":
+        raise ValueError(f"{name}: numbers expected, got {values[0]!r}" if values else f"{name}: numbers expected")
+    return array
 
 
 @dataclass
