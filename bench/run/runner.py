@@ -222,12 +222,23 @@ class Progress:
         if self.homed_s is None:
             self.homed_s = sim_s
             self._plan_next_line()
+            self._phase_changed(sim_s)
 
     def aligned(self) -> None:
-        self.is_aligned = True
+        if not self.is_aligned:
+            self.is_aligned = True
+            self._phase_changed(self._sim_s)
 
     def stopping(self) -> None:
-        self.is_stopping = True
+        if not self.is_stopping:
+            self.is_stopping = True
+            self._phase_changed(self._sim_s)
+
+    def _phase_changed(self, sim_s: float) -> None:
+        # drawn at once on a terminal: at ~800x an alignment can pass between two of the 5-a-second redraws
+        if self.tty and not self.closed:
+            self._sim_s = max(self._sim_s, sim_s)
+            self._redraw(self._wall_clock(), self._sim_s)
 
     def done(self, sim_s: float | None = None) -> None:
         """The last state, then the line ends: whatever is printed next starts on a line of its own.

@@ -161,6 +161,19 @@ def test_phases_follow_homing_alignment_navigation_stop():
     progress.done()  # no stream: nothing, and no error
 
 
+def test_on_a_tty_each_phase_is_drawn_when_it_starts_however_fast_it_passes():
+    wall = FakeWall()  # the wall clock never moves: no periodic redraw is due after the first
+    stream = Tty()
+    progress = Progress("leg 1", 240.0, stream, wall=wall)
+    progress.tick(0.1)
+    progress.homed(0.2)
+    progress.tick(0.3)
+    progress.aligned()
+    progress.stopping()
+    drawn = [re.match(r"leg 1: (\w+)", line).group(1) for line in stream.getvalue().split("\r") if line]
+    assert drawn == ["homing", "alignment", "navigation", "stop"]
+
+
 def test_format_table_gives_each_leg_not_ok_its_one_line_cause():
     legs = [{"leg": 1, "rate_dps": 20.0, "accel_dps2": 5.6, "duration_s": 120.0, "max_position_error_nmi": 0.01,
              "final_position_error_nmi": 0.01, "status": "ok", "cause": ""},

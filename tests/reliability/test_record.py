@@ -169,6 +169,10 @@ def test_a_resume_refuses_another_seed_unless_forced(bench_cli, campaign_file, t
 
 def test_kill_9_during_a_resume_keeps_the_finished_legs_and_their_logs(bench_cli, campaign_file, tmp_path):
     # issue 13 #3: the resume rewrote summary.json with "legs": [] and the next resume re-ran leg 1
+    # leg 2 long enough (~2 s at the bench's ~800x) that the kill lands inside it, not after it
+    long_leg2 = CAMPAIGN.replace('duration = "3m"', 'duration = "30m"')
+    assert long_leg2 != CAMPAIGN
+    campaign_file.write_text(long_leg2)
     run_dir = tmp_path / "run"
     assert bench_cli("run", str(campaign_file), "--legs", "1", "-o", str(run_dir)).returncode == 0
     leg1_log = (run_dir / "leg1.mcap").read_bytes()
@@ -182,7 +186,7 @@ def test_kill_9_during_a_resume_keeps_the_finished_legs_and_their_logs(bench_cli
             if len(legs) == 2 and (run_dir / "leg2.mcap").exists():
                 break
             time.sleep(0.01)
-        time.sleep(0.5)
+        time.sleep(0.3)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
     finally:
