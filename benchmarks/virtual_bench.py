@@ -44,7 +44,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.log import RunLogWriter  # noqa: E402
-from bench.run.runner import log_bench  # noqa: E402
+from bench.run.runner import IMU_BATCH_S, log_bench  # noqa: E402  (the IMU batch `bench run` uses)
 from bench.rig.virtual import VirtualBench  # noqa: E402
 from bench.run.scheme_executor import SchemeExecutor, run_scheme  # noqa: E402
 from drivers.interfaces import TableStatusColumns  # noqa: E402
@@ -54,8 +54,6 @@ from nav.imu_spec import load_imu_spec
 from sim_backends.motion import RotationScheme  # noqa: E402
 from sim_backends.world import WorldConfig  # noqa: E402
 
-
-IMU_BATCH_S = 3.0  # as `bench run` sets it (bench.run.runner._open_bench)
 
 
 class _Timers:

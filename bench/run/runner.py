@@ -149,6 +149,11 @@ class StopRequest:
             signal.signal(sig, old)
 
 
+# The virtual bench's IMU stepped and read in 3 s batches, delivered as 1 s ones (VirtualBench's imu_batch_s;
+# 3 s = 24 kB at 200 Hz). 6 s measured no better (paired marginal 1.05-1.09 ms against 1.01 ms per simulated s).
+IMU_BATCH_S = 3.0
+
+
 class Progress:
     """The operator's status line: leg, phase, simulated / wall time, real-time factor, ETA, table, counters.
 
@@ -620,9 +625,7 @@ def _open_bench(campaign: Campaign, leg: Leg, nav_cfg: NavLoopConfig, seed: int,
                             imu_faults=faults.imu if faults else None, gps_faults=faults.gps if faults else None,
                             ship=ship, ship_until_s=until_s, antenna_lever_arm_m=campaign.antenna_lever_arm_m,
                             gps_heading_sentences=campaign.gps_heading_sentences)
-    # the IMU stepped and read in 3 s batches, delivered as 1 s ones (VirtualBench's imu_batch_s; 3 s = 24 kB
-    # at 200 Hz, two of what a pty takes at once: longer batches only cost more rounds through it)
-    bench = VirtualBench(world_cfg, nav_cfg, tick_s=tick_s, keep_solutions=False, faults=faults, imu_batch_s=3.0)
+    bench = VirtualBench(world_cfg, nav_cfg, tick_s=tick_s, keep_solutions=False, faults=faults, imu_batch_s=IMU_BATCH_S)
     return bench, faults
 
 

@@ -27,6 +27,7 @@ from bench.run.runner import log_bench
 from bench.run.scheme_executor import run_scheme
 from drivers.turntable_920e.codec import fast_codec
 from nav.imu_spec import load_imu_spec
+from bench.run.runner import IMU_BATCH_S  # the batch `bench run` uses
 from nav.loop import NavLoopConfig
 from sim_backends.motion import RotationScheme
 from sim_backends.trajectory import Leg, ShipTrajectory, Waves
@@ -34,7 +35,6 @@ from sim_backends.world import WorldConfig
 
 LAT, LON = math.radians(45.7), math.radians(126.6)
 HEARTBEAT_ID = fast_codec("TT_Heartbeat").frame_id
-IMU_BATCH_S = 3.0
 # the land leg's faults, apart so that batches are deferred between them (a table fault's window,
 # 30 s of tick stepping, and an outage's edges are never deferred)
 LAND_FAULTS = ("imu.stalls=[[24.0,0.3],[31.0,1.5]],imu.garbage_bursts=[[37.2,300]],gps.outages=[[41.0,3.5]],"
