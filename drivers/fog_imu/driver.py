@@ -11,20 +11,12 @@ reopen in ``counters.reconnects``. Reconnection is attempted from
 from __future__ import annotations
 
 import math
-import os
-import select
 
 import numpy as np
 import serial
 
-try:  # pyserial's POSIX port, whose descriptor ``FogImu._read_fd`` reads directly
-    import fcntl
-    from serial.serialposix import Serial as _POSIX_SERIAL
-except ImportError:  # not POSIX: pyserial's read only
-    fcntl = None
-    _POSIX_SERIAL = None
-
 from drivers.fog_imu.codec import FrameDecoder, concat_samples, warm_up
+from drivers.serial_fd import PortDescriptor, read_available
 from drivers.interfaces import IMU_SAMPLE_DTYPE, Clock, ImuBlock, ImuCounters, MonotonicClock
 
 DEFAULT_BAUDRATE = 921600
@@ -103,8 +95,7 @@ class FogImu:
         self._backoff_s = self.reconnect_min_s
         self._next_attempt_s = -math.inf
         self._backlog = np.zeros(0, IMU_SAMPLE_DTYPE)  # decoded but beyond max_samples
-        self._fd_checked: serial.SerialBase | None = None  # the port whose descriptor ``_fd`` checked
-        self._fd_ok = False
+        self._descriptor = PortDescriptor()
         self.last_error: str | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -182,7 +173,7 @@ class FogImu:
             fd = self._fd
             while got < self.max_read_bytes:
                 if fd is not None:  # all the line holds now, up to the limit
-                    got += self._read_fd(fd, chunks, self.max_read_bytes - got)
+                    got += read_available(fd, chunks, self.max_read_bytes - got)
                 else:
                     chunk = self._serial.read(min(65536, self.max_read_bytes - got))
                     if chunk:
@@ -200,42 +191,6 @@ class FogImu:
             self._schedule_reconnect(immediate=True)
         return b"".join(chunks)
 
-    def _read_fd(self, fd: int, chunks: list, limit: int) -> int:
-        """What the port holds now, straight from its descriptor (a POSIX serial port or pty opened
-        non-blocking): pyserial's ``read`` costs a ``select`` and its own bookkeeping per chunk (a
-        pty hands out ~4 kB a read), ~2x the read itself. The same outcome as its ``read`` loop:
-        ``os.read`` until the line is empty (pyserial sets VMIN = VTIME = 0: an empty read returns
-        nothing at once), then one ``select``; a line that selects readable but gives nothing is a
-        port gone (pyserial's words), an I/O error too. Returns bytes read (at most ``limit``)."""
-        got = 0
-        read = os.read
-        while got < limit:
-            try:
-                chunk = read(fd, min(65536, limit - got))
-            except BlockingIOError:
-                chunk = b""
-            except OSError as exc:
-                raise serial.SerialException(f"read failed: {exc}") from exc
-            if chunk:
-                chunks.append(chunk)
-                got += len(chunk)
-                continue
-            ready, _, _ = select.select([fd], [], [], 0)
-            if not ready:
-                break
-            try:
-                chunk = read(fd, min(65536, limit - got))
-            except BlockingIOError:
-                break  # readable, then taken by someone else: nothing now
-            except OSError as exc:
-                raise serial.SerialException(f"read failed: {exc}") from exc
-            if not chunk:
-                raise serial.SerialException("device reports readiness to read but returned no data "
-                                             "(device disconnected or multiple access on port?)")
-            chunks.append(chunk)
-            got += len(chunk)
-        return got
-
     # ------------------------------------------------------------------ reconnect
     def _open_port(self) -> serial.SerialBase:
         # timeout=0: reads return what is buffered at once; waiting is ours to bound.
@@ -243,15 +198,8 @@ class FogImu:
 
     @property
     def _fd(self) -> int | None:
-        """The port's descriptor where ``_read_fd`` may read it: pyserial's POSIX port (not a URL
-        handler, not a test's stand-in) opened non-blocking, as it opens them."""
-        port = self._serial
-        if port is None or type(port) is not _POSIX_SERIAL or port.fd is None:
-            return None
-        if self._fd_checked is not port:
-            self._fd_ok = bool(fcntl.fcntl(port.fd, fcntl.F_GETFL) & os.O_NONBLOCK)
-            self._fd_checked = port
-        return port.fd if self._fd_ok else None
+        """The port's descriptor where it may be read directly (``drivers.serial_fd``), else None."""
+        return self._descriptor.of(self._serial)
 
     def _drop_port(self) -> None:
         port, self._serial = self._serial, None

@@ -80,25 +80,18 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import select
 from collections import deque
 from datetime import date, datetime, time as dtime, timedelta, timezone
 from typing import Iterable
 
 import serial
 
-try:  # pyserial's POSIX port, whose descriptor ``NmeaGps._read_fd`` reads directly
-    import fcntl
-    from serial.serialposix import Serial as _POSIX_SERIAL
-except ImportError:  # not POSIX: pyserial's read only
-    fcntl = None
-    _POSIX_SERIAL = None
 from pynmeagps.exceptions import NMEAMessageError, NMEAParseError, NMEAStreamError, NMEATypeError
 
 from drivers.gps_nmea.codec import (HEADING_SENTENCE_TYPES, KMPH_MPS, KNOT_MPS, SENTENCE_TYPES, parse_sentence,
                                     warm_up)
 from drivers.gps_nmea import scanner
+from drivers.serial_fd import PortDescriptor, read_available
 from drivers.interfaces import Clock, FixQuality, GpsCounters, GpsFix, MonotonicClock
 
 BAUD_RATES = (9600, 19200, 38400, 57600, 115200)
@@ -326,8 +319,7 @@ class NmeaGps:
         # heading sentences whose epoch had no GGA (so no fix to carry them); not in GpsCounters
 
         self._serial: serial.SerialBase | None = None
-        self._fd_checked: serial.SerialBase | None = None  # the port whose descriptor ``_fd`` checked
-        self._fd_ok = False
+        self._descriptor = PortDescriptor()
         self._opened = False  # open() called and close() not
         self._failed_reconnects = 0
         self._next_reconnect_s = 0.0
@@ -417,22 +409,22 @@ class NmeaGps:
         now = self.clock.now()
         if self._serial is None:
             self._try_reconnect(now)
-        data = bytearray()
+        chunks: list[bytes] = []
         link_lost = False
         if self._serial is not None:
             try:
                 fd = self._fd
                 if fd is not None:
-                    self._read_fd(fd, data)
+                    read_available(fd, chunks, MAX_READS_PER_CALL * READ_CHUNK_BYTES, READ_CHUNK_BYTES)
                 else:
                     for _ in range(MAX_READS_PER_CALL):
                         chunk = self._serial.read(READ_CHUNK_BYTES)
                         if not chunk:
                             break
-                        data += chunk
+                        chunks.append(chunk)
             except (serial.SerialException, OSError):
                 link_lost = True
-        data = bytes(data)
+        data = b"".join(chunks)
         if data:
             for callback in self.on_bytes:
                 callback(data, now)
@@ -444,50 +436,10 @@ class NmeaGps:
             self._flush(fixes)
         return fixes
 
-    def _read_fd(self, fd: int, data: bytearray) -> None:
-        """What the port holds now, straight from its descriptor (a POSIX serial port or pty opened
-        non-blocking), into ``data``: pyserial's ``read`` costs a ``select`` and its bookkeeping per
-        chunk, about half of a poll's CPU. The same outcome as its ``read`` loop above (as
-        ``drivers.fog_imu.driver.FogImu._read_fd``): up to ``MAX_READS_PER_CALL`` chunks of
-        ``READ_CHUNK_BYTES``; an empty read (pyserial sets VMIN = VTIME = 0) then one ``select``; a
-        line that selects readable but gives nothing is a port gone, an I/O error too, both raised
-        as pyserial's ``SerialException`` with its words."""
-        read = os.read
-        for _ in range(MAX_READS_PER_CALL):
-            try:
-                chunk = read(fd, READ_CHUNK_BYTES)
-            except BlockingIOError:
-                chunk = b""
-            except OSError as exc:
-                raise serial.SerialException(f"read failed: {exc}") from exc
-            if chunk:
-                data += chunk
-                continue
-            ready, _, _ = select.select([fd], [], [], 0)
-            if not ready:
-                return
-            try:
-                chunk = read(fd, READ_CHUNK_BYTES)
-            except BlockingIOError:
-                return  # readable, then taken by someone else: nothing now
-            except OSError as exc:
-                raise serial.SerialException(f"read failed: {exc}") from exc
-            if not chunk:
-                raise serial.SerialException("device reports readiness to read but returned no data "
-                                             "(device disconnected or multiple access on port?)")
-            data += chunk
-
     @property
     def _fd(self) -> int | None:
-        """The port's descriptor where ``_read_fd`` may read it: pyserial's POSIX port (not a URL
-        handler such as ``loop://``, not a test's stand-in) opened non-blocking, as it opens them."""
-        port = self._serial
-        if port is None or type(port) is not _POSIX_SERIAL or port.fd is None:
-            return None
-        if self._fd_checked is not port:
-            self._fd_ok = bool(fcntl.fcntl(port.fd, fcntl.F_GETFL) & os.O_NONBLOCK)
-            self._fd_checked = port
-        return port.fd if self._fd_ok else None
+        """The port's descriptor where it may be read directly (``drivers.serial_fd``), else None."""
+        return self._descriptor.of(self._serial)
 
     def feed(self, data: bytes, received_time_s: float | None = None) -> list[GpsFix]:
         """Parse raw bytes as if read from the port (also for replaying logged serial chunks)."""

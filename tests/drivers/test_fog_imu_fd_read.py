@@ -1,4 +1,4 @@
-"""The FOG IMU driver's direct descriptor read (``FogImu._read_fd``) against pyserial's ``read``.
+"""The FOG IMU driver's direct descriptor read (``drivers.serial_fd``, used by ``FogImu``) against pyserial's ``read``.
 
 On a POSIX port the driver reads the descriptor itself (pyserial's ``read`` costs a ``select`` and
 its bookkeeping per ~4 kB a pty hands out). What must hold: the same bytes, so the same samples and

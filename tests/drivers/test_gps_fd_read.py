@@ -1,4 +1,4 @@
-"""The GPS driver's direct descriptor read (``NmeaGps._read_fd``) against pyserial's ``read``.
+"""The GPS driver's direct descriptor read (``drivers.serial_fd``, used by ``NmeaGps``) against pyserial's ``read``.
 
 On a POSIX port the driver reads the descriptor itself (pyserial's ``read`` costs a ``select`` and
 its bookkeeping per chunk, two of them a poll). What must hold: the same bytes, so the same fixes
