@@ -48,7 +48,8 @@ from bench.run.runner import IMU_BATCH_S, log_bench  # noqa: E402  (the IMU batc
 from bench.rig.virtual import VirtualBench  # noqa: E402
 from bench.run.scheme_executor import SchemeExecutor, run_scheme  # noqa: E402
 from drivers.interfaces import TableStatusColumns  # noqa: E402
-from nav.loop import NavLoopConfig  # noqa: E402
+from nav.loop import SOLUTION_COLUMNS, NavLoopConfig  # noqa: E402
+from nav.solution import NavSolution, NavStatus  # noqa: E402
 from nav.paper import HARBIN_LAT_DEG, HARBIN_LON_DEG  # noqa: E402
 from nav.imu_spec import load_imu_spec
 from sim_backends.motion import RotationScheme  # noqa: E402
@@ -204,7 +205,11 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
     run_scheme(warm, RotationScheme("eight-sequence", math.radians(rate_dps), math.radians(accel_dps2)), 30.0)
     warm.close()
 
-    bench = VirtualBench(world_cfg, nav_cfg, **kwargs)
+    # as `bench run` builds it: no NavSolution objects kept (they cost ~1 % of the bench); the solutions'
+    # columns are kept instead and made into NavSolutions for the fingerprint after the clock stops
+    bench = VirtualBench(world_cfg, nav_cfg, keep_solutions=False, **kwargs)
+    solution_columns: list[dict] = []
+    bench.nav.subscribe_columns(solution_columns.append)
     # the main thread's own CPU clock: the log's flusher thread is timed apart
     timers = _Timers(time.thread_time if cpu_breakdown else time.perf_counter)
     if breakdown:
@@ -236,6 +241,7 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
     log_bytes = (Path(log_dir.name) / "leg.mcap").stat().st_size if writer is not None else 0
     log_dir.cleanup()
     samples = bench.nav.stats.samples
+    solutions = _solutions_of(solution_columns)
     c = bench.counters()
     result = {
         "imu_rate_hz": imu_rate_hz,
@@ -253,7 +259,7 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
         "table_statuses": c.table.get("status_frames", 0),
         "table_status_hz": round(c.table.get("status_frames", 0) / max(bench.clock.now(), 1e-9), 2),
         "gps_fixes": c.gps.get("fixes", None),
-        "solutions": len(bench.solutions),
+        "solutions": len(solutions),
         "moves_done": bench.executor.moves_done,
         "scheme_events": len(bench.executor.events),
         "imu_counters": {k: v for k, v in c.imu.items() if isinstance(v, int)},
@@ -261,14 +267,14 @@ def run(duration_s: float, rate_dps: float, accel_dps2: float, seed: int, tick_s
                               if bench.nav.alignment is not None and hasattr(bench.nav.alignment, "heading_rad") else None),
         "final_position_error_m": None,
     }
-    if bench.solutions:
-        last = bench.solutions[-1]
+    if solutions:
+        last = solutions[-1]
         en, ee = last.position_error_north_m, last.position_error_east_m
         if math.isfinite(en) and math.isfinite(ee):
             result["final_position_error_m"] = round(math.hypot(en, ee), 3)
     # end-to-end fingerprint: identical for the same seed whatever the implementation (determinism check)
     digest = hashlib.sha256()
-    for s in bench.solutions:
+    for s in solutions:
         digest.update(repr(dataclasses.astuple(s)).encode())
     result["solutions_sha256"] = digest.hexdigest()[:16]
     if breakdown:
@@ -318,6 +324,16 @@ def imu_read_path(duration_s: float, seed: int, imu_rate_hz: float = 200.0, batc
                 "driver_read_us_per_sim_s": round(read_cpu / simulated * 1e6, 1)}
     finally:
         bench.close()
+
+
+def _solutions_of(column_batches: list[dict]) -> list[NavSolution]:
+    """The NavSolutions the nav loop would have made of its column batches (the fields in the same types)."""
+    out = []
+    for cols in column_batches:
+        for t, la, lo, h, ve, vn, vu, ro, pi, he, en, ee, st, an, hd in zip(*(cols[k] for k in SOLUTION_COLUMNS)):
+            out.append(NavSolution(t, la, lo, h, (ve, vn, vu), ro, pi, he, en, ee, NavStatus(st), an,
+                                   None if hd != hd else hd))
+    return out
 
 
 def _one_process(tree: Path, duration_s: float, extra: list[str]) -> dict:
