@@ -463,16 +463,7 @@ class NavLoop:
         wall = time.perf_counter() - wall0
         self.stats.last_block_wall_s = wall
         self.stats.max_block_wall_s = max(self.stats.max_block_wall_s, wall)
-        if solutions:
-            for cb in self._subscribers:
-                cb(solutions)
-        if columns is not None:
-            for cb in self._column_subscribers:
-                cb(columns)
-            if self._array_subscribers:
-                arrays = {k: np.array(v, dtype=np.int64 if k == "status" else float) for k, v in columns.items()}
-                for cb in self._array_subscribers:
-                    cb(arrays)
+        self._publish(solutions, columns)
         return solutions
 
     def on_imu_blocks(self, samples: np.ndarray, bounds, statuses: np.ndarray, status_ends, fixes: list,
@@ -634,15 +625,7 @@ class NavLoop:
         wall = time.perf_counter() - wall0
         self.stats.last_block_wall_s = wall / nb_
         self.stats.max_block_wall_s = max(self.stats.max_block_wall_s, wall / nb_)
-        if solutions:
-            for cb in self._subscribers:
-                cb(solutions)
-        if columns is not None:
-            for cb in self._column_subscribers:
-                cb(columns)
-        if arrays is not None:
-            for cb in self._array_subscribers:
-                cb(arrays)
+        self._publish(solutions, columns, arrays)
         return block_rows
 
     def _run_outputs(self, rows: int, block_rows, n_extra, n_stale, events: list):
@@ -705,6 +688,21 @@ class NavLoop:
                       for t_, la, lo, ve, vn, ro, pi, he, en, ee, an, hd, fl in zip(*cols[:_SOL_GPS_OK], flags)]
             solutions = _solutions(values)
         return columns, arrays, solutions
+
+    def _publish(self, solutions: list[NavSolution], columns: dict | None, arrays: dict | None = None) -> None:
+        """To the subscribers: the solution objects, their columns as lists, and as arrays (made from the
+        lists when not given)."""
+        if solutions:
+            for cb in self._subscribers:
+                cb(solutions)
+        if columns is not None:
+            for cb in self._column_subscribers:
+                cb(columns)
+            if arrays is None and self._array_subscribers:
+                arrays = {k: np.array(v, dtype=np.int64 if k == "status" else float) for k, v in columns.items()}
+        if arrays is not None:
+            for cb in self._array_subscribers:
+                cb(arrays)
 
     # -------------------------------------------------------------- internals
     def _bridge_gaps(self, block: ImuBlock):
