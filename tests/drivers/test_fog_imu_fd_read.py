@@ -44,12 +44,18 @@ def _read_everything(driver: FogImu, n_frames: int, link=None, data: bytes = b""
     return concat_samples(parts) if parts else np.zeros(0, IMU_SAMPLE_DTYPE)
 
 
-def _read_through(data: bytes, pyserial: bool, monkeypatch) -> tuple[np.ndarray, dict]:
-    link = open_pty()
+def _opened_driver(link, pyserial: bool, monkeypatch) -> FogImu:
+    """The driver on ``link``, reading through pyserial's ``read`` when ``pyserial`` (else the descriptor)."""
     driver = FogImu(link.slave_path, read_timeout_s=0.0, reconnect=False)
     if pyserial:
         monkeypatch.setattr(FogImu, "_fd", property(lambda self: None))
     driver.open()
+    return driver
+
+
+def _read_through(data: bytes, pyserial: bool, monkeypatch) -> tuple[np.ndarray, dict]:
+    link = open_pty()
+    driver = _opened_driver(link, pyserial, monkeypatch)
     try:
         assert (driver._fd is None) == pyserial
         return _read_everything(driver, len(data) // 40, link, data), dict(vars(driver.counters))
@@ -76,10 +82,7 @@ def test_a_port_gone_is_seen_the_same_way(pyserial, monkeypatch):
     """Closing the pty's master (the device unplugged): the next read fails, the driver drops the
     port and says why, with pyserial's words on either path."""
     link = open_pty()
-    driver = FogImu(link.slave_path, read_timeout_s=0.0, reconnect=False)
-    if pyserial:
-        monkeypatch.setattr(FogImu, "_fd", property(lambda self: None))
-    driver.open()
+    driver = _opened_driver(link, pyserial, monkeypatch)
     try:
         link.write(_frames(10))
         assert len(_read_everything(driver, 10)) == 10
